@@ -1,0 +1,52 @@
+"""pico_gym: environments, scripted experts and datasets for Primitive Imitation for Control.
+
+Importing the package registers the environments with Gymnasium::
+
+    import gymnasium as gym
+    import pico_gym
+
+    env = gym.make("pico_gym/HuskyUR5ReachGraspLift-v0")
+    obs, info = env.reset(seed=0)
+    expert = pico_gym.make_expert(env)
+    action, primitive = expert.act(obs)
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+__version__ = "0.1.0"
+
+# (id, entry point, max_episode_steps, kwargs): the single registry of pico_gym envs.
+ENV_SPECS: tuple[tuple[str, str, int, dict], ...] = (
+    ("pico_gym/HuskyUR5ReachGraspLift-v0", "pico_gym.envs.husky_ur5:HuskyUR5ReachGraspLiftEnv", 2500, {"reward_type": "sparse"}),
+    ("pico_gym/HuskyUR5ReachGraspLiftDense-v0", "pico_gym.envs.husky_ur5:HuskyUR5ReachGraspLiftEnv", 2500, {"reward_type": "dense"}),
+    ("pico_gym/JacoDial-v0", "pico_gym.envs.jaco_dial:JacoDialEnv", 600, {}),
+)
+
+
+def _register_all() -> None:
+    for env_id, entry_point, max_steps, kwargs in ENV_SPECS:
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=max_steps, kwargs=kwargs)
+
+
+_register_all()
+
+
+def make_expert(env: gym.Env):
+    """The scripted expert for a pico_gym env (wrapped or not).
+
+    The expert's ``act(obs) -> (action, primitive)`` returns a float32 action in
+    the env's action space and the int ground-truth primitive label of the step
+    (see ``env.unwrapped.primitive_names``).
+    """
+    from pico_gym.envs.base import PicoMujocoGoalEnv
+
+    base = env.unwrapped
+    if not isinstance(base, PicoMujocoGoalEnv):
+        raise TypeError(f"make_expert needs a pico_gym env, got {type(base).__name__}")
+    return base.make_expert()
+
+
+__all__ = ["ENV_SPECS", "make_expert", "__version__"]

@@ -1,0 +1,354 @@
+"""Shared MuJoCo machinery for the pico_gym goal environments.
+
+Every task env subclasses :class:`PicoMujocoGoalEnv` and fills in a handful of
+hooks (``_reset_sim``, ``_sample_goal``, ``_set_action``, ``_get_obs``,
+``_get_info``, ``compute_reward``); stepping, action validation, divergence
+detection, rendering, seeding and pickling live here once.
+
+Observation vectors are described by an :class:`ObservationLayout`: the one
+place where the name, size, units and meaning of every slice are written down.
+Everything else (experts, trainers, docs) refers to those names.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from importlib import resources
+from typing import Any, ClassVar, Sequence
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from gymnasium_robotics.core import GoalEnv
+
+__all__ = [
+    "ObsField",
+    "ObservationLayout",
+    "PicoMujocoGoalEnv",
+    "ScriptedExpert",
+    "SimulationDivergedError",
+    "asset_path",
+    "joint_qpos_adr",
+    "joint_qvel_adr",
+]
+
+
+class SimulationDivergedError(RuntimeError):
+    """The physics produced non-finite or exploding state (MuJoCo bad QACC)."""
+
+
+def asset_path(filename: str) -> str:
+    """Absolute path of an MJCF file shipped in ``pico_gym/assets``."""
+    path = resources.files("pico_gym") / "assets" / filename
+    if not path.is_file():
+        raise FileNotFoundError(f"pico_gym asset {filename!r} not found at {path}")
+    return str(path)
+
+
+# --- small joint helpers (gymnasium_robotics.mujoco_utils' versions break on mujoco>=3.12) ---
+
+
+def _joint_id(model: mujoco.MjModel, name: str) -> int:
+    jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+    if jid < 0:
+        raise KeyError(f"no joint named {name!r} in the model")
+    return jid
+
+
+_JOINT_QPOS_SIZE = {
+    int(mujoco.mjtJoint.mjJNT_FREE): 7,
+    int(mujoco.mjtJoint.mjJNT_BALL): 4,
+    int(mujoco.mjtJoint.mjJNT_SLIDE): 1,
+    int(mujoco.mjtJoint.mjJNT_HINGE): 1,
+}
+_JOINT_QVEL_SIZE = {
+    int(mujoco.mjtJoint.mjJNT_FREE): 6,
+    int(mujoco.mjtJoint.mjJNT_BALL): 3,
+    int(mujoco.mjtJoint.mjJNT_SLIDE): 1,
+    int(mujoco.mjtJoint.mjJNT_HINGE): 1,
+}
+
+
+def joint_qpos_adr(model: mujoco.MjModel, name: str) -> slice:
+    """Slice of ``data.qpos`` that holds joint ``name`` (works for every joint type)."""
+    jid = _joint_id(model, name)
+    adr = int(model.jnt_qposadr[jid])
+    return slice(adr, adr + _JOINT_QPOS_SIZE[int(model.jnt_type[jid])])
+
+
+def joint_qvel_adr(model: mujoco.MjModel, name: str) -> slice:
+    """Slice of ``data.qvel`` that holds joint ``name`` (works for every joint type)."""
+    jid = _joint_id(model, name)
+    adr = int(model.jnt_dofadr[jid])
+    return slice(adr, adr + _JOINT_QVEL_SIZE[int(model.jnt_type[jid])])
+
+
+# --- observation layout ---
+
+
+@dataclasses.dataclass(frozen=True)
+class ObsField:
+    """One named slice of an observation vector."""
+
+    name: str
+    size: int
+    unit: str
+    description: str
+
+
+class ObservationLayout:
+    """Ordered, named slices of a flat observation vector.
+
+    >>> layout = ObservationLayout([ObsField("q", 6, "rad", "joint angles")])
+    >>> layout["q"]
+    slice(0, 6, None)
+    """
+
+    def __init__(self, fields: Sequence[ObsField]):
+        self.fields: tuple[ObsField, ...] = tuple(fields)
+        self._slices: dict[str, slice] = {}
+        start = 0
+        for f in self.fields:
+            if f.name in self._slices:
+                raise ValueError(f"duplicate observation field {f.name!r}")
+            self._slices[f.name] = slice(start, start + f.size)
+            start += f.size
+        self.size = start
+
+    def __getitem__(self, name: str) -> slice:
+        try:
+            return self._slices[name]
+        except KeyError:
+            raise KeyError(f"unknown observation field {name!r}; fields are {list(self._slices)}") from None
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._slices
+
+    @property
+    def names(self) -> list[str]:
+        return [f.name for f in self.fields]
+
+    def concatenate(self, parts: dict[str, np.ndarray]) -> np.ndarray:
+        """Build the flat vector from ``{field name: values}``, checking every size."""
+        missing = set(self._slices) - set(parts)
+        if missing:
+            raise KeyError(f"observation fields not provided: {sorted(missing)}")
+        out = np.empty(self.size, dtype=np.float64)
+        for f in self.fields:
+            v = np.asarray(parts[f.name], dtype=np.float64).ravel()
+            if v.size != f.size:
+                raise ValueError(f"observation field {f.name!r} has {v.size} values, expected {f.size}")
+            out[self._slices[f.name]] = v
+        return out
+
+    def markdown_table(self) -> str:
+        """The layout as a Markdown table (name, indices, units, meaning)."""
+        rows = ["| name | indices | unit | description |", "|---|---|---|---|"]
+        for f in self.fields:
+            s = self._slices[f.name]
+            rows.append(f"| `{f.name}` | {s.start}:{s.stop} | {f.unit} | {f.description} |")
+        return "\n".join(rows)
+
+
+# --- the environment base ---
+
+
+class PicoMujocoGoalEnv(GoalEnv):
+    """Base class: a MuJoCo scene stepped ``n_substeps`` physics steps per action.
+
+    Subclasses set the class attributes ``model_file``, ``n_substeps``,
+    ``primitive_names``, ``obs_layout``, ``goal_size`` and ``action_size`` and
+    implement the hooks. Actions are validated (shape, finiteness) before they
+    reach the simulator and clipped to ``[-1, 1]``; a diverged simulation raises
+    :class:`SimulationDivergedError` instead of returning NaNs.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 25}
+
+    model_file: ClassVar[str]
+    n_substeps: ClassVar[int]
+    primitive_names: ClassVar[tuple[str, ...]]
+    obs_layout: ClassVar[ObservationLayout]
+    goal_size: ClassVar[int]
+    action_size: ClassVar[int]
+    default_camera_config: ClassVar[dict[str, Any]] = {}
+    # state magnitude above which the simulation is considered diverged
+    _divergence_limit: ClassVar[float] = 1e6
+
+    def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 360):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.model = mujoco.MjModel.from_xml_path(asset_path(self.model_file))
+        self.data = mujoco.MjData(self.model)
+        self.render_mode = render_mode
+        self.width, self.height = int(width), int(height)
+        self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.dt))}
+        self.episode_count = 0  # incremented by every reset; experts use it to notice new episodes
+        self._renderer = None
+        self._setup()
+
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.action_size,), dtype=np.float32)
+        self.observation_space = spaces.Dict(
+            {
+                "observation": spaces.Box(-np.inf, np.inf, shape=(self.obs_layout.size,), dtype=np.float64),
+                "achieved_goal": spaces.Box(-np.inf, np.inf, shape=(self.goal_size,), dtype=np.float64),
+                "desired_goal": spaces.Box(-np.inf, np.inf, shape=(self.goal_size,), dtype=np.float64),
+            }
+        )
+
+    # ---- hooks for subclasses ----
+    def _setup(self) -> None:
+        """Cache ids and addresses after the model is loaded (optional)."""
+
+    def _reset_sim(self) -> None:
+        """Randomize the initial state using ``self.np_random`` (data already reset)."""
+        raise NotImplementedError
+
+    def _sample_goal(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _set_action(self, action: np.ndarray) -> None:
+        """Write a validated action in ``[-1, 1]`` to ``self.data.ctrl``."""
+        raise NotImplementedError
+
+    def _after_substeps(self) -> None:
+        """Update task state after the physics steps of one control step (optional)."""
+
+    def _get_obs(self) -> dict[str, np.ndarray]:
+        raise NotImplementedError
+
+    def _get_info(self) -> dict[str, Any]:
+        """Must contain ``is_success``."""
+        raise NotImplementedError
+
+    def compute_terminated(self, achieved_goal, desired_goal, info) -> bool:
+        return False
+
+    def compute_truncated(self, achieved_goal, desired_goal, info) -> bool:
+        return False  # the TimeLimit wrapper truncates
+
+    # ---- Gymnasium API ----
+    @property
+    def dt(self) -> float:
+        """Control period in seconds (physics timestep x ``n_substeps``)."""
+        return float(self.model.opt.timestep) * self.n_substeps
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        mujoco.mj_resetData(self.model, self.data)
+        self._reset_sim()
+        mujoco.mj_forward(self.model, self.data)
+        self.goal = np.asarray(self._sample_goal(), dtype=np.float64)
+        self.episode_count += 1
+        obs = self._get_obs()
+        info = self._get_info()
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def validate_action(self, action) -> np.ndarray:
+        """Check shape and finiteness; return a float64 copy clipped to ``[-1, 1]``."""
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.action_size,):
+            raise ValueError(
+                f"{type(self).__name__}: action must have shape ({self.action_size},), got {a.shape}"
+            )
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{type(self).__name__}: action contains NaN or inf: {a}")
+        return np.clip(a, -1.0, 1.0)
+
+    def step(self, action):
+        a = self.validate_action(action)
+        self._set_action(a)
+        self._warnings_before = int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
+        self._check_diverged()
+        self._after_substeps()
+        obs = self._get_obs()
+        info = self._get_info()
+        reward = float(self.compute_reward(obs["achieved_goal"], self.goal, info))
+        terminated = bool(self.compute_terminated(obs["achieved_goal"], self.goal, info))
+        truncated = bool(self.compute_truncated(obs["achieved_goal"], self.goal, info))
+        if self.render_mode == "human":
+            self.render()
+        return obs, reward, terminated, truncated, info
+
+    def _check_diverged(self) -> None:
+        bad_qacc = int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number) > self._warnings_before
+        state = np.concatenate([self.data.qpos, self.data.qvel])
+        if bad_qacc or not np.all(np.isfinite(state)) or np.abs(state).max() > self._divergence_limit:
+            raise SimulationDivergedError(
+                f"{type(self).__name__}: the simulation diverged at t={self.data.time:.3f}s "
+                f"(bad QACC: {bad_qacc}, max |state| = {np.nanmax(np.abs(state)):.3g}); reset the environment"
+            )
+
+    # ---- rendering ----
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gym.make")
+            return None
+        if self._renderer is None:
+            from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
+
+            self._renderer = MujocoRenderer(
+                self.model,
+                self.data,
+                default_cam_config=self.default_camera_config or None,
+                width=self.width,
+                height=self.height,
+            )
+        return self._renderer.render(self.render_mode)
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # ---- pickling: MjModel/MjData pickle natively; the renderer does not ----
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
+
+    # ---- conveniences for experts and tests ----
+    def make_expert(self) -> "ScriptedExpert":
+        """The scripted expert that solves this task (see the subclass)."""
+        raise NotImplementedError
+
+    def body_pos(self, name: str) -> np.ndarray:
+        return self.data.body(name).xpos.copy()
+
+    def site_pos(self, name: str) -> np.ndarray:
+        return self.data.site(name).xpos.copy()
+
+
+class ScriptedExpert:
+    """Base class of the scripted experts.
+
+    ``act(obs)`` takes the (unbatched) Dict observation of the env it was made
+    for and returns ``(action, primitive)``: a float32 action in ``[-1, 1]`` and
+    the int label of the behavior primitive the step belongs to (an index into
+    ``primitive_names``). The expert notices a new episode by itself (the env
+    counts resets), so the same expert can be reused across episodes.
+    """
+
+    def __init__(self, env: gym.Env):
+        self.env: PicoMujocoGoalEnv = env.unwrapped  # type: ignore[assignment]
+        if not isinstance(self.env, PicoMujocoGoalEnv):
+            raise TypeError(f"{type(self).__name__} needs a pico_gym env, got {type(env.unwrapped).__name__}")
+        self.primitive_names = self.env.primitive_names
+        self._episode_seen = -1
+
+    def reset(self) -> None:
+        """Forget the per-episode state (called automatically on a new episode)."""
+
+    def act(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, int]:
+        if self.env.episode_count != self._episode_seen:
+            self._episode_seen = self.env.episode_count
+            self.reset()
+        action, primitive = self._act(obs)
+        return np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0), int(primitive)
+
+    def _act(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, int]:
+        raise NotImplementedError
