@@ -261,7 +261,7 @@ class PicoMujocoGoalEnv(GoalEnv):
     def step(self, action):
         a = self.validate_action(action)
         self._set_action(a)
-        self._warnings_before = int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        self._warnings_before = self._instability_warnings()
         mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
         self._check_diverged()
         self._after_substeps()
@@ -274,13 +274,20 @@ class PicoMujocoGoalEnv(GoalEnv):
             self.render()
         return obs, reward, terminated, truncated, info
 
+    _INSTABILITY_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+
+    def _instability_warnings(self) -> int:
+        return sum(int(self.data.warning[w].number) for w in self._INSTABILITY_WARNINGS)
+
     def _check_diverged(self) -> None:
-        bad_qacc = int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number) > self._warnings_before
+        # MuJoCo resets the state itself when it detects bad qpos/qvel/qacc, so count its warnings too
+        unstable = self._instability_warnings() > self._warnings_before
         state = np.concatenate([self.data.qpos, self.data.qvel])
-        if bad_qacc or not np.all(np.isfinite(state)) or np.abs(state).max() > self._divergence_limit:
+        if unstable or not np.all(np.isfinite(state)) or np.abs(state).max() > self._divergence_limit:
             raise SimulationDivergedError(
                 f"{type(self).__name__}: the simulation diverged at t={self.data.time:.3f}s "
-                f"(bad QACC: {bad_qacc}, max |state| = {np.nanmax(np.abs(state)):.3g}); reset the environment"
+                f"(MuJoCo instability warning: {unstable}, max |state| = {np.nanmax(np.abs(state)):.3g}); "
+                "reset the environment"
             )
 
     # ---- rendering ----

@@ -1,0 +1,39 @@
+"""Demonstration datasets: DART-noised expert collection and the on-disk format.
+
+>>> from pico_gym import datasets
+>>> ds = datasets.collect("pico_gym/JacoDial-v0", episodes=4, seed=0)   # doctest: +SKIP
+>>> datasets.save(ds, "data/dial.npz"); ds = datasets.load("data/dial.npz")  # doctest: +SKIP
+>>> train = ds.split("train")                                             # doctest: +SKIP
+"""
+
+from pico_gym.datasets.collect import (
+    DEFAULTS,
+    CollectionError,
+    DartNoise,
+    collect,
+    defaults_for,
+    episode_seed,
+    replay_episode,
+    run_episode,
+    summarize,
+)
+from pico_gym.datasets.format import FORMAT_VERSION, DatasetError, DemoDataset, Episode, load, save, split_indices
+
+__all__ = [
+    "DEFAULTS",
+    "FORMAT_VERSION",
+    "CollectionError",
+    "DartNoise",
+    "DatasetError",
+    "DemoDataset",
+    "Episode",
+    "collect",
+    "defaults_for",
+    "episode_seed",
+    "load",
+    "replay_episode",
+    "run_episode",
+    "save",
+    "split_indices",
+    "summarize",
+]

@@ -1,0 +1,341 @@
+"""Collect demonstration datasets from the scripted experts with DART noise.
+
+DART (Laskey et al., 2017): the env *executes* ``clean + noise`` while the
+dataset *records* the expert's clean action as the label (and also stores the
+executed action). Noise is Gaussian, either isotropic with a per-episode level
+drawn from a set (a fraction of the action range, like the original dial data's
+``{0, 0.2, 0.3}``) or with a full covariance matrix (the iterative DART mode,
+where ``trainers`` estimates the covariance from a learner's errors). A noise
+sample is held for a random number of steps (``hold_steps``) before it is
+redrawn, as in the original dial data.
+
+Every attempt ``i`` of a collection gets its own seed derived from
+``(seed, i)``; successful attempts are kept in attempt order, so the dataset is
+the same whatever the number of worker processes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing as mp
+import time
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from pico_gym.datasets.format import OBS_KEYS, DemoDataset, Episode, split_indices
+
+__all__ = ["DEFAULTS", "DartNoise", "CollectionError", "collect", "episode_seed", "run_episode", "replay_episode"]
+
+
+class CollectionError(RuntimeError):
+    """Collection could not produce the requested number of successful demos."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DartNoise:
+    """DART action noise, in normalized action units (actions live in ``[-1, 1]``).
+
+    Attributes:
+        levels: per-episode noise std as a fraction of the action range
+            (``high - low = 2``); each episode draws one level uniformly from
+            this set. ``(0.0,)`` means no noise.
+        hold_steps: ``(lo, hi)``: a noise sample is kept for ``k ~ U{lo..hi}``
+            control steps, then redrawn. ``(1, 1)`` is i.i.d. per-step noise.
+        covariance: optional ``A x A`` covariance (normalized units). When
+            given it replaces ``levels`` (iterative DART); the recorded noise
+            level is then ``sqrt(trace / A) / 2``.
+    """
+
+    levels: tuple[float, ...] = (0.0,)
+    hold_steps: tuple[int, int] = (1, 1)
+    covariance: tuple[tuple[float, ...], ...] | None = None
+
+    def __post_init__(self):
+        if not self.levels or any((not np.isfinite(x)) or x < 0 for x in self.levels):
+            raise ValueError(f"DART noise levels must be finite and >= 0, got {self.levels}")
+        lo, hi = self.hold_steps
+        if not (1 <= lo <= hi):
+            raise ValueError(f"hold_steps must satisfy 1 <= lo <= hi, got {self.hold_steps}")
+        if self.covariance is not None:
+            c = np.asarray(self.covariance, dtype=np.float64)
+            if c.ndim != 2 or c.shape[0] != c.shape[1] or not np.allclose(c, c.T) or np.linalg.eigvalsh(c).min() < -1e-9:
+                raise ValueError("DART covariance must be a symmetric positive semi-definite square matrix")
+
+    def to_json(self) -> dict[str, Any]:
+        return {"levels": list(self.levels), "hold_steps": list(self.hold_steps), "covariance": self.covariance}
+
+
+# Paper-matching defaults per env: number of demos, noise, splits.
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "pico_gym/HuskyUR5ReachGraspLift-v0": {
+        "episodes": 100,
+        "noise": DartNoise(levels=(0.0, 0.1, 0.2), hold_steps=(5, 20)),
+        "splits": {"train": 0.8, "test": 0.2},
+    },
+    "pico_gym/JacoDial-v0": {
+        "episodes": 1480,
+        "noise": DartNoise(levels=(0.0, 0.2, 0.3), hold_steps=(5, 30)),
+        "splits": {"train": 1200 / 1480, "test": 280 / 1480},
+    },
+}
+_FALLBACK = {"episodes": 100, "noise": DartNoise(), "splits": {"train": 0.8, "test": 0.2}}
+
+
+def defaults_for(env_id: str) -> dict[str, Any]:
+    """Default collection settings of an env id (a generic 100-demo, 80/20 setting if unknown)."""
+    return DEFAULTS.get(env_id, _FALLBACK)
+
+
+def episode_seed(seed: int, attempt: int) -> int:
+    """The env-reset seed of attempt ``attempt`` of a collection seeded ``seed`` (32-bit)."""
+    return int(np.random.SeedSequence([int(seed), int(attempt)]).generate_state(1, np.uint32)[0])
+
+
+def _noise_rng(ep_seed: int) -> np.random.Generator:
+    # a stream distinct from the env's own (gymnasium seeds PCG64 from the bare seed)
+    return np.random.default_rng([ep_seed, 0xDA27])
+
+
+def run_episode(env: gym.Env, ep_seed: int, noise: DartNoise, expert=None, stop_on_success: bool = True) -> Episode:
+    """Roll the scripted expert out for one episode with DART noise.
+
+    The episode ends when the env terminates or truncates, or (by default) at
+    the first step with ``info["is_success"]``.
+    """
+    import pico_gym
+
+    rng = _noise_rng(ep_seed)
+    action_dim = env.action_space.shape[0]
+    if noise.covariance is not None:
+        cov = np.asarray(noise.covariance, dtype=np.float64)
+        if cov.shape != (action_dim, action_dim):
+            raise ValueError(f"DART covariance must be {action_dim}x{action_dim} for {env.spec.id if env.spec else env}")
+        w, v = np.linalg.eigh(cov)
+        chol = v * np.sqrt(np.clip(w, 0.0, None))  # a square root of cov that tolerates singular matrices
+        level = float(np.sqrt(np.trace(cov) / action_dim) / 2.0)
+    else:
+        level = float(noise.levels[rng.integers(len(noise.levels))])
+        chol = np.eye(action_dim) * (level * 2.0)  # std = level x action range (2)
+    expert = expert if expert is not None else pico_gym.make_expert(env)
+
+    obs, info = env.reset(seed=ep_seed)
+    rec_obs: dict[str, list] = {k: [] for k in OBS_KEYS}
+    clean_l, exec_l, prim_l, rew_l = [], [], [], []
+    held = np.zeros(action_dim)
+    hold_left = 0
+    lo, hi = noise.hold_steps
+    success = False
+    while True:
+        clean, primitive = expert.act(obs)
+        if hold_left == 0:
+            held = chol @ rng.standard_normal(action_dim) if level > 0 else np.zeros(action_dim)
+            hold_left = int(rng.integers(lo, hi + 1))
+        hold_left -= 1
+        executed = np.clip(clean + held, -1.0, 1.0).astype(np.float32)
+        for k in OBS_KEYS:
+            rec_obs[k].append(obs[k])
+        clean_l.append(clean)
+        exec_l.append(executed)
+        prim_l.append(primitive)
+        obs, reward, terminated, truncated, info = env.step(executed)
+        rew_l.append(reward)
+        success = bool(info.get("is_success", False))
+        if terminated or truncated or (stop_on_success and success):
+            break
+    return Episode(
+        observations={k: np.asarray(v, dtype=np.float64) for k, v in rec_obs.items()},
+        final_observation={k: np.asarray(obs[k], dtype=np.float64) for k in OBS_KEYS},
+        actions=np.asarray(clean_l, dtype=np.float32),
+        executed_actions=np.asarray(exec_l, dtype=np.float32),
+        primitives=np.asarray(prim_l, dtype=np.int64),
+        rewards=np.asarray(rew_l, dtype=np.float32),
+        success=success,
+        seed=int(ep_seed),
+        noise_level=level,
+    )
+
+
+# ---------------------------------------------------------------- worker processes
+
+_WORKER_ENV: dict[str, Any] = {}
+
+
+def _worker_env(env_id: str, env_kwargs: dict) -> gym.Env:
+    import pico_gym  # noqa: F401  (registers the envs in spawned workers)
+
+    key = repr((env_id, sorted(env_kwargs.items())))
+    if key not in _WORKER_ENV:
+        _WORKER_ENV.clear()
+        _WORKER_ENV[key] = gym.make(env_id, **env_kwargs)
+    return _WORKER_ENV[key]
+
+
+def _attempt(job: tuple[str, dict, int, DartNoise, bool]) -> Episode:
+    env_id, env_kwargs, ep_seed, noise, stop_on_success = job
+    return run_episode(_worker_env(env_id, env_kwargs), ep_seed, noise, stop_on_success=stop_on_success)
+
+
+def collect(
+    env_id: str,
+    episodes: int | None = None,
+    seed: int = 0,
+    noise: DartNoise | None = None,
+    workers: int = 1,
+    env_kwargs: dict | None = None,
+    only_success: bool = True,
+    splits: dict[str, float] | None = None,
+    max_attempts: int | None = None,
+    progress: bool = True,
+    stop_on_success: bool = True,
+) -> DemoDataset:
+    """Collect ``episodes`` expert demonstrations of ``env_id``.
+
+    Args:
+        env_id: a registered pico_gym env id.
+        episodes: number of demos to keep (default: the env's paper default, see ``DEFAULTS``).
+        seed: collection seed; attempt ``i`` resets the env with ``episode_seed(seed, i)``.
+        noise: DART noise (default: the env's default).
+        workers: worker processes (the result does not depend on it).
+        env_kwargs: keyword arguments for ``gym.make``.
+        only_success: keep only successful demos (failures are counted in the metadata).
+        splits: named split fractions, seeded by ``seed`` (default 80/20 or the env's default).
+        max_attempts: give up after this many attempts (default ``2 * episodes + 20``).
+        progress: show a progress bar.
+    """
+    import pico_gym
+
+    if env_id not in gym.registry:
+        raise ValueError(f"unknown env id {env_id!r}; pico_gym envs are {[s[0] for s in pico_gym.ENV_SPECS]}")
+    d = defaults_for(env_id)
+    episodes = d["episodes"] if episodes is None else int(episodes)
+    noise = d["noise"] if noise is None else noise
+    splits = d["splits"] if splits is None else splits
+    env_kwargs = dict(env_kwargs or {})
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    max_attempts = 2 * episodes + 20 if max_attempts is None else int(max_attempts)
+
+    probe = gym.make(env_id, **env_kwargs)
+    base = probe.unwrapped
+    layout = [dataclasses.asdict(f) for f in base.obs_layout.fields]
+    meta: dict[str, Any] = {
+        "env_id": env_id,
+        "env_kwargs": env_kwargs,
+        "pico_gym_version": pico_gym.__version__,
+        "primitive_names": list(base.primitive_names),
+        "obs_layout": layout,
+        "action_size": int(probe.action_space.shape[0]),
+        "control_dt": float(base.dt),
+        "max_episode_steps": probe.spec.max_episode_steps if probe.spec else None,
+    }
+    probe.close()
+
+    kept: list[Episode] = []
+    failures = 0
+    attempts = 0
+    steps = 0
+    t0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=episodes, desc=f"collect {env_id}", unit="demo")
+
+    def consume(ep: Episode) -> None:
+        nonlocal failures, steps
+        steps += ep.length
+        if ep.success or not only_success:
+            if len(kept) < episodes:
+                kept.append(ep)
+                if bar is not None:
+                    bar.update(1)
+        if not ep.success:
+            failures += 1
+        if bar is not None:
+            dt = max(time.perf_counter() - t0, 1e-9)
+            bar.set_postfix(success=f"{(attempts - failures) / max(attempts, 1):.1%}", steps_per_s=f"{steps / dt:.0f}")
+
+    pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
+    try:
+        while len(kept) < episodes:
+            if attempts >= max_attempts:
+                raise CollectionError(
+                    f"{env_id}: only {len(kept)} successful demos after {attempts} attempts "
+                    f"({failures} failures); raise max_attempts or lower the noise"
+                )
+            # a batch sized for the demos still missing, in attempt order
+            batch = min(max(episodes - len(kept), workers * 2), max_attempts - attempts)
+            jobs = [(env_id, env_kwargs, episode_seed(seed, attempts + j), noise, stop_on_success) for j in range(batch)]
+            results = pool.imap(_attempt, jobs) if pool is not None else map(_attempt, jobs)
+            for ep in results:
+                attempts += 1
+                consume(ep)
+                if len(kept) >= episodes:
+                    break
+    finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
+        if bar is not None:
+            bar.close()
+
+    meta["collection"] = {
+        "seed": int(seed),
+        "episodes": episodes,
+        "noise": noise.to_json(),
+        "only_success": bool(only_success),
+        "stop_on_success": bool(stop_on_success),
+        "attempts": attempts,
+        "failures": failures,
+        "split_fractions": dict(splits),
+    }
+    return DemoDataset(episodes=kept, metadata=meta, splits=split_indices(len(kept), splits, seed))
+
+
+def replay_episode(dataset: DemoDataset, index: int) -> Episode:
+    """Re-run episode ``index`` of a collected dataset from its seed and noise settings."""
+    meta = dataset.metadata
+    c = meta["collection"]
+    n = c["noise"]
+    ep = dataset.episodes[index]
+    noise = DartNoise(
+        levels=tuple(n["levels"]),
+        hold_steps=tuple(n["hold_steps"]),
+        covariance=None if n["covariance"] is None else tuple(tuple(r) for r in n["covariance"]),
+    )
+    import pico_gym  # noqa: F401
+
+    env = gym.make(meta["env_id"], **meta["env_kwargs"])
+    try:
+        return run_episode(env, ep.seed, noise, stop_on_success=c.get("stop_on_success", True))
+    finally:
+        env.close()
+
+
+def summarize(dataset: DemoDataset) -> str:
+    """A human-readable summary (what ``pico-train dataset-info`` prints)."""
+    lengths = np.array([e.length for e in dataset.episodes])
+    prims = np.concatenate([e.primitives for e in dataset.episodes])
+    names = dataset.primitive_names
+    counts = np.bincount(prims, minlength=len(names))
+    c = dataset.metadata.get("collection", {})
+    lines = [
+        f"env:            {dataset.env_id} {dataset.metadata.get('env_kwargs', {})}",
+        f"episodes:       {len(dataset)}",
+        f"steps:          {int(lengths.sum())}",
+        f"length:         mean {lengths.mean():.1f}, min {lengths.min()}, max {lengths.max()}",
+        f"success rate:   {np.mean([e.success for e in dataset.episodes]):.1%} of kept demos; "
+        f"collection: {c.get('attempts', '?')} attempts, {c.get('failures', '?')} failures",
+        f"noise:          {c.get('noise', '?')}",
+        f"noise levels:   " + ", ".join(f"{lv:g}: {n}" for lv, n in zip(*np.unique([e.noise_level for e in dataset.episodes], return_counts=True))),
+        "steps per primitive:",
+    ]
+    lines += [f"  {i:2d} {name:<12s} {counts[i]:8d} ({counts[i] / max(counts.sum(), 1):.1%})" for i, name in enumerate(names)]
+    lines.append("splits:         " + ", ".join(f"{k}: {len(v)}" for k, v in sorted(dataset.splits.items())))
+    lines.append(f"format version: {dataset.metadata.get('format_version', '?')}, pico_gym {dataset.metadata.get('pico_gym_version', '?')}")
+    return "\n".join(lines)
+
