@@ -1,0 +1,318 @@
+"""Kinova Jaco dial pad: press a 4-digit sequence on a shuffled 10-key pad (TACO's "dial" domain)."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import mujoco
+import numpy as np
+
+from pico_gym.envs.base import ObservationLayout, ObsField, PicoMujocoGoalEnv, joint_qpos_adr, joint_qvel_adr
+
+__all__ = ["JacoDialEnv", "ARM_JOINTS", "FINGER_JOINTS", "HOME_QPOS", "SEQUENCE_LENGTH", "N_KEYS"]
+
+N_KEYS = 10
+SEQUENCE_LENGTH = 4
+ARM_JOINTS = tuple(f"joint_{i}" for i in range(1, 7))
+FINGER_JOINTS = tuple(f"finger_joint_{i}" for i in range(1, 4))
+# Home pose (rad): fingertip about 0.25 m above the pad, hand pointing down; fingers half closed (pointing).
+HOME_QPOS = np.array([-0.127, 1.136, -0.165, 0.455, 1.594, -1.742, 0.4, 0.4, 0.4])
+START_JITTER = 0.1  # rad, uniform per joint around HOME_QPOS
+PRESS_DEPTH = 0.012  # m of key depression that registers a press (travel is 0.018 m)
+REARM_DEPTH = 0.003  # m: a pressed key re-arms once it springs back above this depression
+# One colour per digit (rendering only), index = digit.
+DIGIT_COLORS = np.array(
+    [
+        [0.90, 0.30, 0.25, 1.0],
+        [0.95, 0.60, 0.20, 1.0],
+        [0.95, 0.85, 0.25, 1.0],
+        [0.55, 0.80, 0.30, 1.0],
+        [0.25, 0.70, 0.45, 1.0],
+        [0.25, 0.75, 0.80, 1.0],
+        [0.30, 0.50, 0.90, 1.0],
+        [0.55, 0.40, 0.85, 1.0],
+        [0.85, 0.45, 0.75, 1.0],
+        [0.85, 0.85, 0.85, 1.0],
+    ]
+)
+# Seven-segment glyphs (segments a..g) drawn on each key top, index = digit.
+_SEGMENTS = "abcdefg"
+_GLYPHS = ("abcdef", "bc", "abdeg", "abcdg", "bcfg", "acdfg", "acdefg", "abc", "abcdefg", "abcdfg")
+_GLYPH_MASK = np.array([[s in g for s in _SEGMENTS] for g in _GLYPHS], dtype=bool)  # (10 digits, 7)
+
+
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """``idx`` as a slice when it is a contiguous ascending run, else unchanged."""
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
+
+
+class JacoDialEnv(PicoMujocoGoalEnv):
+    """Kinova Jaco arm pressing a 4-digit sequence on a 10-key dial pad with shuffled digits.
+
+    ## Description
+
+    A re-implementation of the "dial" domain of TACO (Shiarli et al., 2018), as used by
+    PICO. A Kinova Jaco 2 arm (6 revolute arm joints + 3 finger joints, all torque
+    driven) stands on a table in front of a dial pad of 10 square keys: a 3x3 grid
+    plus one key below the middle column (key slots 0-8 row by row from the far row,
+    slot 9 nearest to the robot), 0.14 m between key centres, keys 0.11 m wide (a
+    0.03 m gap so that the fingers cannot press two keys at once), pad centre 0.5 m in
+    front of the arm base, key tops 0.06 m above the table. Every episode assigns the
+    digits 0-9 to the slots by a random permutation (``key_slots[digit] = slot``; keys
+    are coloured and carry a seven-segment glyph of their digit when rendered) and
+    draws a task of 4 digits (``task``, a tuple), no digit twice in a row, each next
+    digit uniform among the other 9. ``slot_digits`` is the inverse permutation
+    (slot -> digit); ``pressed`` lists the task digits pressed so far.
+
+    Every key is a body on a vertical slide joint with a spring (400 N/m, damping
+    4 N s/m, travel 0.018 m). A press is registered when the key's depression exceeds
+    ``PRESS_DEPTH`` = 0.012 m at the end of a control step; the key re-arms once it has
+    sprung back above ``REARM_DEPTH`` = 0.003 m. Only the fingers and the palm collide
+    with the keys (no other contacts are simulated).
+
+    Arm kinematics: classic Denavit-Hartenberg parameters of the Jaco 2 6-DoF
+    "non-spherical" (curved) wrist, with Kinova's link lengths D1 0.2755, D2 0.41,
+    D3 0.2073, D4 0.0741, D5 0.0741, D6 0.16, e2 0.0098 m and wrist angle
+    ``aa = 30 deg``, i.e. 2 aa = 60 deg between consecutive wrist axes (4-5 and 5-6).
+    With ``k = sin(aa) / sin(2 aa)``, d4b = D3 + k D4, d5b = k (D4 + D5),
+    d6b = k D5 + D6; rows (alpha, a, d): (pi/2, 0, D1), (pi, D2, 0), (pi/2, 0, -e2),
+    (pi/3, 0, -d4b), (pi/3, 0, -d5b), (pi, 0, -d6b). The joint angles of this env are
+    the DH thetas themselves (Kinova's own joint zero offsets are not applied); the
+    hand frame's z axis is the approach direction. The arm joints are unlimited
+    (continuous), the fingers are limited to [-0.2, 1.1] rad; all joints are damped
+    (8 N m s/rad for joints 1-3, 1.5 for 4-6, 0.5 for the fingers) and carry rotor
+    armature, like the Jaco's geared actuators. The fingertip site used for
+    pressing lies on that axis 0.085 m beyond the finger roots, where the three
+    fingertips meet in the pointing configuration (finger angle about 0.4 rad).
+
+    ## Action Space
+
+    ``Box(-1, 1, (9,), float32)``: normalized joint torques, multiplied by the motor
+    gears of the MJCF (single source of truth): 16 N m for joints 1-3, 5 N m for
+    joints 4-6, 0.8 N m for the 3 finger joints. Gravity is compensated
+    (``gravcomp``), so a zero action lets the arm drift only under the joints' damping.
+
+    | index | actuator | joint | unit |
+    |---|---|---|---|
+    | 0-5 | `motor_1` ... `motor_6` | `joint_1` ... `joint_6` (base to wrist) | torque / gear |
+    | 6-8 | `finger_motor_1` ... `finger_motor_3` | `finger_joint_1` ... `finger_joint_3` (+ closes) | torque / gear |
+
+    ## Observation Space
+
+    A Dict with ``observation`` (48,), ``desired_goal`` (40,) and ``achieved_goal`` (40,).
+    ``observation[:39]`` is exactly the 39-D state of the original dataset.
+
+    | name | indices | unit | description |
+    |---|---|---|---|
+    | `joint_pos` | 0:9 | rad | angles of joint_1..joint_6 then finger_joint_1..finger_joint_3 |
+    | `key_vectors` | 9:39 | m | for digit k = 0..9 (digit order, not slot order) the world-frame vector from the fingertip site to the top centre of digit k's key, at 9+3k : 12+3k |
+    | `joint_vel` | 39:48 | rad/s | velocities of the same 9 joints |
+
+    ``desired_goal`` encodes the task: 4 one-hot blocks of 10, block i (indices
+    10i:10i+10) is the one-hot of task digit i. ``achieved_goal`` is the progress in the
+    same layout: block i is the one-hot of the digit pressed as step i of the
+    sequence, zeros for steps not yet done.
+
+    ## Rewards
+
+    Sparse: 0 when the achieved goal equals the desired goal (all 4 digits pressed in
+    order), -1 otherwise; ``compute_reward`` works on batches ``(N, 40)``.
+
+    ## Starting State
+
+    Every joint at ``HOME_QPOS`` plus uniform noise in [-0.1, 0.1] rad, zero velocity,
+    keys at rest; a fresh digit permutation and task (all from ``self.np_random``).
+
+    ## Episode End
+
+    Terminated on success (the 4 digits pressed in order) and on a wrong press: any
+    registered press of a digit other than the next one of the task ends the episode
+    as a failure with ``info["wrong_press"] = True``. Truncated by the TimeLimit
+    wrapper after 600 steps (24 s) when made with ``gym.make``.
+
+    ``info``: ``is_success`` (bool), ``progress`` (0-4 digits done), ``key_pressed``
+    (digit whose press registered this step, or -1), ``wrong_press`` (bool).
+
+    ## Arguments
+
+    ``gym.make("pico_gym/JacoDial-v0", render_mode=None, width=480, height=360)``.
+    Control period 40 ms = 20 physics steps of 2 ms.
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    model_file: ClassVar[str] = "jaco_dial.xml"
+    n_substeps: ClassVar[int] = 20
+    primitive_names: ClassVar[tuple[str, ...]] = tuple(f"press_{k}" for k in range(N_KEYS))
+    goal_size: ClassVar[int] = N_KEYS * SEQUENCE_LENGTH
+    action_size: ClassVar[int] = 9
+    obs_layout: ClassVar[ObservationLayout] = ObservationLayout(
+        [
+            ObsField("joint_pos", 9, "rad", "joint_1..joint_6 then finger_joint_1..3 angles"),
+            ObsField("key_vectors", 3 * N_KEYS, "m", "fingertip -> top centre of digit k's key, k = 0..9 (digit order)"),
+            ObsField("joint_vel", 9, "rad/s", "velocities of the same 9 joints"),
+        ]
+    )
+    default_camera_config: ClassVar[dict[str, Any]] = {
+        "distance": 1.6,
+        "azimuth": 130.0,
+        "elevation": -30.0,
+        "lookat": np.array([0.38, 0.0, 0.18]),
+    }
+
+    def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 360):
+        super().__init__(render_mode=render_mode, width=width, height=height)
+
+    # ---- setup: every id and address is looked up once here ----
+    def _setup(self) -> None:
+        m = self.model
+        joints = ARM_JOINTS + FINGER_JOINTS
+        self._qpos_idx = np.array([joint_qpos_adr(m, j).start for j in joints])
+        self._qvel_idx = np.array([joint_qvel_adr(m, j).start for j in joints])
+        self._key_qpos_idx = np.array([joint_qpos_adr(m, f"key_joint_{s}").start for s in range(N_KEYS)])
+        # contiguous addresses (the MJCF order) become slices: cheaper than fancy indexing every step
+        self._qpos_idx, self._qvel_idx, self._key_qpos_idx = (
+            _as_slice(self._qpos_idx),
+            _as_slice(self._qvel_idx),
+            _as_slice(self._key_qpos_idx),
+        )
+        self._key_top_site = np.array([m.site(f"key_top_{s}").id for s in range(N_KEYS)])
+        self._key_cap_geom = np.array([m.geom(f"key_{s}_cap").id for s in range(N_KEYS)])
+        self._key_seg_geom = np.array([[m.geom(f"key_{s}_seg_{c}").id for c in _SEGMENTS] for s in range(N_KEYS)])
+        self._tip_site = m.site("fingertip").id
+        layout = self.obs_layout
+        self._obs_q, self._obs_keys, self._obs_dq = layout["joint_pos"], layout["key_vectors"], layout["joint_vel"]
+        self._seg_rgba = m.geom_rgba[self._key_seg_geom[0, 0]].copy()
+        # episode state (overwritten by reset)
+        self.key_slots = np.arange(N_KEYS)  # digit -> slot
+        self.slot_digits = np.arange(N_KEYS)  # slot -> digit
+        self.task: tuple[int, ...] = (0, 1, 2, 3)
+        self.pressed: list[int] = []
+        self._achieved = np.zeros(self.goal_size)  # encode_sequence(self.pressed), kept up to date
+        self._armed = np.ones(N_KEYS, dtype=bool)  # per slot
+        self._key_pressed = -1
+        self._wrong_press = False
+        self._digit_sites = self._key_top_site.copy()
+
+    # ---- episode sampling ----
+    def _reset_sim(self) -> None:
+        rng = self.np_random
+        self.key_slots = rng.permutation(N_KEYS)
+        self.slot_digits = np.argsort(self.key_slots)
+        self._digit_sites = self._key_top_site[self.key_slots]
+        q0 = HOME_QPOS + rng.uniform(-START_JITTER, START_JITTER, size=HOME_QPOS.shape)
+        self.data.qpos[self._qpos_idx] = q0
+        self.pressed = []
+        self._achieved = np.zeros(self.goal_size)
+        self._armed[:] = True
+        self._key_pressed = -1
+        self._wrong_press = False
+        self._paint_keys()
+
+    def _sample_goal(self) -> np.ndarray:
+        rng = self.np_random
+        digits = [int(rng.integers(N_KEYS))]
+        while len(digits) < SEQUENCE_LENGTH:
+            other = int(rng.integers(N_KEYS - 1))  # uniform among the 9 digits != previous
+            digits.append(other + (other >= digits[-1]))
+        self.task = tuple(digits)
+        return self.encode_sequence(self.task)
+
+    def _paint_keys(self) -> None:
+        """Colour each key by its digit and show the digit's seven-segment glyph (rendering only)."""
+        rgba = self.model.geom_rgba
+        rgba[self._key_cap_geom] = DIGIT_COLORS[self.slot_digits]
+        seg = np.broadcast_to(self._seg_rgba, self._key_seg_geom.shape + (4,)).copy()
+        seg[..., 3] = _GLYPH_MASK[self.slot_digits]
+        rgba[self._key_seg_geom.ravel()] = seg.reshape(-1, 4)
+
+    @staticmethod
+    def encode_sequence(digits) -> np.ndarray:
+        """40-D goal encoding: block i (10 entries) is the one-hot of ``digits[i]``; missing steps are zeros."""
+        goal = np.zeros(N_KEYS * SEQUENCE_LENGTH)
+        for i, d in enumerate(digits[:SEQUENCE_LENGTH]):
+            goal[N_KEYS * i + int(d)] = 1.0
+        return goal
+
+    # ---- stepping ----
+    def _set_action(self, action: np.ndarray) -> None:
+        self.data.ctrl[:] = action
+
+    def _after_substeps(self) -> None:
+        depression = -self.data.qpos[self._key_qpos_idx]
+        if depression.max() < PRESS_DEPTH:  # common case: nothing pressed this step
+            self._armed |= depression < REARM_DEPTH
+            self._key_pressed = -1
+            return
+        new = self._armed & (depression > PRESS_DEPTH)
+        self._armed &= ~new
+        self._armed |= depression < REARM_DEPTH
+        self._key_pressed = -1
+        if not new.any() or self._wrong_press or len(self.pressed) >= SEQUENCE_LENGTH:
+            return
+        for slot in np.flatnonzero(new)[np.argsort(-depression[new])]:  # deepest first
+            digit = int(self.slot_digits[slot])
+            self._key_pressed = digit if self._key_pressed < 0 else self._key_pressed
+            if len(self.pressed) < SEQUENCE_LENGTH and digit == self.task[len(self.pressed)]:
+                self._achieved[N_KEYS * len(self.pressed) + digit] = 1.0
+                self.pressed.append(digit)
+            else:
+                self._wrong_press = True
+                break
+
+    def _get_obs(self) -> dict[str, np.ndarray]:
+        d = self.data
+        obs = np.empty(self.obs_layout.size)
+        obs[self._obs_q] = d.qpos[self._qpos_idx]
+        obs[self._obs_keys] = (d.site_xpos[self._digit_sites] - d.site_xpos[self._tip_site]).ravel()
+        obs[self._obs_dq] = d.qvel[self._qvel_idx]
+        return {
+            "observation": obs,
+            "achieved_goal": self._achieved.copy(),
+            "desired_goal": self.goal.copy(),
+        }
+
+    def _get_info(self) -> dict[str, Any]:
+        return {
+            "is_success": len(self.pressed) == SEQUENCE_LENGTH,
+            "progress": len(self.pressed),
+            "key_pressed": self._key_pressed,
+            "wrong_press": self._wrong_press,
+        }
+
+    # ---- goal-env API ----
+    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
+        """0 where the whole sequence is done (all 40 entries match), else -1; batched over leading axes."""
+        mismatch = np.abs(np.asarray(achieved_goal) - np.asarray(desired_goal)).max(axis=-1) > 0.5
+        reward = np.where(mismatch, -1.0, 0.0)
+        return float(reward) if reward.ndim == 0 else reward
+
+    def compute_terminated(self, achieved_goal, desired_goal, info) -> bool:
+        return bool(info.get("is_success", False) or info.get("wrong_press", False))
+
+    # ---- named helpers ----
+    @property
+    def progress(self) -> int:
+        """Number of task digits pressed so far (0-4)."""
+        return len(self.pressed)
+
+    def fingertip_pos(self) -> np.ndarray:
+        """World position (m) of the fingertip site used for pressing."""
+        return self.data.site_xpos[self._tip_site].copy()
+
+    def key_top_pos(self, digit: int) -> np.ndarray:
+        """World position (m) of the top centre of digit ``digit``'s key (this episode's slot)."""
+        return self.data.site_xpos[self._key_top_site[self.key_slots[digit]]].copy()
+
+    def key_depression(self) -> np.ndarray:
+        """Depression (m, >= 0) of each key, indexed by digit."""
+        return -self.data.qpos[self._key_qpos_idx][self.key_slots]
+
+    def make_expert(self):
+        from pico_gym.envs.jaco_dial_expert import JacoDialExpert
+
+        return JacoDialExpert(self)
