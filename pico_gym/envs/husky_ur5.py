@@ -1,0 +1,304 @@
+"""Husky + UR5 reach-grasp-lift: the PICO paper's first dataset, as a Gymnasium-Robotics GoalEnv."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import mujoco
+import numpy as np
+
+from pico_gym.envs.base import ObservationLayout, ObsField, PicoMujocoGoalEnv, joint_qpos_adr, joint_qvel_adr
+
+__all__ = ["HuskyUR5ReachGraspLiftEnv"]
+
+
+def _contiguous(slices: list[slice]) -> slice:
+    """One slice covering consecutive single-value joint slices (views, not copies, in the hot path)."""
+    start = slices[0].start
+    if [(sl.start, sl.stop) for sl in slices] != [(start + i, start + i + 1) for i in range(len(slices))]:
+        raise RuntimeError(f"expected consecutive joint addresses, got {slices}")
+    return slice(start, start + len(slices))
+
+
+class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
+    """A UR5 arm on a Clearpath Husky reaches a cube on a table, grasps it and lifts it to a target.
+
+    ## Description
+
+    The scene (``pico_gym/assets/husky_ur5.xml``, primitive geoms only) holds a
+    Clearpath Husky (0.99 x 0.67 x 0.39 m, 50 kg, four 0.33 m wheels; the base
+    is fixed to the world and the wheels are bodies without joints: the robot
+    does not drive), a UR5 on its top plate (standard DH kinematics, real link
+    masses, joint range +-2 pi, joint speed pi rad/s), a Robotiq 2F-85 style
+    parallel gripper (two slide-joint fingers, 85 mm stroke), a table in front
+    of the robot and a 5 cm, 0.1 kg cube with a free joint. The task is the
+    paper's: reach the cube, grasp it, lift it to a goal above its start. The
+    scripted expert (``env.make_expert()``, :class:`HuskyUR5Expert`) labels its
+    steps with the primitives ``reach`` (0), ``grasp`` (1) and ``lift`` (2).
+
+    World frame: x forward (towards the table), z up, origin on the floor
+    below the Husky's centre; the table top is at z = 0.40 m.
+
+    ## Action Space
+
+    ``Box(-1, 1, (7,), float32)``, control period 10 ms (2 ms physics step x 5).
+
+    | index | action | unit at 1.0 |
+    |---|---|---|
+    | 0:6 | velocity command of the arm joints shoulder_pan, shoulder_lift, elbow, wrist_1, wrist_2, wrist_3 | pi rad/s |
+    | 6 | gripper: -1 fully open (85 mm) ... +1 fully closed, linear in between | - |
+
+    The arm velocity command is integrated by MuJoCo ``intvelocity`` actuators
+    into a joint position target (kept within 0.3 rad of the measured joint
+    position so that a blocked arm does not wind up) that stiff PD servos
+    track; the arm and gripper are gravity compensated (``gravcomp``). The
+    gripper command sets the finger position target through a 0.1 s first
+    order filter (like a real gripper's finite finger speed), so single noisy
+    commands do not open a closed grasp.
+
+    ## Observation Space
+
+    A ``Dict`` with ``achieved_goal`` (the cube's position, 3, m, world),
+    ``desired_goal`` (the lift target, 3, m, world) and ``observation``, a
+    float64 vector of 49 values (``HuskyUR5ReachGraspLiftEnv.obs_layout``):
+
+    | name | indices | unit | description |
+    |---|---|---|---|
+    | `arm_qpos` | 0:6 | rad | UR5 joint positions (shoulder_pan, shoulder_lift, elbow, wrist_1, wrist_2, wrist_3) |
+    | `arm_qvel` | 6:12 | rad/s | UR5 joint velocities, same order |
+    | `arm_qpos_target` | 12:18 | rad | joint position targets the arm servos track (the integrated velocity commands), same order |
+    | `gripper_opening` | 18:19 | m | distance between the finger pads (0 closed ... 0.085 open) |
+    | `gripper_target` | 19:20 | m | filtered finger opening target the gripper servos track |
+    | `gripper_opening_vel` | 20:21 | m/s | rate of change of gripper_opening |
+    | `grip_pos` | 21:24 | m | grasp site position (between the finger pads), world frame |
+    | `grip_rot6d` | 24:30 | - | first two columns of the grasp site rotation matrix (world coordinates of the gripper's x axis = pad width direction, then y axis = finger closing direction); the approach axis z is their cross product |
+    | `grip_velp` | 30:33 | m/s | grasp site linear velocity, world frame |
+    | `cube_pos` | 33:36 | m | cube centre position, world frame |
+    | `cube_quat` | 36:40 | - | cube orientation quaternion (w, x, y, z), sign chosen so that w >= 0 |
+    | `cube_velp` | 40:43 | m/s | cube linear velocity, world frame |
+    | `cube_velr` | 43:46 | rad/s | cube angular velocity, world frame |
+    | `cube_rel_pos` | 46:49 | m | cube position minus grasp site position, world frame |
+
+    ## Rewards
+
+    ``reward_type="sparse"`` (default, ``pico_gym/HuskyUR5ReachGraspLift-v0``):
+    -1 while the cube is farther than ``distance_threshold`` = 0.05 m from the
+    goal, 0 within it. ``reward_type="dense"``
+    (``pico_gym/HuskyUR5ReachGraspLiftDense-v0``): minus that distance (m).
+    ``compute_reward(achieved_goal, desired_goal, info)`` accepts batches
+    (``(N, 3)`` arrays) as hindsight experience replay needs.
+    ``info["is_success"]`` is 1.0 within the threshold, else 0.0.
+
+    ## Starting State
+
+    Arm at ``arm_start_qpos`` (gripper pointing down about 0.3 m above the
+    table's near edge) plus uniform noise of +-0.05 rad per joint, zero
+    velocity, gripper open. Cube lying on the table with its centre uniform in
+    x in [0.65, 0.80] m, y in [-0.15, 0.15] m (z = 0.425 m) and yaw uniform in
+    [-pi, pi). Goal: the cube's start position plus a uniform horizontal offset
+    of +-0.03 m in x and y and a height of 0.10 to 0.30 m above it. All draws
+    use ``self.np_random``.
+
+    ## Episode End
+
+    No termination (Gymnasium-Robotics Fetch convention: ``compute_terminated``
+    is False, success is reported in ``info``); the registered envs truncate
+    after 2500 steps (25 s). The simulation raises
+    :class:`pico_gym.envs.base.SimulationDivergedError` if it ever diverges.
+
+    ## Arguments
+
+    ``gym.make("pico_gym/HuskyUR5ReachGraspLift-v0", render_mode=None, width=480, height=360)``
+
+    * ``reward_type``: ``"sparse"`` or ``"dense"``.
+    * ``render_mode``: ``None``, ``"rgb_array"``, ``"depth_array"`` or ``"human"``.
+    * ``width``, ``height``: size of rendered frames in pixels.
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    model_file: ClassVar[str] = "husky_ur5.xml"
+    n_substeps: ClassVar[int] = 5  # 5 x 2 ms = 10 ms control period
+    primitive_names: ClassVar[tuple[str, ...]] = ("reach", "grasp", "lift")
+    goal_size: ClassVar[int] = 3
+    action_size: ClassVar[int] = 7
+
+    arm_joint_names: ClassVar[tuple[str, ...]] = (
+        "shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3",
+    )
+    finger_joint_names: ClassVar[tuple[str, str]] = ("left_finger", "right_finger")
+    max_joint_speed: ClassVar[float] = np.pi  # rad/s at action 1.0
+    finger_travel: ClassVar[float] = 0.0425  # m per finger, 85 mm stroke in total
+    target_lead_limit: ClassVar[float] = 0.3  # rad: the integrated target stays this close to the joint
+    cube_half_size: ClassVar[float] = 0.025
+    table_top_z: ClassVar[float] = 0.40
+    cube_x_range: ClassVar[tuple[float, float]] = (0.65, 0.80)
+    cube_y_range: ClassVar[tuple[float, float]] = (-0.15, 0.15)
+    goal_height_range: ClassVar[tuple[float, float]] = (0.10, 0.30)  # above the cube's start
+    goal_xy_offset: ClassVar[float] = 0.03
+    arm_start_qpos: ClassVar[np.ndarray] = np.array([-0.372, -2.051, 1.814, -1.333, -1.571, -1.943])
+    arm_start_noise: ClassVar[float] = 0.05  # rad
+    distance_threshold: ClassVar[float] = 0.05  # m
+
+    obs_layout: ClassVar[ObservationLayout] = ObservationLayout(
+        [
+            ObsField("arm_qpos", 6, "rad", "UR5 joint positions (shoulder_pan, shoulder_lift, elbow, wrist_1, wrist_2, wrist_3)"),
+            ObsField("arm_qvel", 6, "rad/s", "UR5 joint velocities, same order"),
+            ObsField(
+                "arm_qpos_target", 6, "rad",
+                "joint position targets the arm servos track (the integrated velocity commands), same order",
+            ),
+            ObsField("gripper_opening", 1, "m", "distance between the finger pads (0 closed ... 0.085 open)"),
+            ObsField("gripper_target", 1, "m", "filtered finger opening target the gripper servos track"),
+            ObsField("gripper_opening_vel", 1, "m/s", "rate of change of gripper_opening"),
+            ObsField("grip_pos", 3, "m", "grasp site position (between the finger pads), world frame"),
+            ObsField(
+                "grip_rot6d", 6, "-",
+                "first two columns of the grasp site rotation matrix (world coordinates of the gripper's x axis = "
+                "pad width direction, then y axis = finger closing direction); the approach axis z is their cross product",
+            ),
+            ObsField("grip_velp", 3, "m/s", "grasp site linear velocity, world frame"),
+            ObsField("cube_pos", 3, "m", "cube centre position, world frame"),
+            ObsField("cube_quat", 4, "-", "cube orientation quaternion (w, x, y, z), sign chosen so that w >= 0"),
+            ObsField("cube_velp", 3, "m/s", "cube linear velocity, world frame"),
+            ObsField("cube_velr", 3, "rad/s", "cube angular velocity, world frame"),
+            ObsField("cube_rel_pos", 3, "m", "cube position minus grasp site position, world frame"),
+        ]
+    )
+
+    default_camera_config: ClassVar[dict[str, Any]] = {
+        "distance": 1.9,
+        "azimuth": 125.0,
+        "elevation": -20.0,
+        "lookat": np.array([0.45, 0.0, 0.50]),
+    }
+
+    def __init__(self, reward_type: str = "sparse", render_mode: str | None = None, width: int = 480, height: int = 360):
+        if reward_type not in ("sparse", "dense"):
+            raise ValueError(f"reward_type must be 'sparse' or 'dense', got {reward_type!r}")
+        self.reward_type = reward_type
+        super().__init__(render_mode=render_mode, width=width, height=height)
+
+    # ---- setup: cache every id and address once ----
+    def _setup(self) -> None:
+        m = self.model
+        self._arm_qpos = _contiguous([joint_qpos_adr(m, n) for n in self.arm_joint_names])
+        self._arm_qvel = _contiguous([joint_qvel_adr(m, n) for n in self.arm_joint_names])
+        self._finger_qpos = _contiguous([joint_qpos_adr(m, n) for n in self.finger_joint_names])
+        self._finger_qvel = _contiguous([joint_qvel_adr(m, n) for n in self.finger_joint_names])
+        self._cube_qpos = joint_qpos_adr(m, "cube")
+        self._cube_pos = slice(self._cube_qpos.start, self._cube_qpos.start + 3)
+        self._cube_qvel = joint_qvel_adr(m, "cube")
+        self._grasp_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "grasp_site")
+        self._target_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "target")
+        act = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in self.arm_joint_names + self.finger_joint_names]
+        if act != list(range(8)) or list(m.actuator_actadr) != list(range(8)):
+            raise RuntimeError(f"unexpected actuator order in {self.model_file}: {act}")
+        self._arm_act = slice(0, 6)
+        self._finger_act = slice(6, 8)
+        self._vel6 = np.zeros(6)
+        self.goal = np.zeros(3)
+        self._bind_views()
+
+    def _bind_views(self) -> None:
+        """Numpy views into ``self.data`` read every step (no per-step indexing of MjData attributes)."""
+        d, site = self.data, self._grasp_site
+        self._v_arm_qpos, self._v_arm_qvel = d.qpos[self._arm_qpos], d.qvel[self._arm_qvel]
+        self._v_arm_target, self._v_arm_ctrl = d.act[self._arm_act], d.ctrl[:6]
+        self._v_fingers, self._v_finger_vel = d.qpos[self._finger_qpos], d.qvel[self._finger_qvel]
+        self._v_finger_target, self._v_finger_ctrl = d.act[self._finger_act], d.ctrl[6:8]
+        self._v_grip, xmat = d.site_xpos[site], d.site_xmat[site]
+        self._v_grip_x, self._v_grip_y = xmat[0::3], xmat[1::3]
+        self._v_cube_pos = d.qpos[self._cube_pos]
+        self._v_cube_quat = d.qpos[self._cube_pos.stop:self._cube_qpos.stop]
+        self._v_cube_vel = d.qvel[self._cube_qvel]
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._bind_views()  # the views of a pickled env would point into copies, not into the new MjData
+
+    # ---- named physics helpers ----
+    def gripper_opening(self) -> float:
+        """Distance between the finger pads (m)."""
+        return float(self.data.qpos[self._finger_qpos].sum())
+
+    def cube_to_goal_distance(self) -> float:
+        return float(np.linalg.norm(self.data.qpos[self._cube_pos] - self.goal))
+
+    # ---- hooks ----
+    def _reset_sim(self) -> None:
+        rng = self.np_random
+        d = self.data
+        q0 = self.arm_start_qpos + rng.uniform(-self.arm_start_noise, self.arm_start_noise, size=6)
+        d.qpos[self._arm_qpos] = q0
+        d.act[self._arm_act] = q0
+        d.qpos[self._finger_qpos] = self.finger_travel
+        d.act[self._finger_act] = self.finger_travel
+        d.ctrl[6:8] = self.finger_travel
+        x = rng.uniform(*self.cube_x_range)
+        y = rng.uniform(*self.cube_y_range)
+        yaw = rng.uniform(-np.pi, np.pi)
+        cube = d.qpos[self._cube_qpos]
+        cube[:3] = (x, y, self.table_top_z + self.cube_half_size)
+        cube[3:] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
+        self._cube_start = cube[:3].copy()
+
+    def _sample_goal(self) -> np.ndarray:
+        rng = self.np_random
+        goal = self._cube_start.copy()
+        goal[:2] += rng.uniform(-self.goal_xy_offset, self.goal_xy_offset, size=2)
+        goal[2] += rng.uniform(*self.goal_height_range)
+        self.model.site_pos[self._target_site] = goal  # visual marker only
+        return goal
+
+    def _set_action(self, action: np.ndarray) -> None:
+        np.multiply(action[:6], self.max_joint_speed, out=self._v_arm_ctrl)
+        # anti-windup: keep the integrated targets within target_lead_limit of the joints
+        q, target, lim = self._v_arm_qpos, self._v_arm_target, self.target_lead_limit
+        np.minimum(target, q + lim, out=target)
+        np.maximum(target, q - lim, out=target)
+        self._v_finger_ctrl[:] = self.finger_travel * 0.5 * (1.0 - action[6])
+
+    def _get_obs(self) -> dict[str, np.ndarray]:
+        fingers, targets, finger_vel = self._v_fingers, self._v_finger_target, self._v_finger_vel
+        cube, quat, grip = self._v_cube_pos, self._v_cube_quat, self._v_grip
+        obs = np.concatenate(
+            (
+                self._v_arm_qpos,
+                self._v_arm_qvel,
+                self._v_arm_target,
+                (fingers[0] + fingers[1], targets[0] + targets[1], finger_vel[0] + finger_vel[1]),
+                grip,
+                self._v_grip_x,
+                self._v_grip_y,
+                self._grip_velocity(),
+                cube,
+                quat if quat[0] >= 0.0 else -quat,
+                self._v_cube_vel,
+                cube - grip,
+            )
+        )
+        return {"observation": obs, "achieved_goal": cube.copy(), "desired_goal": self.goal.copy()}
+
+    def _grip_velocity(self) -> np.ndarray:
+        """Linear velocity of the grasp site (m/s, world frame)."""
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._grasp_site, self._vel6, 0)
+        return self._vel6[3:]
+
+    def _get_info(self) -> dict[str, Any]:
+        diff = self._v_cube_pos - self.goal
+        return {"is_success": float(diff @ diff < self.distance_threshold**2)}
+
+    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
+        """Sparse: -1 beyond ``distance_threshold`` of the goal, else 0; dense: minus the distance. Batches work."""
+        dist = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
+        if self.reward_type == "sparse":
+            return -(dist > self.distance_threshold).astype(np.float64)
+        return -dist
+
+    def make_expert(self):
+        from pico_gym.envs.husky_ur5_expert import HuskyUR5Expert
+
+        return HuskyUR5Expert(self)

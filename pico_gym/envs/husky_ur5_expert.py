@@ -1,0 +1,218 @@
+"""Scripted reach-grasp-lift expert for :class:`HuskyUR5ReachGraspLiftEnv`.
+
+Closed loop from the observation only: every step it writes the observed arm
+joint angles into its own ``MjData``, computes the grasp site pose and
+Jacobian (``mj_kinematics``, ``mj_comPos``, ``mj_jacSite``) and maps the pose
+error to a "carrot" (a reference pose that moves towards the phase's waypoint
+at a limited Cartesian speed, so demos take 10-18 s like the paper's, and is
+re-tied to the observed gripper pose every step) through damped least squares.
+That joint step, plus a feed-forward for the servos' steady-state lag, is the
+next joint position target; the velocity command is whatever moves the
+observed servo targets (``arm_qpos_target``) there in one control step. So a
+perturbation of the targets (DART noise) is undone at the next step instead of
+being integrated, and the executed motion stays smooth.
+
+Phases (labels index ``primitive_names``):
+
+* ``reach`` (0): open the gripper, move above the cube (``pregrasp_height``),
+  align the fingers with the cube's faces (yaw mod 90 deg), descend around it.
+* ``grasp`` (1): hold still at the cube and close until the fingers stop on it.
+* ``lift`` (2): carry the cube to the goal.
+
+Recovery: a grasp that closes on nothing, or a cube that leaves the fingers
+during lift, sends the expert back to ``reach``.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from pico_gym.envs.base import ScriptedExpert, joint_qpos_adr, joint_qvel_adr
+
+__all__ = ["HuskyUR5Expert"]
+
+REACH, GRASP, LIFT = 0, 1, 2
+
+# gripper pointing down: local x = world x, local y = world -y, local z (approach) = world -z
+_R_DOWN = np.diag([1.0, -1.0, -1.0])
+
+
+def _rot_z(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _rotation_error(r_current: np.ndarray, r_desired: np.ndarray) -> np.ndarray:
+    """World-frame rotation vector that turns ``r_current`` into ``r_desired``."""
+    r_err = r_desired @ r_current.T
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, r_err.ravel())
+    vel = np.empty(3)
+    mujoco.mju_quat2Vel(vel, quat, 1.0)
+    return vel
+
+
+def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    return v * (limit / n) if n > limit else v
+
+
+def _rotate(r: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
+    """``r`` turned by the world-frame rotation vector ``rotvec``."""
+    quat = np.empty(4)
+    mujoco.mju_axisAngle2Quat(quat, rotvec / max(np.linalg.norm(rotvec), 1e-12), np.linalg.norm(rotvec))
+    mat = np.empty(9)
+    mujoco.mju_quat2Mat(mat, quat)
+    return mat.reshape(3, 3) @ r
+
+
+def _cube_yaw(quat: np.ndarray) -> float:
+    """Yaw of the cube's x axis (rad)."""
+    w, x, y, z = quat
+    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+class HuskyUR5Expert(ScriptedExpert):
+    """Reach-grasp-lift expert acting from the observation through differential IK.
+
+    Speeds are in m/s (Cartesian, of the grasp site); distances in m.
+    """
+
+    reach_speed = 0.048
+    descend_speed = 0.03
+    lift_speed = 0.04
+    pregrasp_height = 0.12  # above the cube centre
+    hover_clearance = 0.05  # lowest re-alignment height of the grasp site above the cube centre
+    grasp_height = 0.004  # grasp site this far above the cube centre (pads clear the table)
+    max_rotation_speed = 0.6  # rad/s of the orientation reference
+    carrot_leash = 0.02  # m: the position reference never leads the observed gripper by more
+    rot_leash = 0.05  # rad: same for the orientation reference
+    damping = 0.03  # damped least squares lambda
+    min_grasp_steps = 60  # close for at least 0.6 s before lifting
+
+    def __init__(self, env):
+        super().__init__(env)
+        e = self.env
+        self.layout = e.obs_layout
+        self.model = e.model
+        self.data = mujoco.MjData(self.model)  # the expert's own kinematics, set from observations only
+        self._qpos_idx = np.array([joint_qpos_adr(self.model, n).start for n in e.arm_joint_names])
+        self._dof_idx = np.array([joint_qvel_adr(self.model, n).start for n in e.arm_joint_names])
+        self._site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "grasp_site")
+        self._jacp = np.zeros((3, self.model.nv))
+        self._jacr = np.zeros((3, self.model.nv))
+        self.dt = e.dt
+        self.cube_width = 2.0 * e.cube_half_size
+        # steady-state servo lag per unit joint speed (s): (servo kv + joint damping) / kp
+        gain = self.model.actuator_gainprm[:6, 0]
+        self._servo_lag = (-self.model.actuator_biasprm[:6, 2] + self.model.dof_damping[self._dof_idx]) / gain
+        self.reset()
+
+    def reset(self) -> None:
+        self.phase = REACH
+        self.descending = False
+        self.hover_z: float | None = None
+        self.grasp_steps = 0
+        self.carrot: np.ndarray | None = None
+        self.rot_carrot: np.ndarray | None = None
+        self.yaw_target: float | None = None
+
+    # ---- kinematics from the observation ----
+    def _kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        d = self.data
+        d.qpos[self._qpos_idx] = q
+        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_comPos(self.model, d)
+        mujoco.mj_jacSite(self.model, d, self._jacp, self._jacr, self._site)
+        jac = np.vstack((self._jacp[:, self._dof_idx], self._jacr[:, self._dof_idx]))
+        return d.site_xpos[self._site].copy(), d.site_xmat[self._site].reshape(3, 3).copy(), jac
+
+    # ---- policy ----
+    def _act(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, int]:
+        L = self.layout
+        o = obs["observation"]
+        q = o[L["arm_qpos"]]
+        opening = float(o[L["gripper_opening"]][0])
+        opening_vel = float(o[L["gripper_opening_vel"]][0])
+        cube = o[L["cube_pos"]]
+        rel = o[L["cube_rel_pos"]]
+        goal = obs["desired_goal"]
+        grip, rot, jac = self._kinematics(q)
+
+        grip_yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
+        if self.yaw_target is None:
+            self.yaw_target = grip_yaw
+        if self.carrot is None:
+            self.carrot = grip.copy()
+
+        grasp_point = cube + np.array([0.0, 0.0, self.grasp_height])
+        xy_err = float(np.linalg.norm(grasp_point[:2] - grip[:2]))
+
+        # ---- phase transitions (from observed conditions) ----
+        if self.phase == REACH:
+            if self.descending and xy_err < 0.01 and abs(grasp_point[2] - grip[2]) < 0.008:
+                self.phase, self.grasp_steps = GRASP, 0
+        elif self.phase == GRASP:
+            self.grasp_steps += 1
+            if opening < self.cube_width - 0.015 or np.linalg.norm(rel) > 0.03:
+                self._back_to_reach()  # closed on nothing, or pushed the cube away
+            elif self.grasp_steps >= self.min_grasp_steps and opening < self.cube_width + 0.004 and abs(opening_vel) < 0.01:
+                self.phase = LIFT
+        elif self.phase == LIFT:
+            if opening < self.cube_width - 0.015 or np.linalg.norm(rel) > 0.035:
+                self._back_to_reach()  # the cube slipped out
+
+        # ---- waypoint, speed and gripper command of the phase ----
+        if self.phase == REACH:
+            gripper = -1.0
+            # align the finger axis with a cube face, choosing the closest of the 4 equivalent yaws
+            cube_yaw = _cube_yaw(o[L["cube_quat"]])
+            k = np.round((self.yaw_target - cube_yaw) / (np.pi / 2))
+            self.yaw_target = cube_yaw + k * np.pi / 2
+            yaw_ok = abs(np.angle(np.exp(1j * (grip_yaw - self.yaw_target)))) < 0.05
+            if self.descending and (xy_err > 0.02 or opening < self.cube_width + 0.005):
+                self.descending = False  # hover where we are (clear of the cube) and re-align
+                self.hover_z = max(grip[2], cube[2] + self.hover_clearance)
+            elif not self.descending and xy_err < 0.01 and yaw_ok and opening > self.cube_width + 0.015:
+                self.descending = True
+            if self.descending:
+                waypoint, speed = grasp_point, self.descend_speed
+            else:
+                hover_z = self.hover_z if self.hover_z is not None else grasp_point[2] + self.pregrasp_height
+                waypoint = np.array([grasp_point[0], grasp_point[1], hover_z])
+                if grip[2] < cube[2] + 0.045 and xy_err > 0.02:
+                    # the pads are beside the cube: rise straight up first
+                    waypoint = np.array([grip[0], grip[1], cube[2] + self.hover_clearance + 0.01])
+                speed = self.reach_speed
+        elif self.phase == GRASP:
+            gripper, waypoint, speed = 1.0, grasp_point, self.descend_speed
+        else:
+            gripper, waypoint, speed = 1.0, goal - rel, self.lift_speed
+
+        # ---- carrot: limited-speed pose reference tied to the observed gripper ----
+        step = _clip_norm(waypoint - self.carrot, speed * self.dt)
+        self.carrot = grip + _clip_norm(self.carrot + step - grip, self.carrot_leash)
+        r_des = _rot_z(self.yaw_target) @ _R_DOWN
+        if self.rot_carrot is None:
+            self.rot_carrot = rot.copy()
+        turn = _clip_norm(_rotation_error(self.rot_carrot, r_des), self.max_rotation_speed * self.dt)
+        self.rot_carrot = _rotate(self.rot_carrot, turn)
+        rot_lead = _clip_norm(_rotation_error(rot, self.rot_carrot), self.rot_leash)
+        self.rot_carrot = _rotate(rot, rot_lead)
+
+        # ---- joint-space target: where the servos should aim next (position level, deadbeat) ----
+        jjt_inv = np.linalg.inv(jac @ jac.T + self.damping**2 * np.eye(6))
+        dq_pose = jac.T @ jjt_inv @ np.concatenate((self.carrot - grip, rot_lead))
+        qdot_ff = jac.T @ jjt_inv @ np.concatenate((step, turn)) / self.dt
+        target = q + dq_pose + self._servo_lag * qdot_ff
+        arm = (target - o[L["arm_qpos_target"]]) / (self.dt * self.env.max_joint_speed)
+        peak = np.abs(arm).max()
+        if peak > 1.0:
+            arm /= peak  # keep the direction, respect the speed limit
+        return np.append(arm, gripper), self.phase
+
+    def _back_to_reach(self) -> None:
+        self.phase = REACH
+        self.descending = False
+        self.hover_z = None

@@ -1,0 +1,201 @@
+"""Husky+UR5 reach-grasp-lift: task-specific behaviour (the suite-wide checks are in test_envs.py)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+
+import pico_gym
+from pico_gym.envs.husky_ur5 import HuskyUR5ReachGraspLiftEnv
+from pico_gym.envs.husky_ur5_expert import HuskyUR5Expert
+
+ENV_ID = "pico_gym/HuskyUR5ReachGraspLift-v0"
+REACH, GRASP, LIFT = 0, 1, 2
+
+
+@pytest.fixture
+def env():
+    e = gym.make(ENV_ID)
+    yield e
+    e.close()
+
+
+def _expert_episode(env, seed, noise_std=0.0, perturb=None, max_steps=2500):
+    """Roll the expert out until success; return (success, labels)."""
+    expert = pico_gym.make_expert(env)
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    labels = []
+    for t in range(max_steps):
+        action, primitive = expert.act(obs)
+        assert action.shape == (7,) and action.dtype == np.float32
+        assert np.all(np.abs(action) <= 1.0)
+        labels.append(primitive)
+        if noise_std > 0:
+            action = np.clip(action + rng.normal(0.0, noise_std, 7), -1.0, 1.0)
+        if perturb is not None:
+            perturb(env.unwrapped, expert, t)
+        obs, _, _, _, info = env.step(action)
+        if info["is_success"]:
+            return True, np.array(labels)
+    return False, np.array(labels)
+
+
+def _assert_reach_grasp_lift_order(labels):
+    assert set(np.unique(labels)) == {REACH, GRASP, LIFT}
+    assert np.all(np.diff(labels) >= 0), "labels must go reach..., grasp..., lift... in that order"
+    assert labels[0] == REACH and labels[-1] == LIFT
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_expert_succeeds_in_order(env, seed):
+    success, labels = _expert_episode(env, seed)
+    assert success
+    _assert_reach_grasp_lift_order(labels)
+    assert 800 <= len(labels) <= 2000  # the paper's demos are 1000-1800 steps
+
+
+@pytest.mark.parametrize("seed", [5, 6, 7])
+def test_expert_succeeds_with_dart_noise(env, seed):
+    # i.i.d. Gaussian noise of std 0.2 x the action range on every executed action
+    success, labels = _expert_episode(env, seed, noise_std=0.4)
+    assert success
+    _assert_reach_grasp_lift_order(labels)
+
+
+def test_expert_recovers_when_the_cube_is_taken_away(env):
+    """Teleporting the grasped cube back to the table sends the expert back to reach, then it succeeds."""
+    state = {"moved": False}
+
+    def perturb(u, expert, t):
+        if not state["moved"] and expert.phase == LIFT and u.data.qpos[u._cube_pos][2] > u.table_top_z + 0.06:
+            u.data.qpos[u._cube_pos] = (0.70, 0.05, u.table_top_z + u.cube_half_size)
+            u.data.qvel[u._cube_qvel] = 0.0
+            mujoco.mj_forward(u.model, u.data)
+            state["moved"] = True
+
+    success, labels = _expert_episode(env, 11, perturb=perturb, max_steps=4000)
+    assert state["moved"]
+    first_lift = int(np.argmax(labels == LIFT))
+    assert np.any(labels[first_lift:] == REACH), "expert did not go back to reach"
+    assert success
+
+
+def test_expert_acts_from_its_own_kinematics(env):
+    expert = pico_gym.make_expert(env)
+    assert isinstance(expert, HuskyUR5Expert)
+    assert expert.data is not env.unwrapped.data
+    obs, _ = env.reset(seed=0)
+    before = env.unwrapped.data.qpos.copy()
+    expert.act(obs)
+    np.testing.assert_array_equal(env.unwrapped.data.qpos, before)
+
+
+def test_compute_reward_batches_sparse_and_dense():
+    sparse = gym.make(ENV_ID).unwrapped
+    dense = gym.make("pico_gym/HuskyUR5ReachGraspLiftDense-v0").unwrapped
+    goal = np.zeros((4, 3))
+    achieved = np.array([[0.0, 0.0, 0.0], [0.03, 0.0, 0.0], [0.0, 0.0, 0.06], [0.3, 0.4, 0.0]])
+    r = sparse.compute_reward(achieved, goal, [{}] * 4)
+    assert r.shape == (4,)
+    np.testing.assert_array_equal(r, [0.0, 0.0, -1.0, -1.0])
+    r = dense.compute_reward(achieved, goal, [{}] * 4)
+    np.testing.assert_allclose(r, [0.0, -0.03, -0.06, -0.5])
+    assert float(sparse.compute_reward(achieved[2], goal[2], {})) == -1.0
+    with pytest.raises(ValueError):
+        HuskyUR5ReachGraspLiftEnv(reward_type="shaped")
+
+
+def test_reward_and_success_match_the_cube_distance(env):
+    obs, info = env.reset(seed=0)
+    _, reward, terminated, _, info = env.step(np.zeros(7, np.float32))
+    assert reward == -1.0 and info["is_success"] == 0.0 and not terminated
+    u = env.unwrapped
+    u.data.qpos[u._cube_pos] = u.goal + np.array([0.0, 0.0, 0.01])
+    mujoco.mj_forward(u.model, u.data)
+    assert u._get_info()["is_success"] == 1.0
+
+
+def test_docstring_documents_every_observation_field():
+    doc = HuskyUR5ReachGraspLiftEnv.__doc__
+    layout = HuskyUR5ReachGraspLiftEnv.obs_layout
+    for line in layout.markdown_table().splitlines():
+        assert line in doc, f"docstring table out of date, missing: {line}"
+    for name in layout.names:
+        assert f"`{name}`" in doc
+    assert f"vector of {layout.size} values" in doc
+    for section in ("## Description", "## Action Space", "## Observation Space", "## Rewards",
+                    "## Starting State", "## Episode End", "## Arguments", "## Version History"):
+        assert section in doc
+
+
+def test_observation_slices_mean_what_they_say(env):
+    obs, _ = env.reset(seed=3)
+    u = env.unwrapped
+    L = u.obs_layout
+    o = obs["observation"]
+    assert o.shape == (L.size,)
+    np.testing.assert_array_equal(o[L["cube_pos"]], obs["achieved_goal"])
+    np.testing.assert_allclose(o[L["cube_rel_pos"]], o[L["cube_pos"]] - o[L["grip_pos"]])
+    np.testing.assert_allclose(o[L["grip_pos"]], u.site_pos("grasp_site"))
+    np.testing.assert_allclose(o[L["gripper_opening"]], 2 * u.finger_travel)  # starts open: 85 mm
+    np.testing.assert_allclose(o[L["arm_qpos_target"]], o[L["arm_qpos"]])
+    rot = u.data.site("grasp_site").xmat.reshape(3, 3)
+    np.testing.assert_allclose(o[L["grip_rot6d"]], np.concatenate((rot[:, 0], rot[:, 1])))
+    assert np.dot(rot[:, 2], [0, 0, -1]) > 0.95  # starts pointing down
+    assert o[L["cube_quat"]][0] >= 0.0
+
+
+def test_reset_respects_the_documented_region(env):
+    u = env.unwrapped
+    for seed in range(40):
+        obs, _ = env.reset(seed=seed)
+        cube, goal = obs["achieved_goal"], obs["desired_goal"]
+        assert u.cube_x_range[0] <= cube[0] <= u.cube_x_range[1]
+        assert u.cube_y_range[0] <= cube[1] <= u.cube_y_range[1]
+        assert cube[2] == pytest.approx(u.table_top_z + u.cube_half_size)
+        assert np.all(np.abs(goal[:2] - cube[:2]) <= u.goal_xy_offset)
+        assert u.goal_height_range[0] <= goal[2] - cube[2] <= u.goal_height_range[1]
+        q = obs["observation"][u.obs_layout["arm_qpos"]]
+        assert np.all(np.abs(q - u.arm_start_qpos) <= u.arm_start_noise)
+    a, _ = env.reset(seed=123)
+    b, _ = env.reset(seed=123)
+    np.testing.assert_array_equal(a["observation"], b["observation"])
+
+
+def test_actions_are_scaled_joint_speeds_and_gripper_opening(env):
+    u = env.unwrapped
+    assert u.dt == pytest.approx(0.01)
+    env.reset(seed=0)
+    q0 = u.data.qpos[u._arm_qpos].copy()
+    action = np.zeros(7, np.float32)
+    action[5] = 0.5  # wrist_3 at pi/2 rad/s for 0.5 s
+    action[6] = 1.0
+    for _ in range(50):
+        obs, *_ = env.step(action)
+    moved = u.data.qpos[u._arm_qpos] - q0
+    assert moved[5] == pytest.approx(0.5 * np.pi * 0.5, rel=0.1)
+    assert np.all(np.abs(moved[:5]) < 0.02)
+    assert obs["observation"][u.obs_layout["gripper_opening"]][0] < 0.005  # closed on nothing
+    action[:] = 0.0
+    action[6] = -1.0
+    for _ in range(60):
+        obs, *_ = env.step(action)
+    assert obs["observation"][u.obs_layout["gripper_opening"]][0] > 0.08
+
+
+def test_random_actions_do_not_diverge(env):
+    u = env.unwrapped
+    obs, _ = env.reset(seed=7)
+    rng = np.random.default_rng(7)
+    for _ in range(2000):
+        obs, reward, _, _, _ = env.step(rng.uniform(-1, 1, 7).astype(np.float32))
+        assert np.isfinite(reward)
+    for k, v in obs.items():
+        assert np.all(np.isfinite(v)), k
+    assert np.abs(obs["observation"]).max() < 100.0
+    assert obs["achieved_goal"][2] > 0.0  # the cube never falls through the floor
+    q = obs["observation"][u.obs_layout["arm_qpos"]]
+    assert np.all(np.abs(q) <= 2 * np.pi + 1e-3)
