@@ -13,6 +13,7 @@ Everything else (experts, trainers, docs) refers to those names.
 from __future__ import annotations
 
 import dataclasses
+import math
 from importlib import resources
 from typing import Any, ClassVar, Sequence
 
@@ -187,6 +188,7 @@ class PicoMujocoGoalEnv(GoalEnv):
         self.episode_count = 0  # incremented by every reset; experts use it to notice new episodes
         self._renderer = None
         self._setup()
+        self._bind_views()
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.action_size,), dtype=np.float32)
         self.observation_space = spaces.Dict(
@@ -200,6 +202,14 @@ class PicoMujocoGoalEnv(GoalEnv):
     # ---- hooks for subclasses ----
     def _setup(self) -> None:
         """Cache ids and addresses after the model is loaded (optional)."""
+
+    def _bind_views(self) -> None:
+        """(Re)bind numpy views into ``self.data`` read every step.
+
+        Called after ``_setup`` and again after unpickling (a view of the old
+        ``MjData`` would point into a copy). Subclasses extend it with ``super()``.
+        """
+        self._v_warning_counts = self.data.warning.number
 
     def _reset_sim(self) -> None:
         """Randomize the initial state using ``self.np_random`` (data already reset)."""
@@ -254,9 +264,10 @@ class PicoMujocoGoalEnv(GoalEnv):
             raise ValueError(
                 f"{type(self).__name__}: action must have shape ({self.action_size},), got {a.shape}"
             )
-        if not np.all(np.isfinite(a)):
+        # a sum is non-finite when an entry is (or when huge entries overflow: then look closer)
+        if not math.isfinite(a.sum()) and not np.isfinite(a).all():
             raise ValueError(f"{type(self).__name__}: action contains NaN or inf: {a}")
-        return np.clip(a, -1.0, 1.0)
+        return np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip costs twice as much per call
 
     def step(self, action):
         a = self.validate_action(action)
@@ -274,16 +285,22 @@ class PicoMujocoGoalEnv(GoalEnv):
             self.render()
         return obs, reward, terminated, truncated, info
 
-    _INSTABILITY_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+    _BADQPOS = int(mujoco.mjtWarning.mjWARN_BADQPOS)
+    _BADQVEL = int(mujoco.mjtWarning.mjWARN_BADQVEL)
+    _BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 
     def _instability_warnings(self) -> int:
-        return sum(int(self.data.warning[w].number) for w in self._INSTABILITY_WARNINGS)
+        w = self._v_warning_counts
+        return int(w[self._BADQPOS] + w[self._BADQVEL] + w[self._BADQACC])
 
     def _check_diverged(self) -> None:
         # MuJoCo resets the state itself when it detects bad qpos/qvel/qacc, so count its warnings too
         unstable = self._instability_warnings() > self._warnings_before
-        state = np.concatenate([self.data.qpos, self.data.qvel])
-        if unstable or not np.all(np.isfinite(state)) or np.abs(state).max() > self._divergence_limit:
+        qpos, qvel = self.data.qpos, self.data.qvel
+        speed2 = float(qvel @ qvel)
+        # one sum is non-finite iff some entry is: cheaper than isfinite over the state
+        if unstable or not math.isfinite(float(qpos.sum()) + speed2) or speed2 > self._divergence_limit**2:
+            state = np.concatenate([qpos, qvel])
             raise SimulationDivergedError(
                 f"{type(self).__name__}: the simulation diverged at t={self.data.time:.3f}s "
                 f"(MuJoCo instability warning: {unstable}, max |state| = {np.nanmax(np.abs(state)):.3g}); "
@@ -317,6 +334,10 @@ class PicoMujocoGoalEnv(GoalEnv):
         state = self.__dict__.copy()
         state["_renderer"] = None
         return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._bind_views()
 
     # ---- conveniences for experts and tests ----
     def make_expert(self) -> "ScriptedExpert":

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from typing import Any, ClassVar
 
 import mujoco
@@ -200,10 +202,10 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         self._finger_act = slice(6, 8)
         self._vel6 = np.zeros(6)
         self.goal = np.zeros(3)
-        self._bind_views()
 
     def _bind_views(self) -> None:
         """Numpy views into ``self.data`` read every step (no per-step indexing of MjData attributes)."""
+        super()._bind_views()
         d, site = self.data, self._grasp_site
         self._v_arm_qpos, self._v_arm_qvel = d.qpos[self._arm_qpos], d.qvel[self._arm_qvel]
         self._v_arm_target, self._v_arm_ctrl = d.act[self._arm_act], d.ctrl[:6]
@@ -214,10 +216,6 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         self._v_cube_pos = d.qpos[self._cube_pos]
         self._v_cube_quat = d.qpos[self._cube_pos.stop:self._cube_qpos.stop]
         self._v_cube_vel = d.qvel[self._cube_qvel]
-
-    def __setstate__(self, state):
-        self.__dict__.update(state)
-        self._bind_views()  # the views of a pickled env would point into copies, not into the new MjData
 
     # ---- named physics helpers ----
     def gripper_opening(self) -> float:
@@ -293,7 +291,11 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
 
     def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
         """Sparse: -1 beyond ``distance_threshold`` of the goal, else 0; dense: minus the distance. Batches work."""
-        dist = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
+        diff = np.asarray(achieved_goal) - np.asarray(desired_goal)
+        if diff.ndim == 1:  # the per-step call: skip the batched norm's overhead
+            dist = math.sqrt(diff @ diff)
+            return -float(dist > self.distance_threshold) if self.reward_type == "sparse" else -dist
+        dist = np.linalg.norm(diff, axis=-1)
         if self.reward_type == "sparse":
             return -(dist > self.distance_threshold).astype(np.float64)
         return -dist
