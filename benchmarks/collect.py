@@ -27,8 +27,10 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--episodes", type=int, default=8, help="episodes per measurement")
     p.add_argument("--full", action="store_true", help="also time both default datasets")
+    p.add_argument("--out-dir", default=None, help="with --full: save them there as husky.npz and dial.npz")
+    p.add_argument("--skip-ratio", action="store_true", help="skip the 1-vs-2-worker measurement")
     args = p.parse_args()
-    for env_id in ("pico_gym/HuskyUR5ReachGraspLift-v0", "pico_gym/JacoDial-v0"):
+    for env_id in () if args.skip_ratio else ("pico_gym/HuskyUR5ReachGraspLift-v0", "pico_gym/JacoDial-v0"):
         n = args.episodes if "Husky" in env_id else args.episodes * 4
         ds1, t1 = timed_collect(env_id, n, 1)
         ds2, t2 = timed_collect(env_id, n, 2)
@@ -39,7 +41,12 @@ def main() -> None:
     if args.full:
         for env_id in ("pico_gym/HuskyUR5ReachGraspLift-v0", "pico_gym/JacoDial-v0"):
             ds, t = timed_collect(env_id, None, 2)
-            print(f"default {env_id}: {len(ds)} demos, {ds.num_steps} steps in {t:.0f}s with 2 workers")
+            c = ds.metadata["collection"]
+            print(f"default {env_id}: {len(ds)} demos, {ds.num_steps} steps in {t:.0f}s with 2 workers "
+                  f"({c['attempts']} attempts, {c['failures']} failures)")
+            if args.out_dir:
+                name = "husky.npz" if "Husky" in env_id else "dial.npz"
+                print("  saved", datasets.save(ds, f"{args.out_dir}/{name}"))
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """The on-disk demonstration dataset format (see ``docs/dataset.md``).
 
-A dataset is one ``.npz`` file (a zip of ``.npy`` arrays) that ``numpy.load``
+A dataset is one ``.npz`` file (a deflated zip of ``.npy`` arrays) that ``numpy.load``
 opens with ``allow_pickle=False``. Episodes are stored concatenated along time
 with an offsets array; metadata is one JSON string. Files are written
 atomically (temporary file + ``os.replace``) with fixed zip timestamps, so the
@@ -144,21 +144,27 @@ def split_indices(n: int, fractions: dict[str, float], seed: int) -> dict[str, n
 
 
 def _write_npz_deterministic(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    """Write ``arrays`` as an uncompressed npz with fixed timestamps, atomically."""
+    """Write ``arrays`` as a deflated npz with fixed timestamps, atomically.
+
+    (The goal vectors are mostly one-hot and compress >20x; deflate level 1 keeps saving fast.)
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
-            with zipfile.ZipFile(fh, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+            with zipfile.ZipFile(fh, mode="w", compression=zipfile.ZIP_DEFLATED, compresslevel=1, allowZip64=True) as zf:
                 for key, value in arrays.items():
                     buf = io.BytesIO()
                     np.lib.format.write_array(buf, np.asarray(value), allow_pickle=False)
                     info = zipfile.ZipInfo(key + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
                     info.external_attr = 0o644 << 16
-                    zf.writestr(info, buf.getvalue())
+                    zf.writestr(info, buf.getvalue(), compress_type=zipfile.ZIP_DEFLATED, compresslevel=1)
             fh.flush()
             os.fsync(fh.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; datasets are ordinary files
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

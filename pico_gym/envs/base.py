@@ -12,7 +12,9 @@ Everything else (experts, trainers, docs) refers to those names.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import math
 from importlib import resources
 from typing import Any, ClassVar, Sequence
@@ -21,7 +23,10 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
-from gymnasium_robotics.core import GoalEnv
+
+# gymnasium_robotics prints a notice about its Adroit envs to stderr on import; it does not concern us
+with contextlib.redirect_stderr(io.StringIO()):
+    from gymnasium_robotics.core import GoalEnv
 
 __all__ = [
     "ObsField",

@@ -1,0 +1,124 @@
+"""Training throughput of PICO vs. a plain GRU BC model of the same size, and PicoPolicy.predict latency.
+
+Prints timesteps per second of one forward+backward+Adam step over truncated
+BPTT windows (Husky-like shapes by default: 52 state features, 7-D actions,
+3 primitives, 8 episodes x 200-step windows), the PICO/BC ratio (target <= 1.5),
+and the per-step latency of ``PicoPolicy.predict`` for one env (target well under 1 ms).
+
+    python benchmarks/train.py                     # synthetic Husky-shaped data
+    python benchmarks/train.py --data data/husky.npz
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from trainers.bc import GRUBCModel
+from trainers.pico import PicoModel
+from trainers.training import masked_mse
+
+
+def n_params(m: torch.nn.Module) -> int:
+    return sum(p.numel() for p in m.parameters())
+
+
+def bc_of_same_size(pico: PicoModel, F: int, A: int, encoder, hidden) -> GRUBCModel:
+    """A GRU BC model whose head width is chosen so its parameter count matches ``pico``'s."""
+    target = n_params(pico)
+    best = None
+    for w in range(16, 2049, 8):
+        m = GRUBCModel(F, A, encoder, hidden, head=(w, w))
+        if best is None or abs(n_params(m) - target) < abs(n_params(best) - target):
+            best = m
+    return best
+
+
+def throughput(model, x, a, mask, window: int, repeats: int) -> float:
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+    B, T = mask.shape
+
+    def epoch():
+        state = None
+        for s in range(0, T, window):
+            out = model(x[:, s : s + window], mask[:, s : s + window], state)
+            loss = masked_mse(out.action, a[:, s : s + window], mask[:, s : s + window])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            state = out.state.detach()
+
+    epoch()  # warm-up
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        epoch()
+    return repeats * int(mask.sum()) / (time.perf_counter() - t0)
+
+
+def predict_latency(model: PicoModel, F: int, steps: int = 2000) -> float:
+    from trainers.checkpoint import TrainedModel
+    from trainers.data import Normalizer, ResolvedFeatures
+    from trainers.policy import PicoPolicy
+
+    tm = TrainedModel("pico", model, {}, {}, "bench", {}, ["a"], model.primitive_names,
+                      ResolvedFeatures("bench", (("observation", 0, F, "observation"),)), Normalizer.identity(F),
+                      Normalizer.identity(model.library.out_size), [])
+    policy = PicoPolicy(tm)
+    obs = {"observation": np.random.default_rng(0).normal(size=(1, F))}
+    state, start = None, np.ones(1, bool)
+    for _ in range(50):
+        _, state = policy.predict(obs, state, start)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, state = policy.predict(obs, state, np.zeros(1, bool))
+    return (time.perf_counter() - t0) / steps
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", default=None, help="use this dataset's train split (default: random Husky-shaped tensors)")
+    p.add_argument("--episodes", type=int, default=8, help="episodes per minibatch")
+    p.add_argument("--length", type=int, default=1400, help="steps per episode (random data)")
+    p.add_argument("--window", type=int, default=200, help="truncated-BPTT window")
+    p.add_argument("--primitives", type=int, default=3, help="K (random data)")
+    p.add_argument("--hidden", type=int, default=128, help="recurrent size")
+    p.add_argument("--primitive-hidden", type=int, nargs="+", default=[256, 256], help="primitive hidden layers")
+    p.add_argument("--repeats", type=int, default=3, help="timed passes over the minibatch")
+    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--frozen", action="store_true", help="freeze the library (the paper's first experiment)")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    if args.data:
+        from pico_gym import datasets
+        from trainers.data import Normalizer, default_feature_set, pad_batch, resolve_features, sequence_data
+
+        ds = datasets.load(args.data)
+        feats = resolve_features(ds, default_feature_set(ds.env_id))
+        eps = ds.split("train")[: args.episodes]
+        data = sequence_data(eps, feats, Normalizer.fit([feats.extract(e.observations) for e in eps]), Normalizer.fit([e.actions for e in eps]))
+        b = pad_batch(data, list(range(len(eps))))
+        x, a, mask, K = b.states, b.actions, b.mask, len(ds.primitive_names)
+    else:
+        F, A, K = 52, 7, args.primitives
+        x = torch.randn(args.episodes, args.length, F)
+        a = torch.randn(args.episodes, args.length, 7)
+        mask = torch.ones(args.episodes, args.length, dtype=torch.bool)
+    F, A = x.shape[-1], a.shape[-1]
+    pico = PicoModel(F, A, [f"p{k}" for k in range(K)], [], encoder=(128,), hidden=args.hidden,
+                     primitive_hidden=args.primitive_hidden, freeze_library=args.frozen)
+    bc = bc_of_same_size(pico, F, A, (128,), args.hidden)
+    print(f"torch {torch.__version__}, {args.threads} thread(s); batch {tuple(mask.shape)}, window {args.window}, K={K}, F={F}, A={A}")
+    print(f"parameters: PICO {n_params(pico):,} ({'frozen' if args.frozen else 'trainable'} library), GRU BC {n_params(bc):,} (head {bc.head[0].out_features})")
+    tp_pico = throughput(pico, x, a, mask, args.window, args.repeats)
+    tp_bc = throughput(bc, x, a, mask, args.window, args.repeats)
+    print(f"train throughput: PICO {tp_pico:,.0f} steps/s, GRU BC {tp_bc:,.0f} steps/s, ratio BC/PICO {tp_bc / tp_pico:.2f} (target <= 1.5)")
+    lat = predict_latency(pico.eval(), F)
+    print(f"PicoPolicy.predict latency (1 env): {lat * 1e3:.3f} ms/step (target well under 1 ms)")
+
+
+if __name__ == "__main__":
+    main()
