@@ -86,7 +86,8 @@ def main() -> None:
     p.add_argument("--primitives", type=int, default=3, help="K (random data)")
     p.add_argument("--hidden", type=int, default=128, help="recurrent size")
     p.add_argument("--primitive-hidden", type=int, nargs="+", default=[256, 256], help="primitive hidden layers")
-    p.add_argument("--repeats", type=int, default=3, help="timed passes over the minibatch")
+    p.add_argument("--repeats", type=int, default=2, help="timed passes over the minibatch per round")
+    p.add_argument("--rounds", type=int, default=3, help="interleaved PICO/BC rounds (best of each is reported)")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--frozen", action="store_true", help="freeze the library (the paper's first experiment)")
     args = p.parse_args()
@@ -113,8 +114,11 @@ def main() -> None:
     bc = bc_of_same_size(pico, F, A, (128,), args.hidden)
     print(f"torch {torch.__version__}, {args.threads} thread(s); batch {tuple(mask.shape)}, window {args.window}, K={K}, F={F}, A={A}")
     print(f"parameters: PICO {n_params(pico):,} ({'frozen' if args.frozen else 'trainable'} library), GRU BC {n_params(bc):,} (head {bc.head[0].out_features})")
-    tp_pico = throughput(pico, x, a, mask, args.window, args.repeats)
-    tp_bc = throughput(bc, x, a, mask, args.window, args.repeats)
+    # interleaved rounds, best of each: the machine is shared, so a single pass is noisy
+    tp_pico = tp_bc = 0.0
+    for _ in range(args.rounds):
+        tp_pico = max(tp_pico, throughput(pico, x, a, mask, args.window, args.repeats))
+        tp_bc = max(tp_bc, throughput(bc, x, a, mask, args.window, args.repeats))
     print(f"train throughput: PICO {tp_pico:,.0f} steps/s, GRU BC {tp_bc:,.0f} steps/s, ratio BC/PICO {tp_bc / tp_pico:.2f} (target <= 1.5)")
     lat = predict_latency(pico.eval(), F)
     print(f"PicoPolicy.predict latency (1 env): {lat * 1e3:.3f} ms/step (target well under 1 ms)")

@@ -1,0 +1,79 @@
+"""pico-train CLI: --help documents every option, locked config files, and collect -> pretrain -> fit -> eval -> rollout -> dart."""
+
+import dataclasses
+import json
+
+import pytest
+
+from trainers.bc import BCConfig, PretrainConfig
+from trainers.cli import build_parser, main
+from trainers.config import ConfigError, config_from_dict, field_docs
+from trainers.pico import PicoConfig
+
+
+@pytest.mark.parametrize("cls", [PicoConfig, PretrainConfig, BCConfig])
+def test_every_config_field_has_a_docstring(cls):
+    docs = field_docs(cls)
+    assert all(docs.get(f.name) for f in dataclasses.fields(cls)), [f.name for f in dataclasses.fields(cls) if not docs.get(f.name)]
+
+
+@pytest.mark.parametrize("command,cls", [("fit", PicoConfig), ("pretrain", PretrainConfig), ("bc", BCConfig)])
+def test_help_documents_every_option(command, cls, capsys):
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    out = "".join(capsys.readouterr().out.split())  # argparse re-wraps lines
+    docs = field_docs(cls)
+    for f in dataclasses.fields(cls):
+        if f.name != "data":
+            assert "--" + f.name.replace("_", "-") in out
+            assert "".join(docs[f.name].split()) in out
+
+
+def test_unknown_config_keys_are_errors(tmp_path):
+    with pytest.raises(ConfigError, match="lerning_rate"):
+        config_from_dict(PicoConfig, {"lerning_rate": 1.0})
+    with pytest.raises(ConfigError, match="integer"):
+        config_from_dict(PicoConfig, {"epochs": "many"})
+    assert config_from_dict(PicoConfig, {"encoder": [32, 32], "missing": ["grasp"]}).encoder == (32, 32)
+
+
+def test_cli_rejects_a_bad_config_file(tmp_path, capsys):
+    from trainers.synthetic import two_primitive_dataset
+    from pico_gym import datasets
+
+    data = tmp_path / "syn.npz"
+    datasets.save(two_primitive_dataset(6), data)
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps({"epochz": 3}))
+    assert main(["fit", str(data), "--config", str(cfg), "--run-dir", str(tmp_path / "runs")]) == 2
+    assert "epochz" in capsys.readouterr().err
+
+
+def test_end_to_end_husky(tmp_path, capsys):
+    d = tmp_path / "husky.npz"
+    runs = str(tmp_path / "runs")
+    assert main(["collect", "pico_gym/HuskyUR5ReachGraspLift-v0", "--episodes", "3", "--out", str(d), "--seed", "0", "--noise-levels", "0", "0.1"]) == 0
+    assert main(["dataset-info", str(d)]) == 0
+    assert "steps per primitive" in capsys.readouterr().out
+    common = ["--run-dir", runs, "--epochs", "1", "--no-progress"]
+    assert main(["pretrain", str(d), "--name", "lib", *common]) == 0
+    cfg = tmp_path / "fit.json"
+    cfg.write_text(json.dumps({"window": 100, "hidden": 16, "encoder": [16]}))
+    assert main(["fit", str(d), "--library", f"{runs}/lib", "--missing", "lift", "--name", "gap", "--config", str(cfg), *common]) == 0
+    out = capsys.readouterr().out
+    assert "label accuracy" in out and "new_0->" in out
+    saved = json.loads((tmp_path / "runs" / "gap" / "config.json").read_text())
+    assert saved["window"] == 100 and saved["missing"] == ["lift"] and saved["hidden"] == 16
+    assert main(["eval", f"{runs}/gap", "--json", str(tmp_path / "m.json")]) == 0
+    assert "label_accuracy" in json.loads((tmp_path / "m.json").read_text())
+    assert main(["rollout", f"{runs}/gap", "--episodes", "1", "--mode", "argmax"]) == 0
+    assert "success rate" in capsys.readouterr().out
+    assert main(["dart", f"{runs}/gap", "--episodes", "1", "--out", str(tmp_path / "dart.npz")]) == 0
+    assert "covariance" in capsys.readouterr().out and (tmp_path / "dart.npz").is_file()
+    assert main(["fit", str(d), "--library", f"{runs}/lib", "--missing", "nope", "--name", "bad", *common]) == 2
+    assert "nope" in capsys.readouterr().err
+
+
+def test_parser_lists_all_commands():
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert {"collect", "dataset-info", "pretrain", "fit", "bc", "eval", "rollout", "dart", "demo"} <= set(sub.choices)

@@ -1,0 +1,201 @@
+"""PICO model and training: shapes, masking, freezing, determinism, label recovery on synthetic data."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from trainers.bc import GRUBCModel, PretrainConfig, pretrain_library
+from trainers.data import Normalizer, ResolvedFeatures, pad_batch, sequence_data, training_batches
+from trainers.nets import StackedMLP
+from trainers.pico import PicoConfig, PicoModel, blend_actions, fit_pico
+from trainers.synthetic import two_primitive_dataset
+from trainers.training import masked_mse
+
+torch.set_num_threads(1)
+
+
+def small_model(**kw):
+    torch.manual_seed(0)
+    args = dict(state_size=5, action_size=3, library_names=["a", "b"], gap_names=["new_0"], encoder=[8], hidden=8, primitive_hidden=[16])
+    args.update(kw)
+    return PicoModel(**args)
+
+
+def test_forward_shapes_and_blend():
+    m = small_model()
+    x = torch.randn(4, 7, 5)
+    out = m(x)
+    assert out.action.shape == (4, 7, 3) and out.lam.shape == (4, 7, 3)
+    assert out.h.shape == (4, 7, 8) and out.primitive_actions.shape == (4, 7, 3, 3)
+    assert torch.allclose(out.lam.sum(-1), torch.ones(4, 7))
+    assert torch.allclose(out.action, (out.lam[..., None] * out.primitive_actions).sum(-2), atol=1e-6)
+    assert m.primitive_names == ["a", "b", "new_0"]
+
+
+def test_stacked_mlp_matches_separate_networks():
+    torch.manual_seed(0)
+    net = StackedMLP(3, 4, [6, 5], 2)
+    x = torch.randn(10, 4)
+    y = net(x)
+    for k in range(3):
+        h = x
+        for i, (W, b) in enumerate(zip(net.weights, net.biases)):
+            h = h @ W[k] + b[k]
+            if i < len(net.weights) - 1:
+                h = torch.relu(h)
+        assert torch.allclose(y[:, k], h, atol=1e-5)
+    sel = net.select([2, 0])
+    assert torch.allclose(sel(x), y[:, [2, 0]], atol=1e-6)
+
+
+def test_blend_actions():
+    lam = torch.tensor([[0.25, 0.75]])
+    prim = torch.tensor([[[1.0, 0.0], [0.0, 2.0]]])
+    assert torch.allclose(blend_actions(lam, prim), torch.tensor([[0.25, 1.5]]))
+
+
+@pytest.mark.parametrize("bidirectional", [False, True])
+def test_padding_changes_neither_loss_nor_gradients(bidirectional):
+    m = small_model(bidirectional=bidirectional, freeze_library=False)
+    torch.manual_seed(1)
+    x, a = torch.randn(2, 6, 5), torch.randn(2, 6, 3)
+    mask = torch.tensor([[1] * 6, [1] * 4 + [0] * 2], dtype=torch.bool)
+
+    def loss_and_grads(xx, aa, mm):
+        m.zero_grad()
+        loss = masked_mse(m(xx, mm).action, aa, mm)
+        loss.backward()
+        return loss.detach(), [p.grad.clone() for p in m.parameters()]
+
+    l1, g1 = loss_and_grads(x, a, mask)
+    pad = 5  # more padding with garbage values
+    xp = torch.cat([x, 100 * torch.randn(2, pad, 5)], 1)
+    ap = torch.cat([a, 100 * torch.randn(2, pad, 3)], 1)
+    mp = torch.cat([mask, torch.zeros(2, pad, dtype=torch.bool)], 1)
+    xp[1, 4:6] = 50.0
+    l2, g2 = loss_and_grads(xp, ap, mp)
+    assert torch.allclose(l1, l2, atol=1e-6)
+    for u, v in zip(g1, g2):
+        assert torch.allclose(u, v, atol=1e-5)
+
+
+def test_frozen_library_gets_no_gradient():
+    m = small_model(freeze_library=True)
+    loss = m(torch.randn(2, 4, 5)).action.pow(2).mean()
+    loss.backward()
+    assert all(p.grad is None for p in m.library.parameters())
+    assert all(p.grad is not None for p in m.gap.parameters())
+
+
+def test_training_batches_cover_every_step_once_with_windows():
+    ds = two_primitive_dataset(10, seed=1)
+    feats = ResolvedFeatures.resolve(__import__("trainers.data", fromlist=["feature_set"]).feature_set(ds.env_id, "observation"), ds.metadata)
+    data = sequence_data(ds.episodes, feats, Normalizer.identity(feats.size), Normalizer.identity(2))
+    batches = list(training_batches(data, 3, np.random.default_rng(0), window=7))
+    assert sum(int(b.mask.sum()) for b in batches) == data.num_steps
+    assert all(b.states.shape[1] <= 7 for b in batches)
+    assert any(b.carry for b in batches) and not batches[0].carry
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    return two_primitive_dataset(100, seed=0)
+
+
+@pytest.fixture(scope="module")
+def library(synthetic, tmp_path_factory):
+    cfg = PretrainConfig(run_dir="", progress=False, features="observation", primitive_hidden=(64, 64), batch_size=64, epochs=30)
+    lib, summary = pretrain_library(cfg, synthetic)
+    path = tmp_path_factory.mktemp("lib") / "library.pt"
+    lib.save(path)
+    assert max(summary["test"]["primitive_mse"].values()) < 0.05
+    return path
+
+
+def pico_cfg(**kw):
+    base = dict(epochs=150, batch_size=4, run_dir="", progress=False, hidden=64, encoder=(64,), lr=3e-3, patience=30)
+    base.update(kw)
+    return PicoConfig(**base)
+
+
+def test_frozen_library_labels_recovered(synthetic, library):
+    _, s = fit_pico(pico_cfg(library=str(library)), synthetic)
+    assert s["test"]["label_accuracy"] > 0.93
+
+
+def test_gap_primitive_discovered_with_hungarian_matching(synthetic, library):
+    """One primitive removed, one random gap primitive added: labels recovered above 95%."""
+    _, s = fit_pico(pico_cfg(library=str(library), missing=("to_second",)), synthetic)
+    t = s["test"]
+    assert t["mapping"]["new_0"] == "to_second"
+    assert t["hungarian_accuracy"] > 0.95 and t["label_accuracy"] > 0.95
+    assert t["primitive_mse"]["to_second"] < 0.05
+
+
+def test_same_seed_same_weights(synthetic, library):
+    cfg = pico_cfg(library=str(library), missing=("to_first",), epochs=2)
+    a, _ = fit_pico(cfg, synthetic)
+    b, _ = fit_pico(cfg, synthetic)
+    c, _ = fit_pico(dataclasses.replace(cfg, seed=1), synthetic)
+    sa, sb, sc = a.model.state_dict(), b.model.state_dict(), c.model.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert not all(torch.equal(sa[k], sc[k]) for k in sa)
+
+
+def test_library_from_another_split_is_refused(synthetic, library):
+    with pytest.raises(ValueError, match="different train split"):
+        fit_pico(pico_cfg(library=str(library), split_seed=123, epochs=1), synthetic)
+
+
+def test_bc_model_runs_with_the_shared_loop(synthetic):
+    from trainers.bc import BCConfig, fit_bc
+
+    tm, s = fit_bc(BCConfig(epochs=3, batch_size=8, run_dir="", progress=False, features="observation", hidden=16, encoder=(16,), head=(32,)), synthetic)
+    assert isinstance(tm.model, GRUBCModel) and np.isfinite(s["test"]["action_mse"]) and "label_accuracy" not in s["test"]
+
+
+def test_mixture_loss_ignores_padding_and_scores_each_primitive():
+    from trainers.pico import mixture_mse
+
+    lam = torch.tensor([[[1.0, 0.0], [0.5, 0.5], [0.3, 0.7]]])
+    prim = torch.tensor([[[[1.0], [3.0]], [[0.0], [2.0]], [[9.0], [9.0]]]])
+    target = torch.tensor([[[1.0], [1.0], [0.0]]])
+    mask = torch.tensor([[True, True, False]])
+    # step 0: primitive 0 exact -> 0; step 1: 0.5 * 1 + 0.5 * 1 = 1 (the blend would be exact); step 2 padded
+    assert torch.allclose(mixture_mse(lam, prim, target, mask), torch.tensor(0.5))
+    assert torch.allclose(masked_mse(blend_actions(lam, prim), target, mask), torch.tensor(0.0))
+
+
+def test_config_validates_loss_and_cell():
+    with pytest.raises(ValueError, match="loss"):
+        PicoConfig(loss="l1")
+    with pytest.raises(ValueError, match="cell"):
+        PicoConfig(cell="rnn")
+
+
+@pytest.mark.parametrize("cell", ["gru", "lstm"])
+def test_carried_state_continues_the_sequence_exactly(cell):
+    """What truncated BPTT and the policy rely on: two windows with the carried state = one pass."""
+    m = small_model(cell=cell)
+    x = torch.randn(3, 10, 5)
+    with torch.no_grad():
+        full = m(x)
+        first = m(x[:, :4])
+        second = m(x[:, 4:], None, first.state)
+        step = m(x[:, 4:5], None, first.state)  # single-step fast path
+    assert torch.allclose(torch.cat([first.action, second.action], 1), full.action, atol=1e-5)
+    assert torch.allclose(step.action[:, 0], full.action[:, 4], atol=1e-5)
+    assert torch.allclose(second.state, full.state, atol=1e-5)
+
+
+def test_filter_by_noise_keeps_quiet_demos_and_names_levels():
+    from trainers.training import filter_by_noise
+
+    ds = two_primitive_dataset(6, seed=2, noise=0.2)
+    idx = np.arange(6)
+    assert filter_by_noise(ds, idx, None).tolist() == idx.tolist()
+    assert filter_by_noise(ds, idx, 0.25).tolist() == idx.tolist()
+    with pytest.raises(ValueError, match="0.2"):
+        filter_by_noise(ds, idx, 0.1)

@@ -1,0 +1,140 @@
+"""Checkpoints (round trip, corruption, resume) and PicoPolicy (predict semantics, evaluate_policy on the real envs)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from trainers.checkpoint import CheckpointError, TrainedModel
+from trainers.evaluation import predict_episodes
+from trainers.pico import PicoConfig, fit_pico
+from trainers.policy import PicoPolicy
+from trainers.synthetic import two_primitive_dataset
+
+torch.set_num_threads(1)
+
+
+def tiny_cfg(**kw):
+    base = dict(epochs=3, batch_size=8, run_dir="", progress=False, hidden=16, encoder=(16,), primitive_hidden=(32,), features="observation")
+    base.update(kw)
+    return PicoConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    return two_primitive_dataset(20, seed=3)
+
+
+@pytest.fixture(scope="module")
+def trained(synthetic):
+    return fit_pico(tiny_cfg(), synthetic)[0]
+
+
+def test_checkpoint_round_trip_gives_identical_predictions(trained, synthetic, tmp_path):
+    path = trained.save(tmp_path / "m.pt")
+    loaded = TrainedModel.load(path)
+    eps = synthetic.split("test")
+    for p, q in zip(predict_episodes(trained, eps), predict_episodes(loaded, eps)):
+        assert np.array_equal(p["action"], q["action"]) and np.array_equal(p["lam"], q["lam"])
+    assert loaded.primitive_names == trained.primitive_names and loaded.features == trained.features
+
+
+def test_corrupted_checkpoint_gives_clear_error(trained, tmp_path):
+    path = trained.save(tmp_path / "m.pt")
+    raw = path.read_bytes()
+    path.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(CheckpointError, match="m.pt"):
+        TrainedModel.load(path)
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError, match="junk.pt"):
+        TrainedModel.load(tmp_path / "junk.pt")
+    with pytest.raises(CheckpointError, match="not found"):
+        TrainedModel.load(tmp_path / "missing.pt")
+
+
+def test_killed_run_resumes_to_the_same_weights(synthetic, tmp_path):
+    full, _ = fit_pico(tiny_cfg(epochs=4, run_dir=str(tmp_path), name="full", patience=100), synthetic)
+    fit_pico(tiny_cfg(epochs=2, run_dir=str(tmp_path), name="part", patience=100), synthetic)
+    with pytest.raises(FileExistsError):
+        fit_pico(tiny_cfg(epochs=4, run_dir=str(tmp_path), name="part"), synthetic)
+    resumed, s = fit_pico(tiny_cfg(epochs=4, run_dir=str(tmp_path), name="part", patience=100, resume=True), synthetic)
+    assert s["epochs_run"] == 2
+    a, b = full.model.state_dict(), resumed.model.state_dict()
+    assert all(torch.allclose(a[k], b[k]) for k in a)
+    assert (tmp_path / "part" / "config.json").is_file() and len((tmp_path / "part" / "metrics.jsonl").read_text().splitlines()) == 4
+
+
+@pytest.mark.parametrize("mode", ["blend", "argmax"])
+def test_predict_step_by_step_matches_whole_sequence(trained, synthetic, mode):
+    eps = synthetic.split("test")[:2]
+    policy = PicoPolicy(trained, mode=mode)
+    offline = predict_episodes(trained, eps)
+    # two "envs" running the two demos side by side; the shorter one restarts from its first step
+    T = max(e.length for e in eps)
+    state, start = None, np.ones(2, bool)
+    t_env = [0, 0]
+    for _ in range(T + 3):
+        obs = {k: np.stack([e.observations[k][t_env[i]] for i, e in enumerate(eps)]) for k in eps[0].observations}
+        action, state = policy.predict(obs, state, start)
+        for i, e in enumerate(eps):
+            p = offline[i]
+            ref = p["action"][t_env[i]] if mode == "blend" else p["primitive_actions"][t_env[i], p["lam"][t_env[i]].argmax()]
+            np.testing.assert_allclose(action[i], np.clip(ref, -1, 1), atol=1e-5)
+        start = np.zeros(2, bool)
+        for i, e in enumerate(eps):
+            t_env[i] += 1
+            if t_env[i] == e.length:
+                t_env[i], start[i] = 0, True
+    single, _ = policy.predict({k: v[0] for k, v in obs.items()})
+    assert single.shape == (2,)
+
+
+def test_bidirectional_model_is_not_a_policy(synthetic):
+    tm, _ = fit_pico(tiny_cfg(epochs=1, bidirectional=True), synthetic)
+    with pytest.raises(ValueError, match="bidirectional"):
+        PicoPolicy(tm)
+
+
+# ---------------------------------------------------------------- real envs (need pico_gym's envs)
+
+REAL_ENVS = {"pico_gym/HuskyUR5ReachGraspLift-v0": "paper", "pico_gym/JacoDial-v0": "control"}
+
+
+@pytest.fixture(scope="module", params=sorted(REAL_ENVS))
+def real_policy(request):
+    from pico_gym import datasets
+
+    env_id = request.param
+    ds = datasets.collect(env_id, episodes=2, seed=0, progress=False)
+    ds.splits = {"train": np.array([0, 1]), "test": np.array([1])}
+    tm, _ = fit_pico(tiny_cfg(epochs=1, features=REAL_ENVS[env_id], window=100 if "Husky" in env_id else None), ds)
+    return tm
+
+
+@pytest.mark.parametrize("n_envs", [1, 2])
+def test_policy_runs_under_evaluate_policy(real_policy, n_envs):
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from trainers.policy import make_env
+
+    tm = real_policy
+    # short episodes keep the test fast: TimeLimit via max_episode_steps
+    venv = DummyVecEnv([lambda: make_env(tm.env_id, tm.env_kwargs, max_episode_steps=60) for _ in range(n_envs)])
+    venv.seed(0)
+    rewards, lengths = evaluate_policy(PicoPolicy(tm), venv, n_eval_episodes=2, return_episode_rewards=True, warn=False)
+    venv.close()
+    assert len(rewards) == 2 and all(0 < n <= 60 for n in lengths) and np.all(np.isfinite(rewards))
+
+
+def test_dart_covariance_is_the_learners_error_second_moment(trained, synthetic):
+    from trainers.dart import estimate_covariance
+
+    cov = estimate_covariance(trained, synthetic)
+    assert cov.shape == (2, 2) and np.allclose(cov, cov.T) and np.linalg.eigvalsh(cov).min() >= -1e-12
+    eps = synthetic.split("test")
+    err = np.concatenate([e.actions - p["action"] for e, p in zip(eps, predict_episodes(trained, eps))])
+    np.testing.assert_allclose(np.trace(cov), (err**2).sum(1).mean(), rtol=1e-5)
+    iso = estimate_covariance(trained, synthetic, isotropic=True)
+    np.testing.assert_allclose(iso, np.eye(2) * np.trace(cov) / 2)

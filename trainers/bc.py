@@ -1,0 +1,225 @@
+"""Behavior cloning: the primitive library (BC on ground-truth-labeled steps) and a plain recurrent BC policy.
+
+* :func:`pretrain_library` is the paper's "pretrained with DART" library:
+  primitive ``k`` is regressed on the (DART-collected, clean-labeled) steps
+  whose ground-truth label is ``k``. All ``K`` networks train at once as one
+  :class:`~trainers.nets.StackedMLP`; each step's loss only reaches its own
+  primitive, and the loss is the mean over primitives of each one's MSE (so
+  rare primitives are not under-trained; validation uses the same balance). The result is a ``library.pt`` checkpoint that ``pico-train fit
+  --library`` loads (frozen or fine-tuned), with its own state/action
+  normalizers and the training episode indices (so a fit can check it uses the
+  same split).
+* :class:`GRUBCModel` is the reference without primitives: encoder -> GRU ->
+  MLP -> action, trained by the same sequence loop as PICO (``pico-train bc``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from pico_gym import datasets
+from trainers.checkpoint import TrainedModel
+from trainers.config import config_to_dict
+from trainers.data import Normalizer, default_feature_set, fit_state_normalizer, make_splits, resolve_features, sequence_data
+from trainers.nets import RecurrentEncoder, StackedMLP, mlp
+from trainers.training import Run, TrainConfig, filter_by_noise, fit_sequence_model, run_name, seed_everything, split_train_val, train_loop
+
+__all__ = ["BCConfig", "BCOutput", "GRUBCModel", "PretrainConfig", "fit_bc", "pretrain_library"]
+
+
+@dataclasses.dataclass
+class PretrainConfig(TrainConfig):
+    """Primitive library pretraining: one MLP per primitive, BC on its ground-truth-labeled steps."""
+
+    primitive_hidden: tuple[int, ...] = (256, 256)
+    """hidden layer sizes of each primitive network"""
+    batch_size: int = 256
+    """steps per minibatch"""
+    epochs: int = 40
+    """maximum number of epochs"""
+    patience: int = 8
+    """early stopping patience in epochs"""
+    exp_name: str = "library"
+    """experiment name used in the run name"""
+
+
+class _StepBatch:
+    """A minibatch of single steps (states, actions, labels); ``mask`` = one per step."""
+
+    def __init__(self, s, a, y):
+        self.states, self.actions, self.labels = s, a, y
+        self.mask = torch.ones(len(y), dtype=torch.bool)
+        self.carry = False
+
+
+def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
+    """Train the primitive library on the train split; returns it and a summary (per-primitive test MSE)."""
+    dataset = dataset if dataset is not None else datasets.load(cfg.data)
+    seed_everything(cfg.seed, cfg.threads)
+    splits = make_splits(dataset, cfg.split_seed)
+    features = resolve_features(dataset, cfg.features or default_feature_set(dataset.env_id))
+    train_all = [dataset.episodes[i] for i in splits["train"]]
+    state_norm = fit_state_normalizer(features, train_all)
+    action_norm = Normalizer.fit([e.actions for e in train_all])
+    names = dataset.primitive_names
+    A = int(dataset.episodes[0].actions.shape[1])
+    kwargs = {"num": len(names), "in_size": features.size, "hidden": list(cfg.primitive_hidden), "out_size": A}
+    net = StackedMLP(**kwargs)
+    trained = TrainedModel(
+        kind="library",
+        model=net,
+        model_kwargs=kwargs,
+        config=config_to_dict(cfg),
+        env_id=dataset.env_id,
+        env_kwargs=dict(dataset.metadata.get("env_kwargs", {})),
+        dataset_primitive_names=names,
+        primitive_names=list(names),
+        features=features,
+        state_norm=state_norm,
+        action_norm=action_norm,
+        train_episodes=[int(i) for i in splits["train"]],
+    )
+    tr_idx, va_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
+    if len(va_idx) == 0:
+        va_idx = tr_idx
+
+    def flat(idx):
+        d = sequence_data([dataset.episodes[i] for i in idx], features, state_norm, action_norm)
+        return (torch.from_numpy(np.concatenate(d.states)), torch.from_numpy(np.concatenate(d.actions)), torch.from_numpy(np.concatenate(d.labels)))
+
+    S, Aa, Y = flat(tr_idx)
+    Sv, Av, Yv = flat(va_idx)
+
+    def epoch_batches(rng):
+        perm = torch.from_numpy(rng.permutation(len(Y)))
+        for i in range(0, len(Y), cfg.batch_size):
+            j = perm[i : i + cfg.batch_size]
+            yield _StepBatch(S[j], Aa[j], Y[j])
+
+    def own_action(s, y):
+        return net(s)[torch.arange(len(y)), y]
+
+    K = len(names)
+
+    def balanced_mse(s, a, y):
+        # mean over primitives of each primitive's own MSE: a rare primitive (grasp: ~4% of
+        # Husky steps) trains and early-stops on equal terms with the common ones
+        err = ((own_action(s, y) - a) ** 2).mean(-1)
+        sums = torch.zeros(K).index_add_(0, y, err)
+        counts = torch.bincount(y, minlength=K).to(err.dtype)
+        present = counts > 0
+        return (sums[present] / counts[present]).mean()
+
+    def batch_loss(batch, state):
+        return balanced_mse(batch.states, batch.actions, batch.labels), None
+
+    def validate():
+        return {"val_mse": float(balanced_mse(Sv, Av, Yv))}
+
+    name = cfg.name or run_name(dataset.env_id, cfg.exp_name, cfg.seed)
+    run = Run(cfg.run_dir, name, cfg, resume=cfg.resume) if cfg.run_dir else None
+    summary = train_loop(trained, cfg, run, epoch_batches, batch_loss, validate, desc=f"pretrain s{cfg.seed}")
+    test = [dataset.episodes[i] for i in splits["test"]]
+    per_prim = {}
+    if test:
+        d = sequence_data(test, features, state_norm, action_norm)
+        s, a, y = (torch.from_numpy(np.concatenate(x)) for x in (d.states, d.actions, d.labels))
+        with torch.no_grad():
+            pred = action_norm.denormalize(own_action(s, y).numpy())
+        raw = np.concatenate([e.actions for e in test])
+        for k, n in enumerate(names):
+            sel = y.numpy() == k
+            if sel.any():
+                per_prim[n] = float(np.mean((pred[sel] - raw[sel]) ** 2))
+    summary["test"] = {"primitive_mse": per_prim}
+    if run is not None:
+        trained.save(run.path / "library.pt")
+        summary["library"] = str(run.path / "library.pt")
+        run.write_json("eval.json", {k: v for k, v in summary.items() if k != "history"})
+    summary["run"] = str(run.path) if run is not None else None
+    return trained, summary
+
+
+# ---------------------------------------------------------------- plain recurrent BC
+
+
+@dataclasses.dataclass
+class BCConfig(TrainConfig):
+    """Plain recurrent behavior cloning (no primitives): encoder -> GRU -> MLP -> action."""
+
+    encoder: tuple[int, ...] = (128,)
+    """FC(ReLU) encoder layer sizes"""
+    hidden: int = 128
+    """recurrent state size"""
+    cell: str = "gru"
+    """recurrent cell: gru or lstm"""
+    head: tuple[int, ...] = (256, 256)
+    """hidden layer sizes of the action head (after the recurrent layer)"""
+    eval_batch_size: int = 32
+    """episodes per batch when evaluating whole test episodes"""
+    exp_name: str = "bc"
+    """experiment name used in the run name"""
+
+
+@dataclasses.dataclass
+class BCOutput:
+    """What :meth:`GRUBCModel.forward` returns (normalized units)."""
+
+    action: torch.Tensor
+    h: torch.Tensor
+    state: torch.Tensor
+
+
+class GRUBCModel(nn.Module):
+    """Recurrent BC policy: FC(ReLU) encoder -> GRU/LSTM -> MLP head (state and recurrent output) -> action."""
+
+    def __init__(self, state_size: int, action_size: int, encoder: Sequence[int] = (128,), hidden: int = 128, cell: str = "gru", head: Sequence[int] = (256, 256)):
+        super().__init__()
+        self.causal = True
+        self.primitive_names: list[str] = []
+        self.recurrent = RecurrentEncoder(state_size, encoder, hidden, cell=cell)
+        self.head = mlp(state_size + hidden, head, action_size)
+
+    def initial_state(self, batch: int) -> torch.Tensor:
+        return self.recurrent.initial_state(batch)
+
+    def forward(self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None) -> BCOutput:
+        h, new_state = self.recurrent(states, mask, state)
+        return BCOutput(self.head(torch.cat([states, h], dim=-1)), h, new_state)
+
+
+def fit_bc(cfg: BCConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
+    """Train the plain recurrent BC policy; returns it and a summary with test metrics."""
+    dataset = dataset if dataset is not None else datasets.load(cfg.data)
+    seed_everything(cfg.seed, cfg.threads)
+    splits = make_splits(dataset, cfg.split_seed)
+    features = resolve_features(dataset, cfg.features or default_feature_set(dataset.env_id))
+    train_all = [dataset.episodes[i] for i in splits["train"]]
+    kwargs = {
+        "state_size": features.size,
+        "action_size": int(dataset.episodes[0].actions.shape[1]),
+        "encoder": list(cfg.encoder),
+        "hidden": cfg.hidden,
+        "cell": cfg.cell,
+        "head": list(cfg.head),
+    }
+    trained = TrainedModel(
+        kind="bc_gru",
+        model=GRUBCModel(**kwargs),
+        model_kwargs=kwargs,
+        config=config_to_dict(cfg),
+        env_id=dataset.env_id,
+        env_kwargs=dict(dataset.metadata.get("env_kwargs", {})),
+        dataset_primitive_names=dataset.primitive_names,
+        primitive_names=[],
+        features=features,
+        state_norm=fit_state_normalizer(features, train_all),
+        action_norm=Normalizer.fit([e.actions for e in train_all]),
+        train_episodes=[int(i) for i in splits["train"]],
+    )
+    return fit_sequence_model(cfg, dataset, trained, splits, desc=f"bc s{cfg.seed}")

@@ -1,0 +1,175 @@
+"""Self-contained checkpoints: everything needed to rebuild a model and its normalization.
+
+A checkpoint is one ``torch.save`` file holding only tensors, strings and
+numbers, so it is read back with ``torch.load(weights_only=True)`` (no
+arbitrary code runs on load). Its JSON parts are:
+
+* ``config``: the method config the model was trained with;
+* ``model``: the keyword arguments that rebuild the network (``kind`` picks the class);
+* ``meta``: env id and kwargs, dataset primitive names, the model's primitive
+  names, the resolved state features, the state/action normalizers and the
+  training episode indices.
+
+Files are written atomically (temporary file + ``os.replace``), so a killed run
+never leaves a half-written checkpoint. ``train_state`` (optimizer, epoch,
+early-stopping counters) is present in ``last.pt`` for resuming.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from trainers.data import Normalizer, ResolvedFeatures
+
+__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "TrainedModel", "build_model", "load_checkpoint", "save_checkpoint"]
+
+CHECKPOINT_FORMAT = "pico_gym.trainers.checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint file is missing, truncated, corrupted or of an unknown kind (message names the file)."""
+
+
+def build_model(kind: str, kwargs: dict[str, Any]) -> nn.Module:
+    """Rebuild an (untrained) network of ``kind`` from its constructor keyword arguments."""
+    from trainers.bc import GRUBCModel
+    from trainers.nets import StackedMLP
+    from trainers.pico import PicoModel
+
+    builders = {"pico": PicoModel, "bc_gru": GRUBCModel, "library": StackedMLP}
+    if kind not in builders:
+        raise CheckpointError(f"unknown model kind {kind!r}; known kinds are {sorted(builders)}")
+    return builders[kind](**kwargs)
+
+
+def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
+    """Atomically write ``payload`` (tensors, numbers, strings, dicts/lists of those) to ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **payload}, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a checkpoint safely (``weights_only=True``); raises :class:`CheckpointError` naming the file."""
+    path = Path(path)
+    if path.is_dir():
+        for name in ("best.pt", "library.pt", "last.pt"):
+            if (path / name).is_file():
+                path = path / name
+                break
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {str(path)!r}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises RuntimeError, UnpicklingError, EOFError, zip errors...
+        raise CheckpointError(f"{path}: truncated or corrupted checkpoint ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not a pico_gym trainers checkpoint")
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path}: unsupported checkpoint version {payload.get('version')!r} (expected {CHECKPOINT_VERSION})")
+    missing = [k for k in ("kind", "config", "model", "meta", "state_dict") if k not in payload]
+    if missing:
+        raise CheckpointError(f"{path}: checkpoint is missing entries {missing}")
+    payload["path"] = str(path)
+    return payload
+
+
+@dataclasses.dataclass
+class TrainedModel:
+    """A trained network plus everything that gives its inputs and outputs meaning."""
+
+    kind: str
+    model: nn.Module
+    model_kwargs: dict[str, Any]
+    config: dict[str, Any]
+    env_id: str
+    env_kwargs: dict[str, Any]
+    dataset_primitive_names: list[str]
+    primitive_names: list[str]
+    features: ResolvedFeatures
+    state_norm: Normalizer
+    action_norm: Normalizer
+    train_episodes: list[int]
+    extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def meta(self) -> dict[str, Any]:
+        return {
+            "env_id": self.env_id,
+            "env_kwargs": self.env_kwargs,
+            "dataset_primitive_names": self.dataset_primitive_names,
+            "primitive_names": self.primitive_names,
+            "features": self.features.to_json(),
+            "state_norm": self.state_norm.to_json(),
+            "action_norm": self.action_norm.to_json(),
+            "train_episodes": [int(i) for i in self.train_episodes],
+            "extra": self.extra,
+        }
+
+    def payload(self, train_state: dict[str, Any] | None = None) -> dict[str, Any]:
+        p = {
+            "kind": self.kind,
+            "config": json.dumps(self.config, sort_keys=True),
+            "model": json.dumps(self.model_kwargs, sort_keys=True),
+            "meta": json.dumps(self.meta(), sort_keys=True),
+            "state_dict": {k: v.detach().clone() for k, v in self.model.state_dict().items()},
+        }
+        if train_state is not None:
+            p["train_state"] = train_state
+        return p
+
+    def save(self, path: str | os.PathLike, train_state: dict[str, Any] | None = None) -> Path:
+        return save_checkpoint(path, self.payload(train_state))
+
+    @classmethod
+    def from_payload(cls, payload: dict[str, Any]) -> "TrainedModel":
+        path = payload.get("path", "<checkpoint>")
+        try:
+            kwargs = json.loads(payload["model"])
+            meta = json.loads(payload["meta"])
+            config = json.loads(payload["config"])
+            model = build_model(payload["kind"], kwargs)
+            model.load_state_dict(payload["state_dict"])
+            tm = cls(
+                kind=payload["kind"],
+                model=model,
+                model_kwargs=kwargs,
+                config=config,
+                env_id=meta["env_id"],
+                env_kwargs=meta.get("env_kwargs", {}),
+                dataset_primitive_names=list(meta["dataset_primitive_names"]),
+                primitive_names=list(meta["primitive_names"]),
+                features=ResolvedFeatures.from_json(meta["features"]),
+                state_norm=Normalizer.from_json(meta["state_norm"]),
+                action_norm=Normalizer.from_json(meta["action_norm"]),
+                train_episodes=list(meta.get("train_episodes", [])),
+                extra=meta.get("extra", {}),
+            )
+        except CheckpointError:
+            raise
+        except (KeyError, TypeError, ValueError, RuntimeError, json.JSONDecodeError) as exc:
+            raise CheckpointError(f"{path}: checkpoint contents are inconsistent ({type(exc).__name__}: {exc})") from exc
+        model.eval()
+        return tm
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "TrainedModel":
+        """Load a checkpoint file (or a run folder: its ``best.pt``)."""
+        return cls.from_payload(load_checkpoint(path))

@@ -1,0 +1,310 @@
+"""``pico-train``: collect demos, pretrain primitives, fit PICO / BC, evaluate, roll out, iterate DART.
+
+Examples::
+
+    pico-train collect pico_gym/HuskyUR5ReachGraspLift-v0 --episodes 100 --out data/husky.npz --workers 2
+    pico-train dataset-info data/husky.npz
+    pico-train pretrain data/husky.npz --name husky_lib
+    pico-train fit data/husky.npz --library runs/husky_lib --name husky_pico
+    pico-train fit data/husky.npz --library runs/husky_lib --missing grasp --seeds 0 1 2 3 4
+    pico-train eval runs/husky_pico
+    pico-train rollout runs/husky_pico --episodes 100 --video husky.mp4
+    pico-train dart runs/husky_pico --episodes 100 --out data/husky_dart1.npz
+    pico-train demo
+
+Every training option can also come from ``--config FILE.json`` (keys = option
+names with underscores; unknown keys are an error); options given on the
+command line win over the file, the file over the per-env defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+__all__ = ["main", "build_parser"]
+
+
+# ---------------------------------------------------------------- collect / dataset-info
+
+
+def cmd_collect(args: argparse.Namespace) -> int:
+    from pico_gym import datasets
+
+    d = datasets.defaults_for(args.env_id)
+    base = d["noise"]
+    noise = datasets.DartNoise(
+        levels=tuple(args.noise_levels) if args.noise_levels is not None else base.levels,
+        hold_steps=tuple(args.hold_steps) if args.hold_steps is not None else base.hold_steps,
+    )
+    ds = datasets.collect(
+        args.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers, only_success=not args.keep_failures, progress=True
+    )
+    datasets.save(ds, args.out)
+    print(datasets.summarize(ds))
+    print(f"saved {args.out}")
+    return 0
+
+
+def cmd_dataset_info(args: argparse.Namespace) -> int:
+    from pico_gym import datasets
+
+    print(datasets.summarize(datasets.load(args.file)))
+    return 0
+
+
+# ---------------------------------------------------------------- training commands
+
+
+def _method(command: str):
+    from trainers.bc import BCConfig, PretrainConfig, fit_bc, pretrain_library
+    from trainers.pico import PicoConfig, env_defaults, fit_pico
+
+    return {
+        "pretrain": (PretrainConfig, pretrain_library, lambda env_id: {}),
+        "fit": (PicoConfig, fit_pico, env_defaults),
+        "bc": (BCConfig, fit_bc, env_defaults),
+    }[command]
+
+
+def _summary_row(seed: int, s: dict[str, Any]) -> dict[str, float]:
+    t = s.get("test", {})
+    row = {"seed": seed}
+    for k in ("label_accuracy", "hungarian_accuracy", "action_mse"):
+        if k in t:
+            row[k] = t[k]
+    if "boundary_f1" in t:
+        row["boundary_f1"] = t["boundary_f1"]["f1"]
+    for name, v in t.get("primitive_mse", {}).items():
+        row[f"mse[{name}]"] = v
+    row["epochs"] = s.get("epochs_run", 0)
+    return row
+
+
+def format_seed_table(rows: list[dict[str, float]]) -> str:
+    """Per-seed rows plus a mean +- std line (what `fit --seeds` prints)."""
+    if not rows:
+        return ""
+    keys = [k for k in rows[0] if k != "seed"]
+    head = "seed  " + "  ".join(f"{k:>14s}" for k in keys)
+    lines = [head]
+    for r in rows:
+        lines.append(f"{r['seed']:<4d}  " + "  ".join(f"{r.get(k, float('nan')):14.5g}" for k in keys))
+    mean = "  ".join(f"{np.mean([r.get(k, np.nan) for r in rows]):7.4g}+-{np.std([r.get(k, np.nan) for r in rows]):<6.2g}" for k in keys)
+    lines.append("mean  " + mean)
+    return "\n".join(lines)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from pico_gym import datasets
+    from trainers.config import resolve_config
+    from trainers.evaluation import format_report
+
+    cls, fit, env_defaults = _method(args.command)
+    dataset = datasets.load(args.data)
+    args_ns = argparse.Namespace(**{k: v for k, v in vars(args).items() if k not in ("seeds",)})
+    args_ns.data = args.data
+    seeds = getattr(args, "seeds", None)
+    base = resolve_config(cls, args_ns, env_defaults(dataset.env_id), args.config)
+    rows = []
+    for seed in seeds if seeds else [base.seed]:
+        cfg = dataclasses.replace(base, seed=seed)
+        if seeds and base.name:
+            cfg = dataclasses.replace(cfg, name=f"{base.name}__s{seed}")
+        if getattr(cfg, "library", None) and "{seed}" in cfg.library:
+            cfg = dataclasses.replace(cfg, library=cfg.library.format(seed=seed))
+        trained, summary = fit(cfg, dataset)
+        print(f"run: {summary['run']}  ({summary['epochs_run']} epochs, best val MSE {summary['best_val_mse']:.5g}, "
+              f"{summary['train_steps_per_s']:.0f} train steps/s)")
+        if args.command == "pretrain":
+            print("test MSE of each primitive on its own steps: " + json.dumps(summary["test"]["primitive_mse"]))
+            if summary.get("library"):
+                print(f"library: {summary['library']}")
+        elif summary["test"]:
+            print(format_report(summary["test"]))
+        rows.append(_summary_row(seed, summary))
+    if len(rows) > 1:
+        print(format_seed_table(rows))
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from pico_gym import datasets
+    from trainers.checkpoint import TrainedModel
+    from trainers.data import make_splits
+    from trainers.evaluation import evaluate, format_report
+
+    tm = TrainedModel.load(args.checkpoint)
+    if tm.kind == "library":
+        raise SystemExit("eval: a primitive library has no metacontroller; evaluate a `fit` or `bc` checkpoint")
+    data_path = args.data or tm.config.get("data")
+    dataset = datasets.load(data_path)
+    splits = make_splits(dataset, tm.config.get("split_seed") if args.data is None else args.split_seed)
+    if args.split not in splits:
+        raise SystemExit(f"eval: dataset has no split {args.split!r}; splits are {sorted(splits)}")
+    m = evaluate(tm, [dataset.episodes[i] for i in splits[args.split]], tolerance=args.tolerance)
+    print(f"checkpoint: {args.checkpoint} ({tm.kind}, {'causal' if tm.model.causal else 'bidirectional'}), data: {data_path} [{args.split}]")
+    print(format_report(m))
+    if args.json:
+        Path(args.json).write_text(json.dumps(m, indent=2, sort_keys=True) + "\n")
+    return 0
+
+
+def cmd_rollout(args: argparse.Namespace) -> int:
+    from trainers.policy import PicoPolicy, evaluate_closed_loop, record_video
+
+    policy = PicoPolicy(args.checkpoint, mode=args.mode)
+    r = evaluate_closed_loop(policy, episodes=args.episodes, n_envs=args.n_envs, seed=args.seed, stop_on_success=args.stop_on_success)
+    print(f"{policy.trained.env_id}: {r['episodes']} episodes ({args.mode})")
+    print(f"mean return:    {r['mean_return']:.3f} +- {r['std_return']:.3f}")
+    print(f"success rate:   {r['success_rate']:.1%}")
+    print(f"episode length: {r['mean_length']:.1f}")
+    if args.video:
+        path = record_video(policy, args.video, seed=args.seed, max_steps=args.video_steps)
+        print(f"video: {path}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(r, indent=2) + "\n")
+    return 0
+
+
+def cmd_dart(args: argparse.Namespace) -> int:
+    from pico_gym import datasets
+    from trainers.checkpoint import TrainedModel
+    from trainers.dart import estimate_covariance
+
+    tm = TrainedModel.load(args.checkpoint)
+    data_path = args.data or tm.config.get("data")
+    dataset = datasets.load(data_path)
+    cov = estimate_covariance(tm, dataset, split=args.split, isotropic=args.isotropic)
+    print(f"DART covariance from {args.checkpoint} on {data_path} [{args.split}]: trace {np.trace(cov):.5g}, "
+          f"per-dim std {np.sqrt(np.diag(cov)).round(4).tolist()}")
+    hold = tuple(args.hold_steps) if args.hold_steps else tuple(dataset.metadata.get("collection", {}).get("noise", {}).get("hold_steps", (1, 1)))
+    noise = datasets.DartNoise(hold_steps=hold, covariance=tuple(tuple(float(v) for v in row) for row in cov))
+    ds = datasets.collect(dataset.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers,
+                          env_kwargs=dataset.metadata.get("env_kwargs"), progress=True)
+    datasets.save(ds, args.out)
+    print(datasets.summarize(ds))
+    print(f"saved {args.out}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from trainers.demo import run_demo
+
+    run_demo(episodes=args.episodes, epochs=args.epochs, rollouts=args.rollouts, workers=args.workers, out=args.out, seed=args.seed)
+    return 0
+
+
+# ---------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from trainers.bc import BCConfig, PretrainConfig
+    from trainers.config import add_dataclass_arguments
+    from trainers.pico import PicoConfig
+
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    p = argparse.ArgumentParser(prog="pico-train", description=__doc__.split("\n\n")[0], epilog="Run `pico-train COMMAND --help` for the options of a command.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    c = sub.add_parser("collect", help="collect expert demos with DART noise into a .npz dataset", formatter_class=fmt)
+    c.add_argument("env_id", help="a pico_gym env id, e.g. pico_gym/HuskyUR5ReachGraspLift-v0")
+    c.add_argument("--episodes", type=int, default=None, help="successful demos to keep (default: the env's paper default)")
+    c.add_argument("--out", required=True, help="output dataset file (.npz)")
+    c.add_argument("--seed", type=int, default=0, help="collection seed (episode seeds and the train/test split)")
+    c.add_argument("--workers", type=int, default=1, help="worker processes (does not change the data)")
+    c.add_argument("--noise-levels", type=float, nargs="+", default=None, help="per-episode DART noise std levels, fraction of the action range (default: the env's)")
+    c.add_argument("--hold-steps", type=int, nargs=2, default=None, metavar=("LO", "HI"), help="hold each noise sample for LO..HI steps (default: the env's)")
+    c.add_argument("--keep-failures", action="store_true", help="keep unsuccessful demos too")
+    c.set_defaults(func=cmd_collect)
+
+    c = sub.add_parser("dataset-info", help="print a dataset summary", formatter_class=fmt)
+    c.add_argument("file", help="dataset file (.npz)")
+    c.set_defaults(func=cmd_dataset_info)
+
+    for name, cls, helptext in (
+        ("pretrain", PretrainConfig, "pretrain the primitive library by BC on ground-truth-labeled steps"),
+        ("fit", PicoConfig, "train PICO (metacontroller + library, gap primitives) on unlabeled demos"),
+        ("bc", BCConfig, "train the plain recurrent BC baseline (no primitives)"),
+    ):
+        desc = (cls.__doc__ or "").strip()
+        if name != "pretrain":
+            desc += (
+                "\n\nPer-env defaults, applied under --config and the options: Husky window=200 batch_size=8 epochs=60;"
+                "\ndial window=none (full sequences) batch_size=32 epochs=80. Pass 'none' to unset an optional value."
+            )
+        c = sub.add_parser(name, help=helptext, description=desc, formatter_class=argparse.RawDescriptionHelpFormatter)
+        c.add_argument("data", help="dataset file (.npz) written by `pico-train collect`")
+        c.add_argument("--config", default=None, help="JSON file of options (keys as below with underscores); command-line options override it")
+        if name != "pretrain":
+            c.add_argument("--seeds", type=int, nargs="+", default=None, help="train one run per seed and print a mean/std table; '{seed}' in --library is replaced")
+        add_dataclass_arguments(c, cls, skip=("data",))
+        c.set_defaults(func=cmd_train)
+
+    c = sub.add_parser("eval", help="test-split metrics of a checkpoint (label accuracy, MSE, confusion, boundary F1)", formatter_class=fmt)
+    c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
+    c.add_argument("--data", default=None, help="dataset (default: the one the model was trained on)")
+    c.add_argument("--split", default="test", help="dataset split to evaluate")
+    c.add_argument("--split-seed", type=int, default=None, help="with --data: re-split with this seed (default: the stored split)")
+    c.add_argument("--tolerance", type=int, default=5, help="boundary F1 tolerance in steps")
+    c.add_argument("--json", default=None, help="also write the metrics to this JSON file")
+    c.set_defaults(func=cmd_eval)
+
+    c = sub.add_parser("rollout", help="closed-loop evaluate_policy on the checkpoint's env", formatter_class=fmt)
+    c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
+    c.add_argument("--episodes", type=int, default=100, help="evaluation episodes")
+    c.add_argument("--n-envs", type=int, default=1, help="envs in the DummyVecEnv")
+    c.add_argument("--mode", choices=["blend", "argmax"], default="blend", help="blend primitives by lambda, or execute the argmax primitive")
+    c.add_argument("--seed", type=int, default=0, help="seed of the env resets")
+    c.add_argument("--stop-on-success", action=argparse.BooleanOptionalAction, default=True, help="end an episode at its first success (as the demos were recorded)")
+    c.add_argument("--video", default=None, help="also render one episode to this file (.mp4/.gif; needs imageio)")
+    c.add_argument("--video-steps", type=int, default=1000, help="at most this many steps in the video")
+    c.add_argument("--json", default=None, help="also write the results to this JSON file")
+    c.set_defaults(func=cmd_rollout)
+
+    c = sub.add_parser("dart", help="iterative DART: estimate the noise covariance from a policy's errors, collect again", formatter_class=fmt)
+    c.add_argument("checkpoint", help="a trained policy checkpoint (fit or bc)")
+    c.add_argument("--data", default=None, help="dataset whose held-out demos measure the error (default: the training dataset)")
+    c.add_argument("--split", default="test", help="held-out split used to estimate the covariance")
+    c.add_argument("--episodes", type=int, required=True, help="demos to collect")
+    c.add_argument("--out", required=True, help="output dataset (.npz)")
+    c.add_argument("--seed", type=int, default=1, help="collection seed (use a new one per DART round)")
+    c.add_argument("--workers", type=int, default=1, help="collection worker processes")
+    c.add_argument("--isotropic", action="store_true", help="use tr(Sigma)/d * I instead of the full covariance")
+    c.add_argument("--hold-steps", type=int, nargs=2, default=None, metavar=("LO", "HI"), help="noise hold steps (default: the dataset's)")
+    c.set_defaults(func=cmd_dart)
+
+    c = sub.add_parser("demo", help="the README walkthrough: collect, pretrain, fit, evaluate, roll out, report", formatter_class=fmt)
+    c.add_argument("--episodes", type=int, default=20, help="Husky demos to collect")
+    c.add_argument("--epochs", type=int, default=20, help="epochs for pretraining and for PICO")
+    c.add_argument("--rollouts", type=int, default=5, help="closed-loop episodes")
+    c.add_argument("--workers", type=int, default=2, help="collection workers")
+    c.add_argument("--out", default="runs/demo", help="folder for the dataset and runs")
+    c.add_argument("--seed", type=int, default=0, help="seed")
+    c.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from trainers.checkpoint import CheckpointError
+    from trainers.config import ConfigError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, CheckpointError, FileNotFoundError, FileExistsError, KeyError, ValueError, RuntimeError) as exc:
+        # DatasetError and ConfigError are ValueErrors; CheckpointError and the video errors RuntimeErrors
+        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"pico-train {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,334 @@
+"""Data pieces shared by every method: state feature sets, normalization, padded batches.
+
+* **Feature sets** name which observation fields form the model's state
+  ``s_t``. They are written down once per env in :data:`FEATURE_SETS` and
+  resolved against the observation layout stored in the dataset (or env), so
+  nothing downstream uses raw indices. The resolved form (key + slice) is
+  stored in every checkpoint, which makes a checkpoint self-contained.
+* :class:`Normalizer`: per-dimension mean/std fitted on the training split.
+* :class:`SequenceData` holds normalized per-episode arrays;
+  :func:`pad_batch` pads a list of episodes into ``(B, T, .)`` tensors with a
+  mask; :func:`training_batches` yields the minibatches of one epoch, either
+  full sequences or truncated-BPTT windows.
+
+Truncated BPTT (``window=W``): a minibatch of episodes is cut into consecutive
+windows of ``W`` steps; the optimizer steps after each window and the recurrent
+state is *carried* (detached) into the next window of the same episodes, so the
+model sees the same long-horizon context in training as in closed loop.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Iterator, Mapping, Sequence
+
+import numpy as np
+import torch
+
+from pico_gym.datasets import DemoDataset, Episode, split_indices
+
+__all__ = [
+    "FEATURE_SETS",
+    "Batch",
+    "FeatureSet",
+    "Normalizer",
+    "ResolvedFeatures",
+    "SequenceData",
+    "default_feature_set",
+    "fit_state_normalizer",
+    "feature_set",
+    "make_splits",
+    "pad_batch",
+    "sequence_data",
+    "training_batches",
+]
+
+OBSERVATION = "observation"
+
+
+@dataclasses.dataclass(frozen=True)
+class FeatureSet:
+    """A named choice of state features: ``parts`` = ``((obs key, field names or None = all), ...)``.
+
+    Field names refer to the env's observation layout (only for the
+    ``"observation"`` key); goal vectors are always taken whole.
+    """
+
+    name: str
+    description: str
+    parts: tuple[tuple[str, tuple[str, ...] | None], ...]
+
+
+HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
+HUSKY_DENSE = "pico_gym/HuskyUR5ReachGraspLiftDense-v0"
+DIAL = "pico_gym/JacoDial-v0"
+
+_HUSKY_SETS = {
+    "paper": FeatureSet(
+        "paper",
+        "the whole proprioceptive+block observation vector and the lift target (desired_goal)",
+        ((OBSERVATION, None), ("desired_goal", None)),
+    ),
+    "control": FeatureSet(
+        "control", "same as 'paper': the lift target is already part of the state", ((OBSERVATION, None), ("desired_goal", None))
+    ),
+    "full": FeatureSet(
+        "full", "observation, achieved_goal and desired_goal", ((OBSERVATION, None), ("achieved_goal", None), ("desired_goal", None))
+    ),
+}
+
+#: Feature sets per env id. ``paper`` is the paper's protocol, ``control`` what closed-loop control needs.
+FEATURE_SETS: dict[str, dict[str, FeatureSet]] = {
+    HUSKY: _HUSKY_SETS,
+    HUSKY_DENSE: _HUSKY_SETS,
+    DIAL: {
+        "paper": FeatureSet(
+            "paper",
+            "the paper's 39-D state: 9 joint angles + 10 fingertip-to-key vectors (no task: the next key must be inferred)",
+            ((OBSERVATION, ("joint_pos", "key_vectors")),),
+        ),
+        "control": FeatureSet(
+            "control",
+            "the 39-D state + joint velocities + the task sequence (desired_goal) and progress (achieved_goal)",
+            ((OBSERVATION, None), ("desired_goal", None), ("achieved_goal", None)),
+        ),
+        "full": FeatureSet(
+            "full", "observation, achieved_goal and desired_goal", ((OBSERVATION, None), ("achieved_goal", None), ("desired_goal", None))
+        ),
+    },
+}
+_GENERIC_SETS = {
+    "full": FeatureSet(
+        "full", "observation, achieved_goal and desired_goal", ((OBSERVATION, None), ("achieved_goal", None), ("desired_goal", None))
+    ),
+    "observation": FeatureSet("observation", "the observation vector only", ((OBSERVATION, None),)),
+}
+_DEFAULT_SET = {HUSKY: "paper", HUSKY_DENSE: "paper", DIAL: "paper"}
+
+
+def default_feature_set(env_id: str) -> str:
+    """The default feature set name of an env (``"full"`` for unknown envs)."""
+    return _DEFAULT_SET.get(env_id, "full")
+
+
+def feature_set(env_id: str, name: str) -> FeatureSet:
+    """Look up a named feature set of ``env_id`` (error lists the valid names)."""
+    sets = FEATURE_SETS.get(env_id, _GENERIC_SETS)
+    if name not in sets:
+        raise KeyError(f"unknown feature set {name!r} for {env_id}; valid: {sorted(sets)}")
+    return sets[name]
+
+
+@dataclasses.dataclass(frozen=True)
+class ResolvedFeatures:
+    """A feature set resolved to slices: ``parts`` = ``((obs key, start, stop, label), ...)``."""
+
+    name: str
+    parts: tuple[tuple[str, int, int, str], ...]
+
+    @property
+    def size(self) -> int:
+        return sum(stop - start for _, start, stop, _ in self.parts)
+
+    @classmethod
+    def resolve(cls, fs: FeatureSet, metadata: Mapping[str, Any], goal_size: int | None = None) -> "ResolvedFeatures":
+        """Resolve field names with the dataset's ``metadata["obs_layout"]``."""
+        layout = list(metadata["obs_layout"])
+        starts, total = {}, 0
+        for f in layout:
+            starts[f["name"]] = (total, total + int(f["size"]))
+            total += int(f["size"])
+        parts = []
+        for key, fields in fs.parts:
+            if key == OBSERVATION:
+                if fields is None:
+                    parts.append((key, 0, total, "observation"))
+                    continue
+                for name in fields:
+                    if name not in starts:
+                        raise KeyError(f"feature set {fs.name!r}: unknown observation field {name!r}; fields are {list(starts)}")
+                    parts.append((key, *starts[name], name))
+            else:
+                size = goal_size if goal_size is not None else metadata.get("goal_sizes", {}).get(key)
+                parts.append((key, 0, -1 if size is None else int(size), key))
+        return cls(fs.name, tuple(parts))
+
+    def with_goal_sizes(self, episode: Episode) -> "ResolvedFeatures":
+        """Fill unknown (-1) goal sizes from an episode's arrays."""
+        parts = tuple(
+            (k, s, episode.observations[k].shape[-1] if e == -1 else e, lab) for k, s, e, lab in self.parts
+        )
+        return ResolvedFeatures(self.name, parts)
+
+    def extract(self, observations: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Concatenate the features of ``observations`` (arrays ``(..., d)``) into ``(..., size)`` float32."""
+        pieces = []
+        for key, start, stop, _ in self.parts:
+            if key not in observations:
+                raise KeyError(f"observation has no key {key!r} (feature set {self.name!r}); keys are {sorted(observations)}")
+            pieces.append(np.asarray(observations[key])[..., start:stop])
+        return np.concatenate(pieces, axis=-1).astype(np.float32)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"name": self.name, "parts": [list(p) for p in self.parts]}
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> "ResolvedFeatures":
+        return cls(d["name"], tuple((str(k), int(s), int(e), str(lab)) for k, s, e, lab in d["parts"]))
+
+
+def resolve_features(dataset: DemoDataset, name: str) -> ResolvedFeatures:
+    """Resolve feature set ``name`` of the dataset's env against its layout and goal sizes."""
+    fs = feature_set(dataset.env_id, name)
+    return ResolvedFeatures.resolve(fs, dataset.metadata).with_goal_sizes(dataset.episodes[0])
+
+
+@dataclasses.dataclass
+class Normalizer:
+    """Per-dimension ``(x - mean) / std`` fitted on training data, optionally clipped to ``[-clip, clip]``.
+
+    The std is floored so constant dims pass through. Clipping (states only)
+    keeps rare, heavy-tailed features (a tilted cube's quaternion, spin rates)
+    from sending the networks far outside their training range.
+    """
+
+    mean: np.ndarray
+    std: np.ndarray
+    clip: float | None = None
+
+    @classmethod
+    def fit(cls, arrays: Sequence[np.ndarray], min_std: float = 1e-6, clip: float | None = None) -> "Normalizer":
+        x = np.concatenate([np.asarray(a, dtype=np.float64) for a in arrays], axis=0)
+        std = x.std(axis=0)
+        return cls(x.mean(axis=0), np.where(std < min_std, 1.0, std), clip)
+
+    @classmethod
+    def identity(cls, size: int) -> "Normalizer":
+        return cls(np.zeros(size), np.ones(size))
+
+    def normalize(self, x: np.ndarray) -> np.ndarray:
+        z = (np.asarray(x, dtype=np.float64) - self.mean) / self.std
+        if self.clip is not None:
+            z = np.clip(z, -self.clip, self.clip)
+        return z.astype(np.float32)
+
+    def denormalize(self, y: np.ndarray) -> np.ndarray:
+        return (np.asarray(y, dtype=np.float64) * self.std + self.mean).astype(np.float32)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"mean": [float(v) for v in self.mean], "std": [float(v) for v in self.std], "clip": self.clip}
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> "Normalizer":
+        clip = d.get("clip")
+        return cls(np.asarray(d["mean"], dtype=np.float64), np.asarray(d["std"], dtype=np.float64), None if clip is None else float(clip))
+
+
+#: clip of normalized state features (in stds)
+STATE_CLIP = 5.0
+
+
+def fit_state_normalizer(features: "ResolvedFeatures", episodes: Sequence[Episode], clip: float | None = STATE_CLIP) -> Normalizer:
+    """The state normalizer of ``features`` fitted on ``episodes`` (clipped to ``clip`` stds)."""
+    return Normalizer.fit([features.extract(e.observations) for e in episodes], clip=clip)
+
+
+def make_splits(dataset: DemoDataset, split_seed: int | None) -> dict[str, np.ndarray]:
+    """The dataset's stored train/test split, or a fresh seeded one with the same fractions."""
+    if split_seed is None:
+        if "train" not in dataset.splits or "test" not in dataset.splits:
+            raise KeyError(f"dataset has no train/test split (splits: {sorted(dataset.splits)}); pass a split seed")
+        return {k: np.asarray(v, dtype=np.int64) for k, v in dataset.splits.items()}
+    fractions = dataset.metadata.get("collection", {}).get("split_fractions") or {"train": 0.8, "test": 0.2}
+    return split_indices(len(dataset), dict(fractions), int(split_seed))
+
+
+@dataclasses.dataclass
+class SequenceData:
+    """Normalized per-episode arrays: ``states[i]`` ``(T_i, F)``, ``actions[i]`` ``(T_i, A)``, ``labels[i]`` ``(T_i,)``."""
+
+    states: list[np.ndarray]
+    actions: list[np.ndarray]
+    labels: list[np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+    @property
+    def num_steps(self) -> int:
+        return int(sum(len(s) for s in self.states))
+
+    def subset(self, idx: Sequence[int]) -> "SequenceData":
+        return SequenceData([self.states[i] for i in idx], [self.actions[i] for i in idx], [self.labels[i] for i in idx])
+
+
+def sequence_data(
+    episodes: Sequence[Episode], features: ResolvedFeatures, state_norm: Normalizer, action_norm: Normalizer
+) -> SequenceData:
+    """Extract and normalize the state features, actions and ground-truth labels of ``episodes``."""
+    return SequenceData(
+        [state_norm.normalize(features.extract(e.observations)) for e in episodes],
+        [action_norm.normalize(e.actions) for e in episodes],
+        [np.asarray(e.primitives, dtype=np.int64) for e in episodes],
+    )
+
+
+@dataclasses.dataclass
+class Batch:
+    """Padded tensors: ``states (B, T, F)``, ``actions (B, T, A)``, ``labels (B, T)`` (-1 = padding), ``mask (B, T)``.
+
+    ``carry`` is True when this batch continues the episodes of the previous
+    one (truncated BPTT): the recurrent state should be carried over.
+    """
+
+    states: torch.Tensor
+    actions: torch.Tensor
+    labels: torch.Tensor
+    mask: torch.Tensor
+    lengths: torch.Tensor
+    carry: bool = False
+
+
+def pad_batch(data: SequenceData, idx: Sequence[int], start: int = 0, stop: int | None = None) -> Batch:
+    """Pad episodes ``idx`` (steps ``start:stop``) into one :class:`Batch`; padded steps have mask 0."""
+    lengths = np.array([len(data.states[i]) for i in idx])
+    T = int(lengths.max()) if stop is None else stop
+    T = min(T, int(lengths.max())) - start
+    B, F, A = len(idx), data.states[idx[0]].shape[1], data.actions[idx[0]].shape[1]
+    s = np.zeros((B, T, F), np.float32)
+    a = np.zeros((B, T, A), np.float32)
+    y = np.full((B, T), -1, np.int64)
+    m = np.zeros((B, T), bool)
+    for b, i in enumerate(idx):
+        n = max(0, min(lengths[b], start + T) - start)
+        s[b, :n] = data.states[i][start : start + n]
+        a[b, :n] = data.actions[i][start : start + n]
+        y[b, :n] = data.labels[i][start : start + n]
+        m[b, :n] = True
+    return Batch(torch.from_numpy(s), torch.from_numpy(a), torch.from_numpy(y), torch.from_numpy(m), torch.from_numpy(m.sum(1)))
+
+
+def training_batches(
+    data: SequenceData, batch_size: int, rng: np.random.Generator, window: int | None = None
+) -> Iterator[Batch]:
+    """The minibatches of one epoch, in a seeded random order.
+
+    Episodes of similar length are grouped (length jittered by a random factor,
+    so groups change between epochs) to keep padding small. With ``window`` set,
+    each group is cut into consecutive windows; the first window of a group has
+    ``carry=False``, the rest ``carry=True``.
+    """
+    n = len(data)
+    lengths = np.array([len(s) for s in data.states], dtype=np.float64)
+    order = np.argsort(lengths * np.exp(rng.uniform(-0.15, 0.15, size=n)), kind="stable")
+    groups = [order[i : i + batch_size] for i in range(0, n, batch_size)]
+    for g in rng.permutation(len(groups)):
+        idx = [int(i) for i in groups[g]]
+        T = int(lengths[idx].max())
+        if window is None or window >= T:
+            yield pad_batch(data, idx)
+            continue
+        for k, start in enumerate(range(0, T, window)):
+            b = pad_batch(data, idx, start, start + window)
+            b.carry = k > 0
+            yield b

@@ -1,0 +1,145 @@
+"""Run a trained model over whole episodes and compute the paper's metrics (and a few more).
+
+Causal models are run over each test episode from a zero recurrent state, as
+a policy would see it; every real step counts. Actions are compared in the
+dataset's action units (de-normalized), the paper's MSE.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from pico_gym.datasets import Episode
+from trainers import metrics
+from trainers.checkpoint import TrainedModel
+from trainers.data import SequenceData, pad_batch, sequence_data
+
+__all__ = ["evaluate", "label_mapping", "predict_episodes", "predict_sequences"]
+
+
+@torch.no_grad()
+def predict_sequences(model: torch.nn.Module, data: SequenceData, batch_size: int = 32) -> list[dict[str, np.ndarray]]:
+    """Per-episode model outputs in normalized units: ``action (T, A)`` and, for PICO, ``lam (T, K)``, ``primitive_actions (T, K, A)``."""
+    model.eval()
+    order = np.argsort([len(s) for s in data.states], kind="stable")  # similar lengths together: less padding
+    results: dict[int, dict[str, np.ndarray]] = {}
+    for i in range(0, len(order), batch_size):
+        idx = [int(j) for j in order[i : i + batch_size]]
+        b = pad_batch(data, idx)
+        o = model(b.states, b.mask)
+        for r, j in enumerate(idx):
+            n = int(b.lengths[r])
+            d = {"action": o.action[r, :n].numpy()}
+            if hasattr(o, "lam"):
+                d["lam"] = o.lam[r, :n].numpy()
+                d["primitive_actions"] = o.primitive_actions[r, :n].numpy()
+            results[j] = d
+    return [results[j] for j in range(len(data))]
+
+
+def predict_episodes(trained: TrainedModel, episodes: Sequence[Episode], batch_size: int = 32) -> list[dict[str, np.ndarray]]:
+    """Like :func:`predict_sequences` on raw episodes, with actions de-normalized to the dataset's units."""
+    data = sequence_data(episodes, trained.features, trained.state_norm, trained.action_norm)
+    preds = predict_sequences(trained.model, data, batch_size)
+    for p in preds:
+        p["action"] = trained.action_norm.denormalize(p["action"])
+        if "primitive_actions" in p:
+            p["primitive_actions"] = trained.action_norm.denormalize(p["primitive_actions"])
+    return preds
+
+
+def label_mapping(trained: TrainedModel) -> dict[int, int]:
+    """Model primitive index -> dataset label for primitives that carry a dataset name (library primitives)."""
+    names = trained.dataset_primitive_names
+    return {j: names.index(n) for j, n in enumerate(trained.primitive_names) if n in names}
+
+
+def label_scores(
+    pred_labels: Sequence[np.ndarray], true_labels: Sequence[np.ndarray], n_pred: int, n_true: int, fixed: dict[int, int]
+) -> dict[str, Any]:
+    """Label accuracy (library primitives pinned, gap primitives Hungarian-matched) and fully Hungarian accuracy."""
+    acc, mapping = metrics.hungarian_accuracy(pred_labels, true_labels, n_pred, n_true, fixed=fixed)
+    h_acc, h_map = metrics.hungarian_accuracy(pred_labels, true_labels, n_pred, n_true)
+    return {"label_accuracy": acc, "mapping": mapping, "hungarian_accuracy": h_acc, "hungarian_mapping": h_map}
+
+
+def evaluate(trained: TrainedModel, episodes: Sequence[Episode], batch_size: int = 32, tolerance: int = 5) -> dict[str, Any]:
+    """Test metrics of ``trained`` on ``episodes``.
+
+    Keys: ``action_mse`` (dataset action units), ``action_mse_normalized``,
+    ``steps``; for PICO also ``label_accuracy`` (library primitives keep their
+    names, gap primitives are matched to the remaining labels),
+    ``hungarian_accuracy`` (all primitives matched freely), ``mapping``
+    (model primitive name -> dataset primitive name), ``confusion`` (rows =
+    model primitives, columns = dataset primitives), ``boundary_f1``,
+    ``blend_mse_by_primitive`` (blended-action MSE on the steps of each true
+    primitive) and ``primitive_mse`` (MSE of the matched primitive's *own*
+    action on the steps of each true primitive).
+    """
+    preds = predict_episodes(trained, episodes, batch_size)
+    actions = [e.actions for e in episodes]
+    truth = [np.asarray(e.primitives) for e in episodes]
+    out: dict[str, Any] = {
+        "episodes": len(episodes),
+        "steps": int(sum(len(a) for a in actions)),
+        "action_mse": metrics.action_mse([p["action"] for p in preds], actions),
+        "action_mse_normalized": metrics.action_mse(
+            [trained.action_norm.normalize(p["action"]) for p in preds], [trained.action_norm.normalize(a) for a in actions]
+        ),
+    }
+    if "lam" not in preds[0]:
+        return out
+    names, model_names = trained.dataset_primitive_names, trained.primitive_names
+    labels = [p["lam"].argmax(-1) for p in preds]
+    scores = label_scores(labels, truth, len(model_names), len(names), label_mapping(trained))
+    mapping = scores["mapping"]
+    conf = metrics.confusion_matrix(labels, truth, len(model_names), len(names))
+    all_truth = np.concatenate(truth)
+    all_pred = np.concatenate([p["action"] for p in preds]).astype(np.float64)
+    all_prim = np.concatenate([p["primitive_actions"] for p in preds]).astype(np.float64)
+    all_act = np.concatenate(actions).astype(np.float64)
+    blend_by, prim_by = {}, {}
+    inverse = {g: j for j, g in mapping.items()}
+    for g, name in enumerate(names):
+        sel = all_truth == g
+        if not sel.any():
+            continue
+        blend_by[name] = float(np.mean((all_pred[sel] - all_act[sel]) ** 2))
+        if g in inverse:
+            prim_by[name] = float(np.mean((all_prim[sel, inverse[g]] - all_act[sel]) ** 2))
+    out.update(
+        {
+            "label_accuracy": scores["label_accuracy"],
+            "hungarian_accuracy": scores["hungarian_accuracy"],
+            "mapping": {model_names[j]: names[g] for j, g in sorted(mapping.items())},
+            "confusion": conf.tolist(),
+            "confusion_rows": model_names,
+            "confusion_cols": names,
+            "boundary_f1": metrics.boundary_f1(labels, truth, tolerance=tolerance),
+            "blend_mse_by_primitive": blend_by,
+            "primitive_mse": prim_by,
+        }
+    )
+    return out
+
+
+def format_report(m: dict[str, Any]) -> str:
+    """Human-readable lines for an :func:`evaluate` result."""
+    lines = [f"test episodes: {m['episodes']}, steps: {m['steps']}", f"action MSE:          {m['action_mse']:.5f}  (normalized {m['action_mse_normalized']:.4f})"]
+    if "label_accuracy" in m:
+        bf = m["boundary_f1"]
+        lines += [
+            f"label accuracy:      {m['label_accuracy']:.4f}",
+            f"hungarian accuracy:  {m['hungarian_accuracy']:.4f}",
+            f"boundary F1:         {bf['f1']:.3f} (precision {bf['precision']:.3f}, recall {bf['recall']:.3f})",
+            "mapping:             " + ", ".join(f"{k}->{v}" for k, v in m["mapping"].items()),
+            "per true primitive:  " + ", ".join(
+                f"{k}: blend {m['blend_mse_by_primitive'][k]:.4g} / own {m['primitive_mse'].get(k, float('nan')):.4g}" for k in m["blend_mse_by_primitive"]
+            ),
+            "confusion (rows model " + str(m["confusion_rows"]) + ", cols true " + str(m["confusion_cols"]) + "):",
+        ]
+        lines += ["  " + " ".join(f"{v:7d}" for v in row) for row in m["confusion"]]
+    return "\n".join(lines)

@@ -1,0 +1,127 @@
+"""The paper's experiments over several seeds, printed as mean +- std tables (docs/results.md).
+
+Each seed re-splits the demos 80/20 with that seed (the paper's "five trials
+with randomly chosen training and validation sets"), pretrains the library on
+that split, then fits PICO::
+
+    python -m trainers.experiments library DATA --seeds 0 1 2 3 4          # frozen pretrained library
+    python -m trainers.experiments gap DATA --seeds 0 1 2 3 4              # + each primitive replaced by a gap primitive
+    python -m trainers.experiments closed-loop DATA --seeds 0 --episodes 100 [--features control]
+
+Extra ``--set key=value`` pairs override PicoConfig fields (e.g. ``--set epochs=100``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pico_gym import datasets
+from trainers.bc import PretrainConfig, pretrain_library
+from trainers.config import config_from_dict
+from trainers.pico import PicoConfig, env_defaults, fit_pico
+
+__all__ = ["main", "run_library_experiment"]
+
+
+def _fmt(values: list[float]) -> str:
+    v = np.asarray(values, dtype=np.float64)
+    return f"{v.mean():.4f} +- {v.std():.4f}"
+
+
+def run_library_experiment(
+    data: str, seeds: list[int], gap: bool, run_dir: str, overrides: dict[str, Any], features: str | None = None, progress: bool = True
+) -> dict[str, Any]:
+    """Frozen-library PICO (and, with ``gap``, one fit per missing primitive) for each seed."""
+    ds = datasets.load(data)
+    names = ds.primitive_names
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    results: dict[str, list[dict[str, Any]]] = {"frozen": []}
+    if gap:
+        results.update({f"missing {n}": [] for n in names})
+    for seed in seeds:
+        lib_cfg = PretrainConfig(data=data, seed=seed, split_seed=seed, features=features, run_dir=run_dir, name=f"exp{stamp}__library__s{seed}", progress=progress)
+        _, lib = pretrain_library(lib_cfg, ds)
+        base = config_from_dict(PicoConfig, {**env_defaults(ds.env_id), **overrides})
+        base = dataclasses.replace(base, data=data, seed=seed, split_seed=seed, library=lib["library"], run_dir=run_dir, progress=progress)
+        _, s = fit_pico(dataclasses.replace(base, name=f"exp{stamp}__frozen__s{seed}"), ds)
+        results["frozen"].append(s["test"])
+        if gap:
+            for n in names:
+                _, g = fit_pico(dataclasses.replace(base, missing=(n,), name=f"exp{stamp}__missing_{n}__s{seed}"), ds)
+                results[f"missing {n}"].append(g["test"])
+    lines = [f"{data}: {len(seeds)} seeds {seeds}", f"{'setting':<18s} {'label accuracy':>20s} {'action MSE':>20s}  gap primitive MSE / pretrained"]
+    for key, runs in results.items():
+        row = f"{key:<18s} {_fmt([r['label_accuracy'] for r in runs]):>20s} {_fmt([r['action_mse'] for r in runs]):>20s}"
+        if key.startswith("missing "):
+            n = key[len("missing ") :]
+            ratios = [g["primitive_mse"][n] / f["primitive_mse"][n] for g, f in zip(runs, results["frozen"])]
+            row += f"  {_fmt(ratios)}  (gap {_fmt([g['primitive_mse'][n] for g in runs])})"
+        lines.append(row)
+    table = "\n".join(lines)
+    print(table)
+    return {"results": results, "table": table}
+
+
+def run_closed_loop(data: str, seeds: list[int], episodes: int, run_dir: str, overrides: dict[str, Any], features: str | None, progress: bool = True) -> str:
+    """Frozen-library PICO per seed, then ``evaluate_policy`` for ``episodes`` episodes."""
+    from trainers.policy import PicoPolicy, evaluate_closed_loop
+
+    ds = datasets.load(data)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    rows = []
+    for seed in seeds:
+        lib_cfg = PretrainConfig(data=data, seed=seed, features=features, run_dir=run_dir, name=f"exp{stamp}__cl_library__s{seed}", progress=progress)
+        _, lib = pretrain_library(lib_cfg, ds)
+        cfg = config_from_dict(PicoConfig, {**env_defaults(ds.env_id), **overrides})
+        cfg = dataclasses.replace(cfg, data=data, seed=seed, library=lib["library"], run_dir=run_dir, progress=progress, name=f"exp{stamp}__cl_pico__s{seed}")
+        trained, s = fit_pico(cfg, ds)
+        r = evaluate_closed_loop(PicoPolicy(trained), episodes=episodes, seed=10_000 + seed)
+        rows.append(r)
+        print(f"seed {seed}: success {r['success_rate']:.1%}, return {r['mean_return']:.2f}, length {r['mean_length']:.0f} ({s['run']})")
+    table = f"closed loop {ds.env_id}, {episodes} episodes x {len(seeds)} seeds: success {_fmt([r['success_rate'] for r in rows])}"
+    print(table)
+    return table
+
+
+def _parse_set(items: list[str]) -> dict[str, Any]:
+    out = {}
+    for it in items:
+        k, _, v = it.partition("=")
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("experiment", choices=["library", "gap", "closed-loop"], help="which experiment")
+    p.add_argument("data", help="dataset file (.npz)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="seeds (and train/test splits)")
+    p.add_argument("--features", default=None, help="feature set (default: the env's 'paper' set; use 'control' for dial closed loop)")
+    p.add_argument("--episodes", type=int, default=100, help="closed-loop episodes per seed")
+    p.add_argument("--run-dir", default="runs", help="parent folder of the runs")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="PicoConfig overrides (JSON values)")
+    p.add_argument("--out", default=None, help="also append the table to this file")
+    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    a = p.parse_args(argv)
+    overrides = _parse_set(a.set)
+    if a.experiment == "closed-loop":
+        table = run_closed_loop(a.data, a.seeds, a.episodes, a.run_dir, overrides, a.features, not a.no_progress)
+    else:
+        table = run_library_experiment(a.data, a.seeds, a.experiment == "gap", a.run_dir, overrides, a.features, not a.no_progress)["table"]
+    if a.out:
+        with open(a.out, "a") as fh:
+            fh.write(table + "\n\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,112 @@
+"""Segmentation and imitation metrics (numpy in, floats out), computed over all test steps.
+
+* :func:`action_mse`: mean over steps and action dimensions (the paper's MSE).
+* :func:`label_accuracy`: matching labels / all steps (indices must already agree).
+* :func:`confusion_matrix`: ``C[p, g]`` = steps predicted ``p`` with ground truth ``g``
+  (rectangular: ``n_pred x n_true``).
+* :func:`hungarian_accuracy`: accuracy after the one-to-one relabelling of
+  predicted primitives that maximizes matched steps (``linear_sum_assignment``);
+  predicted primitives left unmatched count as errors. ``fixed`` pins known
+  primitives (e.g. a pretrained library's) to their ground-truth label, so only
+  discovered primitives are matched.
+* :func:`boundary_f1`: precision/recall/F1 of segment boundaries, a predicted
+  boundary counting as a hit if an unused true boundary lies within ``tolerance`` steps.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+__all__ = [
+    "action_mse",
+    "boundaries",
+    "boundary_f1",
+    "confusion_matrix",
+    "hungarian_accuracy",
+    "hungarian_mapping",
+    "label_accuracy",
+]
+
+
+def _cat(x: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
+    return np.concatenate([np.asarray(a) for a in x]) if isinstance(x, (list, tuple)) else np.asarray(x)
+
+
+def action_mse(predicted: Sequence[np.ndarray] | np.ndarray, target: Sequence[np.ndarray] | np.ndarray) -> float:
+    """Mean squared error over all steps and action dimensions (lists are concatenated over episodes)."""
+    p, t = _cat(predicted).astype(np.float64), _cat(target).astype(np.float64)
+    if p.shape != t.shape:
+        raise ValueError(f"action_mse: shapes differ, {p.shape} vs {t.shape}")
+    return float(np.mean((p - t) ** 2)) if p.size else float("nan")
+
+
+def label_accuracy(predicted, true) -> float:
+    """Fraction of steps whose predicted label equals the true one."""
+    p, t = _cat(predicted), _cat(true)
+    if p.shape != t.shape:
+        raise ValueError(f"label_accuracy: shapes differ, {p.shape} vs {t.shape}")
+    return float(np.mean(p == t)) if p.size else float("nan")
+
+
+def confusion_matrix(predicted, true, n_pred: int, n_true: int) -> np.ndarray:
+    """``(n_pred, n_true)`` int64 counts; ``C[p, g]`` = steps predicted ``p`` whose true label is ``g``."""
+    p, t = _cat(predicted).astype(np.int64), _cat(true).astype(np.int64)
+    if p.size and (p.min() < 0 or p.max() >= n_pred or t.min() < 0 or t.max() >= n_true):
+        raise ValueError(f"labels out of range: predicted in 0..{n_pred - 1}, true in 0..{n_true - 1}")
+    c = np.zeros((n_pred, n_true), np.int64)
+    np.add.at(c, (p, t), 1)
+    return c
+
+
+def hungarian_mapping(confusion: np.ndarray, fixed: Mapping[int, int] | None = None) -> dict[int, int]:
+    """Predicted -> true label map maximizing matched steps; ``fixed`` pairs are kept, the rest matched."""
+    fixed = dict(fixed or {})
+    rows = [r for r in range(confusion.shape[0]) if r not in fixed]
+    cols = [c for c in range(confusion.shape[1]) if c not in set(fixed.values())]
+    mapping = dict(fixed)
+    if rows and cols:
+        sub = confusion[np.ix_(rows, cols)]
+        r, c = linear_sum_assignment(sub, maximize=True)
+        mapping.update({rows[i]: cols[j] for i, j in zip(r, c)})
+    return mapping
+
+
+def hungarian_accuracy(
+    predicted, true, n_pred: int, n_true: int, fixed: Mapping[int, int] | None = None
+) -> tuple[float, dict[int, int]]:
+    """Accuracy under the best one-to-one relabelling (unmatched predicted primitives are errors) and the mapping."""
+    c = confusion_matrix(predicted, true, n_pred, n_true)
+    mapping = hungarian_mapping(c, fixed)
+    total = c.sum()
+    hits = sum(c[p, g] for p, g in mapping.items())
+    return (float(hits / total) if total else float("nan")), mapping
+
+
+def boundaries(labels: np.ndarray) -> np.ndarray:
+    """Indices ``t`` where ``labels[t] != labels[t-1]`` (the first step of each new segment)."""
+    labels = np.asarray(labels)
+    return np.flatnonzero(labels[1:] != labels[:-1]) + 1
+
+
+def boundary_f1(predicted: Sequence[np.ndarray], true: Sequence[np.ndarray], tolerance: int = 5) -> dict[str, float]:
+    """Boundary precision, recall and F1 summed over episodes (one-to-one matches within ``tolerance`` steps).
+
+    Works on raw predicted labels: boundaries do not depend on label identities.
+    """
+    hits = n_pred = n_true = 0
+    for p, t in zip(predicted, true):
+        bp, bt = boundaries(p), boundaries(t)
+        n_pred += bp.size
+        n_true += bt.size
+        if bp.size and bt.size:
+            d = np.abs(bp[:, None] - bt[None, :])
+            cost = np.where(d <= tolerance, d, 10**9)
+            r, c = linear_sum_assignment(cost)
+            hits += int(np.sum(cost[r, c] <= tolerance))
+    precision = hits / n_pred if n_pred else float(n_true == 0)
+    recall = hits / n_true if n_true else 1.0
+    f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+    return {"precision": float(precision), "recall": float(recall), "f1": float(f1)}

@@ -1,0 +1,116 @@
+"""Network building blocks: MLPs, K MLPs evaluated as one batched op, recurrent encoders."""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+from torch import nn
+
+__all__ = ["MLP", "RecurrentEncoder", "StackedMLP", "mlp"]
+
+
+def mlp(in_size: int, hidden: Sequence[int], out_size: int | None = None) -> nn.Sequential:
+    """FC(ReLU) layers of sizes ``hidden``, then an optional linear output layer."""
+    layers: list[nn.Module] = []
+    last = in_size
+    for h in hidden:
+        layers += [nn.Linear(last, h), nn.ReLU()]
+        last = h
+    if out_size is not None:
+        layers.append(nn.Linear(last, out_size))
+    return nn.Sequential(*layers)
+
+
+MLP = mlp
+
+
+class StackedMLP(nn.Module):
+    """``K`` independent MLPs (FC(ReLU) hidden layers, linear output) with stacked weights.
+
+    ``forward(x)`` maps ``(..., in)`` to ``(..., K, out)``; every layer is one
+    batched matmul over ``K`` (``torch.baddbmm``): no Python loop over the primitives. Each network is
+    initialized like an ``nn.Linear`` stack.
+    """
+
+    def __init__(self, num: int, in_size: int, hidden: Sequence[int], out_size: int):
+        super().__init__()
+        self.num, self.in_size, self.hidden, self.out_size = int(num), int(in_size), tuple(int(h) for h in hidden), int(out_size)
+        sizes = [self.in_size, *self.hidden, self.out_size]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+            bound = 1.0 / math.sqrt(fan_in)
+            self.weights.append(nn.Parameter(torch.empty(self.num, fan_in, fan_out).uniform_(-bound, bound)))
+            self.biases.append(nn.Parameter(torch.empty(self.num, fan_out).uniform_(-bound, bound)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        lead = x.shape[:-1]
+        x = x.reshape(-1, self.in_size)
+        n, K = x.shape[0], self.num
+        if K == 0:
+            return x.new_zeros(*lead, 0, self.out_size)
+        # the shared input is broadcast (a view, no copy) to (K, N, in); every layer is one batched matmul
+        h = torch.baddbmm(self.biases[0][:, None, :], x.unsqueeze(0).expand(K, n, self.in_size), self.weights[0])
+        for W, b in zip(list(self.weights)[1:], list(self.biases)[1:]):
+            h = torch.baddbmm(b[:, None, :], torch.relu(h), W)
+        return h.transpose(0, 1).reshape(*lead, K, self.out_size)
+
+    def select(self, keep: Sequence[int]) -> "StackedMLP":
+        """A new StackedMLP holding copies of networks ``keep`` (in that order)."""
+        out = StackedMLP(len(keep), self.in_size, self.hidden, self.out_size)
+        idx = torch.as_tensor(list(keep), dtype=torch.long)
+        with torch.no_grad():
+            for dst, src in zip(list(out.weights) + list(out.biases), list(self.weights) + list(self.biases)):
+                dst.copy_(src[idx])
+        return out
+
+
+class RecurrentEncoder(nn.Module):
+    """FC(ReLU) encoder followed by a GRU or LSTM (optionally bidirectional).
+
+    ``forward(x, mask, state)`` maps ``(B, T, F)`` to ``(B, T, H)`` (``2H`` if
+    bidirectional) and returns the final recurrent state. The causal encoder
+    runs unpacked: padding sits after the real steps, so it cannot influence
+    them. The bidirectional one packs by the mask lengths so padding never
+    enters the backward direction.
+    """
+
+    def __init__(self, in_size: int, encoder: Sequence[int], hidden: int, cell: str = "gru", layers: int = 1, bidirectional: bool = False):
+        super().__init__()
+        if cell not in ("gru", "lstm"):
+            raise ValueError(f"recurrent cell must be 'gru' or 'lstm', got {cell!r}")
+        self.cell, self.hidden, self.layers, self.bidirectional = cell, int(hidden), int(layers), bool(bidirectional)
+        self.encoder = mlp(in_size, encoder)
+        enc_out = encoder[-1] if len(encoder) else in_size
+        rnn = nn.GRU if cell == "gru" else nn.LSTM
+        self.rnn = rnn(enc_out, self.hidden, num_layers=self.layers, batch_first=True, bidirectional=self.bidirectional)
+        self.out_size = self.hidden * (2 if self.bidirectional else 1)
+
+    def initial_state(self, batch: int) -> torch.Tensor:
+        """Zero recurrent state ``(layers*dirs, B, H)`` (GRU) or ``(2, layers*dirs, B, H)`` (LSTM: h and c stacked)."""
+        d = self.layers * (2 if self.bidirectional else 1)
+        shape = (d, batch, self.hidden) if self.cell == "gru" else (2, d, batch, self.hidden)
+        return torch.zeros(shape)
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None):
+        z = self.encoder(x)
+        if state is None:
+            state = self.initial_state(x.shape[0]).to(x)
+        hx = state if self.cell == "gru" else (state[0].contiguous(), state[1].contiguous())
+        if self.bidirectional and mask is not None:
+            lengths = mask.sum(1).clamp(min=1).cpu()
+            packed = nn.utils.rnn.pack_padded_sequence(z, lengths, batch_first=True, enforce_sorted=False)
+            out, hn = self.rnn(packed, hx)
+            out, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=x.shape[1])
+        elif x.shape[1] == 1 and self.cell == "gru" and self.layers == 1 and not self.bidirectional:
+            # single control step (policy): the fused cell skips nn.GRU's sequence machinery
+            r = self.rnn
+            h1 = torch.gru_cell(z[:, 0], hx[0], r.weight_ih_l0, r.weight_hh_l0, r.bias_ih_l0, r.bias_hh_l0)
+            out, hn = h1[:, None], h1[None]
+        else:
+            out, hn = self.rnn(z, hx)
+        if self.cell == "lstm":
+            hn = torch.stack(hn)
+        return out, hn

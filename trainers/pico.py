@@ -1,0 +1,244 @@
+"""PICO: a recurrent metacontroller blending a library of behavior primitives (the paper's method).
+
+Model (paper Fig. 6), on normalized states ``s_t`` and actions:
+
+* metacontroller: FC(ReLU) encoder -> GRU/LSTM -> FC -> softmax over the ``K``
+  primitives, giving ``lambda_t = p(pi | s_<=t)`` and the latent ``h_t``;
+* primitive library: ``K`` FC(ReLU) networks with a linear last layer,
+  ``pi_k(s_t) -> a``, evaluated as one batched op (:class:`~trainers.nets.StackedMLP`);
+* blended action ``a_hat_t = sum_k lambda_t[k] pi_k(s_t)``; label ``argmax_k lambda_t[k]``.
+
+The loss is the masked squared error of ``a_hat_t`` against the recorded
+action, nothing else (no label term). The primitives are in two groups: the
+pretrained ``library`` (loaded from ``pico-train pretrain``, frozen by default;
+``missing`` names are dropped from it) and ``gap`` primitives, randomly
+initialized and always trained. Gap discovery = a library with missing
+primitives plus ``new_primitives`` gap primitives; fully unsupervised = no
+library at all.
+
+With ``bidirectional=True`` the metacontroller sees the whole demonstration
+(offline segmentation only; such a model is not a policy).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from pico_gym import datasets
+from trainers.checkpoint import CheckpointError, TrainedModel
+from trainers.data import Normalizer, default_feature_set, fit_state_normalizer, make_splits, resolve_features
+from trainers.nets import RecurrentEncoder, StackedMLP
+from trainers.training import TrainConfig
+
+__all__ = ["PicoConfig", "PicoModel", "PicoOutput", "blend_actions", "mixture_mse", "build_pico", "fit_pico", "env_defaults"]
+
+
+@dataclasses.dataclass
+class PicoConfig(TrainConfig):
+    """PICO: recurrent metacontroller + primitive library, trained on reconstruction MSE only."""
+
+    library: str | None = None
+    """pretrained primitive library (library.pt or its run folder from `pico-train pretrain`); none = all primitives new"""
+    missing: tuple[str, ...] = ()
+    """primitive names to remove from the library (gap discovery), e.g. --missing grasp"""
+    new_primitives: int | None = None
+    """randomly initialized gap primitives to add (default: number of --missing, or all the dataset's primitives without a library)"""
+    freeze_library: bool = True
+    """keep the pretrained library's weights fixed (else fine-tune them)"""
+    encoder: tuple[int, ...] = (128,)
+    """metacontroller FC(ReLU) encoder layer sizes"""
+    hidden: int = 128
+    """metacontroller recurrent state size"""
+    cell: str = "gru"
+    """metacontroller recurrent cell: gru or lstm"""
+    bidirectional: bool = False
+    """bidirectional metacontroller (offline segmentation only: sees the future, cannot be a policy)"""
+    primitive_hidden: tuple[int, ...] = (256, 256)
+    """hidden layer sizes of new primitives when there is no library (with a library its sizes are used)"""
+    loss: str = "blend"
+    """reconstruction loss: 'blend' = squared error of the blended action (the paper); 'mixture' = lambda-weighted squared error of each primitive's action (sharper, more specialized primitives)"""
+    eval_batch_size: int = 32
+    """episodes per batch when evaluating whole test episodes"""
+
+    def __post_init__(self):
+        if self.loss not in ("blend", "mixture"):
+            raise ValueError(f"loss must be 'blend' or 'mixture', got {self.loss!r}")
+        if self.cell not in ("gru", "lstm"):
+            raise ValueError(f"cell must be 'gru' or 'lstm', got {self.cell!r}")
+
+
+def mixture_mse(lam: torch.Tensor, primitive_actions: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``sum_k lam_k * mean_a (pi_k(s) - a)^2`` averaged over real steps: each primitive is scored on its own action.
+
+    Still a pure reconstruction loss (no labels); unlike the blended loss it
+    cannot be lowered by two primitives jointly cancelling their errors, so the
+    gap primitive learns the missing behaviour itself rather than a residual.
+    """
+    err = ((primitive_actions - target.unsqueeze(-2)) ** 2).mean(-1)
+    per_step = (lam * err).sum(-1)
+    m = mask.to(per_step.dtype)
+    return (per_step * m).sum() / m.sum().clamp(min=1.0)
+
+
+def env_defaults(env_id: str) -> dict[str, Any]:
+    """Per-env defaults: long Husky demos use 200-step truncated BPTT; dial demos train as full sequences."""
+    if "Husky" in env_id:
+        return {"window": 200, "batch_size": 8, "epochs": 60}
+    if "Dial" in env_id:
+        return {"window": None, "batch_size": 32, "epochs": 80}
+    return {}
+
+
+def blend_actions(lam: torch.Tensor, primitive_actions: torch.Tensor) -> torch.Tensor:
+    """``a_hat = sum_k lam[..., k] * primitive_actions[..., k, :]``."""
+    return torch.einsum("...k,...ka->...a", lam, primitive_actions)
+
+
+@dataclasses.dataclass
+class PicoOutput:
+    """What :meth:`PicoModel.forward` returns (normalized action units)."""
+
+    action: torch.Tensor
+    """blended action ``(B, T, A)``"""
+    lam: torch.Tensor
+    """primitive distribution ``(B, T, K)``"""
+    logits: torch.Tensor
+    """pre-softmax scores ``(B, T, K)``"""
+    h: torch.Tensor
+    """latent embedding (recurrent outputs) ``(B, T, H)``"""
+    primitive_actions: torch.Tensor
+    """each primitive's action ``(B, T, K, A)``"""
+    state: torch.Tensor
+    """final recurrent state (pass back to continue the sequences)"""
+
+
+class PicoModel(nn.Module):
+    """Metacontroller + primitives; ``forward(states, mask, state) -> PicoOutput``."""
+
+    def __init__(
+        self,
+        state_size: int,
+        action_size: int,
+        library_names: Sequence[str],
+        gap_names: Sequence[str],
+        encoder: Sequence[int] = (128,),
+        hidden: int = 128,
+        cell: str = "gru",
+        primitive_hidden: Sequence[int] = (256, 256),
+        bidirectional: bool = False,
+        freeze_library: bool = True,
+    ):
+        super().__init__()
+        self.library_names, self.gap_names = list(library_names), list(gap_names)
+        self.num_primitives = len(self.library_names) + len(self.gap_names)
+        if self.num_primitives < 1:
+            raise ValueError("PICO needs at least one primitive (library or new)")
+        self.causal = not bidirectional
+        self.metacontroller = RecurrentEncoder(state_size, encoder, hidden, cell=cell, bidirectional=bidirectional)
+        self.head = nn.Linear(self.metacontroller.out_size, self.num_primitives)
+        nn.init.zeros_(self.head.bias)  # start from a uniform blend
+        self.library = StackedMLP(len(self.library_names), state_size, primitive_hidden, action_size)
+        self.gap = StackedMLP(len(self.gap_names), state_size, primitive_hidden, action_size)
+        self.library.requires_grad_(not freeze_library)
+
+    @property
+    def primitive_names(self) -> list[str]:
+        return self.library_names + self.gap_names
+
+    def initial_state(self, batch: int) -> torch.Tensor:
+        return self.metacontroller.initial_state(batch)
+
+    def primitive_actions(self, states: torch.Tensor) -> torch.Tensor:
+        """``(..., F) -> (..., K, A)``: library primitives first, then gap primitives."""
+        parts = [m(states) for m in (self.library, self.gap) if m.num > 0]
+        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-2)
+
+    def forward(self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None) -> PicoOutput:
+        h, new_state = self.metacontroller(states, mask, state)
+        logits = self.head(h)
+        lam = torch.softmax(logits, dim=-1)
+        prim = self.primitive_actions(states)
+        return PicoOutput(blend_actions(lam, prim), lam, logits, h, prim, new_state)
+
+
+def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.ndarray) -> TrainedModel:
+    """Create the (untrained) PICO model for ``dataset``: load/trim the library, add gap primitives, fit normalizers."""
+    names = dataset.primitive_names
+    if cfg.library is not None:
+        lib = TrainedModel.load(cfg.library)
+        if lib.kind != "library":
+            raise CheckpointError(f"{cfg.library}: expected a primitive library from `pico-train pretrain`, got a {lib.kind!r} checkpoint")
+        if lib.env_id != dataset.env_id:
+            raise ValueError(f"library was trained on {lib.env_id}, dataset is {dataset.env_id}")
+        if cfg.features is not None and cfg.features != lib.features.name:
+            raise ValueError(f"--features {cfg.features!r} differs from the library's feature set {lib.features.name!r}")
+        if sorted(int(i) for i in train_idx) != sorted(int(i) for i in lib.train_episodes):
+            raise ValueError(
+                "the library was pretrained on a different train split than this fit uses "
+                "(pass the same --split-seed to pretrain and fit, and the same dataset)"
+            )
+        unknown = [m for m in cfg.missing if m not in lib.primitive_names]
+        if unknown:
+            raise ValueError(f"--missing {unknown} not in the library's primitives {lib.primitive_names}")
+        keep = [i for i, n in enumerate(lib.primitive_names) if n not in cfg.missing]
+        features, state_norm, action_norm = lib.features, lib.state_norm, lib.action_norm
+        lib_names = [lib.primitive_names[i] for i in keep]
+        prim_hidden = tuple(lib.model.hidden)
+        n_new = len(cfg.missing) if cfg.new_primitives is None else cfg.new_primitives
+        lib_net = lib.model.select(keep)
+    else:
+        if cfg.missing:
+            raise ValueError("--missing needs a --library to remove primitives from")
+        features = resolve_features(dataset, cfg.features or default_feature_set(dataset.env_id))
+        train_eps = [dataset.episodes[i] for i in train_idx]
+        state_norm = fit_state_normalizer(features, train_eps)
+        action_norm = Normalizer.fit([e.actions for e in train_eps])
+        lib_names, prim_hidden, lib_net = [], tuple(cfg.primitive_hidden), None
+        n_new = len(names) if cfg.new_primitives is None else cfg.new_primitives
+    kwargs = {
+        "state_size": features.size,
+        "action_size": int(dataset.episodes[0].actions.shape[1]),
+        "library_names": lib_names,
+        "gap_names": [f"new_{i}" for i in range(n_new)],
+        "encoder": list(cfg.encoder),
+        "hidden": cfg.hidden,
+        "cell": cfg.cell,
+        "primitive_hidden": list(prim_hidden),
+        "bidirectional": cfg.bidirectional,
+        "freeze_library": cfg.freeze_library,
+    }
+    model = PicoModel(**kwargs)
+    if lib_net is not None:
+        model.library.load_state_dict(lib_net.state_dict())
+    from trainers.config import config_to_dict
+
+    return TrainedModel(
+        kind="pico",
+        model=model,
+        model_kwargs=kwargs,
+        config=config_to_dict(cfg),
+        env_id=dataset.env_id,
+        env_kwargs=dict(dataset.metadata.get("env_kwargs", {})),
+        dataset_primitive_names=names,
+        primitive_names=model.primitive_names,
+        features=features,
+        state_norm=state_norm,
+        action_norm=action_norm,
+        train_episodes=[int(i) for i in train_idx],
+    )
+
+
+def fit_pico(cfg: PicoConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
+    """Train PICO per ``cfg``; returns the best model and a summary with the test-split metrics."""
+    from trainers.training import fit_sequence_model, seed_everything
+
+    dataset = dataset if dataset is not None else datasets.load(cfg.data)
+    seed_everything(cfg.seed, cfg.threads)
+    splits = make_splits(dataset, cfg.split_seed)
+    trained = build_pico(cfg, dataset, splits["train"])
+    return fit_sequence_model(cfg, dataset, trained, splits, desc=f"pico s{cfg.seed}")

@@ -1,0 +1,199 @@
+"""A trained causal model as a Gym policy (stable-baselines3 ``predict`` interface), and closed-loop rollouts.
+
+:class:`PicoPolicy` wraps a PICO (or recurrent BC) checkpoint the way
+robomimic's ``RolloutPolicy`` does: it extracts the model's state features
+from raw (batched) Dict observations, normalizes them, steps the recurrent
+metacontroller one control step, de-normalizes the action and clips it to the
+action space. The recurrent state travels in ``state`` (numpy, batch axis
+second to last) and is zeroed for every env whose ``episode_start`` is True,
+as ``stable_baselines3.common.evaluation.evaluate_policy`` expects.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from trainers.checkpoint import TrainedModel
+
+__all__ = ["PicoPolicy", "StopOnSuccess", "evaluate_closed_loop", "make_env", "record_video"]
+
+
+class PicoPolicy:
+    """``predict(observation, state, episode_start, deterministic) -> (action, state)`` for a trained model.
+
+    Args:
+        trained: a :class:`TrainedModel` or a checkpoint path / run folder.
+        mode: ``"blend"`` (the paper's ``sum_k lambda_k pi_k(s)``) or
+            ``"argmax"`` (execute only the most likely primitive's action).
+        action_low, action_high: clip bounds (default ``[-1, 1]``, the pico_gym action space).
+    """
+
+    def __init__(
+        self,
+        trained: TrainedModel | str | os.PathLike,
+        mode: Literal["blend", "argmax"] = "blend",
+        action_low: float | np.ndarray = -1.0,
+        action_high: float | np.ndarray = 1.0,
+    ):
+        self.trained = trained if isinstance(trained, TrainedModel) else TrainedModel.load(trained)
+        model = self.trained.model
+        if self.trained.kind == "library":
+            raise ValueError("a primitive library alone is not a policy; load a `pico-train fit` or `bc` checkpoint")
+        if not getattr(model, "causal", False):
+            raise ValueError("this model has a bidirectional metacontroller (it sees the future): it cannot act as a policy")
+        if mode not in ("blend", "argmax"):
+            raise ValueError(f"mode must be 'blend' or 'argmax', got {mode!r}")
+        if mode == "argmax" and self.trained.kind != "pico":
+            raise ValueError(f"mode 'argmax' needs a PICO model, this checkpoint is {self.trained.kind!r}")
+        self.model, self.mode = model.eval(), mode
+        self.low, self.high = action_low, action_high
+        self.last_lambda: np.ndarray | None = None  # (n_envs, K) primitive distribution of the last call
+        self._s_mean = torch.as_tensor(self.trained.state_norm.mean, dtype=torch.float32)
+        self._s_std = torch.as_tensor(self.trained.state_norm.std, dtype=torch.float32)
+        self._a_mean = torch.as_tensor(self.trained.action_norm.mean, dtype=torch.float32)
+        self._a_std = torch.as_tensor(self.trained.action_norm.std, dtype=torch.float32)
+
+    @property
+    def primitive_names(self) -> list[str]:
+        return list(self.trained.primitive_names)
+
+    def initial_state(self, n_envs: int) -> np.ndarray:
+        """Zero recurrent state for ``n_envs`` envs."""
+        return self.model.initial_state(n_envs).numpy()
+
+    @torch.inference_mode()
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: np.ndarray | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One control step for a batch of envs (or one unbatched observation).
+
+        The model is deterministic; ``deterministic`` is accepted for API compatibility.
+        """
+        obs0 = np.asarray(observation["observation"])
+        single = obs0.ndim == 1
+        feats = self.trained.features.extract({k: np.atleast_2d(np.asarray(v)) for k, v in observation.items()})
+        n = feats.shape[0]
+        x = (torch.from_numpy(feats) - self._s_mean) / self._s_std
+        if self.trained.state_norm.clip is not None:
+            x = x.clamp(-self.trained.state_norm.clip, self.trained.state_norm.clip)
+        h = self.model.initial_state(n) if state is None else torch.as_tensor(np.array(state, dtype=np.float32, copy=True))
+        if h.shape[-2] != n:
+            raise ValueError(f"recurrent state is for {h.shape[-2]} envs, observation has {n}")
+        if episode_start is not None:
+            start = torch.as_tensor(np.asarray(episode_start, dtype=bool).reshape(-1))
+            h[..., start, :] = 0.0
+        out = self.model(x[:, None, :], None, h)
+        if self.mode == "argmax":
+            k = out.lam[:, 0].argmax(-1)
+            a = out.primitive_actions[torch.arange(n), 0, k]
+        else:
+            a = out.action[:, 0]
+        if hasattr(out, "lam"):
+            self.last_lambda = out.lam[:, 0].numpy()
+        action = np.clip((a * self._a_std + self._a_mean).numpy(), self.low, self.high).astype(np.float32)
+        new_state = out.state.numpy()
+        return (action[0] if single else action), new_state
+
+
+class StopOnSuccess(gym.Wrapper):
+    """Terminate an episode at the first step with ``info["is_success"]`` (how the demos were recorded)."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if info.get("is_success", False):
+            terminated = True
+        return obs, reward, terminated, truncated, info
+
+
+def make_env(env_id: str, env_kwargs: dict[str, Any] | None = None, stop_on_success: bool = True, **make_kwargs) -> gym.Env:
+    """``gym.make`` a pico_gym env (registering them first), optionally stopping at success."""
+    import pico_gym  # noqa: F401  (registers the envs)
+
+    env = gym.make(env_id, **{**(env_kwargs or {}), **make_kwargs})
+    return StopOnSuccess(env) if stop_on_success else env
+
+
+def evaluate_closed_loop(
+    policy: PicoPolicy,
+    episodes: int = 100,
+    n_envs: int = 1,
+    seed: int = 0,
+    stop_on_success: bool = True,
+) -> dict[str, float]:
+    """Run ``evaluate_policy`` on the checkpoint's env; returns mean return, success rate, episode length."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    tm = policy.trained
+    venv = DummyVecEnv([lambda: Monitor(make_env(tm.env_id, tm.env_kwargs, stop_on_success)) for _ in range(n_envs)])
+    venv.seed(seed)
+    successes: list[bool] = []
+
+    def on_step(locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
+        if locals_["done"]:
+            i = locals_["i"]
+            if locals_["episode_counts"][i] < locals_["episode_count_targets"][i]:
+                successes.append(bool(locals_["info"].get("is_success", False)))
+
+    try:
+        rewards, lengths = evaluate_policy(
+            policy, venv, n_eval_episodes=episodes, deterministic=True, return_episode_rewards=True, callback=on_step, warn=False
+        )
+    finally:
+        venv.close()
+    return {
+        "episodes": len(rewards),
+        "mean_return": float(np.mean(rewards)),
+        "std_return": float(np.std(rewards)),
+        "success_rate": float(np.mean(successes)) if successes else float("nan"),
+        "mean_length": float(np.mean(lengths)),
+    }
+
+
+def record_video(policy: PicoPolicy, path: str | os.PathLike, seed: int = 0, max_steps: int | None = 1000, fps: int | None = None) -> Path:
+    """Render one closed-loop episode headlessly (``rgb_array``, ``MUJOCO_GL=egl`` unless set) to ``path``.
+
+    Frames are streamed to the file (no frame list in memory); ``max_steps`` caps the length.
+    """
+    try:
+        import imageio.v2 as imageio
+    except ImportError:
+        raise RuntimeError("saving a video needs imageio: pip install 'imageio[ffmpeg]' (or pico_gym[video])") from None
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    tm = policy.trained
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    env = make_env(tm.env_id, tm.env_kwargs, stop_on_success=True, render_mode="rgb_array")
+    try:
+        fps = fps or int(env.metadata.get("render_fps", 25))
+        try:
+            writer = imageio.get_writer(path, fps=fps) if path.suffix != ".gif" else imageio.get_writer(path, duration=1.0 / fps)
+        except (ValueError, RuntimeError, ImportError) as exc:
+            raise RuntimeError(f"could not open {path} for writing ({exc}); for .mp4 install imageio-ffmpeg, or use a .gif path") from exc
+        with writer:
+            obs, _ = env.reset(seed=seed)
+            state, start = None, np.ones(1, bool)
+            writer.append_data(env.render())
+            steps = 0
+            while True:
+                action, state = policy.predict(obs, state, start)
+                start = np.zeros(1, bool)
+                obs, _, terminated, truncated, _ = env.step(action)
+                writer.append_data(env.render())
+                steps += 1
+                if terminated or truncated or (max_steps is not None and steps >= max_steps):
+                    break
+    finally:
+        env.close()
+    return path

@@ -1,0 +1,320 @@
+"""The training loop every method shares: Adam, clipping, early stopping, run folders, resume.
+
+A run lives in ``<run_dir>/<name>/``:
+
+* ``config.json``: the resolved config;
+* ``metrics.jsonl``: one JSON line per epoch (train loss, val MSE, val label accuracy, time);
+* ``last.pt``: model + optimizer + early-stopping state, rewritten every epoch (resume point);
+* ``best.pt``: the model with the lowest validation MSE so far (what ``eval``/``rollout`` load);
+* ``eval.json``: the final test-split metrics.
+
+Determinism: the weights are initialized under ``torch.manual_seed(seed)`` and
+epoch ``e`` shuffles with ``numpy.random.default_rng([seed, e])``, so a
+resumed run continues exactly as the uninterrupted one would have.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+import torch
+from torch import nn
+
+from trainers.checkpoint import TrainedModel, load_checkpoint
+from trainers.config import config_to_dict
+
+__all__ = ["TrainConfig", "Run", "masked_mse", "run_name", "seed_everything", "train_loop", "split_train_val"]
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    """Settings shared by every trainer."""
+
+    data: str = ""
+    """dataset file (.npz) written by `pico-train collect`"""
+    seed: int = 0
+    """seed of weight init, minibatch order and the train/validation carve-out"""
+    split_seed: int | None = None
+    """re-split the dataset's demos into train/test with this seed (default: the split stored in the dataset)"""
+    features: str | None = None
+    """named state feature set (see trainers.data.FEATURE_SETS; default: the env's 'paper' set)"""
+    epochs: int = 100
+    """maximum number of epochs"""
+    batch_size: int = 16
+    """episodes per minibatch (steps per minibatch for per-step trainers)"""
+    lr: float = 1e-3
+    """Adam learning rate"""
+    weight_decay: float = 0.0
+    """Adam weight decay"""
+    grad_clip: float = 1.0
+    """clip the global gradient norm to this value (0 = off)"""
+    window: int | None = None
+    """truncated-BPTT window in steps, recurrent state carried between windows (default: full sequences)"""
+    patience: int = 15
+    """early stopping: stop after this many epochs without a better validation MSE"""
+    val_fraction: float = 0.1
+    """fraction of the training demos held out for validation / early stopping"""
+    max_train_noise: float | None = None
+    """train and validate only on demos whose DART noise level is <= this (the test split is never filtered)"""
+    run_dir: str = "runs"
+    """parent folder of the run folders"""
+    name: str | None = None
+    """run name (default: <env>__<exp>__s<seed>__<time>)"""
+    exp_name: str = "pico"
+    """experiment name used in the run name"""
+    resume: bool = False
+    """continue the run folder `name` from its last.pt if it exists"""
+    progress: bool = True
+    """show a progress bar"""
+    threads: int = 1
+    """torch CPU threads"""
+
+
+def seed_everything(seed: int, threads: int = 1) -> None:
+    """Seed torch, set deterministic algorithms and the thread count."""
+    torch.manual_seed(seed)
+    torch.set_num_threads(max(1, int(threads)))
+    torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+def run_name(env_id: str, exp_name: str, seed: int) -> str:
+    """``<env short name>__<exp>__s<seed>__<YYYYmmdd-HHMMSS>`` (CleanRL style)."""
+    short = env_id.split("/")[-1].replace("-", "_")
+    return f"{short}__{exp_name}__s{seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def filter_by_noise(dataset, idx: np.ndarray, max_noise: float | None) -> np.ndarray:
+    """The demos of ``idx`` whose DART noise level is at most ``max_noise`` (all of them for None)."""
+    idx = np.asarray(idx, dtype=np.int64)
+    if max_noise is None:
+        return idx
+    keep = idx[[dataset.episodes[i].noise_level <= max_noise + 1e-12 for i in idx]]
+    if keep.size == 0:
+        levels = sorted({dataset.episodes[i].noise_level for i in idx})
+        raise ValueError(f"no training demo has noise level <= {max_noise}; levels present: {levels}")
+    return keep
+
+
+def split_train_val(train_idx: np.ndarray, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Seeded carve-out of validation demos from the training demos (at least one each when possible)."""
+    train_idx = np.asarray(train_idx, dtype=np.int64)
+    n = train_idx.size
+    n_val = int(round(val_fraction * n))
+    if val_fraction > 0 and n >= 2:
+        n_val = min(max(n_val, 1), n - 1)
+    perm = np.random.default_rng([seed, 0x7A1]).permutation(n)
+    return np.sort(train_idx[perm[n_val:]]), np.sort(train_idx[perm[:n_val]])
+
+
+def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean squared error over the real (mask=1) steps and all action dims; padding contributes nothing."""
+    m = mask.to(pred.dtype).unsqueeze(-1)
+    count = m.sum() * pred.shape[-1]
+    return ((pred - target) ** 2 * m).sum() / count.clamp(min=1.0)
+
+
+class Run:
+    """A run folder: config, metrics lines, checkpoints."""
+
+    def __init__(self, run_dir: str | Path, name: str, config: Any, resume: bool = False):
+        self.path = Path(run_dir) / name
+        self.name = name
+        if self.path.exists() and any(self.path.iterdir()) and not resume:
+            raise FileExistsError(f"run folder {str(self.path)!r} exists; pass --resume to continue it or pick another --name")
+        self.path.mkdir(parents=True, exist_ok=True)
+        (self.path / "config.json").write_text(json.dumps(config_to_dict(config), indent=2, sort_keys=True) + "\n")
+
+    def log(self, record: dict[str, Any]) -> None:
+        with open(self.path / "metrics.jsonl", "a") as fh:
+            fh.write(json.dumps(record, sort_keys=True) + "\n")
+
+    def write_json(self, filename: str, data: Any) -> Path:
+        p = self.path / filename
+        p.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+        return p
+
+    @property
+    def last(self) -> Path:
+        return self.path / "last.pt"
+
+    @property
+    def best(self) -> Path:
+        return self.path / "best.pt"
+
+
+def train_loop(
+    trained: TrainedModel,
+    cfg: TrainConfig,
+    run: Run | None,
+    epoch_batches: Callable[[np.random.Generator], Iterable[Any]],
+    batch_loss: Callable[[Any, Any], tuple[torch.Tensor, Any]],
+    validate: Callable[[], dict[str, float]],
+    desc: str = "train",
+) -> dict[str, Any]:
+    """Train ``trained.model`` with Adam; early-stop on ``validate()["val_mse"]``; returns a summary.
+
+    ``batch_loss(batch, carried_state) -> (loss, new_state)`` is called for each
+    minibatch; the state it returns is handed (detached) to the next batch,
+    which uses it only if the batch says ``carry``. The best weights are loaded
+    back into ``trained.model`` at the end.
+    """
+    model = trained.model
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay) if params else None
+    start_epoch, best_val, bad_epochs = 0, math.inf, 0
+    best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    if run is not None and cfg.resume and run.last.is_file():
+        payload = load_checkpoint(run.last)
+        model.load_state_dict(payload["state_dict"])
+        ts = payload["train_state"]
+        if opt is not None and ts.get("optimizer"):
+            opt.load_state_dict(ts["optimizer"])
+        start_epoch, best_val, bad_epochs = int(ts["epoch"]), float(ts["best_val"]), int(ts["bad_epochs"])
+        if run.best.is_file():
+            best_state = load_checkpoint(run.best)["state_dict"]
+    bar = None
+    if cfg.progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=cfg.epochs, initial=start_epoch, desc=desc, unit="epoch", dynamic_ncols=True)
+    history: list[dict[str, Any]] = []
+    steps_seen, t_train = 0, 0.0
+    stopped_early = False
+    try:
+        for epoch in range(start_epoch, cfg.epochs):
+            if bad_epochs >= cfg.patience:
+                stopped_early = True
+                break
+            model.train()
+            rng = np.random.default_rng([cfg.seed, epoch])
+            t0 = time.perf_counter()
+            total, count, state = 0.0, 0, None
+            for batch in epoch_batches(rng):
+                loss, state = batch_loss(batch, state)
+                if state is not None:
+                    state = state.detach()
+                if opt is not None and loss.requires_grad:
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    if cfg.grad_clip > 0:
+                        nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+                    opt.step()
+                n = int(batch.mask.sum()) if hasattr(batch, "mask") else len(batch[0])
+                total += float(loss.detach()) * n
+                count += n
+            dt = time.perf_counter() - t0
+            t_train += dt
+            steps_seen += count
+            model.eval()
+            with torch.no_grad():
+                val = validate()
+            record = {"epoch": epoch + 1, "train_loss": total / max(count, 1), **val, "epoch_s": dt, "steps_per_s": count / max(dt, 1e-9)}
+            history.append(record)
+            improved = val["val_mse"] < best_val - 1e-9
+            if improved:
+                best_val, bad_epochs = val["val_mse"], 0
+                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            else:
+                bad_epochs += 1
+            if run is not None:
+                run.log(record)
+                if improved:
+                    trained.save(run.best)
+                train_state = {
+                    "optimizer": opt.state_dict() if opt is not None else {},
+                    "epoch": epoch + 1,
+                    "best_val": best_val,
+                    "bad_epochs": bad_epochs,
+                }
+                trained.save(run.last, train_state=train_state)
+            if bar is not None:
+                post = {"train": f"{record['train_loss']:.4g}", "val": f"{val['val_mse']:.4g}"}
+                if "val_label_acc" in val:
+                    post["val_acc"] = f"{val['val_label_acc']:.3f}"
+                bar.set_postfix(post)
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    model.load_state_dict(best_state)
+    model.eval()
+    return {
+        "best_val_mse": best_val,
+        "epochs_run": len(history),
+        "stopped_early": stopped_early or bad_epochs >= cfg.patience,
+        "train_steps_per_s": steps_seen / max(t_train, 1e-9),
+        "history": history,
+    }
+
+
+def fit_sequence_model(
+    cfg: TrainConfig,
+    dataset,
+    trained: TrainedModel,
+    splits: dict[str, np.ndarray],
+    desc: str = "train",
+) -> tuple[TrainedModel, dict[str, Any]]:
+    """Train a sequence model (PICO or recurrent BC) on the train split; evaluate on the test split.
+
+    Validation demos are carved out of the training split; the best
+    validation-MSE weights are kept. Writes the run folder unless
+    ``cfg.run_dir`` is empty.
+    """
+    from trainers.data import sequence_data, training_batches
+    from trainers.evaluation import evaluate, label_mapping, label_scores, predict_sequences
+
+    if getattr(cfg, "bidirectional", False) and cfg.window is not None:
+        raise ValueError("a bidirectional model needs full sequences: leave --window unset")
+    train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
+    if len(val_idx) == 0:
+        val_idx = train_idx  # a single training demo: validate on it (tiny smoke runs only)
+    feats, sn, an = trained.features, trained.state_norm, trained.action_norm
+    train = sequence_data([dataset.episodes[i] for i in train_idx], feats, sn, an)
+    val = sequence_data([dataset.episodes[i] for i in val_idx], feats, sn, an)
+    model = trained.model
+    fixed = label_mapping(trained)
+    n_pred, n_true = len(trained.primitive_names), len(trained.dataset_primitive_names)
+
+    use_mixture = getattr(cfg, "loss", "blend") == "mixture"
+    if use_mixture:
+        from trainers.pico import mixture_mse
+
+    def batch_loss(batch, state):
+        out = model(batch.states, batch.mask, state if batch.carry else None)
+        if use_mixture:
+            return mixture_mse(out.lam, out.primitive_actions, batch.actions, batch.mask), out.state
+        return masked_mse(out.action, batch.actions, batch.mask), out.state
+
+    def validate() -> dict[str, float]:
+        preds = predict_sequences(model, val, getattr(cfg, "eval_batch_size", 32))
+        se = sum(float(((p["action"] - a) ** 2).sum()) for p, a in zip(preds, val.actions))
+        res = {"val_mse": se / (val.num_steps * val.actions[0].shape[1])}
+        if "lam" in preds[0] and n_true:
+            res["val_label_acc"] = label_scores([p["lam"].argmax(-1) for p in preds], val.labels, n_pred, n_true, fixed)["label_accuracy"]
+        return res
+
+    name = cfg.name or run_name(dataset.env_id, cfg.exp_name, cfg.seed)
+    run = Run(cfg.run_dir, name, cfg, resume=cfg.resume) if cfg.run_dir else None
+    summary = train_loop(
+        trained,
+        cfg,
+        run,
+        lambda rng: training_batches(train, cfg.batch_size, rng, cfg.window),
+        batch_loss,
+        validate,
+        desc=desc,
+    )
+    test_eps = [dataset.episodes[i] for i in splits["test"]]
+    summary["test"] = evaluate(trained, test_eps, getattr(cfg, "eval_batch_size", 32)) if test_eps else {}
+    summary["run"] = str(run.path) if run is not None else None
+    summary["train_episodes"], summary["val_episodes"] = len(train_idx), len(val_idx)
+    if run is not None:
+        trained.save(run.best)
+        run.write_json("eval.json", {k: v for k, v in summary.items() if k != "history"})
+    return trained, summary
