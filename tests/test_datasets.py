@@ -269,3 +269,25 @@ def test_minari_export_opens_with_minari(dial_ds, tmp_path):
         np.testing.assert_allclose(ep.observations["observation"][:-1], src.observations["observation"])
     finally:
         os.environ.pop("MINARI_DATASETS_PATH", None)
+
+
+def test_cli_collect_minari_and_dataset_info(tmp_path, capsys):
+    import minari
+
+    from trainers.cli import main
+
+    assert main(["collect", DIAL, "--episodes", "2", "--format", "minari", "--out", "pico_gym/dial/cli-v0", "--minari-root", str(tmp_path)]) == 0
+    assert "saved Minari dataset" in capsys.readouterr().out
+    import os
+
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp_path)
+    try:
+        assert minari.load_dataset("pico_gym/dial/cli-v0").total_episodes == 2
+    finally:
+        os.environ.pop("MINARI_DATASETS_PATH", None)
+    out = tmp_path / "d.npz"
+    assert main(["collect", DIAL, "--episodes", "2", "--out", str(out), "--noise-levels", "0.1", "--hold-steps", "2", "4"]) == 0
+    capsys.readouterr()
+    assert main(["dataset-info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "episodes:       2" in text and "'levels': [0.1]" in text and "'hold_steps': [2, 4]" in text

@@ -46,6 +46,13 @@ def cmd_collect(args: argparse.Namespace) -> int:
     ds = datasets.collect(
         args.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers, only_success=not args.keep_failures, progress=True
     )
+    if args.format == "minari":
+        from pico_gym.datasets.minari_export import export_minari
+
+        export_minari(ds, args.out, root=args.minari_root)
+        print(datasets.summarize(ds))
+        print(f"saved Minari dataset {args.out!r} (open it with minari.load_dataset)")
+        return 0
     datasets.save(ds, args.out)
     print(datasets.summarize(ds))
     print(f"saved {args.out}")
@@ -188,6 +195,13 @@ def cmd_dart(args: argparse.Namespace) -> int:
     noise = datasets.DartNoise(hold_steps=hold, covariance=tuple(tuple(float(v) for v in row) for row in cov))
     ds = datasets.collect(dataset.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers,
                           env_kwargs=dataset.metadata.get("env_kwargs"), progress=True)
+    if args.format == "minari":
+        from pico_gym.datasets.minari_export import export_minari
+
+        export_minari(ds, args.out, root=args.minari_root)
+        print(datasets.summarize(ds))
+        print(f"saved Minari dataset {args.out!r} (open it with minari.load_dataset)")
+        return 0
     datasets.save(ds, args.out)
     print(datasets.summarize(ds))
     print(f"saved {args.out}")
@@ -216,7 +230,9 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("collect", help="collect expert demos with DART noise into a .npz dataset", formatter_class=fmt)
     c.add_argument("env_id", help="a pico_gym env id, e.g. pico_gym/HuskyUR5ReachGraspLift-v0")
     c.add_argument("--episodes", type=int, default=None, help="successful demos to keep (default: the env's paper default)")
-    c.add_argument("--out", required=True, help="output dataset file (.npz)")
+    c.add_argument("--out", required=True, help="output dataset file (.npz), or the Minari dataset id with --format minari")
+    c.add_argument("--format", choices=("npz", "minari"), default="npz", help="npz: pico_gym's file (docs/dataset.md); minari: a Minari dataset (extra pico_gym[minari])")
+    c.add_argument("--minari-root", default=None, help="with --format minari: Minari's datasets folder (default $MINARI_DATASETS_PATH or ~/.minari/datasets)")
     c.add_argument("--seed", type=int, default=0, help="collection seed (episode seeds and the train/test split)")
     c.add_argument("--workers", type=int, default=1, help="worker processes (does not change the data)")
     c.add_argument("--noise-levels", type=float, nargs="+", default=None, help="per-episode DART noise std levels, fraction of the action range (default: the env's)")

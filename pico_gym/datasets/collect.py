@@ -336,6 +336,9 @@ def summarize(dataset: DemoDataset) -> str:
     ]
     lines += [f"  {i:2d} {name:<12s} {counts[i]:8d} ({counts[i] / max(counts.sum(), 1):.1%})" for i, name in enumerate(names)]
     lines.append("splits:         " + ", ".join(f"{k}: {len(v)}" for k, v in sorted(dataset.splits.items())))
-    lines.append(f"format version: {dataset.metadata.get('format_version', '?')}, pico_gym {dataset.metadata.get('pico_gym_version', '?')}")
+    from pico_gym.datasets.format import FORMAT_VERSION
+
+    version = dataset.metadata.get("format_version", FORMAT_VERSION)  # absent until the dataset is saved
+    lines.append(f"format version: {version}, pico_gym {dataset.metadata.get('pico_gym_version', '?')}")
     return "\n".join(lines)
 
