@@ -46,17 +46,29 @@ def cmd_collect(args: argparse.Namespace) -> int:
     ds = datasets.collect(
         args.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers, only_success=not args.keep_failures, progress=True
     )
+    return _write_dataset(ds, args)
+
+
+def _write_dataset(ds, args: argparse.Namespace) -> int:
+    """Save a collected dataset as ``--format`` says (npz file or Minari dataset) and print its summary."""
+    from pico_gym import datasets
+
+    print(datasets.summarize(ds))
     if args.format == "minari":
         from pico_gym.datasets.minari_export import export_minari
 
         export_minari(ds, args.out, root=args.minari_root)
-        print(datasets.summarize(ds))
         print(f"saved Minari dataset {args.out!r} (open it with minari.load_dataset)")
-        return 0
-    datasets.save(ds, args.out)
-    print(datasets.summarize(ds))
-    print(f"saved {args.out}")
+    else:
+        datasets.save(ds, args.out)
+        print(f"saved {args.out}")
     return 0
+
+
+def _add_output_options(c: argparse.ArgumentParser) -> None:
+    c.add_argument("--out", required=True, help="output dataset file (.npz), or the Minari dataset id with --format minari")
+    c.add_argument("--format", choices=("npz", "minari"), default="npz", help="npz: pico_gym's file (docs/dataset.md); minari: a Minari dataset (extra pico_gym[minari])")
+    c.add_argument("--minari-root", default=None, help="with --format minari: Minari's datasets folder (default $MINARI_DATASETS_PATH or ~/.minari/datasets)")
 
 
 def cmd_dataset_info(args: argparse.Namespace) -> int:
@@ -195,17 +207,7 @@ def cmd_dart(args: argparse.Namespace) -> int:
     noise = datasets.DartNoise(hold_steps=hold, covariance=tuple(tuple(float(v) for v in row) for row in cov))
     ds = datasets.collect(dataset.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers,
                           env_kwargs=dataset.metadata.get("env_kwargs"), progress=True)
-    if args.format == "minari":
-        from pico_gym.datasets.minari_export import export_minari
-
-        export_minari(ds, args.out, root=args.minari_root)
-        print(datasets.summarize(ds))
-        print(f"saved Minari dataset {args.out!r} (open it with minari.load_dataset)")
-        return 0
-    datasets.save(ds, args.out)
-    print(datasets.summarize(ds))
-    print(f"saved {args.out}")
-    return 0
+    return _write_dataset(ds, args)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -230,9 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("collect", help="collect expert demos with DART noise into a .npz dataset", formatter_class=fmt)
     c.add_argument("env_id", help="a pico_gym env id, e.g. pico_gym/HuskyUR5ReachGraspLift-v0")
     c.add_argument("--episodes", type=int, default=None, help="successful demos to keep (default: the env's paper default)")
-    c.add_argument("--out", required=True, help="output dataset file (.npz), or the Minari dataset id with --format minari")
-    c.add_argument("--format", choices=("npz", "minari"), default="npz", help="npz: pico_gym's file (docs/dataset.md); minari: a Minari dataset (extra pico_gym[minari])")
-    c.add_argument("--minari-root", default=None, help="with --format minari: Minari's datasets folder (default $MINARI_DATASETS_PATH or ~/.minari/datasets)")
+    _add_output_options(c)
     c.add_argument("--seed", type=int, default=0, help="collection seed (episode seeds and the train/test split)")
     c.add_argument("--workers", type=int, default=1, help="worker processes (does not change the data)")
     c.add_argument("--noise-levels", type=float, nargs="+", default=None, help="per-episode DART noise std levels, fraction of the action range (default: the env's)")
@@ -289,7 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--data", default=None, help="dataset whose held-out demos measure the error (default: the training dataset)")
     c.add_argument("--split", default="test", help="held-out split used to estimate the covariance")
     c.add_argument("--episodes", type=int, required=True, help="demos to collect")
-    c.add_argument("--out", required=True, help="output dataset (.npz)")
+    _add_output_options(c)
     c.add_argument("--seed", type=int, default=1, help="collection seed (use a new one per DART round)")
     c.add_argument("--workers", type=int, default=1, help="collection worker processes")
     c.add_argument("--isotropic", action="store_true", help="use tr(Sigma)/d * I instead of the full covariance")
