@@ -57,13 +57,18 @@ class _StepBatch:
         self.carry = False
 
 
-def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
-    """Train the primitive library on the train split; returns it and a summary (per-primitive test MSE)."""
-    dataset = dataset if dataset is not None else datasets.load(cfg.data)
+def _seeded_setup(cfg, dataset: datasets.DemoDataset):
+    """Seed torch/numpy, split the demos and resolve the feature set: shared by the BC trainers."""
     seed_everything(cfg.seed, cfg.threads)
     splits = make_splits(dataset, cfg.split_seed)
     features = resolve_features(dataset, cfg.features or default_feature_set(dataset.env_id))
-    train_all = [dataset.episodes[i] for i in splits["train"]]
+    return splits, features, [dataset.episodes[i] for i in splits["train"]]
+
+
+def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
+    """Train the primitive library on the train split; returns it and a summary (per-primitive test MSE)."""
+    dataset = dataset if dataset is not None else datasets.load(cfg.data)
+    splits, features, train_all = _seeded_setup(cfg, dataset)
     state_norm = fit_state_normalizer(features, train_all)
     action_norm = Normalizer.fit([e.actions for e in train_all])
     names = dataset.primitive_names
@@ -196,10 +201,7 @@ class GRUBCModel(nn.Module):
 def fit_bc(cfg: BCConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
     """Train the plain recurrent BC policy; returns it and a summary with test metrics."""
     dataset = dataset if dataset is not None else datasets.load(cfg.data)
-    seed_everything(cfg.seed, cfg.threads)
-    splits = make_splits(dataset, cfg.split_seed)
-    features = resolve_features(dataset, cfg.features or default_feature_set(dataset.env_id))
-    train_all = [dataset.episodes[i] for i in splits["train"]]
+    splits, features, train_all = _seeded_setup(cfg, dataset)
     kwargs = {
         "state_size": features.size,
         "action_size": int(dataset.episodes[0].actions.shape[1]),
