@@ -27,7 +27,7 @@ def _time(fn, n: int) -> float:
     return (time.perf_counter() - t0) / n
 
 
-def bench(env_id: str, steps: int, repeats: int) -> dict[str, float]:
+def bench(env_id: str, steps: int, repeats: int, chunk: int = 100) -> dict[str, float]:
     wrapped = gym.make(env_id)
     env = wrapped.unwrapped
     obs, _ = wrapped.reset(seed=0)
@@ -41,41 +41,46 @@ def bench(env_id: str, steps: int, repeats: int) -> dict[str, float]:
         if term or trunc:
             obs, _ = wrapped.reset(seed=len(actions))
 
-    def time_env_step() -> tuple[float, list[np.ndarray]]:
-        """env.step over the recorded actions, keeping the controls it wrote for the raw replay."""
-        env.reset(seed=0)
-        ctrls = []
-        t0 = time.perf_counter()
-        for a in actions:
-            env.step(a)
-            ctrls.append(env.data.ctrl.copy())
-        return (time.perf_counter() - t0) / steps, ctrls
+    # the controls env.step writes for these actions, replayed by the raw loop (recorded untimed)
+    env.reset(seed=0)
+    ctrls = []
+    for a in actions:
+        env.step(a)
+        ctrls.append(env.data.ctrl.copy())
 
-    def time_raw(ctrls) -> float:
-        """Raw MuJoCo: the same physics steps from the same state with the same controls."""
-        env.reset(seed=0)
-        m, d, n_sub = env.model, env.data, env.n_substeps
-        t0 = time.perf_counter()
-        for c in ctrls:
-            d.ctrl[:] = c
-            mujoco.mj_step(m, d, nstep=n_sub)
-        return (time.perf_counter() - t0) / steps
+    # env.step (unwrapped and through gym.make's wrappers) and raw mj_step alternate in chunks of `chunk`
+    # control steps from the same MuJoCo state, so all three see the same machine load; the best time of
+    # each chunk over the repeats is kept
+    m, d, n_sub = env.model, env.data, env.n_substeps
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    start, after = np.empty(mujoco.mj_stateSize(m, spec)), np.empty(mujoco.mj_stateSize(m, spec))
+    n_chunks = -(-steps // chunk)
+    best = {k: np.full(n_chunks, np.inf) for k in ("env", "wrapped", "raw")}
 
-    # interleave repeats and keep the best of each: the machine is shared and noisy
-    t_unwrapped, t_raw = np.inf, np.inf
+    def timed(key: str, c: int, fn, items) -> None:
+        mujoco.mj_setState(m, d, start, spec)
+        t0 = time.perf_counter()
+        for x in items:
+            fn(x)
+        best[key][c] = min(best[key][c], time.perf_counter() - t0)
+
+    def raw_step(ctrl) -> None:
+        d.ctrl[:] = ctrl
+        mujoco.mj_step(m, d, nstep=n_sub)
+
     for _ in range(repeats):
-        t, ctrls = time_env_step()
-        t_unwrapped = min(t_unwrapped, t)
-        t_raw = min(t_raw, time_raw(ctrls))
-
-    wrapped.reset(seed=0)
-    n_wrapped = min(steps, wrapped.spec.max_episode_steps - 1)
-    it = iter(actions)
-    t_wrapped = _time(lambda: wrapped.step(next(it)), n_wrapped)
+        wrapped.reset(seed=0)
+        for c in range(n_chunks):
+            lo, hi = c * chunk, min(steps, (c + 1) * chunk)
+            mujoco.mj_getState(m, d, start, spec)
+            timed("wrapped", c, wrapped.step, actions[lo:hi])
+            timed("raw", c, raw_step, ctrls[lo:hi])
+            timed("env", c, env.step, actions[lo:hi])  # the env goes on from its own state
+    t_unwrapped, t_wrapped, t_raw = (best[k].sum() / steps for k in ("env", "wrapped", "raw"))
 
     env.reset(seed=0)
     obs = env._get_obs()
-    t_expert = _time(lambda: expert.act(obs), min(steps, 1000))
+    t_expert = min(_time(lambda: expert.act(obs), min(steps, 1000)) for _ in range(repeats))
     return {
         "unwrapped_sps": 1 / t_unwrapped,
         "wrapped_sps": 1 / t_wrapped,
@@ -90,11 +95,12 @@ def bench(env_id: str, steps: int, repeats: int) -> dict[str, float]:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--steps", type=int, default=3000, help="control steps timed per measurement")
-    p.add_argument("--repeats", type=int, default=5, help="interleaved repeats; the best of each is kept")
+    p.add_argument("--repeats", type=int, default=7, help="repeats; the best time of each chunk is kept")
+    p.add_argument("--chunk", type=int, default=100, help="control steps per interleaved env/raw chunk")
     args = p.parse_args()
     print(f"{'env':42s} {'env.step/s':>11s} {'gym.make/s':>11s} {'raw mj/s':>10s} {'overhead':>9s} {'wrapped':>8s} {'expert':>10s}")
     for env_id, *_ in pico_gym.ENV_SPECS:
-        r = bench(env_id, args.steps, args.repeats)
+        r = bench(env_id, args.steps, args.repeats, args.chunk)
         print(
             f"{env_id:42s} {r['unwrapped_sps']:11.0f} {r['wrapped_sps']:11.0f} {r['raw_sps']:10.0f} "
             f"{r['overhead']:8.1%} {r['wrapped_overhead']:8.1%} {r['expert_us']:8.0f}us"

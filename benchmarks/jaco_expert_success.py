@@ -1,9 +1,12 @@
 """Measure the JacoDial scripted expert: success rate, episode lengths, steps per press, env speed.
 
-    python benchmarks/jaco_expert_success.py --seeds 10000:10200 --noise 0.0 0.4
+    python benchmarks/jaco_expert_success.py --seeds 10000:10200 --noise 0.0 0.4 [--dart]
 
 ``--noise`` is the std of i.i.d. Gaussian noise added to every executed action in
 normalized units (0.4 = 0.2 x the action range [-1, 1]), clipped to [-1, 1].
+``--dart`` also runs the collector's default held DART noise for the dial
+(``pico_gym.datasets.DEFAULTS``: per-episode level 0, 0.2 or 0.3 x range, each
+sample held 5-30 steps), overall and per level, as ``pico-train collect`` runs it.
 The final figures of the env were measured on seeds 10000-10199, which
 development never used.
 """
@@ -59,6 +62,31 @@ def run_expert(seeds, noise: float, progress_bar: bool = True) -> dict:
     }
 
 
+def run_dart(seeds) -> list[dict]:
+    """Success under the collector's default DART noise: overall, then one row per noise level."""
+    from pico_gym import datasets
+
+    noise = datasets.DEFAULTS["pico_gym/JacoDial-v0"]["noise"]
+    env = gym.make("pico_gym/JacoDial-v0")
+    eps = [datasets.run_episode(env, seed, noise) for seed in seeds]
+    env.close()
+    rows = []
+    for level in (None, *sorted(set(noise.levels))):
+        sel = [e for e in eps if level is None or e.noise_level == level]
+        ok = np.array([e.success for e in sel])
+        lens = np.array([e.length for e in sel])[ok] if ok.any() else np.array([0])
+        rows.append(
+            {
+                "level": "all" if level is None else f"{level:g}",
+                "episodes": len(sel),
+                "success_rate": float(ok.mean()) if len(sel) else float("nan"),
+                "len_mean": float(lens.mean()),
+                "steps_per_press": float(lens.mean() / 4),
+            }
+        )
+    return rows
+
+
 def step_overhead(n_steps: int = 2000) -> dict:
     """env.step time vs the bare ``mj_step(nstep=20)`` it wraps (random actions)."""
     env = gym.make("pico_gym/JacoDial-v0").unwrapped
@@ -79,10 +107,15 @@ def step_overhead(n_steps: int = 2000) -> dict:
     return {"env_steps_per_s": n_steps / t_env, "raw_steps_per_s": n_steps / t_raw, "overhead": t_env / t_raw - 1}
 
 
+def noise_desc(level: str) -> str:
+    return "levels {0, 0.2, 0.3} held 5-30 steps" if level == "all" else f"level {level}"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", default="10000:10200", help="seed range start:stop")
     parser.add_argument("--noise", type=float, nargs="+", default=[0.0, 0.4], help="action noise std(s), normalized")
+    parser.add_argument("--dart", action="store_true", help="also measure under the collector's default held DART noise")
     parser.add_argument("--no-speed", action="store_true", help="skip the env.step overhead measurement")
     args = parser.parse_args()
     start, stop = (int(x) for x in args.seeds.split(":"))
@@ -93,6 +126,12 @@ def main() -> None:
             f"(wrong-press failures {r['wrong_press_failures']}); successful episode length "
             f"mean {r['len_mean']:.1f} min {r['len_min']} max {r['len_max']}; {r['steps_per_press']:.1f} steps/press"
         )
+    if args.dart:
+        for r in run_dart(range(start, stop)):
+            print(
+                f"DART {noise_desc(r['level'])}: success {r['success_rate'] * 100:.1f}% of {r['episodes']}; "
+                f"successful episode length mean {r['len_mean']:.1f}; {r['steps_per_press']:.1f} steps/press"
+            )
     if not args.no_speed:
         s = step_overhead()
         print(

@@ -166,6 +166,23 @@ def test_bad_actions_raise_value_error(env_id, bad, match):
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
+def test_out_of_range_actions_saturate_like_clipped_ones(env_id):
+    """Saturation happens in the actuators (ctrlrange): a 5x action acts exactly like the clipped one."""
+    rng = np.random.default_rng(0)
+    n = gym.make(env_id).action_space.shape[0]
+    actions = [rng.uniform(-5.0, 5.0, n) for _ in range(20)]
+    finals = []
+    for transform in (lambda a: a, lambda a: np.clip(a, -1.0, 1.0)):
+        env = gym.make(env_id).unwrapped
+        env.reset(seed=0)
+        for a in actions:
+            obs, *_ = env.step(transform(a))
+        finals.append(obs["observation"])
+    assert np.abs(finals[0] - gym.make(env_id).unwrapped.reset(seed=0)[0]["observation"]).max() > 1e-3  # it moved
+    np.testing.assert_array_equal(finals[0], finals[1])
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
 def test_divergence_is_reported(env_id):
     env = gym.make(env_id)
     env.reset(seed=0)

@@ -22,7 +22,7 @@ def env():
     e.close()
 
 
-def _expert_episode(env, seed, noise_std=0.0, perturb=None, max_steps=2500):
+def _expert_episode(env, seed, noise_std=0.0, perturb=None, max_steps=3000):
     """Roll the expert out until success; return (success, labels)."""
     expert = pico_gym.make_expert(env)
     rng = np.random.default_rng(seed)
@@ -199,3 +199,15 @@ def test_random_actions_do_not_diverge(env):
     assert obs["achieved_goal"][2] > 0.0  # the cube never falls through the floor
     q = obs["observation"][u.obs_layout["arm_qpos"]]
     assert np.all(np.abs(q) <= 2 * np.pi + 1e-3)
+
+
+def test_servo_error_field_is_target_minus_joints(env):
+    """``arm_servo_error`` (the expert's deadbeat term, given to learners directly) is target - qpos every step."""
+    obs, _ = env.reset(seed=5)
+    L = env.unwrapped.obs_layout
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        obs, *_ = env.step(rng.uniform(-1, 1, size=7).astype(np.float32))
+        o = obs["observation"]
+        np.testing.assert_allclose(o[L["arm_servo_error"]], o[L["arm_qpos_target"]] - o[L["arm_qpos"]], atol=1e-12)
+    assert np.abs(o[L["arm_servo_error"]]).max() > 1e-4

@@ -46,7 +46,7 @@ def push_key(env, digit: int, force: float = 20.0) -> None:
 
 
 def step_idle(env, n: int = 1):
-    """n steps with zero torque; return the last (obs, reward, terminated, truncated, info)."""
+    """n steps with zero action (all joint speed targets 0); return the last (obs, reward, terminated, truncated, info)."""
     for _ in range(n):
         out = env.step(np.zeros(9, dtype=np.float32))
     return out
@@ -213,10 +213,69 @@ def test_random_actions_do_not_diverge(env):
 
 
 def test_spaces_and_constants():
+    import mujoco
+
     env = JacoDialEnv()
     assert env.action_space.shape == (9,) and env.action_space.dtype == np.float32
     assert env.primitive_names == tuple(f"press_{k}" for k in range(10))
     assert env.dt == pytest.approx(0.04) and env.n_substeps == 20
     assert env.model.opt.timestep == pytest.approx(0.002)
     assert env.model.nu == 9
+    # velocity servos (gain kv, bias -kv qvel), symmetric ctrlrange = max joint speed in rad/s
+    m = env.model
+    assert np.all(m.actuator_biastype == mujoco.mjtBias.mjBIAS_AFFINE)
+    np.testing.assert_allclose(m.actuator_biasprm[:, 2], -m.actuator_gainprm[:, 0])
+    np.testing.assert_allclose(m.actuator_ctrlrange[:, 0], -m.actuator_ctrlrange[:, 1])
+    np.testing.assert_allclose(env.max_joint_speed, m.actuator_ctrlrange[:, 1])
+    np.testing.assert_allclose(env.max_joint_speed, 0.5)
     env.close()
+
+
+def test_action_is_a_joint_speed_target(env):
+    """A constant action a turns each joint at about a x max_joint_speed; zero action holds the arm still."""
+    obs, _ = env.reset(seed=4)
+    u = env.unwrapped
+    layout = u.obs_layout
+    q0 = obs["observation"][layout["joint_pos"]].copy()
+    obs, *_ = step_idle(env, 25)  # 1 s
+    assert np.abs(obs["observation"][layout["joint_pos"]] - q0).max() < 2e-3
+    assert np.abs(obs["observation"][layout["joint_vel"]]).max() < 1e-3
+    a = np.array([0.6, -0.4, 0.3, 0.8, -0.6, 0.5, 0.5, -0.5, 0.4], dtype=np.float32)
+    q1 = obs["observation"][layout["joint_pos"]].copy()
+    for _ in range(10):
+        obs, *_ = env.step(a)
+    dq = obs["observation"][layout["joint_vel"]]
+    np.testing.assert_allclose(dq, a * u.max_joint_speed, rtol=0.05, atol=0.01)
+    moved = obs["observation"][layout["joint_pos"]] - q1
+    np.testing.assert_allclose(moved, a * u.max_joint_speed * 10 * u.dt, rtol=0.1, atol=0.01)
+
+
+def test_expert_action_is_a_function_of_the_observation(env):
+    """Same observation (and goal) -> same action, from fresh experts, whatever the joint-velocity slice."""
+    from pico_gym.envs.jaco_dial_expert import JacoDialExpert
+
+    running = pico_gym.make_expert(env)
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=8)
+    u = env.unwrapped
+    dq = u.obs_layout["joint_vel"]
+    checked = 0
+    for t in range(200):
+        action, label = running.act(obs)
+        if t % 20 == 0:
+            fresh_a, fresh_b = JacoDialExpert(env), JacoDialExpert(env)
+            a1, l1 = fresh_a.act(obs)
+            other = {k: v.copy() for k, v in obs.items()}
+            other["observation"][dq] = rng.normal(0.0, 1.0, 9)
+            a2, l2 = fresh_b.act(other)
+            np.testing.assert_array_equal(a1, action)
+            np.testing.assert_array_equal(a2, action)
+            assert l1 == l2 == label
+            # the pure function: paper state + digit only
+            np.testing.assert_array_equal(np.clip(fresh_a.action_for(obs["observation"][:39], label), -1, 1).astype(np.float32), action)
+            checked += 1
+        noisy = np.clip(action + rng.normal(0.0, 0.4, 9), -1.0, 1.0).astype(np.float32)
+        obs, _, terminated, truncated, _ = env.step(noisy)
+        if terminated or truncated:
+            break
+    assert checked >= 5

@@ -168,6 +168,24 @@ def test_mixture_loss_ignores_padding_and_scores_each_primitive():
     assert torch.allclose(masked_mse(blend_actions(lam, prim), target, mask), torch.tensor(0.0))
 
 
+def test_nll_loss_is_a_soft_minimum_and_credits_the_primitive_that_fits():
+    from trainers.pico import mixture_nll
+
+    prim = torch.tensor([[[[0.0, 0.0], [2.0, 2.0]], [[5.0, 5.0], [5.0, 5.0]]]], requires_grad=True)
+    target = torch.tensor([[[2.0, 2.0], [0.0, 0.0]]])
+    mask = torch.tensor([[True, False]])  # step 1 is padding
+    logits = torch.log(torch.tensor([[[0.9, 0.1], [0.5, 0.5]]]))  # the metacontroller prefers the wrong primitive
+    loss = mixture_nll(logits, prim, target, mask, sigma=0.1)
+    # small sigma: about the smaller primitive error (primitive 1 is exact), plus the -log(0.1) prior cost
+    assert abs(loss.item() - (-np.log(0.1)) * 2 * 0.1**2 / 2) < 1e-4
+    loss.backward()
+    g = prim.grad[0, 0].abs().sum(-1)
+    assert float(g[1]) >= 0.0 and float(g[0]) < 1e-6  # the badly fitting primitive gets (almost) no gradient
+    assert float(prim.grad[0, 1].abs().sum()) == 0.0  # padding gets none
+    # a large sigma approaches the lambda-weighted squared error's first order: a finite loss that grows with it
+    assert mixture_nll(logits, prim, target, mask, sigma=10.0).item() > loss.item()
+
+
 def test_config_validates_loss_and_cell():
     with pytest.raises(ValueError, match="loss"):
         PicoConfig(loss="l1")

@@ -35,27 +35,44 @@ def _fmt(values: list[float]) -> str:
     return f"{v.mean():.4f} +- {v.std():.4f}"
 
 
+def _library_seed(data: str, seed: int, gap: bool, run_dir: str, overrides: dict[str, Any], features: str | None, progress: bool, stamp: str) -> dict[str, dict[str, Any]]:
+    """One seed of the library experiment: pretrain on the seed's split, fit frozen (and each gap); test metrics."""
+    ds = datasets.load(data)
+    lib_cfg = PretrainConfig(data=data, seed=seed, split_seed=seed, features=features, run_dir=run_dir, name=f"exp{stamp}__library__s{seed}", progress=progress)
+    _, lib = pretrain_library(lib_cfg, ds)
+    base = config_from_dict(PicoConfig, {**env_defaults(ds.env_id), **overrides})
+    base = dataclasses.replace(base, data=data, seed=seed, split_seed=seed, library=lib["library"], run_dir=run_dir, progress=progress)
+    out = {"frozen": fit_pico(dataclasses.replace(base, name=f"exp{stamp}__frozen__s{seed}"), ds)[1]["test"]}
+    if gap:
+        for n in ds.primitive_names:
+            out[f"missing {n}"] = fit_pico(dataclasses.replace(base, missing=(n,), name=f"exp{stamp}__missing_{n}__s{seed}"), ds)[1]["test"]
+    return out
+
+
+def _map_seeds(fn, args: list[tuple], workers: int) -> list[Any]:
+    """``fn(*a)`` for each ``a`` in order; in ``workers`` spawned processes when > 1 (results do not depend on it)."""
+    if workers <= 1 or len(args) <= 1:
+        return [fn(*a) for a in args]
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(min(workers, len(args))) as pool:
+        return pool.starmap(fn, args)
+
+
 def run_library_experiment(
-    data: str, seeds: list[int], gap: bool, run_dir: str, overrides: dict[str, Any], features: str | None = None, progress: bool = True
+    data: str,
+    seeds: list[int],
+    gap: bool,
+    run_dir: str,
+    overrides: dict[str, Any],
+    features: str | None = None,
+    progress: bool = True,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Frozen-library PICO (and, with ``gap``, one fit per missing primitive) for each seed."""
-    ds = datasets.load(data)
-    names = ds.primitive_names
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    results: dict[str, list[dict[str, Any]]] = {"frozen": []}
-    if gap:
-        results.update({f"missing {n}": [] for n in names})
-    for seed in seeds:
-        lib_cfg = PretrainConfig(data=data, seed=seed, split_seed=seed, features=features, run_dir=run_dir, name=f"exp{stamp}__library__s{seed}", progress=progress)
-        _, lib = pretrain_library(lib_cfg, ds)
-        base = config_from_dict(PicoConfig, {**env_defaults(ds.env_id), **overrides})
-        base = dataclasses.replace(base, data=data, seed=seed, split_seed=seed, library=lib["library"], run_dir=run_dir, progress=progress)
-        _, s = fit_pico(dataclasses.replace(base, name=f"exp{stamp}__frozen__s{seed}"), ds)
-        results["frozen"].append(s["test"])
-        if gap:
-            for n in names:
-                _, g = fit_pico(dataclasses.replace(base, missing=(n,), name=f"exp{stamp}__missing_{n}__s{seed}"), ds)
-                results[f"missing {n}"].append(g["test"])
+    per_seed = _map_seeds(_library_seed, [(data, s, gap, run_dir, overrides, features, progress and workers <= 1, stamp) for s in seeds], workers)
+    results: dict[str, list[dict[str, Any]]] = {k: [r[k] for r in per_seed] for k in per_seed[0]}
     lines = [f"{data}: {len(seeds)} seeds {seeds}", f"{'setting':<18s} {'label accuracy':>20s} {'action MSE':>20s}  gap primitive MSE / pretrained"]
     for key, runs in results.items():
         row = f"{key:<18s} {_fmt([r['label_accuracy'] for r in runs]):>20s} {_fmt([r['action_mse'] for r in runs]):>20s}"
@@ -69,23 +86,27 @@ def run_library_experiment(
     return {"results": results, "table": table}
 
 
-def run_closed_loop(data: str, seeds: list[int], episodes: int, run_dir: str, overrides: dict[str, Any], features: str | None, progress: bool = True) -> str:
-    """Frozen-library PICO per seed, then ``evaluate_policy`` for ``episodes`` episodes."""
+def _closed_loop_seed(data: str, seed: int, episodes: int, run_dir: str, overrides: dict[str, Any], features: str | None, progress: bool, stamp: str) -> dict[str, Any]:
     from trainers.policy import PicoPolicy, evaluate_closed_loop
 
     ds = datasets.load(data)
+    lib_cfg = PretrainConfig(data=data, seed=seed, features=features, run_dir=run_dir, name=f"exp{stamp}__cl_library__s{seed}", progress=progress)
+    _, lib = pretrain_library(lib_cfg, ds)
+    cfg = config_from_dict(PicoConfig, {**env_defaults(ds.env_id), **overrides})
+    cfg = dataclasses.replace(cfg, data=data, seed=seed, library=lib["library"], run_dir=run_dir, progress=progress, name=f"exp{stamp}__cl_pico__s{seed}")
+    trained, s = fit_pico(cfg, ds)
+    r = evaluate_closed_loop(PicoPolicy(trained), episodes=episodes, seed=10_000 + seed)
+    print(f"seed {seed}: success {r['success_rate']:.1%}, return {r['mean_return']:.2f}, length {r['mean_length']:.0f} ({s['run']})", flush=True)
+    return {**r, "env_id": ds.env_id}
+
+
+def run_closed_loop(
+    data: str, seeds: list[int], episodes: int, run_dir: str, overrides: dict[str, Any], features: str | None, progress: bool = True, workers: int = 1
+) -> str:
+    """Frozen-library PICO per seed, then ``evaluate_policy`` for ``episodes`` episodes."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    rows = []
-    for seed in seeds:
-        lib_cfg = PretrainConfig(data=data, seed=seed, features=features, run_dir=run_dir, name=f"exp{stamp}__cl_library__s{seed}", progress=progress)
-        _, lib = pretrain_library(lib_cfg, ds)
-        cfg = config_from_dict(PicoConfig, {**env_defaults(ds.env_id), **overrides})
-        cfg = dataclasses.replace(cfg, data=data, seed=seed, library=lib["library"], run_dir=run_dir, progress=progress, name=f"exp{stamp}__cl_pico__s{seed}")
-        trained, s = fit_pico(cfg, ds)
-        r = evaluate_closed_loop(PicoPolicy(trained), episodes=episodes, seed=10_000 + seed)
-        rows.append(r)
-        print(f"seed {seed}: success {r['success_rate']:.1%}, return {r['mean_return']:.2f}, length {r['mean_length']:.0f} ({s['run']})")
-    table = f"closed loop {ds.env_id}, {episodes} episodes x {len(seeds)} seeds: success {_fmt([r['success_rate'] for r in rows])}"
+    rows = _map_seeds(_closed_loop_seed, [(data, s, episodes, run_dir, overrides, features, progress and workers <= 1, stamp) for s in seeds], workers)
+    table = f"closed loop {rows[0]['env_id']}, {episodes} episodes x {len(seeds)} seeds: success {_fmt([r['success_rate'] for r in rows])}"
     print(table)
     return table
 
@@ -112,12 +133,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="PicoConfig overrides (JSON values)")
     p.add_argument("--out", default=None, help="also append the table to this file")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    p.add_argument("--workers", type=int, default=1, help="seeds run in this many processes at once (same results)")
     a = p.parse_args(argv)
     overrides = _parse_set(a.set)
     if a.experiment == "closed-loop":
-        table = run_closed_loop(a.data, a.seeds, a.episodes, a.run_dir, overrides, a.features, not a.no_progress)
+        table = run_closed_loop(a.data, a.seeds, a.episodes, a.run_dir, overrides, a.features, not a.no_progress, a.workers)
     else:
-        table = run_library_experiment(a.data, a.seeds, a.experiment == "gap", a.run_dir, overrides, a.features, not a.no_progress)["table"]
+        table = run_library_experiment(a.data, a.seeds, a.experiment == "gap", a.run_dir, overrides, a.features, not a.no_progress, a.workers)["table"]
     if a.out:
         with open(a.out, "a") as fh:
             fh.write(table + "\n\n")

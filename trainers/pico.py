@@ -61,12 +61,14 @@ class PicoConfig(TrainConfig):
     primitive_hidden: tuple[int, ...] = (256, 256)
     """hidden layer sizes of new primitives when there is no library (with a library its sizes are used)"""
     loss: str = "blend"
-    """reconstruction loss: 'blend' = squared error of the blended action (the paper); 'mixture' = lambda-weighted squared error of each primitive's action (sharper, more specialized primitives)"""
+    """reconstruction loss: 'blend' = squared error of the blended action (the paper); 'mixture' = lambda-weighted squared error of each primitive's action; 'nll' = mixture-of-Gaussians negative log-likelihood, a soft minimum of the primitives' errors (best for gap discovery, docs/trainers.md)"""
+    sigma: float = 0.5
+    """with --loss nll: std of each primitive's Gaussian action likelihood, in normalized action units"""
     eval_batch_size: int = 32
     """episodes per batch when evaluating whole test episodes"""
 
     def __post_init__(self):
-        if self.loss not in ("blend", "mixture"):
+        if self.loss not in ("blend", "mixture", "nll"):
             raise ValueError(f"loss must be 'blend' or 'mixture', got {self.loss!r}")
         if self.cell not in ("gru", "lstm"):
             raise ValueError(f"cell must be 'gru' or 'lstm', got {self.cell!r}")
@@ -81,6 +83,21 @@ def mixture_mse(lam: torch.Tensor, primitive_actions: torch.Tensor, target: torc
     """
     err = ((primitive_actions - target.unsqueeze(-2)) ** 2).mean(-1)
     per_step = (lam * err).sum(-1)
+    m = mask.to(per_step.dtype)
+    return (per_step * m).sum() / m.sum().clamp(min=1.0)
+
+
+def mixture_nll(logits: torch.Tensor, primitive_actions: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Negative log-likelihood of the action under the mixture ``sum_k lam_k N(pi_k(s), sigma^2 I)``, in MSE units.
+
+    ``-(2 sigma^2 / A) log sum_k lam_k exp(-|pi_k(s) - a|^2 / (2 sigma^2))`` per step (constants dropped):
+    a soft minimum of the primitives' errors. Each primitive's gradient is weighted by its posterior
+    responsibility, which grows with how well it explains the action, so a new primitive that fits steps the
+    library explains badly takes them over even while the metacontroller still gives it little weight.
+    """
+    sq = ((primitive_actions - target.unsqueeze(-2)) ** 2).sum(-1)
+    two_var = 2.0 * sigma * sigma
+    per_step = -torch.logsumexp(torch.log_softmax(logits, -1) - sq / two_var, -1) * (two_var / target.shape[-1])
     m = mask.to(per_step.dtype)
     return (per_step * m).sum() / m.sum().clamp(min=1.0)
 

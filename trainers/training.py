@@ -281,14 +281,15 @@ def fit_sequence_model(
     fixed = label_mapping(trained)
     n_pred, n_true = len(trained.primitive_names), len(trained.dataset_primitive_names)
 
-    use_mixture = getattr(cfg, "loss", "blend") == "mixture"
-    if use_mixture:
-        from trainers.pico import mixture_mse
+    loss_kind = getattr(cfg, "loss", "blend")
+    from trainers.pico import mixture_mse, mixture_nll
 
     def batch_loss(batch, state):
         out = model(batch.states, batch.mask, state if batch.carry else None)
-        if use_mixture:
+        if loss_kind == "mixture":
             return mixture_mse(out.lam, out.primitive_actions, batch.actions, batch.mask), out.state
+        if loss_kind == "nll":
+            return mixture_nll(out.logits, out.primitive_actions, batch.actions, batch.mask, cfg.sigma), out.state
         return masked_mse(out.action, batch.actions, batch.mask), out.state
 
     def validate() -> dict[str, float]:

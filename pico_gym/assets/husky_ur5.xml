@@ -205,14 +205,23 @@
 
   <actuator>
     <!-- arm: the velocity command (rad/s) is integrated into a position target (act) tracked by a stiff servo -->
-    <intvelocity name="shoulder_pan" joint="shoulder_pan" kp="2000" kv="120" ctrlrange="-3.1416 3.1416" actrange="-6.2832 6.2832" forcerange="-150 150"/>
-    <intvelocity name="shoulder_lift" joint="shoulder_lift" kp="2000" kv="120" ctrlrange="-3.1416 3.1416" actrange="-6.2832 6.2832" forcerange="-150 150"/>
-    <intvelocity name="elbow" joint="elbow" kp="2000" kv="100" ctrlrange="-3.1416 3.1416" actrange="-6.2832 6.2832" forcerange="-150 150"/>
-    <intvelocity name="wrist_1" joint="wrist_1" kp="300" kv="8" ctrlrange="-3.1416 3.1416" actrange="-6.2832 6.2832" forcerange="-28 28"/>
-    <intvelocity name="wrist_2" joint="wrist_2" kp="300" kv="8" ctrlrange="-3.1416 3.1416" actrange="-6.2832 6.2832" forcerange="-28 28"/>
-    <intvelocity name="wrist_3" joint="wrist_3" kp="300" kv="8" ctrlrange="-3.1416 3.1416" actrange="-6.2832 6.2832" forcerange="-28 28"/>
+    <intvelocity name="shoulder_pan" joint="shoulder_pan" kp="2000" kv="120" ctrlrange="-3.141592653589793 3.141592653589793" actrange="-6.2832 6.2832" forcerange="-150 150"/>
+    <intvelocity name="shoulder_lift" joint="shoulder_lift" kp="2000" kv="120" ctrlrange="-3.141592653589793 3.141592653589793" actrange="-6.2832 6.2832" forcerange="-150 150"/>
+    <intvelocity name="elbow" joint="elbow" kp="2000" kv="100" ctrlrange="-3.141592653589793 3.141592653589793" actrange="-6.2832 6.2832" forcerange="-150 150"/>
+    <intvelocity name="wrist_1" joint="wrist_1" kp="300" kv="8" ctrlrange="-3.141592653589793 3.141592653589793" actrange="-6.2832 6.2832" forcerange="-28 28"/>
+    <intvelocity name="wrist_2" joint="wrist_2" kp="300" kv="8" ctrlrange="-3.141592653589793 3.141592653589793" actrange="-6.2832 6.2832" forcerange="-28 28"/>
+    <intvelocity name="wrist_3" joint="wrist_3" kp="300" kv="8" ctrlrange="-3.141592653589793 3.141592653589793" actrange="-6.2832 6.2832" forcerange="-28 28"/>
     <!-- fingers: position servo on each finger's travel (m) with a 0.1 s first-order filter on the target -->
     <position name="left_finger" joint="left_finger" kp="200" kv="5" timeconst="0.1" ctrlrange="0 0.0425" forcerange="-8 8"/>
     <position name="right_finger" joint="right_finger" kp="200" kv="5" timeconst="0.1" ctrlrange="0 0.0425" forcerange="-8 8"/>
   </actuator>
+
+  <sensor>
+    <!-- the grasp site's pose and velocity, computed by MuJoCo in C as part of mj_step (one contiguous block of
+         sensordata read by the observation; values are those of the last substep's forward pass, like site_xpos) -->
+    <framepos name="grip_pos" objtype="site" objname="grasp_site"/>
+    <framexaxis name="grip_x" objtype="site" objname="grasp_site"/>
+    <frameyaxis name="grip_y" objtype="site" objname="grasp_site"/>
+    <framelinvel name="grip_vel" objtype="site" objname="grasp_site"/>
+  </sensor>
 </mujoco>

@@ -8,9 +8,9 @@
   <visual><global offwidth="1280" offheight="960"/><quality shadowsize="2048"/></visual>
   <default>
     <geom contype="0" conaffinity="0" condim="3" friction="0.8 0.02 0.001" solref="0.004 1"/>
-    <default class="arm"><joint damping="8" armature="0.4" limited="false"/><geom type="capsule" rgba="0.18 0.18 0.2 1" density="1000"/></default>
+    <default class="arm"><joint damping="0.5" armature="0.4" limited="false"/><geom type="capsule" rgba="0.18 0.18 0.2 1" density="1000"/></default>
     <default class="ring"><geom type="cylinder" rgba="0.55 0.55 0.6 1" mass="0.01"/></default>
-    <default class="finger"><joint damping="0.5" armature="0.01" range="-0.2 1.1" limited="true"/><geom type="capsule" size="0.009" rgba="0.25 0.25 0.28 1" mass="0.02" contype="2"/></default>
+    <default class="finger"><joint damping="0.01" armature="0.01" range="-0.2 1.1" limited="true"/><geom type="capsule" size="0.009" rgba="0.25 0.25 0.28 1" mass="0.02" contype="2"/></default>
     <default class="key"><joint type="slide" axis="0 0 1" range="-0.018 0" stiffness="400" damping="4" armature="0.01" limited="true"/><geom type="box" mass="0.05" conaffinity="2"/></default>
     <default class="seg"><geom type="box" rgba="0.05 0.05 0.05 1" mass="0.0001" group="1"/></default>
   </default>
@@ -37,15 +37,15 @@
           <geom name="link3_geom" type="sphere" size="0.04" mass="0.3"/>
           <geom class="ring" size="0.044 0.012" pos="0 0 0"/>
           <body name="link4" pos="0 0 -0.0098" quat="0.707107 0.707107 0 0" childclass="arm" gravcomp="1">
-            <joint name="joint_4" axis="0 0 1" damping="1.5" armature="0.08"/>
+            <joint name="joint_4" axis="0 0 1" damping="0.1" armature="0.08"/>
             <geom name="link4_geom" fromto="0 0 0 0 0 -0.250082" size="0.035" mass="0.6"/>
             <geom class="ring" size="0.039 0.012" pos="0 0 0"/>
             <body name="link5" pos="0 0 -0.250082" quat="0.866025 0.500000 0 0" childclass="arm" gravcomp="1">
-              <joint name="joint_5" axis="0 0 1" damping="1.5" armature="0.08"/>
+              <joint name="joint_5" axis="0 0 1" damping="0.1" armature="0.08"/>
               <geom name="link5_geom" fromto="0 0 0 0 0 -0.085563" size="0.03" mass="0.4"/>
               <geom class="ring" size="0.034 0.012" pos="0 0 0"/>
               <body name="link6" pos="0 0 -0.085563" quat="0.866025 0.500000 0 0" childclass="arm" gravcomp="1">
-                <joint name="joint_6" axis="0 0 1" damping="1.5" armature="0.08"/>
+                <joint name="joint_6" axis="0 0 1" damping="0.1" armature="0.08"/>
                 <geom name="link6_geom" fromto="0 0 0 0 0 -0.202782" size="0.03" mass="0.4"/>
                 <geom class="ring" size="0.034 0.012" pos="0 0 0"/>
                 <body name="hand" pos="0 0 -0.202782" quat="0.000000 1.000000 0 0" gravcomp="1">
@@ -202,16 +202,18 @@
       <geom name="key_9_seg_g" class="seg" pos="0 0 0.0106" size="0.0035 0.018 0.0006"/>
     </body>
   </worldbody>
-  <!-- Torque motors: action in [-1, 1] times gear (N m); gravity is compensated by gravcomp. -->
+  <!-- Joint velocity servos (gear 1): ctrl = target joint speed in rad/s within ctrlrange (the env scales its
+       normalized action [-1, 1] by the upper ctrlrange, so ctrlrange is the max speed per joint); torque =
+       kv (ctrl - qvel), clamped to forcerange (N m). Gravity is compensated by gravcomp, so ctrl 0 holds still. -->
   <actuator>
-    <motor name="motor_1" joint="joint_1" gear="16" ctrlrange="-1 1"/>
-    <motor name="motor_2" joint="joint_2" gear="16" ctrlrange="-1 1"/>
-    <motor name="motor_3" joint="joint_3" gear="16" ctrlrange="-1 1"/>
-    <motor name="motor_4" joint="joint_4" gear="5" ctrlrange="-1 1"/>
-    <motor name="motor_5" joint="joint_5" gear="5" ctrlrange="-1 1"/>
-    <motor name="motor_6" joint="joint_6" gear="5" ctrlrange="-1 1"/>
-    <motor name="finger_motor_1" joint="finger_joint_1" gear="0.8" ctrlrange="-1 1"/>
-    <motor name="finger_motor_2" joint="finger_joint_2" gear="0.8" ctrlrange="-1 1"/>
-    <motor name="finger_motor_3" joint="finger_joint_3" gear="0.8" ctrlrange="-1 1"/>
+    <velocity name="servo_1" joint="joint_1" kv="40" ctrlrange="-0.5 0.5" forcerange="-30 30"/>
+    <velocity name="servo_2" joint="joint_2" kv="40" ctrlrange="-0.5 0.5" forcerange="-30 30"/>
+    <velocity name="servo_3" joint="joint_3" kv="40" ctrlrange="-0.5 0.5" forcerange="-30 30"/>
+    <velocity name="servo_4" joint="joint_4" kv="5" ctrlrange="-0.5 0.5" forcerange="-8 8"/>
+    <velocity name="servo_5" joint="joint_5" kv="5" ctrlrange="-0.5 0.5" forcerange="-8 8"/>
+    <velocity name="servo_6" joint="joint_6" kv="5" ctrlrange="-0.5 0.5" forcerange="-8 8"/>
+    <velocity name="finger_servo_1" joint="finger_joint_1" kv="0.5" ctrlrange="-0.5 0.5" forcerange="-1 1"/>
+    <velocity name="finger_servo_2" joint="finger_joint_2" kv="0.5" ctrlrange="-0.5 0.5" forcerange="-1 1"/>
+    <velocity name="finger_servo_3" joint="finger_joint_3" kv="0.5" ctrlrange="-0.5 0.5" forcerange="-1 1"/>
   </actuator>
 </mujoco>

@@ -71,11 +71,13 @@ class DartNoise:
 DEFAULTS: dict[str, dict[str, Any]] = {
     "pico_gym/HuskyUR5ReachGraspLift-v0": {
         "episodes": 100,
-        "noise": DartNoise(levels=(0.0, 0.1, 0.2), hold_steps=(5, 20)),
+        # DART proper (Laskey et al.): i.i.d. Gaussian noise on every executed action
+        "noise": DartNoise(levels=(0.0, 0.1, 0.2), hold_steps=(1, 1)),
         "splits": {"train": 0.8, "test": 0.2},
     },
     "pico_gym/JacoDial-v0": {
         "episodes": 1480,
+        # the original dial data (REFERENCE.md section 3): each noise sample held for 5-30 steps
         "noise": DartNoise(levels=(0.0, 0.2, 0.3), hold_steps=(5, 30)),
         "splits": {"train": 1200 / 1480, "test": 280 / 1480},
     },

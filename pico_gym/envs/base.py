@@ -166,7 +166,7 @@ class PicoMujocoGoalEnv(GoalEnv):
     Subclasses set the class attributes ``model_file``, ``n_substeps``,
     ``primitive_names``, ``obs_layout``, ``goal_size`` and ``action_size`` and
     implement the hooks. Actions are validated (shape, finiteness) before they
-    reach the simulator and clipped to ``[-1, 1]``; a diverged simulation raises
+    reach the simulator and saturate at ``[-1, 1]`` (actuator ``ctrlrange``); a diverged simulation raises
     :class:`SimulationDivergedError` instead of returning NaNs.
     """
 
@@ -181,6 +181,7 @@ class PicoMujocoGoalEnv(GoalEnv):
     default_camera_config: ClassVar[dict[str, Any]] = {}
     # state magnitude above which the simulation is considered diverged
     _divergence_limit: ClassVar[float] = 1e6
+    _divergence_limit2: ClassVar[float] = _divergence_limit**2
 
     def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 360):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -195,6 +196,7 @@ class PicoMujocoGoalEnv(GoalEnv):
         self._setup()
         self._bind_views()
 
+        self._action_shape = (self.action_size,)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.action_size,), dtype=np.float32)
         self.observation_space = spaces.Dict(
             {
@@ -215,6 +217,7 @@ class PicoMujocoGoalEnv(GoalEnv):
         ``MjData`` would point into a copy). Subclasses extend it with ``super()``.
         """
         self._v_warning_counts = self.data.warning.number
+        self._v_qpos, self._v_qvel = self.data.qpos, self.data.qvel
 
     def _reset_sim(self) -> None:
         """Randomize the initial state using ``self.np_random`` (data already reset)."""
@@ -263,29 +266,36 @@ class PicoMujocoGoalEnv(GoalEnv):
         return obs, info
 
     def validate_action(self, action) -> np.ndarray:
-        """Check shape and finiteness; return a float64 copy clipped to ``[-1, 1]``."""
+        """Check an action's shape and finiteness; return it as a float64 array (not clipped).
+
+        Saturation to ``[-1, 1]`` is the actuators' job: every env maps the
+        action linearly onto actuator controls whose MJCF ``ctrlrange`` is the
+        image of ``[-1, 1]``, and MuJoCo clamps controls to ``ctrlrange``. So an
+        out-of-range action acts exactly like the clipped one (tested), without
+        a per-step clip in Python.
+        """
         a = np.asarray(action, dtype=np.float64)
-        if a.shape != (self.action_size,):
+        if a.shape != self._action_shape:
             raise ValueError(
                 f"{type(self).__name__}: action must have shape ({self.action_size},), got {a.shape}"
             )
-        # a sum is non-finite when an entry is (or when huge entries overflow: then look closer)
-        if not math.isfinite(a.sum()) and not np.isfinite(a).all():
+        # a @ a is non-finite when an entry is (or when huge entries overflow: then look closer)
+        if not math.isfinite(a @ a) and not np.isfinite(a).all():
             raise ValueError(f"{type(self).__name__}: action contains NaN or inf: {a}")
-        return np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip costs twice as much per call
+        return a
 
     def step(self, action):
-        a = self.validate_action(action)
-        self._set_action(a)
-        self._warnings_before = self._instability_warnings()
+        self._set_action(self.validate_action(action))
+        warnings_before = self._instability_warnings()
         mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
-        self._check_diverged()
+        self._check_diverged(warnings_before)
         self._after_substeps()
         obs = self._get_obs()
         info = self._get_info()
-        reward = float(self.compute_reward(obs["achieved_goal"], self.goal, info))
-        terminated = bool(self.compute_terminated(obs["achieved_goal"], self.goal, info))
-        truncated = bool(self.compute_truncated(obs["achieved_goal"], self.goal, info))
+        achieved = obs["achieved_goal"]
+        reward = float(self.compute_reward(achieved, self.goal, info))
+        terminated = bool(self.compute_terminated(achieved, self.goal, info))
+        truncated = bool(self.compute_truncated(achieved, self.goal, info))
         if self.render_mode == "human":
             self.render()
         return obs, reward, terminated, truncated, info
@@ -298,13 +308,12 @@ class PicoMujocoGoalEnv(GoalEnv):
         w = self._v_warning_counts
         return int(w[self._BADQPOS] + w[self._BADQVEL] + w[self._BADQACC])
 
-    def _check_diverged(self) -> None:
+    def _check_diverged(self, warnings_before: int) -> None:
         # MuJoCo resets the state itself when it detects bad qpos/qvel/qacc, so count its warnings too
-        unstable = self._instability_warnings() > self._warnings_before
-        qpos, qvel = self.data.qpos, self.data.qvel
-        speed2 = float(qvel @ qvel)
-        # one sum is non-finite iff some entry is: cheaper than isfinite over the state
-        if unstable or not math.isfinite(float(qpos.sum()) + speed2) or speed2 > self._divergence_limit**2:
+        unstable = self._instability_warnings() > warnings_before
+        qpos, qvel = self._v_qpos, self._v_qvel
+        # |state|^2 below the limit; False for NaN and inf too, so one comparison checks finiteness
+        if unstable or not (float(qpos @ qpos) + float(qvel @ qvel) < self._divergence_limit2):
             state = np.concatenate([qpos, qvel])
             raise SimulationDivergedError(
                 f"{type(self).__name__}: the simulation diverged at t={self.data.time:.3f}s "

@@ -62,7 +62,7 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
 
     A ``Dict`` with ``achieved_goal`` (the cube's position, 3, m, world),
     ``desired_goal`` (the lift target, 3, m, world) and ``observation``, a
-    float64 vector of 49 values (``HuskyUR5ReachGraspLiftEnv.obs_layout``):
+    float64 vector of 55 values (``HuskyUR5ReachGraspLiftEnv.obs_layout``):
 
     | name | indices | unit | description |
     |---|---|---|---|
@@ -80,6 +80,7 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
     | `cube_velp` | 40:43 | m/s | cube linear velocity, world frame |
     | `cube_velr` | 43:46 | rad/s | cube angular velocity, world frame |
     | `cube_rel_pos` | 46:49 | m | cube position minus grasp site position, world frame |
+    | `arm_servo_error` | 49:55 | rad | arm_qpos_target minus arm_qpos: how far each servo target leads its joint (the servo lag), same order |
 
     ## Rewards
 
@@ -105,7 +106,7 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
 
     No termination (Gymnasium-Robotics Fetch convention: ``compute_terminated``
     is False, success is reported in ``info``); the registered envs truncate
-    after 2500 steps (25 s). The simulation raises
+    after 3000 steps (30 s; the expert needs at most ~2350 with i.i.d. noise 0.2). The simulation raises
     :class:`pico_gym.envs.base.SimulationDivergedError` if it ever diverges.
 
     ## Arguments
@@ -167,6 +168,10 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
             ObsField("cube_velp", 3, "m/s", "cube linear velocity, world frame"),
             ObsField("cube_velr", 3, "rad/s", "cube angular velocity, world frame"),
             ObsField("cube_rel_pos", 3, "m", "cube position minus grasp site position, world frame"),
+            ObsField(
+                "arm_servo_error", 6, "rad",
+                "arm_qpos_target minus arm_qpos: how far each servo target leads its joint (the servo lag), same order",
+            ),
         ]
     )
 
@@ -200,7 +205,12 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
             raise RuntimeError(f"unexpected actuator order in {self.model_file}: {act}")
         self._arm_act = slice(0, 6)
         self._finger_act = slice(6, 8)
-        self._vel6 = np.zeros(6)
+        names = ("grip_pos", "grip_x", "grip_y", "grip_vel")
+        adr = [m.sensor(n).adr[0] for n in names]
+        if adr != list(range(adr[0], adr[0] + 12, 3)):
+            raise RuntimeError(f"{self.model_file}: sensors {names} must be one contiguous block")
+        self._grip_sensors = slice(adr[0], adr[0] + 12)
+        self._buf6 = np.zeros(6)
         self.goal = np.zeros(3)
 
     def _bind_views(self) -> None:
@@ -211,8 +221,8 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         self._v_arm_target, self._v_arm_ctrl = d.act[self._arm_act], d.ctrl[:6]
         self._v_fingers, self._v_finger_vel = d.qpos[self._finger_qpos], d.qvel[self._finger_qvel]
         self._v_finger_target, self._v_finger_ctrl = d.act[self._finger_act], d.ctrl[6:8]
-        self._v_grip, xmat = d.site_xpos[site], d.site_xmat[site]
-        self._v_grip_x, self._v_grip_y = xmat[0::3], xmat[1::3]
+        self._v_grip_sensors = d.sensordata[self._grip_sensors]
+        self._v_grip = self._v_grip_sensors[:3]
         self._v_cube_pos = d.qpos[self._cube_pos]
         self._v_cube_quat = d.qpos[self._cube_pos.stop:self._cube_qpos.stop]
         self._v_cube_vel = d.qvel[self._cube_qvel]
@@ -252,50 +262,49 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         return goal
 
     def _set_action(self, action: np.ndarray) -> None:
+        # the actuators' ctrlrange (+-max_joint_speed; fingers 0..finger_travel) saturates out-of-range actions
         np.multiply(action[:6], self.max_joint_speed, out=self._v_arm_ctrl)
         # anti-windup: keep the integrated targets within target_lead_limit of the joints
-        q, target, lim = self._v_arm_qpos, self._v_arm_target, self.target_lead_limit
-        np.minimum(target, q + lim, out=target)
-        np.maximum(target, q - lim, out=target)
-        self._v_finger_ctrl[:] = self.finger_travel * 0.5 * (1.0 - action[6])
+        q, target, lim, buf = self._v_arm_qpos, self._v_arm_target, self.target_lead_limit, self._buf6
+        lead = np.subtract(target, q, out=buf)
+        if lead @ lead > lim * lim:  # some joint's target leads by more than lim (rare: blocked arm)
+            np.minimum(target, q + lim, out=target)
+            np.maximum(target, q - lim, out=target)
+        self._v_finger_ctrl.fill(self.finger_travel * 0.5 * (1.0 - float(action[6])))
 
     def _get_obs(self) -> dict[str, np.ndarray]:
-        fingers, targets, finger_vel = self._v_fingers, self._v_finger_target, self._v_finger_vel
+        # tiny vectors: Python floats are cheaper than numpy calls here
+        f0, f1 = self._v_fingers.tolist()
+        t0, t1 = self._v_finger_target.tolist()
+        v0, v1 = self._v_finger_vel.tolist()
         cube, quat, grip = self._v_cube_pos, self._v_cube_quat, self._v_grip
         obs = np.concatenate(
             (
                 self._v_arm_qpos,
                 self._v_arm_qvel,
                 self._v_arm_target,
-                (fingers[0] + fingers[1], targets[0] + targets[1], finger_vel[0] + finger_vel[1]),
-                grip,
-                self._v_grip_x,
-                self._v_grip_y,
-                self._grip_velocity(),
+                (f0 + f1, t0 + t1, v0 + v1),
+                self._v_grip_sensors,  # grasp site position, x axis, y axis, linear velocity
                 cube,
                 quat if quat[0] >= 0.0 else -quat,
                 self._v_cube_vel,
                 cube - grip,
+                self._v_arm_target - self._v_arm_qpos,
             )
         )
         return {"observation": obs, "achieved_goal": cube.copy(), "desired_goal": self.goal.copy()}
 
-    def _grip_velocity(self) -> np.ndarray:
-        """Linear velocity of the grasp site (m/s, world frame)."""
-        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._grasp_site, self._vel6, 0)
-        return self._vel6[3:]
-
     def _get_info(self) -> dict[str, Any]:
-        diff = self._v_cube_pos - self.goal
-        return {"is_success": float(diff @ diff < self.distance_threshold**2)}
+        return {"is_success": float(math.dist(self._v_cube_pos.tolist(), self.goal.tolist()) < self.distance_threshold)}
 
     def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
         """Sparse: -1 beyond ``distance_threshold`` of the goal, else 0; dense: minus the distance. Batches work."""
-        diff = np.asarray(achieved_goal) - np.asarray(desired_goal)
-        if diff.ndim == 1:  # the per-step call: skip the batched norm's overhead
-            dist = math.sqrt(diff @ diff)
+        achieved_goal, desired_goal = np.asarray(achieved_goal), np.asarray(desired_goal)
+        if achieved_goal.ndim == 1 and desired_goal.shape == achieved_goal.shape:
+            # the per-step call: Python floats beat numpy's per-call overhead on 3-vectors
+            dist = math.dist(achieved_goal.tolist(), desired_goal.tolist())
             return -float(dist > self.distance_threshold) if self.reward_type == "sparse" else -dist
-        dist = np.linalg.norm(diff, axis=-1)
+        dist = np.linalg.norm(achieved_goal - desired_goal, axis=-1)
         if self.reward_type == "sparse":
             return -(dist > self.distance_threshold).astype(np.float64)
         return -dist

@@ -2,15 +2,20 @@
 
 Closed loop from the observation only: every step it writes the observed arm
 joint angles into its own ``MjData``, computes the grasp site pose and
-Jacobian (``mj_kinematics``, ``mj_comPos``, ``mj_jacSite``) and maps the pose
-error to a "carrot" (a reference pose that moves towards the phase's waypoint
-at a limited Cartesian speed, so demos take 10-18 s like the paper's, and is
-re-tied to the observed gripper pose every step) through damped least squares.
-That joint step, plus a feed-forward for the servos' steady-state lag, is the
-next joint position target; the velocity command is whatever moves the
-observed servo targets (``arm_qpos_target``) there in one control step. So a
-perturbation of the targets (DART noise) is undone at the next step instead of
-being integrated, and the executed motion stays smooth.
+Jacobian (``mj_kinematics``, ``mj_comPos``, ``mj_jacSite``) and maps a
+saturated proportional Cartesian velocity (``position_gain`` x the error to the
+phase's waypoint, at most the phase's speed; orientation likewise, with the
+yaw error passed through ``sin(4 e) / 4`` so that the choice among the cube's
+4 equivalent faces never makes the command jump) to joint velocities through
+damped least squares. There is no internal pose reference (the old "carrot"):
+the arm command is a Markov function of the observation and the phase,
+
+    arm = ((servo lag + dt) qdot - arm_servo_error) / (dt max_joint_speed)
+
+i.e. the servo target is put, in one step, where the servos need it to move
+at ``qdot`` (a perturbation of the targets is undone at the next step); the
+term in ``arm_servo_error`` is linear in an observation field, so learners
+can fit it.
 
 Phases (labels index ``primitive_names``):
 
@@ -85,9 +90,10 @@ class HuskyUR5Expert(ScriptedExpert):
     pregrasp_height = 0.12  # above the cube centre
     hover_clearance = 0.05  # lowest re-alignment height of the grasp site above the cube centre
     grasp_height = 0.004  # grasp site this far above the cube centre (pads clear the table)
-    max_rotation_speed = 0.6  # rad/s of the orientation reference
-    carrot_leash = 0.02  # m: the position reference never leads the observed gripper by more
-    rot_leash = 0.05  # rad: same for the orientation reference
+    max_rotation_speed = 0.6  # rad/s
+    position_gain = 20.0  # 1/s: Cartesian velocity = gain x position error, saturated at the phase's speed
+    velocity_gain = 0.0  # joint velocity feedback (dimensionless); > 0 rejects held disturbances but slows the approach
+    rotation_gain = 15.0  # 1/s: angular velocity = gain x orientation error, saturated at max_rotation_speed
     damping = 0.03  # damped least squares lambda
     min_grasp_steps = 60  # close for at least 0.6 s before lifting
 
@@ -114,8 +120,6 @@ class HuskyUR5Expert(ScriptedExpert):
         self.descending = False
         self.hover_z: float | None = None
         self.grasp_steps = 0
-        self.carrot: np.ndarray | None = None
-        self.rot_carrot: np.ndarray | None = None
         self.yaw_target: float | None = None
 
     # ---- kinematics from the observation ----
@@ -141,10 +145,9 @@ class HuskyUR5Expert(ScriptedExpert):
         grip, rot, jac = self._kinematics(q)
 
         grip_yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
-        if self.yaw_target is None:
-            self.yaw_target = grip_yaw
-        if self.carrot is None:
-            self.carrot = grip.copy()
+        # align the finger axis with a cube face: of the 4 equivalent yaws, the one closest to the gripper's
+        cube_yaw = _cube_yaw(o[L["cube_quat"]])
+        self.yaw_target = cube_yaw + np.round((grip_yaw - cube_yaw) / (np.pi / 2)) * np.pi / 2
 
         grasp_point = cube + np.array([0.0, 0.0, self.grasp_height])
         xy_err = float(np.linalg.norm(grasp_point[:2] - grip[:2]))
@@ -166,10 +169,6 @@ class HuskyUR5Expert(ScriptedExpert):
         # ---- waypoint, speed and gripper command of the phase ----
         if self.phase == REACH:
             gripper = -1.0
-            # align the finger axis with a cube face, choosing the closest of the 4 equivalent yaws
-            cube_yaw = _cube_yaw(o[L["cube_quat"]])
-            k = np.round((self.yaw_target - cube_yaw) / (np.pi / 2))
-            self.yaw_target = cube_yaw + k * np.pi / 2
             yaw_ok = abs(np.angle(np.exp(1j * (grip_yaw - self.yaw_target)))) < 0.05
             if self.descending and (xy_err > 0.02 or opening < self.cube_width + 0.005):
                 self.descending = False  # hover where we are (clear of the cube) and re-align
@@ -190,23 +189,24 @@ class HuskyUR5Expert(ScriptedExpert):
         else:
             gripper, waypoint, speed = 1.0, goal - rel, self.lift_speed
 
-        # ---- carrot: limited-speed pose reference tied to the observed gripper ----
-        step = _clip_norm(waypoint - self.carrot, speed * self.dt)
-        self.carrot = grip + _clip_norm(self.carrot + step - grip, self.carrot_leash)
+        # ---- Cartesian velocity: saturated proportional law on the observed pose (no internal reference) ----
+        v = _clip_norm(self.position_gain * (waypoint - grip), speed)
         r_des = _rot_z(self.yaw_target) @ _R_DOWN
-        if self.rot_carrot is None:
-            self.rot_carrot = rot.copy()
-        turn = _clip_norm(_rotation_error(self.rot_carrot, r_des), self.max_rotation_speed * self.dt)
-        self.rot_carrot = _rotate(self.rot_carrot, turn)
-        rot_lead = _clip_norm(_rotation_error(rot, self.rot_carrot), self.rot_leash)
-        self.rot_carrot = _rotate(rot, rot_lead)
-
-        # ---- joint-space target: where the servos should aim next (position level, deadbeat) ----
+        rot_err = _rotation_error(rot, r_des)
+        # the yaw error (about world z) through sin(4 e) / 4: ~e when aligned, continuous where the choice of the
+        # closest of the 4 equivalent cube faces flips (|e| = 45 deg), so the command has no jump a learner must fit
+        yaw_err = float(np.angle(np.exp(1j * (self.yaw_target - grip_yaw))))
+        rot_err[2] += np.sin(4.0 * yaw_err) / 4.0 - yaw_err
+        w = _clip_norm(self.rotation_gain * rot_err, self.max_rotation_speed)
         jjt_inv = np.linalg.inv(jac @ jac.T + self.damping**2 * np.eye(6))
-        dq_pose = jac.T @ jjt_inv @ np.concatenate((self.carrot - grip, rot_lead))
-        qdot_ff = jac.T @ jjt_inv @ np.concatenate((step, turn)) / self.dt
-        target = q + dq_pose + self._servo_lag * qdot_ff
-        arm = (target - o[L["arm_qpos_target"]]) / (self.dt * self.env.max_joint_speed)
+        qdot = jac.T @ jjt_inv @ np.concatenate((v, w))
+
+        # ---- joint-space target: the servo lead for qdot, one step ahead (deadbeat on the servo error) ----
+        # target - q should be (servo lag + dt) * qdot; the command moves the observed target there in one step:
+        # arm = ((lag + dt) qdot - (arm_qpos_target - arm_qpos)) / (dt max_joint_speed)
+        servo_error = o[L["arm_servo_error"]]  # arm_qpos_target - arm_qpos
+        qdot = qdot + self.velocity_gain * (qdot - o[L["arm_qvel"]])  # velocity feedback: rejects held disturbances
+        arm = ((self._servo_lag + self.dt) * qdot - servo_error) / (self.dt * self.env.max_joint_speed)
         peak = np.abs(arm).max()
         if peak > 1.0:
             arm /= peak  # keep the direction, respect the speed limit

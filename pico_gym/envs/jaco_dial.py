@@ -54,8 +54,8 @@ class JacoDialEnv(PicoMujocoGoalEnv):
     ## Description
 
     A re-implementation of the "dial" domain of TACO (Shiarli et al., 2018), as used by
-    PICO. A Kinova Jaco 2 arm (6 revolute arm joints + 3 finger joints, all torque
-    driven) stands on a table in front of a dial pad of 10 square keys: a 3x3 grid
+    PICO. A Kinova Jaco 2 arm (6 revolute arm joints + 3 finger joints, all driven by
+    joint velocity servos) stands on a table in front of a dial pad of 10 square keys: a 3x3 grid
     plus one key below the middle column (key slots 0-8 row by row from the far row,
     slot 9 nearest to the robot), 0.14 m between key centres, keys 0.11 m wide (a
     0.03 m gap so that the fingers cannot press two keys at once), pad centre 0.5 m in
@@ -81,23 +81,27 @@ class JacoDialEnv(PicoMujocoGoalEnv):
     (pi/3, 0, -d4b), (pi/3, 0, -d5b), (pi, 0, -d6b). The joint angles of this env are
     the DH thetas themselves (Kinova's own joint zero offsets are not applied); the
     hand frame's z axis is the approach direction. The arm joints are unlimited
-    (continuous), the fingers are limited to [-0.2, 1.1] rad; all joints are damped
-    (8 N m s/rad for joints 1-3, 1.5 for 4-6, 0.5 for the fingers) and carry rotor
-    armature, like the Jaco's geared actuators. The fingertip site used for
+    (continuous), the fingers are limited to [-0.2, 1.1] rad; all joints carry a
+    little passive damping (0.5 N m s/rad for joints 1-3, 0.1 for 4-6, 0.01 for the
+    fingers) and rotor armature, like the Jaco's geared actuators. The fingertip site used for
     pressing lies on that axis 0.085 m beyond the finger roots, where the three
     fingertips meet in the pointing configuration (finger angle about 0.4 rad).
 
     ## Action Space
 
-    ``Box(-1, 1, (9,), float32)``: normalized joint torques, multiplied by the motor
-    gears of the MJCF (single source of truth): 16 N m for joints 1-3, 5 N m for
-    joints 4-6, 0.8 N m for the 3 finger joints. Gravity is compensated
-    (``gravcomp``), so a zero action lets the arm drift only under the joints' damping.
+    ``Box(-1, 1, (9,), float32)``: normalized joint VELOCITY TARGETS. Action ``a_i``
+    asks joint ``i`` to turn at ``a_i x max_joint_speed[i]`` rad/s, where
+    ``max_joint_speed`` is the upper ``ctrlrange`` of the MJCF's velocity servos
+    (single source of truth): 0.5 rad/s for every arm joint and every finger. Each
+    servo applies ``kv (target - qvel)`` (kv 40 N m s/rad for joints 1-3, 5 for 4-6,
+    0.5 for the fingers; about 20-25 ms time constant), clamped to +-30 N m (joints
+    1-3), +-8 N m (4-6), +-1 N m (fingers). Gravity is compensated (``gravcomp``), so
+    a zero action holds the arm still (up to contact forces and the force limits).
 
     | index | actuator | joint | unit |
     |---|---|---|---|
-    | 0-5 | `motor_1` ... `motor_6` | `joint_1` ... `joint_6` (base to wrist) | torque / gear |
-    | 6-8 | `finger_motor_1` ... `finger_motor_3` | `finger_joint_1` ... `finger_joint_3` (+ closes) | torque / gear |
+    | 0-5 | `servo_1` ... `servo_6` | `joint_1` ... `joint_6` (base to wrist) | joint speed / 0.5 rad/s |
+    | 6-8 | `finger_servo_1` ... `finger_servo_3` | `finger_joint_1` ... `finger_joint_3` (+ closes) | joint speed / 0.5 rad/s |
 
     ## Observation Space
 
@@ -130,7 +134,7 @@ class JacoDialEnv(PicoMujocoGoalEnv):
     Terminated on success (the 4 digits pressed in order) and on a wrong press: any
     registered press of a digit other than the next one of the task ends the episode
     as a failure with ``info["wrong_press"] = True``. Truncated by the TimeLimit
-    wrapper after 600 steps (24 s) when made with ``gym.make``.
+    wrapper after 800 steps (32 s; expert demos under the default held DART noise take up to ~600) when made with ``gym.make``.
 
     ``info``: ``is_success`` (bool), ``progress`` (0-4 digits done), ``key_pressed``
     (digit whose press registered this step, or -1), ``wrong_press`` (bool).
@@ -138,11 +142,14 @@ class JacoDialEnv(PicoMujocoGoalEnv):
     ## Arguments
 
     ``gym.make("pico_gym/JacoDial-v0", render_mode=None, width=480, height=360)``.
-    Control period 40 ms = 20 physics steps of 2 ms.
+    Control period 40 ms = 20 physics steps of 2 ms; the observation's key vectors are
+    computed from the kinematics of the observed joint angles (refreshed after the
+    physics steps).
 
     ## Version History
 
-    * v0: initial version.
+    * v0: initial version (actions changed from normalized torques to normalized
+      joint velocity targets during development, before any release).
     """
 
     model_file: ClassVar[str] = "jaco_dial.xml"
@@ -184,6 +191,8 @@ class JacoDialEnv(PicoMujocoGoalEnv):
         self._key_cap_geom = np.array([m.geom(f"key_{s}_cap").id for s in range(N_KEYS)])
         self._key_seg_geom = np.array([[m.geom(f"key_{s}_seg_{c}").id for c in _SEGMENTS] for s in range(N_KEYS)])
         self._tip_site = m.site("fingertip").id
+        # normalized action -> joint speed target (rad/s): the MJCF ctrlrange of each servo is its max speed
+        self.max_joint_speed = m.actuator_ctrlrange[:, 1].copy()
         layout = self.obs_layout
         self._obs_q, self._obs_keys, self._obs_dq = layout["joint_pos"], layout["key_vectors"], layout["joint_vel"]
         self._seg_rgba = m.geom_rgba[self._key_seg_geom[0, 0]].copy()
@@ -240,7 +249,7 @@ class JacoDialEnv(PicoMujocoGoalEnv):
 
     # ---- stepping ----
     def _set_action(self, action: np.ndarray) -> None:
-        self.data.ctrl[:] = action
+        self.data.ctrl[:] = action * self.max_joint_speed
 
     def _after_substeps(self) -> None:
         depression = -self.data.qpos[self._key_qpos_idx]
@@ -266,6 +275,9 @@ class JacoDialEnv(PicoMujocoGoalEnv):
 
     def _get_obs(self) -> dict[str, np.ndarray]:
         d = self.data
+        # mj_step leaves site positions from the start of its last substep: refresh them so that the
+        # key vectors belong to the observed joint angles (the expert recomputes the fingertip from them)
+        mujoco.mj_kinematics(self.model, d)
         obs = np.empty(self.obs_layout.size)
         obs[self._obs_q] = d.qpos[self._qpos_idx]
         obs[self._obs_keys] = (d.site_xpos[self._digit_sites] - d.site_xpos[self._tip_site]).ravel()

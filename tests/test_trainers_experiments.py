@@ -1,0 +1,20 @@
+"""trainers.experiments: the multi-seed tables, and running seeds in parallel processes changes nothing."""
+
+from pico_gym import datasets
+from trainers.experiments import run_library_experiment
+from trainers.synthetic import two_primitive_dataset
+
+
+def test_gap_experiment_table_is_the_same_with_two_workers(tmp_path):
+    data = tmp_path / "syn.npz"
+    datasets.save(two_primitive_dataset(10), data)
+    overrides = {"epochs": 2, "hidden": 16, "encoder": [16], "loss": "nll"}
+    tables = [
+        run_library_experiment(str(data), [0, 1], gap=True, run_dir=str(tmp_path / f"runs{w}"), overrides=overrides, progress=False, workers=w)
+        for w in (1, 2)
+    ]
+    assert tables[0]["table"] == tables[1]["table"]
+    res = tables[0]["results"]
+    assert set(res) == {"frozen", *(f"missing {n}" for n in datasets.load(data).primitive_names)}
+    assert all(len(runs) == 2 and 0.0 <= r["label_accuracy"] <= 1.0 for runs in res.values() for r in runs)
+    assert "missing" in tables[0]["table"] and "+-" in tables[0]["table"]
