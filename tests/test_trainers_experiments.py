@@ -18,3 +18,14 @@ def test_gap_experiment_table_is_the_same_with_two_workers(tmp_path):
     assert set(res) == {"frozen", *(f"missing {n}" for n in datasets.load(data).primitive_names)}
     assert all(len(runs) == 2 and 0.0 <= r["label_accuracy"] <= 1.0 for runs in res.values() for r in runs)
     assert "missing" in tables[0]["table"] and "+-" in tables[0]["table"]
+
+
+def test_closed_loop_experiment_runs_in_argmax_mode(tmp_path, capsys):
+    from trainers.experiments import main
+
+    data = tmp_path / "dial.npz"
+    datasets.save(datasets.collect("pico_gym/JacoDial-v0", episodes=3, seed=0, progress=False), data)
+    main(["closed-loop", str(data), "--seeds", "0", "--episodes", "1", "--features", "control", "--mode", "argmax",
+          "--set", "epochs=1", "hidden=16", "--run-dir", str(tmp_path / "runs"), "--no-progress"])
+    out = capsys.readouterr().out
+    assert "closed loop pico_gym/JacoDial-v0 (argmax), 1 episodes x 1 seeds: success" in out
