@@ -24,7 +24,6 @@ from torch import nn
 
 from pico_gym import datasets
 from trainers.checkpoint import TrainedModel
-from trainers.config import config_to_dict
 from trainers.data import Normalizer, default_feature_set, fit_state_normalizer, make_splits, resolve_features, sequence_data
 from trainers.nets import RecurrentEncoder, StackedMLP, mlp
 from trainers.training import Run, TrainConfig, filter_by_noise, fit_sequence_model, run_name, seed_everything, split_train_val, train_loop
@@ -75,19 +74,8 @@ def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None =
     A = int(dataset.episodes[0].actions.shape[1])
     kwargs = {"num": len(names), "in_size": features.size, "hidden": list(cfg.primitive_hidden), "out_size": A}
     net = StackedMLP(**kwargs)
-    trained = TrainedModel(
-        kind="library",
-        model=net,
-        model_kwargs=kwargs,
-        config=config_to_dict(cfg),
-        env_id=dataset.env_id,
-        env_kwargs=dict(dataset.metadata.get("env_kwargs", {})),
-        dataset_primitive_names=names,
-        primitive_names=list(names),
-        features=features,
-        state_norm=state_norm,
-        action_norm=action_norm,
-        train_episodes=[int(i) for i in splits["train"]],
+    trained = TrainedModel.for_dataset(
+        "library", net, kwargs, cfg, dataset, splits["train"], names, features, state_norm, action_norm
     )
     tr_idx, va_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
     if len(va_idx) == 0:
@@ -210,18 +198,16 @@ def fit_bc(cfg: BCConfig, dataset: datasets.DemoDataset | None = None) -> tuple[
         "cell": cfg.cell,
         "head": list(cfg.head),
     }
-    trained = TrainedModel(
-        kind="bc_gru",
-        model=GRUBCModel(**kwargs),
-        model_kwargs=kwargs,
-        config=config_to_dict(cfg),
-        env_id=dataset.env_id,
-        env_kwargs=dict(dataset.metadata.get("env_kwargs", {})),
-        dataset_primitive_names=dataset.primitive_names,
-        primitive_names=[],
-        features=features,
-        state_norm=fit_state_normalizer(features, train_all),
-        action_norm=Normalizer.fit([e.actions for e in train_all]),
-        train_episodes=[int(i) for i in splits["train"]],
+    trained = TrainedModel.for_dataset(
+        "bc_gru",
+        GRUBCModel(**kwargs),
+        kwargs,
+        cfg,
+        dataset,
+        splits["train"],
+        [],
+        features,
+        fit_state_normalizer(features, train_all),
+        Normalizer.fit([e.actions for e in train_all]),
     )
     return fit_sequence_model(cfg, dataset, trained, splits, desc=f"bc s{cfg.seed}")

@@ -110,6 +110,38 @@ class TrainedModel:
     train_episodes: list[int]
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
 
+    @classmethod
+    def for_dataset(
+        cls,
+        kind: str,
+        model: nn.Module,
+        model_kwargs: dict[str, Any],
+        cfg: Any,
+        dataset: Any,
+        train_idx: Any,
+        primitive_names: list[str],
+        features: ResolvedFeatures,
+        state_norm: Normalizer,
+        action_norm: Normalizer,
+    ) -> "TrainedModel":
+        """A model trained on ``dataset``'s episodes ``train_idx`` with config dataclass ``cfg``: the dataset-derived fields filled in."""
+        from trainers.config import config_to_dict
+
+        return cls(
+            kind=kind,
+            model=model,
+            model_kwargs=model_kwargs,
+            config=config_to_dict(cfg),
+            env_id=dataset.env_id,
+            env_kwargs=dict(dataset.metadata.get("env_kwargs", {})),
+            dataset_primitive_names=list(dataset.primitive_names),
+            primitive_names=list(primitive_names),
+            features=features,
+            state_norm=state_norm,
+            action_norm=action_norm,
+            train_episodes=[int(i) for i in train_idx],
+        )
+
     def meta(self) -> dict[str, Any]:
         return {
             "env_id": self.env_id,

@@ -232,21 +232,8 @@ def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.nda
     model = PicoModel(**kwargs)
     if lib_net is not None:
         model.library.load_state_dict(lib_net.state_dict())
-    from trainers.config import config_to_dict
-
-    return TrainedModel(
-        kind="pico",
-        model=model,
-        model_kwargs=kwargs,
-        config=config_to_dict(cfg),
-        env_id=dataset.env_id,
-        env_kwargs=dict(dataset.metadata.get("env_kwargs", {})),
-        dataset_primitive_names=names,
-        primitive_names=model.primitive_names,
-        features=features,
-        state_norm=state_norm,
-        action_norm=action_norm,
-        train_episodes=[int(i) for i in train_idx],
+    return TrainedModel.for_dataset(
+        "pico", model, kwargs, cfg, dataset, train_idx, model.primitive_names, features, state_norm, action_norm
     )
 
 
