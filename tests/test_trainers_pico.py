@@ -17,6 +17,7 @@ torch.set_num_threads(1)
 
 
 def small_model(**kw):
+    """A 3-primitive PICO model on 5-D states (``slots=(2, 5)``: 3 one-feature slots after 2 shared features)."""
     torch.manual_seed(0)
     args = dict(state_size=5, action_size=3, library_names=["a", "b"], gap_names=["new_0"], encoder=[8], hidden=8, primitive_hidden=[16])
     args.update(kw)
@@ -56,9 +57,9 @@ def test_blend_actions():
     assert torch.allclose(blend_actions(lam, prim), torch.tensor([[0.25, 1.5]]))
 
 
-@pytest.mark.parametrize("bidirectional", [False, True])
-def test_padding_changes_neither_loss_nor_gradients(bidirectional):
-    m = small_model(bidirectional=bidirectional, freeze_library=False)
+@pytest.mark.parametrize("bidirectional,slots", [(False, None), (True, None), (False, (2, 5)), (True, (2, 5))])
+def test_padding_changes_neither_loss_nor_gradients(bidirectional, slots):
+    m = small_model(bidirectional=bidirectional, freeze_library=False, slots=slots)
     torch.manual_seed(1)
     x, a = torch.randn(2, 6, 5), torch.randn(2, 6, 3)
     mask = torch.tensor([[1] * 6, [1] * 4 + [0] * 2], dtype=torch.bool)
@@ -193,10 +194,10 @@ def test_config_validates_loss_and_cell():
         PicoConfig(cell="rnn")
 
 
-@pytest.mark.parametrize("cell", ["gru", "lstm"])
-def test_carried_state_continues_the_sequence_exactly(cell):
+@pytest.mark.parametrize("cell,slots", [("gru", None), ("lstm", None), ("gru", (2, 5)), ("lstm", (2, 5))])
+def test_carried_state_continues_the_sequence_exactly(cell, slots):
     """What truncated BPTT and the policy rely on: two windows with the carried state = one pass."""
-    m = small_model(cell=cell)
+    m = small_model(cell=cell, slots=slots)
     x = torch.randn(3, 10, 5)
     with torch.no_grad():
         full = m(x)
@@ -217,3 +218,61 @@ def test_filter_by_noise_keeps_quiet_demos_and_names_levels():
     assert filter_by_noise(ds, idx, 0.25).tolist() == idx.tolist()
     with pytest.raises(ValueError, match="0.2"):
         filter_by_noise(ds, idx, 0.1)
+
+
+def test_slot_metacontroller_is_equivariant_to_permuting_the_slots():
+    """Permuting the per-primitive chunks of the state permutes lambda the same way (and changes nothing else)."""
+    m = small_model(state_size=2 + 3 * 2, slots=(2, 8), encoder=[16], hidden=8)  # 3 slots of 2 features
+    torch.nn.init.normal_(m.head.weight)
+    x = torch.randn(2, 9, 8)
+    perm = [2, 0, 1]
+    xp = x.clone()
+    xp[..., 2:] = x[..., 2:].reshape(2, 9, 3, 2)[..., perm, :].reshape(2, 9, 6)
+    with torch.no_grad():
+        lam, lam_p = m(x).lam, m(xp).lam
+    assert torch.allclose(lam_p, lam[..., perm], atol=1e-6)
+    assert not torch.allclose(lam_p, lam, atol=1e-3)  # the chunks matter
+    assert m.initial_state(4).shape == (1, 4, 3 * 8)
+
+
+def test_slot_metacontroller_checks_its_layout():
+    with pytest.raises(ValueError, match="equal slots"):
+        small_model(slots=(2, 4))  # 2 features cannot be split into 3 slots
+    with pytest.raises(ValueError, match="metacontroller"):
+        PicoConfig(metacontroller="deepsets")
+
+
+def test_slot_range_of_the_dial_paper_state_and_the_auto_choice():
+    from trainers.data import feature_set
+    from trainers.pico import _slot_range
+
+    meta = {"obs_layout": [{"name": "joint_pos", "size": 9}, {"name": "key_vectors", "size": 30}, {"name": "joint_vel", "size": 9}]}
+    paper = ResolvedFeatures.resolve(feature_set("pico_gym/JacoDial-v0", "paper"), meta)
+    assert paper.size == 39 and paper.slot_range == (9, 39)
+    assert ResolvedFeatures.from_json(paper.to_json()) == paper
+    digits = [str(k) for k in range(10)]
+    assert _slot_range(PicoConfig(), paper, digits, digits) == [9, 39]
+    assert _slot_range(PicoConfig(metacontroller="flat"), paper, digits, digits) is None
+    gap = digits[1:] + ["new_0"]
+    assert _slot_range(PicoConfig(), paper, gap, digits) is None  # auto: gap discovery falls back to flat
+    with pytest.raises(ValueError, match="pairs slot k"):
+        _slot_range(PicoConfig(metacontroller="slots"), paper, gap, digits)
+    husky = ResolvedFeatures("paper", (("observation", 0, 5, "observation"),))
+    with pytest.raises(ValueError, match="slot field"):
+        _slot_range(PicoConfig(metacontroller="slots"), husky, ["a"], ["a"])
+
+
+def test_refit_retrains_only_the_gap_primitive_on_its_assigned_steps(synthetic, library):
+    """The M-step after a short fit: metacontroller and library unchanged, the gap primitive fits better."""
+    cfg = pico_cfg(library=str(library), missing=("to_second",), epochs=15)
+    before, s0 = fit_pico(cfg, synthetic)
+    after, s1 = fit_pico(dataclasses.replace(cfg, refit_epochs=20), synthetic)
+    sb, sa = before.model.state_dict(), after.model.state_dict()
+    fixed = [k for k in sb if not k.startswith("gap.")]
+    assert fixed and all(torch.equal(sb[k], sa[k]) for k in fixed)
+    assert not all(torch.equal(sb[k], sa[k]) for k in sb if k.startswith("gap."))
+    assert s1["after"]["assigned_steps"]["new_0"] > 0 and "after" not in s0
+    assert s1["test"]["primitive_mse"]["to_second"] < s0["test"]["primitive_mse"]["to_second"]
+    assert s1["test"]["label_accuracy"] == s0["test"]["label_accuracy"]  # labels come from the fixed metacontroller
+    with pytest.raises(ValueError, match="refit_epochs"):
+        PicoConfig(refit_epochs=-1)

@@ -65,12 +65,10 @@ def test_killed_run_resumes_to_the_same_weights(synthetic, tmp_path):
     assert (tmp_path / "part" / "config.json").is_file() and len((tmp_path / "part" / "metrics.jsonl").read_text().splitlines()) == 4
 
 
-@pytest.mark.parametrize("mode", ["blend", "argmax"])
-def test_predict_step_by_step_matches_whole_sequence(trained, synthetic, mode):
-    eps = synthetic.split("test")[:2]
+def check_step_by_step_matches_whole_sequence(trained, eps, mode):
+    """Two "envs" run two demos side by side (the shorter restarts at its first step): predict == offline pass."""
     policy = PicoPolicy(trained, mode=mode)
     offline = predict_episodes(trained, eps)
-    # two "envs" running the two demos side by side; the shorter one restarts from its first step
     T = max(e.length for e in eps)
     state, start = None, np.ones(2, bool)
     t_env = [0, 0]
@@ -80,14 +78,24 @@ def test_predict_step_by_step_matches_whole_sequence(trained, synthetic, mode):
         for i, e in enumerate(eps):
             p = offline[i]
             ref = p["action"][t_env[i]] if mode == "blend" else p["primitive_actions"][t_env[i], p["lam"][t_env[i]].argmax()]
-            np.testing.assert_allclose(action[i], np.clip(ref, -1, 1), atol=1e-5)
+            np.testing.assert_allclose(action[i], np.clip(ref, policy.low, policy.high), atol=1e-5)
         start = np.zeros(2, bool)
         for i, e in enumerate(eps):
             t_env[i] += 1
             if t_env[i] == e.length:
                 t_env[i], start[i] = 0, True
+    return policy, obs
+
+
+@pytest.mark.parametrize("mode", ["blend", "argmax"])
+def test_predict_step_by_step_matches_whole_sequence(trained, synthetic, mode):
+    policy, obs = check_step_by_step_matches_whole_sequence(trained, synthetic.split("test")[:2], mode)
     single, _ = policy.predict({k: v[0] for k, v in obs.items()})
     assert single.shape == (2,)
+
+
+def test_default_mode_is_blend_off_the_dial(trained):
+    assert PicoPolicy(trained).mode == "blend"
 
 
 def test_bidirectional_model_is_not_a_policy(synthetic):
@@ -138,3 +146,39 @@ def test_dart_covariance_is_the_learners_error_second_moment(trained, synthetic)
     np.testing.assert_allclose(np.trace(cov), (err**2).sum(1).mean(), rtol=1e-5)
     iso = estimate_covariance(trained, synthetic, isotropic=True)
     np.testing.assert_allclose(iso, np.eye(2) * np.trace(cov) / 2)
+
+
+@pytest.fixture(scope="module")
+def dial_slot_model(tmp_path_factory):
+    """Frozen-library PICO on the dial's paper state: the default metacontroller there is the slot one."""
+    from pico_gym import datasets
+    from trainers.bc import PretrainConfig, pretrain_library
+
+    ds = datasets.collect("pico_gym/JacoDial-v0", episodes=3, seed=0, progress=False)
+    ds.splits = {"train": np.array([0, 1]), "test": np.array([2])}
+    lib, _ = pretrain_library(PretrainConfig(run_dir="", progress=False, epochs=1, primitive_hidden=(32,)), ds)
+    path = tmp_path_factory.mktemp("dial_lib") / "library.pt"
+    lib.save(path)
+    cfg = PicoConfig(library=str(path), epochs=1, batch_size=8, run_dir="", progress=False, hidden=8, encoder=(8,))
+    return fit_pico(cfg, ds)[0], ds
+
+
+def test_dial_slot_metacontroller_round_trips_and_acts_as_a_policy(dial_slot_model, tmp_path):
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from trainers.policy import make_env
+
+    tm, ds = dial_slot_model
+    assert tm.model.slots == (9, 39) and tm.features.slots == "key_vectors"
+    assert PicoPolicy(tm).mode == "argmax" and PicoPolicy(tm, mode="blend").mode == "blend"  # the dial's default mode
+    loaded = TrainedModel.load(tm.save(tmp_path / "slots.pt"))
+    a, b = predict_episodes(tm, ds.episodes[2:]), predict_episodes(loaded, ds.episodes[2:])
+    np.testing.assert_array_equal(a[0]["lam"], b[0]["lam"])
+    for mode in ("blend", "argmax"):
+        check_step_by_step_matches_whole_sequence(loaded, [ds.episodes[2], ds.episodes[0]], mode)
+    venv = DummyVecEnv([lambda: make_env(tm.env_id, tm.env_kwargs, max_episode_steps=40) for _ in range(2)])
+    venv.seed(0)
+    rewards, lengths = evaluate_policy(PicoPolicy(loaded), venv, n_eval_episodes=2, return_episode_rewards=True, warn=False)
+    venv.close()
+    assert len(rewards) == 2 and all(0 < n <= 40 for n in lengths)

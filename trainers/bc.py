@@ -4,8 +4,9 @@
   primitive ``k`` is regressed on the (DART-collected, clean-labeled) steps
   whose ground-truth label is ``k``. All ``K`` networks train at once as one
   :class:`~trainers.nets.StackedMLP`; each step's loss only reaches its own
-  primitive, and the loss is the mean over primitives of each one's MSE (so
-  rare primitives are not under-trained; validation uses the same balance). The result is a ``library.pt`` checkpoint that ``pico-train fit
+  primitive, and the loss is the mean over primitives of each one's MSE
+  (:func:`balanced_primitive_mse`: rare primitives are not under-trained;
+  validation uses the same balance). The result is a ``library.pt`` checkpoint that ``pico-train fit
   --library`` loads (frozen or fine-tuned), with its own state/action
   normalizers and the training episode indices (so a fit can check it uses the
   same split).
@@ -28,7 +29,7 @@ from trainers.data import Normalizer, default_feature_set, fit_state_normalizer,
 from trainers.nets import RecurrentEncoder, StackedMLP, mlp
 from trainers.training import Run, TrainConfig, filter_by_noise, fit_sequence_model, run_name, seed_everything, split_train_val, train_loop
 
-__all__ = ["BCConfig", "BCOutput", "GRUBCModel", "PretrainConfig", "fit_bc", "pretrain_library"]
+__all__ = ["BCConfig", "BCOutput", "GRUBCModel", "PretrainConfig", "balanced_primitive_mse", "fit_bc", "pretrain_library", "step_batches"]
 
 
 @dataclasses.dataclass
@@ -54,6 +55,29 @@ class _StepBatch:
         self.states, self.actions, self.labels = s, a, y
         self.mask = torch.ones(len(y), dtype=torch.bool)
         self.carry = False
+
+
+def step_batches(S: torch.Tensor, A: torch.Tensor, Y: torch.Tensor, batch_size: int, rng: np.random.Generator):
+    """One epoch of shuffled single-step minibatches of ``(S, A, Y)``."""
+    perm = torch.from_numpy(rng.permutation(len(Y)))
+    for i in range(0, len(Y), batch_size):
+        j = perm[i : i + batch_size]
+        yield _StepBatch(S[j], A[j], Y[j])
+
+
+def balanced_primitive_mse(net: StackedMLP, s: torch.Tensor, a: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Mean over primitives of each one's MSE on its own steps (``y[i]`` = the primitive of step ``i``).
+
+    Each step's loss reaches only its own primitive, and a rare primitive
+    (grasp: ~4% of Husky steps) trains and early-stops on equal terms with the
+    common ones. Primitives without steps in the batch are left out.
+    """
+    K = net.num
+    err = ((net(s)[torch.arange(len(y)), y] - a) ** 2).mean(-1)
+    sums = torch.zeros(K, dtype=err.dtype).index_add_(0, y, err)
+    counts = torch.bincount(y, minlength=K).to(err.dtype)
+    present = counts > 0
+    return (sums[present] / counts[present]).mean()
 
 
 def _seeded_setup(cfg, dataset: datasets.DemoDataset):
@@ -88,34 +112,15 @@ def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None =
     S, Aa, Y = flat(tr_idx)
     Sv, Av, Yv = flat(va_idx)
 
-    def epoch_batches(rng):
-        perm = torch.from_numpy(rng.permutation(len(Y)))
-        for i in range(0, len(Y), cfg.batch_size):
-            j = perm[i : i + cfg.batch_size]
-            yield _StepBatch(S[j], Aa[j], Y[j])
-
-    def own_action(s, y):
-        return net(s)[torch.arange(len(y)), y]
-
-    K = len(names)
-
-    def balanced_mse(s, a, y):
-        # mean over primitives of each primitive's own MSE: a rare primitive (grasp: ~4% of
-        # Husky steps) trains and early-stops on equal terms with the common ones
-        err = ((own_action(s, y) - a) ** 2).mean(-1)
-        sums = torch.zeros(K).index_add_(0, y, err)
-        counts = torch.bincount(y, minlength=K).to(err.dtype)
-        present = counts > 0
-        return (sums[present] / counts[present]).mean()
-
     def batch_loss(batch, state):
-        return balanced_mse(batch.states, batch.actions, batch.labels), None
+        return balanced_primitive_mse(net, batch.states, batch.actions, batch.labels), None
 
     def validate():
-        return {"val_mse": float(balanced_mse(Sv, Av, Yv))}
+        return {"val_mse": float(balanced_primitive_mse(net, Sv, Av, Yv))}
 
     name = cfg.name or run_name(dataset.env_id, cfg.exp_name, cfg.seed)
     run = Run(cfg.run_dir, name, cfg, resume=cfg.resume) if cfg.run_dir else None
+    epoch_batches = lambda rng: step_batches(S, Aa, Y, cfg.batch_size, rng)  # noqa: E731
     summary = train_loop(trained, cfg, run, epoch_batches, batch_loss, validate, desc=f"pretrain s{cfg.seed}")
     test = [dataset.episodes[i] for i in splits["test"]]
     per_prim = {}
@@ -123,7 +128,7 @@ def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None =
         d = sequence_data(test, features, state_norm, action_norm)
         s, a, y = (torch.from_numpy(np.concatenate(x)) for x in (d.states, d.actions, d.labels))
         with torch.no_grad():
-            pred = action_norm.denormalize(own_action(s, y).numpy())
+            pred = action_norm.denormalize(net(s)[torch.arange(len(y)), y].numpy())
         raw = np.concatenate([e.actions for e in test])
         for k, n in enumerate(names):
             sel = y.numpy() == k

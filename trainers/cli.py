@@ -180,7 +180,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
 
     policy = PicoPolicy(args.checkpoint, mode=args.mode)
     r = evaluate_closed_loop(policy, episodes=args.episodes, n_envs=args.n_envs, seed=args.seed, stop_on_success=args.stop_on_success)
-    print(f"{policy.trained.env_id}: {r['episodes']} episodes ({args.mode})")
+    print(f"{policy.trained.env_id}: {r['episodes']} episodes ({policy.mode})")
     print(f"mean return:    {r['mean_return']:.3f} +- {r['std_return']:.3f}")
     print(f"success rate:   {r['success_rate']:.1%}")
     print(f"episode length: {r['mean_length']:.1f}")
@@ -276,7 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
     c.add_argument("--episodes", type=int, default=100, help="evaluation episodes")
     c.add_argument("--n-envs", type=int, default=1, help="envs in the DummyVecEnv")
-    c.add_argument("--mode", choices=["blend", "argmax"], default="blend", help="blend primitives by lambda, or execute the argmax primitive")
+    c.add_argument("--mode", choices=["blend", "argmax"], default=None, help="blend primitives by lambda, or execute the argmax primitive (default: argmax on the dial, blend elsewhere)")
     c.add_argument("--seed", type=int, default=0, help="seed of the env resets")
     c.add_argument("--stop-on-success", action=argparse.BooleanOptionalAction, default=True, help="end an episode at its first success (as the demos were recorded)")
     c.add_argument("--video", default=None, help="also render one episode to this file (.mp4/.gif; needs imageio)")

@@ -52,11 +52,18 @@ class FeatureSet:
 
     Field names refer to the env's observation layout (only for the
     ``"observation"`` key); goal vectors are always taken whole.
+
+    ``slots`` optionally names one observation field of the set that is made
+    of one equal chunk per primitive, chunk ``k`` belonging to primitive ``k``
+    (the dial's ``key_vectors``: chunk ``k`` is the vector to digit ``k``'s
+    key). The weight-shared ``slots`` metacontroller of :mod:`trainers.pico`
+    uses it; everything else sees an ordinary feature vector.
     """
 
     name: str
     description: str
     parts: tuple[tuple[str, tuple[str, ...] | None], ...]
+    slots: str | None = None
 
 
 HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
@@ -86,6 +93,7 @@ FEATURE_SETS: dict[str, dict[str, FeatureSet]] = {
             "paper",
             "the paper's 39-D state: 9 joint angles + 10 fingertip-to-key vectors (no task: the next key must be inferred)",
             ((OBSERVATION, ("joint_pos", "key_vectors")),),
+            slots="key_vectors",
         ),
         "control": FeatureSet(
             "control",
@@ -121,14 +129,30 @@ def feature_set(env_id: str, name: str) -> FeatureSet:
 
 @dataclasses.dataclass(frozen=True)
 class ResolvedFeatures:
-    """A feature set resolved to slices: ``parts`` = ``((obs key, start, stop, label), ...)``."""
+    """A feature set resolved to slices: ``parts`` = ``((obs key, start, stop, label), ...)``.
+
+    ``slots`` is the label of the per-primitive field (see :class:`FeatureSet`), if any.
+    """
 
     name: str
     parts: tuple[tuple[str, int, int, str], ...]
+    slots: str | None = None
 
     @property
     def size(self) -> int:
         return sum(stop - start for _, start, stop, _ in self.parts)
+
+    @property
+    def slot_range(self) -> tuple[int, int] | None:
+        """``(start, stop)`` of the per-primitive field inside the feature vector (None without one)."""
+        if self.slots is None:
+            return None
+        offset = 0
+        for _, start, stop, label in self.parts:
+            if label == self.slots:
+                return offset, offset + stop - start
+            offset += stop - start
+        raise KeyError(f"feature set {self.name!r}: slot field {self.slots!r} is not one of its parts")
 
     @classmethod
     def resolve(cls, fs: FeatureSet, metadata: Mapping[str, Any], goal_size: int | None = None) -> "ResolvedFeatures":
@@ -151,14 +175,16 @@ class ResolvedFeatures:
             else:
                 size = goal_size if goal_size is not None else metadata.get("goal_sizes", {}).get(key)
                 parts.append((key, 0, -1 if size is None else int(size), key))
-        return cls(fs.name, tuple(parts))
+        if fs.slots is not None and fs.slots not in {p[3] for p in parts}:
+            raise KeyError(f"feature set {fs.name!r}: slot field {fs.slots!r} must be one of its observation fields")
+        return cls(fs.name, tuple(parts), fs.slots)
 
     def with_goal_sizes(self, episode: Episode) -> "ResolvedFeatures":
         """Fill unknown (-1) goal sizes from an episode's arrays."""
         parts = tuple(
             (k, s, episode.observations[k].shape[-1] if e == -1 else e, lab) for k, s, e, lab in self.parts
         )
-        return ResolvedFeatures(self.name, parts)
+        return ResolvedFeatures(self.name, parts, self.slots)
 
     def extract(self, observations: Mapping[str, np.ndarray]) -> np.ndarray:
         """Concatenate the features of ``observations`` (arrays ``(..., d)``) into ``(..., size)`` float32."""
@@ -170,11 +196,12 @@ class ResolvedFeatures:
         return np.concatenate(pieces, axis=-1).astype(np.float32)
 
     def to_json(self) -> dict[str, Any]:
-        return {"name": self.name, "parts": [list(p) for p in self.parts]}
+        return {"name": self.name, "parts": [list(p) for p in self.parts], "slots": self.slots}
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> "ResolvedFeatures":
-        return cls(d["name"], tuple((str(k), int(s), int(e), str(lab)) for k, s, e, lab in d["parts"]))
+        parts = tuple((str(k), int(s), int(e), str(lab)) for k, s, e, lab in d["parts"])
+        return cls(d["name"], parts, d.get("slots"))
 
 
 def resolve_features(dataset: DemoDataset, name: str) -> ResolvedFeatures:

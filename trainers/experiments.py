@@ -87,7 +87,7 @@ def run_library_experiment(
 
 
 def _closed_loop_seed(
-    data: str, seed: int, episodes: int, run_dir: str, overrides: dict[str, Any], features: str | None, progress: bool, stamp: str, mode: str = "blend"
+    data: str, seed: int, episodes: int, run_dir: str, overrides: dict[str, Any], features: str | None, progress: bool, stamp: str, mode: str | None = None
 ) -> dict[str, Any]:
     from trainers.policy import PicoPolicy, evaluate_closed_loop
 
@@ -97,9 +97,10 @@ def _closed_loop_seed(
     cfg = config_from_dict(PicoConfig, {**env_defaults(ds.env_id), **overrides})
     cfg = dataclasses.replace(cfg, data=data, seed=seed, library=lib["library"], run_dir=run_dir, progress=progress, name=f"exp{stamp}__cl_pico__s{seed}")
     trained, s = fit_pico(cfg, ds)
-    r = evaluate_closed_loop(PicoPolicy(trained, mode=mode), episodes=episodes, seed=10_000 + seed)
+    policy = PicoPolicy(trained, mode=mode)
+    r = evaluate_closed_loop(policy, episodes=episodes, seed=10_000 + seed)
     print(f"seed {seed}: success {r['success_rate']:.1%}, return {r['mean_return']:.2f}, length {r['mean_length']:.0f} ({s['run']})", flush=True)
-    return {**r, "env_id": ds.env_id}
+    return {**r, "env_id": ds.env_id, "mode": policy.mode}
 
 
 def run_closed_loop(
@@ -111,12 +112,12 @@ def run_closed_loop(
     features: str | None,
     progress: bool = True,
     workers: int = 1,
-    mode: str = "blend",
+    mode: str | None = None,
 ) -> str:
     """Frozen-library PICO per seed, then ``evaluate_policy`` for ``episodes`` episodes."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
     rows = _map_seeds(_closed_loop_seed, [(data, s, episodes, run_dir, overrides, features, progress and workers <= 1, stamp, mode) for s in seeds], workers)
-    table = f"closed loop {rows[0]['env_id']} ({mode}), {episodes} episodes x {len(seeds)} seeds: success {_fmt([r['success_rate'] for r in rows])}"
+    table = f"closed loop {rows[0]['env_id']} ({rows[0]['mode']}), {episodes} episodes x {len(seeds)} seeds: success {_fmt([r['success_rate'] for r in rows])}"
     print(table)
     return table
 
@@ -144,7 +145,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", default=None, help="also append the table to this file")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     p.add_argument("--workers", type=int, default=1, help="seeds run in this many processes at once (same results)")
-    p.add_argument("--mode", choices=["blend", "argmax"], default="blend", help="closed loop: blended or most-likely primitive's action (the dial needs argmax)")
+    p.add_argument("--mode", choices=["blend", "argmax"], default=None, help="closed loop: blended or most-likely primitive's action (default: argmax on the dial, blend elsewhere)")
     a = p.parse_args(argv)
     overrides = _parse_set(a.set)
     if a.experiment == "closed-loop":

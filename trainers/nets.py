@@ -8,7 +8,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-__all__ = ["MLP", "RecurrentEncoder", "StackedMLP", "mlp"]
+__all__ = ["MLP", "RecurrentEncoder", "SlotRecurrentEncoder", "StackedMLP", "mlp"]
 
 
 def mlp(in_size: int, hidden: Sequence[int], out_size: int | None = None) -> nn.Sequential:
@@ -114,3 +114,66 @@ class RecurrentEncoder(nn.Module):
         if self.cell == "lstm":
             hn = torch.stack(hn)
         return out, hn
+
+
+class SlotRecurrentEncoder(nn.Module):
+    """One :class:`RecurrentEncoder` shared by ``num_slots`` slots: equivariant to permuting the slots.
+
+    The feature vector ``(B, T, F)`` holds a per-slot field at ``slot_range``
+    (``num_slots`` equal chunks, e.g. one fingertip-to-key vector per digit)
+    and shared features around it (e.g. joint angles). Slot ``k`` is encoded
+    from ``[shared, chunk_k]`` by the *same* encoder and recurrent cell, so
+    ``forward`` returns ``(B, T, num_slots, H)``: permuting the chunks permutes
+    the outputs and nothing else. Where the chunks are shuffled per demo (the
+    dial's key layout), nothing about a particular chunk position can be
+    memorized.
+
+    The recurrent state is exposed as ``(layers*dirs, B, num_slots*H)`` (GRU;
+    LSTM: ``(2, ..)`` stacked), so callers handle it like a flat encoder's
+    (batch on axis -2).
+    """
+
+    def __init__(
+        self,
+        in_size: int,
+        slot_range: Sequence[int],
+        num_slots: int,
+        encoder: Sequence[int],
+        hidden: int,
+        cell: str = "gru",
+        layers: int = 1,
+        bidirectional: bool = False,
+    ):
+        super().__init__()
+        start, stop = (int(v) for v in slot_range)
+        if not (0 <= start < stop <= in_size) or num_slots < 1 or (stop - start) % num_slots:
+            raise ValueError(f"slot field {start}:{stop} of a {in_size}-D input cannot be split into {num_slots} equal slots")
+        self.start, self.stop, self.num_slots = start, stop, int(num_slots)
+        self.slot_size = (stop - start) // self.num_slots
+        self.inner = RecurrentEncoder(in_size - (stop - start) + self.slot_size, encoder, hidden, cell, layers, bidirectional)
+        self.cell, self.hidden, self.out_size = cell, self.inner.hidden, self.inner.out_size
+
+    def split(self, x: torch.Tensor) -> torch.Tensor:
+        """``(B, T, F) -> (B * num_slots, T, shared + slot)``, slot-major within each batch element."""
+        B, T, _ = x.shape
+        K = self.num_slots
+        shared = torch.cat([x[..., : self.start], x[..., self.stop :]], -1)
+        slots = x[..., self.start : self.stop].reshape(B, T, K, self.slot_size)
+        z = torch.cat([shared.unsqueeze(2).expand(B, T, K, shared.shape[-1]), slots], -1)
+        return z.transpose(1, 2).reshape(B * K, T, -1)
+
+    def _inner_state(self, state: torch.Tensor, batch: int) -> torch.Tensor:
+        return state.reshape(*state.shape[:-2], batch * self.num_slots, self.hidden)
+
+    def initial_state(self, batch: int) -> torch.Tensor:
+        s = self.inner.initial_state(batch * self.num_slots)
+        return s.reshape(*s.shape[:-2], batch, self.num_slots * self.hidden)
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None):
+        B, T, _ = x.shape
+        K = self.num_slots
+        inner_mask = None if mask is None else mask.repeat_interleave(K, 0)
+        inner_state = None if state is None else self._inner_state(state, B)
+        out, hn = self.inner(self.split(x), inner_mask, inner_state)
+        out = out.reshape(B, K, T, self.out_size).transpose(1, 2)
+        return out, hn.reshape(*hn.shape[:-2], B, K * self.hidden)

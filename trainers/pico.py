@@ -32,10 +32,10 @@ from torch import nn
 from pico_gym import datasets
 from trainers.checkpoint import CheckpointError, TrainedModel
 from trainers.data import Normalizer, default_feature_set, fit_state_normalizer, make_splits, resolve_features
-from trainers.nets import RecurrentEncoder, StackedMLP
+from trainers.nets import RecurrentEncoder, SlotRecurrentEncoder, StackedMLP
 from trainers.training import TrainConfig
 
-__all__ = ["PicoConfig", "PicoModel", "PicoOutput", "blend_actions", "mixture_mse", "build_pico", "fit_pico", "env_defaults"]
+__all__ = ["PicoConfig", "PicoModel", "PicoOutput", "blend_actions", "build_pico", "env_defaults", "fit_pico", "mixture_mse", "mixture_nll", "refit_gap_primitives"]
 
 
 @dataclasses.dataclass
@@ -58,20 +58,28 @@ class PicoConfig(TrainConfig):
     """metacontroller recurrent cell: gru or lstm"""
     bidirectional: bool = False
     """bidirectional metacontroller (offline segmentation only: sees the future, cannot be a policy)"""
+    metacontroller: str | None = None
+    """metacontroller architecture: 'flat' (one encoder over the whole state, the paper) or 'slots' (one encoder and recurrent cell shared by the primitives, primitive k reading the shared features + its own chunk of the feature set's slot field, e.g. digit k's key vector: equivariant to the dial's key shuffling); default: 'slots' when the feature set declares a slot field and the primitives are the dataset's, in order (a full library), else 'flat'"""
     primitive_hidden: tuple[int, ...] = (256, 256)
     """hidden layer sizes of new primitives when there is no library (with a library its sizes are used)"""
     loss: str = "blend"
     """reconstruction loss: 'blend' = squared error of the blended action (the paper); 'mixture' = lambda-weighted squared error of each primitive's action; 'nll' = mixture-of-Gaussians negative log-likelihood, a soft minimum of the primitives' errors (best for gap discovery, docs/trainers.md)"""
     sigma: float = 0.5
     """with --loss nll: std of each primitive's Gaussian action likelihood, in normalized action units"""
+    refit_epochs: int = 0
+    """after fitting, retrain the gap primitives by BC on the training steps the metacontroller labels as theirs (an EM M-step: no ground-truth labels; pretraining's per-step loss, 256 steps per batch, early-stopped on the same loss over the validation demos' steps) for at most this many epochs; 0 = off"""
     eval_batch_size: int = 32
     """episodes per batch when evaluating whole test episodes"""
 
     def __post_init__(self):
         if self.loss not in ("blend", "mixture", "nll"):
-            raise ValueError(f"loss must be 'blend' or 'mixture', got {self.loss!r}")
+            raise ValueError(f"loss must be 'blend', 'mixture' or 'nll', got {self.loss!r}")
         if self.cell not in ("gru", "lstm"):
             raise ValueError(f"cell must be 'gru' or 'lstm', got {self.cell!r}")
+        if self.refit_epochs < 0:
+            raise ValueError(f"refit_epochs must be >= 0, got {self.refit_epochs}")
+        if self.metacontroller not in (None, "flat", "slots"):
+            raise ValueError(f"metacontroller must be 'flat' or 'slots', got {self.metacontroller!r}")
 
 
 def mixture_mse(lam: torch.Tensor, primitive_actions: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -149,6 +157,7 @@ class PicoModel(nn.Module):
         primitive_hidden: Sequence[int] = (256, 256),
         bidirectional: bool = False,
         freeze_library: bool = True,
+        slots: Sequence[int] | None = None,
     ):
         super().__init__()
         self.library_names, self.gap_names = list(library_names), list(gap_names)
@@ -156,8 +165,14 @@ class PicoModel(nn.Module):
         if self.num_primitives < 1:
             raise ValueError("PICO needs at least one primitive (library or new)")
         self.causal = not bidirectional
-        self.metacontroller = RecurrentEncoder(state_size, encoder, hidden, cell=cell, bidirectional=bidirectional)
-        self.head = nn.Linear(self.metacontroller.out_size, self.num_primitives)
+        self.slots = None if slots is None else (int(slots[0]), int(slots[1]))
+        if self.slots is None:
+            self.metacontroller = RecurrentEncoder(state_size, encoder, hidden, cell=cell, bidirectional=bidirectional)
+            self.head = nn.Linear(self.metacontroller.out_size, self.num_primitives)
+        else:
+            # slot k's score from its own recurrent embedding and the slot mean (permutation invariant context)
+            self.metacontroller = SlotRecurrentEncoder(state_size, self.slots, self.num_primitives, encoder, hidden, cell=cell, bidirectional=bidirectional)
+            self.head = nn.Linear(2 * self.metacontroller.out_size, 1)
         nn.init.zeros_(self.head.bias)  # start from a uniform blend
         self.library = StackedMLP(len(self.library_names), state_size, primitive_hidden, action_size)
         self.gap = StackedMLP(len(self.gap_names), state_size, primitive_hidden, action_size)
@@ -177,7 +192,11 @@ class PicoModel(nn.Module):
 
     def forward(self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None) -> PicoOutput:
         h, new_state = self.metacontroller(states, mask, state)
-        logits = self.head(h)
+        if self.slots is None:
+            logits = self.head(h)
+        else:  # h: (B, T, K, H)
+            logits = self.head(torch.cat([h, h.mean(-2, keepdim=True).expand_as(h)], -1)).squeeze(-1)
+            h = h.flatten(-2)
         lam = torch.softmax(logits, dim=-1)
         prim = self.primitive_actions(states)
         return PicoOutput(blend_actions(lam, prim), lam, logits, h, prim, new_state)
@@ -217,17 +236,19 @@ def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.nda
         action_norm = Normalizer.fit([e.actions for e in train_eps])
         lib_names, prim_hidden, lib_net = [], tuple(cfg.primitive_hidden), None
         n_new = len(names) if cfg.new_primitives is None else cfg.new_primitives
+    gap_names = [f"new_{i}" for i in range(n_new)]
     kwargs = {
         "state_size": features.size,
         "action_size": int(dataset.episodes[0].actions.shape[1]),
         "library_names": lib_names,
-        "gap_names": [f"new_{i}" for i in range(n_new)],
+        "gap_names": gap_names,
         "encoder": list(cfg.encoder),
         "hidden": cfg.hidden,
         "cell": cfg.cell,
         "primitive_hidden": list(prim_hidden),
         "bidirectional": cfg.bidirectional,
         "freeze_library": cfg.freeze_library,
+        "slots": _slot_range(cfg, features, lib_names + gap_names, names),
     }
     model = PicoModel(**kwargs)
     if lib_net is not None:
@@ -237,12 +258,86 @@ def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.nda
     )
 
 
+def _slot_range(cfg: PicoConfig, features, primitive_names: list[str], dataset_names: list[str]) -> list[int] | None:
+    """The slot field's range for a 'slots' metacontroller (None for 'flat'); checks slot k <-> primitive k."""
+    aligned = primitive_names == list(dataset_names)
+    arch = cfg.metacontroller or ("slots" if features.slots is not None and aligned else "flat")
+    if arch == "flat":
+        return None
+    if features.slots is None:
+        raise ValueError(f"--metacontroller slots needs a feature set with a slot field; {features.name!r} has none (use the env's 'paper' set)")
+    if not aligned:
+        raise ValueError(
+            f"--metacontroller slots pairs slot k with the dataset's primitive k {list(dataset_names)}, but this model's primitives are "
+            f"{primitive_names} (gap discovery reorders them): use --metacontroller flat"
+        )
+    return list(features.slot_range)
+
+
+#: steps per minibatch of the gap-primitive refit (as in library pretraining)
+REFIT_BATCH_STEPS = 256
+
+
+def refit_gap_primitives(trained: TrainedModel, cfg: PicoConfig, train, val) -> dict[str, Any]:
+    """Retrain ``trained``'s gap primitives on the steps its metacontroller assigns them (``argmax lambda``).
+
+    ``train`` / ``val`` are normalized :class:`~trainers.data.SequenceData`; their
+    ground-truth labels are not used. The metacontroller and the library stay
+    fixed. This is the M-step of hard EM on the discovered segmentation, and it
+    gives a discovered primitive the same per-step BC training a pretrained one
+    had. Returns the steps used per gap primitive and the refit's history.
+    """
+    from trainers.bc import balanced_primitive_mse, step_batches
+    from trainers.evaluation import predict_sequences
+    from trainers.training import train_loop
+
+    model: PicoModel = trained.model
+    L = model.library.num
+
+    def assigned(data):
+        preds = predict_sequences(model, data, cfg.eval_batch_size)
+        k = torch.from_numpy(np.concatenate([p["lam"].argmax(-1) for p in preds]))
+        sel = k >= L
+        S, A = (torch.from_numpy(np.concatenate(x)) for x in (data.states, data.actions))
+        return S[sel], A[sel], k[sel] - L
+
+    S, A, Y = assigned(train)
+    counts = {n: int((Y == j).sum()) for j, n in enumerate(model.gap_names)}
+    if model.gap.num == 0 or len(Y) == 0:
+        return {"skipped": "no gap primitive has steps assigned", "assigned_steps": counts}
+    Sv, Av, Yv = assigned(val)
+    if len(Yv) == 0:
+        Sv, Av, Yv = S, A, Y
+    grads = {p: p.requires_grad for p in model.parameters()}
+    for p in model.parameters():
+        p.requires_grad_(False)
+    model.gap.requires_grad_(True)
+    refit_cfg = dataclasses.replace(cfg, epochs=cfg.refit_epochs, patience=min(cfg.patience, 8))
+    try:
+        summary = train_loop(
+            trained,
+            refit_cfg,
+            None,
+            lambda rng: step_batches(S, A, Y, REFIT_BATCH_STEPS, rng),
+            lambda batch, state: (balanced_primitive_mse(model.gap, batch.states, batch.actions, batch.labels), None),
+            lambda: {"val_mse": float(balanced_primitive_mse(model.gap, Sv, Av, Yv))},
+            desc=f"refit s{cfg.seed}",
+        )
+    finally:
+        for p, g in grads.items():
+            p.requires_grad_(g)
+    return {"assigned_steps": counts, **summary}
+
+
 def fit_pico(cfg: PicoConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
-    """Train PICO per ``cfg``; returns the best model and a summary with the test-split metrics."""
+    """Train PICO per ``cfg`` (then the gap-primitive refit if ``cfg.refit_epochs``); returns the best model and a summary with the test-split metrics."""
     from trainers.training import fit_sequence_model, seed_everything
 
     dataset = dataset if dataset is not None else datasets.load(cfg.data)
     seed_everything(cfg.seed, cfg.threads)
     splits = make_splits(dataset, cfg.split_seed)
     trained = build_pico(cfg, dataset, splits["train"])
-    return fit_sequence_model(cfg, dataset, trained, splits, desc=f"pico s{cfg.seed}")
+    refit = None
+    if cfg.refit_epochs > 0 and trained.model.gap.num > 0:
+        refit = lambda train, val: refit_gap_primitives(trained, cfg, train, val)  # noqa: E731
+    return fit_sequence_model(cfg, dataset, trained, splits, desc=f"pico s{cfg.seed}", after_training=refit)

@@ -21,7 +21,11 @@ import torch
 
 from trainers.checkpoint import TrainedModel
 
-__all__ = ["PicoPolicy", "StopOnSuccess", "evaluate_closed_loop", "make_env", "record_video"]
+__all__ = ["DEFAULT_MODES", "PicoPolicy", "StopOnSuccess", "evaluate_closed_loop", "make_env", "record_video"]
+
+#: Policy mode of PICO models per env when none is asked for (others: "blend"). On the dial the blend of the
+#: pressed key's and the next key's primitives points between the keys and the arm stalls (18% vs 72% success).
+DEFAULT_MODES: dict[str, str] = {"pico_gym/JacoDial-v0": "argmax"}
 
 
 class PicoPolicy:
@@ -30,14 +34,15 @@ class PicoPolicy:
     Args:
         trained: a :class:`TrainedModel` or a checkpoint path / run folder.
         mode: ``"blend"`` (the paper's ``sum_k lambda_k pi_k(s)``) or
-            ``"argmax"`` (execute only the most likely primitive's action).
+            ``"argmax"`` (execute only the most likely primitive's action); default: the env's
+            entry in :data:`DEFAULT_MODES` for PICO models (the dial: argmax), else blend.
         action_low, action_high: clip bounds (default ``[-1, 1]``, the pico_gym action space).
     """
 
     def __init__(
         self,
         trained: TrainedModel | str | os.PathLike,
-        mode: Literal["blend", "argmax"] = "blend",
+        mode: Literal["blend", "argmax"] | None = None,
         action_low: float | np.ndarray = -1.0,
         action_high: float | np.ndarray = 1.0,
     ):
@@ -47,6 +52,8 @@ class PicoPolicy:
             raise ValueError("a primitive library alone is not a policy; load a `pico-train fit` or `bc` checkpoint")
         if not getattr(model, "causal", False):
             raise ValueError("this model has a bidirectional metacontroller (it sees the future): it cannot act as a policy")
+        if mode is None:
+            mode = DEFAULT_MODES.get(self.trained.env_id, "blend") if self.trained.kind == "pico" else "blend"
         if mode not in ("blend", "argmax"):
             raise ValueError(f"mode must be 'blend' or 'argmax', got {mode!r}")
         if mode == "argmax" and self.trained.kind != "pico":

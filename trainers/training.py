@@ -259,11 +259,15 @@ def fit_sequence_model(
     trained: TrainedModel,
     splits: dict[str, np.ndarray],
     desc: str = "train",
+    after_training: Callable[[Any, Any], dict[str, Any]] | None = None,
 ) -> tuple[TrainedModel, dict[str, Any]]:
     """Train a sequence model (PICO or recurrent BC) on the train split; evaluate on the test split.
 
     Validation demos are carved out of the training split; the best
-    validation-MSE weights are kept. Writes the run folder unless
+    validation-MSE weights are kept. ``after_training(train, val)`` (the
+    normalized :class:`~trainers.data.SequenceData` of both) runs after that,
+    before the test evaluation, and its summary is stored under ``"after"``
+    (PICO's gap-primitive refit). Writes the run folder unless
     ``cfg.run_dir`` is empty.
     """
     from trainers.data import sequence_data, training_batches
@@ -311,6 +315,8 @@ def fit_sequence_model(
         validate,
         desc=desc,
     )
+    if after_training is not None:
+        summary["after"] = after_training(train, val)
     test_eps = [dataset.episodes[i] for i in splits["test"]]
     summary["test"] = evaluate(trained, test_eps, getattr(cfg, "eval_batch_size", 32)) if test_eps else {}
     summary["run"] = str(run.path) if run is not None else None
