@@ -65,6 +65,11 @@ def step_batches(S: torch.Tensor, A: torch.Tensor, Y: torch.Tensor, batch_size: 
         yield _StepBatch(S[j], A[j], Y[j])
 
 
+def own_primitive_actions(net: StackedMLP, s: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Each step's action from its own primitive: ``net(s)[i, y[i]]``."""
+    return net(s)[torch.arange(len(y)), y]
+
+
 def balanced_primitive_mse(net: StackedMLP, s: torch.Tensor, a: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """Mean over primitives of each one's MSE on its own steps (``y[i]`` = the primitive of step ``i``).
 
@@ -73,7 +78,7 @@ def balanced_primitive_mse(net: StackedMLP, s: torch.Tensor, a: torch.Tensor, y:
     common ones. Primitives without steps in the batch are left out.
     """
     K = net.num
-    err = ((net(s)[torch.arange(len(y)), y] - a) ** 2).mean(-1)
+    err = ((own_primitive_actions(net, s, y) - a) ** 2).mean(-1)
     sums = torch.zeros(K, dtype=err.dtype).index_add_(0, y, err)
     counts = torch.bincount(y, minlength=K).to(err.dtype)
     present = counts > 0
@@ -128,7 +133,7 @@ def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None =
         d = sequence_data(test, features, state_norm, action_norm)
         s, a, y = (torch.from_numpy(np.concatenate(x)) for x in (d.states, d.actions, d.labels))
         with torch.no_grad():
-            pred = action_norm.denormalize(net(s)[torch.arange(len(y)), y].numpy())
+            pred = action_norm.denormalize(own_primitive_actions(net, s, y).numpy())
         raw = np.concatenate([e.actions for e in test])
         for k, n in enumerate(names):
             sel = y.numpy() == k

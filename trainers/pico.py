@@ -30,6 +30,7 @@ import torch
 from torch import nn
 
 from pico_gym import datasets
+from trainers.bc import PretrainConfig, balanced_primitive_mse, step_batches
 from trainers.checkpoint import CheckpointError, TrainedModel
 from trainers.data import Normalizer, default_feature_set, fit_state_normalizer, make_splits, resolve_features
 from trainers.nets import RecurrentEncoder, SlotRecurrentEncoder, StackedMLP
@@ -274,8 +275,8 @@ def _slot_range(cfg: PicoConfig, features, primitive_names: list[str], dataset_n
     return list(features.slot_range)
 
 
-#: steps per minibatch of the gap-primitive refit (as in library pretraining)
-REFIT_BATCH_STEPS = 256
+#: steps per minibatch of the gap-primitive refit: library pretraining's default
+REFIT_BATCH_STEPS = PretrainConfig.batch_size
 
 
 def refit_gap_primitives(trained: TrainedModel, cfg: PicoConfig, train, val) -> dict[str, Any]:
@@ -287,7 +288,6 @@ def refit_gap_primitives(trained: TrainedModel, cfg: PicoConfig, train, val) -> 
     gives a discovered primitive the same per-step BC training a pretrained one
     had. Returns the steps used per gap primitive and the refit's history.
     """
-    from trainers.bc import balanced_primitive_mse, step_batches
     from trainers.evaluation import predict_sequences
     from trainers.training import train_loop
 
