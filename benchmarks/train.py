@@ -3,7 +3,8 @@
 Prints timesteps per second of one forward+backward+Adam step over truncated
 BPTT windows (Husky-like shapes by default: 52 state features, 7-D actions,
 3 primitives, 8 episodes x 200-step windows), the PICO/BC ratio (target <= 1.5),
-and the per-step latency of ``PicoPolicy.predict`` for one env (target well under 1 ms).
+the per-step latency of ``PicoPolicy.predict`` for one env (target well under 1 ms), and the speed of the
+bidirectional (offline) encoder, ``trainers.nets.BidirectionalRNN`` against torch's GRU on packed sequences.
 
     python benchmarks/train.py                     # synthetic Husky-shaped data
     python benchmarks/train.py --data data/husky.npz
@@ -77,6 +78,35 @@ def predict_latency(model: PicoModel, F: int, steps: int = 2000) -> float:
     return (time.perf_counter() - t0) / steps
 
 
+def bidirectional_speed(batch: int = 160, length: int = 300, size: int = 64, repeats: int = 2) -> tuple[float, float]:
+    """Seconds per forward+backward of a bidirectional GRU over ragged sequences: ours (unpacked), torch packed."""
+    from trainers.nets import BidirectionalRNN
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(batch, length, size, generator=g, requires_grad=True)
+    lengths = torch.randint(length // 2, length + 1, (batch,), generator=g)
+    ours = BidirectionalRNN("gru", size, size)
+    ref = torch.nn.GRU(size, size, batch_first=True, bidirectional=True)
+    h0 = torch.zeros(2, batch, size)
+
+    def run_ours():
+        ours(x, lengths, h0)[0].sum().backward()
+
+    def run_packed():
+        packed = torch.nn.utils.rnn.pack_padded_sequence(x, lengths, batch_first=True, enforce_sorted=False)
+        out, _ = torch.nn.utils.rnn.pad_packed_sequence(ref(packed, h0)[0], batch_first=True, total_length=length)
+        out.sum().backward()
+
+    times = []
+    for fn in (run_ours, run_packed):
+        fn()  # warm-up
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        times.append((time.perf_counter() - t0) / repeats)
+    return times[0], times[1]
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", default=None, help="use this dataset's train split (default: random Husky-shaped tensors)")
@@ -122,6 +152,9 @@ def main() -> None:
     print(f"train throughput: PICO {tp_pico:,.0f} steps/s, GRU BC {tp_bc:,.0f} steps/s, ratio BC/PICO {tp_bc / tp_pico:.2f} (target <= 1.5)")
     lat = predict_latency(pico.eval(), F)
     print(f"PicoPolicy.predict latency (1 env): {lat * 1e3:.3f} ms/step (target well under 1 ms)")
+    ours, packed = bidirectional_speed()
+    print(f"bidirectional GRU, 160 ragged sequences x <= 300 steps, forward+backward: BidirectionalRNN {ours:.3f} s, "
+          f"torch packed {packed:.3f} s, ratio packed/ours {packed / ours:.1f}")
 
 
 if __name__ == "__main__":

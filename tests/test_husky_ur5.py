@@ -148,6 +148,32 @@ def test_observation_slices_mean_what_they_say(env):
     assert o[L["cube_quat"]][0] >= 0.0
 
 
+def test_face_yaw_is_the_fingers_alignment_with_the_cube_faces(env):
+    """``face_yaw`` = (sin, cos) of 4 (gripper yaw - cube yaw): a quarter turn of the cube leaves it unchanged,
+    and it is the quantity the expert's yaw command is a function of."""
+    u = env.unwrapped
+    L = u.obs_layout
+    expert = HuskyUR5Expert(env)
+    obs, _ = env.reset(seed=5)
+    quat = u.data.qpos[u._cube_pos.stop:u._cube_pos.stop + 4].copy()
+    cube_yaw = 2.0 * np.arctan2(quat[3], quat[0])  # the cube lies flat: a pure rotation about z
+    _, rot, _ = expert._kinematics(obs["observation"][L["arm_qpos"]])
+    d = np.arctan2(rot[1, 0], rot[0, 0]) - cube_yaw
+    np.testing.assert_allclose(obs["observation"][L["face_yaw"]], [np.sin(4 * d), np.cos(4 * d)], atol=1e-9)
+    for quarter_turns in (1, 2, 3):
+        turn = np.empty(4)
+        mujoco.mju_axisAngle2Quat(turn, np.array([0.0, 0.0, 1.0]), quarter_turns * np.pi / 2)
+        turned = np.empty(4)
+        mujoco.mju_mulQuat(turned, turn, quat)
+        u.data.qpos[u._cube_pos.stop:u._cube_pos.stop + 4] = turned
+        mujoco.mj_forward(u.model, u.data)
+        np.testing.assert_allclose(u._get_obs()["observation"][L["face_yaw"]], obs["observation"][L["face_yaw"]], atol=1e-9)
+    # aligned with a face: cos(4 d) = 1
+    u.data.qpos[u._cube_pos.stop:u._cube_pos.stop + 4] = [np.cos(cube_yaw / 2 + d / 2), 0.0, 0.0, np.sin(cube_yaw / 2 + d / 2)]
+    mujoco.mj_forward(u.model, u.data)
+    np.testing.assert_allclose(u._get_obs()["observation"][L["face_yaw"]], [0.0, 1.0], atol=1e-9)
+
+
 def test_reset_respects_the_documented_region(env):
     u = env.unwrapped
     for seed in range(40):

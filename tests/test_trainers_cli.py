@@ -1,4 +1,4 @@
-"""pico-train CLI: --help documents every option, locked config files, and collect -> pretrain -> fit -> eval -> rollout -> dart."""
+"""pico-train CLI: --help documents every option, locked config files, and collect -> pretrain -> fit -> eval -> rollout -> dart -> dagger."""
 
 import dataclasses
 import json
@@ -70,10 +70,16 @@ def test_end_to_end_husky(tmp_path, capsys):
     assert "success rate" in capsys.readouterr().out
     assert main(["dart", f"{runs}/gap", "--episodes", "1", "--out", str(tmp_path / "dart.npz")]) == 0
     assert "covariance" in capsys.readouterr().out and (tmp_path / "dart.npz").is_file()
+    agg = tmp_path / "dagger.npz"
+    assert main(["dagger", f"{runs}/gap", "--episodes", "1", "--takeover-steps", "5", "--out", str(agg)]) == 0
+    assert "the expert took over in 1" in capsys.readouterr().out
+    assert main(["pretrain", str(agg), "--name", "lib2", *common]) == 0
+    assert main(["dagger", f"{runs}/gap", "--episodes", "1", "--out", "x", "--format", "minari"]) == 2
+    assert "npz only" in capsys.readouterr().err
     assert main(["fit", str(d), "--library", f"{runs}/lib", "--missing", "nope", "--name", "bad", *common]) == 2
     assert "nope" in capsys.readouterr().err
 
 
 def test_parser_lists_all_commands():
     sub = next(a for a in build_parser()._actions if a.dest == "command")
-    assert {"collect", "dataset-info", "pretrain", "fit", "bc", "eval", "rollout", "dart", "demo"} <= set(sub.choices)
+    assert {"collect", "dataset-info", "pretrain", "fit", "bc", "eval", "rollout", "dart", "dagger", "demo"} <= set(sub.choices)

@@ -8,7 +8,7 @@ import torch
 
 from trainers.bc import GRUBCModel, PretrainConfig, pretrain_library
 from trainers.data import Normalizer, ResolvedFeatures, pad_batch, sequence_data, training_batches
-from trainers.nets import StackedMLP
+from trainers.nets import BidirectionalRNN, StackedMLP, reverse_within_lengths
 from trainers.pico import PicoConfig, PicoModel, blend_actions, fit_pico
 from trainers.synthetic import two_primitive_dataset
 from trainers.training import masked_mse
@@ -80,6 +80,30 @@ def test_padding_changes_neither_loss_nor_gradients(bidirectional, slots):
     assert torch.allclose(l1, l2, atol=1e-6)
     for u, v in zip(g1, g2):
         assert torch.allclose(u, v, atol=1e-5)
+
+
+@pytest.mark.parametrize("cell,layers", [("gru", 1), ("gru", 2), ("lstm", 2)])
+def test_unpacked_bidirectional_rnn_equals_torch_on_packed_sequences(cell, layers):
+    torch.manual_seed(0)
+    ref = (torch.nn.GRU if cell == "gru" else torch.nn.LSTM)(5, 4, num_layers=layers, batch_first=True, bidirectional=True)
+    ours = BidirectionalRNN(cell, 5, 4, layers)
+    with torch.no_grad():
+        for layer in range(layers):
+            for direction, suffix in ((ours.fwd, ""), (ours.bwd, "_reverse")):
+                for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh"):
+                    getattr(direction[layer], f"{name}_l0").copy_(getattr(ref, f"{name}_l{layer}{suffix}"))
+    lengths = torch.tensor([7, 3, 5])
+    x = torch.randn(3, 7, 5)
+    x[1, 3:] = 100.0  # padding: must not reach any real step
+    x[2, 5:] = -50.0
+    packed = torch.nn.utils.rnn.pack_padded_sequence(x, lengths, batch_first=True, enforce_sorted=False)
+    want, _ = torch.nn.utils.rnn.pad_packed_sequence(ref(packed)[0], batch_first=True, total_length=7)
+    zeros = torch.zeros(2 * layers, 3, 4)
+    got, _ = ours(x, lengths, zeros if cell == "gru" else (zeros, zeros.clone()))
+    real = torch.arange(7)[None] < lengths[:, None]
+    torch.testing.assert_close(got[real], want[real])
+    np.testing.assert_array_equal(reverse_within_lengths(reverse_within_lengths(x, lengths), lengths).numpy(), x.numpy())
+    np.testing.assert_array_equal(reverse_within_lengths(x, lengths)[1, :3].numpy(), x[1, :3].flip(0).numpy())
 
 
 def test_frozen_library_gets_no_gradient():

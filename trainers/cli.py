@@ -10,6 +10,7 @@ Examples::
     pico-train eval runs/husky_pico
     pico-train rollout runs/husky_pico --episodes 100 --video husky.mp4
     pico-train dart runs/husky_pico --episodes 100 --out data/husky_dart1.npz
+    pico-train dagger runs/husky_pico --episodes 50 --out data/husky_dagger1.npz
     pico-train demo
 
 Every training option can also come from ``--config FILE.json`` (keys = option
@@ -63,6 +64,14 @@ def _write_dataset(ds, args: argparse.Namespace) -> int:
         datasets.save(ds, args.out)
         print(f"saved {args.out}")
     return 0
+
+
+def _one_thread() -> None:
+    """Step-by-step policy inference on tiny networks: one torch thread is fastest (with 2 threads on 2 busy
+    cores, ``predict`` measured 3.5 ms per step against 0.42 ms with one)."""
+    import torch
+
+    torch.set_num_threads(1)
 
 
 def _add_output_options(c: argparse.ArgumentParser) -> None:
@@ -178,6 +187,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_rollout(args: argparse.Namespace) -> int:
     from trainers.policy import PicoPolicy, evaluate_closed_loop, record_video
 
+    _one_thread()
     policy = PicoPolicy(args.checkpoint, mode=args.mode)
     r = evaluate_closed_loop(policy, episodes=args.episodes, n_envs=args.n_envs, seed=args.seed, stop_on_success=args.stop_on_success)
     print(f"{policy.trained.env_id}: {r['episodes']} episodes ({policy.mode})")
@@ -207,6 +217,27 @@ def cmd_dart(args: argparse.Namespace) -> int:
     noise = datasets.DartNoise(hold_steps=hold, covariance=tuple(tuple(float(v) for v in row) for row in cov))
     ds = datasets.collect(dataset.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers,
                           env_kwargs=dataset.metadata.get("env_kwargs"), progress=True)
+    return _write_dataset(ds, args)
+
+
+def cmd_dagger(args: argparse.Namespace) -> int:
+    from pico_gym import datasets
+    from trainers.checkpoint import TrainedModel
+    from trainers.dagger import aggregate, collect_dagger
+
+    if args.format != "npz":
+        raise ValueError("an aggregated DAgger dataset is saved as npz only (its train-only episodes have no Minari equivalent)")
+    _one_thread()
+    tm = TrainedModel.load(args.checkpoint)
+    data_path = args.data or tm.config.get("data")
+    dataset = datasets.load(data_path)
+    if dataset.env_id != tm.env_id:
+        raise ValueError(f"{data_path} is a {dataset.env_id} dataset, {args.checkpoint} a {tm.env_id} policy")
+    episodes, info = collect_dagger(tm, args.episodes, seed=args.seed, mode=args.mode, beta=args.beta,
+                                    takeover_steps=args.takeover_steps, takeover_threshold=args.takeover_threshold)
+    print(f"DAgger with {args.checkpoint}: the learner succeeded alone in {info['learner_successes']} of {args.episodes} "
+          f"episodes, the expert took over in {info['takeovers']}; {info['steps']} labeled steps")
+    ds = aggregate(dataset, episodes, dict(info, checkpoint=str(args.checkpoint), data=str(data_path)))
     return _write_dataset(ds, args)
 
 
@@ -295,6 +326,18 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--isotropic", action="store_true", help="use tr(Sigma)/d * I instead of the full covariance")
     c.add_argument("--hold-steps", type=int, nargs=2, default=None, metavar=("LO", "HI"), help="noise hold steps (default: the dataset's)")
     c.set_defaults(func=cmd_dart)
+
+    c = sub.add_parser("dagger", help="DAgger: the policy acts, the expert labels its states; aggregate them as training data", formatter_class=fmt)
+    c.add_argument("checkpoint", help="a trained causal policy checkpoint (fit or bc)")
+    c.add_argument("--data", default=None, help="dataset to aggregate into (default: the checkpoint's training dataset)")
+    c.add_argument("--episodes", type=int, required=True, help="on-policy episodes to collect")
+    _add_output_options(c)
+    c.add_argument("--seed", type=int, default=1, help="seed of the env resets (use a new one per round)")
+    c.add_argument("--mode", choices=("blend", "argmax"), default=None, help="policy mode (default: the env's, as in rollout)")
+    c.add_argument("--beta", type=float, default=0.0, help="per-step probability that the expert's action is executed instead")
+    c.add_argument("--takeover-steps", type=int, default=25, help="the expert takes over after this many steps in a row far from its action")
+    c.add_argument("--takeover-threshold", type=float, default=0.5, help="'far': max |learner - expert| over action dims above this")
+    c.set_defaults(func=cmd_dagger)
 
     c = sub.add_parser("demo", help="the README walkthrough: collect, pretrain, fit, evaluate, roll out, report", formatter_class=fmt)
     c.add_argument("--episodes", type=int, default=20, help="Husky demos to collect")

@@ -261,13 +261,21 @@ def fit_state_normalizer(features: "ResolvedFeatures", episodes: Sequence[Episod
 
 
 def make_splits(dataset: DemoDataset, split_seed: int | None) -> dict[str, np.ndarray]:
-    """The dataset's stored train/test split, or a fresh seeded one with the same fractions."""
+    """The dataset's stored train/test split, or a fresh seeded one with the same fractions.
+
+    Episodes aggregated after the original demos (DAgger, ``metadata["aggregation"]``) are training data
+    only: a seeded split partitions the original demos and appends the aggregated ones to ``train``.
+    """
     if split_seed is None:
         if "train" not in dataset.splits or "test" not in dataset.splits:
             raise KeyError(f"dataset has no train/test split (splits: {sorted(dataset.splits)}); pass a split seed")
         return {k: np.asarray(v, dtype=np.int64) for k, v in dataset.splits.items()}
     fractions = dataset.metadata.get("collection", {}).get("split_fractions") or {"train": 0.8, "test": 0.2}
-    return split_indices(len(dataset), dict(fractions), int(split_seed))
+    base = int(dataset.metadata.get("aggregation", {}).get("base_episodes", len(dataset)))
+    splits = split_indices(base, dict(fractions), int(split_seed))
+    if base < len(dataset):
+        splits["train"] = np.concatenate([splits["train"], np.arange(base, len(dataset), dtype=np.int64)])
+    return splits
 
 
 @dataclasses.dataclass

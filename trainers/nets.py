@@ -8,7 +8,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-__all__ = ["MLP", "RecurrentEncoder", "SlotRecurrentEncoder", "StackedMLP", "mlp"]
+__all__ = ["MLP", "BidirectionalRNN", "RecurrentEncoder", "SlotRecurrentEncoder", "StackedMLP", "mlp", "reverse_within_lengths"]
 
 
 def mlp(in_size: int, hidden: Sequence[int], out_size: int | None = None) -> nn.Sequential:
@@ -67,14 +67,72 @@ class StackedMLP(nn.Module):
         return out
 
 
+def reverse_within_lengths(x: torch.Tensor, lengths: torch.Tensor | None) -> torch.Tensor:
+    """Reverse each ``(B, T, ..)`` sequence over its first ``lengths[b]`` steps; padding after them stays put.
+
+    The index is an involution: applying the function twice gives ``x`` back. ``lengths=None`` flips all ``T``.
+    """
+    if lengths is None:
+        return x.flip(1)
+    t = torch.arange(x.shape[1], device=x.device)[None]
+    L = lengths.to(x.device)[:, None]
+    idx = torch.where(t < L, L - 1 - t, t)
+    return x.gather(1, idx.view(*idx.shape, *([1] * (x.dim() - 2))).expand_as(x))
+
+
+class BidirectionalRNN(nn.Module):
+    """A bidirectional GRU/LSTM run as two unpacked unidirectional passes per layer.
+
+    Same function and parameter count as ``nn.GRU(..., bidirectional=True)``
+    on packed sequences: the backward direction reads each sequence reversed
+    over its real steps only (:func:`reverse_within_lengths`), so padding
+    never reaches a real step. Packing is avoided because on CPU it is an order
+    of magnitude slower (forward + backward of 160 sequences of 150-300 steps,
+    hidden 64, one thread: 8.9 s packed against 0.74 s). Layer ``l + 1``
+    reads both directions of layer ``l``, as in torch's bidirectional RNNs.
+
+    ``forward(z, lengths, hx)``: ``z`` ``(B, T, F)``, ``hx`` ``(layers*2, B, H)``
+    in torch's order (layer 0 forward, layer 0 backward, ..; LSTM: an ``(h, c)``
+    tuple). Returns ``(B, T, 2H)`` and the final states in the same layout;
+    each direction's final state is the one after all ``T`` steps (padding
+    included): a bidirectional model runs on whole sequences and is never
+    stepped, so nothing reads it as a carried state.
+    """
+
+    def __init__(self, cell: str, in_size: int, hidden: int, layers: int = 1):
+        super().__init__()
+        rnn = nn.GRU if cell == "gru" else nn.LSTM
+        self.cell = cell
+        sizes = [in_size] + [2 * hidden] * (layers - 1)
+        self.fwd = nn.ModuleList(rnn(n, hidden, batch_first=True) for n in sizes)
+        self.bwd = nn.ModuleList(rnn(n, hidden, batch_first=True) for n in sizes)
+
+    def forward(self, z: torch.Tensor, lengths: torch.Tensor | None, hx):
+        finals = []
+        for layer, (f, b) in enumerate(zip(self.fwd, self.bwd)):
+            if self.cell == "gru":
+                hf, hb = hx[2 * layer : 2 * layer + 1], hx[2 * layer + 1 : 2 * layer + 2]
+            else:
+                hf = (hx[0][2 * layer : 2 * layer + 1], hx[1][2 * layer : 2 * layer + 1])
+                hb = (hx[0][2 * layer + 1 : 2 * layer + 2], hx[1][2 * layer + 1 : 2 * layer + 2])
+            out_f, nf = f(z, hf)
+            out_b, nb = b(reverse_within_lengths(z, lengths), hb)
+            z = torch.cat([out_f, reverse_within_lengths(out_b, lengths)], -1)
+            finals += [nf, nb]
+        if self.cell == "gru":
+            return z, torch.cat(finals)
+        return z, (torch.cat([h for h, _ in finals]), torch.cat([c for _, c in finals]))
+
+
 class RecurrentEncoder(nn.Module):
     """FC(ReLU) encoder followed by a GRU or LSTM (optionally bidirectional).
 
     ``forward(x, mask, state)`` maps ``(B, T, F)`` to ``(B, T, H)`` (``2H`` if
     bidirectional) and returns the final recurrent state. The causal encoder
     runs unpacked: padding sits after the real steps, so it cannot influence
-    them. The bidirectional one packs by the mask lengths so padding never
-    enters the backward direction.
+    them. The bidirectional one (:class:`BidirectionalRNN`) reverses each
+    sequence within its mask length, so padding never enters the backward
+    direction either.
     """
 
     def __init__(self, in_size: int, encoder: Sequence[int], hidden: int, cell: str = "gru", layers: int = 1, bidirectional: bool = False):
@@ -84,8 +142,11 @@ class RecurrentEncoder(nn.Module):
         self.cell, self.hidden, self.layers, self.bidirectional = cell, int(hidden), int(layers), bool(bidirectional)
         self.encoder = mlp(in_size, encoder)
         enc_out = encoder[-1] if len(encoder) else in_size
-        rnn = nn.GRU if cell == "gru" else nn.LSTM
-        self.rnn = rnn(enc_out, self.hidden, num_layers=self.layers, batch_first=True, bidirectional=self.bidirectional)
+        if self.bidirectional:
+            self.rnn = BidirectionalRNN(cell, enc_out, self.hidden, self.layers)
+        else:
+            rnn = nn.GRU if cell == "gru" else nn.LSTM
+            self.rnn = rnn(enc_out, self.hidden, num_layers=self.layers, batch_first=True)
         self.out_size = self.hidden * (2 if self.bidirectional else 1)
 
     def initial_state(self, batch: int) -> torch.Tensor:
@@ -99,11 +160,8 @@ class RecurrentEncoder(nn.Module):
         if state is None:
             state = self.initial_state(x.shape[0]).to(x)
         hx = state if self.cell == "gru" else (state[0].contiguous(), state[1].contiguous())
-        if self.bidirectional and mask is not None:
-            lengths = mask.sum(1).clamp(min=1).cpu()
-            packed = nn.utils.rnn.pack_padded_sequence(z, lengths, batch_first=True, enforce_sorted=False)
-            out, hn = self.rnn(packed, hx)
-            out, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=x.shape[1])
+        if self.bidirectional:
+            out, hn = self.rnn(z, None if mask is None else mask.sum(1).long(), hx)
         elif x.shape[1] == 1 and self.cell == "gru" and self.layers == 1 and not self.bidirectional:
             # single control step (policy): the fused cell skips nn.GRU's sequence machinery
             r = self.rnn

@@ -123,12 +123,10 @@ def run_episode(env: gym.Env, ep_seed: int, noise: DartNoise, expert=None, stop_
     expert = expert if expert is not None else pico_gym.make_expert(env)
 
     obs, info = env.reset(seed=ep_seed)
-    rec_obs: dict[str, list] = {k: [] for k in OBS_KEYS}
-    clean_l, exec_l, prim_l, rew_l = [], [], [], []
+    rec = EpisodeRecorder()
     held = np.zeros(action_dim)
     hold_left = 0
     lo, hi = noise.hold_steps
-    success = False
     while True:
         clean, primitive = expert.act(obs)
         if hold_left == 0:
@@ -136,27 +134,47 @@ def run_episode(env: gym.Env, ep_seed: int, noise: DartNoise, expert=None, stop_
             hold_left = int(rng.integers(lo, hi + 1))
         hold_left -= 1
         executed = np.clip(clean + held, -1.0, 1.0).astype(np.float32)
+        obs, done = rec.step(env, obs, clean, executed, primitive, stop_on_success)
+        if done:
+            return rec.episode(obs, seed=ep_seed, noise_level=level)
+
+
+class EpisodeRecorder:
+    """Accumulates one episode's steps: the observation before each action, the recorded (clean) and the
+    executed action, the primitive label and the reward; ``episode`` packs them into an :class:`Episode`."""
+
+    def __init__(self) -> None:
+        self.obs: dict[str, list] = {k: [] for k in OBS_KEYS}
+        self.clean: list = []
+        self.executed: list = []
+        self.primitives: list = []
+        self.rewards: list = []
+        self.success = False
+
+    def step(self, env: gym.Env, obs: dict, clean, executed, primitive: int, stop_on_success: bool = True) -> tuple[dict, bool]:
+        """Record ``obs`` and the actions, step ``env`` with ``executed``; returns ``(next obs, episode over)``."""
         for k in OBS_KEYS:
-            rec_obs[k].append(obs[k])
-        clean_l.append(clean)
-        exec_l.append(executed)
-        prim_l.append(primitive)
+            self.obs[k].append(obs[k])
+        self.clean.append(clean)
+        self.executed.append(np.asarray(executed, dtype=np.float32))
+        self.primitives.append(primitive)
         obs, reward, terminated, truncated, info = env.step(executed)
-        rew_l.append(reward)
-        success = bool(info.get("is_success", False))
-        if terminated or truncated or (stop_on_success and success):
-            break
-    return Episode(
-        observations={k: np.asarray(v, dtype=np.float64) for k, v in rec_obs.items()},
-        final_observation={k: np.asarray(obs[k], dtype=np.float64) for k in OBS_KEYS},
-        actions=np.asarray(clean_l, dtype=np.float32),
-        executed_actions=np.asarray(exec_l, dtype=np.float32),
-        primitives=np.asarray(prim_l, dtype=np.int64),
-        rewards=np.asarray(rew_l, dtype=np.float32),
-        success=success,
-        seed=int(ep_seed),
-        noise_level=level,
-    )
+        self.rewards.append(reward)
+        self.success = bool(info.get("is_success", False))
+        return obs, bool(terminated or truncated or (stop_on_success and self.success))
+
+    def episode(self, final_obs: dict, seed: int, noise_level: float) -> Episode:
+        return Episode(
+            observations={k: np.asarray(v, dtype=np.float64) for k, v in self.obs.items()},
+            final_observation={k: np.asarray(final_obs[k], dtype=np.float64) for k in OBS_KEYS},
+            actions=np.asarray(self.clean, dtype=np.float32),
+            executed_actions=np.asarray(self.executed, dtype=np.float32),
+            primitives=np.asarray(self.primitives, dtype=np.int64),
+            rewards=np.asarray(self.rewards, dtype=np.float32),
+            success=self.success,
+            seed=int(seed),
+            noise_level=float(noise_level),
+        )
 
 
 # ---------------------------------------------------------------- worker processes
@@ -338,6 +356,12 @@ def summarize(dataset: DemoDataset) -> str:
     ]
     lines += [f"  {i:2d} {name:<12s} {counts[i]:8d} ({counts[i] / max(counts.sum(), 1):.1%})" for i, name in enumerate(names)]
     lines.append("splits:         " + ", ".join(f"{k}: {len(v)}" for k, v in sorted(dataset.splits.items())))
+    agg = dataset.metadata.get("aggregation")
+    if agg:
+        lines.append(
+            f"aggregated:     {len(dataset) - agg['base_episodes']} on-policy episodes after the {agg['base_episodes']} demos "
+            f"(training data only; noise level nan), {len(agg['rounds'])} round(s)"
+        )
     from pico_gym.datasets.format import FORMAT_VERSION
 
     version = dataset.metadata.get("format_version", FORMAT_VERSION)  # absent until the dataset is saved

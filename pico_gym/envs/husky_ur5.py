@@ -62,7 +62,7 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
 
     A ``Dict`` with ``achieved_goal`` (the cube's position, 3, m, world),
     ``desired_goal`` (the lift target, 3, m, world) and ``observation``, a
-    float64 vector of 55 values (``HuskyUR5ReachGraspLiftEnv.obs_layout``):
+    float64 vector of 57 values (``HuskyUR5ReachGraspLiftEnv.obs_layout``):
 
     | name | indices | unit | description |
     |---|---|---|---|
@@ -81,6 +81,7 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
     | `cube_velr` | 43:46 | rad/s | cube angular velocity, world frame |
     | `cube_rel_pos` | 46:49 | m | cube position minus grasp site position, world frame |
     | `arm_servo_error` | 49:55 | rad | arm_qpos_target minus arm_qpos: how far each servo target leads its joint (the servo lag), same order |
+    | `face_yaw` | 55:57 | - | sin(4 d), cos(4 d) of d = gripper yaw - cube yaw (both about world z; the gripper's from its x axis): the fingers' alignment with the cube's faces, in which the 4 equivalent faces are one (cos = 1: aligned with a face, -1: on the diagonal) |
 
     ## Rewards
 
@@ -171,6 +172,12 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
             ObsField(
                 "arm_servo_error", 6, "rad",
                 "arm_qpos_target minus arm_qpos: how far each servo target leads its joint (the servo lag), same order",
+            ),
+            ObsField(
+                "face_yaw", 2, "-",
+                "sin(4 d), cos(4 d) of d = gripper yaw - cube yaw (both about world z; the gripper's from its x axis): "
+                "the fingers' alignment with the cube's faces, in which the 4 equivalent faces are one "
+                "(cos = 1: aligned with a face, -1: on the diagonal)",
             ),
         ]
     )
@@ -278,6 +285,9 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         t0, t1 = self._v_finger_target.tolist()
         v0, v1 = self._v_finger_vel.tolist()
         cube, quat, grip = self._v_cube_pos, self._v_cube_quat, self._v_grip
+        w, x, y, z = quat.tolist()
+        gx, gy = self._v_grip_sensors[3:5].tolist()  # gripper x axis, world xy
+        d = 4.0 * (math.atan2(gy, gx) - math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
         obs = np.concatenate(
             (
                 self._v_arm_qpos,
@@ -290,6 +300,7 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
                 self._v_cube_vel,
                 cube - grip,
                 self._v_arm_target - self._v_arm_qpos,
+                (math.sin(d), math.cos(d)),
             )
         )
         return {"observation": obs, "achieved_goal": cube.copy(), "desired_goal": self.goal.copy()}
