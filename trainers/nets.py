@@ -88,7 +88,7 @@ class BidirectionalRNN(nn.Module):
     over its real steps only (:func:`reverse_within_lengths`), so padding
     never reaches a real step. Packing is avoided because on CPU it is an order
     of magnitude slower (forward + backward of 160 sequences of 150-300 steps,
-    hidden 64, one thread: 8.9 s packed against 0.74 s). Layer ``l + 1``
+    hidden 64, one thread: 13x in ``benchmarks/train.py``). Layer ``l + 1``
     reads both directions of layer ``l``, as in torch's bidirectional RNNs.
 
     ``forward(z, lengths, hx)``: ``z`` ``(B, T, F)``, ``hx`` ``(layers*2, B, H)``
