@@ -58,16 +58,20 @@ def test_end_to_end_husky(tmp_path, capsys):
     common = ["--run-dir", runs, "--epochs", "1", "--no-progress"]
     assert main(["pretrain", str(d), "--name", "lib", *common]) == 0
     cfg = tmp_path / "fit.json"
-    cfg.write_text(json.dumps({"window": 100, "hidden": 16, "encoder": [16]}))
+    cfg.write_text(json.dumps({"window": 100, "hidden": 16, "encoder": [16], "meta_exclude": ["gripper_target", "arm_servo_error"]}))
     assert main(["fit", str(d), "--library", f"{runs}/lib", "--missing", "lift", "--name", "gap", "--config", str(cfg), *common]) == 0
     out = capsys.readouterr().out
-    assert "label accuracy" in out and "new_0->" in out
+    assert "label accuracy" in out and "new_0->" in out and "switch lag" in out
     saved = json.loads((tmp_path / "runs" / "gap" / "config.json").read_text())
     assert saved["window"] == 100 and saved["missing"] == ["lift"] and saved["hidden"] == 16
+    assert saved["meta_exclude"] == ["gripper_target", "arm_servo_error"]
     assert main(["eval", f"{runs}/gap", "--json", str(tmp_path / "m.json")]) == 0
     assert "label_accuracy" in json.loads((tmp_path / "m.json").read_text())
     assert main(["rollout", f"{runs}/gap", "--episodes", "1", "--mode", "argmax"]) == 0
-    assert "success rate" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "success rate" in out
+    ends = out.split("outcomes:")[1].splitlines()[0].split(",")
+    assert sum(int(e.split()[-1]) for e in ends) == 1  # one episode, one way it ended
     assert main(["dart", f"{runs}/gap", "--episodes", "1", "--out", str(tmp_path / "dart.npz")]) == 0
     assert "covariance" in capsys.readouterr().out and (tmp_path / "dart.npz").is_file()
     agg = tmp_path / "dagger.npz"
@@ -78,6 +82,8 @@ def test_end_to_end_husky(tmp_path, capsys):
     assert "npz only" in capsys.readouterr().err
     assert main(["fit", str(d), "--library", f"{runs}/lib", "--missing", "nope", "--name", "bad", *common]) == 2
     assert "nope" in capsys.readouterr().err
+    assert main(["fit", str(d), "--library", f"{runs}/lib", "--meta-exclude", "no_such_field", "--name", "bad2", *common]) == 2
+    assert "no_such_field" in capsys.readouterr().err
 
 
 def test_parser_lists_all_commands():

@@ -53,3 +53,24 @@ def test_boundary_f1_with_tolerance():
     flicker = [np.array([0, 1] * 15)]
     r = metrics.boundary_f1(flicker, true, tolerance=0)
     assert r["recall"] == 1.0 and r["precision"] < 0.1
+
+
+def test_switch_lags_are_signed_and_report_missed_switches():
+    from trainers.metrics import switch_lags
+
+    true = [np.array([0, 0, 0, 1, 1, 1, 2, 2]), np.array([0, 0, 1, 1])]
+    pred = [np.array([0, 0, 0, 0, 1, 2, 2, 2]), np.array([0, 0, 0, 0])]
+    lags = switch_lags(pred, true, window=3)
+    assert lags == {(0, 1): [1, None], (1, 2): [-1]}
+    assert switch_lags(pred, true, window=0) == {(0, 1): [None, None], (1, 2): [None]}
+
+
+def test_switch_lag_summary_maps_discovered_primitives():
+    from trainers.evaluation import _switch_lag_summary
+
+    true = [np.array([0, 0, 1, 1, 1])]
+    pred = [np.array([0, 0, 0, 2, 2])]  # model primitive 2 is the discovered one, matched to true label 1
+    s = _switch_lag_summary(pred, true, {0: 0, 2: 1}, ["reach", "grasp"])
+    assert s["reach->grasp"] == {"mean": 1.0, "median": 1.0, "found": 1, "missed": 0}
+    assert s["all"]["found"] == 1
+    assert _switch_lag_summary(pred, true, {0: 0, 1: 1}, ["reach", "grasp"])["reach->grasp"]["missed"] == 1

@@ -300,3 +300,69 @@ def test_refit_retrains_only_the_gap_primitive_on_its_assigned_steps(synthetic, 
     assert s1["test"]["label_accuracy"] == s0["test"]["label_accuracy"]  # labels come from the fixed metacontroller
     with pytest.raises(ValueError, match="refit_epochs"):
         PicoConfig(refit_epochs=-1)
+
+
+def test_feature_field_indices_follow_the_layout_and_name_bad_fields():
+    from trainers.data import feature_field_indices
+
+    meta = {"obs_layout": [{"name": "a", "size": 2}, {"name": "b", "size": 3}, {"name": "c", "size": 1}]}
+    whole = ResolvedFeatures("all", (("observation", 0, 6, "observation"), ("desired_goal", 0, 3, "desired_goal")))
+    assert feature_field_indices(whole, meta, ["b"]) == [2, 3, 4]
+    assert feature_field_indices(whole, meta, ["c", "a"]) == [5, 0, 1]
+    picked = ResolvedFeatures("picked", (("observation", 5, 6, "c"), ("observation", 2, 5, "b")))
+    assert feature_field_indices(picked, meta, ["b"]) == [1, 2, 3]
+    with pytest.raises(KeyError, match="unknown observation field 'zz'"):
+        feature_field_indices(whole, meta, ["zz"])
+    with pytest.raises(KeyError, match="not part of feature set 'picked'"):
+        feature_field_indices(picked, meta, ["a"])
+
+
+def test_meta_excluded_fields_reach_the_primitives_but_not_the_metacontroller():
+    m = small_model(meta_inputs=[0, 1, 3])
+    x = torch.randn(2, 6, 5)
+    y = x.clone()
+    y[..., [2, 4]] += 5.0  # change only the hidden features
+    a, b = m(x), m(y)
+    assert torch.equal(a.lam, b.lam)
+    assert not torch.allclose(a.primitive_actions, b.primitive_actions)
+    assert set(m.state_dict()) == set(small_model().state_dict())  # the index is not a persistent buffer
+    assert m.metacontroller.encoder[0].weight.shape[1] == 3
+    with pytest.raises(ValueError, match="flat metacontroller"):
+        small_model(meta_inputs=[0, 1], slots=(2, 5))
+    with pytest.raises(ValueError, match="indices into the 5-D state"):
+        small_model(meta_inputs=[7])
+
+
+def test_meta_exclude_fit_round_trips_through_a_checkpoint(synthetic, library, tmp_path):
+    from trainers.checkpoint import TrainedModel
+
+    cfg = pico_cfg(library=str(library), meta_exclude=("first_target", "to_first"), epochs=2)
+    trained, _ = fit_pico(cfg, synthetic)
+    assert trained.model.meta_inputs == [0, 1, 4, 5, 8, 9]
+    trained.save(tmp_path / "m.pt")
+    back = TrainedModel.load(tmp_path / "m.pt")
+    x = torch.randn(3, 5, 10)
+    assert torch.equal(back.model(x).lam, trained.model(x).lam)
+    with pytest.raises(ValueError, match="hides every feature"):
+        fit_pico(pico_cfg(library=str(library), meta_exclude=tuple(f["name"] for f in synthetic.metadata["obs_layout"]), epochs=1), synthetic)
+
+
+def test_husky_control_features_hide_the_command_traces_from_the_metacontroller_only():
+    import dataclasses as dc
+
+    from pico_gym.envs.husky_ur5 import HuskyUR5ReachGraspLiftEnv
+    from trainers.data import HUSKY_COMMAND_TRACES, feature_field_indices, feature_set
+    from trainers.pico import _meta_inputs
+
+    meta = {"obs_layout": [dc.asdict(f) for f in HuskyUR5ReachGraspLiftEnv.obs_layout.fields]}
+    husky = "pico_gym/HuskyUR5ReachGraspLift-v0"
+    paper = ResolvedFeatures.resolve(feature_set(husky, "paper"), meta, goal_size=3)
+    control = ResolvedFeatures.resolve(feature_set(husky, "control"), meta, goal_size=3)
+    assert control.parts == paper.parts and paper.meta_exclude == ()  # the primitives' input is the same
+    assert control.meta_exclude == HUSKY_COMMAND_TRACES
+    assert ResolvedFeatures.from_json(control.to_json()) == control
+    keep = _meta_inputs(control, meta, control.meta_exclude)
+    hidden = feature_field_indices(control, meta, HUSKY_COMMAND_TRACES)
+    assert len(hidden) == 1 + 1 + 6 + 6 and len(keep) == control.size - len(hidden) and not set(keep) & set(hidden)
+    # the gripper opening itself (a physical quantity, needed to see the grasp close) stays visible
+    assert set(feature_field_indices(control, meta, ["gripper_opening"])) <= set(keep)

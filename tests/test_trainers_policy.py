@@ -136,6 +136,15 @@ def test_policy_runs_under_evaluate_policy(real_policy, n_envs):
     assert len(rewards) == 2 and all(0 < n <= 60 for n in lengths) and np.all(np.isfinite(rewards))
 
 
+def test_episode_outcome_names_how_an_episode_ended():
+    from trainers.policy import episode_outcome
+
+    assert episode_outcome({"is_success": True, "TimeLimit.truncated": True}) == "success"
+    assert episode_outcome({"is_success": False, "wrong_press": True}) == "wrong_press"
+    assert episode_outcome({"is_success": False, "TimeLimit.truncated": True}) == "time_limit"
+    assert episode_outcome({}) == "other"
+
+
 def test_dart_covariance_is_the_learners_error_second_moment(trained, synthetic):
     from trainers.dart import estimate_covariance
 

@@ -194,6 +194,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     print(f"mean return:    {r['mean_return']:.3f} +- {r['std_return']:.3f}")
     print(f"success rate:   {r['success_rate']:.1%}")
     print(f"episode length: {r['mean_length']:.1f}")
+    print("outcomes:       " + ", ".join(f"{k} {v}" for k, v in r["outcomes"].items()))
     if args.video:
         path = record_video(policy, args.video, seed=args.seed, max_steps=args.video_steps)
         print(f"video: {path}")

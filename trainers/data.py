@@ -31,11 +31,13 @@ __all__ = [
     "FEATURE_SETS",
     "Batch",
     "FeatureSet",
+    "HUSKY_COMMAND_TRACES",
     "Normalizer",
     "ResolvedFeatures",
     "SequenceData",
     "default_feature_set",
     "fit_state_normalizer",
+    "feature_field_indices",
     "feature_set",
     "make_splits",
     "pad_batch",
@@ -58,17 +60,28 @@ class FeatureSet:
     (the dial's ``key_vectors``: chunk ``k`` is the vector to digit ``k``'s
     key). The weight-shared ``slots`` metacontroller of :mod:`trainers.pico`
     uses it; everything else sees an ordinary feature vector.
+
+    ``meta_exclude`` names observation fields of the set that PICO's
+    metacontroller does not see (the primitives do): traces of the
+    demonstrator's own previous commands, which let a metacontroller copy the
+    expert's switches one step late instead of inferring them
+    (docs/trainers.md, "Hiding command traces").
     """
 
     name: str
     description: str
     parts: tuple[tuple[str, tuple[str, ...] | None], ...]
     slots: str | None = None
+    meta_exclude: tuple[str, ...] = ()
 
 
 HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
 HUSKY_DENSE = "pico_gym/HuskyUR5ReachGraspLiftDense-v0"
 DIAL = "pico_gym/JacoDial-v0"
+
+#: Husky observation fields that trace the previous commands: the filtered gripper command, the fingers'
+#: answer to it, the integrated arm velocity commands and their lead over the joints.
+HUSKY_COMMAND_TRACES = ("gripper_target", "gripper_opening_vel", "arm_qpos_target", "arm_servo_error")
 
 _HUSKY_SETS = {
     "paper": FeatureSet(
@@ -77,7 +90,11 @@ _HUSKY_SETS = {
         ((OBSERVATION, None), ("desired_goal", None)),
     ),
     "control": FeatureSet(
-        "control", "same as 'paper': the lift target is already part of the state", ((OBSERVATION, None), ("desired_goal", None))
+        "control",
+        "the 'paper' state; the metacontroller does not see the traces of the previous commands "
+        f"({', '.join(HUSKY_COMMAND_TRACES)}): what closed-loop control needs",
+        ((OBSERVATION, None), ("desired_goal", None)),
+        meta_exclude=HUSKY_COMMAND_TRACES,
     ),
     "full": FeatureSet(
         "full", "observation, achieved_goal and desired_goal", ((OBSERVATION, None), ("achieved_goal", None), ("desired_goal", None))
@@ -97,8 +114,9 @@ FEATURE_SETS: dict[str, dict[str, FeatureSet]] = {
         ),
         "control": FeatureSet(
             "control",
-            "the 39-D state + joint velocities + the task sequence (desired_goal) and progress (achieved_goal)",
-            ((OBSERVATION, None), ("desired_goal", None), ("achieved_goal", None)),
+            "the 39-D state + the task sequence (desired_goal) and progress (achieved_goal); no joint velocities: "
+            "with velocity servos they trace the previous command, and primitives that see them copy it",
+            ((OBSERVATION, ("joint_pos", "key_vectors")), ("desired_goal", None), ("achieved_goal", None)),
         ),
         "full": FeatureSet(
             "full", "observation, achieved_goal and desired_goal", ((OBSERVATION, None), ("achieved_goal", None), ("desired_goal", None))
@@ -137,6 +155,7 @@ class ResolvedFeatures:
     name: str
     parts: tuple[tuple[str, int, int, str], ...]
     slots: str | None = None
+    meta_exclude: tuple[str, ...] = ()
 
     @property
     def size(self) -> int:
@@ -177,14 +196,17 @@ class ResolvedFeatures:
                 parts.append((key, 0, -1 if size is None else int(size), key))
         if fs.slots is not None and fs.slots not in {p[3] for p in parts}:
             raise KeyError(f"feature set {fs.name!r}: slot field {fs.slots!r} must be one of its observation fields")
-        return cls(fs.name, tuple(parts), fs.slots)
+        missing = [f for f in fs.meta_exclude if f not in starts]
+        if missing:
+            raise KeyError(f"feature set {fs.name!r}: meta_exclude names unknown observation fields {missing}")
+        return cls(fs.name, tuple(parts), fs.slots, tuple(fs.meta_exclude))
 
     def with_goal_sizes(self, episode: Episode) -> "ResolvedFeatures":
         """Fill unknown (-1) goal sizes from an episode's arrays."""
         parts = tuple(
             (k, s, episode.observations[k].shape[-1] if e == -1 else e, lab) for k, s, e, lab in self.parts
         )
-        return ResolvedFeatures(self.name, parts, self.slots)
+        return dataclasses.replace(self, parts=parts)
 
     def extract(self, observations: Mapping[str, np.ndarray]) -> np.ndarray:
         """Concatenate the features of ``observations`` (arrays ``(..., d)``) into ``(..., size)`` float32."""
@@ -196,12 +218,37 @@ class ResolvedFeatures:
         return np.concatenate(pieces, axis=-1).astype(np.float32)
 
     def to_json(self) -> dict[str, Any]:
-        return {"name": self.name, "parts": [list(p) for p in self.parts], "slots": self.slots}
+        return {"name": self.name, "parts": [list(p) for p in self.parts], "slots": self.slots, "meta_exclude": list(self.meta_exclude)}
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> "ResolvedFeatures":
         parts = tuple((str(k), int(s), int(e), str(lab)) for k, s, e, lab in d["parts"])
-        return cls(d["name"], parts, d.get("slots"))
+        return cls(d["name"], parts, d.get("slots"), tuple(str(f) for f in d.get("meta_exclude", ())))
+
+
+def feature_field_indices(features: ResolvedFeatures, metadata: Mapping[str, Any], names: Sequence[str]) -> list[int]:
+    """Positions in the feature vector of the observation fields ``names`` (by ``metadata["obs_layout"]``).
+
+    Raises ``KeyError`` naming a field the env does not have or the feature set does not contain.
+    """
+    ranges, total = {}, 0
+    for f in metadata["obs_layout"]:
+        ranges[f["name"]] = (total, total + int(f["size"]))
+        total += int(f["size"])
+    out: list[int] = []
+    for name in names:
+        if name not in ranges:
+            raise KeyError(f"unknown observation field {name!r}; fields are {list(ranges)}")
+        lo, hi = ranges[name]
+        offset, found = 0, False
+        for key, start, stop, _ in features.parts:
+            if key == OBSERVATION and start <= lo and hi <= stop:
+                out.extend(range(offset + lo - start, offset + hi - start))
+                found = True
+            offset += stop - start
+        if not found:
+            raise KeyError(f"observation field {name!r} is not part of feature set {features.name!r}")
+    return out
 
 
 def resolve_features(dataset: DemoDataset, name: str) -> ResolvedFeatures:

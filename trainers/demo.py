@@ -1,8 +1,10 @@
 """The README walkthrough in one command (``pico-train demo`` / ``python -m trainers.demo``).
 
 Collects a small Husky+UR5 dataset, pretrains the primitive library, fits
-PICO with the frozen library, evaluates label accuracy and action MSE on the
-test demos, rolls the policy out closed loop and prints a report. The
+PICO with the frozen library on the Husky's ``control`` feature set (the
+metacontroller does not see the traces of the previous commands, which is
+what closed loop needs: docs/trainers.md), evaluates label accuracy and action
+MSE on the test demos, rolls the policy out closed loop and prints a report. The
 defaults are sized for a few minutes on 2 CPU cores, not for the paper's
 numbers (see docs/results.md for those commands).
 """
@@ -17,6 +19,7 @@ from pathlib import Path
 __all__ = ["run_demo"]
 
 HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
+FEATURES = "control"
 
 
 def run_demo(episodes: int = 20, epochs: int = 20, rollouts: int = 5, workers: int = 2, out: str = "runs/demo", seed: int = 0) -> dict:
@@ -40,7 +43,7 @@ def run_demo(episodes: int = 20, epochs: int = 20, rollouts: int = 5, workers: i
     print(datasets.summarize(ds))
     print("[2/5] pretraining the primitive library (BC on labeled steps)")
     lib, lib_summary = pretrain_library(
-        PretrainConfig(data=str(data_path), seed=seed, epochs=epochs, run_dir=str(out_dir), name=f"library__{stamp}"), ds
+        PretrainConfig(data=str(data_path), seed=seed, epochs=epochs, features=FEATURES, run_dir=str(out_dir), name=f"library__{stamp}"), ds
     )
     print("[3/5] fitting PICO with the frozen library")
     cfg = PicoConfig(data=str(data_path), seed=seed, library=lib_summary["library"], run_dir=str(out_dir), name=f"pico__{stamp}")
@@ -57,7 +60,7 @@ def run_demo(episodes: int = 20, epochs: int = 20, rollouts: int = 5, workers: i
         "==== PICO demo report ====",
         f"dataset:              {data_path} ({len(ds)} demos, {ds.num_steps} steps)",
         f"library test MSE:     " + ", ".join(f"{k} {v:.4g}" for k, v in lib_summary["test"]["primitive_mse"].items()),
-        f"PICO run:             {summary['run']}",
+        f"PICO run:             {summary['run']} (features {FEATURES!r})",
         f"label accuracy:       {summary['test']['label_accuracy']:.3f}",
         f"action MSE:           {summary['test']['action_mse']:.5f}",
         f"closed-loop success:  {closed['success_rate']:.0%} of {closed['episodes']} (mean length {closed['mean_length']:.0f})",

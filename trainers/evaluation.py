@@ -119,11 +119,39 @@ def evaluate(trained: TrainedModel, episodes: Sequence[Episode], batch_size: int
             "confusion_rows": model_names,
             "confusion_cols": names,
             "boundary_f1": metrics.boundary_f1(labels, truth, tolerance=tolerance),
+            "switch_lag": _switch_lag_summary(labels, truth, mapping, names),
             "blend_mse_by_primitive": blend_by,
             "primitive_mse": prim_by,
         }
     )
     return out
+
+
+def _switch_lag_summary(labels, truth, mapping: dict[int, int], names: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """``{"a->b": {"mean", "median", "found", "missed"}}`` of :func:`trainers.metrics.switch_lags` (steps; + = late)."""
+    lut = np.full(max(mapping, default=-1) + 2, -1, dtype=np.int64)
+    for j, g in mapping.items():
+        lut[j] = g
+    mapped = [lut[np.minimum(np.asarray(l), len(lut) - 1)] for l in labels]
+    per = {f"{names[a]}->{names[b]}": lags for (a, b), lags in sorted(metrics.switch_lags(mapped, truth).items())}
+    if per:
+        per["all"] = [v for lags in per.values() for v in lags]
+    out = {}
+    for key, lags in per.items():
+        found = np.array([v for v in lags if v is not None], dtype=np.float64)
+        out[key] = {
+            "mean": float(found.mean()) if found.size else float("nan"),
+            "median": float(np.median(found)) if found.size else float("nan"),
+            "found": int(found.size),
+            "missed": int(len(lags) - found.size),
+        }
+    return out
+
+
+def _lag_lines(lags: dict[str, dict[str, Any]], most: int = 4):
+    """The per-switch entries when there are at most ``most`` kinds of switch, else only ``all``."""
+    items = [(k, v) for k, v in lags.items() if k != "all"]
+    return items if len(items) <= most else [(k, v) for k, v in lags.items() if k == "all"]
 
 
 def format_report(m: dict[str, Any]) -> str:
@@ -136,6 +164,9 @@ def format_report(m: dict[str, Any]) -> str:
             f"hungarian accuracy:  {m['hungarian_accuracy']:.4f}",
             f"boundary F1:         {bf['f1']:.3f} (precision {bf['precision']:.3f}, recall {bf['recall']:.3f})",
             "mapping:             " + ", ".join(f"{k}->{v}" for k, v in m["mapping"].items()),
+            "switch lag (steps):  " + (", ".join(
+                f"{k} {v['mean']:+.1f} ({v['found']} found, {v['missed']} missed)" for k, v in _lag_lines(m.get("switch_lag", {}))
+            ) or "-") + "  (+ = late; nearest predicted switch within 25 steps)",
             "per true primitive:  " + ", ".join(
                 f"{k}: blend {m['blend_mse_by_primitive'][k]:.4g} / own {m['primitive_mse'].get(k, float('nan')):.4g}" for k in m["blend_mse_by_primitive"]
             ),

@@ -99,7 +99,8 @@ def _closed_loop_seed(
     trained, s = fit_pico(cfg, ds)
     policy = PicoPolicy(trained, mode=mode)
     r = evaluate_closed_loop(policy, episodes=episodes, seed=10_000 + seed)
-    print(f"seed {seed}: success {r['success_rate']:.1%}, return {r['mean_return']:.2f}, length {r['mean_length']:.0f} ({s['run']})", flush=True)
+    ends = ", ".join(f"{k} {v}" for k, v in r["outcomes"].items() if k != "success" and v)
+    print(f"seed {seed}: success {r['success_rate']:.1%}, return {r['mean_return']:.2f}, length {r['mean_length']:.0f}, failures: {ends or 'none'} ({s['run']})", flush=True)
     return {**r, "env_id": ds.env_id, "mode": policy.mode}
 
 

@@ -110,3 +110,25 @@ def boundary_f1(predicted: Sequence[np.ndarray], true: Sequence[np.ndarray], tol
     recall = hits / n_true if n_true else 1.0
     f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
     return {"precision": float(precision), "recall": float(recall), "f1": float(f1)}
+
+
+def switch_lags(predicted: Sequence[np.ndarray], true: Sequence[np.ndarray], window: int = 25) -> dict[tuple[int, int], list[int | None]]:
+    """Signed delay of each true switch ``a -> b`` in the predicted labels: ``{(a, b): [lag or None, ...]}``.
+
+    ``predicted`` must use the true label ids (map discovered primitives first).
+    For a true switch at step ``t`` into ``b``, the lag is ``t' - t`` for the
+    predicted switch into ``b`` nearest to ``t`` within ``window`` steps
+    (positive = late), ``None`` when there is none. A metacontroller that keys
+    on the trace of the expert's own command (the "copycat" cue) is late by
+    the steps that trace takes to show.
+    """
+    out: dict[tuple[int, int], list[int | None]] = {}
+    for p, t in zip(predicted, true):
+        p, t = np.asarray(p), np.asarray(t)
+        bp = boundaries(p)
+        for b in boundaries(t):
+            cand = bp[(p[bp] == t[b]) & (np.abs(bp - b) <= window)]
+            lag = int(cand[np.argmin(np.abs(cand - b))] - b) if cand.size else None
+            out.setdefault((int(t[b - 1]), int(t[b])), []).append(lag)
+    return out
+

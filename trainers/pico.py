@@ -32,7 +32,7 @@ from torch import nn
 from pico_gym import datasets
 from trainers.bc import PretrainConfig, balanced_primitive_mse, step_batches
 from trainers.checkpoint import CheckpointError, TrainedModel
-from trainers.data import Normalizer, default_feature_set, fit_state_normalizer, make_splits, resolve_features
+from trainers.data import Normalizer, default_feature_set, feature_field_indices, fit_state_normalizer, make_splits, resolve_features
 from trainers.nets import RecurrentEncoder, SlotRecurrentEncoder, StackedMLP
 from trainers.training import TrainConfig
 
@@ -61,6 +61,8 @@ class PicoConfig(TrainConfig):
     """bidirectional metacontroller (offline segmentation only: sees the future, cannot be a policy)"""
     metacontroller: str | None = None
     """metacontroller architecture: 'flat' (one encoder over the whole state, the paper) or 'slots' (one encoder and recurrent cell shared by the primitives, primitive k reading the shared features + its own chunk of the feature set's slot field, e.g. digit k's key vector: equivariant to the dial's key shuffling); default: 'slots' when the feature set declares a slot field and the primitives are the dataset's, in order (a full library), else 'flat'"""
+    meta_exclude: tuple[str, ...] = ()
+    """observation fields the metacontroller does not see (the primitives still do), e.g. --meta-exclude gripper_target arm_servo_error: hides traces of the expert's own previous commands, the 'copycat' cue of causal confusion (docs/trainers.md); added to the feature set's own list (the Husky 'control' set hides its command traces); flat metacontroller only"""
     primitive_hidden: tuple[int, ...] = (256, 256)
     """hidden layer sizes of new primitives when there is no library (with a library its sizes are used)"""
     loss: str = "blend"
@@ -159,6 +161,7 @@ class PicoModel(nn.Module):
         bidirectional: bool = False,
         freeze_library: bool = True,
         slots: Sequence[int] | None = None,
+        meta_inputs: Sequence[int] | None = None,
     ):
         super().__init__()
         self.library_names, self.gap_names = list(library_names), list(gap_names)
@@ -167,8 +170,17 @@ class PicoModel(nn.Module):
             raise ValueError("PICO needs at least one primitive (library or new)")
         self.causal = not bidirectional
         self.slots = None if slots is None else (int(slots[0]), int(slots[1]))
+        self.meta_inputs = None if meta_inputs is None else [int(i) for i in meta_inputs]
+        if self.meta_inputs is not None:
+            if self.slots is not None:
+                raise ValueError("meta_inputs (--meta-exclude) needs the flat metacontroller")
+            if not self.meta_inputs or min(self.meta_inputs) < 0 or max(self.meta_inputs) >= state_size:
+                raise ValueError(f"meta_inputs must be non-empty indices into the {state_size}-D state, got {self.meta_inputs}")
+            # not persistent: the state dict (and old checkpoints) stay the same; the indices live in the kwargs
+            self.register_buffer("_meta_index", torch.tensor(self.meta_inputs, dtype=torch.long), persistent=False)
         if self.slots is None:
-            self.metacontroller = RecurrentEncoder(state_size, encoder, hidden, cell=cell, bidirectional=bidirectional)
+            meta_size = state_size if self.meta_inputs is None else len(self.meta_inputs)
+            self.metacontroller = RecurrentEncoder(meta_size, encoder, hidden, cell=cell, bidirectional=bidirectional)
             self.head = nn.Linear(self.metacontroller.out_size, self.num_primitives)
         else:
             # slot k's score from its own recurrent embedding and the slot mean (permutation invariant context)
@@ -192,7 +204,8 @@ class PicoModel(nn.Module):
         return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-2)
 
     def forward(self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None) -> PicoOutput:
-        h, new_state = self.metacontroller(states, mask, state)
+        meta_states = states if self.meta_inputs is None else states.index_select(-1, self._meta_index)
+        h, new_state = self.metacontroller(meta_states, mask, state)
         if self.slots is None:
             logits = self.head(h)
         else:  # h: (B, T, K, H)
@@ -251,6 +264,9 @@ def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.nda
         "freeze_library": cfg.freeze_library,
         "slots": _slot_range(cfg, features, lib_names + gap_names, names),
     }
+    exclude = tuple(dict.fromkeys((*features.meta_exclude, *cfg.meta_exclude)))  # the feature set's, then --meta-exclude
+    if exclude:
+        kwargs["meta_inputs"] = _meta_inputs(features, dataset.metadata, exclude)
     model = PicoModel(**kwargs)
     if lib_net is not None:
         model.library.load_state_dict(lib_net.state_dict())
@@ -273,6 +289,15 @@ def _slot_range(cfg: PicoConfig, features, primitive_names: list[str], dataset_n
             f"{primitive_names} (gap discovery reorders them): use --metacontroller flat"
         )
     return list(features.slot_range)
+
+
+def _meta_inputs(features, metadata, exclude: Sequence[str]) -> list[int]:
+    """Indices of the feature vector the metacontroller reads: all but the observation fields ``exclude``."""
+    drop = set(feature_field_indices(features, metadata, exclude))
+    keep = [i for i in range(features.size) if i not in drop]
+    if not keep:
+        raise ValueError(f"--meta-exclude {list(exclude)} hides every feature from the metacontroller")
+    return keep
 
 
 #: steps per minibatch of the gap-primitive refit: library pretraining's default

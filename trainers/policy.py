@@ -21,7 +21,7 @@ import torch
 
 from trainers.checkpoint import TrainedModel
 
-__all__ = ["DEFAULT_MODES", "PicoPolicy", "StopOnSuccess", "evaluate_closed_loop", "make_env", "record_video"]
+__all__ = ["DEFAULT_MODES", "PicoPolicy", "StopOnSuccess", "episode_outcome", "evaluate_closed_loop", "make_env", "record_video"]
 
 #: Policy mode of PICO models per env when none is asked for (others: "blend"). On the dial the blend of the
 #: pressed key's and the next key's primitives points between the keys and the arm stalls (18% vs 72% success).
@@ -137,7 +137,11 @@ def evaluate_closed_loop(
     seed: int = 0,
     stop_on_success: bool = True,
 ) -> dict[str, float]:
-    """Run ``evaluate_policy`` on the checkpoint's env; returns mean return, success rate, episode length."""
+    """Run ``evaluate_policy`` on the checkpoint's env; returns mean return, success rate, episode length.
+
+    ``outcomes`` counts how the episodes ended: ``success``, ``wrong_press``
+    (the dial's failing termination), ``time_limit`` (truncated) or ``other``.
+    """
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -146,12 +150,14 @@ def evaluate_closed_loop(
     venv = DummyVecEnv([lambda: Monitor(make_env(tm.env_id, tm.env_kwargs, stop_on_success)) for _ in range(n_envs)])
     venv.seed(seed)
     successes: list[bool] = []
+    outcomes = {"success": 0, "wrong_press": 0, "time_limit": 0, "other": 0}
 
     def on_step(locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
         if locals_["done"]:
-            i = locals_["i"]
+            i, info = locals_["i"], locals_["info"]
             if locals_["episode_counts"][i] < locals_["episode_count_targets"][i]:
-                successes.append(bool(locals_["info"].get("is_success", False)))
+                successes.append(bool(info.get("is_success", False)))
+                outcomes[episode_outcome(info)] += 1
 
     try:
         rewards, lengths = evaluate_policy(
@@ -165,7 +171,17 @@ def evaluate_closed_loop(
         "std_return": float(np.std(rewards)),
         "success_rate": float(np.mean(successes)) if successes else float("nan"),
         "mean_length": float(np.mean(lengths)),
+        "outcomes": outcomes,
     }
+
+
+def episode_outcome(info: dict[str, Any]) -> str:
+    """How an episode ended, from its last ``info``: success, wrong_press, time_limit or other."""
+    if info.get("is_success", False):
+        return "success"
+    if info.get("wrong_press", False):
+        return "wrong_press"
+    return "time_limit" if info.get("TimeLimit.truncated", False) else "other"
 
 
 def record_video(policy: PicoPolicy, path: str | os.PathLike, seed: int = 0, max_steps: int | None = 1000, fps: int | None = None) -> Path:
