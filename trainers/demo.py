@@ -63,7 +63,8 @@ def run_demo(episodes: int = 20, epochs: int = 20, rollouts: int = 5, workers: i
         f"PICO run:             {summary['run']} (features {FEATURES!r})",
         f"label accuracy:       {summary['test']['label_accuracy']:.3f}",
         f"action MSE:           {summary['test']['action_mse']:.5f}",
-        f"closed-loop success:  {closed['success_rate']:.0%} of {closed['episodes']} (mean length {closed['mean_length']:.0f})",
+        f"closed-loop success:  {closed['success_rate']:.0%} of {closed['episodes']} (mean length {closed['mean_length']:.0f}; "
+        + "failures: " + (", ".join(f"{k} {v}" for k, v in closed["outcomes"].items() if k != "success" and v) or "none") + ")",
         f"wall time:            {dt / 60:.1f} min",
     ]
     print("\n".join(report))
