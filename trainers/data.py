@@ -176,11 +176,8 @@ class ResolvedFeatures:
     @classmethod
     def resolve(cls, fs: FeatureSet, metadata: Mapping[str, Any], goal_size: int | None = None) -> "ResolvedFeatures":
         """Resolve field names with the dataset's ``metadata["obs_layout"]``."""
-        layout = list(metadata["obs_layout"])
-        starts, total = {}, 0
-        for f in layout:
-            starts[f["name"]] = (total, total + int(f["size"]))
-            total += int(f["size"])
+        starts = _field_ranges(metadata)
+        total = max((hi for _, hi in starts.values()), default=0)
         parts = []
         for key, fields in fs.parts:
             if key == OBSERVATION:
@@ -226,15 +223,21 @@ class ResolvedFeatures:
         return cls(d["name"], parts, d.get("slots"), tuple(str(f) for f in d.get("meta_exclude", ())))
 
 
+def _field_ranges(metadata: Mapping[str, Any]) -> dict[str, tuple[int, int]]:
+    """``{field name: (start, stop)}`` in the observation vector, from ``metadata["obs_layout"]``."""
+    ranges, total = {}, 0
+    for f in metadata["obs_layout"]:
+        ranges[f["name"]] = (total, total + int(f["size"]))
+        total += int(f["size"])
+    return ranges
+
+
 def feature_field_indices(features: ResolvedFeatures, metadata: Mapping[str, Any], names: Sequence[str]) -> list[int]:
     """Positions in the feature vector of the observation fields ``names`` (by ``metadata["obs_layout"]``).
 
     Raises ``KeyError`` naming a field the env does not have or the feature set does not contain.
     """
-    ranges, total = {}, 0
-    for f in metadata["obs_layout"]:
-        ranges[f["name"]] = (total, total + int(f["size"]))
-        total += int(f["size"])
+    ranges = _field_ranges(metadata)
     out: list[int] = []
     for name in names:
         if name not in ranges:

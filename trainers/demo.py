@@ -27,7 +27,7 @@ def run_demo(episodes: int = 20, epochs: int = 20, rollouts: int = 5, workers: i
     from trainers.bc import PretrainConfig, pretrain_library
     from trainers.evaluation import format_report
     from trainers.pico import PicoConfig, env_defaults, fit_pico
-    from trainers.policy import PicoPolicy, evaluate_closed_loop
+    from trainers.policy import PicoPolicy, evaluate_closed_loop, format_failures
 
     t0 = time.perf_counter()
     out_dir = Path(out)
@@ -64,7 +64,7 @@ def run_demo(episodes: int = 20, epochs: int = 20, rollouts: int = 5, workers: i
         f"label accuracy:       {summary['test']['label_accuracy']:.3f}",
         f"action MSE:           {summary['test']['action_mse']:.5f}",
         f"closed-loop success:  {closed['success_rate']:.0%} of {closed['episodes']} (mean length {closed['mean_length']:.0f}; "
-        + "failures: " + (", ".join(f"{k} {v}" for k, v in closed["outcomes"].items() if k != "success" and v) or "none") + ")",
+        + f"failures: {format_failures(closed['outcomes'])})",
         f"wall time:            {dt / 60:.1f} min",
     ]
     print("\n".join(report))

@@ -89,7 +89,7 @@ def run_library_experiment(
 def _closed_loop_seed(
     data: str, seed: int, episodes: int, run_dir: str, overrides: dict[str, Any], features: str | None, progress: bool, stamp: str, mode: str | None = None
 ) -> dict[str, Any]:
-    from trainers.policy import PicoPolicy, evaluate_closed_loop
+    from trainers.policy import PicoPolicy, evaluate_closed_loop, format_failures
 
     ds = datasets.load(data)
     lib_cfg = PretrainConfig(data=data, seed=seed, features=features, run_dir=run_dir, name=f"exp{stamp}__cl_library__s{seed}", progress=progress)
@@ -99,8 +99,7 @@ def _closed_loop_seed(
     trained, s = fit_pico(cfg, ds)
     policy = PicoPolicy(trained, mode=mode)
     r = evaluate_closed_loop(policy, episodes=episodes, seed=10_000 + seed)
-    ends = ", ".join(f"{k} {v}" for k, v in r["outcomes"].items() if k != "success" and v)
-    print(f"seed {seed}: success {r['success_rate']:.1%}, return {r['mean_return']:.2f}, length {r['mean_length']:.0f}, failures: {ends or 'none'} ({s['run']})", flush=True)
+    print(f"seed {seed}: success {r['success_rate']:.1%}, return {r['mean_return']:.2f}, length {r['mean_length']:.0f}, failures: {format_failures(r['outcomes'])} ({s['run']})", flush=True)
     return {**r, "env_id": ds.env_id, "mode": policy.mode}
 
 

@@ -21,7 +21,7 @@ import torch
 
 from trainers.checkpoint import TrainedModel
 
-__all__ = ["DEFAULT_MODES", "PicoPolicy", "StopOnSuccess", "episode_outcome", "evaluate_closed_loop", "make_env", "record_video"]
+__all__ = ["DEFAULT_MODES", "PicoPolicy", "StopOnSuccess", "episode_outcome", "evaluate_closed_loop", "format_failures", "make_env", "record_video"]
 
 #: Policy mode of PICO models per env when none is asked for (others: "blend"). On the dial the blend of the
 #: pressed key's and the next key's primitives points between the keys and the arm stalls (18% vs 72% success).
@@ -173,6 +173,11 @@ def evaluate_closed_loop(
         "mean_length": float(np.mean(lengths)),
         "outcomes": outcomes,
     }
+
+
+def format_failures(outcomes: dict[str, int]) -> str:
+    """``"wrong_press 3, time_limit 2"`` from :func:`evaluate_closed_loop`'s ``outcomes`` (``"none"`` without failures)."""
+    return ", ".join(f"{k} {v}" for k, v in outcomes.items() if k != "success" and v) or "none"
 
 
 def episode_outcome(info: dict[str, Any]) -> str:
