@@ -366,3 +366,113 @@ def test_husky_control_features_hide_the_command_traces_from_the_metacontroller_
     assert len(hidden) == 1 + 1 + 6 + 6 and len(keep) == control.size - len(hidden) and not set(keep) & set(hidden)
     # the gripper opening itself (a physical quantity, needed to see the grasp close) stays visible
     assert set(feature_field_indices(control, meta, ["gripper_opening"])) <= set(keep)
+
+
+@pytest.mark.parametrize("cell,slots,change", [("gru", None, False), ("lstm", None, True), ("gru", (2, 5), True), ("lstm", (2, 5), False)])
+def test_motion_evidence_carries_the_previous_steps_across_windows_and_steps(cell, slots, change):
+    """With evidence the carried state also holds s_{t-1} (and s_{t-2}): windows and single steps equal one full pass."""
+    m = small_model(cell=cell, slots=slots, evidence=True, evidence_change=change)
+    torch.manual_seed(2)
+    m.inverse_dynamics.normal_()
+    torch.nn.init.normal_(m.head.weight)
+    x = torch.randn(3, 10, 5)
+    with torch.no_grad():
+        full = m(x)
+        first = m(x[:, :4])
+        second = m(x[:, 4:], None, first.state)
+        state, steps = m.initial_state(3), []
+        for t in range(10):
+            out = m(x[:, t : t + 1], None, state)
+            state = out.state
+            steps.append(out.lam)
+    assert torch.allclose(torch.cat([first.lam, second.lam], 1), full.lam, atol=1e-5)
+    assert torch.allclose(torch.cat(steps, 1), full.lam, atol=1e-5)
+    assert torch.allclose(second.state, full.state, atol=1e-5)
+    # the evidence is an input: other inverse dynamics, other lambda; the first step has none
+    with torch.no_grad():
+        m.inverse_dynamics.mul_(-1.0)
+        flipped = m(x)
+        L = 2 if change else 1
+        r, _ = m.motion_residuals(x, torch.zeros(3, L, 5), torch.zeros(3, L))
+    assert not torch.allclose(flipped.lam[:, 1:], full.lam[:, 1:], atol=1e-4)
+    assert torch.allclose(flipped.lam[:, 0], full.lam[:, 0])
+    assert torch.equal(r[:, 0], torch.zeros_like(r[:, 0]))
+    assert r.shape == (3, 10, 3, 6 if change else 3)
+    if change:  # the change needs two previous steps: zero at t = 1, equal to r_t - r_{t-1} after
+        assert torch.equal(r[:, 1, :, 3:], torch.zeros_like(r[:, 1, :, 3:]))
+        assert torch.allclose(r[:, 2:, :, 3:], r[:, 2:, :, :3] - r[:, 1:-1, :, :3])
+
+
+def test_motion_evidence_residual_is_zero_for_the_primitive_that_moved_the_state():
+    """r_t[k] = a~_{t-1} - pi_k(s_{t-1}): zero for the primitive whose action the inverse dynamics recovers."""
+    m = small_model(evidence=True)
+    # inverse dynamics: a~ = first 3 dims of (s_t - s_{t-1})
+    with torch.no_grad():
+        m.inverse_dynamics.zero_()
+        m.inverse_dynamics[:3, :3] = torch.eye(3)
+        x0 = torch.randn(1, 1, 5)
+        a0 = m.primitive_actions(x0)[0, 0, 1]  # primitive "b" at s_0
+        x1 = x0.clone()
+        x1[..., :3] += a0
+        r, _ = m.motion_residuals(torch.cat([x0, x1], 1), torch.zeros(1, 1, 5), torch.zeros(1, 1))
+    assert torch.allclose(r[0, 1, 1], torch.zeros(3), atol=1e-5)
+    assert r[0, 1, 0].abs().max() > 1e-3
+
+
+def test_inverse_dynamics_fit_recovers_the_executed_actions(synthetic):
+    """The synthetic point moves by step * executed action: the linear fit explains the executed actions."""
+    from trainers.data import fit_state_normalizer, resolve_features
+    from trainers.pico import fit_inverse_dynamics
+
+    noisy = two_primitive_dataset(20, seed=3, noise=0.3)
+    feats = resolve_features(noisy, "observation")
+    eps = noisy.episodes
+    s_norm = fit_state_normalizer(feats, eps)
+    a_norm = Normalizer.fit([e.executed_actions for e in eps])
+    w = fit_inverse_dynamics(eps, feats, s_norm, a_norm)
+    e = eps[0]
+    s = s_norm.normalize(feats.extract(e.observations))
+    pred = np.concatenate([s[1:] - s[:-1], s[:-1], np.ones((len(s) - 1, 1))], 1) @ w
+    target = a_norm.normalize(e.executed_actions[:-1])
+    assert np.abs(pred - target).max() < 0.05
+    clean = a_norm.normalize(e.actions[:-1])
+    assert np.abs(clean - target).max() > 0.3  # the noise is there: the fit follows the executed action
+
+
+def test_motion_evidence_fit_round_trips_through_a_checkpoint(synthetic, library, tmp_path):
+    from trainers.checkpoint import TrainedModel
+
+    trained, _ = fit_pico(pico_cfg(library=str(library), motion_evidence=True, epochs=2), synthetic)
+    w = trained.model.inverse_dynamics
+    assert w.abs().sum() > 0  # fitted, not left at zero
+    trained.save(tmp_path / "m.pt")
+    back = TrainedModel.load(tmp_path / "m.pt")
+    assert back.model.evidence and torch.equal(back.model.inverse_dynamics, w)
+    x = torch.randn(3, 5, 10)
+    assert torch.equal(back.model(x).lam, trained.model(x).lam)
+
+
+def test_stacked_mlp_with_per_network_inputs_reads_only_its_inputs():
+    torch.manual_seed(0)
+    rows = [[0, 1, 4], [0, 1, 2], [3, 2, 0]]
+    net = StackedMLP(3, 5, [6], 2, inputs=rows)
+    x = torch.randn(4, 7, 5)
+    y = net(x)
+    for k, row in enumerate(rows):
+        ref = torch.relu(x[..., row] @ net.weights[0][k] + net.biases[0][k]) @ net.weights[1][k] + net.biases[1][k]
+        assert torch.allclose(y[..., k, :], ref, atol=1e-5)
+    sel = net.select([2, 0])
+    assert sel.inputs == [rows[2], rows[0]] and torch.allclose(sel(x), y[..., [2, 0], :], atol=1e-6)
+    with pytest.raises(ValueError, match="same number of indices"):
+        StackedMLP(2, 5, [6], 2, inputs=[[0, 1], [2]])
+    with pytest.raises(ValueError, match="same number of indices"):
+        StackedMLP(1, 5, [6], 2, inputs=[[0, 5]])
+
+
+def test_slot_primitive_inputs_need_a_slot_field():
+    from trainers.bc import slot_inputs
+
+    with pytest.raises(ValueError, match="primitive_inputs"):
+        PretrainConfig(primitive_inputs="digits")
+    with pytest.raises(ValueError, match="slot field"):
+        slot_inputs(ResolvedFeatures("paper", (("observation", 0, 5, "observation"),)), 2)

@@ -158,18 +158,45 @@ def test_dart_covariance_is_the_learners_error_second_moment(trained, synthetic)
 
 
 @pytest.fixture(scope="module")
-def dial_slot_model(tmp_path_factory):
-    """Frozen-library PICO on the dial's paper state: the default metacontroller there is the slot one."""
+def dial_data():
     from pico_gym import datasets
-    from trainers.bc import PretrainConfig, pretrain_library
 
     ds = datasets.collect("pico_gym/JacoDial-v0", episodes=3, seed=0, progress=False)
     ds.splits = {"train": np.array([0, 1]), "test": np.array([2])}
-    lib, _ = pretrain_library(PretrainConfig(run_dir="", progress=False, epochs=1, primitive_hidden=(32,)), ds)
-    path = tmp_path_factory.mktemp("dial_lib") / "library.pt"
+    return ds
+
+
+def dial_pico(ds, path, primitive_inputs="state", **kw):
+    """Frozen-library PICO on the dial's paper state: the default metacontroller there is the slot one."""
+    from trainers.bc import PretrainConfig, pretrain_library
+
+    lib, _ = pretrain_library(PretrainConfig(run_dir="", progress=False, epochs=1, primitive_hidden=(32,), primitive_inputs=primitive_inputs), ds)
     lib.save(path)
-    cfg = PicoConfig(library=str(path), epochs=1, batch_size=8, run_dir="", progress=False, hidden=8, encoder=(8,))
-    return fit_pico(cfg, ds)[0], ds
+    cfg = PicoConfig(library=str(path), epochs=1, batch_size=8, run_dir="", progress=False, hidden=8, encoder=(8,), **kw)
+    return fit_pico(cfg, ds)[0]
+
+
+@pytest.fixture(scope="module")
+def dial_slot_model(dial_data, tmp_path_factory):
+    return dial_pico(dial_data, tmp_path_factory.mktemp("dial_lib") / "library.pt"), dial_data
+
+
+def test_dial_slot_inputs_and_motion_evidence_round_trip_and_act_as_a_policy(dial_data, tmp_path):
+    """Primitive k reads the joint angles + key vector k; the metacontroller reads the motion residuals."""
+    tm = dial_pico(dial_data, tmp_path / "library.pt", primitive_inputs="slot", motion_evidence=True)
+    joints = list(range(9))
+    assert tm.model.library.inputs == [joints + [9 + 3 * k, 10 + 3 * k, 11 + 3 * k] for k in range(10)]
+    assert tm.model.evidence and tm.model.inverse_dynamics.abs().sum() > 0
+    loaded = TrainedModel.load(tm.save(tmp_path / "ev.pt"))
+    assert loaded.model.library.inputs == tm.model.library.inputs
+    x = torch.randn(2, 6, 39)
+    assert torch.equal(loaded.model(x).lam, tm.model(x).lam)
+    # primitive k ignores the other digits' key vectors
+    y = x.clone()
+    y[..., 12:] = 0.0
+    assert torch.equal(tm.model.primitive_actions(x)[..., 0, :], tm.model.primitive_actions(y)[..., 0, :])
+    assert not torch.equal(tm.model.primitive_actions(x)[..., 1, :], tm.model.primitive_actions(y)[..., 1, :])
+    check_step_by_step_matches_whole_sequence(loaded, [dial_data.episodes[2], dial_data.episodes[0]], "argmax")
 
 
 def test_dial_slot_metacontroller_round_trips_and_acts_as_a_policy(dial_slot_model, tmp_path):

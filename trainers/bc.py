@@ -29,7 +29,7 @@ from trainers.data import Normalizer, default_feature_set, fit_state_normalizer,
 from trainers.nets import RecurrentEncoder, StackedMLP, mlp
 from trainers.training import Run, TrainConfig, filter_by_noise, fit_sequence_model, run_name, seed_everything, split_train_val, train_loop
 
-__all__ = ["BCConfig", "BCOutput", "GRUBCModel", "PretrainConfig", "balanced_primitive_mse", "fit_bc", "pretrain_library", "step_batches"]
+__all__ = ["BCConfig", "BCOutput", "GRUBCModel", "PretrainConfig", "balanced_primitive_mse", "fit_bc", "pretrain_library", "slot_inputs", "step_batches"]
 
 
 @dataclasses.dataclass
@@ -38,6 +38,8 @@ class PretrainConfig(TrainConfig):
 
     primitive_hidden: tuple[int, ...] = (256, 256)
     """hidden layer sizes of each primitive network"""
+    primitive_inputs: str = "state"
+    """what each primitive network reads: 'state' (the whole state, the paper) or 'slot' (the feature set's shared features + primitive k's own chunk of its slot field, e.g. the dial's joint angles + digit k's key vector: all the dial expert's action depends on; still K separate networks)"""
     batch_size: int = 256
     """steps per minibatch"""
     epochs: int = 40
@@ -46,6 +48,10 @@ class PretrainConfig(TrainConfig):
     """early stopping patience in epochs"""
     exp_name: str = "library"
     """experiment name used in the run name"""
+
+    def __post_init__(self):
+        if self.primitive_inputs not in ("state", "slot"):
+            raise ValueError(f"primitive_inputs must be 'state' or 'slot', got {self.primitive_inputs!r}")
 
 
 class _StepBatch:
@@ -85,6 +91,18 @@ def balanced_primitive_mse(net: StackedMLP, s: torch.Tensor, a: torch.Tensor, y:
     return (sums[present] / counts[present]).mean()
 
 
+def slot_inputs(features, num: int) -> list[list[int]]:
+    """Per-primitive input indices for ``primitive_inputs='slot'``: shared features + chunk ``k`` of the slot field."""
+    if features.slot_range is None:
+        raise ValueError(f"--primitive-inputs slot needs a feature set with a slot field; {features.name!r} has none (use the env's 'paper' set)")
+    start, stop = features.slot_range
+    if (stop - start) % num:
+        raise ValueError(f"the slot field {start}:{stop} cannot be split into one chunk per primitive ({num})")
+    width = (stop - start) // num
+    shared = [i for i in range(features.size) if not start <= i < stop]
+    return [shared + list(range(start + k * width, start + (k + 1) * width)) for k in range(num)]
+
+
 def _seeded_setup(cfg, dataset: datasets.DemoDataset):
     """Seed torch/numpy, split the demos and resolve the feature set: shared by the BC trainers."""
     seed_everything(cfg.seed, cfg.threads)
@@ -102,6 +120,8 @@ def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None =
     names = dataset.primitive_names
     A = int(dataset.episodes[0].actions.shape[1])
     kwargs = {"num": len(names), "in_size": features.size, "hidden": list(cfg.primitive_hidden), "out_size": A}
+    if cfg.primitive_inputs == "slot":
+        kwargs["inputs"] = slot_inputs(features, len(names))
     net = StackedMLP(**kwargs)
     trained = TrainedModel.for_dataset(
         "library", net, kwargs, cfg, dataset, splits["train"], names, features, state_norm, action_norm

@@ -31,13 +31,24 @@ class StackedMLP(nn.Module):
 
     ``forward(x)`` maps ``(..., in)`` to ``(..., K, out)``; every layer is one
     batched matmul over ``K`` (``torch.baddbmm``): no Python loop over the primitives. Each network is
-    initialized like an ``nn.Linear`` stack.
+    initialized like an ``nn.Linear`` stack. With ``inputs`` (one equal-length index list per
+    network), network ``k`` reads only ``x[..., inputs[k]]`` (e.g. the dial's joint angles and
+    digit k's key vector: ``PretrainConfig.primitive_inputs='slot'``).
     """
 
-    def __init__(self, num: int, in_size: int, hidden: Sequence[int], out_size: int):
+    def __init__(self, num: int, in_size: int, hidden: Sequence[int], out_size: int, inputs: Sequence[Sequence[int]] | None = None):
         super().__init__()
         self.num, self.in_size, self.hidden, self.out_size = int(num), int(in_size), tuple(int(h) for h in hidden), int(out_size)
-        sizes = [self.in_size, *self.hidden, self.out_size]
+        self.inputs = None if inputs is None else [[int(i) for i in row] for row in inputs]
+        net_in = self.in_size
+        if self.inputs is not None:
+            widths = {len(row) for row in self.inputs}
+            if len(self.inputs) != self.num or len(widths) != 1 or not all(0 <= i < self.in_size for row in self.inputs for i in row):
+                raise ValueError(f"inputs must give each of the {self.num} networks the same number of indices into the {self.in_size}-D input")
+            net_in = widths.pop()
+            # not persistent: the indices live in the constructor arguments (checkpoint kwargs)
+            self.register_buffer("_inputs", torch.tensor(self.inputs, dtype=torch.long).reshape(-1), persistent=False)
+        sizes = [net_in, *self.hidden, self.out_size]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
@@ -51,15 +62,20 @@ class StackedMLP(nn.Module):
         n, K = x.shape[0], self.num
         if K == 0:
             return x.new_zeros(*lead, 0, self.out_size)
-        # the shared input is broadcast (a view, no copy) to (K, N, in); every layer is one batched matmul
-        h = torch.baddbmm(self.biases[0][:, None, :], x.unsqueeze(0).expand(K, n, self.in_size), self.weights[0])
+        if self.inputs is None:  # the shared input is broadcast (a view, no copy) to (K, N, in)
+            xk = x.unsqueeze(0).expand(K, n, self.in_size)
+        else:  # network k reads x[..., inputs[k]]
+            xk = x.index_select(-1, self._inputs).reshape(n, K, -1).transpose(0, 1)
+        # every layer is one batched matmul
+        h = torch.baddbmm(self.biases[0][:, None, :], xk, self.weights[0])
         for W, b in zip(list(self.weights)[1:], list(self.biases)[1:]):
             h = torch.baddbmm(b[:, None, :], torch.relu(h), W)
         return h.transpose(0, 1).reshape(*lead, K, self.out_size)
 
     def select(self, keep: Sequence[int]) -> "StackedMLP":
         """A new StackedMLP holding copies of networks ``keep`` (in that order)."""
-        out = StackedMLP(len(keep), self.in_size, self.hidden, self.out_size)
+        rows = None if self.inputs is None else [self.inputs[int(k)] for k in keep]
+        out = StackedMLP(len(keep), self.in_size, self.hidden, self.out_size, rows)
         idx = torch.as_tensor(list(keep), dtype=torch.long)
         with torch.no_grad():
             for dst, src in zip(list(out.weights) + list(out.biases), list(self.weights) + list(self.biases)):
@@ -201,6 +217,7 @@ class SlotRecurrentEncoder(nn.Module):
         cell: str = "gru",
         layers: int = 1,
         bidirectional: bool = False,
+        extra_size: int = 0,
     ):
         super().__init__()
         start, stop = (int(v) for v in slot_range)
@@ -208,16 +225,25 @@ class SlotRecurrentEncoder(nn.Module):
             raise ValueError(f"slot field {start}:{stop} of a {in_size}-D input cannot be split into {num_slots} equal slots")
         self.start, self.stop, self.num_slots = start, stop, int(num_slots)
         self.slot_size = (stop - start) // self.num_slots
-        self.inner = RecurrentEncoder(in_size - (stop - start) + self.slot_size, encoder, hidden, cell, layers, bidirectional)
+        self.extra_size = int(extra_size)
+        self.inner = RecurrentEncoder(in_size - (stop - start) + self.slot_size + self.extra_size, encoder, hidden, cell, layers, bidirectional)
         self.cell, self.hidden, self.out_size = cell, self.inner.hidden, self.inner.out_size
 
-    def split(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B, T, F) -> (B * num_slots, T, shared + slot)``, slot-major within each batch element."""
+    def split(self, x: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B, T, F) -> (B * num_slots, T, shared + slot [+ extra])``, slot-major within each batch element.
+
+        ``extra`` ``(B, T, num_slots, extra_size)`` are further per-slot inputs (slot ``k`` reads ``extra[..., k, :]``).
+        """
         B, T, _ = x.shape
         K = self.num_slots
         shared = torch.cat([x[..., : self.start], x[..., self.stop :]], -1)
         slots = x[..., self.start : self.stop].reshape(B, T, K, self.slot_size)
-        z = torch.cat([shared.unsqueeze(2).expand(B, T, K, shared.shape[-1]), slots], -1)
+        parts = [shared.unsqueeze(2).expand(B, T, K, shared.shape[-1]), slots]
+        if (0 if extra is None else extra.shape[-1]) != self.extra_size:
+            raise ValueError(f"this slot encoder takes {self.extra_size} extra inputs per slot, got {None if extra is None else tuple(extra.shape)}")
+        if extra is not None:
+            parts.append(extra)
+        z = torch.cat(parts, -1)
         return z.transpose(1, 2).reshape(B * K, T, -1)
 
     def _inner_state(self, state: torch.Tensor, batch: int) -> torch.Tensor:
@@ -227,11 +253,11 @@ class SlotRecurrentEncoder(nn.Module):
         s = self.inner.initial_state(batch * self.num_slots)
         return s.reshape(*s.shape[:-2], batch, self.num_slots * self.hidden)
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None):
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None, extra: torch.Tensor | None = None):
         B, T, _ = x.shape
         K = self.num_slots
         inner_mask = None if mask is None else mask.repeat_interleave(K, 0)
         inner_state = None if state is None else self._inner_state(state, B)
-        out, hn = self.inner(self.split(x), inner_mask, inner_state)
+        out, hn = self.inner(self.split(x, extra), inner_mask, inner_state)
         out = out.reshape(B, K, T, self.out_size).transpose(1, 2)
         return out, hn.reshape(*hn.shape[:-2], B, K * self.hidden)

@@ -36,7 +36,11 @@ from trainers.data import Normalizer, default_feature_set, feature_field_indices
 from trainers.nets import RecurrentEncoder, SlotRecurrentEncoder, StackedMLP
 from trainers.training import TrainConfig
 
-__all__ = ["PicoConfig", "PicoModel", "PicoOutput", "blend_actions", "build_pico", "env_defaults", "fit_pico", "mixture_mse", "mixture_nll", "refit_gap_primitives"]
+__all__ = ["PicoConfig", "PicoModel", "PicoOutput", "blend_actions", "build_pico", "env_defaults", "fit_inverse_dynamics", "fit_pico", "mixture_mse", "mixture_nll", "refit_gap_primitives"]
+
+
+#: clip of the motion residuals fed to the metacontroller (normalized action units)
+RESIDUAL_CLIP = 5.0
 
 
 @dataclasses.dataclass
@@ -63,6 +67,10 @@ class PicoConfig(TrainConfig):
     """metacontroller architecture: 'flat' (one encoder over the whole state, the paper) or 'slots' (one encoder and recurrent cell shared by the primitives, primitive k reading the shared features + its own chunk of the feature set's slot field, e.g. digit k's key vector: equivariant to the dial's key shuffling); default: 'slots' when the feature set declares a slot field and the primitives are the dataset's, in order (a full library), else 'flat'"""
     meta_exclude: tuple[str, ...] = ()
     """observation fields the metacontroller does not see (the primitives still do), e.g. --meta-exclude gripper_target arm_servo_error: hides traces of the expert's own previous commands, the 'copycat' cue of causal confusion (docs/trainers.md); added to the feature set's own list (the Husky 'control' set hides its command traces); flat metacontroller only"""
+    motion_evidence: bool = False
+    """the metacontroller also reads, for each primitive k, the residual between the action implied by the observed change s_{t-1} -> s_t (a linear inverse-dynamics fit on the training split's executed actions) and pi_k(s_{t-1}): which primitive explains the motion just seen (causal; docs/trainers.md)"""
+    evidence_change: bool = False
+    """with --motion-evidence: also the change of each primitive's residual since the previous step (under held DART noise the true primitive's residual is the held noise, so its change is about zero)"""
     primitive_hidden: tuple[int, ...] = (256, 256)
     """hidden layer sizes of new primitives when there is no library (with a library its sizes are used)"""
     loss: str = "blend"
@@ -81,6 +89,8 @@ class PicoConfig(TrainConfig):
             raise ValueError(f"cell must be 'gru' or 'lstm', got {self.cell!r}")
         if self.refit_epochs < 0:
             raise ValueError(f"refit_epochs must be >= 0, got {self.refit_epochs}")
+        if self.evidence_change and not self.motion_evidence:
+            raise ValueError("--evidence-change needs --motion-evidence")
         if self.metacontroller not in (None, "flat", "slots"):
             raise ValueError(f"metacontroller must be 'flat' or 'slots', got {self.metacontroller!r}")
 
@@ -162,6 +172,9 @@ class PicoModel(nn.Module):
         freeze_library: bool = True,
         slots: Sequence[int] | None = None,
         meta_inputs: Sequence[int] | None = None,
+        evidence: bool = False,
+        evidence_change: bool = False,
+        library_inputs: Sequence[Sequence[int]] | None = None,
     ):
         super().__init__()
         self.library_names, self.gap_names = list(library_names), list(gap_names)
@@ -178,16 +191,30 @@ class PicoModel(nn.Module):
                 raise ValueError(f"meta_inputs must be non-empty indices into the {state_size}-D state, got {self.meta_inputs}")
             # not persistent: the state dict (and old checkpoints) stay the same; the indices live in the kwargs
             self.register_buffer("_meta_index", torch.tensor(self.meta_inputs, dtype=torch.long), persistent=False)
+        self.state_size, self.action_size = int(state_size), int(action_size)
+        self.evidence = bool(evidence)
+        if evidence_change and not self.evidence:
+            raise ValueError("evidence_change needs evidence")
+        self.evidence_change = bool(evidence_change)
+        self._lags = 2 if self.evidence_change else 1
+        if self.evidence:
+            # linear inverse dynamics [s_t - s_{t-1}, s_{t-1}, 1] -> executed a_{t-1}, fitted by fit_inverse_dynamics
+            self.register_buffer("inverse_dynamics", torch.zeros(2 * self.state_size + 1, self.action_size))
+        per_primitive = (2 if self.evidence_change else 1) * self.action_size if self.evidence else 0
+        n_evidence = self.num_primitives * per_primitive
         if self.slots is None:
             meta_size = state_size if self.meta_inputs is None else len(self.meta_inputs)
-            self.metacontroller = RecurrentEncoder(meta_size, encoder, hidden, cell=cell, bidirectional=bidirectional)
+            self.metacontroller = RecurrentEncoder(meta_size + n_evidence, encoder, hidden, cell=cell, bidirectional=bidirectional)
             self.head = nn.Linear(self.metacontroller.out_size, self.num_primitives)
         else:
             # slot k's score from its own recurrent embedding and the slot mean (permutation invariant context)
-            self.metacontroller = SlotRecurrentEncoder(state_size, self.slots, self.num_primitives, encoder, hidden, cell=cell, bidirectional=bidirectional)
+            self.metacontroller = SlotRecurrentEncoder(
+                state_size, self.slots, self.num_primitives, encoder, hidden, cell=cell, bidirectional=bidirectional,
+                extra_size=per_primitive,
+            )
             self.head = nn.Linear(2 * self.metacontroller.out_size, 1)
         nn.init.zeros_(self.head.bias)  # start from a uniform blend
-        self.library = StackedMLP(len(self.library_names), state_size, primitive_hidden, action_size)
+        self.library = StackedMLP(len(self.library_names), state_size, primitive_hidden, action_size, library_inputs)
         self.gap = StackedMLP(len(self.gap_names), state_size, primitive_hidden, action_size)
         self.library.requires_grad_(not freeze_library)
 
@@ -196,24 +223,85 @@ class PicoModel(nn.Module):
         return self.library_names + self.gap_names
 
     def initial_state(self, batch: int) -> torch.Tensor:
-        return self.metacontroller.initial_state(batch)
+        """Zero state ``(..., batch, S)``: the metacontroller's recurrent state, then (with evidence) the previous steps."""
+        h = self.metacontroller.initial_state(batch)
+        if not self.evidence:
+            return h
+        return torch.cat([h, h.new_zeros(*h.shape[:-1], self._lags * (self.state_size + 1))], -1)
 
     def primitive_actions(self, states: torch.Tensor) -> torch.Tensor:
         """``(..., F) -> (..., K, A)``: library primitives first, then gap primitives."""
         parts = [m(states) for m in (self.library, self.gap) if m.num > 0]
         return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-2)
 
+    def _split_state(self, state: torch.Tensor | None, batch: int) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
+        """(recurrent state, previous normalized states ``(B, L, F)`` oldest first, 1 where they exist ``(B, L)``)."""
+        L, F = self._lags, self.state_size
+        if state is None:
+            return None, torch.zeros(batch, L, F), torch.zeros(batch, L)
+        n = state.shape[-1] - L * (F + 1)
+        prev = state[(0,) * (state.dim() - 2)][:, n:].reshape(batch, L, F + 1)
+        return state[..., :n], prev[..., :F], prev[..., F]
+
+    def motion_residuals(self, states: torch.Tensor, prev: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The metacontroller's evidence ``(B, T, K, E)`` and the primitives' actions ``(B, T, K, A)``.
+
+        ``r_t[k] = a~_{t-1} - pi_k(s_{t-1})``: ``a~_{t-1}`` is the action the observed change
+        ``s_{t-1} -> s_t`` implies (the fitted linear inverse dynamics), so ``r_t[k]`` is how
+        well primitive ``k`` explains the motion just seen. With ``evidence_change`` the
+        evidence also holds ``r_t[k] - r_{t-1}[k]``: under held DART noise the true
+        primitive's residual is the held noise, so its change is about zero. Zero where a
+        needed previous step does not exist. ``prev`` ``(B, L, F)`` are the steps before
+        ``states`` (oldest first), ``valid`` ``(B, L)`` says which exist. Causal.
+        """
+        L = self._lags
+        seq = torch.cat([prev.to(states), states], 1)  # (B, L + T, F)
+        ok = torch.cat([valid.to(states), states.new_ones(states.shape[:2])], 1)
+        prim_all = self.primitive_actions(seq)
+        before, after = seq[:, :-1], seq[:, 1:]
+        ones = before.new_ones(*before.shape[:-1], 1)
+        implied = torch.cat([after - before, before, ones], -1) @ self.inverse_dynamics  # step j -> j+1
+        r = (implied[:, :, None] - prim_all[:, :-1].detach()) * (ok[:, :-1] * ok[:, 1:])[..., None, None]
+        r = r.clamp(-RESIDUAL_CLIP, RESIDUAL_CLIP)  # (B, L + T - 1, K, A): r[:, j] explains seq j -> j+1
+        now = r[:, L - 1 :]
+        if L == 1:
+            return now, prim_all[:, L:]
+        both = (ok[:, :-2] * ok[:, 1:-1] * ok[:, 2:])[:, L - 2 :, None, None]
+        change = (r[:, L - 1 :] - r[:, L - 2 : -1]) * both
+        return torch.cat([now, change], -1), prim_all[:, L:]
+
     def forward(self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None) -> PicoOutput:
         meta_states = states if self.meta_inputs is None else states.index_select(-1, self._meta_index)
-        h, new_state = self.metacontroller(meta_states, mask, state)
+        residuals = None
+        if self.evidence:
+            state, prev, valid = self._split_state(state, states.shape[0])
+            residuals, prim = self.motion_residuals(states, prev, valid)
+        else:
+            prim = self.primitive_actions(states)
         if self.slots is None:
+            meta_in = meta_states if residuals is None else torch.cat([meta_states, residuals.flatten(-2)], -1)
+            h, new_state = self.metacontroller(meta_in, mask, state)
             logits = self.head(h)
         else:  # h: (B, T, K, H)
+            h, new_state = self.metacontroller(meta_states, mask, state, residuals)
             logits = self.head(torch.cat([h, h.mean(-2, keepdim=True).expand_as(h)], -1)).squeeze(-1)
             h = h.flatten(-2)
+        if self.evidence:
+            new_state = self._carry_last(new_state, prev, valid, states, mask)
         lam = torch.softmax(logits, dim=-1)
-        prim = self.primitive_actions(states)
         return PicoOutput(blend_actions(lam, prim), lam, logits, h, prim, new_state)
+
+    def _carry_last(self, rnn_state: torch.Tensor, prev: torch.Tensor, valid: torch.Tensor, states: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        """Append each sequence's last ``L`` steps (with their flags) to the recurrent state, for the next chunk."""
+        B, T = states.shape[:2]
+        L = self._lags
+        seq = torch.cat([prev.to(states), states], 1)
+        ok = torch.cat([valid.to(states), states.new_ones(B, T)], 1)
+        n = mask.sum(1).long() if mask is not None else torch.full((B,), T, dtype=torch.long)
+        idx = n[:, None] + torch.arange(L)[None]  # positions L + n - L .. L + n - 1 of seq
+        rows = torch.arange(B)[:, None]
+        last = torch.cat([seq[rows, idx], ok[rows, idx][..., None]], -1).reshape(B, -1)
+        return torch.cat([rnn_state, last.expand(*rnn_state.shape[:-1], last.shape[-1])], -1)
 
 
 def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.ndarray) -> TrainedModel:
@@ -267,12 +355,47 @@ def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.nda
     exclude = tuple(dict.fromkeys((*features.meta_exclude, *cfg.meta_exclude)))  # the feature set's, then --meta-exclude
     if exclude:
         kwargs["meta_inputs"] = _meta_inputs(features, dataset.metadata, exclude)
+    if cfg.motion_evidence:
+        kwargs["evidence"] = True
+        if cfg.evidence_change:
+            kwargs["evidence_change"] = True
+    if lib_net is not None and lib_net.inputs is not None:
+        kwargs["library_inputs"] = lib_net.inputs
     model = PicoModel(**kwargs)
     if lib_net is not None:
         model.library.load_state_dict(lib_net.state_dict())
+    if cfg.motion_evidence:
+        train_eps = [dataset.episodes[i] for i in train_idx]
+        model.inverse_dynamics.copy_(torch.from_numpy(fit_inverse_dynamics(train_eps, features, state_norm, action_norm)))
     return TrainedModel.for_dataset(
         "pico", model, kwargs, cfg, dataset, train_idx, model.primitive_names, features, state_norm, action_norm
     )
+
+
+def fit_inverse_dynamics(episodes, features, state_norm: Normalizer, action_norm: Normalizer, ridge: float = 1e-3) -> np.ndarray:
+    """Least-squares ``W`` with ``[s_t - s_{t-1}, s_{t-1}, 1] W ~ a_{t-1}`` (normalized features, executed actions).
+
+    The executed action (clean + DART noise) is what moved the robot, so it is the
+    regression target; ``ridge`` (times the number of pairs) regularizes the fit on
+    standardized regressors.
+    Returns ``(2F + 1, A)`` float32.
+    """
+    xs, ys = [], []
+    for e in episodes:
+        s = state_norm.normalize(features.extract(e.observations)).astype(np.float64)
+        if len(s) < 2:
+            continue
+        xs.append(np.concatenate([s[1:] - s[:-1], s[:-1], np.ones((len(s) - 1, 1))], 1))
+        ys.append(action_norm.normalize(e.executed_actions[:-1]).astype(np.float64))
+    if not xs:
+        raise ValueError("motion evidence needs training episodes of at least 2 steps")
+    x, y = np.concatenate(xs), np.concatenate(ys)
+    scale = x.std(0)
+    scale[-1] = 1.0
+    scale = np.where(scale < 1e-8, 1.0, scale)  # ridge on standardized regressors (a state change is small next to the state)
+    xz = x / scale
+    w = np.linalg.solve(xz.T @ xz + ridge * len(x) * np.eye(x.shape[1]), xz.T @ y) / scale[:, None]
+    return w.astype(np.float32)
 
 
 def _slot_range(cfg: PicoConfig, features, primitive_names: list[str], dataset_names: list[str]) -> list[int] | None:
