@@ -243,6 +243,13 @@ class PicoModel(nn.Module):
         prev = state[(0,) * (state.dim() - 2)][:, n:].reshape(batch, L, F + 1)
         return state[..., :n], prev[..., :F], prev[..., F]
 
+    @staticmethod
+    def _with_previous(states: torch.Tensor, prev: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``states`` after the carried previous steps ``(B, L + T, F)``, and 1 where a step exists ``(B, L + T)``."""
+        seq = torch.cat([prev.to(states), states], 1)
+        ok = torch.cat([valid.to(states), states.new_ones(states.shape[:2])], 1)
+        return seq, ok
+
     def motion_residuals(self, states: torch.Tensor, prev: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The metacontroller's evidence ``(B, T, K, E)`` and the primitives' actions ``(B, T, K, A)``.
 
@@ -255,8 +262,7 @@ class PicoModel(nn.Module):
         ``states`` (oldest first), ``valid`` ``(B, L)`` says which exist. Causal.
         """
         L = self._lags
-        seq = torch.cat([prev.to(states), states], 1)  # (B, L + T, F)
-        ok = torch.cat([valid.to(states), states.new_ones(states.shape[:2])], 1)
+        seq, ok = self._with_previous(states, prev, valid)
         prim_all = self.primitive_actions(seq)
         before, after = seq[:, :-1], seq[:, 1:]
         ones = before.new_ones(*before.shape[:-1], 1)
@@ -295,8 +301,7 @@ class PicoModel(nn.Module):
         """Append each sequence's last ``L`` steps (with their flags) to the recurrent state, for the next chunk."""
         B, T = states.shape[:2]
         L = self._lags
-        seq = torch.cat([prev.to(states), states], 1)
-        ok = torch.cat([valid.to(states), states.new_ones(B, T)], 1)
+        seq, ok = self._with_previous(states, prev, valid)
         n = mask.sum(1).long() if mask is not None else torch.full((B,), T, dtype=torch.long)
         idx = n[:, None] + torch.arange(L)[None]  # positions L + n - L .. L + n - 1 of seq
         rows = torch.arange(B)[:, None]
