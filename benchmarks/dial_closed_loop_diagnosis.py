@@ -19,7 +19,7 @@ import torch
 
 
 def diagnose(run: str, episodes: int, mode: str = "argmax") -> list[dict]:
-    from trainers.policy import PicoPolicy, episode_outcome, make_env
+    from trainers.core.policy import PicoPolicy, episode_outcome, make_env
 
     torch.set_num_threads(1)
     policy = PicoPolicy(run, mode=mode)

@@ -34,8 +34,8 @@ def main() -> None:
     import pico_gym  # noqa: F401  (registers the envs)
     from pico_gym import datasets
     from pico_gym.envs.jaco_dial_expert import JacoDialExpert
-    from trainers.checkpoint import TrainedModel
-    from trainers.data import make_splits
+    from trainers.core.checkpoint import TrainedModel
+    from trainers.core.data import make_splits
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("data")

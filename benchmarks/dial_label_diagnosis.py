@@ -20,9 +20,9 @@ import torch
 
 def diagnose(run: str, bins: int = 8, width: int = 5) -> dict:
     from pico_gym import datasets
-    from trainers.checkpoint import TrainedModel
-    from trainers.data import make_splits
-    from trainers.evaluation import label_mapping, predict_episodes
+    from trainers.core.checkpoint import TrainedModel
+    from trainers.core.data import make_splits
+    from trainers.core.evaluation import label_mapping, predict_episodes
 
     tm = TrainedModel.load(run)
     ds = datasets.load(tm.config["data"])

@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 from pico_gym import datasets
-from trainers.checkpoint import TrainedModel
-from trainers.data import make_splits, sequence_data
+from trainers.core.checkpoint import TrainedModel
+from trainers.core.data import make_splits, sequence_data
 
 
 def main() -> None:

@@ -4,7 +4,7 @@ Prints timesteps per second of one forward+backward+Adam step over truncated
 BPTT windows (Husky-like shapes by default: 52 state features, 7-D actions,
 3 primitives, 8 episodes x 200-step windows), the PICO/BC ratio (target <= 1.5),
 the per-step latency of ``PicoPolicy.predict`` for one env (target well under 1 ms), and the speed of the
-bidirectional (offline) encoder, ``trainers.nets.BidirectionalRNN`` against torch's GRU on packed sequences.
+bidirectional (offline) encoder, ``trainers.core.nets.BidirectionalRNN`` against torch's GRU on packed sequences.
 
     python benchmarks/train.py                     # synthetic Husky-shaped data
     python benchmarks/train.py --data data/husky.npz
@@ -18,9 +18,9 @@ import time
 import numpy as np
 import torch
 
-from trainers.bc import GRUBCModel
-from trainers.pico import PicoModel
-from trainers.training import masked_mse
+from trainers.methods.bc import GRUBCModel
+from trainers.methods.pico import PicoModel
+from trainers.core.loop import masked_mse
 
 
 def n_params(m: torch.nn.Module) -> int:
@@ -60,9 +60,9 @@ def throughput(model, x, a, mask, window: int, repeats: int) -> float:
 
 
 def predict_latency(model: PicoModel, F: int, steps: int = 2000) -> float:
-    from trainers.checkpoint import TrainedModel
-    from trainers.data import Normalizer, ResolvedFeatures
-    from trainers.policy import PicoPolicy
+    from trainers.core.checkpoint import TrainedModel
+    from trainers.core.data import Normalizer, ResolvedFeatures
+    from trainers.core.policy import PicoPolicy
 
     tm = TrainedModel("pico", model, {}, {}, "bench", {}, ["a"], model.primitive_names,
                       ResolvedFeatures("bench", (("observation", 0, F, "observation"),)), Normalizer.identity(F),
@@ -80,7 +80,7 @@ def predict_latency(model: PicoModel, F: int, steps: int = 2000) -> float:
 
 def bidirectional_speed(batch: int = 160, length: int = 300, size: int = 64, repeats: int = 2) -> tuple[float, float]:
     """Seconds per forward+backward of a bidirectional GRU over ragged sequences: ours (unpacked), torch packed."""
-    from trainers.nets import BidirectionalRNN
+    from trainers.core.nets import BidirectionalRNN
 
     g = torch.Generator().manual_seed(0)
     x = torch.randn(batch, length, size, generator=g, requires_grad=True)
@@ -125,7 +125,7 @@ def main() -> None:
     torch.manual_seed(0)
     if args.data:
         from pico_gym import datasets
-        from trainers.data import Normalizer, default_feature_set, pad_batch, resolve_features, sequence_data
+        from trainers.core.data import Normalizer, default_feature_set, pad_batch, resolve_features, sequence_data
 
         ds = datasets.load(args.data)
         feats = resolve_features(ds, default_feature_set(ds.env_id))

@@ -49,4 +49,20 @@ def make_expert(env: gym.Env):
     return base.make_expert()
 
 
-__all__ = ["ENV_SPECS", "make_expert", "__version__"]
+def task_sketch(env_id: str, observation: dict) -> "np.ndarray":
+    """The task sketch (primitive labels in order, ``(..., L)`` int64) of a registered env's (batched) observation.
+
+    Read by the env class itself (``PicoMujocoGoalEnv.task_sketch``), resolved from the registry
+    without making an env.
+    """
+    from pico_gym.envs.base import PicoMujocoGoalEnv
+
+    if env_id not in gym.registry:
+        raise KeyError(f"unknown env id {env_id!r}; pico_gym envs are {[s[0] for s in ENV_SPECS]}")
+    cls = gym.envs.registration.load_env_creator(gym.registry[env_id].entry_point)
+    if not (isinstance(cls, type) and issubclass(cls, PicoMujocoGoalEnv)):
+        raise TypeError(f"{env_id} is not a pico_gym env")
+    return cls.task_sketch(observation)
+
+
+__all__ = ["ENV_SPECS", "make_expert", "task_sketch", "__version__"]

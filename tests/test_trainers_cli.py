@@ -5,28 +5,43 @@ import json
 
 import pytest
 
-from trainers.bc import BCConfig, PretrainConfig
 from trainers.cli import build_parser, main
-from trainers.config import ConfigError, config_from_dict, field_docs
-from trainers.pico import PicoConfig
+from trainers.core.config import ConfigError, config_from_dict, field_docs
+from trainers.core.registry import METHODS
+from trainers.methods.pico import PicoConfig
 
 
-@pytest.mark.parametrize("cls", [PicoConfig, PretrainConfig, BCConfig])
-def test_every_config_field_has_a_docstring(cls):
+def _command(spec) -> list[str]:
+    return [spec.command] if spec.command else ["fit", "--method", spec.name]
+
+
+@pytest.mark.parametrize("spec", METHODS.values(), ids=list(METHODS))
+def test_every_config_field_has_a_docstring(spec):
+    cls = spec.config_class
     docs = field_docs(cls)
     assert all(docs.get(f.name) for f in dataclasses.fields(cls)), [f.name for f in dataclasses.fields(cls) if not docs.get(f.name)]
 
 
-@pytest.mark.parametrize("command,cls", [("fit", PicoConfig), ("pretrain", PretrainConfig), ("bc", BCConfig)])
-def test_help_documents_every_option(command, cls, capsys):
+@pytest.mark.parametrize("spec", METHODS.values(), ids=list(METHODS))
+def test_help_documents_every_option(spec, capsys):
+    cls = spec.config_class
     with pytest.raises(SystemExit):
-        main([command, "--help"])
+        main([*_command(spec), "--help"])
     out = "".join(capsys.readouterr().out.split())  # argparse re-wraps lines
     docs = field_docs(cls)
+    preset = dict(spec.preset)
     for f in dataclasses.fields(cls):
-        if f.name != "data":
+        if f.name != "data" and f.name not in preset:  # a variant's preset fields are fixed, not options
             assert "--" + f.name.replace("_", "-") in out
             assert "".join(docs[f.name].split()) in out
+    for name in preset:
+        assert "--" + name.replace("_", "-") not in out
+
+
+def test_fit_rejects_an_unknown_method(capsys):
+    with pytest.raises(SystemExit):
+        main(["fit", "data.npz", "--method", "tacoo"])
+    assert "tacoo" in capsys.readouterr().err
 
 
 def test_unknown_config_keys_are_errors(tmp_path):
@@ -88,4 +103,4 @@ def test_end_to_end_husky(tmp_path, capsys):
 
 def test_parser_lists_all_commands():
     sub = next(a for a in build_parser()._actions if a.dest == "command")
-    assert {"collect", "dataset-info", "pretrain", "fit", "bc", "eval", "rollout", "dart", "dagger", "demo"} <= set(sub.choices)
+    assert {"collect", "dataset-info", "pretrain", "fit", "eval", "rollout", "dart", "dagger", "demo"} <= set(sub.choices)

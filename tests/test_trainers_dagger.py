@@ -7,9 +7,9 @@ import torch
 import pico_gym
 from pico_gym import datasets
 from trainers.dagger import aggregate, base_episode_count, run_dagger_episode
-from trainers.data import make_splits
-from trainers.pico import PicoConfig, fit_pico
-from trainers.policy import PicoPolicy, make_env
+from trainers.core.data import make_splits
+from trainers.methods.pico import PicoConfig, fit_pico
+from trainers.core.policy import PicoPolicy, make_env
 from trainers.synthetic import two_primitive_dataset
 
 torch.set_num_threads(1)

@@ -1,9 +1,9 @@
-"""trainers.metrics: accuracy, Hungarian matching on rectangular confusions, boundary F1."""
+"""trainers.core.metrics: accuracy, Hungarian matching on rectangular confusions, boundary F1."""
 
 import numpy as np
 import pytest
 
-from trainers import metrics
+from trainers.core import metrics
 
 
 def test_action_mse_means_over_steps_and_dims():
@@ -56,7 +56,7 @@ def test_boundary_f1_with_tolerance():
 
 
 def test_switch_lags_are_signed_and_report_missed_switches():
-    from trainers.metrics import switch_lags
+    from trainers.core.metrics import switch_lags
 
     true = [np.array([0, 0, 0, 1, 1, 1, 2, 2]), np.array([0, 0, 1, 1])]
     pred = [np.array([0, 0, 0, 0, 1, 2, 2, 2]), np.array([0, 0, 0, 0])]
@@ -66,7 +66,7 @@ def test_switch_lags_are_signed_and_report_missed_switches():
 
 
 def test_switch_lag_summary_maps_discovered_primitives():
-    from trainers.evaluation import _switch_lag_summary
+    from trainers.core.evaluation import _switch_lag_summary
 
     true = [np.array([0, 0, 1, 1, 1])]
     pred = [np.array([0, 0, 0, 2, 2])]  # model primitive 2 is the discovered one, matched to true label 1

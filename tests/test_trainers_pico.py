@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from trainers.bc import GRUBCModel, PretrainConfig, pretrain_library
-from trainers.data import Normalizer, ResolvedFeatures, pad_batch, sequence_data, training_batches
-from trainers.nets import BidirectionalRNN, StackedMLP, reverse_within_lengths
-from trainers.pico import PicoConfig, PicoModel, blend_actions, fit_pico
+from trainers.methods.bc import GRUBCModel
+from trainers.methods.library import PretrainConfig, pretrain_library
+from trainers.core.data import Normalizer, ResolvedFeatures, pad_batch, sequence_data, training_batches
+from trainers.core.nets import BidirectionalRNN, StackedMLP, reverse_within_lengths
+from trainers.methods.pico import PicoConfig, PicoModel, blend_actions, fit_pico
 from trainers.synthetic import two_primitive_dataset
-from trainers.training import masked_mse
+from trainers.core.loop import masked_mse
 
 torch.set_num_threads(1)
 
@@ -116,7 +117,7 @@ def test_frozen_library_gets_no_gradient():
 
 def test_training_batches_cover_every_step_once_with_windows():
     ds = two_primitive_dataset(10, seed=1)
-    feats = ResolvedFeatures.resolve(__import__("trainers.data", fromlist=["feature_set"]).feature_set(ds.env_id, "observation"), ds.metadata)
+    feats = ResolvedFeatures.resolve(__import__("trainers.core.data", fromlist=["feature_set"]).feature_set(ds.env_id, "observation"), ds.metadata)
     data = sequence_data(ds.episodes, feats, Normalizer.identity(feats.size), Normalizer.identity(2))
     batches = list(training_batches(data, 3, np.random.default_rng(0), window=7))
     assert sum(int(b.mask.sum()) for b in batches) == data.num_steps
@@ -175,14 +176,14 @@ def test_library_from_another_split_is_refused(synthetic, library):
 
 
 def test_bc_model_runs_with_the_shared_loop(synthetic):
-    from trainers.bc import BCConfig, fit_bc
+    from trainers.methods.bc import BCConfig, fit_bc
 
     tm, s = fit_bc(BCConfig(epochs=3, batch_size=8, run_dir="", progress=False, features="observation", hidden=16, encoder=(16,), head=(32,)), synthetic)
     assert isinstance(tm.model, GRUBCModel) and np.isfinite(s["test"]["action_mse"]) and "label_accuracy" not in s["test"]
 
 
 def test_mixture_loss_ignores_padding_and_scores_each_primitive():
-    from trainers.pico import mixture_mse
+    from trainers.methods.pico import mixture_mse
 
     lam = torch.tensor([[[1.0, 0.0], [0.5, 0.5], [0.3, 0.7]]])
     prim = torch.tensor([[[[1.0], [3.0]], [[0.0], [2.0]], [[9.0], [9.0]]]])
@@ -194,7 +195,7 @@ def test_mixture_loss_ignores_padding_and_scores_each_primitive():
 
 
 def test_nll_loss_is_a_soft_minimum_and_credits_the_primitive_that_fits():
-    from trainers.pico import mixture_nll
+    from trainers.methods.pico import mixture_nll
 
     prim = torch.tensor([[[[0.0, 0.0], [2.0, 2.0]], [[5.0, 5.0], [5.0, 5.0]]]], requires_grad=True)
     target = torch.tensor([[[2.0, 2.0], [0.0, 0.0]]])
@@ -234,7 +235,7 @@ def test_carried_state_continues_the_sequence_exactly(cell, slots):
 
 
 def test_filter_by_noise_keeps_quiet_demos_and_names_levels():
-    from trainers.training import filter_by_noise
+    from trainers.core.loop import filter_by_noise
 
     ds = two_primitive_dataset(6, seed=2, noise=0.2)
     idx = np.arange(6)
@@ -267,8 +268,8 @@ def test_slot_metacontroller_checks_its_layout():
 
 
 def test_slot_range_of_the_dial_paper_state_and_the_auto_choice():
-    from trainers.data import feature_set
-    from trainers.pico import _slot_range
+    from trainers.core.data import feature_set
+    from trainers.methods.pico import _slot_range
 
     meta = {"obs_layout": [{"name": "joint_pos", "size": 9}, {"name": "key_vectors", "size": 30}, {"name": "joint_vel", "size": 9}]}
     paper = ResolvedFeatures.resolve(feature_set("pico_gym/JacoDial-v0", "paper"), meta)
@@ -303,7 +304,7 @@ def test_refit_retrains_only_the_gap_primitive_on_its_assigned_steps(synthetic, 
 
 
 def test_feature_field_indices_follow_the_layout_and_name_bad_fields():
-    from trainers.data import feature_field_indices
+    from trainers.core.data import feature_field_indices
 
     meta = {"obs_layout": [{"name": "a", "size": 2}, {"name": "b", "size": 3}, {"name": "c", "size": 1}]}
     whole = ResolvedFeatures("all", (("observation", 0, 6, "observation"), ("desired_goal", 0, 3, "desired_goal")))
@@ -334,7 +335,7 @@ def test_meta_excluded_fields_reach_the_primitives_but_not_the_metacontroller():
 
 
 def test_meta_exclude_fit_round_trips_through_a_checkpoint(synthetic, library, tmp_path):
-    from trainers.checkpoint import TrainedModel
+    from trainers.core.checkpoint import TrainedModel
 
     cfg = pico_cfg(library=str(library), meta_exclude=("first_target", "to_first"), epochs=2)
     trained, _ = fit_pico(cfg, synthetic)
@@ -351,8 +352,8 @@ def test_husky_control_features_hide_the_command_traces_from_the_metacontroller_
     import dataclasses as dc
 
     from pico_gym.envs.husky_ur5 import HuskyUR5ReachGraspLiftEnv
-    from trainers.data import HUSKY_COMMAND_TRACES, feature_field_indices, feature_set
-    from trainers.pico import _meta_inputs
+    from trainers.core.data import HUSKY_COMMAND_TRACES, feature_field_indices, feature_set
+    from trainers.methods.pico import _meta_inputs
 
     meta = {"obs_layout": [dc.asdict(f) for f in HuskyUR5ReachGraspLiftEnv.obs_layout.fields]}
     husky = "pico_gym/HuskyUR5ReachGraspLift-v0"
@@ -421,8 +422,8 @@ def test_motion_evidence_residual_is_zero_for_the_primitive_that_moved_the_state
 
 def test_inverse_dynamics_fit_recovers_the_executed_actions(synthetic):
     """The synthetic point moves by step * executed action: the linear fit explains the executed actions."""
-    from trainers.data import fit_state_normalizer, resolve_features
-    from trainers.pico import fit_inverse_dynamics
+    from trainers.core.data import fit_state_normalizer, resolve_features
+    from trainers.methods.pico import fit_inverse_dynamics
 
     noisy = two_primitive_dataset(20, seed=3, noise=0.3)
     feats = resolve_features(noisy, "observation")
@@ -440,7 +441,7 @@ def test_inverse_dynamics_fit_recovers_the_executed_actions(synthetic):
 
 
 def test_motion_evidence_fit_round_trips_through_a_checkpoint(synthetic, library, tmp_path):
-    from trainers.checkpoint import TrainedModel
+    from trainers.core.checkpoint import TrainedModel
 
     trained, _ = fit_pico(pico_cfg(library=str(library), motion_evidence=True, epochs=2), synthetic)
     w = trained.model.inverse_dynamics
@@ -470,7 +471,7 @@ def test_stacked_mlp_with_per_network_inputs_reads_only_its_inputs():
 
 
 def test_slot_primitive_inputs_need_a_slot_field():
-    from trainers.bc import slot_inputs
+    from trainers.methods.library import slot_inputs
 
     with pytest.raises(ValueError, match="primitive_inputs"):
         PretrainConfig(primitive_inputs="digits")

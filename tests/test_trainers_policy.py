@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from trainers.checkpoint import CheckpointError, TrainedModel
-from trainers.evaluation import predict_episodes
-from trainers.pico import PicoConfig, fit_pico
-from trainers.policy import PicoPolicy
+from trainers.core.checkpoint import CheckpointError, TrainedModel
+from trainers.core.evaluation import predict_episodes
+from trainers.methods.pico import PicoConfig, fit_pico
+from trainers.core.policy import PicoPolicy
 from trainers.synthetic import two_primitive_dataset
 
 torch.set_num_threads(1)
@@ -125,7 +125,7 @@ def test_policy_runs_under_evaluate_policy(real_policy, n_envs):
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from trainers.policy import make_env
+    from trainers.core.policy import make_env
 
     tm = real_policy
     # short episodes keep the test fast: TimeLimit via max_episode_steps
@@ -137,7 +137,7 @@ def test_policy_runs_under_evaluate_policy(real_policy, n_envs):
 
 
 def test_episode_outcome_names_how_an_episode_ended():
-    from trainers.policy import episode_outcome
+    from trainers.core.policy import episode_outcome
 
     assert episode_outcome({"is_success": True, "TimeLimit.truncated": True}) == "success"
     assert episode_outcome({"is_success": False, "wrong_press": True}) == "wrong_press"
@@ -168,7 +168,7 @@ def dial_data():
 
 def dial_pico(ds, path, primitive_inputs="state", **kw):
     """Frozen-library PICO on the dial's paper state: the default metacontroller there is the slot one."""
-    from trainers.bc import PretrainConfig, pretrain_library
+    from trainers.methods.library import PretrainConfig, pretrain_library
 
     lib, _ = pretrain_library(PretrainConfig(run_dir="", progress=False, epochs=1, primitive_hidden=(32,), primitive_inputs=primitive_inputs), ds)
     lib.save(path)
@@ -203,7 +203,7 @@ def test_dial_slot_metacontroller_round_trips_and_acts_as_a_policy(dial_slot_mod
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from trainers.policy import make_env
+    from trainers.core.policy import make_env
 
     tm, ds = dial_slot_model
     assert tm.model.slots == (9, 39) and tm.features.slots == "key_vectors"

@@ -1,5 +1,10 @@
-"""Trainers for pico_gym: PICO (trainers.pico), behavior cloning (trainers.bc) and the shared pieces.
+"""Trainers for pico_gym: PICO and its baselines (TACO, CTC, BC) over a shared core.
 
-See docs/trainers.md. The CLI is ``pico-train`` (trainers.cli); a trained model
-becomes a Gym policy with ``trainers.policy.PicoPolicy``.
+* ``trainers.core``: data, networks, configs, metrics, checkpoints, the training
+  loop, evaluation, the policy wrapper (``PicoPolicy``) and the method registry;
+* ``trainers.methods``: one module per method (pico, library, bc, taco, ctc);
+* ``trainers.cli`` (``pico-train``), ``experiments``, ``demo``, ``dagger``,
+  ``dart``, ``synthetic``: commands that loop over the registry.
+
+See docs/trainers.md.
 """

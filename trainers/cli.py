@@ -1,4 +1,4 @@
-"""``pico-train``: collect demos, pretrain primitives, fit PICO / BC, evaluate, roll out, iterate DART.
+"""``pico-train``: collect demos, pretrain primitives, fit PICO and the baselines (TACO, CTC, BC), evaluate, roll out, iterate DART.
 
 Examples::
 
@@ -7,6 +7,8 @@ Examples::
     pico-train pretrain data/husky.npz --name husky_lib
     pico-train fit data/husky.npz --library runs/husky_lib --name husky_pico
     pico-train fit data/husky.npz --library runs/husky_lib --missing grasp --seeds 0 1 2 3 4
+    pico-train fit data/husky.npz --method taco-mlp --name husky_taco
+    pico-train fit data/husky.npz --method ctc-rnn --name husky_ctc
     pico-train eval runs/husky_pico
     pico-train rollout runs/husky_pico --episodes 100 --video husky.mp4
     pico-train dart runs/husky_pico --episodes 100 --out data/husky_dart1.npz
@@ -15,7 +17,8 @@ Examples::
 
 Every training option can also come from ``--config FILE.json`` (keys = option
 names with underscores; unknown keys are an error); options given on the
-command line win over the file, the file over the per-env defaults.
+command line win over the file, the file over the per-env defaults. Every
+method of ``trainers.core.registry.METHODS`` is a ``fit --method``.
 """
 
 from __future__ import annotations
@@ -90,15 +93,13 @@ def cmd_dataset_info(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------- training commands
 
 
-def _method(command: str):
-    from trainers.bc import BCConfig, PretrainConfig, fit_bc, pretrain_library
-    from trainers.pico import PicoConfig, env_defaults, fit_pico
+def _spec(args: argparse.Namespace):
+    """The registered method a training command runs: ``fit --method NAME``, or the method owning the command (``pretrain``)."""
+    from trainers.core.registry import METHODS, get_method
 
-    return {
-        "pretrain": (PretrainConfig, pretrain_library, lambda env_id: {}),
-        "fit": (PicoConfig, fit_pico, env_defaults),
-        "bc": (BCConfig, fit_bc, env_defaults),
-    }[command]
+    if args.command == "fit":
+        return get_method(args.method)
+    return next(m for m in METHODS.values() if m.command == args.command)
 
 
 def _summary_row(seed: int, s: dict[str, Any]) -> dict[str, float]:
@@ -131,15 +132,22 @@ def format_seed_table(rows: list[dict[str, float]]) -> str:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from pico_gym import datasets
-    from trainers.config import resolve_config
-    from trainers.evaluation import format_report
+    from trainers.core.config import resolve_config
+    from trainers.core.evaluation import format_report
 
-    cls, fit, env_defaults = _method(args.command)
+    spec = _spec(args)
+    fit = spec.fit_function
     dataset = datasets.load(args.data)
-    args_ns = argparse.Namespace(**{k: v for k, v in vars(args).items() if k not in ("seeds",)})
+    args_ns = argparse.Namespace(**{k: v for k, v in vars(args).items() if k not in ("seeds", "method")})
     args_ns.data = args.data
     seeds = getattr(args, "seeds", None)
-    base = resolve_config(cls, args_ns, env_defaults(dataset.env_id), args.config)
+    preset = dict(spec.preset)
+    clash = sorted(k for k in preset if hasattr(args_ns, k) and getattr(args_ns, k) != preset[k])
+    if clash:
+        raise ValueError(f"--method {spec.name} fixes {', '.join(f'{k}={preset[k]!r}' for k in clash)}; drop those options or pick another method")
+    base = resolve_config(spec.config_class, args_ns, spec.defaults_for(dataset.env_id), args.config)
+    if preset:  # the variant's defining settings win over a config file too
+        base = dataclasses.replace(base, **preset)
     rows = []
     for seed in seeds if seeds else [base.seed]:
         cfg = dataclasses.replace(base, seed=seed)
@@ -148,9 +156,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         if getattr(cfg, "library", None) and "{seed}" in cfg.library:
             cfg = dataclasses.replace(cfg, library=cfg.library.format(seed=seed))
         trained, summary = fit(cfg, dataset)
-        print(f"run: {summary['run']}  ({summary['epochs_run']} epochs, best val MSE {summary['best_val_mse']:.5g}, "
+        print(f"run: {summary['run']}  ({summary['epochs_run']} epochs, best {summary['monitor']} {summary['best_val']:.5g}, "
               f"{summary['train_steps_per_s']:.0f} train steps/s)")
-        if args.command == "pretrain":
+        if spec.command == "pretrain":
             print("test MSE of each primitive on its own steps: " + json.dumps(summary["test"]["primitive_mse"]))
             if summary.get("library"):
                 print(f"library: {summary['library']}")
@@ -164,20 +172,20 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from pico_gym import datasets
-    from trainers.checkpoint import TrainedModel
-    from trainers.data import make_splits
-    from trainers.evaluation import evaluate, format_report
+    from trainers.core.checkpoint import TrainedModel
+    from trainers.core.data import make_splits
+    from trainers.core.evaluation import evaluate, format_report
 
     tm = TrainedModel.load(args.checkpoint)
     if tm.kind == "library":
-        raise SystemExit("eval: a primitive library has no metacontroller; evaluate a `fit` or `bc` checkpoint")
+        raise SystemExit("eval: a primitive library has no metacontroller; evaluate a `fit` checkpoint")
     data_path = args.data or tm.config.get("data")
     dataset = datasets.load(data_path)
     splits = make_splits(dataset, tm.config.get("split_seed") if args.data is None else args.split_seed)
     if args.split not in splits:
         raise SystemExit(f"eval: dataset has no split {args.split!r}; splits are {sorted(splits)}")
     m = evaluate(tm, [dataset.episodes[i] for i in splits[args.split]], tolerance=args.tolerance)
-    print(f"checkpoint: {args.checkpoint} ({tm.kind}, {'causal' if tm.model.causal else 'bidirectional'}), data: {data_path} [{args.split}]")
+    print(f"checkpoint: {args.checkpoint} ({tm.kind}, {'causal' if getattr(tm.model, 'causal', False) else 'offline'}), data: {data_path} [{args.split}]")
     print(format_report(m))
     if args.json:
         Path(args.json).write_text(json.dumps(m, indent=2, sort_keys=True) + "\n")
@@ -185,7 +193,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_rollout(args: argparse.Namespace) -> int:
-    from trainers.policy import PicoPolicy, evaluate_closed_loop, record_video
+    from trainers.core.policy import PicoPolicy, evaluate_closed_loop, record_video
 
     _one_thread()
     policy = PicoPolicy(args.checkpoint, mode=args.mode)
@@ -205,7 +213,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
 
 def cmd_dart(args: argparse.Namespace) -> int:
     from pico_gym import datasets
-    from trainers.checkpoint import TrainedModel
+    from trainers.core.checkpoint import TrainedModel
     from trainers.dart import estimate_covariance
 
     tm = TrainedModel.load(args.checkpoint)
@@ -223,7 +231,7 @@ def cmd_dart(args: argparse.Namespace) -> int:
 
 def cmd_dagger(args: argparse.Namespace) -> int:
     from pico_gym import datasets
-    from trainers.checkpoint import TrainedModel
+    from trainers.core.checkpoint import TrainedModel
     from trainers.dagger import aggregate, collect_dagger
 
     if args.format != "npz":
@@ -252,10 +260,42 @@ def cmd_demo(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------- parser
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from trainers.bc import BCConfig, PretrainConfig
-    from trainers.config import add_dataclass_arguments
-    from trainers.pico import PicoConfig
+def _method_in(argv: Sequence[str] | None) -> str:
+    """The ``--method`` named in ``argv`` (default ``pico``): the fit parser's options depend on it."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    for i, a in enumerate(argv):
+        if a == "--method" and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith("--method="):
+            return a.split("=", 1)[1]
+    return "pico"
+
+
+def _add_training_parser(sub, name: str, spec, helptext: str, method_choices: list[str] | None = None) -> None:
+    """One training command: the dataset, --config, --seeds and one option per field of the method's config."""
+    from trainers.core.config import add_dataclass_arguments
+
+    cls = spec.config_class
+    desc = (cls.__doc__ or "").strip()
+    if spec.env_defaults:
+        desc += "\n\nPer-env defaults (applied under --config and the options) for this method: " + "; ".join(
+            f"{short}: " + (" ".join(f"{k}={v}" for k, v in spec.defaults_for(env).items()) or "none")
+            for short, env in (("Husky", "pico_gym/HuskyUR5ReachGraspLift-v0"), ("dial", "pico_gym/JacoDial-v0"))
+        ) + ". Pass 'none' to unset an optional value."
+    c = sub.add_parser(name, help=helptext, description=desc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("data", help="dataset file (.npz) written by `pico-train collect`")
+    if method_choices is not None:
+        c.add_argument("--method", choices=method_choices, default="pico", help="training method (options below are this method's; see `--method NAME --help`)")
+    c.add_argument("--config", default=None, help="JSON file of options (keys as below with underscores); command-line options override it")
+    if spec.command is None:
+        c.add_argument("--seeds", type=int, nargs="+", default=None, help="train one run per seed and print a mean/std table; '{seed}' in --library is replaced")
+    add_dataclass_arguments(c, cls, skip=("data", *dict(spec.preset)))
+    c.set_defaults(func=cmd_train)
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The ``pico-train`` parser; ``fit``'s options are those of the ``--method`` in ``argv`` (default pico)."""
+    from trainers.core.registry import METHODS, get_method
 
     fmt = argparse.ArgumentDefaultsHelpFormatter
     p = argparse.ArgumentParser(prog="pico-train", description=__doc__.split("\n\n")[0], epilog="Run `pico-train COMMAND --help` for the options of a command.")
@@ -276,24 +316,13 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("file", help="dataset file (.npz)")
     c.set_defaults(func=cmd_dataset_info)
 
-    for name, cls, helptext in (
-        ("pretrain", PretrainConfig, "pretrain the primitive library by BC on ground-truth-labeled steps"),
-        ("fit", PicoConfig, "train PICO (metacontroller + library, gap primitives) on unlabeled demos"),
-        ("bc", BCConfig, "train the plain recurrent BC baseline (no primitives)"),
-    ):
-        desc = (cls.__doc__ or "").strip()
-        if name != "pretrain":
-            desc += (
-                "\n\nPer-env defaults, applied under --config and the options: Husky window=200 batch_size=8 epochs=60;"
-                "\ndial window=none (full sequences) batch_size=32 epochs=80. Pass 'none' to unset an optional value."
-            )
-        c = sub.add_parser(name, help=helptext, description=desc, formatter_class=argparse.RawDescriptionHelpFormatter)
-        c.add_argument("data", help="dataset file (.npz) written by `pico-train collect`")
-        c.add_argument("--config", default=None, help="JSON file of options (keys as below with underscores); command-line options override it")
-        if name != "pretrain":
-            c.add_argument("--seeds", type=int, nargs="+", default=None, help="train one run per seed and print a mean/std table; '{seed}' in --library is replaced")
-        add_dataclass_arguments(c, cls, skip=("data",))
-        c.set_defaults(func=cmd_train)
+    fit_methods = [m.name for m in METHODS.values() if m.command is None]
+    chosen = _method_in(argv)
+    fit_spec = get_method(chosen) if chosen in fit_methods else METHODS["pico"]  # argparse reports a bad choice
+    _add_training_parser(sub, "fit", fit_spec, "train a method on the demos: " + ", ".join(fit_methods) + " (--method, default pico)", fit_methods)
+    for spec in METHODS.values():
+        if spec.command is not None:
+            _add_training_parser(sub, spec.command, spec, spec.help)
 
     c = sub.add_parser("eval", help="test-split metrics of a checkpoint (label accuracy, MSE, confusion, boundary F1)", formatter_class=fmt)
     c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
@@ -308,7 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
     c.add_argument("--episodes", type=int, default=100, help="evaluation episodes")
     c.add_argument("--n-envs", type=int, default=1, help="envs in the DummyVecEnv")
-    c.add_argument("--mode", choices=["blend", "argmax"], default=None, help="blend primitives by lambda, or execute the argmax primitive (default: argmax on the dial, blend elsewhere)")
+    c.add_argument("--mode", default=None, help="the model's policy mode; PICO: blend primitives by lambda, or execute the argmax primitive (default: the model's for the env: PICO argmax on the dial, blend elsewhere)")
     c.add_argument("--seed", type=int, default=0, help="seed of the env resets")
     c.add_argument("--stop-on-success", action=argparse.BooleanOptionalAction, default=True, help="end an episode at its first success (as the demos were recorded)")
     c.add_argument("--video", default=None, help="also render one episode to this file (.mp4/.gif; needs imageio)")
@@ -317,7 +346,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_rollout)
 
     c = sub.add_parser("dart", help="iterative DART: estimate the noise covariance from a policy's errors, collect again", formatter_class=fmt)
-    c.add_argument("checkpoint", help="a trained policy checkpoint (fit or bc)")
+    c.add_argument("checkpoint", help="a trained policy checkpoint (`fit`, a method that acts)")
     c.add_argument("--data", default=None, help="dataset whose held-out demos measure the error (default: the training dataset)")
     c.add_argument("--split", default="test", help="held-out split used to estimate the covariance")
     c.add_argument("--episodes", type=int, required=True, help="demos to collect")
@@ -329,12 +358,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_dart)
 
     c = sub.add_parser("dagger", help="DAgger: the policy acts, the expert labels its states; aggregate them as training data", formatter_class=fmt)
-    c.add_argument("checkpoint", help="a trained causal policy checkpoint (fit or bc)")
+    c.add_argument("checkpoint", help="a trained causal policy checkpoint (`fit`, a method that acts)")
     c.add_argument("--data", default=None, help="dataset to aggregate into (default: the checkpoint's training dataset)")
     c.add_argument("--episodes", type=int, required=True, help="on-policy episodes to collect")
     _add_output_options(c)
     c.add_argument("--seed", type=int, default=1, help="seed of the env resets (use a new one per round)")
-    c.add_argument("--mode", choices=("blend", "argmax"), default=None, help="policy mode (default: the env's, as in rollout)")
+    c.add_argument("--mode", default=None, help="policy mode (default: the model's for the env, as in rollout)")
     c.add_argument("--beta", type=float, default=0.0, help="per-step probability that the expert's action is executed instead")
     c.add_argument("--takeover-steps", type=int, default=25, help="the expert takes over after this many steps in a row far from its action")
     c.add_argument("--takeover-threshold", type=float, default=0.5, help="'far': max |learner - expert| over action dims above this")
@@ -352,14 +381,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from trainers.checkpoint import CheckpointError
-    from trainers.config import ConfigError
+    from trainers.core.checkpoint import CheckpointError
+    from trainers.core.config import ConfigError
 
-    parser = build_parser()
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ConfigError, CheckpointError, FileNotFoundError, FileExistsError, KeyError, ValueError, RuntimeError) as exc:
+    except (ConfigError, CheckpointError, FileNotFoundError, FileExistsError, KeyError, ValueError, RuntimeError, FloatingPointError) as exc:
         # DatasetError and ConfigError are ValueErrors; CheckpointError and the video errors RuntimeErrors
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"pico-train {args.command}: error: {msg}", file=sys.stderr)

@@ -19,7 +19,7 @@ DAgger puts exactly those states into the data, labeled by the expert:
   expert's recovery, not thousands of identical steps.
 * :func:`aggregate` appends such episodes to a dataset as training-only data:
   ``metadata["aggregation"]`` records how many leading episodes are the
-  original demos, and :func:`trainers.data.make_splits` splits only those
+  original demos, and :func:`trainers.core.data.make_splits` splits only those
   (the test split stays expert demos, so offline metrics stay comparable) and
   appends the rest to ``train``.
 
@@ -37,8 +37,8 @@ import numpy as np
 from pico_gym.datasets import DemoDataset, Episode, episode_seed
 from pico_gym.datasets.collect import EpisodeRecorder
 from pico_gym.datasets.format import OBS_KEYS
-from trainers.checkpoint import TrainedModel
-from trainers.policy import PicoPolicy, make_env
+from trainers.core.checkpoint import TrainedModel
+from trainers.core.policy import PicoPolicy, make_env
 
 __all__ = ["aggregate", "base_episode_count", "collect_dagger", "run_dagger_episode"]
 

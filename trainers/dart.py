@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 from pico_gym.datasets import DemoDataset
-from trainers.checkpoint import TrainedModel
-from trainers.data import make_splits
-from trainers.evaluation import predict_episodes
+from trainers.core.checkpoint import TrainedModel
+from trainers.core.data import make_splits
+from trainers.core.evaluation import predict_episodes
 
 __all__ = ["estimate_covariance"]
 

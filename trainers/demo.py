@@ -24,10 +24,10 @@ FEATURES = "control"
 
 def run_demo(episodes: int = 20, epochs: int = 20, rollouts: int = 5, workers: int = 2, out: str = "runs/demo", seed: int = 0) -> dict:
     from pico_gym import datasets
-    from trainers.bc import PretrainConfig, pretrain_library
-    from trainers.evaluation import format_report
-    from trainers.pico import PicoConfig, env_defaults, fit_pico
-    from trainers.policy import PicoPolicy, evaluate_closed_loop, format_failures
+    from trainers.methods.library import PretrainConfig, pretrain_library
+    from trainers.core.evaluation import format_report
+    from trainers.methods.pico import PicoConfig, env_defaults, fit_pico
+    from trainers.core.policy import PicoPolicy, evaluate_closed_loop, format_failures
 
     t0 = time.perf_counter()
     out_dir = Path(out)

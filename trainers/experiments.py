@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 
 from pico_gym import datasets
-from trainers.bc import PretrainConfig, pretrain_library
-from trainers.config import config_from_dict
-from trainers.pico import PicoConfig, env_defaults, fit_pico
+from trainers.methods.library import PretrainConfig, pretrain_library
+from trainers.core.config import config_from_dict
+from trainers.methods.pico import PicoConfig, env_defaults, fit_pico
 
 __all__ = ["main", "run_library_experiment"]
 
@@ -89,7 +89,7 @@ def run_library_experiment(
 def _closed_loop_seed(
     data: str, seed: int, episodes: int, run_dir: str, overrides: dict[str, Any], features: str | None, progress: bool, stamp: str, mode: str | None = None
 ) -> dict[str, Any]:
-    from trainers.policy import PicoPolicy, evaluate_closed_loop, format_failures
+    from trainers.core.policy import PicoPolicy, evaluate_closed_loop, format_failures
 
     ds = datasets.load(data)
     lib_cfg = PretrainConfig(data=data, seed=seed, features=features, run_dir=run_dir, name=f"exp{stamp}__cl_library__s{seed}", progress=progress)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import importlib
 import io
 import math
 from importlib import resources
@@ -178,6 +179,8 @@ class PicoMujocoGoalEnv(GoalEnv):
     obs_layout: ClassVar[ObservationLayout]
     goal_size: ClassVar[int]
     action_size: ClassVar[int]
+    expert_entry_point: ClassVar[str]
+    """``"module:Class"`` of the scripted expert (resolved on use, so the env never imports its expert)"""
     default_camera_config: ClassVar[dict[str, Any]] = {}
     # state magnitude above which the simulation is considered diverged
     _divergence_limit: ClassVar[float] = 1e6
@@ -355,7 +358,16 @@ class PicoMujocoGoalEnv(GoalEnv):
 
     # ---- conveniences for experts and tests ----
     def make_expert(self) -> "ScriptedExpert":
-        """The scripted expert that solves this task (see the subclass)."""
+        """The scripted expert that solves this task: the class named by ``expert_entry_point``."""
+        module, _, name = self.expert_entry_point.partition(":")
+        return getattr(importlib.import_module(module), name)(self)
+
+    @classmethod
+    def task_sketch(cls, observation: dict[str, np.ndarray]) -> np.ndarray:
+        """The episode's task sketch read from a (batched) observation: ``(..., L)`` int64 primitive labels in order.
+
+        The weak supervision of sketch-based methods (TACO, CTC) and the plan a TACO policy follows.
+        """
         raise NotImplementedError
 
     def body_pos(self, name: str) -> np.ndarray:

@@ -125,6 +125,7 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
 
     model_file: ClassVar[str] = "husky_ur5.xml"
     n_substeps: ClassVar[int] = 5  # 5 x 2 ms = 10 ms control period
+    expert_entry_point: ClassVar[str] = "pico_gym.envs.husky_ur5_expert:HuskyUR5Expert"
     primitive_names: ClassVar[tuple[str, ...]] = ("reach", "grasp", "lift")
     goal_size: ClassVar[int] = 3
     action_size: ClassVar[int] = 7
@@ -320,7 +321,9 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
             return -(dist > self.distance_threshold).astype(np.float64)
         return -dist
 
-    def make_expert(self):
-        from pico_gym.envs.husky_ur5_expert import HuskyUR5Expert
 
-        return HuskyUR5Expert(self)
+    @classmethod
+    def task_sketch(cls, observation: dict[str, np.ndarray]) -> np.ndarray:
+        """Every episode is reach, grasp, lift: ``(..., 3)`` = ``[0, 1, 2]``."""
+        lead = np.asarray(observation["desired_goal"]).shape[:-1]
+        return np.broadcast_to(np.arange(len(cls.primitive_names), dtype=np.int64), (*lead, len(cls.primitive_names))).copy()

@@ -154,6 +154,7 @@ class JacoDialEnv(PicoMujocoGoalEnv):
 
     model_file: ClassVar[str] = "jaco_dial.xml"
     n_substeps: ClassVar[int] = 20
+    expert_entry_point: ClassVar[str] = "pico_gym.envs.jaco_dial_expert:JacoDialExpert"
     primitive_names: ClassVar[tuple[str, ...]] = tuple(f"press_{k}" for k in range(N_KEYS))
     goal_size: ClassVar[int] = N_KEYS * SEQUENCE_LENGTH
     action_size: ClassVar[int] = 9
@@ -324,7 +325,9 @@ class JacoDialEnv(PicoMujocoGoalEnv):
         """Depression (m, >= 0) of each key, indexed by digit."""
         return -self.data.qpos[self._key_qpos_idx][self.key_slots]
 
-    def make_expert(self):
-        from pico_gym.envs.jaco_dial_expert import JacoDialExpert
 
-        return JacoDialExpert(self)
+    @classmethod
+    def task_sketch(cls, observation: dict[str, np.ndarray]) -> np.ndarray:
+        """The 4 task digits in order, decoded from ``desired_goal``'s one-hot blocks: ``(..., 4)`` int64."""
+        goal = np.asarray(observation["desired_goal"])
+        return goal.reshape(*goal.shape[:-1], SEQUENCE_LENGTH, N_KEYS).argmax(-1).astype(np.int64)

@@ -13,23 +13,29 @@ import numpy as np
 import torch
 
 from pico_gym.datasets import Episode
-from trainers import metrics
-from trainers.checkpoint import TrainedModel
-from trainers.data import SequenceData, pad_batch, sequence_data
+from trainers.core import metrics
+from trainers.core.checkpoint import TrainedModel
+from trainers.core.data import SequenceData, pad_batch, sequence_data
 
 __all__ = ["evaluate", "label_mapping", "predict_episodes", "predict_sequences"]
 
 
 @torch.no_grad()
 def predict_sequences(model: torch.nn.Module, data: SequenceData, batch_size: int = 32) -> list[dict[str, np.ndarray]]:
-    """Per-episode model outputs in normalized units: ``action (T, A)`` and, for PICO, ``lam (T, K)``, ``primitive_actions (T, K, A)``."""
+    """Per-episode model outputs in normalized units: ``action (T, A)`` and, for models that label primitives, ``lam (T, K)``, ``primitive_actions (T, K, A)``.
+
+    Every model kind implements ``predict_batch(batch)`` on a padded :class:`~trainers.core.data.Batch`
+    (PICO and BC read the states; TACO and CTC also the actions and the task sketch); its output has
+    ``action`` and, when it labels steps, ``lam`` (a distribution over the model's primitives) and
+    ``primitive_actions``.
+    """
     model.eval()
     order = np.argsort([len(s) for s in data.states], kind="stable")  # similar lengths together: less padding
     results: dict[int, dict[str, np.ndarray]] = {}
     for i in range(0, len(order), batch_size):
         idx = [int(j) for j in order[i : i + batch_size]]
         b = pad_batch(data, idx)
-        o = model(b.states, b.mask)
+        o = model.predict_batch(b)
         for r, j in enumerate(idx):
             n = int(b.lengths[r])
             d = {"action": o.action[r, :n].numpy()}
@@ -128,7 +134,7 @@ def evaluate(trained: TrainedModel, episodes: Sequence[Episode], batch_size: int
 
 
 def _switch_lag_summary(labels, truth, mapping: dict[int, int], names: Sequence[str]) -> dict[str, dict[str, Any]]:
-    """``{"a->b": {"mean", "median", "found", "missed"}}`` of :func:`trainers.metrics.switch_lags` (steps; + = late)."""
+    """``{"a->b": {"mean", "median", "found", "missed"}}`` of :func:`trainers.core.metrics.switch_lags` (steps; + = late)."""
     lut = np.full(max(mapping, default=-1) + 2, -1, dtype=np.int64)
     for j, g in mapping.items():
         lut[j] = g

@@ -27,11 +27,13 @@ from typing import Any
 import torch
 from torch import nn
 
-from trainers.data import Normalizer, ResolvedFeatures
+from trainers.core.config import config_to_dict
+from trainers.core.data import Normalizer, ResolvedFeatures
+from trainers.core.registry import model_class
 
 __all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "TrainedModel", "build_model", "load_checkpoint", "save_checkpoint"]
 
-CHECKPOINT_FORMAT = "pico_gym.trainers.checkpoint"
+CHECKPOINT_FORMAT = "pico_gym.trainers.core.checkpoint"
 CHECKPOINT_VERSION = 1
 
 
@@ -40,15 +42,12 @@ class CheckpointError(RuntimeError):
 
 
 def build_model(kind: str, kwargs: dict[str, Any]) -> nn.Module:
-    """Rebuild an (untrained) network of ``kind`` from its constructor keyword arguments."""
-    from trainers.bc import GRUBCModel
-    from trainers.nets import StackedMLP
-    from trainers.pico import PicoModel
-
-    builders = {"pico": PicoModel, "bc_gru": GRUBCModel, "library": StackedMLP}
-    if kind not in builders:
-        raise CheckpointError(f"unknown model kind {kind!r}; known kinds are {sorted(builders)}")
-    return builders[kind](**kwargs)
+    """Rebuild an (untrained) network of ``kind`` (a key of the registry's ``MODEL_KINDS``) from its constructor keyword arguments."""
+    try:
+        cls = model_class(kind)
+    except KeyError as exc:
+        raise CheckpointError(exc.args[0]) from None
+    return cls(**kwargs)
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
@@ -125,8 +124,6 @@ class TrainedModel:
         action_norm: Normalizer,
     ) -> "TrainedModel":
         """A model trained on ``dataset``'s episodes ``train_idx`` with config dataclass ``cfg``: the dataset-derived fields filled in."""
-        from trainers.config import config_to_dict
-
         return cls(
             kind=kind,
             model=model,

@@ -1,6 +1,6 @@
 """A trained causal model as a Gym policy (stable-baselines3 ``predict`` interface), and closed-loop rollouts.
 
-:class:`PicoPolicy` wraps a PICO (or recurrent BC) checkpoint the way
+:class:`PicoPolicy` wraps a PICO (or recurrent BC, or TACO) checkpoint the way
 robomimic's ``RolloutPolicy`` does: it extracts the model's state features
 from raw (batched) Dict observations, normalizes them, steps the recurrent
 metacontroller one control step, de-normalizes the action and clips it to the
@@ -13,51 +13,54 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from trainers.checkpoint import TrainedModel
+import pico_gym  # registers the envs
+from trainers.core.checkpoint import TrainedModel
 
-__all__ = ["DEFAULT_MODES", "PicoPolicy", "StopOnSuccess", "episode_outcome", "evaluate_closed_loop", "format_failures", "make_env", "record_video"]
-
-#: Policy mode of PICO models per env when none is asked for (others: "blend"). On the dial the blend of the
-#: pressed key's and the next key's primitives points between the keys and the arm stalls (18% vs 72% success).
-DEFAULT_MODES: dict[str, str] = {"pico_gym/JacoDial-v0": "argmax"}
+__all__ = ["PicoPolicy", "StopOnSuccess", "episode_outcome", "evaluate_closed_loop", "format_failures", "make_env", "record_video"]
 
 
 class PicoPolicy:
     """``predict(observation, state, episode_start, deterministic) -> (action, state)`` for a trained model.
 
+    Works for every model kind that acts (PICO, recurrent BC, TACO): the model
+    declares ``policy_modes`` (the first is its default), optionally
+    ``default_policy_mode(env_id)``, ``needs_sketch`` (TACO follows the task
+    sketch the env reads from the observation: ``pico_gym.task_sketch``), and
+    ``act(x, state, mode, sketch) -> (action, state, lambda or None)`` on
+    normalized single steps.
+
     Args:
         trained: a :class:`TrainedModel` or a checkpoint path / run folder.
-        mode: ``"blend"`` (the paper's ``sum_k lambda_k pi_k(s)``) or
-            ``"argmax"`` (execute only the most likely primitive's action); default: the env's
-            entry in :data:`DEFAULT_MODES` for PICO models (the dial: argmax), else blend.
+        mode: one of the model's ``policy_modes``; for PICO ``"blend"`` (the paper's
+            ``sum_k lambda_k pi_k(s)``) or ``"argmax"`` (execute only the most likely primitive's action);
+            default: the model's default for the env (PICO on the dial: argmax).
         action_low, action_high: clip bounds (default ``[-1, 1]``, the pico_gym action space).
     """
 
     def __init__(
         self,
         trained: TrainedModel | str | os.PathLike,
-        mode: Literal["blend", "argmax"] | None = None,
+        mode: str | None = None,
         action_low: float | np.ndarray = -1.0,
         action_high: float | np.ndarray = 1.0,
     ):
         self.trained = trained if isinstance(trained, TrainedModel) else TrainedModel.load(trained)
         model = self.trained.model
-        if self.trained.kind == "library":
-            raise ValueError("a primitive library alone is not a policy; load a `pico-train fit` or `bc` checkpoint")
+        if not hasattr(model, "act"):
+            raise ValueError(f"a {self.trained.kind!r} checkpoint is not a policy; load a `pico-train fit` checkpoint of a method that acts (pico, bc, taco)")
         if not getattr(model, "causal", False):
             raise ValueError("this model has a bidirectional metacontroller (it sees the future): it cannot act as a policy")
+        modes = tuple(model.policy_modes)
         if mode is None:
-            mode = DEFAULT_MODES.get(self.trained.env_id, "blend") if self.trained.kind == "pico" else "blend"
-        if mode not in ("blend", "argmax"):
-            raise ValueError(f"mode must be 'blend' or 'argmax', got {mode!r}")
-        if mode == "argmax" and self.trained.kind != "pico":
-            raise ValueError(f"mode 'argmax' needs a PICO model, this checkpoint is {self.trained.kind!r}")
+            mode = model.default_policy_mode(self.trained.env_id) if hasattr(model, "default_policy_mode") else modes[0]
+        if mode not in modes:
+            raise ValueError(f"mode {mode!r} is not one of this {self.trained.kind!r} model's policy modes {list(modes)}")
         self.model, self.mode = model.eval(), mode
         self.low, self.high = action_low, action_high
         self.last_lambda: np.ndarray | None = None  # (n_envs, K) primitive distribution of the last call
@@ -88,7 +91,8 @@ class PicoPolicy:
         """
         obs0 = np.asarray(observation["observation"])
         single = obs0.ndim == 1
-        feats = self.trained.features.extract({k: np.atleast_2d(np.asarray(v)) for k, v in observation.items()})
+        batched = {k: np.atleast_2d(np.asarray(v)) for k, v in observation.items()}
+        feats = self.trained.features.extract(batched)
         n = feats.shape[0]
         x = (torch.from_numpy(feats) - self._s_mean) / self._s_std
         if self.trained.state_norm.clip is not None:
@@ -99,17 +103,12 @@ class PicoPolicy:
         if episode_start is not None:
             start = torch.as_tensor(np.asarray(episode_start, dtype=bool).reshape(-1))
             h[..., start, :] = 0.0
-        out = self.model(x[:, None, :], None, h)
-        if self.mode == "argmax":
-            k = out.lam[:, 0].argmax(-1)
-            a = out.primitive_actions[torch.arange(n), 0, k]
-        else:
-            a = out.action[:, 0]
-        if hasattr(out, "lam"):
-            self.last_lambda = out.lam[:, 0].numpy()
+        sketch = torch.from_numpy(pico_gym.task_sketch(self.trained.env_id, batched)) if getattr(self.model, "needs_sketch", False) else None
+        a, new_state, lam = self.model.act(x, h, self.mode, sketch)
+        if lam is not None:
+            self.last_lambda = lam.numpy()
         action = np.clip((a * self._a_std + self._a_mean).numpy(), self.low, self.high).astype(np.float32)
-        new_state = out.state.numpy()
-        return (action[0] if single else action), new_state
+        return (action[0] if single else action), new_state.numpy()
 
 
 class StopOnSuccess(gym.Wrapper):
@@ -123,9 +122,7 @@ class StopOnSuccess(gym.Wrapper):
 
 
 def make_env(env_id: str, env_kwargs: dict[str, Any] | None = None, stop_on_success: bool = True, **make_kwargs) -> gym.Env:
-    """``gym.make`` a pico_gym env (registering them first), optionally stopping at success."""
-    import pico_gym  # noqa: F401  (registers the envs)
-
+    """``gym.make`` a pico_gym env (registered by importing pico_gym), optionally stopping at success."""
     env = gym.make(env_id, **{**(env_kwargs or {}), **make_kwargs})
     return StopOnSuccess(env) if stop_on_success else env
 

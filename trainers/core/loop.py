@@ -26,10 +26,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from trainers.checkpoint import TrainedModel, load_checkpoint
-from trainers.config import config_to_dict
+from tqdm.auto import tqdm
 
-__all__ = ["TrainConfig", "Run", "masked_mse", "run_name", "seed_everything", "train_loop", "split_train_val"]
+from pico_gym import datasets
+from trainers.core.checkpoint import TrainedModel, load_checkpoint
+from trainers.core.config import config_to_dict
+from trainers.core.data import default_feature_set, make_splits, resolve_features
+
+__all__ = ["TrainConfig", "Run", "filter_by_noise", "masked_mse", "run_name", "seeded_setup", "seed_everything", "train_loop", "split_train_val"]
 
 
 @dataclasses.dataclass
@@ -43,7 +47,7 @@ class TrainConfig:
     split_seed: int | None = None
     """re-split the dataset's demos into train/test with this seed (default: the split stored in the dataset)"""
     features: str | None = None
-    """named state feature set (see trainers.data.FEATURE_SETS; default: the env's 'paper' set)"""
+    """named state feature set (see trainers.core.data.FEATURE_SETS; default: the env's 'paper' set)"""
     epochs: int = 100
     """maximum number of epochs"""
     batch_size: int = 16
@@ -81,6 +85,14 @@ def seed_everything(seed: int, threads: int = 1) -> None:
     torch.manual_seed(seed)
     torch.set_num_threads(max(1, int(threads)))
     torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+def seeded_setup(cfg: TrainConfig, dataset: datasets.DemoDataset):
+    """Seed torch, split the demos and resolve the feature set: ``(splits, features, training episodes)``."""
+    seed_everything(cfg.seed, cfg.threads)
+    splits = make_splits(dataset, cfg.split_seed)
+    features = resolve_features(dataset, cfg.features or default_feature_set(dataset.env_id))
+    return splits, features, [dataset.episodes[i] for i in splits["train"]]
 
 
 def run_name(env_id: str, exp_name: str, seed: int) -> str:
@@ -156,8 +168,9 @@ def train_loop(
     batch_loss: Callable[[Any, Any], tuple[torch.Tensor, Any]],
     validate: Callable[[], dict[str, float]],
     desc: str = "train",
+    monitor: str = "val_mse",
 ) -> dict[str, Any]:
-    """Train ``trained.model`` with Adam; early-stop on ``validate()["val_mse"]``; returns a summary.
+    """Train ``trained.model`` with Adam; early-stop on ``validate()[monitor]`` (lower is better); returns a summary.
 
     ``batch_loss(batch, carried_state) -> (loss, new_state)`` is called for each
     minibatch; the state it returns is handed (detached) to the next batch,
@@ -180,8 +193,6 @@ def train_loop(
             best_state = load_checkpoint(run.best)["state_dict"]
     bar = None
     if cfg.progress:
-        from tqdm.auto import tqdm
-
         bar = tqdm(total=cfg.epochs, initial=start_epoch, desc=desc, unit="epoch", dynamic_ncols=True)
     history: list[dict[str, Any]] = []
     steps_seen, t_train = 0, 0.0
@@ -216,9 +227,11 @@ def train_loop(
                 val = validate()
             record = {"epoch": epoch + 1, "train_loss": total / max(count, 1), **val, "epoch_s": dt, "steps_per_s": count / max(dt, 1e-9)}
             history.append(record)
-            improved = val["val_mse"] < best_val - 1e-9
+            if monitor not in val or not math.isfinite(val[monitor]):
+                raise FloatingPointError(f"{desc}: epoch {epoch + 1}: validation {monitor} is {val.get(monitor)} (diverged); lower --lr or check the data")
+            improved = val[monitor] < best_val - 1e-9
             if improved:
-                best_val, bad_epochs = val["val_mse"], 0
+                best_val, bad_epochs = val[monitor], 0
                 best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
             else:
                 bad_epochs += 1
@@ -234,7 +247,7 @@ def train_loop(
                 }
                 trained.save(run.last, train_state=train_state)
             if bar is not None:
-                post = {"train": f"{record['train_loss']:.4g}", "val": f"{val['val_mse']:.4g}"}
+                post = {"train": f"{record['train_loss']:.4g}", "val": f"{val[monitor]:.4g}"}
                 if "val_label_acc" in val:
                     post["val_acc"] = f"{val['val_label_acc']:.3f}"
                 bar.set_postfix(post)
@@ -245,83 +258,10 @@ def train_loop(
     model.load_state_dict(best_state)
     model.eval()
     return {
-        "best_val_mse": best_val,
+        "monitor": monitor,
+        "best_val": best_val,
         "epochs_run": len(history),
         "stopped_early": stopped_early or bad_epochs >= cfg.patience,
         "train_steps_per_s": steps_seen / max(t_train, 1e-9),
         "history": history,
     }
-
-
-def fit_sequence_model(
-    cfg: TrainConfig,
-    dataset,
-    trained: TrainedModel,
-    splits: dict[str, np.ndarray],
-    desc: str = "train",
-    after_training: Callable[[Any, Any], dict[str, Any]] | None = None,
-) -> tuple[TrainedModel, dict[str, Any]]:
-    """Train a sequence model (PICO or recurrent BC) on the train split; evaluate on the test split.
-
-    Validation demos are carved out of the training split; the best
-    validation-MSE weights are kept. ``after_training(train, val)`` (the
-    normalized :class:`~trainers.data.SequenceData` of both) runs after that,
-    before the test evaluation, and its summary is stored under ``"after"``
-    (PICO's gap-primitive refit). Writes the run folder unless
-    ``cfg.run_dir`` is empty.
-    """
-    from trainers.data import sequence_data, training_batches
-    from trainers.evaluation import evaluate, label_mapping, label_scores, predict_sequences
-
-    if getattr(cfg, "bidirectional", False) and cfg.window is not None:
-        raise ValueError("a bidirectional model needs full sequences: leave --window unset")
-    train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
-    if len(val_idx) == 0:
-        val_idx = train_idx  # a single training demo: validate on it (tiny smoke runs only)
-    feats, sn, an = trained.features, trained.state_norm, trained.action_norm
-    train = sequence_data([dataset.episodes[i] for i in train_idx], feats, sn, an)
-    val = sequence_data([dataset.episodes[i] for i in val_idx], feats, sn, an)
-    model = trained.model
-    fixed = label_mapping(trained)
-    n_pred, n_true = len(trained.primitive_names), len(trained.dataset_primitive_names)
-
-    loss_kind = getattr(cfg, "loss", "blend")
-    from trainers.pico import mixture_mse, mixture_nll
-
-    def batch_loss(batch, state):
-        out = model(batch.states, batch.mask, state if batch.carry else None)
-        if loss_kind == "mixture":
-            return mixture_mse(out.lam, out.primitive_actions, batch.actions, batch.mask), out.state
-        if loss_kind == "nll":
-            return mixture_nll(out.logits, out.primitive_actions, batch.actions, batch.mask, cfg.sigma), out.state
-        return masked_mse(out.action, batch.actions, batch.mask), out.state
-
-    def validate() -> dict[str, float]:
-        preds = predict_sequences(model, val, getattr(cfg, "eval_batch_size", 32))
-        se = sum(float(((p["action"] - a) ** 2).sum()) for p, a in zip(preds, val.actions))
-        res = {"val_mse": se / (val.num_steps * val.actions[0].shape[1])}
-        if "lam" in preds[0] and n_true:
-            res["val_label_acc"] = label_scores([p["lam"].argmax(-1) for p in preds], val.labels, n_pred, n_true, fixed)["label_accuracy"]
-        return res
-
-    name = cfg.name or run_name(dataset.env_id, cfg.exp_name, cfg.seed)
-    run = Run(cfg.run_dir, name, cfg, resume=cfg.resume) if cfg.run_dir else None
-    summary = train_loop(
-        trained,
-        cfg,
-        run,
-        lambda rng: training_batches(train, cfg.batch_size, rng, cfg.window),
-        batch_loss,
-        validate,
-        desc=desc,
-    )
-    if after_training is not None:
-        summary["after"] = after_training(train, val)
-    test_eps = [dataset.episodes[i] for i in splits["test"]]
-    summary["test"] = evaluate(trained, test_eps, getattr(cfg, "eval_batch_size", 32)) if test_eps else {}
-    summary["run"] = str(run.path) if run is not None else None
-    summary["train_episodes"], summary["val_episodes"] = len(train_idx), len(val_idx)
-    if run is not None:
-        trained.save(run.best)
-        run.write_json("eval.json", {k: v for k, v in summary.items() if k != "history"})
-    return trained, summary

@@ -1,35 +1,33 @@
-"""Behavior cloning: the primitive library (BC on ground-truth-labeled steps) and a plain recurrent BC policy.
+"""The primitive library: behavior cloning of each primitive on its ground-truth-labeled steps.
 
-* :func:`pretrain_library` is the paper's "pretrained with DART" library:
+:func:`pretrain_library` is the paper's "pretrained with DART" library:
   primitive ``k`` is regressed on the (DART-collected, clean-labeled) steps
   whose ground-truth label is ``k``. All ``K`` networks train at once as one
-  :class:`~trainers.nets.StackedMLP`; each step's loss only reaches its own
+  :class:`~trainers.core.nets.StackedMLP`; each step's loss only reaches its own
   primitive, and the loss is the mean over primitives of each one's MSE
   (:func:`balanced_primitive_mse`: rare primitives are not under-trained;
   validation uses the same balance). The result is a ``library.pt`` checkpoint that ``pico-train fit
   --library`` loads (frozen or fine-tuned), with its own state/action
   normalizers and the training episode indices (so a fit can check it uses the
   same split).
-* :class:`GRUBCModel` is the reference without primitives: encoder -> GRU ->
-  MLP -> action, trained by the same sequence loop as PICO (``pico-train bc``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
 from pico_gym import datasets
-from trainers.checkpoint import TrainedModel
-from trainers.data import Normalizer, default_feature_set, fit_state_normalizer, make_splits, resolve_features, sequence_data
-from trainers.nets import RecurrentEncoder, StackedMLP, mlp
-from trainers.training import Run, TrainConfig, filter_by_noise, fit_sequence_model, run_name, seed_everything, split_train_val, train_loop
+from trainers.core.checkpoint import TrainedModel
+from trainers.core.data import Normalizer, fit_state_normalizer, sequence_data, step_batches
+from trainers.core.loop import Run, TrainConfig, filter_by_noise, run_name, seeded_setup, split_train_val, train_loop
+from trainers.core.nets import StackedMLP
 
-__all__ = ["BCConfig", "BCOutput", "GRUBCModel", "PretrainConfig", "balanced_primitive_mse", "fit_bc", "pretrain_library", "slot_inputs", "step_batches"]
+__all__ = ["PretrainConfig", "balanced_primitive_mse", "own_primitive_actions", "pretrain_library", "slot_inputs", "train_primitives"]
 
 
 @dataclasses.dataclass
@@ -54,23 +52,6 @@ class PretrainConfig(TrainConfig):
             raise ValueError(f"primitive_inputs must be 'state' or 'slot', got {self.primitive_inputs!r}")
 
 
-class _StepBatch:
-    """A minibatch of single steps (states, actions, labels); ``mask`` = one per step."""
-
-    def __init__(self, s, a, y):
-        self.states, self.actions, self.labels = s, a, y
-        self.mask = torch.ones(len(y), dtype=torch.bool)
-        self.carry = False
-
-
-def step_batches(S: torch.Tensor, A: torch.Tensor, Y: torch.Tensor, batch_size: int, rng: np.random.Generator):
-    """One epoch of shuffled single-step minibatches of ``(S, A, Y)``."""
-    perm = torch.from_numpy(rng.permutation(len(Y)))
-    for i in range(0, len(Y), batch_size):
-        j = perm[i : i + batch_size]
-        yield _StepBatch(S[j], A[j], Y[j])
-
-
 def own_primitive_actions(net: StackedMLP, s: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """Each step's action from its own primitive: ``net(s)[i, y[i]]``."""
     return net(s)[torch.arange(len(y)), y]
@@ -91,6 +72,36 @@ def balanced_primitive_mse(net: StackedMLP, s: torch.Tensor, a: torch.Tensor, y:
     return (sums[present] / counts[present]).mean()
 
 
+def train_primitives(
+    trained: TrainedModel,
+    net: StackedMLP,
+    cfg: TrainConfig,
+    train: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    val: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    run: Run | None = None,
+    batch_size: int = 256,
+    desc: str = "primitives",
+) -> dict[str, Any]:
+    """BC of each network of ``net`` on its own steps (:func:`balanced_primitive_mse`), early-stopped on ``val``.
+
+    ``train`` / ``val`` are ``(states, actions, labels)`` of single steps (normalized; label ``k`` = network
+    ``k``). Only the parameters of ``trained.model`` that require grad are optimized, so a caller
+    freezes what must stay. Returns :func:`~trainers.core.loop.train_loop`'s summary. Used for the
+    library, PICO's gap-primitive refit and CTC's per-segment sub-policies.
+    """
+    S, A, Y = train
+    Sv, Av, Yv = val
+    return train_loop(
+        trained,
+        cfg,
+        run,
+        lambda rng: step_batches(S, A, Y, batch_size, rng),
+        lambda batch, state: (balanced_primitive_mse(net, batch.states, batch.actions, batch.labels), None),
+        lambda: {"val_mse": float(balanced_primitive_mse(net, Sv, Av, Yv))},
+        desc=desc,
+    )
+
+
 def slot_inputs(features, num: int) -> list[list[int]]:
     """Per-primitive input indices for ``primitive_inputs='slot'``: shared features + chunk ``k`` of the slot field."""
     if features.slot_range is None:
@@ -103,18 +114,10 @@ def slot_inputs(features, num: int) -> list[list[int]]:
     return [shared + list(range(start + k * width, start + (k + 1) * width)) for k in range(num)]
 
 
-def _seeded_setup(cfg, dataset: datasets.DemoDataset):
-    """Seed torch/numpy, split the demos and resolve the feature set: shared by the BC trainers."""
-    seed_everything(cfg.seed, cfg.threads)
-    splits = make_splits(dataset, cfg.split_seed)
-    features = resolve_features(dataset, cfg.features or default_feature_set(dataset.env_id))
-    return splits, features, [dataset.episodes[i] for i in splits["train"]]
-
-
 def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
     """Train the primitive library on the train split; returns it and a summary (per-primitive test MSE)."""
     dataset = dataset if dataset is not None else datasets.load(cfg.data)
-    splits, features, train_all = _seeded_setup(cfg, dataset)
+    splits, features, train_all = seeded_setup(cfg, dataset)
     state_norm = fit_state_normalizer(features, train_all)
     action_norm = Normalizer.fit([e.actions for e in train_all])
     names = dataset.primitive_names
@@ -137,16 +140,9 @@ def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None =
     S, Aa, Y = flat(tr_idx)
     Sv, Av, Yv = flat(va_idx)
 
-    def batch_loss(batch, state):
-        return balanced_primitive_mse(net, batch.states, batch.actions, batch.labels), None
-
-    def validate():
-        return {"val_mse": float(balanced_primitive_mse(net, Sv, Av, Yv))}
-
     name = cfg.name or run_name(dataset.env_id, cfg.exp_name, cfg.seed)
     run = Run(cfg.run_dir, name, cfg, resume=cfg.resume) if cfg.run_dir else None
-    epoch_batches = lambda rng: step_batches(S, Aa, Y, cfg.batch_size, rng)  # noqa: E731
-    summary = train_loop(trained, cfg, run, epoch_batches, batch_loss, validate, desc=f"pretrain s{cfg.seed}")
+    summary = train_primitives(trained, net, cfg, (S, Aa, Y), (Sv, Av, Yv), run, cfg.batch_size, desc=f"pretrain s{cfg.seed}")
     test = [dataset.episodes[i] for i in splits["test"]]
     per_prim = {}
     if test:
@@ -166,78 +162,3 @@ def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None =
         run.write_json("eval.json", {k: v for k, v in summary.items() if k != "history"})
     summary["run"] = str(run.path) if run is not None else None
     return trained, summary
-
-
-# ---------------------------------------------------------------- plain recurrent BC
-
-
-@dataclasses.dataclass
-class BCConfig(TrainConfig):
-    """Plain recurrent behavior cloning (no primitives): encoder -> GRU -> MLP -> action."""
-
-    encoder: tuple[int, ...] = (128,)
-    """FC(ReLU) encoder layer sizes"""
-    hidden: int = 128
-    """recurrent state size"""
-    cell: str = "gru"
-    """recurrent cell: gru or lstm"""
-    head: tuple[int, ...] = (256, 256)
-    """hidden layer sizes of the action head (after the recurrent layer)"""
-    eval_batch_size: int = 32
-    """episodes per batch when evaluating whole test episodes"""
-    exp_name: str = "bc"
-    """experiment name used in the run name"""
-
-
-@dataclasses.dataclass
-class BCOutput:
-    """What :meth:`GRUBCModel.forward` returns (normalized units)."""
-
-    action: torch.Tensor
-    h: torch.Tensor
-    state: torch.Tensor
-
-
-class GRUBCModel(nn.Module):
-    """Recurrent BC policy: FC(ReLU) encoder -> GRU/LSTM -> MLP head (state and recurrent output) -> action."""
-
-    def __init__(self, state_size: int, action_size: int, encoder: Sequence[int] = (128,), hidden: int = 128, cell: str = "gru", head: Sequence[int] = (256, 256)):
-        super().__init__()
-        self.causal = True
-        self.primitive_names: list[str] = []
-        self.recurrent = RecurrentEncoder(state_size, encoder, hidden, cell=cell)
-        self.head = mlp(state_size + hidden, head, action_size)
-
-    def initial_state(self, batch: int) -> torch.Tensor:
-        return self.recurrent.initial_state(batch)
-
-    def forward(self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None) -> BCOutput:
-        h, new_state = self.recurrent(states, mask, state)
-        return BCOutput(self.head(torch.cat([states, h], dim=-1)), h, new_state)
-
-
-def fit_bc(cfg: BCConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
-    """Train the plain recurrent BC policy; returns it and a summary with test metrics."""
-    dataset = dataset if dataset is not None else datasets.load(cfg.data)
-    splits, features, train_all = _seeded_setup(cfg, dataset)
-    kwargs = {
-        "state_size": features.size,
-        "action_size": int(dataset.episodes[0].actions.shape[1]),
-        "encoder": list(cfg.encoder),
-        "hidden": cfg.hidden,
-        "cell": cfg.cell,
-        "head": list(cfg.head),
-    }
-    trained = TrainedModel.for_dataset(
-        "bc_gru",
-        GRUBCModel(**kwargs),
-        kwargs,
-        cfg,
-        dataset,
-        splits["train"],
-        [],
-        features,
-        fit_state_normalizer(features, train_all),
-        Normalizer.fit([e.actions for e in train_all]),
-    )
-    return fit_sequence_model(cfg, dataset, trained, splits, desc=f"bc s{cfg.seed}")

@@ -40,8 +40,11 @@ __all__ = [
     "feature_field_indices",
     "feature_set",
     "make_splits",
+    "StepBatch",
+    "label_sketch",
     "pad_batch",
     "sequence_data",
+    "step_batches",
     "training_batches",
 ]
 
@@ -58,7 +61,7 @@ class FeatureSet:
     ``slots`` optionally names one observation field of the set that is made
     of one equal chunk per primitive, chunk ``k`` belonging to primitive ``k``
     (the dial's ``key_vectors``: chunk ``k`` is the vector to digit ``k``'s
-    key). The weight-shared ``slots`` metacontroller of :mod:`trainers.pico`
+    key). The weight-shared ``slots`` metacontroller of :mod:`trainers.methods.pico`
     uses it; everything else sees an ordinary feature vector.
 
     ``meta_exclude`` names observation fields of the set that PICO's
@@ -358,12 +361,23 @@ def sequence_data(
     )
 
 
+def label_sketch(labels: np.ndarray) -> np.ndarray:
+    """The task sketch of a labeled episode: its labels with adjacent repeats removed (``[0,0,1,1,2] -> [0,1,2]``)."""
+    labels = np.asarray(labels, dtype=np.int64)
+    if labels.size == 0:
+        return labels
+    return labels[np.concatenate([[True], labels[1:] != labels[:-1]])]
+
+
 @dataclasses.dataclass
 class Batch:
     """Padded tensors: ``states (B, T, F)``, ``actions (B, T, A)``, ``labels (B, T)`` (-1 = padding), ``mask (B, T)``.
 
     ``carry`` is True when this batch continues the episodes of the previous
     one (truncated BPTT): the recurrent state should be carried over.
+    ``sketch (B, L)`` (-1 = padding) and ``sketch_lengths (B,)`` are each whole
+    episode's task sketch (:func:`label_sketch` of its ground-truth labels):
+    the weak supervision of TACO and CTC, never read by PICO.
     """
 
     states: torch.Tensor
@@ -372,6 +386,8 @@ class Batch:
     mask: torch.Tensor
     lengths: torch.Tensor
     carry: bool = False
+    sketch: torch.Tensor | None = None
+    sketch_lengths: torch.Tensor | None = None
 
 
 def pad_batch(data: SequenceData, idx: Sequence[int], start: int = 0, stop: int | None = None) -> Batch:
@@ -390,7 +406,31 @@ def pad_batch(data: SequenceData, idx: Sequence[int], start: int = 0, stop: int 
         a[b, :n] = data.actions[i][start : start + n]
         y[b, :n] = data.labels[i][start : start + n]
         m[b, :n] = True
-    return Batch(torch.from_numpy(s), torch.from_numpy(a), torch.from_numpy(y), torch.from_numpy(m), torch.from_numpy(m.sum(1)))
+    sketches = [label_sketch(data.labels[i]) for i in idx]
+    sk = np.full((B, max(1, max(len(k) for k in sketches))), -1, np.int64)
+    for b, k in enumerate(sketches):
+        sk[b, : len(k)] = k
+    return Batch(
+        torch.from_numpy(s), torch.from_numpy(a), torch.from_numpy(y), torch.from_numpy(m), torch.from_numpy(m.sum(1)),
+        sketch=torch.from_numpy(sk), sketch_lengths=torch.tensor([len(k) for k in sketches], dtype=torch.long),
+    )
+
+
+class StepBatch:
+    """A minibatch of single steps (states, actions, labels); ``mask`` = one per step."""
+
+    def __init__(self, s, a, y):
+        self.states, self.actions, self.labels = s, a, y
+        self.mask = torch.ones(len(y), dtype=torch.bool)
+        self.carry = False
+
+
+def step_batches(S: torch.Tensor, A: torch.Tensor, Y: torch.Tensor, batch_size: int, rng: np.random.Generator) -> Iterator[StepBatch]:
+    """One epoch of shuffled single-step minibatches of ``(S, A, Y)``."""
+    perm = torch.from_numpy(rng.permutation(len(Y)))
+    for i in range(0, len(Y), batch_size):
+        j = perm[i : i + batch_size]
+        yield StepBatch(S[j], A[j], Y[j])
 
 
 def training_batches(

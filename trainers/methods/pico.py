@@ -5,7 +5,7 @@ Model (paper Fig. 6), on normalized states ``s_t`` and actions:
 * metacontroller: FC(ReLU) encoder -> GRU/LSTM -> FC -> softmax over the ``K``
   primitives, giving ``lambda_t = p(pi | s_<=t)`` and the latent ``h_t``;
 * primitive library: ``K`` FC(ReLU) networks with a linear last layer,
-  ``pi_k(s_t) -> a``, evaluated as one batched op (:class:`~trainers.nets.StackedMLP`);
+  ``pi_k(s_t) -> a``, evaluated as one batched op (:class:`~trainers.core.nets.StackedMLP`);
 * blended action ``a_hat_t = sum_k lambda_t[k] pi_k(s_t)``; label ``argmax_k lambda_t[k]``.
 
 The loss is the masked squared error of ``a_hat_t`` against the recorded
@@ -30,13 +30,19 @@ import torch
 from torch import nn
 
 from pico_gym import datasets
-from trainers.bc import PretrainConfig, balanced_primitive_mse, step_batches
-from trainers.checkpoint import CheckpointError, TrainedModel
-from trainers.data import Normalizer, default_feature_set, feature_field_indices, fit_state_normalizer, make_splits, resolve_features
-from trainers.nets import RecurrentEncoder, SlotRecurrentEncoder, StackedMLP
-from trainers.training import TrainConfig
+from trainers.core.checkpoint import CheckpointError, TrainedModel
+from trainers.core.data import Normalizer, default_feature_set, feature_field_indices, fit_state_normalizer, make_splits, resolve_features
+from trainers.core.evaluation import predict_sequences
+from trainers.core.loop import TrainConfig, masked_mse, seed_everything
+from trainers.core.nets import RecurrentEncoder, SlotRecurrentEncoder, StackedMLP
+from trainers.core.sequence_fit import fit_sequence_model
+from trainers.methods.library import PretrainConfig, train_primitives
 
-__all__ = ["PicoConfig", "PicoModel", "PicoOutput", "blend_actions", "build_pico", "env_defaults", "fit_inverse_dynamics", "fit_pico", "mixture_mse", "mixture_nll", "refit_gap_primitives"]
+__all__ = ["DEFAULT_MODES", "PicoConfig", "PicoModel", "PicoOutput", "blend_actions", "build_pico", "env_defaults", "fit_inverse_dynamics", "fit_pico", "mixture_mse", "mixture_nll", "pico_loss", "refit_gap_primitives"]
+
+#: Policy mode per env when none is asked for (others: "blend"). On the dial the blend of the pressed
+#: key's and the next key's primitives points between the keys and the arm stalls (18% vs 72% success).
+DEFAULT_MODES: dict[str, str] = {"pico_gym/JacoDial-v0": "argmax"}
 
 
 #: clip of the motion residuals fed to the metacontroller (normalized action units)
@@ -218,9 +224,29 @@ class PicoModel(nn.Module):
         self.gap = StackedMLP(len(self.gap_names), state_size, primitive_hidden, action_size)
         self.library.requires_grad_(not freeze_library)
 
+    policy_modes = ("blend", "argmax")
+    """closed-loop modes: the blended action, or the most likely primitive's own action"""
+
+    @staticmethod
+    def default_policy_mode(env_id: str) -> str:
+        return DEFAULT_MODES.get(env_id, "blend")
+
     @property
     def primitive_names(self) -> list[str]:
         return self.library_names + self.gap_names
+
+    def predict_batch(self, batch) -> PicoOutput:
+        """Outputs on a padded :class:`~trainers.core.data.Batch` (evaluation; PICO reads only the states)."""
+        return self(batch.states, batch.mask)
+
+    def act(self, x: torch.Tensor, state: torch.Tensor, mode: str, sketch=None):
+        """One control step ``(n, F) -> (n, A)``: ``(action, new state, lambda (n, K))``."""
+        out = self(x[:, None, :], None, state)
+        if mode == "argmax":
+            a = out.primitive_actions[torch.arange(x.shape[0]), 0, out.lam[:, 0].argmax(-1)]
+        else:
+            a = out.action[:, 0]
+        return a, out.state, out.lam[:, 0]
 
     def initial_state(self, batch: int) -> torch.Tensor:
         """Zero state ``(..., batch, S)``: the metacontroller's recurrent state, then (with evidence) the previous steps."""
@@ -435,15 +461,12 @@ REFIT_BATCH_STEPS = PretrainConfig.batch_size
 def refit_gap_primitives(trained: TrainedModel, cfg: PicoConfig, train, val) -> dict[str, Any]:
     """Retrain ``trained``'s gap primitives on the steps its metacontroller assigns them (``argmax lambda``).
 
-    ``train`` / ``val`` are normalized :class:`~trainers.data.SequenceData`; their
+    ``train`` / ``val`` are normalized :class:`~trainers.core.data.SequenceData`; their
     ground-truth labels are not used. The metacontroller and the library stay
     fixed. This is the M-step of hard EM on the discovered segmentation, and it
     gives a discovered primitive the same per-step BC training a pretrained one
     had. Returns the steps used per gap primitive and the refit's history.
     """
-    from trainers.evaluation import predict_sequences
-    from trainers.training import train_loop
-
     model: PicoModel = trained.model
     L = model.library.num
 
@@ -467,15 +490,7 @@ def refit_gap_primitives(trained: TrainedModel, cfg: PicoConfig, train, val) -> 
     model.gap.requires_grad_(True)
     refit_cfg = dataclasses.replace(cfg, epochs=cfg.refit_epochs, patience=min(cfg.patience, 8))
     try:
-        summary = train_loop(
-            trained,
-            refit_cfg,
-            None,
-            lambda rng: step_batches(S, A, Y, REFIT_BATCH_STEPS, rng),
-            lambda batch, state: (balanced_primitive_mse(model.gap, batch.states, batch.actions, batch.labels), None),
-            lambda: {"val_mse": float(balanced_primitive_mse(model.gap, Sv, Av, Yv))},
-            desc=f"refit s{cfg.seed}",
-        )
+        summary = train_primitives(trained, model.gap, refit_cfg, (S, A, Y), (Sv, Av, Yv), None, REFIT_BATCH_STEPS, desc=f"refit s{cfg.seed}")
     finally:
         for p, g in grads.items():
             p.requires_grad_(g)
@@ -484,8 +499,6 @@ def refit_gap_primitives(trained: TrainedModel, cfg: PicoConfig, train, val) -> 
 
 def fit_pico(cfg: PicoConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
     """Train PICO per ``cfg`` (then the gap-primitive refit if ``cfg.refit_epochs``); returns the best model and a summary with the test-split metrics."""
-    from trainers.training import fit_sequence_model, seed_everything
-
     dataset = dataset if dataset is not None else datasets.load(cfg.data)
     seed_everything(cfg.seed, cfg.threads)
     splits = make_splits(dataset, cfg.split_seed)
@@ -493,4 +506,15 @@ def fit_pico(cfg: PicoConfig, dataset: datasets.DemoDataset | None = None) -> tu
     refit = None
     if cfg.refit_epochs > 0 and trained.model.gap.num > 0:
         refit = lambda train, val: refit_gap_primitives(trained, cfg, train, val)  # noqa: E731
-    return fit_sequence_model(cfg, dataset, trained, splits, desc=f"pico s{cfg.seed}", after_training=refit)
+    loss = lambda model, batch, state: pico_loss(model, batch, state, cfg.loss, cfg.sigma)  # noqa: E731
+    return fit_sequence_model(cfg, dataset, trained, splits, loss, desc=f"pico s{cfg.seed}", after_training=refit)
+
+
+def pico_loss(model: PicoModel, batch, state, kind: str = "blend", sigma: float = 0.5) -> tuple[torch.Tensor, torch.Tensor]:
+    """PICO's reconstruction loss of one batch (``PicoConfig.loss``: blend, mixture or nll) and the new recurrent state."""
+    out = model(batch.states, batch.mask, state)
+    if kind == "mixture":
+        return mixture_mse(out.lam, out.primitive_actions, batch.actions, batch.mask), out.state
+    if kind == "nll":
+        return mixture_nll(out.logits, out.primitive_actions, batch.actions, batch.mask, sigma), out.state
+    return masked_mse(out.action, batch.actions, batch.mask), out.state

@@ -1,0 +1,96 @@
+"""Fit any sequence model (PICO, recurrent BC, TACO, CTC) on a dataset's train split and evaluate it on the test split.
+
+The method hands in its loss (``batch_loss(model, batch, carried_state) -> (loss, new_state)``);
+this module knows nothing of any one method.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from trainers.core.checkpoint import TrainedModel
+from trainers.core.data import Batch, sequence_data, training_batches
+from trainers.core.evaluation import evaluate, label_mapping, label_scores, predict_sequences
+from trainers.core.loop import Run, TrainConfig, filter_by_noise, run_name, split_train_val, train_loop
+
+__all__ = ["BatchLoss", "fit_sequence_model"]
+
+#: ``(model, batch, carried recurrent state or None) -> (scalar loss, new state or None)``
+BatchLoss = Callable[[torch.nn.Module, Batch, Any], tuple[torch.Tensor, Any]]
+
+
+def fit_sequence_model(
+    cfg: TrainConfig,
+    dataset,
+    trained: TrainedModel,
+    splits: dict[str, np.ndarray],
+    batch_loss: BatchLoss,
+    desc: str = "train",
+    after_training: Callable[[Any, Any], dict[str, Any]] | None = None,
+    monitor: str = "val_mse",
+) -> tuple[TrainedModel, dict[str, Any]]:
+    """Train ``trained.model`` with ``batch_loss`` on the train split; evaluate on the test split.
+
+    Validation demos are carved out of the training split. Every epoch the
+    validation demos give ``val_mse`` (the model's predicted actions against
+    the recorded ones), ``val_label_acc`` when the model predicts primitives,
+    and ``val_loss`` (``batch_loss`` over whole validation episodes); the
+    weights with the lowest ``monitor`` are kept. ``after_training(train, val)``
+    (the normalized :class:`~trainers.core.data.SequenceData` of both) runs
+    after that, before the test evaluation, and its summary is stored under
+    ``"after"`` (PICO's gap-primitive refit, CTC's sub-policy BC). Writes the
+    run folder unless ``cfg.run_dir`` is empty.
+    """
+    if getattr(cfg, "bidirectional", False) and cfg.window is not None:
+        raise ValueError("a bidirectional model needs full sequences: leave --window unset")
+    train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
+    if len(val_idx) == 0:
+        val_idx = train_idx  # a single training demo: validate on it (tiny smoke runs only)
+    feats, sn, an = trained.features, trained.state_norm, trained.action_norm
+    train = sequence_data([dataset.episodes[i] for i in train_idx], feats, sn, an)
+    val = sequence_data([dataset.episodes[i] for i in val_idx], feats, sn, an)
+    model = trained.model
+    fixed = label_mapping(trained)
+    n_pred, n_true = len(trained.primitive_names), len(trained.dataset_primitive_names)
+    eval_batch = getattr(cfg, "eval_batch_size", 32)
+
+    def validate() -> dict[str, float]:
+        preds = predict_sequences(model, val, eval_batch)
+        se = sum(float(((p["action"] - a) ** 2).sum()) for p, a in zip(preds, val.actions))
+        res = {"val_mse": se / (val.num_steps * val.actions[0].shape[1])}
+        if "lam" in preds[0] and n_true:
+            res["val_label_acc"] = label_scores([p["lam"].argmax(-1) for p in preds], val.labels, n_pred, n_true, fixed)["label_accuracy"]
+        if monitor == "val_loss":
+            total = steps = 0.0
+            for b in training_batches(val, eval_batch, np.random.default_rng(0)):
+                loss, _ = batch_loss(model, b, None)
+                n = float(b.mask.sum())
+                total, steps = total + float(loss) * n, steps + n
+            res["val_loss"] = total / max(steps, 1.0)
+        return res
+
+    name = cfg.name or run_name(dataset.env_id, cfg.exp_name, cfg.seed)
+    run = Run(cfg.run_dir, name, cfg, resume=cfg.resume) if cfg.run_dir else None
+    summary = train_loop(
+        trained,
+        cfg,
+        run,
+        lambda rng: training_batches(train, cfg.batch_size, rng, cfg.window),
+        lambda batch, state: batch_loss(model, batch, state if batch.carry else None),
+        validate,
+        desc=desc,
+        monitor=monitor,
+    )
+    if after_training is not None:
+        summary["after"] = after_training(train, val)
+    test_eps = [dataset.episodes[i] for i in splits["test"]]
+    summary["test"] = evaluate(trained, test_eps, eval_batch) if test_eps else {}
+    summary["run"] = str(run.path) if run is not None else None
+    summary["train_episodes"], summary["val_episodes"] = len(train_idx), len(val_idx)
+    if run is not None:
+        trained.save(run.best)
+        run.write_json("eval.json", {k: v for k, v in summary.items() if k != "history"})
+    return trained, summary

@@ -1,0 +1,120 @@
+"""Plain recurrent behavior cloning: the reference without primitives (``pico-train fit --method bc``).
+
+:class:`GRUBCModel`: FC(ReLU) encoder -> GRU/LSTM -> MLP head -> action,
+trained on the squared error of its action by the shared sequence loop.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Sequence
+
+import torch
+from torch import nn
+
+from pico_gym import datasets
+from trainers.core.checkpoint import TrainedModel
+from trainers.core.data import Normalizer, fit_state_normalizer
+from trainers.core.loop import TrainConfig, masked_mse, seeded_setup
+from trainers.core.nets import RecurrentEncoder, mlp
+from trainers.core.sequence_fit import fit_sequence_model
+
+__all__ = ["BCConfig", "BCOutput", "GRUBCModel", "env_defaults", "fit_bc"]
+
+
+def env_defaults(env_id: str) -> dict[str, Any]:
+    """Per-env defaults: long Husky demos use 200-step truncated BPTT; dial demos train as full sequences."""
+    if "Husky" in env_id:
+        return {"window": 200, "batch_size": 8, "epochs": 60}
+    if "Dial" in env_id:
+        return {"window": None, "batch_size": 32, "epochs": 80}
+    return {}
+
+
+@dataclasses.dataclass
+class BCConfig(TrainConfig):
+    """Plain recurrent behavior cloning (no primitives): encoder -> GRU -> MLP -> action."""
+
+    encoder: tuple[int, ...] = (128,)
+    """FC(ReLU) encoder layer sizes"""
+    hidden: int = 128
+    """recurrent state size"""
+    cell: str = "gru"
+    """recurrent cell: gru or lstm"""
+    head: tuple[int, ...] = (256, 256)
+    """hidden layer sizes of the action head (after the recurrent layer)"""
+    eval_batch_size: int = 32
+    """episodes per batch when evaluating whole test episodes"""
+    exp_name: str = "bc"
+    """experiment name used in the run name"""
+
+
+@dataclasses.dataclass
+class BCOutput:
+    """What :meth:`GRUBCModel.forward` returns (normalized units)."""
+
+    action: torch.Tensor
+    h: torch.Tensor
+    state: torch.Tensor
+
+
+class GRUBCModel(nn.Module):
+    """Recurrent BC policy: FC(ReLU) encoder -> GRU/LSTM -> MLP head (state and recurrent output) -> action."""
+
+    def __init__(self, state_size: int, action_size: int, encoder: Sequence[int] = (128,), hidden: int = 128, cell: str = "gru", head: Sequence[int] = (256, 256)):
+        super().__init__()
+        self.causal = True
+        self.primitive_names: list[str] = []
+        self.recurrent = RecurrentEncoder(state_size, encoder, hidden, cell=cell)
+        self.head = mlp(state_size + hidden, head, action_size)
+
+    policy_modes = ("blend",)
+    """closed-loop modes (one: the network's action)"""
+
+    def initial_state(self, batch: int) -> torch.Tensor:
+        return self.recurrent.initial_state(batch)
+
+    def predict_batch(self, batch) -> BCOutput:
+        """Outputs on a padded :class:`~trainers.core.data.Batch` (evaluation)."""
+        return self(batch.states, batch.mask)
+
+    def act(self, x: torch.Tensor, state: torch.Tensor, mode: str, sketch=None):
+        """One control step ``(n, F) -> (n, A)``: ``(action, new state, None)``."""
+        out = self(x[:, None, :], None, state)
+        return out.action[:, 0], out.state, None
+
+    def forward(self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None) -> BCOutput:
+        h, new_state = self.recurrent(states, mask, state)
+        return BCOutput(self.head(torch.cat([states, h], dim=-1)), h, new_state)
+
+
+def fit_bc(cfg: BCConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
+    """Train the plain recurrent BC policy; returns it and a summary with test metrics."""
+    dataset = dataset if dataset is not None else datasets.load(cfg.data)
+    splits, features, train_all = seeded_setup(cfg, dataset)
+    kwargs = {
+        "state_size": features.size,
+        "action_size": int(dataset.episodes[0].actions.shape[1]),
+        "encoder": list(cfg.encoder),
+        "hidden": cfg.hidden,
+        "cell": cfg.cell,
+        "head": list(cfg.head),
+    }
+    trained = TrainedModel.for_dataset(
+        "bc_gru",
+        GRUBCModel(**kwargs),
+        kwargs,
+        cfg,
+        dataset,
+        splits["train"],
+        [],
+        features,
+        fit_state_normalizer(features, train_all),
+        Normalizer.fit([e.actions for e in train_all]),
+    )
+    return fit_sequence_model(cfg, dataset, trained, splits, _bc_loss, desc=f"bc s{cfg.seed}")
+
+
+def _bc_loss(model: GRUBCModel, batch, state):
+    out = model(batch.states, batch.mask, state)
+    return masked_mse(out.action, batch.actions, batch.mask), out.state

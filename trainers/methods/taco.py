@@ -1,0 +1,245 @@
+"""TACO (Shiarlis et al. 2018): sketch-aligned sub-policies with stop heads (``pico-train fit --method taco-mlp|taco-rnn``).
+
+Each primitive ``k`` of the dataset has a sub-policy with a Gaussian action
+likelihood ``pi_k(a | s) = N(mu_k(s), action_std^2 I)`` on normalized actions
+and a stop head ``P_k(stop | s) = sigmoid(stop_k(s))``. Trained on
+``-log p(a_1..T | s_1..T, sketch)``, the sum over every alignment of the
+episode to its task sketch (:func:`taco_log_likelihood`, log space), per step.
+The sketch (the episode's ground-truth order of primitives) is TACO's weak
+supervision; PICO never sees it.
+
+* ``network="mlp"``: ``mu_k``, ``stop_k`` are MLPs on the state (reference sizes 300, 200, 100);
+  ``network="rnn"``: a causal GRU over the trajectory feeds them (its output next to the state).
+* Labels (offline): the argmax of the forward-backward posterior over sketch positions,
+  summed per primitive (maximizes the expected number of correctly labeled steps); the
+  action is the labeled sub-policy's mean.
+* Closed loop (:meth:`TacoModel.act`): run the sub-policy at the current sketch position
+  until its stop head says stop (p > 0.5), then advance along the task's sketch, which
+  the env reads from the observation (``pico_gym.task_sketch``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from pico_gym import datasets
+from trainers.core.alignment import monotonic_log_likelihood, monotonic_posteriors
+from trainers.core.checkpoint import TrainedModel
+from trainers.core.data import Normalizer, fit_state_normalizer
+from trainers.core.loop import TrainConfig, seeded_setup
+from trainers.core.nets import RecurrentEncoder, StackedMLP
+from trainers.core.sequence_fit import fit_sequence_model
+
+__all__ = ["TacoConfig", "TacoModel", "TacoOutput", "env_defaults", "fit_taco", "gather_positions", "taco_log_likelihood", "taco_loss"]
+
+
+def taco_log_likelihood(
+    action_logp: torch.Tensor,
+    stop_logits: torch.Tensor,
+    lengths: torch.Tensor,
+    sketch_lengths: torch.Tensor,
+) -> torch.Tensor:
+    """TACO log-likelihood of each episode given its sketch, summed over alignments: ``(B,)``.
+
+    Inputs are ``(B, T, L)``, indexed by sketch position ``l`` (not by primitive id):
+    ``action_logp[b, t, l] = log pi_{sketch[l]}(a_t | s_t)`` and ``stop_logits[b, t, l]`` is
+    the logit of sketch position ``l``'s sub-policy stopping when it sees ``s_t``. A path
+    ``z`` scores ``sum_t action_logp[t, z_t]`` plus, for every step after the first,
+    ``logsigmoid(stop_logits[t, z_{t-1}])`` if it advanced there, else
+    ``logsigmoid(-stop_logits[t, z_{t-1}])``; there is no terminal stop term.
+    ``lengths`` / ``sketch_lengths``: integer ``(B,)``; padding as in trainers.core.alignment.
+    """
+    if stop_logits.shape != action_logp.shape:
+        raise ValueError(f"stop_logits has shape {tuple(stop_logits.shape)}, expected action_logp's {tuple(action_logp.shape)}")
+    stay, advance = F.logsigmoid(-stop_logits), F.logsigmoid(stop_logits)
+    return monotonic_log_likelihood(action_logp, stay, advance, lengths, sketch_lengths)
+
+
+def gather_positions(per_primitive: torch.Tensor, sketch: torch.Tensor) -> torch.Tensor:
+    """``(B, T, K, ...) -> (B, T, L, ...)``: entry ``l`` is primitive ``sketch[b, l]``'s (padding ``-1`` reads primitive 0)."""
+    B, T, K = per_primitive.shape[:3]
+    idx = sketch.clamp(min=0).view(B, 1, -1, *([1] * (per_primitive.dim() - 3)))
+    return per_primitive.gather(2, idx.expand(B, T, idx.shape[2], *per_primitive.shape[3:]))
+
+
+def positions_to_primitives(per_position: torch.Tensor, sketch: torch.Tensor, sketch_lengths: torch.Tensor, num: int) -> torch.Tensor:
+    """``(B, T, L) -> (B, T, K)``: sum the entries of the sketch positions that hold each primitive."""
+    B, T, L = per_position.shape
+    valid = (torch.arange(L)[None] < sketch_lengths[:, None]).to(per_position.dtype)
+    out = per_position.new_zeros(B, T, num)
+    return out.scatter_add_(2, sketch.clamp(min=0)[:, None, :].expand(B, T, L), per_position * valid[:, None, :])
+
+
+@dataclasses.dataclass
+class TacoConfig(TrainConfig):
+    """TACO: one sub-policy (Gaussian action likelihood + stop head) per primitive, aligned to each demo's task sketch."""
+
+    network: str = "mlp"
+    """sub-policy inputs: 'mlp' (the state) or 'rnn' (the state and a causal GRU's output over the trajectory)"""
+    hidden: tuple[int, ...] = (300, 200, 100)
+    """hidden layer sizes of each sub-policy MLP (the reference's)"""
+    rnn_encoder: tuple[int, ...] = (128,)
+    """with network='rnn': FC(ReLU) layers before the GRU"""
+    rnn_hidden: int = 128
+    """with network='rnn': GRU state size"""
+    action_std: float = 0.6
+    """std of each sub-policy's Gaussian action likelihood, in normalized action units (the reference's 0.6)"""
+    lr: float = 2e-3
+    """Adam learning rate (the reference's)"""
+    batch_size: int = 6
+    """episodes per minibatch (the reference's)"""
+    epochs: int = 100
+    """maximum number of epochs (early stopping on the validation negative log-likelihood)"""
+    patience: int = 10
+    """early stopping: stop after this many epochs without a lower validation negative log-likelihood"""
+    eval_batch_size: int = 32
+    """episodes per batch when evaluating whole test episodes"""
+    exp_name: str = "taco"
+    """experiment name used in the run name"""
+
+    def __post_init__(self):
+        if self.network not in ("mlp", "rnn"):
+            raise ValueError(f"network must be 'mlp' or 'rnn', got {self.network!r}")
+        if not self.action_std > 0:
+            raise ValueError(f"action_std must be > 0, got {self.action_std}")
+        if self.window is not None:
+            raise ValueError("TACO aligns whole episodes to their sketch: leave --window unset")
+
+
+def env_defaults(env_id: str) -> dict[str, Any]:
+    """TACO's per-env defaults: the reference settings everywhere (whole episodes, 6 per batch)."""
+    return {}
+
+
+@dataclasses.dataclass
+class TacoOutput:
+    """What :meth:`TacoModel.predict_batch` returns (normalized action units)."""
+
+    action: torch.Tensor
+    """the labeled sub-policy's mean action ``(B, T, A)``"""
+    lam: torch.Tensor
+    """posterior probability of each primitive ``(B, T, K)`` given the whole demo and its sketch"""
+    primitive_actions: torch.Tensor
+    """each sub-policy's mean action ``(B, T, K, A)``"""
+
+
+class TacoModel(nn.Module):
+    """``K`` sub-policies, each a mean action and a stop logit, on the state (mlp) or the state and a GRU's output (rnn)."""
+
+    needs_sketch = True
+    """the policy follows the task sketch the env reads from the observation"""
+    policy_modes = ("sketch",)
+    """closed loop: the current sketch position's sub-policy acts until it stops"""
+
+    def __init__(
+        self,
+        state_size: int,
+        action_size: int,
+        primitive_names: Sequence[str],
+        hidden: Sequence[int] = (300, 200, 100),
+        network: str = "mlp",
+        rnn_encoder: Sequence[int] = (128,),
+        rnn_hidden: int = 128,
+        action_std: float = 0.6,
+    ):
+        super().__init__()
+        if network not in ("mlp", "rnn"):
+            raise ValueError(f"network must be 'mlp' or 'rnn', got {network!r}")
+        self.primitive_names = list(primitive_names)
+        self.num = len(self.primitive_names)
+        self.state_size, self.action_size, self.network, self.action_std = int(state_size), int(action_size), network, float(action_std)
+        self.causal = True
+        self.recurrent = RecurrentEncoder(state_size, rnn_encoder, rnn_hidden) if network == "rnn" else None
+        in_size = state_size + (self.recurrent.out_size if self.recurrent is not None else 0)
+        self.policies = StackedMLP(self.num, in_size, hidden, action_size + 1)  # last output: the stop logit
+
+    def heads(self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None):
+        """``(B, T, F) -> (mu (B, T, K, A), stop logits (B, T, K), recurrent state or None)``."""
+        x, new_state = states, None
+        if self.recurrent is not None:
+            h, new_state = self.recurrent(states, mask, state)
+            x = torch.cat([states, h], -1)
+        out = self.policies(x)
+        return out[..., :-1], out[..., -1], new_state
+
+    def position_scores(self, batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(action_logp, stop_logits)`` indexed by sketch position ``(B, T, L)``, and the means ``(B, T, K, A)``."""
+        mu, stop, _ = self.heads(batch.states, batch.mask)
+        var = self.action_std**2
+        # log N(a; mu_k, std^2 I) of every primitive, summed over the action dims
+        logp = -0.5 * ((batch.actions.unsqueeze(2) - mu) ** 2).sum(-1) / var - self.action_size * (math.log(self.action_std) + 0.5 * math.log(2 * math.pi))
+        return gather_positions(logp, batch.sketch), gather_positions(stop, batch.sketch), mu
+
+    def log_likelihood(self, batch) -> torch.Tensor:
+        """``log p(a_1..T | s_1..T, sketch)`` of each episode of a padded batch ``(B,)``."""
+        action_logp, stop_logits, _ = self.position_scores(batch)
+        return taco_log_likelihood(action_logp, stop_logits, batch.lengths, batch.sketch_lengths)
+
+    def predict_batch(self, batch) -> TacoOutput:
+        """Posterior labels over the sketch and the labeled sub-policy's action, for each step of a padded batch."""
+        action_logp, stop_logits, mu = self.position_scores(batch)
+        post = monotonic_posteriors(action_logp, F.logsigmoid(-stop_logits), F.logsigmoid(stop_logits), batch.lengths, batch.sketch_lengths)
+        lam = positions_to_primitives(post, batch.sketch, batch.sketch_lengths, self.num)
+        label = lam.argmax(-1)
+        action = mu.gather(2, label[..., None, None].expand(*label.shape, 1, self.action_size)).squeeze(2)
+        return TacoOutput(action, lam, mu)
+
+    # ---- closed loop ----
+    def initial_state(self, batch: int) -> torch.Tensor:
+        """Zero state ``(1, batch, H + 1)``: the GRU's state (rnn), then the sketch position (a float, 0 = first)."""
+        h = self.recurrent.initial_state(batch) if self.recurrent is not None else torch.zeros(1, batch, 0)
+        return torch.cat([h, h.new_zeros(*h.shape[:-1], 1)], -1)
+
+    def act(self, x: torch.Tensor, state: torch.Tensor, mode: str, sketch: torch.Tensor | None = None):
+        """One control step on normalized states ``(n, F)`` following ``sketch`` ``(n, L)``: ``(action, new state, lambda)``.
+
+        The sub-policy at the current position sees ``s_t``; if its stop head fires (p > 0.5)
+        and the sketch has a next position, the next sub-policy acts on this step (the
+        alignment's convention: a transition into step ``t`` is decided at ``s_t``).
+        """
+        if sketch is None:
+            raise ValueError("a TACO policy needs the task sketch")
+        n = x.shape[0]
+        rows = torch.arange(n)
+        pos = state[0, :, -1].round().long().clamp(0, sketch.shape[1] - 1)
+        mu, stop, new_rnn = self.heads(x[:, None, :], None, state[..., :-1] if self.recurrent is not None else None)
+        mu, stop = mu[:, 0], stop[:, 0]
+        advance = (stop[rows, sketch[rows, pos]] > 0) & (pos < sketch.shape[1] - 1)
+        pos = pos + advance.long()
+        current = sketch[rows, pos]
+        h = new_rnn if new_rnn is not None else state[..., :0]
+        new_state = torch.cat([h, pos.to(h.dtype).view(1, n, 1)], -1)
+        return mu[rows, current], new_state, F.one_hot(current, self.num).to(x.dtype)
+
+
+def taco_loss(model: TacoModel, batch, state=None) -> tuple[torch.Tensor, None]:
+    """Negative log-likelihood per step of a padded batch (whole episodes; no state is carried)."""
+    ll = model.log_likelihood(batch)
+    return -ll.sum() / batch.lengths.sum().clamp(min=1), None
+
+
+def fit_taco(cfg: TacoConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
+    """Train TACO on the train split (early stopping on the validation NLL); returns the model and a summary with the test metrics."""
+    dataset = dataset if dataset is not None else datasets.load(cfg.data)
+    splits, features, train_all = seeded_setup(cfg, dataset)
+    kwargs = {
+        "state_size": features.size,
+        "action_size": int(dataset.episodes[0].actions.shape[1]),
+        "primitive_names": list(dataset.primitive_names),
+        "hidden": list(cfg.hidden),
+        "network": cfg.network,
+        "rnn_encoder": list(cfg.rnn_encoder),
+        "rnn_hidden": cfg.rnn_hidden,
+        "action_std": cfg.action_std,
+    }
+    trained = TrainedModel.for_dataset(
+        "taco", TacoModel(**kwargs), kwargs, cfg, dataset, splits["train"], dataset.primitive_names, features,
+        fit_state_normalizer(features, train_all), Normalizer.fit([e.actions for e in train_all]),
+    )
+    return fit_sequence_model(cfg, dataset, trained, splits, taco_loss, desc=f"taco-{cfg.network} s{cfg.seed}", monitor="val_loss")
