@@ -203,3 +203,17 @@ def test_ctc_is_not_a_policy(synthetic):
     trained, _ = _fit("ctc", "mlp", synthetic, epochs=1)
     with pytest.raises(ValueError, match="not a policy|bidirectional"):
         PicoPolicy(trained)
+
+
+def test_forward_selected_equals_the_gathered_full_forward():
+    from trainers.core.nets import StackedMLP
+
+    net = StackedMLP(5, 6, (7, 8), 3)
+    x = torch.randn(2, 4, 6)
+    which = torch.tensor([[4, 0, 4], [1, 2, 3]])
+    full = net(x)
+    sel = net.forward_selected(x, which)
+    assert sel.shape == (2, 4, 3, 3)
+    for b in range(2):
+        for l in range(3):
+            assert torch.allclose(sel[b, :, l], full[b, :, which[b, l]], atol=1e-6)

@@ -7,6 +7,7 @@ that split, then fits PICO::
     python -m trainers.experiments library DATA --seeds 0 1 2 3 4          # frozen pretrained library
     python -m trainers.experiments gap DATA --seeds 0 1 2 3 4              # + each primitive replaced by a gap primitive
     python -m trainers.experiments closed-loop DATA --seeds 0 --episodes 100 [--features control]
+    python -m trainers.experiments baselines DATA --seeds 0 1 2 3 4 --workers 2   # TACO, CTC (MLP, RNN) on each seed's split
 
 Extra ``--set key=value`` pairs override PicoConfig fields (e.g. ``--set epochs=100``).
 """
@@ -27,7 +28,10 @@ from trainers.methods.library import PretrainConfig, pretrain_library
 from trainers.core.config import config_from_dict
 from trainers.methods.pico import PicoConfig, env_defaults, fit_pico
 
-__all__ = ["main", "run_library_experiment"]
+__all__ = ["BASELINES", "main", "run_baselines_experiment", "run_library_experiment"]
+
+#: the paper's baselines, in its table's order
+BASELINES = ("taco-mlp", "taco-rnn", "ctc-mlp", "ctc-rnn")
 
 
 def _fmt(values: list[float]) -> str:
@@ -56,7 +60,7 @@ def _map_seeds(fn, args: list[tuple], workers: int) -> list[Any]:
     import multiprocessing as mp
 
     with mp.get_context("spawn").Pool(min(workers, len(args))) as pool:
-        return pool.starmap(fn, args)
+        return pool.starmap(fn, args, chunksize=1)
 
 
 def run_library_experiment(
@@ -122,6 +126,45 @@ def run_closed_loop(
     return table
 
 
+def _method_seed(data: str, method: str, seed: int, run_dir: str, overrides: dict[str, Any], progress: bool, stamp: str, episodes: int) -> dict[str, Any]:
+    """One registered method on seed ``seed``'s split (``seed = split_seed``), with the method's per-env defaults; test metrics.
+
+    With ``episodes`` > 0 a model that acts is also rolled out closed loop (``evaluate_policy``, env seeds from 10,000 + seed).
+    """
+    from trainers.core.policy import PicoPolicy, evaluate_closed_loop
+    from trainers.core.registry import get_method
+
+    spec = get_method(method)
+    ds = datasets.load(data)
+    cfg = config_from_dict(spec.config_class, {**spec.defaults_for(ds.env_id), **overrides})
+    cfg = dataclasses.replace(cfg, **dict(spec.preset), data=data, seed=seed, split_seed=seed, run_dir=run_dir, progress=progress,
+                              name=f"exp{stamp}__{method}__s{seed}")
+    trained, s = spec.fit_function(cfg, ds)
+    out = {"method": method, "seed": seed, "run": s["run"], "epochs": s["epochs_run"], **{k: s["test"][k] for k in ("label_accuracy", "action_mse") if k in s["test"]}}
+    if episodes > 0 and hasattr(trained.model, "act"):
+        r = evaluate_closed_loop(PicoPolicy(trained), episodes=episodes, seed=10_000 + seed)
+        out.update(success_rate=r["success_rate"], outcomes=r["outcomes"])
+    print(f"{method} seed {seed}: " + ", ".join(f"{k} {v:.4g}" for k, v in out.items() if isinstance(v, float)) + f" ({s['run']})", flush=True)
+    return out
+
+
+def run_baselines_experiment(
+    data: str, methods: list[str], seeds: list[int], run_dir: str, overrides: dict[str, Any], progress: bool = True, workers: int = 1, episodes: int = 0
+) -> dict[str, Any]:
+    """Every method x seed (independent jobs, ``workers`` processes), then a mean +- std table per method."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    jobs = [(data, m, s, run_dir, overrides, progress and workers <= 1, stamp, episodes) for m in methods for s in seeds]
+    rows = _map_seeds(_method_seed, jobs, workers)
+    cols = ["label_accuracy", "action_mse"] + (["success_rate"] if any("success_rate" in r for r in rows) else [])
+    lines = [f"{data}: {len(seeds)} seeds {seeds}", f"{'method':<10s} " + " ".join(f"{c:>20s}" for c in cols)]
+    for m in methods:
+        mine = [r for r in rows if r["method"] == m]
+        lines.append(f"{m:<10s} " + " ".join(f"{_fmt([r[c] for r in mine if c in r]) if any(c in r for r in mine) else '-':>20s}" for c in cols))
+    table = "\n".join(lines)
+    print(table)
+    return {"rows": rows, "table": table}
+
+
 def _parse_set(items: list[str]) -> dict[str, Any]:
     out = {}
     for it in items:
@@ -135,22 +178,33 @@ def _parse_set(items: list[str]) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("experiment", choices=["library", "gap", "closed-loop"], help="which experiment")
+    p.add_argument("experiment", choices=["library", "gap", "closed-loop", "baselines"], help="which experiment")
+    p.add_argument("--methods", nargs="+", default=list(BASELINES), help="baselines: registered methods to run (trainers.core.registry)")
     p.add_argument("data", help="dataset file (.npz)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="seeds (and train/test splits)")
     p.add_argument("--features", default=None, help="feature set (default: the env's 'paper' set; use 'control' for dial closed loop)")
-    p.add_argument("--episodes", type=int, default=100, help="closed-loop episodes per seed")
+    p.add_argument("--episodes", type=int, default=None, help="closed-loop episodes per seed (default: 100 for closed-loop, 0 = none for baselines)")
     p.add_argument("--run-dir", default="runs", help="parent folder of the runs")
-    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="PicoConfig overrides (JSON values)")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides (JSON values): PicoConfig's, or with baselines every method's")
     p.add_argument("--out", default=None, help="also append the table to this file")
+    p.add_argument("--json", default=None, help="baselines: also write every run's metrics to this JSON file")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     p.add_argument("--workers", type=int, default=1, help="seeds run in this many processes at once (same results)")
     p.add_argument("--mode", choices=["blend", "argmax"], default=None, help="closed loop: blended or most-likely primitive's action (default: argmax on the dial, blend elsewhere)")
     a = p.parse_args(argv)
     overrides = _parse_set(a.set)
-    if a.experiment == "closed-loop":
-        table = run_closed_loop(a.data, a.seeds, a.episodes, a.run_dir, overrides, a.features, not a.no_progress, a.workers, a.mode)
+    if a.features is not None:
+        overrides.setdefault("features", a.features)
+    if a.experiment == "baselines":
+        res = run_baselines_experiment(a.data, a.methods, a.seeds, a.run_dir, overrides, not a.no_progress, a.workers, a.episodes or 0)
+        table = res["table"]
+        if a.json:
+            Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
+    elif a.experiment == "closed-loop":
+        overrides.pop("features", None)
+        table = run_closed_loop(a.data, a.seeds, 100 if a.episodes is None else a.episodes, a.run_dir, overrides, a.features, not a.no_progress, a.workers, a.mode)
     else:
+        overrides.pop("features", None)
         table = run_library_experiment(a.data, a.seeds, a.experiment == "gap", a.run_dir, overrides, a.features, not a.no_progress, a.workers)["table"]
     if a.out:
         with open(a.out, "a") as fh:

@@ -72,6 +72,23 @@ class StackedMLP(nn.Module):
             h = torch.baddbmm(b[:, None, :], torch.relu(h), W)
         return h.transpose(0, 1).reshape(*lead, K, self.out_size)
 
+    def forward_selected(self, x: torch.Tensor, which: torch.Tensor) -> torch.Tensor:
+        """Only the networks ``which`` ``(B, L)`` of each sequence: ``x`` ``(B, T, in)`` -> ``(B, T, L, out)``.
+
+        Entry ``[b, t, l]`` equals ``forward(x)[b, t, which[b, l]]``, at ``L / K`` of the cost (TACO evaluates
+        only the sub-policies of each demo's sketch). Networks with per-network ``inputs`` are not supported.
+        """
+        if self.inputs is not None:
+            raise ValueError("forward_selected needs networks that share their input (inputs=None)")
+        B, T, _ = x.shape
+        L = which.shape[1]
+        idx = which.reshape(-1)
+        h = x.unsqueeze(1).expand(B, L, T, self.in_size).reshape(B * L, T, self.in_size)
+        h = torch.baddbmm(self.biases[0][idx][:, None, :], h, self.weights[0][idx])
+        for W, b in zip(list(self.weights)[1:], list(self.biases)[1:]):
+            h = torch.baddbmm(b[idx][:, None, :], torch.relu(h), W[idx])
+        return h.reshape(B, L, T, self.out_size).transpose(1, 2)
+
     def select(self, keep: Sequence[int]) -> "StackedMLP":
         """A new StackedMLP holding copies of networks ``keep`` (in that order)."""
         rows = None if self.inputs is None else [self.inputs[int(k)] for k in keep]

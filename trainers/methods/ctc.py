@@ -92,7 +92,11 @@ class CTCConfig(TrainConfig):
 
 
 def env_defaults(env_id: str) -> dict[str, Any]:
-    """CTC's per-env defaults: the reference settings everywhere."""
+    """CTC's per-env epoch budgets (the reference trained 200 epochs; these fit 5 seeds on 2 CPU cores, docs/results.md)."""
+    if "Husky" in env_id:
+        return {"epochs": 40, "patience": 5}
+    if "Dial" in env_id:
+        return {"epochs": 20, "patience": 4, "bc_epochs": 20}
     return {}
 
 

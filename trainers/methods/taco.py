@@ -113,7 +113,11 @@ class TacoConfig(TrainConfig):
 
 
 def env_defaults(env_id: str) -> dict[str, Any]:
-    """TACO's per-env defaults: the reference settings everywhere (whole episodes, 6 per batch)."""
+    """TACO's per-env epoch budgets (the reference trained 400 epochs; these fit 5 seeds on 2 CPU cores, docs/results.md)."""
+    if "Husky" in env_id:
+        return {"epochs": 40, "patience": 5}
+    if "Dial" in env_id:
+        return {"epochs": 12, "patience": 3}
     return {}
 
 
@@ -159,31 +163,40 @@ class TacoModel(nn.Module):
         in_size = state_size + (self.recurrent.out_size if self.recurrent is not None else 0)
         self.policies = StackedMLP(self.num, in_size, hidden, action_size + 1)  # last output: the stop logit
 
+    def _policy_inputs(self, states: torch.Tensor, mask: torch.Tensor | None, state: torch.Tensor | None):
+        """What the sub-policies read ``(B, T, F [+ H])`` and the new recurrent state (rnn) or None."""
+        if self.recurrent is None:
+            return states, None
+        h, new_state = self.recurrent(states, mask, state)
+        return torch.cat([states, h], -1), new_state
+
     def heads(self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None):
         """``(B, T, F) -> (mu (B, T, K, A), stop logits (B, T, K), recurrent state or None)``."""
-        x, new_state = states, None
-        if self.recurrent is not None:
-            h, new_state = self.recurrent(states, mask, state)
-            x = torch.cat([states, h], -1)
+        x, new_state = self._policy_inputs(states, mask, state)
         out = self.policies(x)
         return out[..., :-1], out[..., -1], new_state
 
-    def position_scores(self, batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(action_logp, stop_logits)`` indexed by sketch position ``(B, T, L)``, and the means ``(B, T, K, A)``."""
-        mu, stop, _ = self.heads(batch.states, batch.mask)
+    def _action_logp(self, actions: torch.Tensor, mu: torch.Tensor) -> torch.Tensor:
+        """``log N(a; mu, std^2 I)`` summed over the action dims: ``actions (B, T, A)``, ``mu (B, T, N, A)`` -> ``(B, T, N)``."""
         var = self.action_std**2
-        # log N(a; mu_k, std^2 I) of every primitive, summed over the action dims
-        logp = -0.5 * ((batch.actions.unsqueeze(2) - mu) ** 2).sum(-1) / var - self.action_size * (math.log(self.action_std) + 0.5 * math.log(2 * math.pi))
-        return gather_positions(logp, batch.sketch), gather_positions(stop, batch.sketch), mu
+        const = self.action_size * (math.log(self.action_std) + 0.5 * math.log(2 * math.pi))
+        return -0.5 * ((actions.unsqueeze(2) - mu) ** 2).sum(-1) / var - const
+
+    def position_scores(self, batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(action_logp, stop_logits)`` indexed by sketch position ``(B, T, L)``; only the sketch's sub-policies run."""
+        x, _ = self._policy_inputs(batch.states, batch.mask, None)
+        out = self.policies.forward_selected(x, batch.sketch.clamp(min=0))
+        return self._action_logp(batch.actions, out[..., :-1]), out[..., -1]
 
     def log_likelihood(self, batch) -> torch.Tensor:
         """``log p(a_1..T | s_1..T, sketch)`` of each episode of a padded batch ``(B,)``."""
-        action_logp, stop_logits, _ = self.position_scores(batch)
+        action_logp, stop_logits = self.position_scores(batch)
         return taco_log_likelihood(action_logp, stop_logits, batch.lengths, batch.sketch_lengths)
 
     def predict_batch(self, batch) -> TacoOutput:
         """Posterior labels over the sketch and the labeled sub-policy's action, for each step of a padded batch."""
-        action_logp, stop_logits, mu = self.position_scores(batch)
+        mu, stop, _ = self.heads(batch.states, batch.mask)
+        action_logp, stop_logits = gather_positions(self._action_logp(batch.actions, mu), batch.sketch), gather_positions(stop, batch.sketch)
         post = monotonic_posteriors(action_logp, F.logsigmoid(-stop_logits), F.logsigmoid(stop_logits), batch.lengths, batch.sketch_lengths)
         lam = positions_to_primitives(post, batch.sketch, batch.sketch_lengths, self.num)
         label = lam.argmax(-1)
