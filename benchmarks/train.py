@@ -1,10 +1,13 @@
-"""Training throughput of PICO vs. a plain GRU BC model of the same size, and PicoPolicy.predict latency.
+"""Training throughput of PICO vs. a plain GRU BC model of the same size and vs. every registered method, and PicoPolicy.predict latency.
 
 Prints timesteps per second of one forward+backward+Adam step over truncated
 BPTT windows (Husky-like shapes by default: 52 state features, 7-D actions,
 3 primitives, 8 episodes x 200-step windows), the PICO/BC ratio (target <= 1.5),
 the per-step latency of ``PicoPolicy.predict`` for one env (target well under 1 ms), and the speed of the
 bidirectional (offline) encoder, ``trainers.core.nets.BidirectionalRNN`` against torch's GRU on packed sequences.
+``--methods`` adds one forward+backward+Adam pass of each registered method's own loss with its
+default sizes (TACO and CTC on whole episodes, as they train; PICO and BC in windows), in steps per
+second and as a ratio to PICO's, measured in the same run.
 
     python benchmarks/train.py                     # synthetic Husky-shaped data
     python benchmarks/train.py --data data/husky.npz
@@ -18,9 +21,13 @@ import time
 import numpy as np
 import torch
 
-from trainers.methods.bc import GRUBCModel
-from trainers.methods.pico import PicoModel
+from trainers.core.data import Batch
 from trainers.core.loop import masked_mse
+from trainers.core.registry import METHODS
+from trainers.methods.bc import GRUBCModel, _bc_loss
+from trainers.methods.ctc import CTCModel, ctc_loss
+from trainers.methods.pico import PicoModel, pico_loss
+from trainers.methods.taco import TacoModel, taco_loss
 
 
 def n_params(m: torch.nn.Module) -> int:
@@ -57,6 +64,55 @@ def throughput(model, x, a, mask, window: int, repeats: int) -> float:
     for _ in range(repeats):
         epoch()
     return repeats * int(mask.sum()) / (time.perf_counter() - t0)
+
+
+def _segment_labels(B: int, T: int, K: int) -> torch.Tensor:
+    """Each episode runs through primitives 0..K-1 in order, in K equal segments."""
+    return (torch.arange(T)[None].expand(B, T) * K // T).long()
+
+
+def method_batches(x, a, mask, K: int, window: int | None):
+    """The minibatches one pass of a method sees: whole episodes, or ``window``-step chunks carrying the state."""
+    B, T = mask.shape
+    y = _segment_labels(B, T, K)
+    sketch = torch.arange(K)[None].expand(B, K).contiguous()
+    if window is None:
+        return [Batch(x, a, y, mask, mask.sum(1), sketch=sketch, sketch_lengths=torch.full((B,), K))]
+    return [Batch(x[:, s : s + window], a[:, s : s + window], y[:, s : s + window], mask[:, s : s + window], mask[:, s : s + window].sum(1),
+                  carry=s > 0, sketch=sketch, sketch_lengths=torch.full((B,), K)) for s in range(0, T, window)]
+
+
+def loss_throughput(model, loss_fn, batches, repeats: int) -> float:
+    """Steps per second of forward + backward + Adam of ``loss_fn(model, batch, state)`` over ``batches``."""
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+
+    def epoch():
+        state = None
+        for b in batches:
+            loss, state = loss_fn(model, b, state if b.carry else None)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            state = None if state is None else state.detach()
+
+    epoch()  # warm-up
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        epoch()
+    return repeats * sum(int(b.mask.sum()) for b in batches) / (time.perf_counter() - t0)
+
+
+def registered_method_models(F: int, A: int, K: int, hidden: int, primitive_hidden, frozen: bool) -> dict[str, tuple]:
+    """``{method: (model, loss, whole episodes?)}`` for every trainable method of the registry, at its default sizes."""
+    names = [f"p{k}" for k in range(K)]
+    return {
+        "pico": (PicoModel(F, A, names, [], encoder=(128,), hidden=hidden, primitive_hidden=primitive_hidden, freeze_library=frozen), pico_loss, False),
+        "bc": (GRUBCModel(F, A), _bc_loss, False),
+        "taco-mlp": (TacoModel(F, A, names, network="mlp"), taco_loss, True),
+        "taco-rnn": (TacoModel(F, A, names, network="rnn"), taco_loss, True),
+        "ctc-mlp": (CTCModel(F, A, names, network="mlp"), ctc_loss, True),
+        "ctc-rnn": (CTCModel(F, A, names, network="rnn"), ctc_loss, True),
+    }
 
 
 def predict_latency(model: PicoModel, F: int, steps: int = 2000) -> float:
@@ -120,6 +176,7 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=3, help="interleaved PICO/BC rounds (best of each is reported)")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--frozen", action="store_true", help="freeze the library (the paper's first experiment)")
+    p.add_argument("--methods", action="store_true", help="also every registered method's training throughput against PICO's")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -150,6 +207,17 @@ def main() -> None:
         tp_pico = max(tp_pico, throughput(pico, x, a, mask, args.window, args.repeats))
         tp_bc = max(tp_bc, throughput(bc, x, a, mask, args.window, args.repeats))
     print(f"train throughput: PICO {tp_pico:,.0f} steps/s, GRU BC {tp_bc:,.0f} steps/s, ratio BC/PICO {tp_bc / tp_pico:.2f} (target <= 1.5)")
+    if args.methods:
+        models = registered_method_models(F, A, K, args.hidden, args.primitive_hidden, args.frozen)
+        missing = {n for n, spec in METHODS.items() if spec.command is None} - set(models)
+        assert not missing, f"benchmark has no model for registered methods {sorted(missing)}"
+        rates = {}
+        for _ in range(args.rounds):  # interleaved rounds, best of each
+            for name, (model, loss_fn, whole) in models.items():
+                tp = loss_throughput(model, loss_fn, method_batches(x, a, mask, K, None if whole else args.window), args.repeats)
+                rates[name] = max(rates.get(name, 0.0), tp)
+        print("train throughput by method (own loss, default sizes; whole episodes for TACO/CTC): " + ", ".join(
+            f"{n} {r:,.0f} steps/s ({r / rates['pico']:.2f}x PICO)" for n, r in rates.items()))
     lat = predict_latency(pico.eval(), F)
     print(f"PicoPolicy.predict latency (1 env): {lat * 1e3:.3f} ms/step (target well under 1 ms)")
     ours, packed = bidirectional_speed()

@@ -33,7 +33,7 @@ from trainers.core.checkpoint import TrainedModel, load_checkpoint
 from trainers.core.config import config_to_dict
 from trainers.core.data import default_feature_set, make_splits, resolve_features
 
-__all__ = ["TrainConfig", "Run", "filter_by_noise", "masked_mse", "run_name", "seeded_setup", "seed_everything", "train_loop", "split_train_val"]
+__all__ = ["TrainConfig", "Run", "filter_by_noise", "masked_mse", "run_name", "seeded_setup", "window_defaults", "seed_everything", "train_loop", "split_train_val"]
 
 
 @dataclasses.dataclass
@@ -85,6 +85,15 @@ def seed_everything(seed: int, threads: int = 1) -> None:
     torch.manual_seed(seed)
     torch.set_num_threads(max(1, int(threads)))
     torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+def window_defaults(env_id: str) -> dict[str, Any]:
+    """Defaults of recurrent training on an env's demos: long Husky demos (1000-1800 steps) use 200-step truncated BPTT, 8 per batch; dial demos (about 200 steps) train as full sequences, 32 per batch."""
+    if "Husky" in env_id:
+        return {"window": 200, "batch_size": 8, "epochs": 60}
+    if "Dial" in env_id:
+        return {"window": None, "batch_size": 32, "epochs": 80}
+    return {}
 
 
 def seeded_setup(cfg: TrainConfig, dataset: datasets.DemoDataset):

@@ -33,7 +33,7 @@ from pico_gym import datasets
 from trainers.core.checkpoint import CheckpointError, TrainedModel
 from trainers.core.data import Normalizer, default_feature_set, feature_field_indices, fit_state_normalizer, make_splits, resolve_features
 from trainers.core.evaluation import predict_sequences
-from trainers.core.loop import TrainConfig, masked_mse, seed_everything
+from trainers.core.loop import TrainConfig, masked_mse, seed_everything, window_defaults
 from trainers.core.nets import RecurrentEncoder, SlotRecurrentEncoder, StackedMLP
 from trainers.core.sequence_fit import fit_sequence_model
 from trainers.methods.library import PretrainConfig, train_primitives
@@ -130,12 +130,8 @@ def mixture_nll(logits: torch.Tensor, primitive_actions: torch.Tensor, target: t
 
 
 def env_defaults(env_id: str) -> dict[str, Any]:
-    """Per-env defaults: long Husky demos use 200-step truncated BPTT; dial demos train as full sequences."""
-    if "Husky" in env_id:
-        return {"window": 200, "batch_size": 8, "epochs": 60}
-    if "Dial" in env_id:
-        return {"window": None, "batch_size": 32, "epochs": 80}
-    return {}
+    """Per-env defaults: :func:`~trainers.core.loop.window_defaults` (Husky: 200-step truncated BPTT; dial: full sequences)."""
+    return window_defaults(env_id)
 
 
 def blend_actions(lam: torch.Tensor, primitive_actions: torch.Tensor) -> torch.Tensor:
