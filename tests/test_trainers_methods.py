@@ -139,14 +139,15 @@ def _taco_with_stops(stop_bias):
     return m.eval()
 
 
-def test_taco_policy_runs_a_sub_policy_until_it_stops_then_advances():
+@pytest.mark.parametrize("mode", ["median", "threshold"])
+def test_taco_policy_runs_a_sub_policy_until_it_stops_then_advances(mode):
     x = torch.zeros(2, 4)
     sketch = torch.tensor([[0, 1, 2], [2, 1, 0]])
     m = _taco_with_stops([-5.0, 5.0, -5.0])  # a never stops, b stops at once, c never stops
     state = m.initial_state(2)
     acting = []
     for _ in range(3):
-        a, state, lam = m.act(x, state, "sketch", sketch)
+        a, state, lam = m.act(x, state, mode, sketch)
         acting.append(a[:, 0].round().long().tolist())
         assert torch.equal(lam.argmax(-1), a[:, 0].round().long())
     assert acting == [[0, 2], [0, 2], [0, 2]]  # neither a nor c stops
@@ -154,7 +155,7 @@ def test_taco_policy_runs_a_sub_policy_until_it_stops_then_advances():
     state = m.initial_state(2)
     acting = []
     for _ in range(3):
-        a, state, _ = m.act(x, state, "sketch", sketch)
+        a, state, _ = m.act(x, state, mode, sketch)
         acting.append(a[:, 0].round().long().tolist())
     # one advance per step at most; b then holds; the last position never advances
     assert acting == [[1, 1], [1, 1], [1, 1]]
@@ -162,15 +163,30 @@ def test_taco_policy_runs_a_sub_policy_until_it_stops_then_advances():
     state = m.initial_state(1)
     acting = []
     for _ in range(4):
-        a, state, _ = m.act(x[:1], state, "sketch", sketch[:1])
+        a, state, _ = m.act(x[:1], state, mode, sketch[:1])
         acting.append(int(a[0, 0].round()))
     assert acting == [1, 2, 2, 2]
+
+
+def test_taco_median_mode_stops_where_the_hazard_adds_up_to_one_half():
+    # p = sigmoid(-3) = 0.047 per step: threshold mode never stops; the median of the geometric
+    # stopping time is the first n with 1 - (1 - p)^n >= 1/2, n = ceil(log 0.5 / log(1 - p)) = 15
+    x, sketch = torch.zeros(1, 4), torch.tensor([[0, 1, 2]])
+    p = 1 / (1 + math.exp(3.0))
+    n = math.ceil(math.log(0.5) / math.log(1 - p))
+    for mode, expected in (("median", [0] * (n - 1) + [1] * (40 - n + 1)), ("threshold", [0] * 40)):
+        m = _taco_with_stops([-3.0, -30.0, -30.0])
+        state, acting = m.initial_state(1), []
+        for _ in range(40):
+            a, state, _ = m.act(x, state, mode, sketch)
+            acting.append(int(a[0, 0].round()))
+        assert acting == expected, mode
 
 
 def test_taco_closed_loop_on_the_dial_reads_the_sketch_from_the_env(dial_data, tmp_path, capsys):
     trained, _ = fit_taco(TacoConfig(epochs=1, run_dir="", progress=False, hidden=(32,)), dial_data)
     policy = PicoPolicy(trained)
-    assert policy.mode == "sketch"
+    assert policy.mode == "median"
     env = gym.make(DIAL)
     obs, _ = env.reset(seed=7)
     assert pico_gym.task_sketch(DIAL, obs).tolist() == list(env.unwrapped.task)
@@ -178,10 +194,10 @@ def test_taco_closed_loop_on_the_dial_reads_the_sketch_from_the_env(dial_data, t
     for t in range(5):
         action, state = policy.predict(obs, state, np.array([t == 0]))
         assert action.shape == env.action_space.shape and np.all(np.abs(action) <= 1)
-        assert policy.last_lambda.argmax() == env.unwrapped.task[int(state[0, 0, -1])]
+        assert policy.last_lambda.argmax() == env.unwrapped.task[int(state[0, 0, -2])]
         obs, *_ = env.step(action)
     # episode_start resets the sketch position
-    state[..., -1] = 3.0
+    state[..., -2] = 3.0
     policy.predict(obs, state, np.array([True]))
     assert policy.last_lambda.argmax() in (env.unwrapped.task[0], env.unwrapped.task[1])
     r = evaluate_closed_loop(policy, episodes=2, n_envs=2, seed=1)
@@ -189,7 +205,10 @@ def test_taco_closed_loop_on_the_dial_reads_the_sketch_from_the_env(dial_data, t
     run = tmp_path / "taco"
     trained.save(run / "best.pt")
     assert main(["rollout", str(run), "--episodes", "1"]) == 0
-    assert "(sketch)" in capsys.readouterr().out
+    assert "(median)" in capsys.readouterr().out
+    assert main(["rollout", str(run), "--episodes", "1", "--mode", "threshold"]) == 0
+    assert main(["rollout", str(run), "--episodes", "1", "--mode", "blend"]) == 2  # not a TACO mode
+    assert "policy modes" in capsys.readouterr().err
     env.close()
 
 

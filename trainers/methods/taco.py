@@ -14,8 +14,9 @@ supervision; PICO never sees it.
   summed per primitive (maximizes the expected number of correctly labeled steps); the
   action is the labeled sub-policy's mean.
 * Closed loop (:meth:`TacoModel.act`): run the sub-policy at the current sketch position
-  until its stop head says stop (p > 0.5), then advance along the task's sketch, which
-  the env reads from the observation (``pico_gym.task_sketch``).
+  until it stops (``median``: its modelled probability of having stopped reaches 1/2;
+  ``threshold``: this step's stop probability exceeds 1/2), then advance along the task's
+  sketch, which the env reads from the observation (``pico_gym.task_sketch``).
 """
 
 from __future__ import annotations
@@ -138,8 +139,8 @@ class TacoModel(nn.Module):
 
     needs_sketch = True
     """the policy follows the task sketch the env reads from the observation"""
-    policy_modes = ("sketch",)
-    """closed loop: the current sketch position's sub-policy acts until it stops"""
+    policy_modes = ("median", "threshold")
+    """closed loop: the current sketch position's sub-policy acts until it stops (by the median of its stopping time, or p > 1/2)"""
 
     def __init__(
         self,
@@ -205,29 +206,40 @@ class TacoModel(nn.Module):
 
     # ---- closed loop ----
     def initial_state(self, batch: int) -> torch.Tensor:
-        """Zero state ``(1, batch, H + 1)``: the GRU's state (rnn), then the sketch position (a float, 0 = first)."""
+        """Zero state ``(1, batch, H + 2)``: the GRU's state (rnn), the sketch position (a float, 0 = first), and the
+        log-probability that the current sub-policy has not stopped yet (0 = it just started)."""
         h = self.recurrent.initial_state(batch) if self.recurrent is not None else torch.zeros(1, batch, 0)
-        return torch.cat([h, h.new_zeros(*h.shape[:-1], 1)], -1)
+        return torch.cat([h, h.new_zeros(*h.shape[:-1], 2)], -1)
 
     def act(self, x: torch.Tensor, state: torch.Tensor, mode: str, sketch: torch.Tensor | None = None):
         """One control step on normalized states ``(n, F)`` following ``sketch`` ``(n, L)``: ``(action, new state, lambda)``.
 
-        The sub-policy at the current position sees ``s_t``; if its stop head fires (p > 0.5)
-        and the sketch has a next position, the next sub-policy acts on this step (the
-        alignment's convention: a transition into step ``t`` is decided at ``s_t``).
+        The sub-policy at the current position sees ``s_t`` and gives its stop probability ``p_t``.
+        ``mode="median"`` (the default) advances once the probability that it has stopped by now,
+        ``1 - prod (1 - p)`` over its steps so far, reaches 1/2: the median of the stopping time the
+        stop head models as a per-step hazard (a boundary the demos leave uncertain spreads the hazard
+        thin: on the Husky the reach head never exceeds p = 0.03). ``mode="threshold"`` advances when
+        ``p_t > 1/2`` itself. Either way the next sub-policy acts on this step (the alignment's
+        convention: a transition into step ``t`` is decided at ``s_t``), at most one position per
+        step, and the last position never advances.
         """
         if sketch is None:
             raise ValueError("a TACO policy needs the task sketch")
         n = x.shape[0]
         rows = torch.arange(n)
-        pos = state[0, :, -1].round().long().clamp(0, sketch.shape[1] - 1)
-        mu, stop, new_rnn = self.heads(x[:, None, :], None, state[..., :-1] if self.recurrent is not None else None)
+        pos = state[0, :, -2].round().long().clamp(0, sketch.shape[1] - 1)
+        log_survival = state[0, :, -1]
+        mu, stop, new_rnn = self.heads(x[:, None, :], None, state[..., :-2] if self.recurrent is not None else None)
         mu, stop = mu[:, 0], stop[:, 0]
-        advance = (stop[rows, sketch[rows, pos]] > 0) & (pos < sketch.shape[1] - 1)
+        logit = stop[rows, sketch[rows, pos]]
+        log_survival = log_survival + F.logsigmoid(-logit)
+        stops = log_survival <= math.log(0.5) if mode == "median" else logit > 0
+        advance = stops & (pos < sketch.shape[1] - 1)
         pos = pos + advance.long()
+        log_survival = torch.where(advance, torch.zeros_like(log_survival), log_survival)
         current = sketch[rows, pos]
         h = new_rnn if new_rnn is not None else state[..., :0]
-        new_state = torch.cat([h, pos.to(h.dtype).view(1, n, 1)], -1)
+        new_state = torch.cat([h, torch.stack([pos.to(h.dtype), log_survival.to(h.dtype)], -1).view(1, n, 2)], -1)
         return mu[rows, current], new_state, F.one_hot(current, self.num).to(x.dtype)
 
 
