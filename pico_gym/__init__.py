@@ -49,20 +49,45 @@ def make_expert(env: gym.Env):
     return base.make_expert()
 
 
+def env_ids() -> list[str]:
+    """The registered pico_gym env ids (those of :data:`ENV_SPECS`)."""
+    return [s[0] for s in ENV_SPECS]
+
+
+def _env_class_or_none(env_id: str):
+    from pico_gym.envs.base import PicoMujocoGoalEnv
+
+    if env_id not in gym.registry:
+        return None
+    cls = gym.envs.registration.load_env_creator(gym.registry[env_id].entry_point)
+    return cls if isinstance(cls, type) and issubclass(cls, PicoMujocoGoalEnv) else None
+
+
+def env_class(env_id: str) -> type:
+    """The pico_gym env class registered under ``env_id``, resolved from the registry without making an env.
+
+    Its class attributes are the env's facts (``action_size``, ``obs_layout``, ``primitive_names``).
+    Raises ``ValueError`` listing the pico_gym envs when ``env_id`` is not one (e.g. ``CartPole-v1``).
+    """
+    cls = _env_class_or_none(env_id)
+    if cls is None:
+        what = "not a pico_gym env" if env_id in gym.registry else "an unknown env id"
+        raise ValueError(f"{env_id!r} is {what}; pico_gym envs are {env_ids()}")
+    return cls
+
+
 def task_sketch(env_id: str, observation: dict) -> "np.ndarray":
     """The task sketch (primitive labels in order, ``(..., L)`` int64) of a registered env's (batched) observation.
 
     Read by the env class itself (``PicoMujocoGoalEnv.task_sketch``), resolved from the registry
     without making an env.
     """
-    from pico_gym.envs.base import PicoMujocoGoalEnv
-
     if env_id not in gym.registry:
-        raise KeyError(f"unknown env id {env_id!r}; pico_gym envs are {[s[0] for s in ENV_SPECS]}")
-    cls = gym.envs.registration.load_env_creator(gym.registry[env_id].entry_point)
-    if not (isinstance(cls, type) and issubclass(cls, PicoMujocoGoalEnv)):
+        raise KeyError(f"unknown env id {env_id!r}; pico_gym envs are {env_ids()}")
+    cls = _env_class_or_none(env_id)
+    if cls is None:
         raise TypeError(f"{env_id} is not a pico_gym env")
     return cls.task_sketch(observation)
 
 
-__all__ = ["ENV_SPECS", "make_expert", "task_sketch", "__version__"]
+__all__ = ["ENV_SPECS", "env_class", "env_ids", "make_expert", "task_sketch", "__version__"]

@@ -226,8 +226,9 @@ def collect(
     """
     import pico_gym
 
-    if env_id not in gym.registry:
-        raise ValueError(f"unknown env id {env_id!r}; pico_gym envs are {[s[0] for s in pico_gym.ENV_SPECS]}")
+    pico_gym.env_class(env_id)  # ValueError listing the pico_gym envs (e.g. for CartPole-v1)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     d = defaults_for(env_id)
     episodes = d["episodes"] if episodes is None else int(episodes)
     noise = d["noise"] if noise is None else noise

@@ -3,22 +3,32 @@
 A dataset is one ``.npz`` file (a deflated zip of ``.npy`` arrays) that ``numpy.load``
 opens with ``allow_pickle=False``. Episodes are stored concatenated along time
 with an offsets array; metadata is one JSON string. Files are written
-atomically (temporary file + ``os.replace``) with fixed zip timestamps, so the
-same data always gives the same bytes.
+atomically (:func:`pico_gym.files.atomic_write`: temporary file + rename; a killed
+writer's leftover temporary is removed by the next write) with fixed zip timestamps,
+so the same data always gives the same bytes.
+
+Loading refuses what would train silently on garbage: a non-finite observation or
+action (the error names the field, episode and step) and action or observation
+widths that do not match the metadata or the registered env's spaces. A loaded
+dataset carries the sha256 of its file (``DemoDataset.sha256``), which a training
+run records and ``pico-train eval`` / ``dart`` / ``dagger`` check.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import io
 import json
 import os
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+import pico_gym
+from pico_gym.files import atomic_write, sha256_file
 
 FORMAT_NAME = "pico_gym.demos"
 FORMAT_VERSION = 1
@@ -77,11 +87,16 @@ class Episode:
 
 @dataclasses.dataclass(eq=False)
 class DemoDataset:
-    """Episodes plus metadata and named splits (lists of episode indices)."""
+    """Episodes plus metadata and named splits (lists of episode indices).
+
+    ``sha256`` is the hash of the file the dataset was loaded from or last saved to
+    (``None`` for a dataset built in memory): what a training run records.
+    """
 
     episodes: list[Episode]
     metadata: dict[str, Any]
     splits: dict[str, np.ndarray]
+    sha256: str | None = None
 
     @property
     def env_id(self) -> str:
@@ -143,37 +158,35 @@ def split_indices(n: int, fractions: dict[str, float], seed: int) -> dict[str, n
 # ---------------------------------------------------------------- writing
 
 
-def _write_npz_deterministic(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    """Write ``arrays`` as a deflated npz with fixed timestamps, atomically.
+def _write_npz_deterministic(path: Path, arrays: dict[str, np.ndarray], overwrite: bool = True) -> str:
+    """Write ``arrays`` as a deflated npz with fixed timestamps, atomically; returns the file's sha256.
 
     (The goal vectors are mostly one-hot and compress >20x; deflate level 1 keeps saving fast.)
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            with zipfile.ZipFile(fh, mode="w", compression=zipfile.ZIP_DEFLATED, compresslevel=1, allowZip64=True) as zf:
-                for key, value in arrays.items():
-                    buf = io.BytesIO()
-                    np.lib.format.write_array(buf, np.asarray(value), allow_pickle=False)
-                    info = zipfile.ZipInfo(key + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
-                    info.external_attr = 0o644 << 16
-                    zf.writestr(info, buf.getvalue(), compress_type=zipfile.ZIP_DEFLATED, compresslevel=1)
-            fh.flush()
-            os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; datasets are ordinary files
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    digest = hashlib.sha256()
+
+    def write(fh) -> None:
+        with zipfile.ZipFile(fh, mode="w", compression=zipfile.ZIP_DEFLATED, compresslevel=1, allowZip64=True) as zf:
+            for key, value in arrays.items():
+                buf = io.BytesIO()
+                np.lib.format.write_array(buf, np.asarray(value), allow_pickle=False)
+                info = zipfile.ZipInfo(key + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+                info.external_attr = 0o644 << 16
+                zf.writestr(info, buf.getvalue(), compress_type=zipfile.ZIP_DEFLATED, compresslevel=1)
+        fh.seek(0)  # hash what was written, before it is renamed into place
+        while block := fh.read(1 << 20):
+            digest.update(block)
+
+    atomic_write(path, write, overwrite=overwrite, mode=0o666)  # datasets are ordinary files (not 0600)
+    return digest.hexdigest()
 
 
-def save(dataset: DemoDataset, path: str | os.PathLike) -> Path:
-    """Write ``dataset`` to ``path`` (``.npz``) atomically; returns the path."""
+def save(dataset: DemoDataset, path: str | os.PathLike, overwrite: bool = True) -> Path:
+    """Write ``dataset`` to ``path`` (``.npz``) atomically; returns the path.
+
+    With ``overwrite=False`` an existing file is never replaced (``FileExistsError``, also when the
+    file appears while this one is written). Sets ``dataset.sha256`` to the written file's hash.
+    """
     path = Path(path)
     if path.suffix != ".npz":
         raise ValueError(f"dataset path must end in .npz, got {str(path)!r}")
@@ -202,7 +215,7 @@ def save(dataset: DemoDataset, path: str | os.PathLike) -> Path:
         if idx.size and (idx.min() < 0 or idx.max() >= len(eps)):
             raise ValueError(f"split {name!r} has indices outside 0..{len(eps) - 1}")
         arrays[f"split.{name}"] = idx
-    _write_npz_deterministic(path, arrays)
+    dataset.sha256 = _write_npz_deterministic(path, arrays, overwrite=overwrite)
     return path
 
 
@@ -217,12 +230,14 @@ def load(path: str | os.PathLike) -> DemoDataset:
     Raises:
         FileNotFoundError: no such file.
         DatasetError: the file is truncated or corrupted, not a pico_gym
-            dataset, or of an unsupported format version (the message names
-            the file and the problem).
+            dataset, of an unsupported format version, holds a non-finite
+            observation or action, or arrays whose widths do not match its
+            metadata or its env (the message names the file and the problem).
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"dataset file not found: {str(path)!r}")
+    sha256 = sha256_file(path)
     try:
         with np.load(path, allow_pickle=False) as z:
             files = set(z.files)
@@ -247,7 +262,70 @@ def load(path: str | os.PathLike) -> DemoDataset:
         raise
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
         raise DatasetError(f"{path}: truncated or corrupted dataset file ({type(exc).__name__}: {exc})") from exc
-    return _from_arrays(path, meta, arrays)
+    dataset = _from_arrays(path, meta, arrays)
+    dataset.sha256 = sha256
+    return dataset
+
+
+#: the float arrays a dataset must hold finite values in (DAgger's noise level is NaN by design)
+_FINITE = ("actions", "executed_actions") + tuple(f"{p}.{k}" for p in ("obs", "final_obs") for k in OBS_KEYS)
+
+
+def _describe_entry(key: str, column: int, meta: dict) -> str:
+    """``observations['observation'] field 'joint_pos' [2]`` for a column of a stored entry."""
+    kind, _, obs_key = key.partition(".")
+    if not obs_key:
+        return f"{key}[{column}]"
+    label = f"{'observations' if kind == 'obs' else 'final_observation'}[{obs_key!r}]"
+    if obs_key == "observation":
+        start = 0
+        for f in meta.get("obs_layout", []):
+            if start <= column < start + int(f["size"]):
+                return f"{label} field {f['name']!r} [{column - start}]"
+            start += int(f["size"])
+    return f"{label}[{column}]"
+
+
+def _check_finite(path: Path, meta: dict, a: dict[str, np.ndarray], offsets: np.ndarray) -> None:
+    for key in _FINITE:
+        x = a[key]
+        if not np.issubdtype(x.dtype, np.floating):
+            raise DatasetError(f"{path}: entry {key!r} has dtype {x.dtype}, expected floats")
+        finite = np.isfinite(x)
+        if finite.all():
+            continue
+        first = tuple(np.argwhere(~finite)[0])
+        row, column = int(first[0]), int(first[1]) if len(first) > 1 else 0
+        where = _describe_entry(key, column, meta)
+        if key.startswith("final_obs."):
+            at = f"episode {row} (its final observation)"
+        else:
+            ep = int(np.searchsorted(offsets, row, side="right") - 1)
+            at = f"episode {ep}, step {row - int(offsets[ep])}"
+        raise DatasetError(f"{path}: non-finite value {x[first]} in {where} at {at}; "
+                           f"{int((~finite).sum())} non-finite value(s) in {key!r}; re-collect or repair the dataset")
+
+
+def _check_widths(path: Path, meta: dict, a: dict[str, np.ndarray]) -> None:
+    """Action and observation widths agree with each other, the metadata and the registered env."""
+    for key in ("actions", "executed_actions", *(f"obs.{k}" for k in OBS_KEYS)):
+        if a[key].ndim != 2:
+            raise DatasetError(f"{path}: entry {key!r} has shape {a[key].shape}, expected (steps, width)")
+    width = a["actions"].shape[1]
+    if a["executed_actions"].shape[1] != width:
+        raise DatasetError(f"{path}: executed_actions have {a['executed_actions'].shape[1]} dims, actions {width}")
+    if "action_size" in meta and int(meta["action_size"]) != width:
+        raise DatasetError(f"{path}: actions have {width} dims, the metadata's action_size is {meta['action_size']}")
+    obs_width = a["obs.observation"].shape[1]
+    if "obs_layout" in meta and sum(int(f["size"]) for f in meta["obs_layout"]) != obs_width:
+        raise DatasetError(f"{path}: observations have {obs_width} values, the metadata's obs_layout {sum(int(f['size']) for f in meta['obs_layout'])}")
+    env_id = meta.get("env_id")
+    if env_id in pico_gym.env_ids():
+        cls = pico_gym.env_class(env_id)
+        if width != cls.action_size:
+            raise DatasetError(f"{path}: actions have {width} dims, but {env_id}'s action space has {cls.action_size}")
+        if obs_width != cls.obs_layout.size:
+            raise DatasetError(f"{path}: observations have {obs_width} values, but {env_id}'s observation has {cls.obs_layout.size}")
 
 
 def _from_arrays(path: Path, meta: dict, a: dict[str, np.ndarray]) -> DemoDataset:
@@ -264,6 +342,8 @@ def _from_arrays(path: Path, meta: dict, a: dict[str, np.ndarray]) -> DemoDatase
     for k in per_episode:
         if a[k].shape[0] != n:
             raise DatasetError(f"{path}: entry {k!r} has {a[k].shape[0]} episodes, offsets say {n}")
+    _check_widths(path, meta, a)
+    _check_finite(path, meta, a, offsets)
     episodes = []
     for i in range(n):
         s = slice(int(offsets[i]), int(offsets[i + 1]))

@@ -11,13 +11,15 @@ recorded ``actions`` are the clean expert actions, as in the ``.npz`` file.
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
 
 from pico_gym.datasets.format import OBS_KEYS, DemoDataset
+from pico_gym.files import OutputError, check_writable_folder
 
-__all__ = ["export_minari"]
+__all__ = ["check_minari_output", "export_minari", "minari_dataset_path"]
 
 
 def _require_minari():
@@ -30,13 +32,38 @@ def _require_minari():
     return EpisodeBuffer, create_dataset_from_buffers
 
 
-def export_minari(dataset: DemoDataset, dataset_id: str, root: str | os.PathLike | None = None):
+def minari_dataset_path(dataset_id: str, root: str | os.PathLike | None = None) -> Path:
+    """The folder Minari keeps ``dataset_id`` in: ``root`` or ``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets``, then the id."""
+    base = root if root is not None else os.environ.get("MINARI_DATASETS_PATH") or Path.home() / ".minari" / "datasets"
+    return Path(base) / dataset_id
+
+
+def check_minari_output(dataset_id: str, root: str | os.PathLike | None = None, overwrite: bool = False) -> Path:
+    """Check before the work that ``dataset_id`` can be written: the extra is installed, the id is well formed,
+    no such dataset exists (unless ``overwrite``) and its folder is writable; returns the dataset's folder."""
+    _require_minari()
+    from minari.dataset.minari_dataset import parse_dataset_id
+
+    try:
+        parse_dataset_id(dataset_id)
+    except ValueError:
+        raise OutputError(f"--out {dataset_id!r} is not a Minari dataset id: with --format minari give one like 'pico_gym/dial/expert-v0' "
+                          "((namespace/)name-vN); for a .npz file use --format npz") from None
+    folder = minari_dataset_path(dataset_id, root)
+    if folder.exists() and not overwrite:
+        raise OutputError(f"Minari dataset {dataset_id!r} exists ({str(folder)!r}); pass --overwrite to replace it, or pick another id")
+    check_writable_folder(folder.parent, f"Minari dataset {dataset_id!r}", "--minari-root")
+    return folder
+
+
+def export_minari(dataset: DemoDataset, dataset_id: str, root: str | os.PathLike | None = None, overwrite: bool = False):
     """Write ``dataset`` as the Minari dataset ``dataset_id`` (e.g. ``"pico_gym/dial/expert-v0"``).
 
     Args:
         dataset: a loaded or freshly collected :class:`DemoDataset`.
         dataset_id: Minari id, ``(namespace/)(env_name/)name-vN``.
         root: Minari's datasets folder (default: ``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets``).
+        overwrite: replace an existing dataset of that id (it is kept until the new one is written).
 
     Returns:
         the ``minari.MinariDataset``.
@@ -78,13 +105,21 @@ def export_minari(dataset: DemoDataset, dataset_id: str, root: str | os.PathLike
     if root is not None:
         Path(root).mkdir(parents=True, exist_ok=True)
         os.environ["MINARI_DATASETS_PATH"] = str(root)
+    folder = minari_dataset_path(dataset_id, root)
+    backup = None
+    if not overwrite and folder.exists():
+        raise FileExistsError(f"Minari dataset {dataset_id!r} exists ({str(folder)!r}); pass overwrite=True to replace it")
+    if folder.exists():  # set aside, not deleted, until the new dataset is written
+        backup = folder.with_name(f".{folder.name}.{os.getpid()}.replaced")
+        os.replace(folder, backup)
+    written = False
     try:
         env = gym.make(dataset.env_id, **dataset.metadata.get("env_kwargs", {}))
         names = ", ".join(dataset.primitive_names)
         with warnings.catch_warnings():
             # Minari advises setting a code permalink / contact email / separate eval env: none applies
             warnings.filterwarnings("ignore", message=r"`(code_permalink|author_email|eval_env)` is set to None")
-            return create_dataset_from_buffers(
+            result = create_dataset_from_buffers(
                 dataset_id=dataset_id,
                 buffer=buffers,
                 env=env,
@@ -97,7 +132,16 @@ def export_minari(dataset: DemoDataset, dataset_id: str, root: str | os.PathLike
                 ),
                 data_format="hdf5",
             )
+            written = True
+            return result
     finally:
+        if not written and folder.exists():  # a partly written dataset is garbage
+            shutil.rmtree(folder, ignore_errors=True)
+        if backup is not None:
+            if written:
+                shutil.rmtree(backup, ignore_errors=True)
+            else:
+                os.replace(backup, folder)
         if root is not None:
             if old is None:
                 os.environ.pop("MINARI_DATASETS_PATH", None)

@@ -17,6 +17,8 @@ import dataclasses
 import importlib
 import io
 import math
+import os
+import sys
 from importlib import resources
 from typing import Any, ClassVar, Sequence
 
@@ -33,6 +35,7 @@ __all__ = [
     "ObsField",
     "ObservationLayout",
     "PicoMujocoGoalEnv",
+    "NoDisplayError",
     "ScriptedExpert",
     "SimulationDivergedError",
     "asset_path",
@@ -43,6 +46,21 @@ __all__ = [
 
 class SimulationDivergedError(RuntimeError):
     """The physics produced non-finite or exploding state (MuJoCo bad QACC)."""
+
+
+class NoDisplayError(RuntimeError):
+    """``render_mode="human"`` was asked for where there is no display to open a window on."""
+
+
+def _check_display() -> None:
+    """Raise :class:`NoDisplayError` on an X11/Wayland system without a display (before GLFW is touched:
+    GLFW aborts the whole process there, with a C assertion no Python code can catch)."""
+    if os.name == "posix" and sys.platform != "darwin" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise NoDisplayError(
+            "render_mode='human' opens a window, but neither DISPLAY nor WAYLAND_DISPLAY is set (no display); "
+            "render offscreen instead with render_mode='rgb_array' (headless: MUJOCO_GL=egl, or MUJOCO_GL=osmesa without a GPU), "
+            "or run under a display (e.g. xvfb-run)"
+        )
 
 
 def asset_path(filename: str) -> str:
@@ -172,6 +190,8 @@ class PicoMujocoGoalEnv(GoalEnv):
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 25}
+    reset_options: ClassVar[tuple[str, ...]] = ()
+    """the keys ``reset(options=...)`` understands (none by default); any other key is a ``ValueError``"""
 
     model_file: ClassVar[str]
     n_substeps: ClassVar[int]
@@ -189,6 +209,8 @@ class PicoMujocoGoalEnv(GoalEnv):
     def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 360):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        if render_mode == "human":
+            _check_display()
         self.model = mujoco.MjModel.from_xml_path(asset_path(self.model_file))
         self.data = mujoco.MjData(self.model)
         self.render_mode = render_mode
@@ -256,6 +278,12 @@ class PicoMujocoGoalEnv(GoalEnv):
         return float(self.model.opt.timestep) * self.n_substeps
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        unknown = sorted(set(options or {}) - set(self.reset_options))
+        if unknown:
+            raise ValueError(
+                f"{type(self).__name__}.reset: unknown option(s) {unknown}; "
+                + (f"known options are {list(self.reset_options)}" if self.reset_options else "this env takes no reset options")
+            )
         super().reset(seed=seed)
         mujoco.mj_resetData(self.model, self.data)
         self._reset_sim()
@@ -330,6 +358,8 @@ class PicoMujocoGoalEnv(GoalEnv):
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gym.make")
             return None
         if self._renderer is None:
+            if self.render_mode == "human":
+                _check_display()
             from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
 
             self._renderer = MujocoRenderer(

@@ -115,8 +115,10 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
     ``gym.make("pico_gym/HuskyUR5ReachGraspLift-v0", render_mode=None, width=480, height=360)``
 
     * ``reward_type``: ``"sparse"`` or ``"dense"``.
-    * ``render_mode``: ``None``, ``"rgb_array"``, ``"depth_array"`` or ``"human"``.
+    * ``render_mode``: ``None``, ``"rgb_array"``, ``"depth_array"`` or ``"human"`` (a window: without a
+      display ``gym.make`` raises ``NoDisplayError``; use ``"rgb_array"`` with ``MUJOCO_GL=egl`` headless).
     * ``width``, ``height``: size of rendered frames in pixels.
+    * ``reset(options=...)`` takes no options (an unknown key is a ``ValueError``).
 
     ## Version History
 

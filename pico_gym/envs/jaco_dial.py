@@ -141,7 +141,9 @@ class JacoDialEnv(PicoMujocoGoalEnv):
 
     ## Arguments
 
-    ``gym.make("pico_gym/JacoDial-v0", render_mode=None, width=480, height=360)``.
+    ``gym.make("pico_gym/JacoDial-v0", render_mode=None, width=480, height=360)``
+    (``render_mode="human"`` needs a display, else ``NoDisplayError``: use ``"rgb_array"`` with
+    ``MUJOCO_GL=egl`` headless; ``reset(options=...)`` takes no options, an unknown key is a ``ValueError``).
     Control period 40 ms = 20 physics steps of 2 ms; the observation's key vectors are
     computed from the kinematics of the observed joint angles (refreshed after the
     physics steps).
