@@ -24,8 +24,10 @@ method of ``trainers.core.registry.METHODS`` is a ``fit --method``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -38,35 +40,87 @@ __all__ = ["main", "build_parser"]
 # ---------------------------------------------------------------- collect / dataset-info
 
 
+def _at_least(args: argparse.Namespace, minimum: int, *names: str) -> None:
+    """Refuse ``--name`` values below ``minimum`` (unset options are skipped), before any work."""
+    for name in names:
+        v = getattr(args, name, None)
+        if v is not None and v < minimum:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= {minimum}, got {v}")
+
+
+@contextlib.contextmanager
+def _dataset_output(args: argparse.Namespace):
+    """Check ``--out`` before the work (extension, writable folder, ``--overwrite``) and hold it for this command.
+
+    npz: the file is locked (:class:`pico_gym.files.OutputLock`: a second command writing it fails at once),
+    and an existing file needs ``--overwrite`` (checked again under the lock). Minari: the id, the extra
+    and the datasets folder are checked.
+    """
+    from pico_gym.files import OutputLock, check_output_path
+
+    if args.format == "minari":
+        from pico_gym.datasets.minari_export import check_minari_output
+
+        check_minari_output(args.out, args.minari_root, args.overwrite)
+        yield
+        return
+    if args.minari_root is not None:
+        raise ValueError("--minari-root is for --format minari")
+    path = check_output_path(args.out, (".npz",), overwrite=True, what="dataset")
+    with OutputLock(path):
+        check_output_path(path, (".npz",), overwrite=args.overwrite, what="dataset")
+        yield
+
+
 def cmd_collect(args: argparse.Namespace) -> int:
+    import pico_gym
     from pico_gym import datasets
 
+    _at_least(args, 1, "episodes", "workers")
+    _at_least(args, 0, "seed")
+    pico_gym.env_class(args.env_id)  # a clear error listing the pico_gym envs
     d = datasets.defaults_for(args.env_id)
     base = d["noise"]
     noise = datasets.DartNoise(
         levels=tuple(args.noise_levels) if args.noise_levels is not None else base.levels,
         hold_steps=tuple(args.hold_steps) if args.hold_steps is not None else base.hold_steps,
     )
-    ds = datasets.collect(
-        args.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers, only_success=not args.keep_failures, progress=True
-    )
-    return _write_dataset(ds, args)
+    with _dataset_output(args):
+        ds = datasets.collect(
+            args.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers, only_success=not args.keep_failures, progress=True
+        )
+        return _write_dataset(ds, args)
 
 
 def _write_dataset(ds, args: argparse.Namespace) -> int:
-    """Save a collected dataset as ``--format`` says (npz file or Minari dataset) and print its summary."""
+    """Save a collected dataset as ``--format`` says (npz file or Minari dataset) and print its summary.
+
+    If the write fails (disk full, the folder became read-only, the file appeared meanwhile), the data is
+    kept in a fallback .npz in the system temp folder and the error names it: the work is never lost.
+    """
     from pico_gym import datasets
+    from pico_gym.files import OutputError, fallback_path
 
     print(datasets.summarize(ds))
-    if args.format == "minari":
-        from pico_gym.datasets.minari_export import export_minari
+    try:
+        if args.format == "minari":
+            from pico_gym.datasets.minari_export import export_minari
 
-        export_minari(ds, args.out, root=args.minari_root)
-        print(f"saved Minari dataset {args.out!r} (open it with minari.load_dataset)")
-    else:
-        datasets.save(ds, args.out)
-        print(f"saved {args.out}")
-    return 0
+            export_minari(ds, args.out, root=args.minari_root, overwrite=args.overwrite)
+            print(f"saved Minari dataset {args.out!r} (open it with minari.load_dataset)")
+        else:
+            datasets.save(ds, args.out, overwrite=args.overwrite)
+            print(f"saved {args.out}")
+        return 0
+    except (OSError, ValueError, RuntimeError) as exc:
+        failure = f"could not write {args.out} ({type(exc).__name__}: {exc})"
+    keep = fallback_path(Path(args.out).with_suffix(".npz") if args.format == "npz" else Path(args.out.replace("/", "_") + ".npz"))
+    try:
+        datasets.save(ds, keep)
+    except OSError as exc:
+        raise OutputError(f"{failure}; keeping the data in {keep} failed too ({exc}): the {len(ds)} episodes are lost") from None
+    move = f"move it into place with: mv {keep} {args.out}" if args.format == "npz" else "export it with pico_gym.datasets.minari_export.export_minari"
+    raise OutputError(f"{failure}; the {len(ds)} episodes are kept in {keep} ({move})")
 
 
 def _one_thread() -> None:
@@ -81,6 +135,7 @@ def _add_output_options(c: argparse.ArgumentParser) -> None:
     c.add_argument("--out", required=True, help="output dataset file (.npz), or the Minari dataset id with --format minari")
     c.add_argument("--format", choices=("npz", "minari"), default="npz", help="npz: pico_gym's file (docs/dataset.md); minari: a Minari dataset (extra pico_gym[minari])")
     c.add_argument("--minari-root", default=None, help="with --format minari: Minari's datasets folder (default $MINARI_DATASETS_PATH or ~/.minari/datasets)")
+    c.add_argument("--overwrite", action="store_true", help="replace an existing --out (otherwise an existing file or Minari id is an error, before the work)")
 
 
 def cmd_dataset_info(args: argparse.Namespace) -> int:
@@ -156,8 +211,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         if getattr(cfg, "library", None) and "{seed}" in cfg.library:
             cfg = dataclasses.replace(cfg, library=cfg.library.format(seed=seed))
         trained, summary = fit(cfg, dataset)
-        print(f"run: {summary['run']}  ({summary['epochs_run']} epochs, best {summary['monitor']} {summary['best_val']:.5g}, "
-              f"{summary['train_steps_per_s']:.0f} train steps/s)")
+        if summary.get("already_finished"):
+            print(f"run: {summary['run']} had already finished ({summary['already_finished']}, best {summary['monitor']} "
+                  f"{summary['best_val']:.5g}): nothing was trained or written; its saved results follow (raise --epochs to train on)")
+        else:
+            print(f"run: {summary['run']}  ({summary['epochs_run']} epochs, best {summary['monitor']} {summary['best_val']:.5g}, "
+                  f"{summary['train_steps_per_s']:.0f} train steps/s)")
         if spec.command == "pretrain":
             print("test MSE of each primitive on its own steps: " + json.dumps(summary["test"]["primitive_mse"]))
             if summary.get("library"):
@@ -170,84 +229,165 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_eval(args: argparse.Namespace) -> int:
+def _load_trained(args: argparse.Namespace):
+    """The checkpoint of ``args.checkpoint``; a run folder without best.pt falls back to last.pt, and says so."""
+    from trainers.core.checkpoint import TrainedModel, checkpoint_file
+
+    path = checkpoint_file(args.checkpoint)
+    if Path(args.checkpoint).is_dir() and path.name == "last.pt":
+        print(f"pico-train {args.command}: note: {args.checkpoint} has no best.pt; using last.pt "
+              "(the last epoch's weights, not the best validation epoch's)", file=sys.stderr)
+    return TrainedModel.load(path)
+
+
+def _require_policy(tm, args: argparse.Namespace) -> None:
+    """A command that runs a policy refuses a checkpoint that cannot act (a library, CTC, a bidirectional model)."""
+    if not hasattr(tm.model, "act") or not getattr(tm.model, "causal", False):
+        what = "a primitive library (pretrain)" if tm.kind == "library" else f"a {tm.kind!r} model that cannot act as a policy"
+        raise ValueError(f"{args.checkpoint} is {what}; {args.command} needs a causal policy from `pico-train fit` (pico, bc, taco)")
+
+
+def _evaluation_dataset(tm, args: argparse.Namespace):
+    """The dataset a checkpoint is evaluated on: ``--data`` (the user's explicit choice: no hash check), else the
+    one it was trained on, which must still hold the same content (sha256) as at training time. Its env must be
+    the checkpoint's."""
     from pico_gym import datasets
-    from trainers.core.checkpoint import TrainedModel
+
+    if args.data is not None:
+        path = args.data
+    else:
+        path = tm.config.get("data")
+        if not path:
+            raise ValueError(f"{args.checkpoint} does not record its dataset file (trained on a dataset in memory); pass --data")
+    dataset = datasets.load(path)
+    if args.data is None and tm.dataset_sha256 and dataset.sha256 != tm.dataset_sha256:
+        raise ValueError(
+            f"{path} changed since {args.checkpoint} was trained on it: sha256 {tm.dataset_sha256} then, {dataset.sha256} now; "
+            f"retrain, or pass --data {path} to use its new contents anyway"
+        )
+    if dataset.env_id != tm.env_id:
+        raise ValueError(f"{path} is a {dataset.env_id} dataset, {args.checkpoint} a {tm.env_id} model; pass a {tm.env_id} dataset")
+    return path, dataset
+
+
+def _check_json_output(args: argparse.Namespace) -> None:
+    if getattr(args, "json", None):
+        from pico_gym.files import check_output_path
+
+        check_output_path(args.json, overwrite=True, what="JSON", option="--json")
+
+
+def _write_json(path: str, data: Any) -> None:
+    from pico_gym.files import atomic_write
+
+    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
+    atomic_write(path, lambda fh: fh.write(text.encode()))
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
     from trainers.core.data import make_splits
     from trainers.core.evaluation import evaluate, format_report
 
-    tm = TrainedModel.load(args.checkpoint)
+    _at_least(args, 0, "split_seed", "tolerance")
+    _check_json_output(args)
+    tm = _load_trained(args)
     if tm.kind == "library":
-        raise SystemExit("eval: a primitive library has no metacontroller; evaluate a `fit` checkpoint")
-    data_path = args.data or tm.config.get("data")
-    dataset = datasets.load(data_path)
+        raise ValueError(f"{args.checkpoint} is a primitive library (pretrain), it has no metacontroller; evaluate a `fit` checkpoint")
+    data_path, dataset = _evaluation_dataset(tm, args)
     splits = make_splits(dataset, tm.config.get("split_seed") if args.data is None else args.split_seed)
     if args.split not in splits:
-        raise SystemExit(f"eval: dataset has no split {args.split!r}; splits are {sorted(splits)}")
+        raise ValueError(f"dataset has no split {args.split!r}; splits are {sorted(splits)}")
+    if len(splits[args.split]) == 0:
+        raise ValueError(f"split {args.split!r} of {data_path} is empty")
     m = evaluate(tm, [dataset.episodes[i] for i in splits[args.split]], tolerance=args.tolerance)
     print(f"checkpoint: {args.checkpoint} ({tm.kind}, {'causal' if getattr(tm.model, 'causal', False) else 'offline'}), data: {data_path} [{args.split}]")
     print(format_report(m))
     if args.json:
-        Path(args.json).write_text(json.dumps(m, indent=2, sort_keys=True) + "\n")
+        _write_json(args.json, m)
     return 0
+
+
+def _check_video_output(path: str) -> None:
+    """``--video`` is checked before any episode: extension, writable folder, imageio (and ffmpeg for .mp4)."""
+    import importlib.util
+
+    from pico_gym.files import check_output_path
+
+    check_output_path(path, (".mp4", ".gif"), overwrite=True, what="video", option="--video")
+    if importlib.util.find_spec("imageio") is None:
+        raise RuntimeError("--video needs imageio: pip install 'imageio[ffmpeg]' (or pico_gym[video])")
+    if Path(path).suffix.lower() == ".mp4" and importlib.util.find_spec("imageio_ffmpeg") is None:
+        raise RuntimeError("--video .mp4 needs imageio-ffmpeg: pip install imageio-ffmpeg, or give a .gif path")
 
 
 def cmd_rollout(args: argparse.Namespace) -> int:
     from trainers.core.policy import PicoPolicy, evaluate_closed_loop, record_video
 
+    _at_least(args, 1, "episodes", "n_envs", "video_steps")
+    _at_least(args, 0, "seed")
+    if args.video:
+        _check_video_output(args.video)
+    _check_json_output(args)
     _one_thread()
-    policy = PicoPolicy(args.checkpoint, mode=args.mode)
+    tm = _load_trained(args)
+    _require_policy(tm, args)
+    policy = PicoPolicy(tm, mode=args.mode)
     r = evaluate_closed_loop(policy, episodes=args.episodes, n_envs=args.n_envs, seed=args.seed, stop_on_success=args.stop_on_success)
     print(f"{policy.trained.env_id}: {r['episodes']} episodes ({policy.mode})")
     print(f"mean return:    {r['mean_return']:.3f} +- {r['std_return']:.3f}")
     print(f"success rate:   {r['success_rate']:.1%}")
     print(f"episode length: {r['mean_length']:.1f}")
     print("outcomes:       " + ", ".join(f"{k} {v}" for k, v in r["outcomes"].items()))
+    if args.json:
+        _write_json(args.json, r)
     if args.video:
         path = record_video(policy, args.video, seed=args.seed, max_steps=args.video_steps)
         print(f"video: {path}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(r, indent=2) + "\n")
     return 0
 
 
 def cmd_dart(args: argparse.Namespace) -> int:
     from pico_gym import datasets
-    from trainers.core.checkpoint import TrainedModel
     from trainers.dart import estimate_covariance
 
-    tm = TrainedModel.load(args.checkpoint)
-    data_path = args.data or tm.config.get("data")
-    dataset = datasets.load(data_path)
-    cov = estimate_covariance(tm, dataset, split=args.split, isotropic=args.isotropic)
-    print(f"DART covariance from {args.checkpoint} on {data_path} [{args.split}]: trace {np.trace(cov):.5g}, "
-          f"per-dim std {np.sqrt(np.diag(cov)).round(4).tolist()}")
+    _at_least(args, 1, "episodes", "workers")
+    _at_least(args, 0, "seed")
+    tm = _load_trained(args)
+    _require_policy(tm, args)
+    data_path, dataset = _evaluation_dataset(tm, args)
     hold = tuple(args.hold_steps) if args.hold_steps else tuple(dataset.metadata.get("collection", {}).get("noise", {}).get("hold_steps", (1, 1)))
-    noise = datasets.DartNoise(hold_steps=hold, covariance=tuple(tuple(float(v) for v in row) for row in cov))
-    ds = datasets.collect(dataset.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers,
-                          env_kwargs=dataset.metadata.get("env_kwargs"), progress=True)
-    return _write_dataset(ds, args)
+    with _dataset_output(args):
+        cov = estimate_covariance(tm, dataset, split=args.split, isotropic=args.isotropic)
+        print(f"DART covariance from {args.checkpoint} on {data_path} [{args.split}]: trace {np.trace(cov):.5g}, "
+              f"per-dim std {np.sqrt(np.diag(cov)).round(4).tolist()}")
+        noise = datasets.DartNoise(hold_steps=hold, covariance=tuple(tuple(float(v) for v in row) for row in cov))
+        ds = datasets.collect(dataset.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers,
+                              env_kwargs=dataset.metadata.get("env_kwargs"), progress=True)
+        return _write_dataset(ds, args)
 
 
 def cmd_dagger(args: argparse.Namespace) -> int:
-    from pico_gym import datasets
-    from trainers.core.checkpoint import TrainedModel
     from trainers.dagger import aggregate, collect_dagger
 
     if args.format != "npz":
         raise ValueError("an aggregated DAgger dataset is saved as npz only (its train-only episodes have no Minari equivalent)")
+    _at_least(args, 1, "episodes", "takeover_steps")
+    _at_least(args, 0, "seed")
+    if not 0.0 <= args.beta <= 1.0:
+        raise ValueError(f"--beta must be in [0, 1], got {args.beta}")
+    if not (math.isfinite(args.takeover_threshold) and args.takeover_threshold >= 0):
+        raise ValueError(f"--takeover-threshold must be a finite number >= 0, got {args.takeover_threshold}")
     _one_thread()
-    tm = TrainedModel.load(args.checkpoint)
-    data_path = args.data or tm.config.get("data")
-    dataset = datasets.load(data_path)
-    if dataset.env_id != tm.env_id:
-        raise ValueError(f"{data_path} is a {dataset.env_id} dataset, {args.checkpoint} a {tm.env_id} policy")
-    episodes, info = collect_dagger(tm, args.episodes, seed=args.seed, mode=args.mode, beta=args.beta,
-                                    takeover_steps=args.takeover_steps, takeover_threshold=args.takeover_threshold)
-    print(f"DAgger with {args.checkpoint}: the learner succeeded alone in {info['learner_successes']} of {args.episodes} "
-          f"episodes, the expert took over in {info['takeovers']}; {info['steps']} labeled steps")
-    ds = aggregate(dataset, episodes, dict(info, checkpoint=str(args.checkpoint), data=str(data_path)))
-    return _write_dataset(ds, args)
+    tm = _load_trained(args)
+    _require_policy(tm, args)
+    data_path, dataset = _evaluation_dataset(tm, args)
+    with _dataset_output(args):
+        episodes, info = collect_dagger(tm, args.episodes, seed=args.seed, mode=args.mode, beta=args.beta,
+                                        takeover_steps=args.takeover_steps, takeover_threshold=args.takeover_threshold)
+        print(f"DAgger with {args.checkpoint}: the learner succeeded alone in {info['learner_successes']} of {args.episodes} "
+              f"episodes, the expert took over in {info['takeovers']}; {info['steps']} labeled steps")
+        ds = aggregate(dataset, episodes, dict(info, checkpoint=str(args.checkpoint), data=str(data_path)))
+        return _write_dataset(ds, args)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -388,8 +528,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ConfigError, CheckpointError, FileNotFoundError, FileExistsError, KeyError, ValueError, RuntimeError, FloatingPointError) as exc:
-        # DatasetError and ConfigError are ValueErrors; CheckpointError and the video errors RuntimeErrors
+    except (ConfigError, CheckpointError, OSError, KeyError, ValueError, RuntimeError, FloatingPointError) as exc:
+        # DatasetError and ConfigError are ValueErrors; CheckpointError, NoDisplayError and the video errors RuntimeErrors;
+        # OutputError (an output that cannot be written), FileNotFoundError and FileExistsError OSErrors
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"pico-train {args.command}: error: {msg}", file=sys.stderr)
         return 2

@@ -105,6 +105,8 @@ def collect_dagger(
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
     policy = PicoPolicy(trained, mode=mode)
     env = make_env(trained.env_id, trained.env_kwargs, stop_on_success=False)
     expert = pico_gym.make_expert(env)

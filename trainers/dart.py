@@ -20,7 +20,14 @@ __all__ = ["estimate_covariance"]
 
 
 def estimate_covariance(trained: TrainedModel, dataset: DemoDataset, split: str = "test", isotropic: bool = False) -> np.ndarray:
-    """The ``A x A`` DART covariance of ``trained``'s action errors on ``dataset``'s ``split`` demos."""
+    """The ``A x A`` DART covariance of ``trained``'s action errors on ``dataset``'s ``split`` demos.
+
+    ``trained`` must be a policy (a model that acts: not a primitive library) of ``dataset``'s env.
+    """
+    if not hasattr(trained.model, "act"):
+        raise ValueError(f"DART needs a policy's errors; a {trained.kind!r} checkpoint is not a policy (train one with `pico-train fit`)")
+    if dataset.env_id != trained.env_id:
+        raise ValueError(f"the dataset is a {dataset.env_id} dataset, the policy a {trained.env_id} one")
     splits = make_splits(dataset, trained.config.get("split_seed"))
     if split not in splits or len(splits[split]) == 0:
         raise KeyError(f"dataset has no (non-empty) split {split!r}; splits are {sorted(splits)}")

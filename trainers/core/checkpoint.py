@@ -7,11 +7,13 @@ arbitrary code runs on load). Its JSON parts are:
 * ``config``: the method config the model was trained with;
 * ``model``: the keyword arguments that rebuild the network (``kind`` picks the class);
 * ``meta``: env id and kwargs, dataset primitive names, the model's primitive
-  names, the resolved state features, the state/action normalizers and the
-  training episode indices.
+  names, the resolved state features, the state/action normalizers, the
+  training episode indices and the sha256 of the dataset file it was trained on.
 
-Files are written atomically (temporary file + ``os.replace``), so a killed run
-never leaves a half-written checkpoint. ``train_state`` (optimizer, epoch,
+Files are written atomically (:func:`pico_gym.files.atomic_write`: temporary
+file + rename), so a killed run never leaves a half-written checkpoint, and the
+temporary a killed writer leaves behind is removed by the next write. A model with
+a non-finite weight is never written. ``train_state`` (optimizer, epoch,
 early-stopping counters) is present in ``last.pt`` for resuming.
 """
 
@@ -20,18 +22,18 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
 
+from pico_gym.files import atomic_write
 from trainers.core.config import config_to_dict
 from trainers.core.data import Normalizer, ResolvedFeatures
 from trainers.core.registry import model_class
 
-__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "TrainedModel", "build_model", "load_checkpoint", "save_checkpoint"]
+__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "TrainedModel", "build_model", "checkpoint_file", "load_checkpoint", "save_checkpoint"]
 
 CHECKPOINT_FORMAT = "pico_gym.trainers.core.checkpoint"
 CHECKPOINT_VERSION = 1
@@ -51,31 +53,47 @@ def build_model(kind: str, kwargs: dict[str, Any]) -> nn.Module:
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
-    """Atomically write ``payload`` (tensors, numbers, strings, dicts/lists of those) to ``path``."""
+    """Atomically write ``payload`` (tensors, numbers, strings, dicts/lists of those) to ``path``.
+
+    Raises ``FloatingPointError`` (and writes nothing) when a floating tensor of ``payload["state_dict"]``
+    holds a NaN or an infinity: a diverged model is never saved.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **payload}, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    bad = [k for k, v in payload.get("state_dict", {}).items() if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise FloatingPointError(f"refusing to write {path}: the model has non-finite weights in {bad[:5]}{' ...' if len(bad) > 5 else ''}")
+    atomic_write(path, lambda fh: torch.save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **payload}, fh), mode=0o600)
+    return path
+
+
+#: the checkpoint a run folder stands for, in order of preference: the best validation epoch (or the
+#: final model), the primitive library, the last epoch (a run killed before its first improvement)
+RUN_CHECKPOINTS = ("best.pt", "library.pt", "last.pt")
+
+
+def checkpoint_file(path: str | os.PathLike) -> Path:
+    """The file a checkpoint path means: itself, or for a run folder the first of :data:`RUN_CHECKPOINTS` in it.
+
+    Raises :class:`CheckpointError` when there is none. A caller that wants to tell the user about a
+    fallback compares the name (``last.pt``: the last epoch's weights, not the best validation epoch's).
+    """
+    path = Path(path)
+    if path.is_dir():
+        for name in RUN_CHECKPOINTS:
+            if (path / name).is_file():
+                return path / name
+        raise CheckpointError(f"no checkpoint in run folder {str(path)!r} (looked for {', '.join(RUN_CHECKPOINTS)})")
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {str(path)!r}")
     return path
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    """Read a checkpoint safely (``weights_only=True``); raises :class:`CheckpointError` naming the file."""
-    path = Path(path)
-    if path.is_dir():
-        for name in ("best.pt", "library.pt", "last.pt"):
-            if (path / name).is_file():
-                path = path / name
-                break
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint not found: {str(path)!r}")
+    """Read a checkpoint safely (``weights_only=True``); raises :class:`CheckpointError` naming the file.
+
+    A run folder loads its :func:`checkpoint_file` (``best.pt``, else ``library.pt``, else ``last.pt``).
+    """
+    path = checkpoint_file(path)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises RuntimeError, UnpicklingError, EOFError, zip errors...
@@ -108,6 +126,8 @@ class TrainedModel:
     action_norm: Normalizer
     train_episodes: list[int]
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+    dataset_sha256: str | None = None
+    """sha256 of the dataset file trained on (None: trained on a dataset built in memory, or an older checkpoint)"""
 
     @classmethod
     def for_dataset(
@@ -137,6 +157,7 @@ class TrainedModel:
             state_norm=state_norm,
             action_norm=action_norm,
             train_episodes=[int(i) for i in train_idx],
+            dataset_sha256=getattr(dataset, "sha256", None),
         )
 
     def meta(self) -> dict[str, Any]:
@@ -150,6 +171,7 @@ class TrainedModel:
             "action_norm": self.action_norm.to_json(),
             "train_episodes": [int(i) for i in self.train_episodes],
             "extra": self.extra,
+            "dataset_sha256": self.dataset_sha256,
         }
 
     def payload(self, train_state: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -190,6 +212,7 @@ class TrainedModel:
                 action_norm=Normalizer.from_json(meta["action_norm"]),
                 train_episodes=list(meta.get("train_episodes", [])),
                 extra=meta.get("extra", {}),
+                dataset_sha256=meta.get("dataset_sha256"),
             )
         except CheckpointError:
             raise

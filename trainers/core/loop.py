@@ -6,11 +6,28 @@ A run lives in ``<run_dir>/<name>/``:
 * ``metrics.jsonl``: one JSON line per epoch (train loss, val MSE, val label accuracy, time);
 * ``last.pt``: model + optimizer + early-stopping state, rewritten every epoch (resume point);
 * ``best.pt``: the model with the lowest validation MSE so far (what ``eval``/``rollout`` load);
-* ``eval.json``: the final test-split metrics.
+* ``eval.json``: the final test-split metrics (written last: a run with it has finished).
+
+Nothing is written before the first epoch has trained (a run that fails to start
+leaves no folder), and every file is replaced atomically.
 
 Determinism: the weights are initialized under ``torch.manual_seed(seed)`` and
 epoch ``e`` shuffles with ``numpy.random.default_rng([seed, e])``, so a
 resumed run continues exactly as the uninterrupted one would have.
+
+Resuming (``--resume``) refuses changed settings (the error names each changed key
+with the run's value and the new one) and a changed dataset (its sha256). Only
+:data:`RESUME_MAY_CHANGE` may differ: ``--threads`` and ``--progress`` (how it runs),
+``--run-dir`` and ``--data`` (where things are; the dataset's content is checked by
+hash), and ``--epochs``, which may be raised to train on but never set below the
+epochs already run. A finished run (``eval.json``) resumed with nothing left to do
+(its epochs are reached or early stopping ended it) trains and writes nothing and
+says so; resumed with more epochs it trains on, and the stage after training
+(PICO's ``--refit-epochs``, CTC's sub-policies) runs again on the continued model.
+
+A non-finite training loss, gradient norm or weight stops training with
+``FloatingPointError`` before the optimizer step; the run folder keeps the last
+finite epoch's checkpoints (no checkpoint of a non-finite model is ever written).
 """
 
 from __future__ import annotations
@@ -29,11 +46,15 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from pico_gym import datasets
-from trainers.core.checkpoint import TrainedModel, load_checkpoint
-from trainers.core.config import config_to_dict
+from pico_gym.files import atomic_write
+from trainers.core.checkpoint import CheckpointError, TrainedModel, load_checkpoint
+from trainers.core.config import ConfigError, config_to_dict
 from trainers.core.data import default_feature_set, make_splits, resolve_features
 
-__all__ = ["TrainConfig", "Run", "filter_by_noise", "masked_mse", "run_name", "seeded_setup", "window_defaults", "seed_everything", "train_loop", "split_train_val"]
+__all__ = ["RESUME_MAY_CHANGE", "TrainConfig", "Run", "filter_by_noise", "masked_mse", "run_name", "seeded_setup", "window_defaults", "seed_everything", "train_loop", "split_train_val"]
+
+#: config keys a resumed run may change (``epochs`` only upwards, ``data`` only to a file of the same content)
+RESUME_MAY_CHANGE = ("resume", "progress", "threads", "run_dir", "data", "epochs")
 
 
 @dataclasses.dataclass
@@ -78,6 +99,42 @@ class TrainConfig:
     """show a progress bar"""
     threads: int = 1
     """torch CPU threads"""
+
+    def __post_init__(self):
+        """Refuse values that would train garbage or fail late (the message names the option and the valid range)."""
+        def bad(name: str, valid: str) -> ConfigError:
+            return ConfigError(f"--{name.replace('_', '-')} must be {valid}, got {getattr(self, name)!r}")
+
+        def number(name: str, low: float, strict: bool = False, optional: bool = False) -> None:
+            v = getattr(self, name)
+            if v is None and optional:
+                return
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (v <= low if strict else v < low):
+                raise bad(name, f"a finite number {'>' if strict else '>='} {low:g}")
+
+        def integer(name: str, low: int, optional: bool = False) -> None:
+            v = getattr(self, name)
+            if v is None and optional:
+                return
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise bad(name, f"an integer >= {low}" + (" (or none)" if optional else ""))
+
+        integer("seed", 0)
+        integer("split_seed", 0, optional=True)
+        integer("epochs", 1)
+        integer("batch_size", 1)
+        integer("window", 1, optional=True)
+        integer("patience", 1)
+        integer("threads", 1)
+        number("lr", 0.0, strict=True)
+        number("weight_decay", 0.0)
+        number("grad_clip", 0.0)
+        number("max_train_noise", 0.0, optional=True)
+        f = self.val_fraction
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0.0 <= f < 1.0:
+            raise bad("val_fraction", "in [0, 1) (the fraction of training demos held out for validation)")
+        if self.resume and not self.name:
+            raise ConfigError("--resume needs the --name of the run folder to continue")
 
 
 def seed_everything(seed: int, threads: int = 1) -> None:
@@ -141,24 +198,88 @@ def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> 
 
 
 class Run:
-    """A run folder: config, metrics lines, checkpoints."""
+    """A run folder: config, metrics lines, checkpoints.
 
-    def __init__(self, run_dir: str | Path, name: str, config: Any, resume: bool = False):
+    Constructing it writes nothing. With ``resume`` and a ``last.pt`` in the folder, that checkpoint
+    is loaded (``resumed``) and its settings and dataset hash are compared with ``config`` and
+    ``dataset_sha256`` (:class:`~trainers.core.config.ConfigError` naming every difference). A finished run
+    with nothing left to do sets ``finished`` (its ``eval.json``) and must not be trained again.
+    :meth:`start` creates the folder and records the config once training is under way.
+    """
+
+    def __init__(self, run_dir: str | Path, name: str, config: Any, resume: bool = False, dataset_sha256: str | None = None):
         self.path = Path(run_dir) / name
         self.name = name
+        self.config = config
+        self.resumed: dict[str, Any] | None = None
+        self.finished: dict[str, Any] | None = None
+        self.started = False
+        if self.path.exists() and not self.path.is_dir():
+            raise FileExistsError(f"run folder {str(self.path)!r} is a file; pick another --name or --run-dir")
         if self.path.exists() and any(self.path.iterdir()) and not resume:
             raise FileExistsError(f"run folder {str(self.path)!r} exists; pass --resume to continue it or pick another --name")
+        if resume and self.last.is_file():
+            self.resumed = load_checkpoint(self.last)
+            self._check_resume(self.resumed, dataset_sha256)
+
+    def _check_resume(self, payload: dict[str, Any], dataset_sha256: str | None) -> None:
+        try:
+            old = json.loads(payload["config"])
+            old_sha = json.loads(payload["meta"]).get("dataset_sha256")
+            ts = payload["train_state"]
+            ran, bad_epochs = int(ts["epoch"]), int(ts["bad_epochs"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"{self.last}: no usable training state to resume from ({type(exc).__name__}: {exc})") from None
+        new = config_to_dict(self.config)
+        same_data = bool(old_sha and dataset_sha256 and old_sha == dataset_sha256)
+        missing = object()
+        changed = [
+            f"{k} {old.get(k, missing)!r} -> {new.get(k, missing)!r}".replace(repr(missing), "(unset)")
+            for k in sorted(set(old) | set(new))
+            if k not in RESUME_MAY_CHANGE and old.get(k, missing) != new.get(k, missing)
+        ]
+        if old.get("data") != new.get("data") and not same_data:
+            changed.append(f"data {old.get('data')!r} -> {new.get('data')!r}")
+        if old_sha and dataset_sha256 and old_sha != dataset_sha256:
+            changed.append(f"dataset content sha256 {old_sha} -> {dataset_sha256}")
+        if changed:
+            raise ConfigError(
+                f"cannot resume {str(self.path)!r} with other settings than it was started with: {'; '.join(changed)}. "
+                f"Only --epochs (raised), --threads and --progress may change on --resume: rerun with the run's settings "
+                f"(its config.json) or train a new run under another --name"
+            )
+        epochs = int(new["epochs"])
+        if epochs < ran:
+            raise ConfigError(f"cannot resume {str(self.path)!r} with --epochs {epochs}: it has already run {ran} epochs (give --epochs {ran} or more)")
+        summary_file = self.path / "eval.json"
+        stopped_early = bad_epochs >= int(old["patience"])
+        if summary_file.is_file() and (epochs <= ran or stopped_early):
+            summary = json.loads(summary_file.read_text())
+            why = f"early stopping after {bad_epochs} epochs without improvement" if stopped_early else f"--epochs {ran} reached"
+            self.finished = {**summary, "already_finished": f"{ran} epochs, {why}", "run": str(self.path)}
+
+    def start(self) -> None:
+        """Create the folder and record the config (once); on resume keep only the metrics lines of the epochs in last.pt."""
+        if self.started:
+            return
         self.path.mkdir(parents=True, exist_ok=True)
-        (self.path / "config.json").write_text(json.dumps(config_to_dict(config), indent=2, sort_keys=True) + "\n")
+        self.started = True
+        self.write_json("config.json", config_to_dict(self.config))
+        metrics = self.path / "metrics.jsonl"
+        if self.resumed is not None and metrics.is_file():  # a kill between the log and last.pt leaves an extra line
+            epoch = int(self.resumed["train_state"]["epoch"])
+            lines = [ln for ln in metrics.read_text().splitlines() if ln.strip() and json.loads(ln).get("epoch", 0) <= epoch]
+            atomic_write(metrics, lambda fh: fh.write("".join(ln + "\n" for ln in lines).encode()))
 
     def log(self, record: dict[str, Any]) -> None:
+        self.start()
         with open(self.path / "metrics.jsonl", "a") as fh:
             fh.write(json.dumps(record, sort_keys=True) + "\n")
 
     def write_json(self, filename: str, data: Any) -> Path:
-        p = self.path / filename
-        p.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
-        return p
+        self.start()
+        text = json.dumps(data, indent=2, sort_keys=True) + "\n"
+        return atomic_write(self.path / filename, lambda fh: fh.write(text.encode()))
 
     @property
     def last(self) -> Path:
@@ -191,8 +312,8 @@ def train_loop(
     opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay) if params else None
     start_epoch, best_val, bad_epochs = 0, math.inf, 0
     best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-    if run is not None and cfg.resume and run.last.is_file():
-        payload = load_checkpoint(run.last)
+    payload = run.resumed if run is not None and cfg.resume else None
+    if payload is not None:
         model.load_state_dict(payload["state_dict"])
         ts = payload["train_state"]
         if opt is not None and ts.get("optimizer"):
@@ -200,6 +321,12 @@ def train_loop(
         start_epoch, best_val, bad_epochs = int(ts["epoch"]), float(ts["best_val"]), int(ts["bad_epochs"])
         if run.best.is_file():
             best_state = load_checkpoint(run.best)["state_dict"]
+    saved = f"{run.path} keeps epoch {start_epoch}'s checkpoints" if payload is not None else "no checkpoint was written"
+
+    def diverged(what: str, epoch: int) -> FloatingPointError:
+        return FloatingPointError(f"{desc}: epoch {epoch + 1}: {what} (diverged); training stopped and {saved}; "
+                                  "lower --lr or check the data")
+
     bar = None
     if cfg.progress:
         bar = tqdm(total=cfg.epochs, initial=start_epoch, desc=desc, unit="epoch", dynamic_ncols=True)
@@ -215,18 +342,23 @@ def train_loop(
             rng = np.random.default_rng([cfg.seed, epoch])
             t0 = time.perf_counter()
             total, count, state = 0.0, 0, None
-            for batch in epoch_batches(rng):
+            for i, batch in enumerate(epoch_batches(rng)):
                 loss, state = batch_loss(batch, state)
+                value = float(loss.detach())
+                if not math.isfinite(value):
+                    raise diverged(f"batch {i + 1}: the training loss is {value} (before its optimizer step)", epoch)
                 if state is not None:
                     state = state.detach()
                 if opt is not None and loss.requires_grad:
                     opt.zero_grad(set_to_none=True)
                     loss.backward()
                     if cfg.grad_clip > 0:
-                        nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+                        norm = float(nn.utils.clip_grad_norm_(params, cfg.grad_clip))
+                        if not math.isfinite(norm):
+                            raise diverged(f"batch {i + 1}: the gradient norm is {norm} (before its optimizer step)", epoch)
                     opt.step()
                 n = int(batch.mask.sum()) if hasattr(batch, "mask") else len(batch[0])
-                total += float(loss.detach()) * n
+                total += value * n
                 count += n
             dt = time.perf_counter() - t0
             t_train += dt
@@ -237,7 +369,9 @@ def train_loop(
             record = {"epoch": epoch + 1, "train_loss": total / max(count, 1), **val, "epoch_s": dt, "steps_per_s": count / max(dt, 1e-9)}
             history.append(record)
             if monitor not in val or not math.isfinite(val[monitor]):
-                raise FloatingPointError(f"{desc}: epoch {epoch + 1}: validation {monitor} is {val.get(monitor)} (diverged); lower --lr or check the data")
+                raise diverged(f"validation {monitor} is {val.get(monitor)}", epoch)
+            if not all(bool(torch.isfinite(p).all()) for p in params):
+                raise diverged("the weights are no longer finite", epoch)
             improved = val[monitor] < best_val - 1e-9
             if improved:
                 best_val, bad_epochs = val[monitor], 0
@@ -245,6 +379,7 @@ def train_loop(
             else:
                 bad_epochs += 1
             if run is not None:
+                run.start()
                 run.log(record)
                 if improved:
                     trained.save(run.best)
@@ -255,6 +390,7 @@ def train_loop(
                     "bad_epochs": bad_epochs,
                 }
                 trained.save(run.last, train_state=train_state)
+                saved = f"{run.path} keeps epoch {epoch + 1}'s checkpoints"
             if bar is not None:
                 post = {"train": f"{record['train_loss']:.4g}", "val": f"{val[monitor]:.4g}"}
                 if "val_label_acc" in val:

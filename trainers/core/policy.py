@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 import pico_gym  # registers the envs
+from pico_gym.files import check_output_path
 from trainers.core.checkpoint import TrainedModel
 
 __all__ = ["PicoPolicy", "StopOnSuccess", "episode_outcome", "evaluate_closed_loop", "format_failures", "make_env", "record_video"]
@@ -143,6 +144,9 @@ def evaluate_closed_loop(
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
 
+    for name, value, low in (("episodes", episodes, 1), ("n_envs", n_envs, 1), ("seed", seed, 0)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
     tm = policy.trained
     venv = DummyVecEnv([lambda: Monitor(make_env(tm.env_id, tm.env_kwargs, stop_on_success)) for _ in range(n_envs)])
     venv.seed(seed)
@@ -189,15 +193,16 @@ def episode_outcome(info: dict[str, Any]) -> str:
 def record_video(policy: PicoPolicy, path: str | os.PathLike, seed: int = 0, max_steps: int | None = 1000, fps: int | None = None) -> Path:
     """Render one closed-loop episode headlessly (``rgb_array``, ``MUJOCO_GL=egl`` unless set) to ``path``.
 
-    Frames are streamed to the file (no frame list in memory); ``max_steps`` caps the length.
+    Frames are streamed to the file (no frame list in memory); ``max_steps`` caps the length. The path
+    (``.mp4`` or ``.gif``, a writable folder) is checked before the episode starts.
     """
     try:
         import imageio.v2 as imageio
     except ImportError:
         raise RuntimeError("saving a video needs imageio: pip install 'imageio[ffmpeg]' (or pico_gym[video])") from None
+    path = check_output_path(path, (".mp4", ".gif"), overwrite=True, what="video", option="--video")
     os.environ.setdefault("MUJOCO_GL", "egl")
     tm = policy.trained
-    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     env = make_env(tm.env_id, tm.env_kwargs, stop_on_success=True, render_mode="rgb_array")
     try:

@@ -42,10 +42,15 @@ def fit_sequence_model(
     (the normalized :class:`~trainers.core.data.SequenceData` of both) runs
     after that, before the test evaluation, and its summary is stored under
     ``"after"`` (PICO's gap-primitive refit, CTC's sub-policy BC). Writes the
-    run folder unless ``cfg.run_dir`` is empty.
+    run folder unless ``cfg.run_dir`` is empty. A finished run resumed with nothing left to do
+    (:class:`~trainers.core.loop.Run`) returns its saved model and summary (``"already_finished"``) untouched.
     """
     if getattr(cfg, "bidirectional", False) and cfg.window is not None:
         raise ValueError("a bidirectional model needs full sequences: leave --window unset")
+    name = cfg.name or run_name(dataset.env_id, cfg.exp_name, cfg.seed)
+    run = Run(cfg.run_dir, name, cfg, resume=cfg.resume, dataset_sha256=trained.dataset_sha256) if cfg.run_dir else None
+    if run is not None and run.finished is not None:
+        return TrainedModel.load(run.best), run.finished
     train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
     if len(val_idx) == 0:
         val_idx = train_idx  # a single training demo: validate on it (tiny smoke runs only)
@@ -72,8 +77,6 @@ def fit_sequence_model(
             res["val_loss"] = total / max(steps, 1.0)
         return res
 
-    name = cfg.name or run_name(dataset.env_id, cfg.exp_name, cfg.seed)
-    run = Run(cfg.run_dir, name, cfg, resume=cfg.resume) if cfg.run_dir else None
     summary = train_loop(
         trained,
         cfg,
@@ -90,7 +93,9 @@ def fit_sequence_model(
     summary["test"] = evaluate(trained, test_eps, eval_batch) if test_eps else {}
     summary["run"] = str(run.path) if run is not None else None
     summary["train_episodes"], summary["val_episodes"] = len(train_idx), len(val_idx)
+    summary["dataset_sha256"] = trained.dataset_sha256
     if run is not None:
+        run.start()
         trained.save(run.best)
         run.write_json("eval.json", {k: v for k, v in summary.items() if k != "history"})
     return trained, summary

@@ -48,6 +48,7 @@ class PretrainConfig(TrainConfig):
     """experiment name used in the run name"""
 
     def __post_init__(self):
+        super().__post_init__()
         if self.primitive_inputs not in ("state", "slot"):
             raise ValueError(f"primitive_inputs must be 'state' or 'slot', got {self.primitive_inputs!r}")
 
@@ -129,6 +130,10 @@ def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None =
     trained = TrainedModel.for_dataset(
         "library", net, kwargs, cfg, dataset, splits["train"], names, features, state_norm, action_norm
     )
+    name = cfg.name or run_name(dataset.env_id, cfg.exp_name, cfg.seed)
+    run = Run(cfg.run_dir, name, cfg, resume=cfg.resume, dataset_sha256=trained.dataset_sha256) if cfg.run_dir else None
+    if run is not None and run.finished is not None:  # resumed after it finished: nothing to do
+        return TrainedModel.load(run.path / "library.pt"), run.finished
     tr_idx, va_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
     if len(va_idx) == 0:
         va_idx = tr_idx
@@ -140,8 +145,6 @@ def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None =
     S, Aa, Y = flat(tr_idx)
     Sv, Av, Yv = flat(va_idx)
 
-    name = cfg.name or run_name(dataset.env_id, cfg.exp_name, cfg.seed)
-    run = Run(cfg.run_dir, name, cfg, resume=cfg.resume) if cfg.run_dir else None
     summary = train_primitives(trained, net, cfg, (S, Aa, Y), (Sv, Av, Yv), run, cfg.batch_size, desc=f"pretrain s{cfg.seed}")
     test = [dataset.episodes[i] for i in splits["test"]]
     per_prim = {}
@@ -156,7 +159,9 @@ def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None =
             if sel.any():
                 per_prim[n] = float(np.mean((pred[sel] - raw[sel]) ** 2))
     summary["test"] = {"primitive_mse": per_prim}
+    summary["dataset_sha256"] = trained.dataset_sha256
     if run is not None:
+        run.start()
         trained.save(run.path / "library.pt")
         summary["library"] = str(run.path / "library.pt")
         run.write_json("eval.json", {k: v for k, v in summary.items() if k != "history"})

@@ -23,6 +23,7 @@ With ``bidirectional=True`` the metacontroller sees the whole demonstration
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, Sequence
 
 import numpy as np
@@ -89,12 +90,19 @@ class PicoConfig(TrainConfig):
     """episodes per batch when evaluating whole test episodes"""
 
     def __post_init__(self):
+        super().__post_init__()
         if self.loss not in ("blend", "mixture", "nll"):
             raise ValueError(f"loss must be 'blend', 'mixture' or 'nll', got {self.loss!r}")
         if self.cell not in ("gru", "lstm"):
             raise ValueError(f"cell must be 'gru' or 'lstm', got {self.cell!r}")
         if self.refit_epochs < 0:
             raise ValueError(f"refit_epochs must be >= 0, got {self.refit_epochs}")
+        if not (isinstance(self.sigma, (int, float)) and math.isfinite(self.sigma) and self.sigma > 0):
+            raise ValueError(f"--sigma must be a finite number > 0, got {self.sigma!r}")
+        if self.new_primitives is not None and self.new_primitives < 0:
+            raise ValueError(f"--new-primitives must be >= 0, got {self.new_primitives}")
+        if self.eval_batch_size < 1:
+            raise ValueError(f"--eval-batch-size must be >= 1, got {self.eval_batch_size}")
         if self.evidence_change and not self.motion_evidence:
             raise ValueError("--evidence-change needs --motion-evidence")
         if self.metacontroller not in (None, "flat", "slots"):

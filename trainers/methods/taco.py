@@ -104,6 +104,7 @@ class TacoConfig(TrainConfig):
     """experiment name used in the run name"""
 
     def __post_init__(self):
+        super().__post_init__()
         if self.network not in ("mlp", "rnn"):
             raise ValueError(f"network must be 'mlp' or 'rnn', got {self.network!r}")
         if not self.action_std > 0:
