@@ -64,8 +64,6 @@ def _dataset_output(args: argparse.Namespace):
         check_minari_output(args.out, args.minari_root, args.overwrite)
         yield
         return
-    if args.minari_root is not None:
-        raise ValueError("--minari-root is for --format minari")
     path = check_output_path(args.out, (".npz",), overwrite=True, what="dataset")
     with OutputLock(path):
         check_output_path(path, (".npz",), overwrite=args.overwrite, what="dataset")
@@ -112,6 +110,8 @@ def _write_dataset(ds, args: argparse.Namespace) -> int:
             datasets.save(ds, args.out, overwrite=args.overwrite)
             print(f"saved {args.out}")
         return 0
+    except FileExistsError:  # checked absent under the lock before the work: someone else wrote it since
+        failure = f"could not write {args.out}: it appeared during the work (another writer?) and --overwrite was not given"
     except (OSError, ValueError, RuntimeError) as exc:
         failure = f"could not write {args.out} ({type(exc).__name__}: {exc})"
     keep = fallback_path(Path(args.out).with_suffix(".npz") if args.format == "npz" else Path(args.out.replace("/", "_") + ".npz"))
@@ -203,13 +203,17 @@ def cmd_train(args: argparse.Namespace) -> int:
     base = resolve_config(spec.config_class, args_ns, spec.defaults_for(dataset.env_id), args.config)
     if preset:  # the variant's defining settings win over a config file too
         base = dataclasses.replace(base, **preset)
-    rows = []
+    configs = []  # every seed's config is checked before the first one trains
     for seed in seeds if seeds else [base.seed]:
         cfg = dataclasses.replace(base, seed=seed)
         if seeds and base.name:
             cfg = dataclasses.replace(cfg, name=f"{base.name}__s{seed}")
         if getattr(cfg, "library", None) and "{seed}" in cfg.library:
             cfg = dataclasses.replace(cfg, library=cfg.library.format(seed=seed))
+        configs.append(cfg)
+    rows = []
+    for cfg in configs:
+        seed = cfg.seed
         trained, summary = fit(cfg, dataset)
         if summary.get("already_finished"):
             print(f"run: {summary['run']} had already finished ({summary['already_finished']}, best {summary['monitor']} "
@@ -241,10 +245,16 @@ def _load_trained(args: argparse.Namespace):
 
 
 def _require_policy(tm, args: argparse.Namespace) -> None:
-    """A command that runs a policy refuses a checkpoint that cannot act (a library, CTC, a bidirectional model)."""
+    """A command that runs a policy in its env refuses a checkpoint that cannot act (a library, CTC, a bidirectional
+    model) or whose env is not a pico_gym env (the synthetic dataset's)."""
+    import pico_gym
+
     if not hasattr(tm.model, "act") or not getattr(tm.model, "causal", False):
         what = "a primitive library (pretrain)" if tm.kind == "library" else f"a {tm.kind!r} model that cannot act as a policy"
         raise ValueError(f"{args.checkpoint} is {what}; {args.command} needs a causal policy from `pico-train fit` (pico, bc, taco)")
+    if tm.env_id not in pico_gym.env_ids():
+        raise ValueError(f"{args.checkpoint} was trained on {tm.env_id!r}, not a pico_gym env: {args.command} runs the policy in its env; "
+                         f"pico_gym envs are {pico_gym.env_ids()}")
 
 
 def _evaluation_dataset(tm, args: argparse.Namespace):
@@ -266,7 +276,7 @@ def _evaluation_dataset(tm, args: argparse.Namespace):
             f"retrain, or pass --data {path} to use its new contents anyway"
         )
     if dataset.env_id != tm.env_id:
-        raise ValueError(f"{path} is a {dataset.env_id} dataset, {args.checkpoint} a {tm.env_id} model; pass a {tm.env_id} dataset")
+        raise ValueError(f"the dataset is for {dataset.env_id}, the model for {tm.env_id} ({path}, {args.checkpoint}); pass a {tm.env_id} dataset")
     return path, dataset
 
 

@@ -197,6 +197,14 @@ def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> 
     return ((pred - target) ** 2 * m).sum() / count.clamp(min=1.0)
 
 
+def _epoch_of(line: str) -> int | None:
+    """The epoch of a metrics.jsonl line (None for a line a killed run left half written)."""
+    try:
+        return int(json.loads(line)["epoch"])
+    except (ValueError, KeyError, TypeError):
+        return None
+
+
 class Run:
     """A run folder: config, metrics lines, checkpoints.
 
@@ -268,7 +276,7 @@ class Run:
         metrics = self.path / "metrics.jsonl"
         if self.resumed is not None and metrics.is_file():  # a kill between the log and last.pt leaves an extra line
             epoch = int(self.resumed["train_state"]["epoch"])
-            lines = [ln for ln in metrics.read_text().splitlines() if ln.strip() and json.loads(ln).get("epoch", 0) <= epoch]
+            lines = [ln for ln in metrics.read_text().splitlines() if _epoch_of(ln) is not None and _epoch_of(ln) <= epoch]
             atomic_write(metrics, lambda fh: fh.write("".join(ln + "\n" for ln in lines).encode()))
 
     def log(self, record: dict[str, Any]) -> None:

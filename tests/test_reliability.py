@@ -1,0 +1,671 @@
+"""Reliability: every bad input is a clear error before anything is written; no fault loses work or leaves garbage.
+
+Two tables, each row one parametrized case (so ``len(BAD_INPUTS)`` bad inputs and ``len(FAULTS)``
+faults are tested; docs/trainers.md states the figures):
+
+* :data:`BAD_INPUTS`: what is tried, the error type and a part of its message, what must be left on
+  disk. A ``pico-train`` row is run twice: its command function must raise that error (type and
+  message), and ``main`` must turn it into exit code 2 and one line ``pico-train CMD: error: ...`` on
+  stderr, no traceback. No row may start the work (collecting, training, evaluating, rolling out:
+  those functions are replaced by ones that fail the test) nor change anything on disk.
+* :data:`FAULTS`: a failing write, killed processes (subprocess + SIGKILL), resumes with changed
+  settings, a dataset overwritten under a run, concurrent writers; each with what must be left on disk.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import pico_gym
+from pico_gym import datasets
+from pico_gym.datasets import DatasetError
+from pico_gym.envs.base import NoDisplayError
+from pico_gym.files import STALE_AFTER_S, OutputError, atomic_write
+from trainers.cli import build_parser, main
+from trainers.core.checkpoint import CheckpointError, TrainedModel, load_checkpoint, save_checkpoint
+from trainers.core.config import ConfigError
+from trainers.synthetic import two_primitive_dataset
+
+torch.set_num_threads(1)
+
+REPO = Path(__file__).resolve().parents[1]
+DIAL = "pico_gym/JacoDial-v0"
+SYN_ENV = "synthetic/TwoPrimitive-v0"
+TINY = ["--epochs", "1", "--no-progress", "--hidden", "8", "--encoder", "8"]
+TINY_PICO = [*TINY, "--primitive-hidden", "16", "--features", "observation"]
+
+
+def _subprocess_env() -> dict[str, str]:
+    """A child runs this checkout's packages (not an installed copy) headless."""
+    return {**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": "egl"}
+
+
+def _python(*args: str, cwd: Path, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, *args], cwd=cwd, env=_subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _snapshot(*roots: Path) -> dict[str, str]:
+    """Every file under ``roots`` with its content hash."""
+    out = {}
+    for root in roots:
+        for p in sorted(root.rglob("*")):
+            if p.is_file():
+                out[str(p)] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def _temporaries(folder: Path) -> list[Path]:
+    return sorted(folder.rglob(".*.tmp"))
+
+
+# ---------------------------------------------------------------- shared small data and runs
+
+
+@dataclasses.dataclass
+class Ctx:
+    """Small datasets and runs every row can point at (made once per module)."""
+
+    root: Path
+    syn: Path  # synthetic/TwoPrimitive-v0, 8 demos
+    dial: Path  # 3 dial demos
+    syn_run: Path  # PICO, 1 epoch on syn
+    syn_no_best: Path  # the same run without best.pt
+    dial_lib: Path  # a primitive library on dial
+    dial_bc: Path  # a recurrent BC policy on dial
+    nan_obs: Path
+    nan_act: Path
+    wrong_width: Path
+    minari_root: Path  # holds an existing Minari id "pico_gym/dial/taken-v0"
+
+
+@pytest.fixture(scope="module")
+def ctx(tmp_path_factory) -> Ctx:
+    root = tmp_path_factory.mktemp("reliability")
+    runs = root / "runs"
+    syn = datasets.save(two_primitive_dataset(8), root / "syn.npz")
+    dial_ds = datasets.collect(DIAL, episodes=3, seed=0, progress=False)
+    dial = datasets.save(dial_ds, root / "dial.npz")
+    assert main(["fit", str(syn), "--run-dir", str(runs), "--name", "syn", *TINY_PICO]) == 0
+    assert main(["pretrain", str(dial), "--run-dir", str(runs), "--name", "dial_lib", "--epochs", "1", "--no-progress", "--primitive-hidden", "16"]) == 0
+    assert main(["fit", str(dial), "--method", "bc", "--run-dir", str(runs), "--name", "dial_bc", *TINY, "--head", "16"]) == 0
+    no_best = shutil.copytree(runs / "syn", runs / "syn_no_best")
+    (no_best / "best.pt").unlink()
+
+    bad = two_primitive_dataset(8)
+    bad.episodes[2].observations["observation"][3, 4] = np.nan
+    nan_obs = datasets.save(bad, root / "nan_obs.npz")
+    bad = two_primitive_dataset(8)
+    bad.episodes[0].actions[5, 1] = np.inf
+    nan_act = datasets.save(bad, root / "nan_act.npz")
+    narrow = datasets.load(dial)  # 3 of the dial's 9 action dims, with metadata that agrees: only the env disagrees
+    narrow.episodes[:] = [dataclasses.replace(e, actions=e.actions[:, :3].copy(), executed_actions=e.executed_actions[:, :3].copy()) for e in narrow.episodes]
+    narrow.metadata["action_size"] = 3
+    wrong_width = datasets.save(narrow, root / "wrong_width.npz")
+    (root / "folder.npz").mkdir()
+    minari_root = root / "minari"
+    (minari_root / "pico_gym" / "dial" / "taken-v0").mkdir(parents=True)
+    return Ctx(root, syn, dial, runs / "syn", no_best, runs / "dial_lib", runs / "dial_bc", nan_obs, nan_act, wrong_width, minari_root)
+
+
+def _forbid_work(monkeypatch) -> None:
+    """Collecting, training, evaluating and rolling out fail the test: a bad input must be refused before them."""
+    import trainers.core.evaluation
+    import trainers.core.policy
+    import trainers.core.sequence_fit
+    import trainers.dagger
+    import trainers.methods.library
+
+    def started(*a, **k):
+        raise AssertionError("the work started before the bad input was refused")
+
+    for module, name in (
+        (datasets, "collect"),
+        (trainers.core.sequence_fit, "train_loop"),
+        (trainers.methods.library, "train_loop"),
+        (trainers.core.evaluation, "evaluate"),
+        (trainers.core.policy, "evaluate_closed_loop"),
+        (trainers.dagger, "collect_dagger"),
+    ):
+        monkeypatch.setattr(module, name, started)
+
+
+# ---------------------------------------------------------------- bad inputs
+
+
+@dataclasses.dataclass(frozen=True)
+class Bad:
+    """One bad input: ``argv(ctx)`` for ``pico-train`` or ``call(ctx, monkeypatch)`` for the library API."""
+
+    id: str
+    tried: str
+    error: type[BaseException] | None  # None: not an error but a stated fallback (``message`` on stderr, exit 0)
+    message: str
+    argv: Callable[[Ctx], list[str]] | None = None
+    call: Callable[[Ctx, Any], Any] | None = None
+    left: str = "nothing new or changed on disk"
+    work: bool = False  # the row's command may run its work (a stated fallback that then succeeds)
+
+
+def _reset_with_unknown_option(ctx, mp):
+    env = gym.make(DIAL)
+    try:
+        env.reset(seed=0, options={"difficulty": 3})
+    finally:
+        env.close()
+
+
+def _human_render_without_display(ctx, mp):
+    mp.delenv("DISPLAY", raising=False)
+    mp.delenv("WAYLAND_DISPLAY", raising=False)
+    gym.make(DIAL, render_mode="human")
+
+
+BAD_INPUTS: list[Bad] = [
+    # rollout
+    Bad("rollout-episodes-0", "rollout --episodes 0", ValueError, "--episodes must be >= 1, got 0", lambda c: ["rollout", str(c.dial_bc), "--episodes", "0"]),
+    Bad("rollout-n-envs-0", "rollout --n-envs 0", ValueError, "--n-envs must be >= 1, got 0", lambda c: ["rollout", str(c.dial_bc), "--n-envs", "0"]),
+    Bad("rollout-seed-negative", "rollout --seed -1", ValueError, "--seed must be >= 0, got -1", lambda c: ["rollout", str(c.dial_bc), "--seed", "-1"]),
+    Bad("rollout-video-extension", "rollout --video v.txt (checked before the episodes)", OutputError, "a video file must end in .mp4 or .gif",
+        lambda c: ["rollout", str(c.dial_bc), "--episodes", "1", "--video", "v.txt"], left="no v.txt"),
+    Bad("rollout-video-folder-is-a-file", "rollout --video FILE/v.gif (its folder is a file)", OutputError, "is not a folder",
+        lambda c: ["rollout", str(c.dial_bc), "--episodes", "1", "--video", str(c.syn / "v.gif")]),
+    Bad("rollout-library", "rollout of a primitive library", ValueError, "is a primitive library", lambda c: ["rollout", str(c.dial_lib), "--episodes", "1"]),
+    Bad("rollout-synthetic-env", "rollout of a model of the env-free synthetic dataset", ValueError,
+        f"was trained on '{SYN_ENV}', not a pico_gym env: rollout runs the policy in its env", lambda c: ["rollout", str(c.syn_run), "--episodes", "1"]),
+    Bad("rollout-json-folder-is-a-file", "rollout --json FILE/r.json", OutputError, "is not a folder",
+        lambda c: ["rollout", str(c.dial_bc), "--json", str(c.syn / "r.json")]),
+    # training configs (TrainConfig.__post_init__, and each method's own)
+    Bad("fit-epochs-0", "fit --epochs 0", ConfigError, "--epochs must be an integer >= 1, got 0",
+        lambda c: ["fit", str(c.syn), "--run-dir", "runs", "--name", "r", *TINY_PICO, "--epochs", "0"], left="no run folder"),
+    Bad("fit-val-fraction-1.5", "fit --val-fraction 1.5", ConfigError, "--val-fraction must be in [0, 1)",
+        lambda c: ["fit", str(c.syn), "--run-dir", "runs", *TINY_PICO, "--val-fraction", "1.5"], left="no run folder"),
+    Bad("fit-val-fraction-1", "fit --val-fraction 1 (nothing left to train on)", ConfigError, "--val-fraction must be in [0, 1)",
+        lambda c: ["fit", str(c.syn), "--run-dir", "runs", *TINY_PICO, "--val-fraction", "1"], left="no run folder"),
+    Bad("fit-threads-0", "fit --threads 0", ConfigError, "--threads must be an integer >= 1, got 0",
+        lambda c: ["fit", str(c.syn), "--run-dir", "runs", *TINY_PICO, "--threads", "0"], left="no run folder"),
+    Bad("fit-lr-nan", "fit --lr nan", ConfigError, "--lr must be a finite number > 0, got nan",
+        lambda c: ["fit", str(c.syn), "--run-dir", "runs", "--name", "r", *TINY_PICO, "--lr", "nan"], left="no run folder"),
+    Bad("fit-lr-negative", "fit --lr -0.1", ConfigError, "--lr must be a finite number > 0",
+        lambda c: ["fit", str(c.syn), "--run-dir", "runs", *TINY_PICO, "--lr", "-0.1"], left="no run folder"),
+    Bad("fit-seed-negative", "fit --seed -1", ConfigError, "--seed must be an integer >= 0, got -1",
+        lambda c: ["fit", str(c.syn), "--run-dir", "runs", *TINY_PICO, "--seed", "-1"], left="no run folder"),
+    Bad("fit-seeds-negative", "fit --seeds 0 -1", ConfigError, "--seed must be an integer >= 0, got -1",
+        lambda c: ["fit", str(c.syn), "--run-dir", "runs", *TINY_PICO, "--seeds", "0", "-1"], left="no run folder"),
+    Bad("fit-batch-size-0", "fit --batch-size 0", ConfigError, "--batch-size must be an integer >= 1",
+        lambda c: ["fit", str(c.syn), "--run-dir", "runs", *TINY_PICO, "--batch-size", "0"], left="no run folder"),
+    Bad("fit-patience-0", "fit --patience 0 (would stop before the first epoch)", ConfigError, "--patience must be an integer >= 1",
+        lambda c: ["fit", str(c.syn), "--run-dir", "runs", *TINY_PICO, "--patience", "0"], left="no run folder"),
+    Bad("fit-grad-clip-inf", "fit --grad-clip inf", ConfigError, "--grad-clip must be a finite number >= 0",
+        lambda c: ["fit", str(c.syn), "--run-dir", "runs", *TINY_PICO, "--grad-clip", "inf"], left="no run folder"),
+    Bad("fit-sigma-0", "fit --loss nll --sigma 0", ValueError, "--sigma must be a finite number > 0",
+        lambda c: ["fit", str(c.syn), "--run-dir", "runs", *TINY_PICO, "--loss", "nll", "--sigma", "0"], left="no run folder"),
+    Bad("fit-resume-without-name", "fit --resume without --name", ConfigError, "--resume needs the --name",
+        lambda c: ["fit", str(c.syn), "--run-dir", "runs", *TINY_PICO, "--resume"], left="no run folder"),
+    Bad("pretrain-epochs-0", "pretrain --epochs 0 (PretrainConfig calls the shared checks)", ConfigError, "--epochs must be an integer >= 1",
+        lambda c: ["pretrain", str(c.dial), "--run-dir", "runs", "--epochs", "0"], left="no run folder"),
+    Bad("taco-epochs-0", "fit --method taco-mlp --epochs 0 (TacoConfig calls the shared checks)", ConfigError, "--epochs must be an integer >= 1",
+        lambda c: ["fit", str(c.dial), "--method", "taco-mlp", "--run-dir", "runs", "--epochs", "0"], left="no run folder"),
+    Bad("ctc-threads-0", "fit --method ctc-mlp --threads 0 (CTCConfig calls the shared checks)", ConfigError, "--threads must be an integer >= 1",
+        lambda c: ["fit", str(c.dial), "--method", "ctc-mlp", "--run-dir", "runs", "--threads", "0"], left="no run folder"),
+    Bad("bc-val-fraction-negative", "fit --method bc --val-fraction -0.1", ConfigError, "--val-fraction must be in [0, 1)",
+        lambda c: ["fit", str(c.dial), "--method", "bc", "--run-dir", "runs", "--val-fraction", "-0.1"], left="no run folder"),
+    # datasets
+    Bad("dataset-nan-observation", "dataset-info on a dataset with a NaN observation", DatasetError,
+        "non-finite value nan in observations['observation'] field 'second_target' [0] at episode 2, step 3", lambda c: ["dataset-info", str(c.nan_obs)]),
+    Bad("dataset-inf-action", "dataset-info on a dataset with an infinite action", DatasetError, "non-finite value inf in actions[1] at episode 0, step 5",
+        lambda c: ["dataset-info", str(c.nan_act)]),
+    Bad("fit-on-nan-dataset", "fit on a dataset with a NaN observation", DatasetError, "non-finite value nan",
+        lambda c: ["fit", str(c.nan_obs), "--run-dir", "runs", "--name", "r", *TINY_PICO], left="no run folder"),
+    Bad("dataset-wrong-action-width", "a dial dataset with 3-dim actions", DatasetError, "actions have 3 dims, but pico_gym/JacoDial-v0's action space has 9",
+        lambda c: ["dataset-info", str(c.wrong_width)]),
+    # eval / dart / dagger
+    Bad("eval-data-of-another-env", "eval a synthetic-env run on dial data", ValueError,
+        f"the dataset is for {DIAL}, the model for {SYN_ENV}", lambda c: ["eval", str(c.syn_run), "--data", str(c.dial)]),
+    Bad("eval-library", "eval of a primitive library", ValueError, "is a primitive library (pretrain), it has no metacontroller", lambda c: ["eval", str(c.dial_lib)]),
+    Bad("eval-unknown-split", "eval --split nope", ValueError, "dataset has no split 'nope'", lambda c: ["eval", str(c.syn_run), "--split", "nope"]),
+    Bad("eval-missing-best", "eval of a run whose best.pt is gone", None, "has no best.pt; using last.pt (the last epoch's weights",
+        lambda c: ["eval", str(c.syn_no_best)], work=True),
+    Bad("eval-empty-folder", "eval of a folder without checkpoints", CheckpointError, "no checkpoint in run folder", lambda c: ["eval", str(c.root)]),
+    Bad("dart-library", "dart on a library run", ValueError, "is a primitive library (pretrain); dart needs a causal policy",
+        lambda c: ["dart", str(c.dial_lib), "--episodes", "1", "--out", "d.npz"], left="no d.npz"),
+    Bad("dart-synthetic-env", "dart on a model of the env-free synthetic dataset", ValueError, "not a pico_gym env: dart runs the policy in its env",
+        lambda c: ["dart", str(c.syn_run), "--episodes", "1", "--out", "d.npz"]),
+    Bad("dart-out-extension", "dart --out d.txt", OutputError, "a dataset file must end in .npz", lambda c: ["dart", str(c.dial_bc), "--episodes", "1", "--out", "d.txt"]),
+    Bad("dagger-library", "dagger on a library run", ValueError, "is a primitive library (pretrain); dagger needs a causal policy",
+        lambda c: ["dagger", str(c.dial_lib), "--episodes", "1", "--out", "d.npz"]),
+    Bad("dagger-beta-2", "dagger --beta 2", ValueError, "--beta must be in [0, 1], got 2.0", lambda c: ["dagger", str(c.dial_bc), "--episodes", "1", "--beta", "2", "--out", "d.npz"]),
+    Bad("dagger-seed-negative", "dagger --seed -1", ValueError, "--seed must be >= 0, got -1", lambda c: ["dagger", str(c.dial_bc), "--episodes", "1", "--seed", "-1", "--out", "d.npz"]),
+    # collect
+    Bad("collect-cartpole", "collect CartPole-v1", ValueError, "'CartPole-v1' is not a pico_gym env; pico_gym envs are ['pico_gym/HuskyUR5ReachGraspLift-v0'",
+        lambda c: ["collect", "CartPole-v1", "--episodes", "1", "--out", "c.npz"]),
+    Bad("collect-unknown-env", "collect NoSuchEnv-v0", ValueError, "'NoSuchEnv-v0' is an unknown env id; pico_gym envs are",
+        lambda c: ["collect", "NoSuchEnv-v0", "--out", "c.npz"]),
+    Bad("collect-seed-negative", "collect --seed -1", ValueError, "--seed must be >= 0, got -1", lambda c: ["collect", DIAL, "--episodes", "1", "--seed", "-1", "--out", "c.npz"]),
+    Bad("collect-episodes-0", "collect --episodes 0", ValueError, "--episodes must be >= 1, got 0", lambda c: ["collect", DIAL, "--episodes", "0", "--out", "c.npz"]),
+    Bad("collect-workers-0", "collect --workers 0", ValueError, "--workers must be >= 1, got 0", lambda c: ["collect", DIAL, "--episodes", "1", "--workers", "0", "--out", "c.npz"]),
+    Bad("collect-noise-negative", "collect --noise-levels -0.1", ValueError, "DART noise levels must be finite and >= 0",
+        lambda c: ["collect", DIAL, "--episodes", "1", "--noise-levels", "-0.1", "--out", "c.npz"]),
+    Bad("collect-out-no-extension", "collect --out data/husky (no extension)", OutputError, "a dataset file must end in .npz",
+        lambda c: ["collect", DIAL, "--episodes", "1", "--out", "data/husky"], left="no data/ folder"),
+    Bad("collect-out-exists", "collect --out EXISTING.npz without --overwrite", OutputError, "exists; pass --overwrite to replace it",
+        lambda c: ["collect", DIAL, "--episodes", "1", "--out", str(c.dial)], left="the existing file unchanged"),
+    Bad("collect-out-is-a-folder", "collect --out FOLDER.npz", OutputError, "is a folder", lambda c: ["collect", DIAL, "--episodes", "1", "--out", str(c.root / "folder.npz")]),
+    Bad("collect-minari-bad-id", "collect --format minari --out x.npz", OutputError, "is not a Minari dataset id",
+        lambda c: ["collect", DIAL, "--episodes", "1", "--format", "minari", "--out", "x.npz", "--minari-root", str(c.minari_root)]),
+    Bad("collect-minari-exists", "collect --format minari to an existing id without --overwrite", OutputError, "Minari dataset 'pico_gym/dial/taken-v0' exists",
+        lambda c: ["collect", DIAL, "--episodes", "1", "--format", "minari", "--out", "pico_gym/dial/taken-v0", "--minari-root", str(c.minari_root)]),
+    # the env API
+    Bad("reset-unknown-option", "env.reset(options={'difficulty': 3})", ValueError, "unknown option(s) ['difficulty']; this env takes no reset options",
+        call=_reset_with_unknown_option),
+    Bad("human-render-without-display", "gym.make(render_mode='human') without DISPLAY / WAYLAND_DISPLAY", NoDisplayError,
+        "render offscreen instead with render_mode='rgb_array' (headless: MUJOCO_GL=egl", call=_human_render_without_display),
+]
+
+
+@pytest.mark.parametrize("case", BAD_INPUTS, ids=[b.id for b in BAD_INPUTS])
+def test_bad_input(case: Bad, ctx, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    if not case.work:
+        _forbid_work(monkeypatch)
+    before = _snapshot(ctx.root, tmp_path)
+    if case.call is not None:
+        with pytest.raises(case.error, match=re.escape(case.message)):
+            case.call(ctx, monkeypatch)
+    else:
+        argv = case.argv(ctx)
+        if case.error is not None:
+            args = build_parser(argv).parse_args(argv)
+            with pytest.raises(case.error, match=re.escape(case.message)):
+                args.func(args)
+        capsys.readouterr()
+        rc = main(argv)
+        err = capsys.readouterr().err
+        if case.error is None:
+            assert rc == 0 and case.message in err, err
+        else:
+            lines = [ln for ln in err.splitlines() if ln.strip()]
+            assert rc == 2 and len(lines) == 1, err
+            assert lines[0].startswith(f"pico-train {argv[0]}: error: ") and case.message in lines[0], lines[0]
+        assert "Traceback" not in err
+    assert _snapshot(ctx.root, tmp_path) == before, f"{case.tried}: must leave {case.left}"
+
+
+# ---------------------------------------------------------------- faults
+
+
+def fault_read_only_folder(ctx, tmp_path, monkeypatch, capsys):
+    """A read-only --out folder is refused before collecting (as root every folder is writable: skipped)."""
+    if os.geteuid() == 0:
+        pytest.skip("root writes into read-only folders; the simulated failing write below runs instead")
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o555)
+    _forbid_work(monkeypatch)
+    try:
+        assert main(["collect", DIAL, "--episodes", "1", "--out", str(folder / "x.npz")]) == 2
+        assert "does not accept new files" in capsys.readouterr().err
+        assert list(folder.iterdir()) == []
+    finally:
+        folder.chmod(0o755)
+
+
+def fault_final_write_fails(ctx, tmp_path, monkeypatch, capsys):
+    """The final rename of the dataset fails (a read-only or full disk, simulated): the data is kept in a named file."""
+    target = tmp_path / "x.npz"
+    real = os.replace
+
+    def failing(src, dst):
+        if Path(dst) == target:
+            raise OSError(30, "Read-only file system", str(dst))
+        return real(src, dst)
+
+    real_link = os.link
+
+    def failing_link(src, dst):  # the no-clobber rename (no --overwrite)
+        if Path(dst) == target:
+            raise OSError(30, "Read-only file system", str(dst))
+        return real_link(src, dst)
+
+    monkeypatch.setattr(os, "replace", failing)
+    monkeypatch.setattr(os, "link", failing_link)
+    assert main(["collect", DIAL, "--episodes", "2", "--out", str(target)]) == 2
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]  # after the progress bar
+    assert last.startswith("pico-train collect: error: ") and "Traceback" not in err
+    m = re.search(r"could not write .*Read-only file system.*; the 2 episodes are kept in (\S+) \(move it into place with: mv ", last)
+    assert m, last
+    kept = Path(m.group(1))
+    try:
+        assert kept.is_file() and kept.parent == Path(tempfile.gettempdir())
+        again = datasets.load(kept)
+        direct = datasets.collect(DIAL, episodes=2, seed=0, progress=False)
+        assert len(again) == 2 and all(np.array_equal(a.actions, b.actions) for a, b in zip(again.episodes, direct.episodes))
+        assert sorted(p.name for p in tmp_path.iterdir()) == []  # no target, no temporary, no lock
+    finally:
+        kept.unlink(missing_ok=True)
+
+
+def fault_killed_collection(ctx, tmp_path, monkeypatch, capsys):
+    """SIGKILL during a collection: no dataset, no temporary; the rerun removes the lock and writes the same bytes."""
+    target = tmp_path / "x.npz"
+    p = _python("-m", "trainers.cli", "collect", DIAL, "--episodes", "200", "--out", str(target), cwd=tmp_path)
+    lock = tmp_path / ".x.npz.lock"
+    deadline = time.monotonic() + 120
+    while not lock.exists() and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert lock.exists(), p.communicate()
+    time.sleep(0.5)  # well into the episodes
+    p.send_signal(signal.SIGKILL)
+    p.communicate()
+    assert not target.exists() and _temporaries(tmp_path) == []
+    assert main(["collect", DIAL, "--episodes", "2", "--out", str(target)]) == 0
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["x.npz"]
+    reference = datasets.save(datasets.collect(DIAL, episodes=2, seed=0, progress=False), tmp_path / "ref" / "x.npz")
+    assert target.read_bytes() == reference.read_bytes()
+
+
+def fault_killed_during_final_write(ctx, tmp_path, monkeypatch, capsys):
+    """SIGKILL inside the final rename (dataset and checkpoint writers) leaves a temporary; the next write removes it."""
+    script = (
+        "import os, signal, sys\n"
+        "os.replace = lambda a, b: os.kill(os.getpid(), signal.SIGKILL)\n"
+        "if sys.argv[1] == 'dataset':\n"
+        "    from pico_gym import datasets\n"
+        "    from trainers.synthetic import two_primitive_dataset\n"
+        "    datasets.save(two_primitive_dataset(8), 'x.npz')\n"
+        "else:\n"
+        "    import torch\n"
+        "    from trainers.core.checkpoint import save_checkpoint\n"
+        "    save_checkpoint('m.pt', {'state_dict': {'w': torch.ones(3)}})\n"
+    )
+    procs = [_python("-c", script, which, cwd=tmp_path) for which in ("dataset", "checkpoint")]
+    for p in procs:
+        p.communicate()
+        assert p.returncode == -signal.SIGKILL
+    left = {t.name.split(".")[1] for t in _temporaries(tmp_path)}
+    assert left == {"x", "m"} and not (tmp_path / "x.npz").exists() and not (tmp_path / "m.pt").exists()
+    datasets.save(two_primitive_dataset(8), tmp_path / "x.npz")
+    save_checkpoint(tmp_path / "m.pt", {"state_dict": {"w": torch.ones(3)}})
+    assert _temporaries(tmp_path) == [] and sorted(x.name for x in tmp_path.iterdir()) == ["m.pt", "x.npz"]
+
+
+def fault_stale_temporaries(ctx, tmp_path, monkeypatch, capsys):
+    """Which leftovers a write removes: dead writers' and old ones; a live writer's (pid 1) and others' targets stay."""
+    target = tmp_path / "x.npz"
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    files = {
+        "dead": tmp_path / f".x.npz.{dead.pid}-0123abcd.tmp",
+        "old_format_old": tmp_path / ".x.npz.k3j_x9a1.tmp",
+        "old_format_fresh": tmp_path / ".x.npz.q8w2e7r1.tmp",
+        "live": tmp_path / ".x.npz.1-0123abcd.tmp",
+        "other_target": tmp_path / f".y.npz.{dead.pid}-0123abcd.tmp",
+    }
+    for f in files.values():
+        f.write_bytes(b"partial")
+    old = time.time() - STALE_AFTER_S - 60
+    os.utime(files["old_format_old"], (old, old))
+    atomic_write(target, lambda fh: fh.write(b"data"))
+    assert {k for k, f in files.items() if f.exists()} == {"old_format_fresh", "live", "other_target"}
+    assert target.read_bytes() == b"data"
+
+
+def fault_concurrent_collections(ctx, tmp_path, monkeypatch, capsys):
+    """Two collections write the same file at once: exactly one reports saved, the other a clear error."""
+    target = tmp_path / "x.npz"
+    procs = [_python("-m", "trainers.cli", "collect", DIAL, "--episodes", "2", "--out", str(target), cwd=tmp_path) for _ in range(2)]
+    results = [(p.wait(), *p.communicate()) for p in procs]
+    saved = [r for r in results if r[0] == 0 and f"saved {target}" in r[1]]
+    refused = [r for r in results if r[0] == 2]
+    assert len(saved) == 1 and len(refused) == 1, results
+    msg = refused[0][2].strip().splitlines()[-1]
+    assert msg.startswith("pico-train collect: error: ") and ("is being written by another process" in msg or "exists; pass --overwrite" in msg), msg
+    assert len(datasets.load(target)) == 2 and sorted(x.name for x in tmp_path.iterdir()) == ["x.npz"]
+
+
+def fault_file_appears_during_collection(ctx, tmp_path, monkeypatch, capsys):
+    """Another (unlocked) writer creates --out while this collection runs: it is not clobbered, the data is kept aside."""
+    target = tmp_path / "x.npz"
+    real = datasets.collect
+
+    def collect_while_someone_writes(*a, **k):
+        ds = real(*a, **k)
+        target.write_bytes(b"someone else's file")
+        return ds
+
+    monkeypatch.setattr(datasets, "collect", collect_while_someone_writes)
+    assert main(["collect", DIAL, "--episodes", "1", "--out", str(target)]) == 2
+    err = capsys.readouterr().err
+    assert "it appeared during the work (another writer?) and --overwrite was not given" in err and "kept in" in err
+    kept = Path(re.search(r"kept in (\S+) ", err).group(1))
+    try:
+        assert target.read_bytes() == b"someone else's file" and len(datasets.load(kept)) == 1
+    finally:
+        kept.unlink(missing_ok=True)
+
+
+def fault_overwrite_needs_flag(ctx, tmp_path, monkeypatch, capsys):
+    """collect --overwrite replaces an existing dataset (only with the flag; without it see the bad inputs)."""
+    target = datasets.save(two_primitive_dataset(8), tmp_path / "x.npz")
+    assert main(["collect", DIAL, "--episodes", "1", "--out", str(target), "--overwrite"]) == 0
+    assert datasets.load(target).env_id == DIAL and sorted(x.name for x in tmp_path.iterdir()) == ["x.npz"]
+
+
+def _fit_syn(data: Path, runs: Path, name: str, *extra: str) -> int:
+    return main(["fit", str(data), "--run-dir", str(runs), "--name", name, *TINY_PICO, *extra])
+
+
+def fault_overwritten_dataset(ctx, tmp_path, monkeypatch, capsys):
+    """The dataset is overwritten after training: eval (and resume) name both hashes; --data is an explicit choice."""
+    data = datasets.save(two_primitive_dataset(8), tmp_path / "d.npz")
+    assert _fit_syn(data, tmp_path / "runs", "r") == 0
+    old = datasets.load(data).sha256
+    datasets.save(two_primitive_dataset(8, seed=5), data)
+    new = datasets.load(data).sha256
+    capsys.readouterr()
+    assert main(["eval", str(tmp_path / "runs" / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "changed since" in err and old in err and new in err and f"pass --data {data}" in err
+    assert main(["eval", str(tmp_path / "runs" / "r"), "--data", str(data)]) == 0
+    assert _fit_syn(data, tmp_path / "runs", "r", "--resume", "--epochs", "2") == 2
+    assert f"dataset content sha256 {old} -> {new}" in capsys.readouterr().err
+
+
+def fault_changed_dataset_for_dart_and_dagger(ctx, tmp_path, monkeypatch, capsys):
+    """dart and dagger check the training dataset's hash too (before any collection)."""
+    data = tmp_path / "dial.npz"
+    shutil.copy(ctx.dial, data)
+    runs = tmp_path / "runs"
+    assert main(["fit", str(data), "--method", "bc", "--run-dir", str(runs), "--name", "bc", *TINY, "--head", "16"]) == 0
+    datasets.save(datasets.collect(DIAL, episodes=3, seed=1, progress=False), data)
+    _forbid_work(monkeypatch)
+    capsys.readouterr()
+    for cmd in ("dart", "dagger"):
+        assert main([cmd, str(runs / "bc"), "--episodes", "1", "--out", str(tmp_path / f"{cmd}.npz")]) == 2
+        assert "changed since" in capsys.readouterr().err
+    assert not (tmp_path / "dart.npz").exists() and not (tmp_path / "dagger.npz").exists()
+
+
+def fault_killed_training(ctx, tmp_path, monkeypatch, capsys):
+    """SIGKILL during fit: last.pt stays loadable, --resume finishes it as if it had never stopped."""
+    runs = tmp_path / "runs"
+    long = ["--patience", "100000", "--threads", "1"]
+    p = _python("-m", "trainers.cli", "fit", str(ctx.syn), "--run-dir", str(runs), "--name", "k", *TINY_PICO, "--epochs", "100000", *long, cwd=tmp_path)
+    metrics = runs / "k" / "metrics.jsonl"
+    deadline = time.monotonic() + 180
+    while p.poll() is None and time.monotonic() < deadline and (not metrics.exists() or len(metrics.read_text().splitlines()) < 2):
+        time.sleep(0.01)
+    p.send_signal(signal.SIGKILL)
+    p.communicate()
+    ran = int(load_checkpoint(runs / "k" / "last.pt")["train_state"]["epoch"])
+    assert ran >= 1
+    TrainedModel.load(runs / "k" / "last.pt")
+    assert _fit_syn(ctx.syn, runs, "k", "--resume", "--epochs", str(ran + 1), *long) == 0
+    assert _fit_syn(ctx.syn, runs, "full", "--epochs", str(ran + 1), *long) == 0
+    a, b = load_checkpoint(runs / "k" / "best.pt")["state_dict"], load_checkpoint(runs / "full" / "best.pt")["state_dict"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    lines = [json.loads(ln)["epoch"] for ln in metrics.read_text().splitlines()]
+    assert lines == list(range(1, ran + 2)) and _temporaries(runs) == []
+    assert json.loads((runs / "k" / "config.json").read_text())["epochs"] == ran + 1  # what the run now trains to
+
+
+def fault_resume_changed_settings(ctx, tmp_path, monkeypatch, capsys):
+    """Resuming with other flags is refused, naming each change, and writes nothing (config.json keeps the truth)."""
+    runs = tmp_path / "runs"
+    assert _fit_syn(ctx.syn, runs, "r", "--epochs", "2") == 0
+    before = _snapshot(runs)
+    capsys.readouterr()
+    assert _fit_syn(ctx.syn, runs, "r", "--epochs", "3", "--resume", "--lr", "0.5", "--batch-size", "4") == 2
+    err = capsys.readouterr().err
+    assert "batch_size 16 -> 4; lr 0.001 -> 0.5" in err and "Only --epochs (raised), --threads and --progress may change" in err
+    assert _fit_syn(ctx.syn, runs, "r", "--epochs", "1", "--resume") == 2  # fewer epochs than already ran
+    assert "it has already run 2 epochs (give --epochs 2 or more)" in capsys.readouterr().err
+    assert _snapshot(runs) == before
+
+
+def fault_resume_finished_run(ctx, tmp_path, monkeypatch, capsys):
+    """A finished run resumed says so and writes nothing; with new settings it is refused (never '0 epochs')."""
+    runs = tmp_path / "runs"
+    assert _fit_syn(ctx.syn, runs, "r", "--epochs", "2") == 0
+    before = _snapshot(runs)
+    capsys.readouterr()
+    assert _fit_syn(ctx.syn, runs, "r", "--epochs", "2", "--resume") == 0
+    out = capsys.readouterr().out
+    assert "had already finished (2 epochs, --epochs 2 reached" in out and "nothing was trained or written" in out and "0 epochs" not in out
+    assert _fit_syn(ctx.syn, runs, "r", "--epochs", "1", "--lr", "0.5", "--resume") == 2
+    assert "lr 0.001 -> 0.5" in capsys.readouterr().err
+    assert _snapshot(runs) == before
+
+
+def fault_resume_corrupt_checkpoint(ctx, tmp_path, monkeypatch, capsys):
+    """A resume whose last.pt cannot be loaded fails before anything is written."""
+    runs = tmp_path / "runs"
+    assert _fit_syn(ctx.syn, runs, "r", "--epochs", "1") == 0
+    last = runs / "r" / "last.pt"
+    last.write_bytes(last.read_bytes()[:100])
+    before = _snapshot(runs)
+    assert _fit_syn(ctx.syn, runs, "r", "--epochs", "3", "--resume") == 2
+    assert "truncated or corrupted checkpoint" in capsys.readouterr().err
+    assert _snapshot(runs) == before
+
+
+def fault_nonfinite_training_loss(ctx, tmp_path, monkeypatch, capsys):
+    """The loss turns NaN in epoch 2: training stops with a clear error; every checkpoint on disk is finite (epoch 1's)."""
+    import trainers.methods.pico as pico
+
+    calls = {"n": 0}
+    real = pico.pico_loss
+    batches_per_epoch = 1  # 8 demos -> 5 train + 1 val after the 80/20 split: one batch of 16
+
+    def loss_turning_nan(*a, **k):
+        loss, state = real(*a, **k)
+        calls["n"] += 1
+        return (loss * float("nan") if calls["n"] > batches_per_epoch else loss), state
+
+    monkeypatch.setattr(pico, "pico_loss", loss_turning_nan)
+    runs = tmp_path / "runs"
+    assert _fit_syn(ctx.syn, runs, "r", "--epochs", "5") == 2
+    err = capsys.readouterr().err
+    assert "epoch 2: batch 1: the training loss is nan (before its optimizer step) (diverged)" in err and "keeps epoch 1's checkpoints" in err
+    for name in ("best.pt", "last.pt"):
+        sd = load_checkpoint(runs / "r" / name)["state_dict"]
+        assert all(bool(torch.isfinite(v).all()) for v in sd.values() if v.is_floating_point())
+    assert load_checkpoint(runs / "r" / "last.pt")["train_state"]["epoch"] == 1
+    assert not (runs / "r" / "eval.json").exists()
+
+
+def fault_nonfinite_first_epoch(ctx, tmp_path, monkeypatch, capsys):
+    """A dataset built in memory with a NaN (no loader to refuse it): the first loss stops training, no run folder is left."""
+    from trainers.methods.pico import PicoConfig, fit_pico
+
+    ds = two_primitive_dataset(8)
+    for e in ds.episodes:
+        e.observations["observation"][0, 0] = np.nan
+    cfg = PicoConfig(epochs=2, run_dir=str(tmp_path / "runs"), name="r", progress=False, hidden=8, encoder=(8,), primitive_hidden=(16,), features="observation")
+    with pytest.raises(FloatingPointError, match="the training loss is nan .*no checkpoint was written"):
+        fit_pico(cfg, ds)
+    assert not (tmp_path / "runs").exists()
+
+
+def fault_nonfinite_model_never_saved(ctx, tmp_path, monkeypatch, capsys):
+    """save_checkpoint refuses a model with a NaN weight and writes nothing."""
+    tm = TrainedModel.load(ctx.syn_run)
+    with torch.no_grad():
+        next(tm.model.parameters()).view(-1)[0] = float("nan")
+    with pytest.raises(FloatingPointError, match="non-finite weights"):
+        tm.save(tmp_path / "m.pt")
+    assert list(tmp_path.iterdir()) == []
+
+
+@dataclasses.dataclass(frozen=True)
+class Fault:
+    id: str
+    tried: str
+    error: str  # the error type and a part of its message (or "none")
+    left: str  # what must be left on disk
+    check: Callable
+
+
+FAULTS: list[Fault] = [
+    Fault("read-only-folder", "collect --out into a read-only folder", "OutputError: does not accept new files", "nothing; nothing collected", fault_read_only_folder),
+    Fault("final-write-fails", "the final rename of collect's dataset fails (EROFS, simulated)", "OutputError: could not write ... kept in TMP/x.*.npz",
+          "no target, no temporary; the data in the named fallback file", fault_final_write_fails),
+    Fault("killed-collection", "SIGKILL during collect", "none", "no dataset, no temporary; the rerun writes identical bytes", fault_killed_collection),
+    Fault("killed-final-write", "SIGKILL inside the final rename (dataset, checkpoint)", "none", "a temporary, removed by the next write", fault_killed_during_final_write),
+    Fault("stale-temporaries", "leftover temporaries of dead, old, live and other writers", "none", "only the live writer's, fresh old-style and other targets' files", fault_stale_temporaries),
+    Fault("concurrent-collections", "two collect processes to the same --out", "OutputError: being written by another process / exists",
+          "one dataset (one 'saved')", fault_concurrent_collections),
+    Fault("file-appears", "another writer creates --out during the collection", "OutputError: it appeared during the work ... kept in",
+          "the other file untouched; the data in the fallback file", fault_file_appears_during_collection),
+    Fault("overwrite-flag", "collect --overwrite onto an existing dataset", "none", "the new dataset", fault_overwrite_needs_flag),
+    Fault("overwritten-dataset", "the training dataset is overwritten, then eval / resume", "ValueError: changed since ... both sha256",
+          "nothing new", fault_overwritten_dataset),
+    Fault("overwritten-dataset-dart-dagger", "the training dataset is overwritten, then dart / dagger", "ValueError: changed since", "no new dataset",
+          fault_changed_dataset_for_dart_and_dagger),
+    Fault("killed-training", "SIGKILL during fit, then --resume", "none", "a loadable last.pt; the resumed run equals an uninterrupted one", fault_killed_training),
+    Fault("resume-changed-settings", "fit --resume with other --lr / --batch-size, or fewer --epochs", "ConfigError: batch_size 16 -> 4; lr 0.001 -> 0.5",
+          "the run folder unchanged", fault_resume_changed_settings),
+    Fault("resume-finished", "fit --resume of a finished run (same, then new settings)", "none, then ConfigError: lr 0.001 -> 0.5",
+          "the run folder unchanged", fault_resume_finished_run),
+    Fault("resume-corrupt-last", "fit --resume with a truncated last.pt", "CheckpointError: truncated or corrupted", "the run folder unchanged",
+          fault_resume_corrupt_checkpoint),
+    Fault("nan-loss", "the training loss turns NaN in epoch 2", "FloatingPointError: the training loss is nan", "epoch 1's finite best.pt / last.pt, no eval.json",
+          fault_nonfinite_training_loss),
+    Fault("nan-first-epoch", "a NaN in an in-memory dataset", "FloatingPointError: the training loss is nan", "no run folder", fault_nonfinite_first_epoch),
+    Fault("nan-model-save", "saving a model with a NaN weight", "FloatingPointError: non-finite weights", "nothing", fault_nonfinite_model_never_saved),
+]
+
+
+@pytest.mark.parametrize("fault", FAULTS, ids=[f.id for f in FAULTS])
+def test_fault(fault: Fault, ctx, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    fault.check(ctx, tmp_path, monkeypatch, capsys)
+
+
+def test_synthetic_datasets_still_load(ctx):
+    """The env-free synthetic dataset (no registered env to compare widths with) loads, hash and all."""
+    ds = datasets.load(ctx.syn)
+    assert ds.env_id == SYN_ENV and len(ds.sha256) == 64 and ds.episodes[0].actions.shape[1] == 2
+
+
+def test_tables_are_what_the_docs_state():
+    """docs/trainers.md states the figures; keep them in step with the tables."""
+    text = (REPO / "docs" / "trainers.md").read_text()
+    assert f"{len(BAD_INPUTS)} bad inputs and {len(FAULTS)} faults" in text
