@@ -367,5 +367,7 @@ def summarize(dataset: DemoDataset) -> str:
 
     version = dataset.metadata.get("format_version", FORMAT_VERSION)  # absent until the dataset is saved
     lines.append(f"format version: {version}, pico_gym {dataset.metadata.get('pico_gym_version', '?')}")
+    if dataset.sha256:  # what a training run records and eval / dart / dagger check
+        lines.append(f"sha256:         {dataset.sha256}")
     return "\n".join(lines)
 

@@ -25,9 +25,10 @@ epochs already run. A finished run (``eval.json``) resumed with nothing left to 
 says so; resumed with more epochs it trains on, and the stage after training
 (PICO's ``--refit-epochs``, CTC's sub-policies) runs again on the continued model.
 
-A non-finite training loss, gradient norm or weight stops training with
-``FloatingPointError`` before the optimizer step; the run folder keeps the last
-finite epoch's checkpoints (no checkpoint of a non-finite model is ever written).
+A non-finite training loss or gradient norm stops training with
+``FloatingPointError`` before that batch's optimizer step (a non-finite validation
+metric or weight at the end of the epoch, before it is saved); the run folder keeps
+the last finite epoch's checkpoints (no checkpoint of a non-finite model is ever written).
 """
 
 from __future__ import annotations
