@@ -33,7 +33,7 @@ import numpy as np
 import pytest
 import torch
 
-import pico_gym
+import pico_gym  # noqa: F401  (registers the envs for gym.make)
 from pico_gym import datasets
 from pico_gym.datasets import DatasetError
 from pico_gym.envs.base import NoDisplayError
