@@ -135,7 +135,8 @@ def _taco_with_stops(stop_bias):
         m.policies.weights[-1].zero_()
         m.policies.biases[-1].zero_()
         m.policies.biases[-1][:, 0] = torch.arange(3.0)  # action dim 0 = the acting primitive's index
-        m.policies.biases[-1][:, -1] = torch.tensor(stop_bias)
+        m.stops.weights[-1].zero_()
+        m.stops.biases[-1][:, 0] = torch.tensor(stop_bias)
     return m.eval()
 
 

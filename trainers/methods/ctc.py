@@ -95,9 +95,9 @@ class CTCConfig(TrainConfig):
 def env_defaults(env_id: str) -> dict[str, Any]:
     """CTC's per-env epoch budgets (the reference trained 200 epochs; these fit 5 seeds on 2 CPU cores, docs/results.md)."""
     if "Husky" in env_id:
-        return {"epochs": 40, "patience": 5}
+        return {"epochs": 30, "patience": 5}
     if "Dial" in env_id:
-        return {"epochs": 20, "patience": 4, "bc_epochs": 20}
+        return {"epochs": 10, "patience": 3, "bc_epochs": 10}
     return {}
 
 

@@ -8,7 +8,7 @@ episode to its task sketch (:func:`taco_log_likelihood`, log space), per step.
 The sketch (the episode's ground-truth order of primitives) is TACO's weak
 supervision; PICO never sees it.
 
-* ``network="mlp"``: ``mu_k``, ``stop_k`` are MLPs on the state (reference sizes 300, 200, 100);
+* ``network="mlp"``: ``mu_k``, ``stop_k`` are two MLPs on the state (reference sizes 300, 200, 100);
   ``network="rnn"``: a causal GRU over the trajectory feeds them (its output next to the state).
 * Labels (offline): the argmax of the forward-backward posterior over sketch positions,
   summed per primitive (maximizes the expected number of correctly labeled steps); the
@@ -117,9 +117,9 @@ class TacoConfig(TrainConfig):
 def env_defaults(env_id: str) -> dict[str, Any]:
     """TACO's per-env epoch budgets (the reference trained 400 epochs; these fit 5 seeds on 2 CPU cores, docs/results.md)."""
     if "Husky" in env_id:
-        return {"epochs": 40, "patience": 5}
+        return {"epochs": 30, "patience": 5}
     if "Dial" in env_id:
-        return {"epochs": 12, "patience": 3}
+        return {"epochs": 8, "patience": 3}
     return {}
 
 
@@ -136,7 +136,7 @@ class TacoOutput:
 
 
 class TacoModel(nn.Module):
-    """``K`` sub-policies, each a mean action and a stop logit, on the state (mlp) or the state and a GRU's output (rnn)."""
+    """``K`` sub-policies, each a mean-action MLP and a stop MLP, on the state (mlp) or the state and a GRU's output (rnn)."""
 
     needs_sketch = True
     """the policy follows the task sketch the env reads from the observation"""
@@ -163,7 +163,10 @@ class TacoModel(nn.Module):
         self.causal = True
         self.recurrent = RecurrentEncoder(state_size, rnn_encoder, rnn_hidden) if network == "rnn" else None
         in_size = state_size + (self.recurrent.out_size if self.recurrent is not None else 0)
-        self.policies = StackedMLP(self.num, in_size, hidden, action_size + 1)  # last output: the stop logit
+        self.policies = StackedMLP(self.num, in_size, hidden, action_size)
+        # a stop network of its own per sub-policy: as one extra output of the action MLP, the stop
+        # logit stayed nearly constant (Husky, seed 0: p <= 0.02 everywhere; label accuracy 72% vs 81%)
+        self.stops = StackedMLP(self.num, in_size, hidden, 1)
 
     def _policy_inputs(self, states: torch.Tensor, mask: torch.Tensor | None, state: torch.Tensor | None):
         """What the sub-policies read ``(B, T, F [+ H])`` and the new recurrent state (rnn) or None."""
@@ -175,8 +178,7 @@ class TacoModel(nn.Module):
     def heads(self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None):
         """``(B, T, F) -> (mu (B, T, K, A), stop logits (B, T, K), recurrent state or None)``."""
         x, new_state = self._policy_inputs(states, mask, state)
-        out = self.policies(x)
-        return out[..., :-1], out[..., -1], new_state
+        return self.policies(x), self.stops(x)[..., 0], new_state
 
     def _action_logp(self, actions: torch.Tensor, mu: torch.Tensor) -> torch.Tensor:
         """``log N(a; mu, std^2 I)`` summed over the action dims: ``actions (B, T, A)``, ``mu (B, T, N, A)`` -> ``(B, T, N)``."""
@@ -187,8 +189,9 @@ class TacoModel(nn.Module):
     def position_scores(self, batch) -> tuple[torch.Tensor, torch.Tensor]:
         """``(action_logp, stop_logits)`` indexed by sketch position ``(B, T, L)``; only the sketch's sub-policies run."""
         x, _ = self._policy_inputs(batch.states, batch.mask, None)
-        out = self.policies.forward_selected(x, batch.sketch.clamp(min=0))
-        return self._action_logp(batch.actions, out[..., :-1]), out[..., -1]
+        which = batch.sketch.clamp(min=0)
+        mu, stop = self.policies.forward_selected(x, which), self.stops.forward_selected(x, which)[..., 0]
+        return self._action_logp(batch.actions, mu), stop
 
     def log_likelihood(self, batch) -> torch.Tensor:
         """``log p(a_1..T | s_1..T, sketch)`` of each episode of a padded batch ``(B,)``."""
