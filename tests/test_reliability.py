@@ -667,5 +667,6 @@ def test_synthetic_datasets_still_load(ctx):
 
 def test_tables_are_what_the_docs_state():
     """docs/trainers.md states the figures; keep them in step with the tables."""
-    text = (REPO / "docs" / "trainers.md").read_text()
-    assert f"{len(BAD_INPUTS)} bad inputs and {len(FAULTS)} faults" in text
+    for doc in ("docs/trainers.md", "README.md"):
+        text = " ".join((REPO / doc).read_text().split())  # the README wraps the sentence
+        assert f"{len(BAD_INPUTS)} bad inputs and {len(FAULTS)} faults" in text, doc
