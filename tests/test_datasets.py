@@ -291,3 +291,20 @@ def test_cli_collect_minari_and_dataset_info(tmp_path, capsys):
     assert main(["dataset-info", str(out)]) == 0
     text = capsys.readouterr().out
     assert "episodes:       2" in text and "'levels': [0.1]" in text and "'hold_steps': [2, 4]" in text
+
+
+def test_collect_into_a_log_file_writes_a_few_bar_frames_not_one_per_demo(tmp_path):
+    """A progress bar written to a file (not a terminal) redraws at most once a minute."""
+    import io
+
+    from pico_gym.progress import progress_bar
+
+    log = io.StringIO()  # not a tty
+    bar = progress_bar(total=200, file=log, desc="collect")
+    for i in range(200):
+        bar.set_postfix(done=i, refresh=False)
+        bar.update(1)
+    bar.close()
+    frames = [f for f in log.getvalue().replace("\r", "\n").splitlines() if f.strip()]
+    assert 1 <= len(frames) <= 4, frames
+    assert "200/200" in frames[-1]

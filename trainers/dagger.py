@@ -37,6 +37,7 @@ import numpy as np
 from pico_gym.datasets import DemoDataset, Episode, episode_seed
 from pico_gym.datasets.collect import EpisodeRecorder
 from pico_gym.datasets.format import OBS_KEYS
+from pico_gym.progress import progress_bar
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.policy import PicoPolicy, make_env
 
@@ -114,9 +115,7 @@ def collect_dagger(
     learner_successes = takeovers = 0
     bar = None
     if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=episodes, desc="dagger", unit="ep")
+        bar = progress_bar(total=episodes, desc="dagger", unit="ep")
     try:
         for i in range(episodes):
             ep, info = run_dagger_episode(policy, env, expert, episode_seed(seed, i), beta, takeover_steps, takeover_threshold)
@@ -125,8 +124,8 @@ def collect_dagger(
             takeovers += took
             learner_successes += ep.success and not took
             if bar is not None:
+                bar.set_postfix(learner_success=f"{learner_successes / (i + 1):.0%}", takeovers=takeovers, refresh=False)
                 bar.update(1)
-                bar.set_postfix(learner_success=f"{learner_successes / (i + 1):.0%}", takeovers=takeovers)
     finally:
         env.close()
         if bar is not None:

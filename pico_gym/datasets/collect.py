@@ -25,6 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from pico_gym.datasets.format import OBS_KEYS, DemoDataset, Episode, split_indices
+from pico_gym.progress import progress_bar
 
 __all__ = ["DEFAULTS", "DartNoise", "CollectionError", "collect", "episode_seed", "run_episode", "replay_episode"]
 
@@ -262,9 +263,7 @@ def collect(
     t0 = time.perf_counter()
     bar = None
     if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=episodes, desc=f"collect {env_id}", unit="demo")
+        bar = progress_bar(total=episodes, desc=f"collect {env_id}", unit="demo")
 
     def consume(ep: Episode) -> None:
         nonlocal failures, steps
@@ -278,7 +277,7 @@ def collect(
             failures += 1
         if bar is not None:
             dt = max(time.perf_counter() - t0, 1e-9)
-            bar.set_postfix(success=f"{(attempts - failures) / max(attempts, 1):.1%}", steps_per_s=f"{steps / dt:.0f}")
+            bar.set_postfix(success=f"{(attempts - failures) / max(attempts, 1):.1%}", steps_per_s=f"{steps / dt:.0f}", refresh=False)
 
     pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
     try:

@@ -76,7 +76,7 @@ def evaluate(trained: TrainedModel, episodes: Sequence[Episode], batch_size: int
     """Test metrics of ``trained`` on ``episodes``.
 
     Keys: ``action_mse`` (dataset action units), ``action_mse_normalized``,
-    ``steps``; for PICO also ``label_accuracy`` (library primitives keep their
+    ``steps``; for models that label steps (all but BC) also ``label_accuracy`` (library primitives keep their
     names, gap primitives are matched to the remaining labels),
     ``hungarian_accuracy`` (all primitives matched freely), ``mapping``
     (model primitive name -> dataset primitive name), ``confusion`` (rows =

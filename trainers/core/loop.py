@@ -44,10 +44,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from tqdm.auto import tqdm
-
 from pico_gym import datasets
 from pico_gym.files import atomic_write
+from pico_gym.progress import progress_bar
 from trainers.core.checkpoint import CheckpointError, TrainedModel, load_checkpoint
 from trainers.core.config import ConfigError, config_to_dict
 from trainers.core.data import default_feature_set, make_splits, resolve_features
@@ -338,7 +337,7 @@ def train_loop(
 
     bar = None
     if cfg.progress:
-        bar = tqdm(total=cfg.epochs, initial=start_epoch, desc=desc, unit="epoch", dynamic_ncols=True)
+        bar = progress_bar(total=cfg.epochs, initial=start_epoch, desc=desc, unit="epoch", dynamic_ncols=True)
     history: list[dict[str, Any]] = []
     steps_seen, t_train = 0, 0.0
     stopped_early = False
@@ -404,7 +403,7 @@ def train_loop(
                 post = {"train": f"{record['train_loss']:.4g}", "val": f"{val[monitor]:.4g}"}
                 if "val_label_acc" in val:
                     post["val_acc"] = f"{val['val_label_acc']:.3f}"
-                bar.set_postfix(post)
+                bar.set_postfix(post, refresh=False)
                 bar.update(1)
     finally:
         if bar is not None:
