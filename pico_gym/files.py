@@ -19,6 +19,7 @@ import fcntl
 import hashlib
 import os
 import secrets
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -137,6 +138,18 @@ def check_writable_folder(folder: str | os.PathLike, what: str = "output", optio
     os.close(fd)
     os.unlink(probe)
     return folder
+
+
+def check_free_space(folder: str | os.PathLike, needed_bytes: int, what: str = "output", option: str = "--out") -> None:
+    """Raise :class:`OutputError` when the file system of ``folder`` (or its nearest existing parent) has less
+    than ``needed_bytes`` free: checked before the work, from an upper-bound estimate of what it will write."""
+    existing = _existing_ancestor(Path(folder))
+    free = shutil.disk_usage(existing).free
+    if free < needed_bytes:
+        raise OutputError(
+            f"cannot write {what}: it needs up to {needed_bytes / 1e6:.1f} MB and {str(existing)!r} has {free / 1e6:.1f} MB free; "
+            f"free some space, pick another {option} or ask for fewer episodes"
+        )
 
 
 def atomic_write(target: str | os.PathLike, write: Callable[[BinaryIO], None], overwrite: bool = True, mode: int = 0o666) -> Path:

@@ -670,3 +670,19 @@ def test_tables_are_what_the_docs_state():
     for doc in ("docs/trainers.md", "README.md"):
         text = " ".join((REPO / doc).read_text().split())  # the README wraps the sentence
         assert f"{len(BAD_INPUTS)} bad inputs and {len(FAULTS)} faults" in text, doc
+
+
+def test_collect_refuses_before_the_work_when_the_disk_cannot_hold_the_dataset(ctx, tmp_path, monkeypatch, capsys):
+    """Free space is checked against an upper bound of the dataset's size before any episode runs."""
+    import shutil
+
+    from pico_gym.datasets.format import estimate_dataset_bytes
+
+    need = estimate_dataset_bytes("pico_gym/JacoDial-v0", 2)
+    assert need > 2 * 800 * 8 * 100  # 2 demos of up to 800 steps, over a hundred float64 values a step
+    _forbid_work(monkeypatch)
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(10**12, 10**12 - need + 1, need - 1))
+    out = tmp_path / "d.npz"
+    assert main(["collect", "pico_gym/JacoDial-v0", "--episodes", "2", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "MB free" in err and "fewer episodes" in err and not out.exists()

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import dataclasses
 import json
 import math
@@ -49,22 +50,27 @@ def _at_least(args: argparse.Namespace, minimum: int, *names: str) -> None:
 
 
 @contextlib.contextmanager
-def _dataset_output(args: argparse.Namespace):
-    """Check ``--out`` before the work (extension, writable folder, ``--overwrite``) and hold it for this command.
+def _dataset_output(args: argparse.Namespace, env_id: str, extra_bytes: int = 0):
+    """Check ``--out`` before the work (extension, writable folder, ``--overwrite``, free space for ``--episodes``
+    demos of ``env_id`` plus ``extra_bytes``) and hold it for this command.
 
     npz: the file is locked (:class:`pico_gym.files.OutputLock`: a second command writing it fails at once),
     and an existing file needs ``--overwrite`` (checked again under the lock). Minari: the id, the extra
     and the datasets folder are checked.
     """
-    from pico_gym.files import OutputLock, check_output_path
+    from pico_gym.datasets.format import estimate_dataset_bytes
+    from pico_gym.files import OutputLock, check_free_space, check_output_path
 
+    needed = estimate_dataset_bytes(env_id, args.episodes) + int(extra_bytes)
     if args.format == "minari":
         from pico_gym.datasets.minari_export import check_minari_output
 
         check_minari_output(args.out, args.minari_root, args.overwrite)
+        check_free_space(args.minari_root or os.environ.get("MINARI_DATASETS_PATH") or Path.home() / ".minari" / "datasets", needed, "the Minari dataset")
         yield
         return
     path = check_output_path(args.out, (".npz",), overwrite=True, what="dataset")
+    check_free_space(path.parent, needed, f"dataset {str(path)!r}")
     with OutputLock(path):
         check_output_path(path, (".npz",), overwrite=args.overwrite, what="dataset")
         yield
@@ -83,7 +89,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
         levels=tuple(args.noise_levels) if args.noise_levels is not None else base.levels,
         hold_steps=tuple(args.hold_steps) if args.hold_steps is not None else base.hold_steps,
     )
-    with _dataset_output(args):
+    with _dataset_output(args, args.env_id):
         ds = datasets.collect(
             args.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers, only_success=not args.keep_failures, progress=True
         )
@@ -366,7 +372,7 @@ def cmd_dart(args: argparse.Namespace) -> int:
     _require_policy(tm, args)
     data_path, dataset = _evaluation_dataset(tm, args)
     hold = tuple(args.hold_steps) if args.hold_steps else tuple(dataset.metadata.get("collection", {}).get("noise", {}).get("hold_steps", (1, 1)))
-    with _dataset_output(args):
+    with _dataset_output(args, dataset.env_id):
         cov = estimate_covariance(tm, dataset, split=args.split, isotropic=args.isotropic)
         print(f"DART covariance from {args.checkpoint} on {data_path} [{args.split}]: trace {np.trace(cov):.5g}, "
               f"per-dim std {np.sqrt(np.diag(cov)).round(4).tolist()}")
@@ -391,7 +397,7 @@ def cmd_dagger(args: argparse.Namespace) -> int:
     tm = _load_trained(args)
     _require_policy(tm, args)
     data_path, dataset = _evaluation_dataset(tm, args)
-    with _dataset_output(args):
+    with _dataset_output(args, dataset.env_id, extra_bytes=Path(data_path).stat().st_size):  # the aggregate holds the base dataset too
         episodes, info = collect_dagger(tm, args.episodes, seed=args.seed, mode=args.mode, beta=args.beta,
                                         takeover_steps=args.takeover_steps, takeover_threshold=args.takeover_threshold)
         print(f"DAgger with {args.checkpoint}: the learner succeeded alone in {info['learner_successes']} of {args.episodes} "

@@ -25,6 +25,7 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 import pico_gym
@@ -35,6 +36,7 @@ FORMAT_VERSION = 1
 OBS_KEYS = ("observation", "achieved_goal", "desired_goal")
 
 __all__ = [
+    "estimate_dataset_bytes",
     "DatasetError",
     "DemoDataset",
     "Episode",
@@ -132,6 +134,16 @@ class DemoDataset:
     @property
     def num_steps(self) -> int:
         return int(sum(e.length for e in self.episodes))
+
+
+def estimate_dataset_bytes(env_id: str, episodes: int) -> int:
+    """An upper bound on the size of ``episodes`` demos of ``env_id`` on disk: every demo as long as the env's
+    time limit, every stored array uncompressed float64 (observation, both goals, clean and executed
+    actions, reward, label, final observation). Used to check the free space before a collection."""
+    cls = pico_gym.env_class(env_id)
+    steps = int(gym.registry[env_id].max_episode_steps or 1000)
+    per_step = cls.obs_layout.size + 2 * cls.goal_size + 2 * cls.action_size + 2
+    return int(episodes) * (steps + 1) * per_step * 8
 
 
 def split_indices(n: int, fractions: dict[str, float], seed: int) -> dict[str, np.ndarray]:
