@@ -46,3 +46,53 @@ def test_baselines_experiment_runs_every_method_on_each_seeds_split(tmp_path):
 
     for r in res["rows"]:
         assert json.loads((Path(r["run"]) / "config.json").read_text())["split_seed"] == r["seed"]
+
+
+def _children(pid: int) -> list[int]:
+    """Live pool workers whose parent is ``pid`` (Linux /proc; multiprocessing's resource tracker is not one)."""
+    import os
+
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                fields = open(f"/proc/{entry}/stat").read().rsplit(")", 1)[1].split()
+                cmd = open(f"/proc/{entry}/cmdline", "rb").read()
+            except OSError:
+                continue
+            if int(fields[1]) == pid and fields[0] != "Z" and b"spawn_main" in cmd:
+                out.append(int(entry))
+    return out
+
+
+def test_sigterm_to_an_experiment_ends_its_worker_processes(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    data = tmp_path / "syn.npz"
+    datasets.save(two_primitive_dataset(10), data)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "trainers.experiments", "baselines", str(data), "--methods", "taco-mlp", "--seeds", "0", "1",
+         "--workers", "2", "--set", "epochs=500", "patience=500", "--run-dir", str(tmp_path / "runs"), "--no-progress"],
+        cwd=str(tmp_path), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, "PYTHONPATH": os.getcwd()},
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while len(_children(proc.pid)) < 2 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+        workers = _children(proc.pid)
+        assert len(workers) >= 2, "the pool's workers did not start"
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) != 0
+        deadline = time.monotonic() + 30
+        while any(os.path.exists(f"/proc/{w}") and open(f"/proc/{w}/stat").read().rsplit(")", 1)[1].split()[0] != "Z" for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        alive = [w for w in workers if os.path.exists(f"/proc/{w}") and open(f"/proc/{w}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"]
+        assert not alive, "workers outlived the experiment"
+    finally:
+        if proc.poll() is None:
+            proc.kill()

@@ -17,6 +17,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import multiprocessing as mp
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -53,14 +55,24 @@ def _library_seed(data: str, seed: int, gap: bool, run_dir: str, overrides: dict
     return out
 
 
+def _exit_on_sigterm(signum, frame) -> None:
+    raise SystemExit(128 + signum)
+
+
 def _map_seeds(fn, args: list[tuple], workers: int) -> list[Any]:
-    """``fn(*a)`` for each ``a`` in order; in ``workers`` spawned processes when > 1 (results do not depend on it)."""
+    """``fn(*a)`` for each ``a`` in order; in ``workers`` spawned processes when > 1 (results do not depend on it).
+
+    A SIGTERM to this process ends the workers too: by default it would die at once and leave them
+    running their jobs, orphaned (their command line is multiprocessing's, so ``pkill -f`` misses them).
+    """
     if workers <= 1 or len(args) <= 1:
         return [fn(*a) for a in args]
-    import multiprocessing as mp
-
-    with mp.get_context("spawn").Pool(min(workers, len(args))) as pool:
-        return pool.starmap(fn, args, chunksize=1)
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    try:
+        with mp.get_context("spawn").Pool(min(workers, len(args))) as pool:  # leaving the block terminates the workers
+            return pool.starmap(fn, args, chunksize=1)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def run_library_experiment(
