@@ -192,15 +192,8 @@ def _fit_segment_policies(trained: TrainedModel, cfg: CTCConfig, train, val) -> 
 
     S, A, Y = labeled(train)
     Sv, Av, Yv = labeled(val)
-    flags = {p: p.requires_grad for p in model.parameters()}
-    model.requires_grad_(False)
-    model.policies.requires_grad_(True)
     bc_cfg = dataclasses.replace(cfg, epochs=cfg.bc_epochs, patience=8, lr=1e-3)
-    try:
-        summary = train_primitives(trained, model.policies, bc_cfg, (S, A, Y), (Sv, Av, Yv), None, BC_BATCH_STEPS, desc=f"ctc sub-policies s{cfg.seed}")
-    finally:
-        for p, g in flags.items():
-            p.requires_grad_(g)
+    summary = train_primitives(trained, model.policies, bc_cfg, (S, A, Y), (Sv, Av, Yv), None, BC_BATCH_STEPS, desc=f"ctc sub-policies s{cfg.seed}")
     summary["segment_steps"] = {n: int((Y == k).sum()) for k, n in enumerate(model.primitive_names)}
     return summary
 

@@ -86,21 +86,28 @@ def train_primitives(
     """BC of each network of ``net`` on its own steps (:func:`balanced_primitive_mse`), early-stopped on ``val``.
 
     ``train`` / ``val`` are ``(states, actions, labels)`` of single steps (normalized; label ``k`` = network
-    ``k``). Only the parameters of ``trained.model`` that require grad are optimized, so a caller
-    freezes what must stay. Returns :func:`~trainers.core.loop.train_loop`'s summary. Used for the
-    library, PICO's gap-primitive refit and CTC's per-segment sub-policies.
+    ``k``). Only ``net``'s parameters train: the rest of ``trained.model`` is frozen meanwhile and its
+    ``requires_grad`` flags are restored afterwards. Returns :func:`~trainers.core.loop.train_loop`'s summary.
+    Used for the library, PICO's gap-primitive refit and CTC's per-segment sub-policies.
     """
     S, A, Y = train
     Sv, Av, Yv = val
-    return train_loop(
-        trained,
-        cfg,
-        run,
-        lambda rng: step_batches(S, A, Y, batch_size, rng),
-        lambda batch, state: (balanced_primitive_mse(net, batch.states, batch.actions, batch.labels), None),
-        lambda: {"val_mse": float(balanced_primitive_mse(net, Sv, Av, Yv))},
-        desc=desc,
-    )
+    flags = {p: p.requires_grad for p in trained.model.parameters()}
+    trained.model.requires_grad_(False)
+    net.requires_grad_(True)
+    try:
+        return train_loop(
+            trained,
+            cfg,
+            run,
+            lambda rng: step_batches(S, A, Y, batch_size, rng),
+            lambda batch, state: (balanced_primitive_mse(net, batch.states, batch.actions, batch.labels), None),
+            lambda: {"val_mse": float(balanced_primitive_mse(net, Sv, Av, Yv))},
+            desc=desc,
+        )
+    finally:
+        for p, g in flags.items():
+            p.requires_grad_(g)
 
 
 def slot_inputs(features, num: int) -> list[list[int]]:

@@ -488,16 +488,8 @@ def refit_gap_primitives(trained: TrainedModel, cfg: PicoConfig, train, val) -> 
     Sv, Av, Yv = assigned(val)
     if len(Yv) == 0:
         Sv, Av, Yv = S, A, Y
-    grads = {p: p.requires_grad for p in model.parameters()}
-    for p in model.parameters():
-        p.requires_grad_(False)
-    model.gap.requires_grad_(True)
     refit_cfg = dataclasses.replace(cfg, epochs=cfg.refit_epochs, patience=min(cfg.patience, 8))
-    try:
-        summary = train_primitives(trained, model.gap, refit_cfg, (S, A, Y), (Sv, Av, Yv), None, REFIT_BATCH_STEPS, desc=f"refit s{cfg.seed}")
-    finally:
-        for p, g in grads.items():
-            p.requires_grad_(g)
+    summary = train_primitives(trained, model.gap, refit_cfg, (S, A, Y), (Sv, Av, Yv), None, REFIT_BATCH_STEPS, desc=f"refit s{cfg.seed}")
     return {"assigned_steps": counts, **summary}
 
 
