@@ -1,57 +1,184 @@
-"""trainers.experiments: the multi-seed tables, and running seeds in parallel processes changes nothing."""
+"""The experiment runner (`pico-train experiment`): content-addressed jobs, resumable sweeps, the quick profile end to end,
+the Ray backend, presets, and a SIGTERM that ends the pool's workers."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
 
 from pico_gym import datasets
-from trainers.experiments import run_library_experiment
+from trainers.cli import main as cli_main
+from trainers.experiments import jobs as jobs_mod
+from trainers.experiments.jobs import Job, job_result, run_job
+from trainers.experiments.runner import run_experiments
+from trainers.experiments.specs import EXPERIMENTS
+
+IN_ALL = {n for n, e in EXPERIMENTS.items() if e.in_all}
 from trainers.synthetic import two_primitive_dataset
 
+PNG = b"\x89PNG\r\n\x1a\n"
 
-def test_gap_experiment_table_is_the_same_with_two_workers(tmp_path):
+
+def _fit_job(data: Path, **config) -> Job:
+    return Job.make("fit", "syn__taco", {"data": str(data), "data_sha256": "x", "seed": 0, "method": "taco-mlp", "config": config})
+
+
+# ---------------------------------------------------------------- jobs
+
+
+def test_job_ids_are_content_addresses():
+    a = Job.make("fit", "x", {"config": {"encoder": (64,)}, "seed": 0})
+    assert a.id == Job.make("fit", "x", {"seed": 0, "config": {"encoder": [64]}}).id  # key order and tuple/list do not matter
+    assert a.id != Job.make("fit", "x", {"config": {"encoder": [32]}, "seed": 0}).id
+    assert a.id.startswith("x__")
+    lib0, lib1 = (Job.make("pretrain", "lib", {"seed": s}) for s in (0, 1))
+    assert Job.make("fit", "x", {}, library=lib0).id != Job.make("fit", "x", {}, library=lib1).id  # an input's settings are part of the id
+
+
+def test_run_job_saves_its_result_once_and_reruns_an_interrupted_folder(tmp_path, monkeypatch):
     data = tmp_path / "syn.npz"
-    datasets.save(two_primitive_dataset(10), data)
-    overrides = {"epochs": 2, "hidden": 16, "encoder": [16], "loss": "nll"}
-    tables = [
-        run_library_experiment(str(data), [0, 1], gap=True, run_dir=str(tmp_path / f"runs{w}"), overrides=overrides, progress=False, workers=w)
-        for w in (1, 2)
-    ]
-    assert tables[0]["table"] == tables[1]["table"]
-    res = tables[0]["results"]
-    assert set(res) == {"frozen", *(f"missing {n}" for n in datasets.load(data).primitive_names)}
-    assert all(len(runs) == 2 and 0.0 <= r["label_accuracy"] <= 1.0 for runs in res.values() for r in runs)
-    assert "missing" in tables[0]["table"] and "+-" in tables[0]["table"]
+    datasets.save(two_primitive_dataset(6), data)
+    job = _fit_job(data, epochs=1)
+    r = run_job(job, tmp_path / "store")
+    assert job_result(tmp_path / "store", job) == r
+    assert 0.0 <= r["test"]["label_accuracy"] <= 1.0 and r["wall_s"] >= 0.0 and Path(r["run"]).is_dir()
+    calls = []
+    monkeypatch.setitem(jobs_mod._KINDS, "fit", lambda *a: calls.append(a) or {"test": {}})
+    assert run_job(job, tmp_path / "store") == r and not calls  # complete: not run again
+    (tmp_path / "store" / job.id / "result.json").unlink()  # as a killed run leaves it: a folder without a result
+    (tmp_path / "store" / job.id / "stale").write_text("x")
+    run_job(job, tmp_path / "store")
+    assert len(calls) == 1 and not (tmp_path / "store" / job.id / "stale").exists()
 
 
-def test_closed_loop_experiment_runs_in_argmax_mode(tmp_path, capsys):
-    from trainers.experiments import main
-
-    data = tmp_path / "dial.npz"
-    datasets.save(datasets.collect("pico_gym/JacoDial-v0", episodes=3, seed=0, progress=False), data)
-    main(["closed-loop", str(data), "--seeds", "0", "--episodes", "1", "--features", "control", "--mode", "argmax",
-          "--set", "epochs=1", "hidden=16", "--run-dir", str(tmp_path / "runs"), "--no-progress"])
-    out = capsys.readouterr().out
-    assert "closed loop pico_gym/JacoDial-v0 (argmax), 1 episodes x 1 seeds: success" in out
+def test_a_job_whose_input_has_not_run_is_refused(tmp_path):
+    lib = Job.make("pretrain", "lib", {"data": "d", "seed": 0, "config": {}})
+    with pytest.raises(jobs_mod.JobError, match="has not run"):
+        run_job(Job.make("fit", "x", {}, library=lib), tmp_path)
 
 
-def test_baselines_experiment_runs_every_method_on_each_seeds_split(tmp_path):
-    from trainers.experiments import run_baselines_experiment
+# ---------------------------------------------------------------- the quick profile, end to end
 
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    """``pico-train experiment all --quick --jobs 2`` once for the module: (out folder, result, seconds)."""
+    out = tmp_path_factory.mktemp("quick")
+    docs = out / "results.md"
+    docs.write_text("# Results\n\nhand-written text stays\n")
+    t0 = time.perf_counter()
+    r = run_experiments(["all"], profile="quick", out=out, jobs=2, progress=False, docs=docs)
+    return out, r, time.perf_counter() - t0
+
+
+def _csv(path: Path) -> list[list[str]]:
+    return list(csv.reader(path.open()))
+
+
+def test_quick_all_writes_every_experiments_tables_and_figures(quick):
+    out, r, _ = quick
+    assert not r["failed"]
+    figures = {"husky-table": ["label_traces.png"], "husky-discovery": ["discovery.png", "label_traces.png"], "dial-table": [],
+               "closed-loop": ["closed_loop.png"], "latent": ["latent.png"]}
+    assert set(r["tables"]) == IN_ALL == set(figures) and "demo" not in IN_ALL  # the main job is not part of `all`
+    for name, pngs in figures.items():
+        folder = out / name
+        for f in pngs:
+            assert (folder / f).read_bytes()[:8] == PNG, f"{name}/{f}"
+        md = (folder / "table.md").read_text()
+        assert "runs complete" in md and "sha256" in md and "CPU cores" in md
+        runs = json.loads((folder / "runs.json").read_text())
+        assert runs and all(x["result"] is not None for x in runs)
+    rows = _csv(out / "husky-table" / "table.csv")
+    assert rows[0][:4] == ["table", "method", "paper label accuracy", "label accuracy"]
+    by_method = {row[1]: row for row in rows[1:]}
+    assert set(by_method) == {"PICO (frozen library)", "TACO (MLP)", "TACO (RNN)", "CTC (MLP)", "CTC (RNN)"}
+    assert by_method["TACO (MLP)"][2] == "74%" and all(row[6] == "2" for row in rows[1:])  # the paper beside ours; 2 seeds each
+    dial = {row[1]: row for row in _csv(out / "dial-table" / "table.csv")[1:]}
+    assert dial["TACO (RNN)"][2] == "NaN" and dial["PICO causal (the policy)"][6] == "2"
+
+
+def test_quick_closed_loop_runs_the_expert_on_the_same_episodes_and_it_succeeds(quick):
+    out, _, _ = quick
+    rows = {(row[1], row[2]): row for row in _csv(out / "closed-loop" / "table.csv")[1:]}
+    assert rows[("husky", "scripted expert")][3] == "100.0 +- 0.0%" and rows[("dial", "scripted expert")][3] == "100.0 +- 0.0%"
+    assert {p for _, p in rows} == {"scripted expert", "PICO (husky-closed-loop)", "PICO (dial-closed-loop)", "TACO (MLP)", "plain BC (GRU, control features)"}
+
+
+def test_shared_runs_run_once(quick):
+    out, r, _ = quick
+    tables = {k: json.loads((out / k / "runs.json").read_text()) for k in ("husky-table", "husky-discovery", "latent")}
+    pico = next(x["job"] for x in tables["husky-table"] if x["name"] == "pico/s0")
+    assert next(x["job"] for x in tables["husky-discovery"] if x["name"] == "full/s0") == pico  # Figure 4's full library is Table I's run
+    assert tables["latent"][0]["result"]["inputs"]["fit"] == pico
+    assert len(list((out / "runs").iterdir())) == r["runs"]
+
+
+def test_docs_get_each_table_between_markers_and_keep_the_rest(quick):
+    out, _, _ = quick
+    text = (out / "results.md").read_text()
+    assert text.startswith("# Results\n\nhand-written text stays\n")
+    for name in IN_ALL:
+        assert text.count(f"<!-- experiment {name} -->") == 1 and text.count(f"<!-- /experiment {name} -->") == 1
+    assert "](closed-loop/closed_loop.png)" in text  # figure links relative to the docs file
+
+
+def test_a_resumed_sweep_runs_only_what_is_missing_and_gives_the_same_tables(quick, capsys):
+    out, r, _ = quick
+    before = {n: (out / n / "table.csv").read_text() for n in IN_ALL}
+    (out / "husky-table" / "table.csv").unlink()
+    missing = json.loads((out / "husky-table" / "runs.json").read_text())[1]["job"]  # a TACO run, as if killed
+    (out / "runs" / missing / "result.json").unlink()
+    again = run_experiments(["husky-table", "husky-discovery"], profile="quick", out=out, jobs=1, progress=False)
+    printed = capsys.readouterr().out
+    assert f"{again['runs'] - 1} already complete" in printed and f"done {missing}" in printed
+    assert printed.count("done ") == 1
+    for n in ("husky-table", "husky-discovery"):
+        assert (out / n / "table.csv").read_text() == before[n]
+
+
+def test_ray_backend_gives_the_same_table_as_the_local_pool(quick, tmp_path):
+    pytest.importorskip("ray", reason="the Ray backend is the optional extra pico_gym[ray]; scripts/_venv.sh installs it for the tests")
+    out, _, _ = quick
+    r = run_experiments(["husky-table"], profile="quick", out=tmp_path, data_dir=out / "data", jobs=2, backend="ray", progress=False)
+    assert not r["failed"]
+    assert (tmp_path / "husky-table" / "table.csv").read_text() == (out / "husky-table" / "table.csv").read_text()
+
+
+# ---------------------------------------------------------------- bad input, presets
+
+
+def test_unknown_experiment_and_bad_jobs_are_errors(tmp_path, capsys):
+    with pytest.raises(KeyError, match="unknown experiment 'husky'"):
+        run_experiments(["husky"], profile="quick", out=tmp_path)
+    with pytest.raises(ValueError, match="--jobs must be >= 1"):
+        run_experiments(["latent"], profile="quick", out=tmp_path, jobs=0)
+    assert cli_main(["experiment", "nope", "--quick", "--out", str(tmp_path)]) == 2
+    assert "unknown experiment 'nope'" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()  # nothing collected or run before the check
+
+
+def test_fit_preset_sits_under_the_options_and_is_checked_against_the_method(tmp_path, capsys):
     data = tmp_path / "syn.npz"
-    datasets.save(two_primitive_dataset(10), data)
-    res = run_baselines_experiment(str(data), ["taco-mlp", "ctc-mlp"], [0, 1], str(tmp_path / "runs"), {"epochs": 1}, progress=False, workers=2)
-    assert [(r["method"], r["seed"]) for r in res["rows"]] == [("taco-mlp", 0), ("taco-mlp", 1), ("ctc-mlp", 0), ("ctc-mlp", 1)]
-    assert all(0.0 <= r["label_accuracy"] <= 1.0 and r["action_mse"] >= 0.0 for r in res["rows"])
-    assert "taco-mlp" in res["table"] and "ctc-mlp" in res["table"] and "+-" in res["table"]
-    # each seed is its own split: the two seeds' runs record split_seed = seed
-    import json
-    from pathlib import Path
+    datasets.save(two_primitive_dataset(6), data)
+    assert cli_main(["fit", str(data), "--preset", "husky-frozen", "--epochs", "1", "--run-dir", str(tmp_path), "--name", "p", "--no-progress"]) == 0
+    cfg = json.loads((tmp_path / "p" / "config.json").read_text())
+    assert cfg["loss"] == "nll" and cfg["epochs"] == 1  # from the preset; the option wins over it
+    assert cli_main(["fit", str(data), "--method", "taco-mlp", "--preset", "husky-frozen", "--run-dir", str(tmp_path)]) == 2
+    assert "--preset husky-frozen is for --method pico, not taco-mlp" in capsys.readouterr().err
 
-    for r in res["rows"]:
-        assert json.loads((Path(r["run"]) / "config.json").read_text())["split_seed"] == r["seed"]
+
+# ---------------------------------------------------------------- SIGTERM
 
 
 def _children(pid: int) -> list[int]:
     """Live pool workers whose parent is ``pid`` (Linux /proc; multiprocessing's resource tracker is not one)."""
-    import os
-
     out = []
     for entry in os.listdir("/proc"):
         if entry.isdigit():
@@ -65,34 +192,47 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def test_sigterm_to_an_experiment_ends_its_worker_processes(tmp_path):
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
+def test_sigterm_to_a_sweep_ends_its_worker_processes(tmp_path):
     data = tmp_path / "syn.npz"
     datasets.save(two_primitive_dataset(10), data)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "trainers.experiments", "baselines", str(data), "--methods", "taco-mlp", "--seeds", "0", "1",
-         "--workers", "2", "--set", "epochs=500", "patience=500", "--run-dir", str(tmp_path / "runs"), "--no-progress"],
-        cwd=str(tmp_path), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, "PYTHONPATH": os.getcwd()},
+    script = (
+        "import sys\n"
+        "from trainers.experiments.jobs import Job\n"
+        "from trainers.experiments.runner import LocalBackend\n"
+        "be = LocalBackend(sys.argv[2], 2)\n"
+        "try:\n"
+        "    for s in (0, 1):\n"
+        "        be.submit(Job.make('fit', f'slow{s}', {'data': sys.argv[1], 'data_sha256': 'x', 'seed': s, 'method': 'taco-mlp',"
+        " 'config': {'epochs': 500, 'patience': 500}}))\n"
+        "    be.next_done()\n"
+        "finally:\n"
+        "    be.close()\n"
     )
+    proc = subprocess.Popen([sys.executable, "-c", script, str(data), str(tmp_path / "store")], cwd=str(tmp_path),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, "PYTHONPATH": os.getcwd()})
     try:
-        deadline = time.monotonic() + 120
-        while len(_children(proc.pid)) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        deadline = time.time() + 60
+        while len(_children(proc.pid)) < 2 and time.time() < deadline:
             time.sleep(0.2)
         workers = _children(proc.pid)
-        assert len(workers) >= 2, "the pool's workers did not start"
+        assert len(workers) == 2, "the pool's workers did not start"
         time.sleep(1.0)
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=60) != 0
-        deadline = time.monotonic() + 30
-        while any(os.path.exists(f"/proc/{w}") and open(f"/proc/{w}/stat").read().rsplit(")", 1)[1].split()[0] != "Z" for w in workers) and time.monotonic() < deadline:
+        assert proc.wait(timeout=30) != 0
+        deadline = time.time() + 15
+        while any(os.path.exists(f"/proc/{w}") and open(f"/proc/{w}/stat").read().rsplit(")", 1)[1].split()[0] != "Z" for w in workers):
+            assert time.time() < deadline, "pool workers outlived the sweep"
             time.sleep(0.2)
-        alive = [w for w in workers if os.path.exists(f"/proc/{w}") and open(f"/proc/{w}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"]
-        assert not alive, "workers outlived the experiment"
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        proc.kill()
+
+
+def test_the_main_job_prints_pico_taco_and_ctc_side_by_side_with_closed_loop(tmp_path, capsys):
+    assert cli_main(["demo", "--episodes", "4", "--epochs", "1", "--rollouts", "1", "--out", str(tmp_path), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    report = out.split("==== pico_gym demo report ====", 1)[1]
+    for row in ("| PICO (husky-closed-loop) | 96% |", "| TACO (MLP) | 74% |", "| CTC (MLP) | 25% |"):
+        assert row in report
+    assert "- (not a policy)" in report and "closed-loop success" in report
+    assert f"figure: {tmp_path}/demo/label_traces.png" in report and (tmp_path / "demo" / "label_traces.png").read_bytes()[:8] == PNG
+    assert (tmp_path / "data" / "husky_demo.npz").is_file()

@@ -14,6 +14,7 @@ Examples::
     pico-train dart runs/husky_pico --episodes 100 --out data/husky_dart1.npz
     pico-train dagger runs/husky_pico --episodes 50 --out data/husky_dagger1.npz
     pico-train demo
+    pico-train experiment husky-table --jobs 2          # Table I, 5 seeds: results/husky-table/
 
 Every training option can also come from ``--config FILE.json`` (keys = option
 names with underscores; unknown keys are an error); options given on the
@@ -34,6 +35,9 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
+
+from trainers.experiments import runner
+from trainers.experiments.presets import PRESETS, get_preset
 
 __all__ = ["main", "build_parser"]
 
@@ -191,6 +195,18 @@ def format_seed_table(rows: list[dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
+def _preset_overrides(spec, name: str | None) -> dict[str, Any]:
+    """The settings ``--preset NAME`` gives this command: the preset's pretrain settings for ``pretrain``, its fit settings for ``fit``."""
+    if name is None:
+        return {}
+    preset = get_preset(name)
+    if spec.command == "pretrain":
+        return dict(preset.pretrain)
+    if spec.name != preset.method:
+        raise ValueError(f"--preset {name} is for --method {preset.method}, not {spec.name}")
+    return dict(preset.fit)
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from pico_gym import datasets
     from trainers.core.config import resolve_config
@@ -199,14 +215,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     spec = _spec(args)
     fit = spec.fit_function
     dataset = datasets.load(args.data)
-    args_ns = argparse.Namespace(**{k: v for k, v in vars(args).items() if k not in ("seeds", "method")})
+    args_ns = argparse.Namespace(**{k: v for k, v in vars(args).items() if k not in ("seeds", "method", "preset")})
     args_ns.data = args.data
     seeds = getattr(args, "seeds", None)
     preset = dict(spec.preset)
     clash = sorted(k for k in preset if hasattr(args_ns, k) and getattr(args_ns, k) != preset[k])
     if clash:
         raise ValueError(f"--method {spec.name} fixes {', '.join(f'{k}={preset[k]!r}' for k in clash)}; drop those options or pick another method")
-    base = resolve_config(spec.config_class, args_ns, spec.defaults_for(dataset.env_id), args.config)
+    base = resolve_config(spec.config_class, args_ns, {**spec.defaults_for(dataset.env_id), **_preset_overrides(spec, args.preset)}, args.config)
     if preset:  # the variant's defining settings win over a config file too
         base = dataclasses.replace(base, **preset)
     configs = []  # every seed's config is checked before the first one trains
@@ -409,8 +425,9 @@ def cmd_dagger(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from trainers.demo import run_demo
 
-    run_demo(episodes=args.episodes, epochs=args.epochs, rollouts=args.rollouts, workers=args.workers, out=args.out, seed=args.seed)
-    return 0
+    r = run_demo(episodes=args.episodes, epochs=args.epochs, rollouts=args.rollouts, jobs=args.jobs, out=args.out, seed=args.seed,
+                 progress=not args.no_progress)
+    return 1 if r["failed"] else 0
 
 
 # ---------------------------------------------------------------- parser
@@ -443,6 +460,9 @@ def _add_training_parser(sub, name: str, spec, helptext: str, method_choices: li
     if method_choices is not None:
         c.add_argument("--method", choices=method_choices, default="pico", help="training method (options below are this method's; see `--method NAME --help`)")
     c.add_argument("--config", default=None, help="JSON file of options (keys as below with underscores); command-line options override it")
+    c.add_argument("--preset", choices=sorted(PRESETS), default=None,
+                   help="named settings behind a docs/results.md number (trainers/experiments/presets.py), between the per-env defaults and --config/options: "
+                   + "; ".join(f"{k}: {v.help}" for k, v in PRESETS.items()).replace("%", "%%"))
     if spec.command is None:
         c.add_argument("--seeds", type=int, nargs="+", default=None, help="train one run per seed and print a mean/std table; '{seed}' in --library is replaced")
     add_dataclass_arguments(c, cls, skip=("data", *dict(spec.preset)))
@@ -525,14 +545,21 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     c.add_argument("--takeover-threshold", type=float, default=0.5, help="'far': max |learner - expert| over action dims above this")
     c.set_defaults(func=cmd_dagger)
 
-    c = sub.add_parser("demo", help="the README walkthrough: collect, pretrain, fit, evaluate, roll out, report", formatter_class=fmt)
-    c.add_argument("--episodes", type=int, default=20, help="Husky demos to collect")
-    c.add_argument("--epochs", type=int, default=20, help="epochs for pretraining and for PICO")
-    c.add_argument("--rollouts", type=int, default=5, help="closed-loop episodes")
-    c.add_argument("--workers", type=int, default=2, help="collection workers")
-    c.add_argument("--out", default="runs/demo", help="folder for the dataset and runs")
-    c.add_argument("--seed", type=int, default=0, help="seed")
+    c = sub.add_parser("demo", help="the README's main job: PICO, TACO and CTC side by side on a small Husky dataset, then closed loop",
+                       formatter_class=fmt)
+    c.add_argument("--episodes", type=int, default=None, help="Husky demos to collect (default: the demo profile's, trainers/experiments/specs.py)")
+    c.add_argument("--epochs", type=int, default=None, help="epochs of every training run (default: the demo profile's)")
+    c.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes of PICO and TACO (default: the demo profile's)")
+    c.add_argument("--jobs", type=int, default=2, help="runs at once (also the collection workers)")
+    c.add_argument("--out", default=None, help="folder for the dataset, runs and report (default runs/demo)")
+    c.add_argument("--seed", type=int, default=0, help="seed (and train/test split)")
+    c.add_argument("--no-progress", action="store_true", help="no progress bars")
     c.set_defaults(func=cmd_demo)
+
+    c = sub.add_parser("experiment", help="the paper's tables and figures (and ours beyond it) from one command: results/<name>/",
+                       description=runner.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    runner.add_arguments(c)
+    c.set_defaults(func=runner.cmd_experiment)
     return p
 
 

@@ -1,12 +1,13 @@
-"""The README walkthrough in one command (``pico-train demo`` / ``python -m trainers.demo``).
+"""The README's main job in one command (``pico-train demo``, ``bash scripts/demo.sh``).
 
-Collects a small Husky+UR5 dataset, pretrains the primitive library, fits
-PICO with the frozen library on the Husky's ``control`` feature set (the
-metacontroller does not see the traces of the previous commands, which is
-what closed loop needs: docs/trainers.md), evaluates label accuracy and action
-MSE on the test demos, rolls the policy out closed loop and prints a report. The
-defaults are sized for a few minutes on 2 CPU cores, not for the paper's
-numbers (see docs/results.md for those commands).
+A small, fast version of the paper's reproduction, through the same runner as
+``pico-train experiment`` (:mod:`trainers.experiments`): it collects a small
+Husky+UR5 dataset with DART noise, pretrains the primitive library, fits PICO
+(frozen library, ``husky-closed-loop`` preset: the metacontroller does not see
+the traces of the expert's previous commands), TACO and CTC (MLP) on the same
+split, rolls PICO and TACO out closed loop with ``evaluate_policy``, and prints
+a side-by-side table and the path of the label-trace figure. Run again, it
+reuses what is complete.
 """
 
 from __future__ import annotations
@@ -14,73 +15,45 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
-from pathlib import Path
+
+from trainers.experiments.runner import run_experiments
+from trainers.experiments.specs import PROFILES
 
 __all__ = ["run_demo"]
 
-HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
-FEATURES = "control"
 
-
-def run_demo(episodes: int = 20, epochs: int = 20, rollouts: int = 5, workers: int = 2, out: str = "runs/demo", seed: int = 0) -> dict:
-    from pico_gym import datasets
-    from trainers.methods.library import PretrainConfig, pretrain_library
-    from trainers.core.evaluation import format_report
-    from trainers.methods.pico import PicoConfig, env_defaults, fit_pico
-    from trainers.core.policy import PicoPolicy, evaluate_closed_loop, format_failures
-
-    t0 = time.perf_counter()
-    out_dir = Path(out)
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    data_path = out_dir / f"husky_{episodes}.npz"
-    if data_path.is_file():
-        print(f"[1/5] using existing {data_path}")
-        ds = datasets.load(data_path)
-    else:
-        print(f"[1/5] collecting {episodes} Husky demos -> {data_path}")
-        ds = datasets.collect(HUSKY, episodes=episodes, seed=seed, workers=workers)
-        datasets.save(ds, data_path)
-    print(datasets.summarize(ds))
-    print("[2/5] pretraining the primitive library (BC on labeled steps)")
-    lib, lib_summary = pretrain_library(
-        PretrainConfig(data=str(data_path), seed=seed, epochs=epochs, features=FEATURES, run_dir=str(out_dir), name=f"library__{stamp}"), ds
+def run_demo(episodes: int | None = None, epochs: int | None = None, rollouts: int | None = None, jobs: int = 2, out: str | None = None,
+             seed: int = 0, progress: bool = True) -> dict:
+    """Run the ``demo`` experiment (defaults: the ``demo`` profile) and print its report; returns the runner's result."""
+    base = PROFILES["demo"]
+    env = next(iter(base.episodes))
+    profile = dataclasses.replace(
+        base,
+        episodes={env: base.episodes[env] if episodes is None else episodes},
+        seeds=(seed,),
+        rollouts=base.rollouts if rollouts is None else rollouts,
+        scale={**base.scale, **({} if epochs is None else {"epochs": epochs})},
     )
-    print("[3/5] fitting PICO with the frozen library")
-    cfg = PicoConfig(data=str(data_path), seed=seed, library=lib_summary["library"], run_dir=str(out_dir), name=f"pico__{stamp}")
-    cfg = dataclasses.replace(cfg, **env_defaults(HUSKY))
-    cfg = dataclasses.replace(cfg, epochs=epochs)
-    trained, summary = fit_pico(cfg, ds)
-    print("[4/5] test-split metrics")
-    print(format_report(summary["test"]))
-    print(f"[5/5] closed loop: {rollouts} episodes with evaluate_policy")
-    closed = evaluate_closed_loop(PicoPolicy(trained), episodes=rollouts, seed=seed + 1000)
-    dt = time.perf_counter() - t0
-    report = [
-        "",
-        "==== PICO demo report ====",
-        f"dataset:              {data_path} ({len(ds)} demos, {ds.num_steps} steps)",
-        f"library test MSE:     " + ", ".join(f"{k} {v:.4g}" for k, v in lib_summary["test"]["primitive_mse"].items()),
-        f"PICO run:             {summary['run']} (features {FEATURES!r})",
-        f"label accuracy:       {summary['test']['label_accuracy']:.3f}",
-        f"action MSE:           {summary['test']['action_mse']:.5f}",
-        f"closed-loop success:  {closed['success_rate']:.0%} of {closed['episodes']} (mean length {closed['mean_length']:.0f}; "
-        + f"failures: {format_failures(closed['outcomes'])})",
-        f"wall time:            {dt / 60:.1f} min",
-    ]
-    print("\n".join(report))
-    return {"library": lib_summary, "pico": summary, "closed_loop": closed}
+    t0 = time.perf_counter()
+    r = run_experiments(["demo"], profile, out=out, jobs=jobs, progress=progress, command="pico-train demo")
+    folder = f"{out or profile.out}/demo"
+    print("\n==== pico_gym demo report ====\n")
+    print(r["tables"]["demo"].split("\n### ", 1)[1].split("\n![")[0].rstrip())
+    print(f"\nfigure: {folder}/label_traces.png; tables: {folder}/table.md, {folder}/table.csv; runs: {out or profile.out}/runs/")
+    print(f"wall time: {(time.perf_counter() - t0) / 60:.1f} min. The full reproduction: pico-train experiment all (docs/results.md)")
+    return r
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--epochs", type=int, default=20)
-    p.add_argument("--rollouts", type=int, default=5)
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--out", default="runs/demo")
-    p.add_argument("--seed", type=int, default=0)
-    a = p.parse_args()
-    run_demo(a.episodes, a.epochs, a.rollouts, a.workers, a.out, a.seed)
+    p.add_argument("--episodes", type=int, default=None, help=f"Husky demos to collect (default {next(iter(PROFILES['demo'].episodes.values()))})")
+    p.add_argument("--epochs", type=int, default=None, help="epochs of every training run (default: PICO 40, the husky-closed-loop preset; TACO and CTC 10)")
+    p.add_argument("--rollouts", type=int, default=None, help=f"closed-loop episodes (default {PROFILES['demo'].rollouts})")
+    p.add_argument("--jobs", type=int, default=2, help="runs at once")
+    p.add_argument("--out", default=None, help=f"folder for the dataset, runs and report (default {PROFILES['demo'].out})")
+    p.add_argument("--seed", type=int, default=0, help="seed (and train/test split)")
+    a = p.parse_args(argv)
+    run_demo(a.episodes, a.epochs, a.rollouts, a.jobs, a.out, a.seed)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ import pico_gym  # registers the envs
 from pico_gym.files import check_output_path
 from trainers.core.checkpoint import TrainedModel
 
-__all__ = ["PicoPolicy", "StopOnSuccess", "episode_outcome", "evaluate_closed_loop", "format_failures", "make_env", "record_video"]
+__all__ = ["PicoPolicy", "StopOnSuccess", "episode_outcome", "evaluate_closed_loop", "evaluate_expert", "format_failures", "make_env", "record_video"]
 
 
 class PicoPolicy:
@@ -171,6 +171,42 @@ def evaluate_closed_loop(
         "mean_return": float(np.mean(rewards)),
         "std_return": float(np.std(rewards)),
         "success_rate": float(np.mean(successes)) if successes else float("nan"),
+        "mean_length": float(np.mean(lengths)),
+        "outcomes": outcomes,
+    }
+
+
+def evaluate_expert(env_id: str, episodes: int = 100, seed: int = 0, env_kwargs: dict[str, Any] | None = None) -> dict[str, float]:
+    """The scripted expert on the episodes :func:`evaluate_closed_loop` runs with the same ``seed`` (one env).
+
+    The first reset takes ``seed``, the later ones continue the env's random
+    stream, as a seeded ``DummyVecEnv`` does; the keys of the result are those of
+    :func:`evaluate_closed_loop`.
+    """
+    env = make_env(env_id, env_kwargs)
+    rewards, lengths, successes = [], [], []
+    outcomes = {"success": 0, "wrong_press": 0, "time_limit": 0, "other": 0}
+    try:
+        for i in range(episodes):
+            obs, _ = env.reset(seed=seed if i == 0 else None)
+            expert = pico_gym.make_expert(env)
+            total, n, done = 0.0, 0, False
+            while not done:
+                action, _ = expert.act(obs)
+                obs, reward, terminated, truncated, info = env.step(action)
+                total, n, done = total + float(reward), n + 1, terminated or truncated
+            info = {**info, "TimeLimit.truncated": bool(truncated and not terminated)}
+            rewards.append(total)
+            lengths.append(n)
+            successes.append(bool(info.get("is_success", False)))
+            outcomes[episode_outcome(info)] += 1
+    finally:
+        env.close()
+    return {
+        "episodes": episodes,
+        "mean_return": float(np.mean(rewards)),
+        "std_return": float(np.std(rewards)),
+        "success_rate": float(np.mean(successes)),
         "mean_length": float(np.mean(lengths)),
         "outcomes": outcomes,
     }

@@ -1,0 +1,108 @@
+"""The experiment runner's figures (matplotlib, headless Agg backend), each written atomically as a PNG.
+
+Every function takes results as the jobs saved them (``None`` for a run that
+has not completed: it is left out) and returns the path written, or None when
+there was nothing to draw.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from pico_gym.files import atomic_write  # noqa: E402
+
+__all__ = ["bars", "label_traces", "latent", "success_bars"]
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda f: fig.savefig(f, dpi=110, bbox_inches="tight", format="png"))
+    plt.close(fig)
+    return path
+
+
+def label_traces(runs: dict[str, dict[str, Any] | None], path: Path, title: str) -> Path | None:
+    """The paper's Figure 3: ground truth and each model's predicted primitive over the steps of one test demo."""
+    runs = {k: r for k, r in runs.items() if r is not None and "trace" in r}
+    if not runs:
+        return None
+    first = next(iter(runs.values()))
+    names = first["primitive_names"]
+    rows = [("ground truth", np.asarray(first["trace"]["truth"]))] + [(k, np.asarray(r["trace"]["pred"])) for k, r in runs.items()]
+    fig, axes = plt.subplots(len(rows), 1, figsize=(9, 0.9 + 0.75 * len(rows)), sharex=True, squeeze=False)
+    cmap = plt.get_cmap("tab10")
+    for ax, (name, y) in zip(axes[:, 0], rows):
+        ax.step(np.arange(len(y)), y, where="post", color="black" if name == "ground truth" else cmap(1), lw=1.4)
+        ax.set_yticks(range(len(names)), names if len(names) <= 4 else [n.replace("press_", "") for n in names], fontsize=7)
+        ax.set_ylim(-0.5, len(names) - 0.5)
+        ax.set_ylabel(name, rotation=0, ha="right", va="center", fontsize=8)
+        ax.grid(axis="y", alpha=0.3)
+    axes[-1, 0].set_xlabel(f"step of test demo {first['trace']['episode']}")
+    axes[0, 0].set_title(title, fontsize=9)
+    return _save(fig, path)
+
+
+def _mean_std(v: list[float | None]) -> tuple[float, float]:
+    a = np.asarray([x for x in v if x is not None], dtype=np.float64)
+    return (float(a.mean()), float(a.std())) if len(a) else (np.nan, 0.0)
+
+
+def bars(settings: dict[str, tuple[list[float | None], list[float | None]]], path: Path, title: str) -> Path | None:
+    """Figure 4: label accuracy and action MSE per setting, mean with std error bars over seeds."""
+    if not any(x is not None for acc, _ in settings.values() for x in acc):
+        return None
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
+    names = list(settings)
+    x = np.arange(len(names))
+    for ax, i, label in ((a1, 0, "label accuracy (%)"), (a2, 1, "action MSE")):
+        ms = [_mean_std(v[i]) for v in settings.values()]
+        scale = 100.0 if i == 0 else 1.0
+        ax.bar(x, [m * scale for m, _ in ms], yerr=[s * scale for _, s in ms], capsize=4, color=plt.get_cmap("tab10")(i))
+        ax.set_xticks(x, [n.split(" (")[0] for n in names], rotation=20, ha="right", fontsize=8)
+        ax.set_ylabel(label)
+        if i == 0:
+            ax.set_ylim(0, 100)
+    fig.suptitle(title, fontsize=9)
+    return _save(fig, path)
+
+
+def success_bars(groups: dict[str, dict[str, list[float | None]]], path: Path, title: str) -> Path | None:
+    """Closed-loop success per policy, one panel per env, mean with std error bars over seeds."""
+    if not any(x is not None for g in groups.values() for v in g.values() for x in v):
+        return None
+    fig, axes = plt.subplots(1, len(groups), figsize=(4.5 * len(groups), 3.2), squeeze=False)
+    for ax, (env, g) in zip(axes[0], groups.items()):
+        ms = [_mean_std(v) for v in g.values()]
+        x = np.arange(len(g))
+        ax.bar(x, [100 * m for m, _ in ms], yerr=[100 * s for _, s in ms], capsize=4, color=[plt.get_cmap("tab10")(j) for j in range(len(g))])
+        ax.set_xticks(x, [n.split(" (")[0] for n in g], rotation=20, ha="right", fontsize=8)
+        ax.set_ylim(0, 105)
+        ax.set_ylabel("success (%)")
+        ax.set_title(env, fontsize=9)
+    fig.suptitle(title, fontsize=9)
+    return _save(fig, path)
+
+
+def latent(result: dict[str, Any] | None, path: Path) -> Path | None:
+    """Figure 5: the metacontroller's hidden states in 2-D (PCA, and t-SNE when computed), coloured by ground-truth primitive."""
+    if result is None:
+        return None
+    panels = [("PCA", np.asarray(result["pca"]))] + ([("t-SNE", np.asarray(result["tsne"]))] if "tsne" in result else [])
+    y = np.asarray(result["labels"])
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 4), squeeze=False)
+    for ax, (name, z) in zip(axes[0], panels):
+        for k, n in enumerate(result["primitive_names"]):
+            sel = y == k
+            ax.scatter(z[sel, 0], z[sel, 1], s=3, alpha=0.5, label=n, color=plt.get_cmap("tab10")(k))
+        ax.set_title(f"{name} of the metacontroller states", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    axes[0, 0].legend(markerscale=4, fontsize=8)
+    return _save(fig, path)

@@ -1,0 +1,212 @@
+"""One run of a sweep: a :class:`Job`, its content-addressed folder in the store, and :func:`run_job`.
+
+A job is a kind and JSON parameters (the dataset by path and content hash, the
+seed, the config overrides, the jobs it reads from). Its id is a readable label
+plus a hash of all of that, so the same run asked for by two experiments is one
+folder, done once, and a changed setting is a new run. A job is complete when
+its ``result.json`` exists (written atomically, last); an interrupted job's
+folder is removed and the job runs again from the start, so a resumed sweep
+gives the same numbers as one that was never stopped.
+
+Kinds (parameters):
+
+- ``pretrain``: the primitive library (``data``, ``seed``, ``config``: PretrainConfig fields).
+- ``fit``: a registered method (``method``, ``data``, ``seed``, ``config``; ``library``: a pretrain job).
+- ``rollout``: closed-loop success of a fit job's model with ``evaluate_policy`` (``episodes``, ``env_seed``).
+- ``expert``: the scripted expert on the same episodes (``env_id``, ``episodes``, ``env_seed``).
+- ``latent``: a PICO fit job's metacontroller states over its test demos, projected to 2-D.
+
+Every run uses ``seed`` as its split seed too: seed ``s`` is one random 80/20 split of the demos.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pico_gym import datasets
+from pico_gym.files import atomic_write
+from trainers.core.checkpoint import TrainedModel
+from trainers.core.config import config_from_dict
+from trainers.core.data import make_splits
+from trainers.core.evaluation import predict_episodes
+from trainers.core.policy import PicoPolicy, evaluate_closed_loop, evaluate_expert
+from trainers.core.registry import get_method
+from trainers.methods.library import PretrainConfig, pretrain_library
+
+__all__ = ["Job", "JobError", "job_result", "run_job"]
+
+#: the env seeds of closed-loop episodes: never used to collect a demo (those start at 0)
+ENV_SEED_BASE = 10_000
+#: latent figure: at most this many metacontroller states are kept per test demo
+LATENT_STEPS_PER_DEMO = 200
+
+
+class JobError(RuntimeError):
+    """A job could not run (names the job)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """``kind``, a readable ``label`` and JSON ``params``; ``deps`` are the jobs whose results it reads, by name."""
+
+    kind: str
+    label: str
+    params: tuple[tuple[str, Any], ...]
+    deps: tuple[tuple[str, "Job"], ...] = ()
+
+    @staticmethod
+    def make(kind: str, label: str, params: dict[str, Any], **deps: "Job | None") -> "Job":
+        return Job(kind, label, tuple(sorted(_jsonable(params).items())), tuple(sorted((k, v) for k, v in deps.items() if v is not None)))
+
+    @property
+    def p(self) -> dict[str, Any]:
+        return dict(self.params)
+
+    @property
+    def id(self) -> str:
+        spec = {"kind": self.kind, "params": self.p, "deps": {k: d.id for k, d in self.deps}}
+        digest = hashlib.sha1(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:10]
+        return f"{self.label}__{digest}"
+
+    def dep(self, name: str) -> "Job":
+        return dict(self.deps)[name]
+
+
+def _jsonable(x: Any) -> Any:
+    """Tuples as lists, recursively (what JSON gives back), so ids do not depend on the container type."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def job_result(store: Path, job: Job) -> dict[str, Any] | None:
+    """The job's saved result, or None when it has not completed."""
+    f = Path(store) / job.id / "result.json"
+    return json.loads(f.read_text()) if f.is_file() else None
+
+
+def run_job(job: Job, store: str | Path, progress: bool = False) -> dict[str, Any]:
+    """Run ``job`` (unless complete) in ``store/<job.id>/`` and return its result.
+
+    Its dependencies must be complete. A folder without ``result.json`` is the
+    remains of an interrupted run: it is removed first.
+    """
+    store = Path(store)
+    done = job_result(store, job)
+    if done is not None:
+        return done
+    folder = store / job.id
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    inputs = {}
+    for name, d in job.deps:
+        r = job_result(store, d)
+        if r is None:
+            raise JobError(f"job {job.id}: its input {name!r} ({d.id}) has not run")
+        inputs[name] = r
+    t0 = time.perf_counter()
+    try:
+        out = _KINDS[job.kind](job.p, inputs, store, job.id, progress)
+    except Exception as exc:
+        raise JobError(f"job {job.id} ({job.kind}) failed: {type(exc).__name__}: {exc}") from exc
+    result = {"job": job.id, "kind": job.kind, "params": job.p, "inputs": {k: d.id for k, d in job.deps}, **out,
+              "wall_s": round(time.perf_counter() - t0, 1)}
+    atomic_write(folder / "result.json", lambda f: f.write((json.dumps(result, indent=1) + "\n").encode()))
+    return result
+
+
+def _config(config_class: type, method_defaults: dict[str, Any], p: dict[str, Any], store: Path, name: str, progress: bool, **extra):
+    cfg = config_from_dict(config_class, {**method_defaults, **p["config"], **extra})
+    return dataclasses.replace(cfg, data=p["data"], seed=p["seed"], split_seed=p["seed"], run_dir=str(store), name=f"{name}/run",
+                               progress=progress)
+
+
+def _pretrain(p, inputs, store, name, progress):
+    ds = datasets.load(p["data"])
+    _, s = pretrain_library(_config(PretrainConfig, {}, p, store, name, progress), ds)
+    return {"library": s["library"], "test": {"primitive_mse": s["test"]["primitive_mse"]}}
+
+
+def _fit(p, inputs, store, name, progress):
+    spec = get_method(p["method"])
+    ds = datasets.load(p["data"])
+    extra = {"library": inputs["library"]["library"]} if "library" in inputs else {}
+    cfg = _config(spec.config_class, spec.defaults_for(ds.env_id), p, store, name, progress, **extra)
+    trained, s = spec.fit_function(cfg, ds)
+    keep = ("label_accuracy", "hungarian_accuracy", "action_mse", "primitive_mse", "mapping", "boundary_f1")
+    out = {"run": s["run"], "env_id": ds.env_id, "epochs_run": s.get("epochs_run"), "test": {k: s["test"][k] for k in keep if k in s["test"]},
+           "primitive_names": list(ds.primitive_names), "acts": hasattr(trained.model, "act")}
+    if "mapping" in s["test"]:
+        out["trace"] = _label_trace(trained, ds, p["seed"], s["test"]["mapping"])
+    return out
+
+
+def _label_trace(trained: TrainedModel, ds, seed: int, mapping: dict[str, str]) -> dict[str, Any]:
+    """Predicted and true primitive of every step of the first test demo (the paper's Figure 3)."""
+    i = int(make_splits(ds, seed)["test"][0])
+    ep = ds.episodes[i]
+    lam = predict_episodes(trained, [ep])[0]["lam"]
+    names = list(ds.primitive_names)
+    model_names = trained.primitive_names
+    pred = [names.index(mapping[model_names[j]]) if model_names[j] in mapping else -1 for j in lam.argmax(-1)]
+    return {"episode": i, "truth": np.asarray(ep.primitives).astype(int).tolist(), "pred": pred}
+
+
+def _rollout(p, inputs, store, name, progress):
+    fit = inputs["fit"]
+    policy = PicoPolicy(fit["run"])
+    r = evaluate_closed_loop(policy, episodes=p["episodes"], seed=p["env_seed"])
+    return {**r, "mode": policy.mode, "env_id": fit["env_id"]}
+
+
+def _expert(p, inputs, store, name, progress):
+    return {**evaluate_expert(p["env_id"], episodes=p["episodes"], seed=p["env_seed"]), "env_id": p["env_id"]}
+
+
+def _latent(p, inputs, store, name, progress):
+    """PCA (and t-SNE when scikit-learn is installed) of the metacontroller's states ``h`` over the test demos."""
+    import torch
+
+    from trainers.core.data import pad_batch, sequence_data
+
+    fit = inputs["fit"]
+    trained = TrainedModel.load(fit["run"])
+    ds = datasets.load(p["data"])
+    test = [ds.episodes[i] for i in make_splits(ds, p["seed"])["test"]]
+    data = sequence_data(test, trained.features, trained.state_norm, trained.action_norm)
+    hs, ys = [], []
+    with torch.no_grad():
+        trained.model.eval()
+        for j in range(len(data)):
+            b = pad_batch(data, [j])
+            h = trained.model(b.states, b.mask).h[0].numpy()
+            keep = np.linspace(0, len(h) - 1, min(len(h), LATENT_STEPS_PER_DEMO)).astype(int)
+            hs.append(h[keep])
+            ys.append(np.asarray(test[j].primitives)[keep])
+    h = np.concatenate(hs).astype(np.float64)
+    y = np.concatenate(ys).astype(int)
+    centred = h - h.mean(0)
+    _, sv, vt = np.linalg.svd(centred, full_matrices=False)
+    pca = centred @ vt[:2].T
+    out = {"pca": np.round(pca, 5).tolist(), "labels": y.tolist(), "explained": (sv[:2] ** 2 / (sv**2).sum()).tolist(),
+           "primitive_names": list(ds.primitive_names)}
+    try:
+        from sklearn.manifold import TSNE
+    except ImportError:
+        return out
+    out["tsne"] = np.round(TSNE(2, random_state=0, init="pca").fit_transform(h), 5).tolist()
+    return out
+
+
+_KINDS = {"pretrain": _pretrain, "fit": _fit, "rollout": _rollout, "expert": _expert, "latent": _latent}

@@ -1,0 +1,373 @@
+"""``pico-train experiment NAME``: run an experiment's jobs (resumable, in parallel) and write its tables and figures.
+
+Every run is an independent job (:mod:`trainers.experiments.jobs`) stored by
+content under ``OUT/runs/``; the runner collects the datasets it needs, runs
+the jobs that have not completed, wave by wave (libraries, then fits, then
+rollouts), in a local process pool (``--jobs N``) or as Ray tasks
+(``--backend ray``), and writes ``OUT/<experiment>/``: ``table.md``,
+``table.csv``, the figures (PNG) and ``runs.json`` (every run's settings and
+metrics). An interrupted sweep started again skips what is complete and gives
+the same tables. ``--quick`` runs the whole sweep on tiny data in a few minutes::
+
+    pico-train experiment husky-table --jobs 2
+    pico-train experiment all --quick
+    pico-train experiment dial-table --backend ray --address auto
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import csv
+import io
+import json
+import multiprocessing as mp
+import queue
+import os
+import platform
+import re
+import signal
+import sys
+import time
+import traceback
+from pathlib import Path
+from typing import Any, Iterable
+
+from pico_gym import datasets
+from pico_gym.files import atomic_write, sha256_file
+from pico_gym.progress import progress_bar
+from trainers.experiments.jobs import Job, job_result, run_job
+from trainers.experiments.specs import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table
+
+__all__ = ["add_arguments", "run_experiments", "main"]
+
+#: during a sweep the tables are rewritten at most this often (and at the end)
+REPORT_INTERVAL_S = 120.0
+DATA_FILES = {"pico_gym/HuskyUR5ReachGraspLift-v0": "husky", "pico_gym/JacoDial-v0": "dial"}
+
+
+# ---------------------------------------------------------------- backends
+#
+# A backend runs jobs handed to it one at a time (``submit``) and gives back finished ones (``next_done``):
+# the sweep submits a job as soon as every job it reads has completed.
+
+Outcome = tuple[Job, "dict[str, Any] | None", "str | None"]
+
+
+def _call(job: Job, store: str) -> Outcome:
+    """Run one job; never raises (a failure comes back as its traceback, so the sweep goes on with the others)."""
+    try:
+        return job, run_job(job, store), None
+    except Exception:  # noqa: BLE001 - reported to the user with the job's name
+        return job, None, traceback.format_exc()
+
+
+def _exit_on_sigterm(signum, frame) -> None:
+    raise SystemExit(128 + signum)
+
+
+class LocalBackend:
+    """This process (``workers`` = 1) or a pool of ``workers`` spawned processes.
+
+    A SIGTERM to the sweep ends the pool's workers too (by default they would run on, orphaned).
+    """
+
+    def __init__(self, store: str, workers: int):
+        self.store, self.workers = store, workers
+        self.finished: queue.Queue = queue.Queue()
+        self.pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
+        self._previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if self.pool else None
+
+    def submit(self, job: Job) -> None:
+        if self.pool is None:
+            self.finished.put(_call(job, self.store))
+        else:
+            self.pool.apply_async(_call, (job, self.store), callback=self.finished.put)
+
+    def next_done(self) -> Outcome:
+        return self.finished.get()
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.terminate()
+            self.pool.join()
+            signal.signal(signal.SIGTERM, self._previous)
+
+
+class RayBackend:
+    """Ray tasks of one CPU each: on the cluster at ``address`` (``auto`` = the running one), else a local Ray with ``workers`` CPUs.
+
+    The store must be a folder every Ray node sees (a shared file system on a real cluster).
+    """
+
+    def __init__(self, store: str, workers: int, address: str | None = None):
+        try:
+            import ray
+        except ImportError:
+            raise RuntimeError("--backend ray needs Ray: pip install 'pico_gym[ray]'") from None
+        self.ray, self.store = ray, str(Path(store).resolve())
+        self.started_here = not ray.is_initialized()
+        if self.started_here:
+            kw = {"address": address} if address else {"num_cpus": max(1, workers), "include_dashboard": False}
+            ray.init(**kw, log_to_driver=False, runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}})
+        self.remote = ray.remote(num_cpus=1, max_retries=0)(_call)
+        self.pending: list = []
+
+    def submit(self, job: Job) -> None:
+        self.pending.append(self.remote.remote(job, self.store))
+
+    def next_done(self) -> Outcome:
+        ready, self.pending = self.ray.wait(self.pending, num_returns=1)
+        return self.ray.get(ready[0])
+
+    def close(self) -> None:
+        for ref in self.pending:
+            self.ray.cancel(ref, force=True)
+        if self.started_here:
+            self.ray.shutdown()
+
+
+# ---------------------------------------------------------------- datasets
+
+
+def ensure_datasets(profile: Profile, envs: Iterable[str], data_dir: Path, workers: int, progress: bool, collect: bool = True) -> dict[str, DataRef]:
+    """Each env's dataset of the profile: ``DATA_DIR/<env>.npz`` (``<env>_quick.npz`` for quick), collected (seed 0) when missing."""
+    out = {}
+    for env in envs:
+        suffix = "" if profile.name == "full" else f"_{profile.name}"
+        path = data_dir / f"{DATA_FILES[env]}{suffix}.npz"
+        if path.is_file():
+            ds = datasets.load(path)
+            if ds.env_id != env:
+                raise ValueError(f"{path}: a dataset of {ds.env_id!r}, the experiment needs {env!r}; move it away or pass another --data-dir")
+        elif not collect:
+            raise FileNotFoundError(f"{path}: no dataset to report on (run the experiment without --report-only to collect it)")
+        else:
+            n = profile.episodes[env]
+            print(f"collecting {n} demos of {env} -> {path} (seed 0)", flush=True)
+            ds = datasets.collect(env, episodes=n, seed=0, workers=workers, progress=progress)
+            datasets.save(ds, path)
+        out[env] = DataRef(env, str(path), sha256_file(path), len(ds), int(ds.num_steps))
+    return out
+
+
+# ---------------------------------------------------------------- reports
+
+
+def _markdown(t: Table) -> str:
+    cols = t.columns
+    lines = [f"### {t.title}", "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(str(r.get(c, "")) for c in cols) + " |" for r in t.rows]
+    return "\n".join(lines + [""] + t.notes)
+
+
+def machine() -> str:
+    import torch
+
+    return f"{platform.machine()}, {os.cpu_count()} CPU cores, Python {platform.python_version()}, torch {torch.__version__}"
+
+
+def _timing(store: Path, jobs: list[Job]) -> tuple[float, float]:
+    """(sum of the complete runs' run times, wall time from the first one's start to the last one's end), seconds."""
+    total, starts, ends = 0.0, [], []
+    for j in jobs:
+        f = store / j.id / "result.json"
+        if f.is_file():
+            wall = float(json.loads(f.read_text()).get("wall_s", 0.0))
+            end = f.stat().st_mtime
+            total += wall
+            starts.append(end - wall)
+            ends.append(end)
+    return total, (max(ends) - min(starts)) if ends else 0.0
+
+
+def write_report(name: str, ctx: Context, jobs: dict[str, Job], store: Path, out: Path, command: str) -> str:
+    """``out/<name>/``: table.md, table.csv, figures, runs.json; returns the markdown."""
+    exp = EXPERIMENTS[name]
+    results = {k: job_result(store, j) for k, j in jobs.items()}
+    folder = out / name
+    tables, figs = exp.report(ctx, results, folder)
+    complete = sum(r is not None for r in results.values())
+    compute_s, span = _timing(store, _dependencies(jobs.values()))
+    data = "; ".join(f"`{d.path}` ({d.demos} demos, {d.steps:,} steps, sha256 {d.sha256[:12]})" for e, d in ctx.data.items() if e in exp.envs)
+    md = [f"## {exp.help}", "",
+          f"`{command}` (profile {ctx.profile.name}: seeds {list(ctx.profile.seeds)}, closed loop {ctx.profile.rollouts} episodes per seed). "
+          f"{complete} of {len(results)} runs complete. Data: {data}. Compute: {compute_s / 60:.1f} min of run time; "
+          f"{span / 60:.1f} min from the first run's start to the last one's end, on {machine()}.", ""]
+    for t in tables:
+        md += [_markdown(t), ""]
+    md += [f"![{f.stem}]({f.name})" for f in figs]
+    text = "\n".join(md).rstrip() + "\n"
+    atomic_write(folder / "table.md", lambda f: f.write(text.encode()))
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    for t in tables:
+        w.writerow(["table"] + t.columns)
+        w.writerows([[t.title] + [r.get(c, "") for c in t.columns] for r in t.rows])
+    atomic_write(folder / "table.csv", lambda f: f.write(buf.getvalue().encode()))
+    runs = [{"name": k, "job": j.id, "config": _run_config(results[k]), "result": results[k]} for k, j in jobs.items()]
+    atomic_write(folder / "runs.json", lambda f: f.write((json.dumps(runs, indent=1) + "\n").encode()))
+    return text
+
+
+def _run_config(result: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The full settings of a training job's run (its run folder's config.json), when it is here."""
+    run = (result or {}).get("run") or (result or {}).get("library")
+    if not run:
+        return None
+    f = Path(run).parent / "config.json" if str(run).endswith(".pt") else Path(run) / "config.json"
+    return json.loads(f.read_text()) if f.is_file() else None
+
+
+def update_docs(doc: Path, name: str, text: str, figure_dir: Path) -> None:
+    """Replace the block between ``<!-- experiment NAME -->`` and ``<!-- /experiment NAME -->`` in ``doc`` (appended when absent)."""
+    rel = os.path.relpath(figure_dir, doc.parent)
+    text = re.sub(r"!\[([^\]]*)\]\(([^)/]+\.png)\)", lambda m: f"![{m.group(1)}]({rel}/{m.group(2)})", text)
+    block = f"<!-- experiment {name} -->\n{text}<!-- /experiment {name} -->"
+    old = doc.read_text() if doc.is_file() else ""
+    pattern = re.compile(rf"<!-- experiment {re.escape(name)} -->.*?<!-- /experiment {re.escape(name)} -->", re.S)
+    new = pattern.sub(lambda m: block, old) if pattern.search(old) else old.rstrip() + "\n\n" + block + "\n"
+    atomic_write(doc, lambda f: f.write(new.encode()))
+
+
+# ---------------------------------------------------------------- the sweep
+
+
+def _dependencies(jobs: Iterable[Job]) -> list[Job]:
+    """Every job and what it reads, each once, dependencies first."""
+    seen: dict[str, Job] = {}
+
+    def visit(j: Job) -> None:
+        for _, d in j.deps:
+            visit(d)
+        seen.setdefault(j.id, j)
+
+    for j in jobs:
+        visit(j)
+    return list(seen.values())
+
+
+def run_experiments(
+    names: list[str],
+    profile: "str | Profile" = "full",
+    out: str | Path | None = None,
+    data_dir: str | Path | None = None,
+    jobs: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+    docs: str | Path | None = None,
+    command: str = "pico-train experiment",
+    seeds: list[int] | None = None,
+    report_only: bool = False,
+) -> dict[str, Any]:
+    """Run experiments ``names`` (``all`` = every one); returns ``{"tables": {name: markdown}, "failed": {job id: traceback}}``."""
+    names = [n for n, e in EXPERIMENTS.items() if e.in_all] if "all" in names else names
+    for n in names:
+        if n not in EXPERIMENTS:
+            raise KeyError(f"unknown experiment {n!r}; experiments are {sorted(EXPERIMENTS)} and 'all'")
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    if jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {jobs}")
+    if isinstance(profile, str):
+        if profile not in PROFILES:
+            raise KeyError(f"unknown profile {profile!r}; profiles are {sorted(PROFILES)}")
+        profile = PROFILES[profile]
+    if seeds:
+        profile = dataclasses.replace(profile, seeds=tuple(seeds))
+    out = Path(out if out is not None else profile.out)
+    data_dir = Path(data_dir if data_dir is not None else ("data" if profile.name == "full" else out / "data"))
+    store = out / "runs"
+    t0 = time.perf_counter()
+    envs = sorted({e for n in names for e in EXPERIMENTS[n].envs})
+    ctx = Context(profile, ensure_datasets(profile, envs, data_dir, jobs, progress, collect=not report_only))
+    named = {n: EXPERIMENTS[n].jobs(ctx) for n in names}
+    everything = _dependencies(j for js in named.values() for j in js.values())
+    complete = sum(job_result(store, j) is not None for j in everything)
+    print(f"{', '.join(names)}: {len(everything)} runs, {complete} already complete; store {store}", flush=True)
+    failed: dict[str, str] = {}
+    bar = progress_bar(total=len(everything), initial=complete, desc="runs", unit="run", disable=not progress)
+
+    def done(job: Job, result: dict[str, Any] | None, error: str | None) -> None:
+        bar.update(1)
+        if error is not None:
+            failed[job.id] = error
+            print(f"FAILED {job.id}:\n{error}", file=sys.stderr, flush=True)
+            return
+        m = result.get("test", {})
+        brief = ", ".join(f"{k} {m[k]:.4g}" for k in ("label_accuracy", "action_mse") if k in m)
+        if "success_rate" in result:
+            brief = f"success {result['success_rate']:.0%} of {result['episodes']}"
+        bar.write(f"done {job.id} in {result['wall_s']:.0f} s" + (f": {brief}" if brief else ""))
+
+    last_report = [time.perf_counter()]
+
+    def report() -> dict[str, str]:
+        last_report[0] = time.perf_counter()
+        texts = {n: write_report(n, ctx, named[n], store, out, command) for n in names}
+        if docs is not None:
+            for n, text in texts.items():
+                update_docs(Path(docs), n, text, out / n)
+        return texts
+
+    pending = [] if report_only else [j for j in everything if job_result(store, j) is None]
+    be = None if not pending else RayBackend(str(store), jobs, address) if backend == "ray" else LocalBackend(str(store), jobs)
+    running: set[str] = set()
+    capacity = max(1, jobs)
+    try:
+        while pending or running:
+            for j in list(pending):  # jobs in sweep order, each as soon as its inputs are complete
+                if any(d.id in failed for _, d in j.deps):
+                    pending.remove(j)
+                    done(j, None, "not run: an input failed")
+                elif len(running) < capacity and all(job_result(store, d) is not None for _, d in j.deps):
+                    pending.remove(j)
+                    running.add(j.id)
+                    be.submit(j)
+            if not running:
+                continue
+            job, result, error = be.next_done()
+            running.discard(job.id)
+            done(job, result, error)
+            if time.perf_counter() - last_report[0] > REPORT_INTERVAL_S:
+                report()
+    finally:
+        if be is not None:
+            be.close()
+        bar.close()
+        texts = report()
+    print(f"wrote {', '.join(str(out / n / 'table.md') for n in names)} in {(time.perf_counter() - t0) / 60:.1f} min", flush=True)
+    return {"tables": texts, "failed": failed, "runs": len(everything)}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("names", nargs="+", metavar="NAME", help=f"experiments: {', '.join(EXPERIMENTS)}, or all; "
+                   + "; ".join(f"{k}: {e.help}" for k, e in EXPERIMENTS.items()))
+    p.add_argument("--quick", action="store_true", help="the whole sweep on tiny data (6 Husky / 12 dial demos, 2 seeds, 1 epoch, 2 episodes) in a few minutes")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, help="only these seeds (default: the profile's, 0-4 full, 0 1 quick); a later run with more adds to the same tables")
+    p.add_argument("--jobs", type=int, default=1, help="runs at once (local processes, or the CPUs of a local Ray); results do not depend on it")
+    p.add_argument("--backend", choices=("local", "ray"), default="local", help="local process pool, or Ray tasks (extra pico_gym[ray])")
+    p.add_argument("--address", default=None, help="with --backend ray: a Ray cluster address ('auto' = the running one); default a local Ray")
+    p.add_argument("--out", default=None, help="results folder (default results/, results-quick/ with --quick)")
+    p.add_argument("--data-dir", default=None, help="where the datasets are (collected there when missing; default data/, OUT/data with --quick)")
+    p.add_argument("--docs", default=None, help="also write each table into this markdown file, between <!-- experiment NAME --> markers")
+    p.add_argument("--report-only", action="store_true", help="run nothing: write the tables and figures of the runs complete so far")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (one line per finished run is still printed)")
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    r = run_experiments(args.names, "quick" if args.quick else "full", args.out, args.data_dir, args.jobs, args.backend, args.address, not args.no_progress, args.docs,
+                        seeds=args.seeds, report_only=args.report_only, command="pico-train experiment " + " ".join(a for a in (sys.argv[2:] if sys.argv[1:2] == ["experiment"] else args.names) if a != "--report-only"))
+    for text in r["tables"].values():
+        print(text)
+    if r["failed"]:
+        print(f"{len(r['failed'])} runs failed: {', '.join(r['failed'])}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="pico-train experiment", description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    return cmd_experiment(p.parse_args(argv))

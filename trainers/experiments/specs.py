@@ -1,0 +1,374 @@
+"""The paper's experiments (and ours beyond it) as lists of jobs, and how each one's table is read off them.
+
+An :class:`Experiment` turns a :class:`Context` (the profile: datasets, seeds,
+episodes, scale) into :class:`~trainers.experiments.jobs.Job` s and the finished
+results into a :class:`Table` and figures. Jobs that two experiments share (the
+Husky frozen-library PICO of Table I is Figure 4's full library and Figure 5's
+model) have the same id and run once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from trainers.core.registry import get_method
+from trainers.experiments import figures
+from trainers.experiments.jobs import ENV_SEED_BASE, Job
+from trainers.experiments.presets import get_preset
+from trainers.methods.library import PretrainConfig
+
+__all__ = ["EXPERIMENTS", "PROFILES", "Context", "DataRef", "Experiment", "Profile", "Table"]
+
+HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
+DIAL = "pico_gym/JacoDial-v0"
+BASELINES = ("taco-mlp", "taco-rnn", "ctc-mlp", "ctc-rnn")
+
+
+@dataclasses.dataclass(frozen=True)
+class Profile:
+    """How big a sweep is: demos to collect per env, seeds, closed-loop episodes, and overrides of every run's settings."""
+
+    name: str
+    episodes: dict[str, int]
+    seeds: tuple[int, ...]
+    rollouts: int
+    scale: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """config fields set in every pretrain and fit job whose config has them (quick: 1 epoch)"""
+    out: str = "results"
+    """default results folder (the datasets: ``data/<env>.npz`` for full, ``OUT/data/<env>_<profile>.npz`` for the others)"""
+
+
+PROFILES = {
+    "full": Profile("full", {HUSKY: 100, DIAL: 1480}, (0, 1, 2, 3, 4), 100),
+    "quick": Profile("quick", {HUSKY: 6, DIAL: 12}, (0, 1), 2,
+                     {"epochs": 1, "refit_epochs": 1, "bc_epochs": 1, "patience": 1, "threads": 1}, "results-quick"),
+    "demo": Profile("demo", {HUSKY: 100}, (0,), 20, {}, "runs/demo"),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class DataRef:
+    """A dataset by path and content hash (the hash is part of every job id that reads it)."""
+
+    env_id: str
+    path: str
+    sha256: str
+    demos: int
+    steps: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Context:
+    profile: Profile
+    data: dict[str, DataRef]
+
+    # -- job builders (the same arguments give the same job, hence one run) --
+
+    def _scaled(self, config_class: type, config: dict[str, Any]) -> dict[str, Any]:
+        fields = {f.name for f in dataclasses.fields(config_class)}
+        return {**config, **{k: v for k, v in self.profile.scale.items() if k in fields}}
+
+    def _base(self, env_id: str, seed: int) -> dict[str, Any]:
+        d = self.data[env_id]
+        return {"data": d.path, "data_sha256": d.sha256, "seed": seed}
+
+    def library(self, env_id: str, seed: int, preset: str | None = None) -> Job:
+        config = get_preset(preset).pretrain if preset else {}
+        tag = "" if not config else f"_{preset}"
+        return Job.make("pretrain", f"{_short(env_id)}__library{tag}__s{seed}",
+                        {**self._base(env_id, seed), "config": self._scaled(PretrainConfig, config)})
+
+    def fit(self, env_id: str, method: str, seed: int, preset: str | None = None, library: Job | None = None, label: str | None = None,
+            **config: Any) -> Job:
+        cfg = {**(get_preset(preset).fit if preset else {}), **config}
+        cls = get_method(method).config_class
+        label = label or (preset or method)
+        return Job.make("fit", f"{_short(env_id)}__{label}__s{seed}", {**self._base(env_id, seed), "method": method,
+                                                                      "config": self._scaled(cls, cfg)}, library=library)
+
+    def pico(self, env_id: str, seed: int, preset: str, label: str | None = None, **config: Any) -> Job:
+        """PICO with the preset's library (its pretrain settings, on the same split) and fit settings."""
+        return self.fit(env_id, "pico", seed, preset, self.library(env_id, seed, preset), label, **config)
+
+    def rollout(self, fit: Job, seed: int) -> Job:
+        return Job.make("rollout", fit.label.replace("__s", "__rollout__s", 1),
+                        {"episodes": self.profile.rollouts, "env_seed": ENV_SEED_BASE + seed}, fit=fit)
+
+    def expert(self, env_id: str, seed: int) -> Job:
+        return Job.make("expert", f"{_short(env_id)}__expert__s{seed}",
+                        {"env_id": env_id, "episodes": self.profile.rollouts, "env_seed": ENV_SEED_BASE + seed})
+
+    def husky_frozen(self, seed: int) -> Job:
+        return self.pico(HUSKY, seed, "husky-frozen")
+
+
+def _short(env_id: str) -> str:
+    return "husky" if "Husky" in env_id else "dial" if "Dial" in env_id else env_id.split("/")[-1]
+
+
+@dataclasses.dataclass
+class Table:
+    """A results table: ``columns`` and ``rows`` (dicts), a title and notes, written as table.md and table.csv."""
+
+    title: str
+    columns: list[str]
+    rows: list[dict[str, Any]]
+    notes: list[str] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    name: str
+    help: str
+    jobs: Callable[[Context], dict[str, Job]]
+    """named jobs (the name is what the report reads)"""
+    report: Callable[[Context, dict[str, dict[str, Any] | None], Path], tuple[list[Table], list[Path]]]
+    """(the tables, the figures it wrote under the folder) from the named jobs' results (None = not run)"""
+    envs: tuple[str, ...]
+    in_all: bool = True
+    """part of ``experiment all``"""
+
+
+# ---------------------------------------------------------------- statistics
+
+
+def _stat(values: list[float], pct: bool) -> str:
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=np.float64)
+    if not len(v):
+        return "-"
+    if pct:
+        return f"{100 * v.mean():.1f}%" if len(v) == 1 else f"{100 * v.mean():.1f} +- {100 * v.std():.1f}%"
+    return f"{v.mean():.3g}" if len(v) == 1 else f"{v.mean():.3g} +- {v.std():.2g}"
+
+
+def _per_seed(values: list[float | None], pct: bool) -> str:
+    return " / ".join("-" if v is None else (f"{100 * v:.1f}" if pct else f"{v:.4f}") for v in values)
+
+
+def _test(r: dict | None, key: str) -> float | None:
+    return None if r is None else r.get("test", {}).get(key)
+
+
+def _runs(results: dict[str, dict | None], prefix: str, seeds) -> list[dict | None]:
+    return [results.get(f"{prefix}/s{s}") for s in seeds]
+
+
+def _method_row(name: str, runs: list[dict | None], paper_acc: str, paper_mse: str) -> dict[str, Any]:
+    acc = [_test(r, "label_accuracy") for r in runs]
+    mse = [_test(r, "action_mse") for r in runs]
+    return {"method": name, "paper label accuracy": paper_acc, "label accuracy": _stat(acc, True), "paper action MSE": paper_mse,
+            "action MSE": _stat(mse, False), "seeds": sum(a is not None for a in acc), "per seed (label accuracy, %)": _per_seed(acc, True)}
+
+
+TABLE_COLUMNS = ["method", "paper label accuracy", "label accuracy", "paper action MSE", "action MSE", "seeds", "per seed (label accuracy, %)"]
+
+
+# ---------------------------------------------------------------- husky-table (Table I)
+
+HUSKY_PAPER = {"pico": ("96%", "0.053"), "taco-mlp": ("74%", "3.59"), "taco-rnn": ("73%", "3.75"), "ctc-mlp": ("25%", "4.20"), "ctc-rnn": ("33%", "2.68")}
+
+
+def _husky_table_jobs(c: Context) -> dict[str, Job]:
+    jobs = {}
+    for s in c.profile.seeds:
+        jobs[f"pico/s{s}"] = c.husky_frozen(s)
+        for m in BASELINES:
+            jobs[f"{m}/s{s}"] = c.fit(HUSKY, m, s)
+    return jobs
+
+
+def _husky_table_report(c: Context, results, out: Path):
+    seeds = c.profile.seeds
+    rows = [_method_row("PICO (frozen library)", _runs(results, "pico", seeds), *HUSKY_PAPER["pico"])]
+    rows += [_method_row(m.upper().replace("-", " (", 1) + ")", _runs(results, m, seeds), *HUSKY_PAPER[m]) for m in BASELINES]
+    table = Table("Table I: Husky UR5 reach, grasp, lift (test split, mean +- std over seeds)", TABLE_COLUMNS, rows,
+                  ["Each seed is one random 80/20 split of the demos; PICO never sees labels or sketches, TACO and CTC get each demo's sketch.",
+                   "The paper's MSE is in its own action units; ours in the dataset's (joint velocities, 1 = pi rad/s)."])
+    traces = {name: results.get(f"{key}/s{seeds[0]}") for name, key in (("PICO", "pico"), ("TACO (MLP)", "taco-mlp"), ("CTC (MLP)", "ctc-mlp"))}
+    figs = [figures.label_traces(traces, out / "label_traces.png", f"Husky test demo, seed {seeds[0]}: predicted vs ground-truth primitive")]
+    return [table], [f for f in figs if f]
+
+
+# ---------------------------------------------------------------- husky-discovery (Figure 4)
+
+
+def _discovery_preset(primitive: str) -> str:
+    return "husky-gap-long" if primitive == "lift" else "husky-gap"
+
+
+HUSKY_PRIMITIVES = ("reach", "grasp", "lift")
+
+
+def _husky_discovery_jobs(c: Context) -> dict[str, Job]:
+    jobs = {}
+    for s in c.profile.seeds:
+        jobs[f"full/s{s}"] = c.husky_frozen(s)
+        for n in HUSKY_PRIMITIVES:
+            jobs[f"missing {n}/s{s}"] = c.pico(HUSKY, s, _discovery_preset(n), label=f"missing_{n}", missing=[n])
+    return jobs
+
+
+def _gap_ratio(gap: dict | None, full: dict | None, name: str) -> float | None:
+    if gap is None or full is None:
+        return None
+    g, f = gap["test"]["primitive_mse"].get(name), full["test"]["primitive_mse"].get(name)
+    return None if g is None or not f else g / f
+
+
+def _husky_discovery_report(c: Context, results, out: Path):
+    seeds = c.profile.seeds
+    full = _runs(results, "full", seeds)
+    rows = [{**_method_row("full library", full, "96%", "0.053"), "gap primitive MSE / pretrained": "-"}]
+    for n in HUSKY_PRIMITIVES:
+        runs = _runs(results, f"missing {n}", seeds)
+        row = _method_row(f"{n} missing ({_discovery_preset(n)})", runs, "~96%", "-")
+        row["gap primitive MSE / pretrained"] = _stat([_gap_ratio(g, f, n) for g, f in zip(runs, full)], False)
+        rows.append(row)
+    table = Table("Figure 4: Husky, one primitive replaced by a gap primitive (test split, mean +- std over seeds)",
+                  TABLE_COLUMNS + ["gap primitive MSE / pretrained"], rows,
+                  ["The gap primitive starts random and learns the missing behavior from reconstruction alone; it is matched to the "
+                   "missing label by the Hungarian method. Its MSE is its own action's on the steps of the primitive it replaced."])
+    bars = {r["method"]: ([_test(x, "label_accuracy") for x in _runs(results, key, seeds)], [_test(x, "action_mse") for x in _runs(results, key, seeds)])
+            for r, key in zip(rows, ["full"] + [f"missing {n}" for n in HUSKY_PRIMITIVES])}
+    figs = [figures.bars(bars, out / "discovery.png", "Husky: label accuracy and action MSE with one primitive missing (std over seeds)")]
+    traces = {f"{n} missing": results.get(f"missing {n}/s{seeds[0]}") for n in HUSKY_PRIMITIVES}
+    figs.append(figures.label_traces({"full library": results.get(f"full/s{seeds[0]}"), **traces}, out / "label_traces.png",
+                                     f"Husky test demo, seed {seeds[0]}: with one primitive missing"))
+    return [table], [f for f in figs if f]
+
+
+# ---------------------------------------------------------------- dial-table (Table II)
+
+DIAL_PAPER = {"taco-mlp": ("47%", "0.55"), "taco-rnn": ("NaN", "NaN"), "ctc-mlp": ("31%", "0.57"), "ctc-rnn": ("29%", "0.58")}
+
+
+def _dial_table_jobs(c: Context) -> dict[str, Job]:
+    jobs = {}
+    for s in c.profile.seeds:
+        jobs[f"pico-causal/s{s}"] = c.pico(DIAL, s, "dial-causal")
+        jobs[f"pico-bidirectional/s{s}"] = c.pico(DIAL, s, "dial-bidirectional")
+        for m in BASELINES:
+            jobs[f"{m}/s{s}"] = c.fit(DIAL, m, s)
+    return jobs
+
+
+def _dial_table_report(c: Context, results, out: Path):
+    seeds = c.profile.seeds
+    rows = [_method_row("PICO causal (the policy)", _runs(results, "pico-causal", seeds), "65%", "0.0061"),
+            _method_row("PICO bidirectional (offline)", _runs(results, "pico-bidirectional", seeds), "-", "-")]
+    rows += [_method_row(m.upper().replace("-", " (", 1) + ")", _runs(results, m, seeds), *DIAL_PAPER[m]) for m in BASELINES]
+    table = Table("Table II: Jaco dial, 4 keys of 10 shuffled every episode (test split, mean +- std over seeds)", TABLE_COLUMNS, rows,
+                  ["PICO causal sees only the past (as a policy does); the bidirectional model, TACO and CTC label a whole demo offline, "
+                   "and TACO and CTC are given its 4-digit sketch."])
+    return [table], []
+
+
+# ---------------------------------------------------------------- closed-loop (beyond the paper)
+
+CLOSED_LOOP_PRESETS = {HUSKY: "husky-closed-loop", DIAL: "dial-closed-loop"}
+
+
+def _closed_loop_jobs(c: Context) -> dict[str, Job]:
+    jobs = {}
+    for env in (HUSKY, DIAL):
+        e = _short(env)
+        for s in c.profile.seeds:
+            preset = CLOSED_LOOP_PRESETS[env]
+            jobs[f"{e}/expert/s{s}"] = c.expert(env, s)
+            jobs[f"{e}/pico/s{s}"] = c.rollout(c.pico(env, s, preset), s)
+            jobs[f"{e}/taco-mlp/s{s}"] = c.rollout(c.fit(env, "taco-mlp", s), s)
+            jobs[f"{e}/bc/s{s}"] = c.rollout(c.fit(env, "bc", s, preset, label=f"bc_{preset}"), s)
+    return jobs
+
+
+def _closed_loop_report(c: Context, results, out: Path):
+    seeds = c.profile.seeds
+    rows, bars = [], {}
+    for env in (HUSKY, DIAL):
+        e = _short(env)
+        for key, name in (("expert", "scripted expert"), ("pico", f"PICO ({CLOSED_LOOP_PRESETS[env]})"), ("taco-mlp", "TACO (MLP)"),
+                          ("bc", "plain BC (GRU, control features)")):
+            runs = _runs(results, f"{e}/{key}", seeds)
+            succ = [None if r is None else r["success_rate"] for r in runs]
+            fails: dict[str, int] = {}
+            for r in runs:
+                for k, v in (r or {}).get("outcomes", {}).items():
+                    if k != "success" and v:
+                        fails[k] = fails.get(k, 0) + v
+            rows.append({"env": e, "policy": name, "success": _stat(succ, True), "seeds": sum(v is not None for v in succ),
+                         "per seed (%)": _per_seed(succ, True), "failures (all seeds)": ", ".join(f"{k} {v}" for k, v in fails.items()) or "none"})
+            bars.setdefault(e, {})[name] = succ
+    table = Table(f"Closed loop: full-task success over {c.profile.rollouts} episodes per seed (evaluate_policy; env seeds "
+                  f"{ENV_SEED_BASE} + seed, never used for a demo)", ["env", "policy", "success", "seeds", "per seed (%)", "failures (all seeds)"],
+                  rows, ["The expert runs the same episodes. TACO's sub-policies follow the env's task sketch and stop by their stop heads."])
+    figs = [figures.success_bars(bars, out / "closed_loop.png", "Closed-loop success (std over seeds)")]
+    return [table], [f for f in figs if f]
+
+
+# ---------------------------------------------------------------- latent (Figure 5)
+
+
+def _latent_jobs(c: Context) -> dict[str, Job]:
+    s = c.profile.seeds[0]
+    fit = c.husky_frozen(s)
+    return {"latent": Job.make("latent", f"husky__latent__s{s}", {"data": c.data[HUSKY].path, "data_sha256": c.data[HUSKY].sha256, "seed": s}, fit=fit)}
+
+
+def _latent_report(c: Context, results, out: Path):
+    r = results.get("latent")
+    rows = [] if r is None else [{"projection": "PCA", "explained variance (2 components)": f"{100 * sum(r['explained']):.1f}%",
+                                  "points": len(r["labels"])}]
+    table = Table("Figure 5: the metacontroller's states over the Husky test demos, projected to 2-D", ["projection", "explained variance (2 components)", "points"],
+                  rows, ["Coloured by ground-truth primitive; t-SNE as well when scikit-learn is installed."])
+    return [table], [f for f in [figures.latent(r, out / "latent.png")] if f]
+
+
+# ---------------------------------------------------------------- demo (the README's main job)
+
+
+#: the demo's runs train for fewer epochs than the tables' (PICO's preset: 40, the baselines' per-env defaults: 30), to fit in a few minutes
+DEMO_PICO_EPOCHS = {"epochs": 20}
+DEMO_TACO_EPOCHS = {"epochs": 10}
+DEMO_CTC_EPOCHS = {"epochs": 10, "bc_epochs": 10}
+
+
+def _demo_jobs(c: Context) -> dict[str, Job]:
+    s = c.profile.seeds[0]
+    pico, taco = c.pico(HUSKY, s, "husky-closed-loop", **DEMO_PICO_EPOCHS), c.fit(HUSKY, "taco-mlp", s, **DEMO_TACO_EPOCHS)
+    return {f"pico/s{s}": pico, f"taco-mlp/s{s}": taco, f"ctc-mlp/s{s}": c.fit(HUSKY, "ctc-mlp", s, **DEMO_CTC_EPOCHS),
+            f"pico rollout/s{s}": c.rollout(pico, s), f"taco-mlp rollout/s{s}": c.rollout(taco, s)}
+
+
+def _demo_report(c: Context, results, out: Path):
+    s = c.profile.seeds[0]
+    rows = []
+    for key, name, paper in (("pico", "PICO (husky-closed-loop)", "96%"), ("taco-mlp", "TACO (MLP)", "74%"), ("ctc-mlp", "CTC (MLP)", "25%")):
+        fit, roll = results.get(f"{key}/s{s}"), results.get(f"{key} rollout/s{s}")
+        rows.append({"method": name, "paper label accuracy": paper, "label accuracy": _stat([_test(fit, "label_accuracy")], True),
+                     "action MSE": _stat([_test(fit, "action_mse")], False),
+                     "closed-loop success": "- (not a policy)" if key == "ctc-mlp" else _stat([None if roll is None else roll["success_rate"]], True)})
+    table = Table(f"Husky, {c.data[HUSKY].demos} demos, seed {s}: test-split labels and actions, then {c.profile.rollouts} closed-loop episodes",
+                  ["method", "paper label accuracy", "label accuracy", "action MSE", "closed-loop success"], rows,
+                  ["A small, fast version of `pico-train experiment husky-table` and `closed-loop` (docs/results.md has the full runs)."])
+    traces = {name: results.get(f"{key}/s{s}") for name, key in (("PICO", "pico"), ("TACO (MLP)", "taco-mlp"), ("CTC (MLP)", "ctc-mlp"))}
+    return [table], [f for f in [figures.label_traces(traces, out / "label_traces.png", f"Husky test demo, seed {s}: predicted vs ground truth")] if f]
+
+
+EXPERIMENTS: dict[str, Experiment] = {
+    e.name: e
+    for e in (
+        Experiment("husky-table", "Table I: PICO (frozen library), TACO and CTC (MLP, RNN) on the Husky", _husky_table_jobs, _husky_table_report, (HUSKY,)),
+        Experiment("husky-discovery", "Figure 4: full library, then reach, grasp, lift each replaced by a gap primitive", _husky_discovery_jobs,
+                   _husky_discovery_report, (HUSKY,)),
+        Experiment("dial-table", "Table II: PICO causal and bidirectional, TACO and CTC (MLP, RNN) on the dial", _dial_table_jobs, _dial_table_report, (DIAL,)),
+        Experiment("closed-loop", "beyond the paper: success of the expert, PICO, TACO and plain BC on both envs", _closed_loop_jobs,
+                   _closed_loop_report, (HUSKY, DIAL)),
+        Experiment("latent", "Figure 5: the metacontroller's hidden states, projected to 2-D", _latent_jobs, _latent_report, (HUSKY,)),
+        Experiment("demo", "the main job: PICO, TACO and CTC side by side on a small Husky dataset, and closed loop", _demo_jobs, _demo_report,
+                   (HUSKY,), in_all=False),
+    )
+}
