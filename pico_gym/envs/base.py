@@ -184,7 +184,8 @@ class PicoMujocoGoalEnv(GoalEnv):
 
     Subclasses set the class attributes ``model_file``, ``n_substeps``,
     ``primitive_names``, ``obs_layout``, ``goal_size`` and ``action_size`` and
-    implement the hooks. Actions are validated (shape, finiteness) before they
+    implement the hooks; an env that offers ``disturbances`` implements ``_plan_disturbance`` and
+    ``_disturb`` too. Actions are validated (shape, finiteness) before they
     reach the simulator and saturate at ``[-1, 1]`` (actuator ``ctrlrange``); a diverged simulation raises
     :class:`SimulationDivergedError` instead of returning NaNs.
     """
@@ -192,6 +193,9 @@ class PicoMujocoGoalEnv(GoalEnv):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 25}
     reset_options: ClassVar[tuple[str, ...]] = ()
     """the keys ``reset(options=...)`` understands (none by default); any other key is a ``ValueError``"""
+    disturbances: ClassVar[tuple[str, ...]] = ()
+    """the values the constructor's ``disturbance`` argument takes besides ``None`` (each env's docstring says
+    what they do); any other value is a ``ValueError``"""
 
     model_file: ClassVar[str]
     n_substeps: ClassVar[int]
@@ -206,7 +210,13 @@ class PicoMujocoGoalEnv(GoalEnv):
     _divergence_limit: ClassVar[float] = 1e6
     _divergence_limit2: ClassVar[float] = _divergence_limit**2
 
-    def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 360):
+    def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 360, disturbance: str | None = None):
+        if disturbance is not None and disturbance not in self.disturbances:
+            raise ValueError(
+                f"{type(self).__name__}: disturbance must be None or one of {list(self.disturbances)}, got {disturbance!r}"
+            )
+        self.disturbance = disturbance
+        self.disturbed = False  # the episode's disturbance has happened (always False without one)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if render_mode == "human":
@@ -258,6 +268,19 @@ class PicoMujocoGoalEnv(GoalEnv):
     def _after_substeps(self) -> None:
         """Update task state after the physics steps of one control step (optional)."""
 
+    # Disturbances (the constructor's ``disturbance``, one of ``disturbances``): once per episode the env
+    # perturbs its own state. Both hooks run only when a disturbance is set, so without one nothing is drawn
+    # from ``self.np_random`` and the env is exactly the undisturbed one.
+    def _plan_disturbance(self) -> None:
+        """Draw this episode's disturbance (when, how much) from ``self.np_random``; called by ``reset`` after
+        ``_sample_goal``, so the initial state and goal are those of the undisturbed env."""
+        raise NotImplementedError
+
+    def _disturb(self) -> bool:
+        """Called after ``_after_substeps`` at every step until the disturbance has happened: apply it if its
+        moment has come and return True then (the step's observation and ``info`` already show it)."""
+        raise NotImplementedError
+
     def _get_obs(self) -> dict[str, np.ndarray]:
         raise NotImplementedError
 
@@ -289,9 +312,14 @@ class PicoMujocoGoalEnv(GoalEnv):
         self._reset_sim()
         mujoco.mj_forward(self.model, self.data)
         self.goal = np.asarray(self._sample_goal(), dtype=np.float64)
+        if self.disturbance is not None:
+            self.disturbed = False
+            self._plan_disturbance()
         self.episode_count += 1
         obs = self._get_obs()
         info = self._get_info()
+        if self.disturbance is not None:
+            info["disturbed"] = self.disturbed
         if self.render_mode == "human":
             self.render()
         return obs, info
@@ -321,8 +349,12 @@ class PicoMujocoGoalEnv(GoalEnv):
         mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
         self._check_diverged(warnings_before)
         self._after_substeps()
+        if self.disturbance is not None and not self.disturbed:
+            self.disturbed = self._disturb()
         obs = self._get_obs()
         info = self._get_info()
+        if self.disturbance is not None:
+            info["disturbed"] = self.disturbed  # True from the step the disturbance happened on
         achieved = obs["achieved_goal"]
         reward = float(self.compute_reward(achieved, self.goal, info))
         terminated = bool(self.compute_terminated(achieved, self.goal, info))

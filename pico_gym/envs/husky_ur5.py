@@ -119,6 +119,31 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
       display ``gym.make`` raises ``NoDisplayError``; use ``"rgb_array"`` with ``MUJOCO_GL=egl`` headless).
     * ``width``, ``height``: size of rendered frames in pixels.
     * ``reset(options=...)`` takes no options (an unknown key is a ``ValueError``).
+    * ``disturbance``: ``None`` (default: no disturbance), ``"cube_shift"`` or ``"drop"``, see Disturbances;
+      any other value is a ``ValueError`` naming these.
+
+    ## Disturbances
+
+    ``gym.make("pico_gym/HuskyUR5ReachGraspLift-v0", disturbance="cube_shift")`` perturbs every episode
+    once, to test closed-loop recovery. What and when is drawn from ``self.np_random`` at ``reset``,
+    after the start state and goal (which are the undisturbed env's for the same seed; without a
+    disturbance nothing is drawn, so the undisturbed env is unchanged). ``info["disturbed"]`` (only
+    with a disturbance) is False until the step the disturbance happens on, True from it on; the
+    observation of that step already shows it. The cube is put down flat on the table (z = 0.425 m,
+    its yaw kept, at rest).
+
+    * ``"cube_shift"`` (during the reach): at the first step at which the grasp site is within ``r``
+      of the cube centre (3-D, ``r`` uniform in ``shift_trigger_range`` = [0.07, 0.20] m) while at
+      least ``shift_min_height`` = 0.06 m above it (the finger pads clear of the cube's top), the
+      cube is moved ``shift_distance_range`` = 0.03 to 0.06 m (uniform) in a uniform random direction
+      in the table plane. It does not happen if the gripper never comes there from above.
+    * ``"drop"`` (after the grasp): at the first step at which the cube is held (its centre within
+      0.02 m of the grasp site, the fingers closed to less than 0.055 m) and lifted more than ``h``
+      above its rest height (``h`` uniform in ``drop_lift_range`` = [0.02, 0.04] m: below the 0.05 m
+      that success needs at the lowest goal), the cube is taken out of the gripper and put back on
+      the table beside the fingers: 0.045 to 0.06 m (uniform, ``drop_offset_range``) from where it
+      was, along the gripper's x axis (the pad width direction: clear of the pads), to either side
+      (equally likely). The grasp is lost; the cube must be reached, grasped and lifted again.
 
     ## Version History
 
@@ -148,6 +173,12 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
     arm_start_qpos: ClassVar[np.ndarray] = np.array([-0.372, -2.051, 1.814, -1.333, -1.571, -1.943])
     arm_start_noise: ClassVar[float] = 0.05  # rad
     distance_threshold: ClassVar[float] = 0.05  # m
+    disturbances: ClassVar[tuple[str, ...]] = ("cube_shift", "drop")
+    shift_trigger_range: ClassVar[tuple[float, float]] = (0.07, 0.20)  # m, grasp site to cube centre
+    shift_min_height: ClassVar[float] = 0.06  # m, grasp site above the cube centre (pads above the cube's top)
+    shift_distance_range: ClassVar[tuple[float, float]] = (0.03, 0.06)  # m, in the table plane
+    drop_lift_range: ClassVar[tuple[float, float]] = (0.02, 0.04)  # m above the cube's rest height
+    drop_offset_range: ClassVar[tuple[float, float]] = (0.045, 0.06)  # m along the gripper's x axis
 
     obs_layout: ClassVar[ObservationLayout] = ObservationLayout(
         [
@@ -192,11 +223,18 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         "lookat": np.array([0.45, 0.0, 0.50]),
     }
 
-    def __init__(self, reward_type: str = "sparse", render_mode: str | None = None, width: int = 480, height: int = 360):
+    def __init__(
+        self,
+        reward_type: str = "sparse",
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 360,
+        disturbance: str | None = None,
+    ):
         if reward_type not in ("sparse", "dense"):
             raise ValueError(f"reward_type must be 'sparse' or 'dense', got {reward_type!r}")
         self.reward_type = reward_type
-        super().__init__(render_mode=render_mode, width=width, height=height)
+        super().__init__(render_mode=render_mode, width=width, height=height, disturbance=disturbance)
 
     # ---- setup: cache every id and address once ----
     def _setup(self) -> None:
@@ -270,6 +308,42 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         goal[2] += rng.uniform(*self.goal_height_range)
         self.model.site_pos[self._target_site] = goal  # visual marker only
         return goal
+
+    def _plan_disturbance(self) -> None:
+        """This episode's trigger (m) and cube displacement (cube_shift: world xy, m; drop: signed, m)."""
+        rng = self.np_random
+        if self.disturbance == "cube_shift":
+            self._disturb_trigger = float(rng.uniform(*self.shift_trigger_range))
+            dist, angle = rng.uniform(*self.shift_distance_range), rng.uniform(-np.pi, np.pi)
+            self._disturb_offset = dist * np.array([np.cos(angle), np.sin(angle)])
+        else:  # "drop"
+            self._disturb_trigger = float(rng.uniform(*self.drop_lift_range))
+            self._disturb_offset = float(rng.uniform(*self.drop_offset_range)) * (1.0 if rng.random() < 0.5 else -1.0)
+
+    def _disturb(self) -> bool:
+        cube, grip = self._v_cube_pos, self._v_grip
+        if self.disturbance == "cube_shift":
+            if grip[2] - cube[2] < self.shift_min_height or math.dist(cube.tolist(), grip.tolist()) > self._disturb_trigger:
+                return False
+            xy = cube[:2] + self._disturb_offset
+        else:  # "drop"
+            held = math.dist(cube.tolist(), grip.tolist()) < 0.02 and self.gripper_opening() < 2 * self.cube_half_size + 0.005
+            if not held or cube[2] - (self.table_top_z + self.cube_half_size) < self._disturb_trigger:
+                return False
+            x_axis = self._v_grip_sensors[3:5]  # the gripper's x axis (pad width direction), world xy
+            xy = cube[:2] + self._disturb_offset * x_axis / np.linalg.norm(x_axis)
+        self._put_cube_on_table(xy)
+        return True
+
+    def _put_cube_on_table(self, xy: np.ndarray) -> None:
+        """Put the cube down flat at ``xy`` (world, m) on the table, yaw kept, at rest."""
+        w, x, y, z = self._v_cube_quat.tolist()
+        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        cube = self.data.qpos[self._cube_qpos]
+        cube[:3] = (xy[0], xy[1], self.table_top_z + self.cube_half_size)
+        cube[3:] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        self.data.qvel[self._cube_qvel] = 0.0
+        mujoco.mj_kinematics(self.model, self.data)  # body poses for rendering (the sensors keep their step's values)
 
     def _set_action(self, action: np.ndarray) -> None:
         # the actuators' ctrlrange (+-max_joint_speed; fingers 0..finger_travel) saturates out-of-range actions

@@ -25,7 +25,11 @@ Phases (labels index ``primitive_names``):
 * ``lift`` (2): carry the cube to the goal.
 
 Recovery: a grasp that closes on nothing, or a cube that leaves the fingers
-during lift, sends the expert back to ``reach``.
+during lift, sends the expert back to ``reach`` (so does the env's
+``disturbance="drop"``). A cube that moves during the reach (``"cube_shift"``)
+is followed without a phase change: the waypoints come from the observed cube
+at every step, and a descent that ends up more than 2 cm off the cube stops,
+hovers and re-aligns above it.
 """
 
 from __future__ import annotations

@@ -20,6 +20,10 @@ HOME_QPOS = np.array([-0.127, 1.136, -0.165, 0.455, 1.594, -1.742, 0.4, 0.4, 0.4
 START_JITTER = 0.1  # rad, uniform per joint around HOME_QPOS
 PRESS_DEPTH = 0.012  # m of key depression that registers a press (travel is 0.018 m)
 REARM_DEPTH = 0.003  # m: a pressed key re-arms once it springs back above this depression
+# Disturbances (see JacoDialEnv's docstring)
+IMPULSE_STEPS = (10, 100)  # the impulse comes at a step uniform in this range (inclusive, steps after reset)
+IMPULSE_SPEED = 1.0  # rad/s: each arm joint's velocity jumps by a uniform draw in [-IMPULSE_SPEED, IMPULSE_SPEED]
+RESHUFFLE_DELAY = (0, 30)  # the reshuffle comes this many steps (uniform, inclusive) after the first registered press
 # One colour per digit (rendering only), index = digit.
 DIGIT_COLORS = np.array(
     [
@@ -137,7 +141,8 @@ class JacoDialEnv(PicoMujocoGoalEnv):
     wrapper after 800 steps (32 s; expert demos under the default held DART noise take up to ~600) when made with ``gym.make``.
 
     ``info``: ``is_success`` (bool), ``progress`` (0-4 digits done), ``key_pressed``
-    (digit whose press registered this step, or -1), ``wrong_press`` (bool).
+    (digit whose press registered this step, or -1), ``wrong_press`` (bool); with a
+    disturbance also ``disturbed`` (see Disturbances).
 
     ## Arguments
 
@@ -146,7 +151,34 @@ class JacoDialEnv(PicoMujocoGoalEnv):
     ``MUJOCO_GL=egl`` headless; ``reset(options=...)`` takes no options, an unknown key is a ``ValueError``).
     Control period 40 ms = 20 physics steps of 2 ms; the observation's key vectors are
     computed from the kinematics of the observed joint angles (refreshed after the
-    physics steps).
+    physics steps). ``disturbance``: ``None`` (default: no disturbance), ``"impulse"`` or
+    ``"reshuffle"``, see Disturbances; any other value is a ``ValueError`` naming these.
+
+    ## Disturbances
+
+    ``gym.make("pico_gym/JacoDial-v0", disturbance="impulse")`` perturbs every episode once,
+    to test closed-loop recovery. What and when is drawn from ``self.np_random`` at ``reset``,
+    after the permutation, start pose and task (which are the undisturbed env's for the same
+    seed; without a disturbance nothing is drawn, so the undisturbed env is unchanged).
+    ``info["disturbed"]`` (only with a disturbance) is False until the step the disturbance
+    happens on, True from it on; the observation of that step already shows it (the
+    disturbance is applied after the step's physics and press detection).
+
+    * ``"impulse"``: at step ``t`` after the reset, uniform in ``IMPULSE_STEPS`` = [10, 100]
+      (0.4 to 4 s; the expert's episodes take 118 steps or more), the velocity of each of the
+      6 arm joints jumps by a uniform draw in +-``IMPULSE_SPEED`` = 1 rad/s (a kick the velocity
+      servos damp out within about 0.1 s; under unchanged actions it moves the fingertip 0.5 to
+      4 cm off its path). A kick that throws the fingertip onto another key is a wrong press
+      like any other. It does not happen if the episode ends first.
+    * ``"reshuffle"``: at the first step that is at least ``n`` steps after the step of the
+      first registered press (``n`` uniform in ``RESHUFFLE_DELAY`` = [0, 30], up to 1.2 s) and
+      at which no key is pressed in deeper than ``REARM_DEPTH`` (so no key is held down
+      across the change), the digits are dealt to the key slots again by a fresh uniform
+      permutation (the reset's mechanism: ``key_slots``, ``slot_digits`` and the keys' paint
+      change; the keys themselves stay where they are). The task and the progress are kept
+      (``pressed``, ``achieved_goal``): the remaining digits are to be pressed at their new
+      places; the observation's key vectors follow the new layout at once. It does not happen
+      if the episode ends first.
 
     ## Version History
 
@@ -174,8 +206,10 @@ class JacoDialEnv(PicoMujocoGoalEnv):
         "lookat": np.array([0.38, 0.0, 0.18]),
     }
 
-    def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 360):
-        super().__init__(render_mode=render_mode, width=width, height=height)
+    disturbances: ClassVar[tuple[str, ...]] = ("impulse", "reshuffle")
+
+    def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 360, disturbance: str | None = None):
+        super().__init__(render_mode=render_mode, width=width, height=height, disturbance=disturbance)
 
     # ---- setup: every id and address is looked up once here ----
     def _setup(self) -> None:
@@ -184,6 +218,7 @@ class JacoDialEnv(PicoMujocoGoalEnv):
         self._qpos_idx = np.array([joint_qpos_adr(m, j).start for j in joints])
         self._qvel_idx = np.array([joint_qvel_adr(m, j).start for j in joints])
         self._key_qpos_idx = np.array([joint_qpos_adr(m, f"key_joint_{s}").start for s in range(N_KEYS)])
+        self._arm_dofs = np.array([joint_qvel_adr(m, j).start for j in ARM_JOINTS])  # for the impulse
         # contiguous addresses (the MJCF order) become slices: cheaper than fancy indexing every step
         self._qpos_idx, self._qvel_idx, self._key_qpos_idx = (
             _as_slice(self._qpos_idx),
@@ -213,9 +248,7 @@ class JacoDialEnv(PicoMujocoGoalEnv):
     # ---- episode sampling ----
     def _reset_sim(self) -> None:
         rng = self.np_random
-        self.key_slots = rng.permutation(N_KEYS)
-        self.slot_digits = np.argsort(self.key_slots)
-        self._digit_sites = self._key_top_site[self.key_slots]
+        self._deal_digits(rng.permutation(N_KEYS))
         q0 = HOME_QPOS + rng.uniform(-START_JITTER, START_JITTER, size=HOME_QPOS.shape)
         self.data.qpos[self._qpos_idx] = q0
         self.pressed = []
@@ -223,6 +256,12 @@ class JacoDialEnv(PicoMujocoGoalEnv):
         self._armed[:] = True
         self._key_pressed = -1
         self._wrong_press = False
+
+    def _deal_digits(self, key_slots: np.ndarray) -> None:
+        """Assign digit ``k`` to slot ``key_slots[k]``: the inverse map, the observed key sites and the paint follow."""
+        self.key_slots = key_slots
+        self.slot_digits = np.argsort(key_slots)
+        self._digit_sites = self._key_top_site[key_slots]
         self._paint_keys()
 
     def _sample_goal(self) -> np.ndarray:
@@ -249,6 +288,37 @@ class JacoDialEnv(PicoMujocoGoalEnv):
         for i, d in enumerate(digits[:SEQUENCE_LENGTH]):
             goal[N_KEYS * i + int(d)] = 1.0
         return goal
+
+    # ---- disturbances ----
+    def _plan_disturbance(self) -> None:
+        """impulse: its step and joint-velocity kick (rad/s); reshuffle: its delay (steps) and new permutation."""
+        rng = self.np_random
+        self._steps = 0  # control steps since reset (counted until the disturbance)
+        if self.disturbance == "impulse":
+            self._disturb_step = int(rng.integers(IMPULSE_STEPS[0], IMPULSE_STEPS[1] + 1))
+            self._disturb_kick = rng.uniform(-IMPULSE_SPEED, IMPULSE_SPEED, size=len(ARM_JOINTS))
+        else:  # "reshuffle"
+            self._disturb_step = int(rng.integers(RESHUFFLE_DELAY[0], RESHUFFLE_DELAY[1] + 1))  # after the first press
+            self._disturb_slots = rng.permutation(N_KEYS)
+            self._first_press_step = None  # the step of the first registered press, once there is one
+
+    def _disturb(self) -> bool:
+        self._steps += 1
+        if self.disturbance == "impulse":
+            if self._steps < self._disturb_step:
+                return False
+            self.data.qvel[self._arm_dofs] += self._disturb_kick
+            return True
+        if self._first_press_step is None:  # "reshuffle"
+            if not self.pressed:
+                return False
+            self._first_press_step = self._steps
+        if self._steps - self._first_press_step < self._disturb_step:
+            return False
+        if -self.data.qpos[self._key_qpos_idx].min() > REARM_DEPTH:
+            return False  # a key is held down: wait until it is let go (its digit must not change under the finger)
+        self._deal_digits(self._disturb_slots)
+        return True
 
     # ---- stepping ----
     def _set_action(self, action: np.ndarray) -> None:

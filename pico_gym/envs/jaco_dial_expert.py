@@ -52,6 +52,12 @@ class JacoDialExpert(ScriptedExpert):
     scaled down together (keeping the direction). A registered press makes the next
     digit the target, whose field lifts the fingertip off the pressed key.
 
+    Being a function of the current observation only, it follows the env's disturbances by
+    itself: after an ``"impulse"`` the field brings the fingertip back from wherever it was
+    thrown; after a ``"reshuffle"`` the target's key vector already points to its new key,
+    and the field (up from the keys, over to the target, down) goes over the other keys (no wrong
+    press in ``benchmarks/disturbance_expert_success.py``).
+
     Cost: about 30 us per step (one FK + Jacobian on its own ``MjData``).
     """
 
