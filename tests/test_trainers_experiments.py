@@ -85,7 +85,7 @@ def test_quick_all_writes_every_experiments_tables_and_figures(quick):
     out, r, _ = quick
     assert not r["failed"]
     figures = {"husky-table": ["label_traces.png"], "husky-discovery": ["discovery.png", "label_traces.png"], "dial-table": [],
-               "closed-loop": ["closed_loop.png"], "latent": ["latent.png"]}
+               "closed-loop": ["closed_loop.png"], "disturbances": ["disturbances.png", "recovery_traces.png"], "latent": ["latent.png"]}
     assert set(r["tables"]) == IN_ALL == set(figures) and "demo" not in IN_ALL  # the main job is not part of `all`
     for name, pngs in figures.items():
         folder = out / name
@@ -109,6 +109,17 @@ def test_quick_closed_loop_runs_the_expert_on_the_same_episodes_and_it_succeeds(
     rows = {(row[1], row[2]): row for row in _csv(out / "closed-loop" / "table.csv")[1:]}
     assert rows[("husky", "scripted expert")][3] == "100.0 +- 0.0%" and rows[("dial", "scripted expert")][3] == "100.0 +- 0.0%"
     assert {p for _, p in rows} == {"scripted expert", "PICO (husky-closed-loop)", "PICO (dial-closed-loop)", "TACO (MLP)", "plain BC (GRU, control features)"}
+    disturbed = {(row[1], row[2]): row for row in _csv(out / "disturbances" / "table.csv")[1:]}
+    assert {e for e, _ in disturbed} == {"husky/cube_shift", "husky/drop", "dial/impulse", "dial/reshuffle"}
+    assert all(disturbed[(e, "scripted expert")][3] == "100.0 +- 0.0%" for e, _ in disturbed)  # the closed-loop experts recover
+    # the disturbed rollouts reuse the closed-loop table's trained policies (same fit jobs), on the same env seeds
+    runs = {x["name"]: x["result"] for x in json.loads((out / "disturbances" / "runs.json").read_text())}
+    plain = {x["name"]: x["result"] for x in json.loads((out / "closed-loop" / "runs.json").read_text())}
+    assert runs["husky/drop/pico/s0"]["inputs"] == plain["husky/pico/s0"]["inputs"]
+    assert runs["husky/drop/pico/s0"]["params"] == {**plain["husky/pico/s0"]["params"], "env_kwargs": {"disturbance": "drop"}, "trace_tries": 1}
+    trace = runs["husky/drop/pico/s0"]["trace"]  # PICO's primitive and the shadowing expert's label at every step of one episode
+    assert len(trace["policy"]) == len(trace["expert"]) > 0 and set(trace["policy"]) <= {0, 1, 2} and trace["primitive_names"] == ["reach", "grasp", "lift"]
+    assert "trace" not in runs["husky/drop/pico/s1"] and "trace" not in plain["husky/pico/s0"]
 
 
 def test_shared_runs_run_once(quick):
@@ -143,12 +154,17 @@ def test_a_resumed_sweep_runs_only_what_is_missing_and_gives_the_same_tables(qui
         assert (out / n / "table.csv").read_text() == before[n]
 
 
-def test_ray_backend_gives_the_same_table_as_the_local_pool(quick, tmp_path):
+def test_ray_backend_gives_the_same_runs_as_the_local_pool(quick, tmp_path):
     pytest.importorskip("ray", reason="the Ray backend is the optional extra pico_gym[ray]; scripts/_venv.sh installs it for the tests")
     out, _, _ = quick
-    r = run_experiments(["husky-table"], profile="quick", out=tmp_path, data_dir=out / "data", jobs=2, backend="ray", progress=False)
-    assert not r["failed"]
-    assert (tmp_path / "husky-table" / "table.csv").read_text() == (out / "husky-table" / "table.csv").read_text()
+    r = run_experiments(["husky-table"], profile="quick", out=tmp_path, data_dir=out / "data", jobs=2, backend="ray", progress=False, seeds=[0])
+    assert not r["failed"] and r["runs"] == 6  # the library and 5 fits of seed 0, as Ray tasks
+    local = {x["job"]: x["result"] for x in json.loads((out / "husky-table" / "runs.json").read_text())}
+    remote = json.loads((tmp_path / "husky-table" / "runs.json").read_text())
+    assert len(remote) == 5 and all(x["job"] in local for x in remote)  # the same job ids
+    for x in remote:
+        assert x["result"]["test"] == local[x["job"]]["test"], x["name"]  # and the same metrics, to the last digit
+        assert x["result"]["trace"] == local[x["job"]]["trace"]
 
 
 # ---------------------------------------------------------------- bad input, presets

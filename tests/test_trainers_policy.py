@@ -218,3 +218,22 @@ def test_dial_slot_metacontroller_round_trips_and_acts_as_a_policy(dial_slot_mod
     rewards, lengths = evaluate_policy(PicoPolicy(loaded), venv, n_eval_episodes=2, return_episode_rewards=True, warn=False)
     venv.close()
     assert len(rewards) == 2 and all(0 < n <= 40 for n in lengths)
+
+
+def test_trace_episode_records_the_policys_primitive_and_the_shadowing_experts_label(tmp_path):
+    """A disturbed dial episode, traced: per step the policy's most likely primitive and the expert's label; the disturbance's step."""
+    from pico_gym import datasets
+    from trainers.core.policy import PicoPolicy, trace_episode
+    from trainers.methods.library import PretrainConfig, pretrain_library
+    from trainers.methods.pico import PicoConfig, fit_pico
+
+    data = tmp_path / "dial.npz"
+    ds = datasets.collect("pico_gym/JacoDial-v0", episodes=3, seed=0, progress=False)
+    datasets.save(ds, data)
+    _, lib = pretrain_library(PretrainConfig(data=str(data), epochs=1, run_dir=str(tmp_path), name="lib", progress=False), ds)
+    trained, _ = fit_pico(PicoConfig(data=str(data), library=lib["library"], epochs=1, hidden=16, run_dir=str(tmp_path), name="p", progress=False), ds)
+    t = trace_episode(PicoPolicy(trained), seed=20_000, env_kwargs={"disturbance": "impulse"})
+    assert len(t["policy"]) == len(t["expert"]) > 0 and t["primitive_names"] == list(ds.primitive_names)
+    assert set(t["policy"]) <= set(range(10)) and set(t["expert"]) <= set(range(10))
+    assert t["disturbed_at"] is None or 0 <= t["disturbed_at"] < len(t["policy"])
+    assert t == trace_episode(PicoPolicy(trained), seed=20_000, env_kwargs={"disturbance": "impulse"})  # deterministic

@@ -23,7 +23,7 @@ import pico_gym  # registers the envs
 from pico_gym.files import check_output_path
 from trainers.core.checkpoint import TrainedModel
 
-__all__ = ["PicoPolicy", "StopOnSuccess", "episode_outcome", "evaluate_closed_loop", "evaluate_expert", "format_failures", "make_env", "record_video"]
+__all__ = ["PicoPolicy", "StopOnSuccess", "episode_outcome", "evaluate_closed_loop", "evaluate_expert", "format_failures", "make_env", "record_video", "trace_episode"]
 
 
 class PicoPolicy:
@@ -134,8 +134,11 @@ def evaluate_closed_loop(
     n_envs: int = 1,
     seed: int = 0,
     stop_on_success: bool = True,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, float]:
     """Run ``evaluate_policy`` on the checkpoint's env; returns mean return, success rate, episode length.
+
+    ``env_kwargs`` are added to the env settings the model was trained with (e.g. ``{"disturbance": "drop"}``).
 
     ``outcomes`` counts how the episodes ended: ``success``, ``wrong_press``
     (the dial's failing termination), ``time_limit`` (truncated) or ``other``.
@@ -148,7 +151,8 @@ def evaluate_closed_loop(
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
     tm = policy.trained
-    venv = DummyVecEnv([lambda: Monitor(make_env(tm.env_id, tm.env_kwargs, stop_on_success)) for _ in range(n_envs)])
+    kwargs = {**(tm.env_kwargs or {}), **(env_kwargs or {})}
+    venv = DummyVecEnv([lambda: Monitor(make_env(tm.env_id, kwargs, stop_on_success)) for _ in range(n_envs)])
     venv.seed(seed)
     successes: list[bool] = []
     outcomes = {"success": 0, "wrong_press": 0, "time_limit": 0, "other": 0}
@@ -210,6 +214,41 @@ def evaluate_expert(env_id: str, episodes: int = 100, seed: int = 0, env_kwargs:
         "mean_length": float(np.mean(lengths)),
         "outcomes": outcomes,
     }
+
+
+def trace_episode(policy: PicoPolicy, seed: int, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One closed-loop episode of ``policy`` with the scripted expert shadowing it: what each chose, step by step.
+
+    Returns ``policy`` (the index of the policy's most likely primitive per step, in the env's
+    ``primitive_names``; -1 where the model has no primitive of that name), ``expert`` (the label the
+    expert gives the same observation: what the task needs there), ``disturbed_at`` (the step
+    ``info["disturbed"]`` turned True, or None) and ``success``. Only models that report their primitive
+    distribution (PICO) can be traced.
+    """
+    tm = policy.trained
+    env = make_env(tm.env_id, {**(tm.env_kwargs or {}), **(env_kwargs or {})})
+    names = list(env.unwrapped.primitive_names)
+    index = [names.index(n) if n in names else -1 for n in policy.primitive_names]
+    obs, _ = env.reset(seed=seed)
+    expert = pico_gym.make_expert(env)
+    state, start = None, np.ones(1, dtype=bool)
+    chosen, needed, disturbed_at, done, info = [], [], None, False, {}
+    try:
+        while not done:
+            needed.append(int(expert.act(obs)[1]))
+            action, state = policy.predict(obs, state, start)
+            if policy.last_lambda is None:
+                raise ValueError(f"a {tm.kind!r} policy does not report which primitive it runs; only PICO can be traced")
+            chosen.append(index[int(policy.last_lambda[0].argmax())])
+            start = np.zeros(1, dtype=bool)
+            obs, _, terminated, truncated, info = env.step(action)
+            if disturbed_at is None and info.get("disturbed", False):
+                disturbed_at = len(chosen) - 1
+            done = terminated or truncated
+    finally:
+        env.close()
+    return {"seed": seed, "policy": chosen, "expert": needed, "disturbed_at": disturbed_at, "success": bool(info.get("is_success", False)),
+            "primitive_names": names}
 
 
 def format_failures(outcomes: dict[str, int]) -> str:

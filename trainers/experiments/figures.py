@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 
 from pico_gym.files import atomic_write  # noqa: E402
 
-__all__ = ["bars", "label_traces", "latent", "success_bars"]
+__all__ = ["bars", "label_traces", "latent", "recovery_traces", "success_bars"]
 
 
 def _save(fig, path: Path) -> Path:
@@ -105,4 +105,27 @@ def latent(result: dict[str, Any] | None, path: Path) -> Path | None:
         ax.set_xticks([])
         ax.set_yticks([])
     axes[0, 0].legend(markerscale=4, fontsize=8)
+    return _save(fig, path)
+
+
+def recovery_traces(traces: dict[str, dict[str, Any] | None], path: Path, title: str) -> Path | None:
+    """Per disturbance, one closed-loop episode: the primitive the expert needs (shadowing the policy) and the one PICO runs,
+    with the disturbance's step marked: does PICO go back to an earlier primitive when the task needs it?"""
+    traces = {k: t for k, t in traces.items() if t is not None}
+    if not traces:
+        return None
+    fig, axes = plt.subplots(len(traces), 1, figsize=(9, 1.3 + 1.6 * len(traces)), squeeze=False)
+    for ax, (name, t) in zip(axes[:, 0], traces.items()):
+        names = t["primitive_names"]
+        steps = np.arange(len(t["policy"]))
+        ax.step(steps, t["expert"], where="post", color="black", lw=2.2, alpha=0.35, label="expert needs")
+        ax.step(steps, t["policy"], where="post", color=plt.get_cmap("tab10")(1), lw=1.2, label="PICO runs")
+        if t["disturbed_at"] is not None:
+            ax.axvline(t["disturbed_at"], color="red", ls="--", lw=1, label="disturbance")
+        ax.set_yticks(range(len(names)), names if len(names) <= 4 else [n.replace("press_", "") for n in names], fontsize=7)
+        ax.set_title(f"{name}: env seed {t['seed']}, {'success' if t['success'] else 'failure'}", fontsize=8)
+    axes[0, 0].legend(fontsize=7, loc="upper left")
+    axes[-1, 0].set_xlabel("step")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
     return _save(fig, path)

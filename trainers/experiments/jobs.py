@@ -12,8 +12,9 @@ Kinds (parameters):
 
 - ``pretrain``: the primitive library (``data``, ``seed``, ``config``: PretrainConfig fields).
 - ``fit``: a registered method (``method``, ``data``, ``seed``, ``config``; ``library``: a pretrain job).
-- ``rollout``: closed-loop success of a fit job's model with ``evaluate_policy`` (``episodes``, ``env_seed``).
-- ``expert``: the scripted expert on the same episodes (``env_id``, ``episodes``, ``env_seed``).
+- ``rollout``: closed-loop success of a fit job's model with ``evaluate_policy`` (``episodes``, ``env_seed``; ``env_kwargs``: e.g. a
+  disturbance; ``trace_tries``: also trace a recovered episode, step by step, with the expert shadowing).
+- ``expert``: the scripted expert on the same episodes (``env_id``, ``episodes``, ``env_seed``, ``env_kwargs``).
 - ``latent``: a PICO fit job's metacontroller states over its test demos, projected to 2-D.
 
 Every run uses ``seed`` as its split seed too: seed ``s`` is one random 80/20 split of the demos.
@@ -37,7 +38,7 @@ from trainers.core.checkpoint import TrainedModel
 from trainers.core.config import config_from_dict
 from trainers.core.data import make_splits
 from trainers.core.evaluation import predict_episodes
-from trainers.core.policy import PicoPolicy, evaluate_closed_loop, evaluate_expert
+from trainers.core.policy import PicoPolicy, evaluate_closed_loop, evaluate_expert, trace_episode
 from trainers.core.registry import get_method
 from trainers.methods.library import PretrainConfig, pretrain_library
 
@@ -45,6 +46,8 @@ __all__ = ["Job", "JobError", "job_result", "run_job"]
 
 #: the env seeds of closed-loop episodes: never used to collect a demo (those start at 0)
 ENV_SEED_BASE = 10_000
+#: env seeds of traced episodes (label traces of a disturbed episode): never a demo's or an evaluation's
+TRACE_SEED_BASE = 20_000
 #: latent figure: at most this many metacontroller states are kept per test demo
 LATENT_STEPS_PER_DEMO = 200
 
@@ -166,12 +169,27 @@ def _label_trace(trained: TrainedModel, ds, seed: int, mapping: dict[str, str]) 
 def _rollout(p, inputs, store, name, progress):
     fit = inputs["fit"]
     policy = PicoPolicy(fit["run"])
-    r = evaluate_closed_loop(policy, episodes=p["episodes"], seed=p["env_seed"])
-    return {**r, "mode": policy.mode, "env_id": fit["env_id"]}
+    r = evaluate_closed_loop(policy, episodes=p["episodes"], seed=p["env_seed"], env_kwargs=p.get("env_kwargs"))
+    out = {**r, "mode": policy.mode, "env_id": fit["env_id"]}
+    if p.get("trace_tries"):
+        out["trace"] = _recovery_trace(policy, p)
+    return out
+
+
+def _recovery_trace(policy: PicoPolicy, p: dict[str, Any]) -> dict[str, Any]:
+    """The first of ``trace_tries`` traced episodes (env seeds TRACE_SEED_BASE + 100 x seed + i) that was disturbed and succeeded
+    (else the first disturbed one, else the first): the policy's primitive and the shadowing expert's label per step."""
+    traces = []
+    for i in range(p["trace_tries"]):
+        t = trace_episode(policy, TRACE_SEED_BASE + 100 * (p["env_seed"] - ENV_SEED_BASE) + i, p.get("env_kwargs"))
+        traces.append(t)
+        if t["success"] and t["disturbed_at"] is not None:
+            return t
+    return next((t for t in traces if t["disturbed_at"] is not None), traces[0])
 
 
 def _expert(p, inputs, store, name, progress):
-    return {**evaluate_expert(p["env_id"], episodes=p["episodes"], seed=p["env_seed"]), "env_id": p["env_id"]}
+    return {**evaluate_expert(p["env_id"], episodes=p["episodes"], seed=p["env_seed"], env_kwargs=p.get("env_kwargs")), "env_id": p["env_id"]}
 
 
 def _latent(p, inputs, store, name, progress):

@@ -15,6 +15,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from pico_gym import env_class
 from trainers.core.registry import get_method
 from trainers.experiments import figures
 from trainers.experiments.jobs import ENV_SEED_BASE, Job
@@ -38,6 +39,8 @@ class Profile:
     rollouts: int
     scale: dict[str, Any] = dataclasses.field(default_factory=dict)
     """config fields set in every pretrain and fit job whose config has them (quick: 1 epoch)"""
+    trace_tries: int = 5
+    """a disturbed PICO rollout also traces up to this many extra episodes to find one it recovered from (the figure)"""
     out: str = "results"
     """default results folder (the datasets: ``data/<env>.npz`` for full, ``OUT/data/<env>_<profile>.npz`` for the others)"""
 
@@ -45,8 +48,8 @@ class Profile:
 PROFILES = {
     "full": Profile("full", {HUSKY: 100, DIAL: 1480}, (0, 1, 2, 3, 4), 100),
     "quick": Profile("quick", {HUSKY: 6, DIAL: 12}, (0, 1), 2,
-                     {"epochs": 1, "refit_epochs": 1, "bc_epochs": 1, "patience": 1, "threads": 1}, "results-quick"),
-    "demo": Profile("demo", {HUSKY: 100}, (0,), 20, {}, "runs/demo"),
+                     {"epochs": 1, "refit_epochs": 1, "bc_epochs": 1, "patience": 1, "threads": 1}, 1, "results-quick"),
+    "demo": Profile("demo", {HUSKY: 100}, (0,), 20, {}, 0, "runs/demo"),
 }
 
 
@@ -94,16 +97,25 @@ class Context:
         """PICO with the preset's library (its pretrain settings, on the same split) and fit settings."""
         return self.fit(env_id, "pico", seed, preset, self.library(env_id, seed, preset), label, **config)
 
-    def rollout(self, fit: Job, seed: int) -> Job:
-        return Job.make("rollout", fit.label.replace("__s", "__rollout__s", 1),
-                        {"episodes": self.profile.rollouts, "env_seed": ENV_SEED_BASE + seed}, fit=fit)
+    def rollout(self, fit: Job, seed: int, disturbance: str | None = None, trace: bool = False) -> Job:
+        """``fit``'s model closed loop on the profile's episodes (with ``disturbance``: that env option; ``trace``: and a traced recovery)."""
+        tag = "rollout" if disturbance is None else f"rollout_{disturbance}"
+        extra = {**_disturbance(disturbance), **({"trace_tries": self.profile.trace_tries} if trace and self.profile.trace_tries else {})}
+        return Job.make("rollout", fit.label.replace("__s", f"__{tag}__s", 1),
+                        {"episodes": self.profile.rollouts, "env_seed": ENV_SEED_BASE + seed, **extra}, fit=fit)
 
-    def expert(self, env_id: str, seed: int) -> Job:
-        return Job.make("expert", f"{_short(env_id)}__expert__s{seed}",
-                        {"env_id": env_id, "episodes": self.profile.rollouts, "env_seed": ENV_SEED_BASE + seed})
+    def expert(self, env_id: str, seed: int, disturbance: str | None = None) -> Job:
+        tag = "expert" if disturbance is None else f"expert_{disturbance}"
+        return Job.make("expert", f"{_short(env_id)}__{tag}__s{seed}",
+                        {"env_id": env_id, "episodes": self.profile.rollouts, "env_seed": ENV_SEED_BASE + seed, **_disturbance(disturbance)})
 
     def husky_frozen(self, seed: int) -> Job:
         return self.pico(HUSKY, seed, "husky-frozen")
+
+
+def _disturbance(name: str | None) -> dict[str, Any]:
+    """Job parameters of an env disturbance (none: no parameter, so undisturbed jobs keep their ids)."""
+    return {} if name is None else {"env_kwargs": {"disturbance": name}}
 
 
 def _short(env_id: str) -> str:
@@ -272,40 +284,58 @@ def _dial_table_report(c: Context, results, out: Path):
 CLOSED_LOOP_PRESETS = {HUSKY: "husky-closed-loop", DIAL: "dial-closed-loop"}
 
 
-def _closed_loop_jobs(c: Context) -> dict[str, Job]:
+def _policies(c: Context, env: str, s: int) -> dict[str, Job]:
+    """The closed-loop table's trained policies of one env and seed."""
+    preset = CLOSED_LOOP_PRESETS[env]
+    return {"pico": c.pico(env, s, preset), "taco-mlp": c.fit(env, "taco-mlp", s), "bc": c.fit(env, "bc", s, preset, label=f"bc_{preset}")}
+
+
+def _settings(disturbed: bool) -> list[tuple[str, str | None]]:
+    """(env, disturbance) pairs: each env undisturbed, or each env under each of its disturbances (``env.disturbances``)."""
+    return [(env, d) for env in (HUSKY, DIAL) for d in (env_class(env).disturbances if disturbed else (None,))]
+
+
+def _closed_loop_jobs(c: Context, disturbed: bool = False) -> dict[str, Job]:
     jobs = {}
-    for env in (HUSKY, DIAL):
-        e = _short(env)
+    for env, d in _settings(disturbed):
+        tag = _short(env) if d is None else f"{_short(env)}/{d}"
         for s in c.profile.seeds:
-            preset = CLOSED_LOOP_PRESETS[env]
-            jobs[f"{e}/expert/s{s}"] = c.expert(env, s)
-            jobs[f"{e}/pico/s{s}"] = c.rollout(c.pico(env, s, preset), s)
-            jobs[f"{e}/taco-mlp/s{s}"] = c.rollout(c.fit(env, "taco-mlp", s), s)
-            jobs[f"{e}/bc/s{s}"] = c.rollout(c.fit(env, "bc", s, preset, label=f"bc_{preset}"), s)
+            jobs[f"{tag}/expert/s{s}"] = c.expert(env, s, d)
+            for key, fit in _policies(c, env, s).items():
+                jobs[f"{tag}/{key}/s{s}"] = c.rollout(fit, s, d, trace=d is not None and key == "pico" and s == c.profile.seeds[0])
     return jobs
 
 
-def _closed_loop_report(c: Context, results, out: Path):
+def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False):
     seeds = c.profile.seeds
     rows, bars = [], {}
-    for env in (HUSKY, DIAL):
-        e = _short(env)
+    for env, d in _settings(disturbed):
+        tag = _short(env) if d is None else f"{_short(env)}/{d}"
         for key, name in (("expert", "scripted expert"), ("pico", f"PICO ({CLOSED_LOOP_PRESETS[env]})"), ("taco-mlp", "TACO (MLP)"),
                           ("bc", "plain BC (GRU, control features)")):
-            runs = _runs(results, f"{e}/{key}", seeds)
+            runs = _runs(results, f"{tag}/{key}", seeds)
             succ = [None if r is None else r["success_rate"] for r in runs]
             fails: dict[str, int] = {}
             for r in runs:
                 for k, v in (r or {}).get("outcomes", {}).items():
                     if k != "success" and v:
                         fails[k] = fails.get(k, 0) + v
-            rows.append({"env": e, "policy": name, "success": _stat(succ, True), "seeds": sum(v is not None for v in succ),
+            rows.append({"env": tag, "policy": name, "success": _stat(succ, True), "seeds": sum(v is not None for v in succ),
                          "per seed (%)": _per_seed(succ, True), "failures (all seeds)": ", ".join(f"{k} {v}" for k, v in fails.items()) or "none"})
-            bars.setdefault(e, {})[name] = succ
-    table = Table(f"Closed loop: full-task success over {c.profile.rollouts} episodes per seed (evaluate_policy; env seeds "
+            bars.setdefault(tag, {})[name] = succ
+    what = "under each env's disturbances (env option `disturbance`, once per episode)" if disturbed else "undisturbed"
+    table = Table(f"Closed loop, {what}: full-task success over {c.profile.rollouts} episodes per seed (evaluate_policy; env seeds "
                   f"{ENV_SEED_BASE} + seed, never used for a demo)", ["env", "policy", "success", "seeds", "per seed (%)", "failures (all seeds)"],
-                  rows, ["The expert runs the same episodes. TACO's sub-policies follow the env's task sketch and stop by their stop heads."])
-    figs = [figures.success_bars(bars, out / "closed_loop.png", "Closed-loop success (std over seeds)")]
+                  rows, ["The expert runs the same episodes. TACO's sub-policies follow the env's task sketch and stop by their stop heads. "
+                         "The policies are the same trained models in both closed-loop tables (trained on undisturbed demos)."])
+    name = "disturbances" if disturbed else "closed_loop"
+    figs = [figures.success_bars(bars, out / f"{name}.png", f"Closed-loop success, {what} (std over seeds)")]
+    if disturbed:
+        s0 = seeds[0]
+        traces = {tag: (results.get(f"{tag}/pico/s{s0}") or {}).get("trace") for env, d in _settings(True)
+                  for tag in [f"{_short(env)}/{d}"]}
+        figs.append(figures.recovery_traces(traces, out / "recovery_traces.png",
+                                            f"PICO (seed {s0}) under each disturbance: its primitive and the one the shadowing expert needs"))
     return [table], [f for f in figs if f]
 
 
@@ -367,6 +397,8 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment("dial-table", "Table II: PICO causal and bidirectional, TACO and CTC (MLP, RNN) on the dial", _dial_table_jobs, _dial_table_report, (DIAL,)),
         Experiment("closed-loop", "beyond the paper: success of the expert, PICO, TACO and plain BC on both envs", _closed_loop_jobs,
                    _closed_loop_report, (HUSKY, DIAL)),
+        Experiment("disturbances", "beyond the paper: the closed-loop policies under each env's disturbances (cube moved or dropped; arm "
+                   "pushed, keys re-shuffled)", lambda c: _closed_loop_jobs(c, True), lambda c, r, o: _closed_loop_report(c, r, o, True), (HUSKY, DIAL)),
         Experiment("latent", "Figure 5: the metacontroller's hidden states, projected to 2-D", _latent_jobs, _latent_report, (HUSKY,)),
         Experiment("demo", "the main job: PICO, TACO and CTC side by side on a small Husky dataset, and closed loop", _demo_jobs, _demo_report,
                    (HUSKY,), in_all=False),
