@@ -326,6 +326,8 @@ def run_experiments(
                     running.add(j.id)
                     be.submit(j)
             if not running:
+                if pending:  # nothing runs and nothing can start: an input vanished from the store under the sweep
+                    raise RuntimeError(f"cannot start {', '.join(j.id for j in pending)}: their inputs are not complete")
                 continue
             job, result, error = be.next_done()
             running.discard(job.id)
