@@ -170,6 +170,11 @@ def evaluate_closed_loop(
         )
     finally:
         venv.close()
+    return _episode_summary(rewards, lengths, successes, outcomes)
+
+
+def _episode_summary(rewards, lengths, successes: list[bool], outcomes: dict[str, int]) -> dict[str, Any]:
+    """What :func:`evaluate_closed_loop` and :func:`evaluate_expert` return."""
     return {
         "episodes": len(rewards),
         "mean_return": float(np.mean(rewards)),
@@ -206,14 +211,7 @@ def evaluate_expert(env_id: str, episodes: int = 100, seed: int = 0, env_kwargs:
             outcomes[episode_outcome(info)] += 1
     finally:
         env.close()
-    return {
-        "episodes": episodes,
-        "mean_return": float(np.mean(rewards)),
-        "std_return": float(np.std(rewards)),
-        "success_rate": float(np.mean(successes)),
-        "mean_length": float(np.mean(lengths)),
-        "outcomes": outcomes,
-    }
+    return _episode_summary(rewards, lengths, successes, outcomes)
 
 
 def trace_episode(policy: PicoPolicy, seed: int, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:

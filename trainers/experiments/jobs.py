@@ -31,12 +31,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from pico_gym import datasets
 from pico_gym.files import atomic_write
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.config import config_from_dict
-from trainers.core.data import make_splits
+from trainers.core.data import make_splits, pad_batch, sequence_data
 from trainers.core.evaluation import predict_episodes
 from trainers.core.policy import PicoPolicy, evaluate_closed_loop, evaluate_expert, trace_episode
 from trainers.core.registry import get_method
@@ -194,10 +195,6 @@ def _expert(p, inputs, store, name, progress):
 
 def _latent(p, inputs, store, name, progress):
     """PCA (and t-SNE when scikit-learn is installed) of the metacontroller's states ``h`` over the test demos."""
-    import torch
-
-    from trainers.core.data import pad_batch, sequence_data
-
     fit = inputs["fit"]
     trained = TrainedModel.load(fit["run"])
     ds = datasets.load(p["data"])

@@ -284,14 +284,17 @@ def run_experiments(
     ctx = Context(profile, ensure_datasets(profile, envs, data_dir, jobs, progress, collect=not report_only))
     named = {n: EXPERIMENTS[n].jobs(ctx) for n in names}
     everything = _dependencies(j for js in named.values() for j in js.values())
-    complete = sum(job_result(store, j) is not None for j in everything)
+    complete_ids = {j.id for j in everything if job_result(store, j) is not None}
+    complete = len(complete_ids)
     print(f"{', '.join(names)}: {len(everything)} runs, {complete} already complete; store {store}", flush=True)
     failed: dict[str, str] = {}
     bar = progress_bar(total=len(everything), initial=complete, desc="runs", unit="run", disable=not progress)
 
     def done(job: Job, result: dict[str, Any] | None, error: str | None) -> None:
         bar.update(1)
-        if error is not None:
+        if error is None:
+            complete_ids.add(job.id)
+        else:
             failed[job.id] = error
             print(f"FAILED {job.id}:\n{error}", file=sys.stderr, flush=True)
             return
@@ -311,7 +314,7 @@ def run_experiments(
                 update_docs(Path(docs), n, text, out / n)
         return texts
 
-    pending = [] if report_only else [j for j in everything if job_result(store, j) is None]
+    pending = [] if report_only else [j for j in everything if j.id not in complete_ids]
     be = None if not pending else RayBackend(str(store), jobs, address) if backend == "ray" else LocalBackend(str(store), jobs)
     running: set[str] = set()
     capacity = max(1, jobs)
@@ -321,7 +324,7 @@ def run_experiments(
                 if any(d.id in failed for _, d in j.deps):
                     pending.remove(j)
                     done(j, None, "not run: an input failed")
-                elif len(running) < capacity and all(job_result(store, d) is not None for _, d in j.deps):
+                elif len(running) < capacity and all(d.id in complete_ids for _, d in j.deps):
                     pending.remove(j)
                     running.add(j.id)
                     be.submit(j)
