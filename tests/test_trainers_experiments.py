@@ -85,7 +85,8 @@ def test_quick_all_writes_every_experiments_tables_and_figures(quick):
     out, r, _ = quick
     assert not r["failed"]
     figures = {"husky-table": ["label_traces.png"], "husky-discovery": ["discovery.png", "label_traces.png"], "dial-table": [],
-               "closed-loop": ["closed_loop.png"], "disturbances": ["disturbances.png", "recovery_traces.png"], "latent": ["latent.png"]}
+               "closed-loop": ["closed_loop.png"], "disturbances": ["disturbances.png", "recovery_traces.png"], "latent": ["latent.png"],
+               "husky-count": ["counts.png"], "dial-count": ["counts.png"], "library-growth": []}
     assert set(r["tables"]) == IN_ALL == set(figures) and "demo" not in IN_ALL  # the main job is not part of `all`
     for name, pngs in figures.items():
         folder = out / name

@@ -13,6 +13,9 @@ Examples::
     pico-train rollout runs/husky_pico --episodes 100 --video husky.mp4
     pico-train dart runs/husky_pico --episodes 100 --out data/husky_dart1.npz
     pico-train dagger runs/husky_pico --episodes 50 --out data/husky_dagger1.npz
+    pico-train discover data/husky.npz --library runs/husky_lib --preset husky-gap   # how many primitives are missing?
+    pico-train library add runs/husky_lib/library.pt data/new_demos.npz --preset husky-gap
+    pico-train library show runs/husky_lib/library.v2.pt
     pico-train demo
     pico-train experiment husky-table --jobs 2          # Table I, 5 seeds: results/husky-table/
 
@@ -422,6 +425,61 @@ def cmd_dagger(args: argparse.Namespace) -> int:
         return _write_dataset(ds, args)
 
 
+def _discover_config(args: argparse.Namespace, data: str, library: str | None):
+    """The :class:`~trainers.discovery.DiscoverConfig` of ``discover`` / ``library add``: PICO's per-env defaults < --preset < --config < options."""
+    from pico_gym import datasets
+    from trainers.core.config import resolve_config
+    from trainers.core.registry import get_method
+    from trainers.discovery import DiscoverConfig
+
+    dataset = datasets.load(data)
+    spec = get_method("pico")
+    skip = {"command", "func", "library_command", "preset", "config", "lib", "out", "data", "library"}
+    ns = argparse.Namespace(**{k: v for k, v in vars(args).items() if k not in skip}, data=data)
+    if library is not None:
+        ns.library = library
+    cfg = resolve_config(DiscoverConfig, ns, {**spec.defaults_for(dataset.env_id), **_preset_overrides(spec, args.preset)}, args.config)
+    return cfg, dataset
+
+
+def cmd_discover(args: argparse.Namespace) -> int:
+    from trainers.discovery import discover, format_discovery
+
+    cfg, dataset = _discover_config(args, args.data, getattr(args, "library", None))
+    r = discover(cfg, dataset)
+    print(format_discovery(r))
+    print(f"figures: {r['run']}/discovery.json")
+    return 0
+
+
+def cmd_library(args: argparse.Namespace) -> int:
+    from trainers.discovery import discover, format_discovery, library_lines
+    from trainers.methods.library import library_record, load_library, next_library_path, remove_primitives, rename_primitive, save_library
+
+    lib = load_library(args.lib)
+    if args.library_command == "show":
+        print("\n".join(library_lines(lib, args.lib)))
+        return 0
+    out = Path(args.out) if args.out else next_library_path(args.lib, library_record(lib, args.lib)["version"] + 1)
+    if out.exists():  # checked before any work: a version is written once
+        raise OSError(f"{str(out)!r} exists: a library version is never overwritten; give another --out")
+    if args.library_command == "rename":
+        new = rename_primitive(lib, args.old, args.new, args.lib)
+    elif args.library_command == "remove":
+        new = remove_primitives(lib, args.names, args.lib)
+    else:  # add
+        cfg, dataset = _discover_config(args, args.data, args.lib)
+        r = discover(cfg, dataset)
+        print(format_discovery(r))
+        if not r["library"]:
+            print(f"nothing added: {args.data} needs no primitive beyond {args.lib}; no new version written")
+            return 0
+        new = load_library(r["library"])
+    save_library(new, out)
+    print("\n".join(library_lines(new, out)))
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from trainers.demo import run_demo
 
@@ -499,6 +557,48 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     for spec in METHODS.values():
         if spec.command is not None:
             _add_training_parser(sub, spec.command, spec, spec.help)
+
+    from trainers import discovery
+    from trainers.core.config import add_dataclass_arguments
+    from trainers.discovery import DiscoverConfig
+
+    def discovery_options(c, skip=()):
+        c.add_argument("--config", default=None, help="JSON file of options (keys as below with underscores); command-line options override it")
+        c.add_argument("--preset", choices=sorted(n for n, v in PRESETS.items() if v.method == "pico"), default=None,
+                       help="PICO's named settings (trainers/experiments/presets.py) for every candidate fit, e.g. husky-gap")
+        add_dataclass_arguments(c, DiscoverConfig, skip=("data", "new_primitives", *skip))
+
+    c = sub.add_parser("discover", help="find how many primitives the demos need beyond a library (none: all of them), and grow it",
+                       description=discovery.__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("data", help="dataset file (.npz)")
+    discovery_options(c)
+    c.set_defaults(func=cmd_discover)
+
+    c = sub.add_parser("library", help="a primitive library's versions: show it, add what new demos need, rename or remove primitives",
+                       description="Every change writes the library's next version (lib.pt -> lib.v2.pt -> lib.v3.pt, or --out); no version is ever overwritten.")
+    lsub = c.add_subparsers(dest="library_command", required=True, metavar="ACTION")
+    lc = lsub.add_parser("show", help="the version and each primitive's provenance")
+    lc.add_argument("lib", help="library file (library.pt, lib.vN.pt) or pretrain run folder")
+    lc.set_defaults(func=cmd_library)
+    lc = lsub.add_parser("add", help="run discovery on new demos; write the next version with the primitives they need (none: nothing written)",
+                         formatter_class=fmt)
+    lc.add_argument("lib", help="library file or pretrain run folder")
+    lc.add_argument("data", help="dataset file (.npz) with the new demos")
+    lc.add_argument("--out", default=None, help="the new version's file (default: next to LIB, lib.v<N+1>.pt)")
+    discovery_options(lc, skip=("library",))
+    lc.set_defaults(func=cmd_library)
+    lc = lsub.add_parser("rename", help="write the next version with a primitive renamed", formatter_class=fmt)
+    lc.add_argument("lib")
+    lc.add_argument("old", help="current name")
+    lc.add_argument("new", help="new name")
+    lc.add_argument("--out", default=None, help="the new version's file (default: next to LIB, lib.v<N+1>.pt)")
+    lc.set_defaults(func=cmd_library)
+    lc = lsub.add_parser("remove", help="write the next version without some primitives", formatter_class=fmt)
+    lc.add_argument("lib")
+    lc.add_argument("names", nargs="+", help="primitives to remove")
+    lc.add_argument("--out", default=None, help="the new version's file (default: next to LIB, lib.v<N+1>.pt)")
+    lc.set_defaults(func=cmd_library)
 
     c = sub.add_parser("eval", help="test-split metrics of a checkpoint (label accuracy, MSE, confusion, boundary F1)", formatter_class=fmt)
     c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")

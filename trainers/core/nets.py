@@ -89,6 +89,22 @@ class StackedMLP(nn.Module):
             h = torch.baddbmm(b[idx][:, None, :], torch.relu(h), W[idx])
         return h.reshape(B, L, T, self.out_size).transpose(1, 2)
 
+    @classmethod
+    def concat(cls, parts: Sequence["StackedMLP"]) -> "StackedMLP":
+        """One StackedMLP holding copies of every network of ``parts``, in order (all share sizes and read the whole input)."""
+        parts = [p for p in parts if p.num > 0] or list(parts[:1])
+        first = parts[0]
+        for p in parts:
+            if (p.in_size, p.hidden, p.out_size) != (first.in_size, first.hidden, first.out_size):
+                raise ValueError(f"cannot stack networks of sizes {(p.in_size, p.hidden, p.out_size)} and {(first.in_size, first.hidden, first.out_size)}")
+            if p.inputs is not None:
+                raise ValueError("cannot stack networks with per-network inputs (primitive_inputs='slot')")
+        out = cls(sum(p.num for p in parts), first.in_size, first.hidden, first.out_size)
+        with torch.no_grad():
+            for i, dst in enumerate(list(out.weights) + list(out.biases)):
+                dst.copy_(torch.cat([(list(p.weights) + list(p.biases))[i] for p in parts]))
+        return out
+
     def select(self, keep: Sequence[int]) -> "StackedMLP":
         """A new StackedMLP holding copies of networks ``keep`` (in that order)."""
         rows = None if self.inputs is None else [self.inputs[int(k)] for k in keep]

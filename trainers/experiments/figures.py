@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 
 from pico_gym.files import atomic_write  # noqa: E402
 
-__all__ = ["bars", "label_traces", "latent", "recovery_traces", "success_bars"]
+__all__ = ["bars", "count_curves", "label_traces", "latent", "recovery_traces", "success_bars"]
 
 
 def _save(fig, path: Path) -> Path:
@@ -127,5 +127,32 @@ def recovery_traces(traces: dict[str, dict[str, Any] | None], path: Path, title:
     axes[0, 0].legend(fontsize=7, loc="upper left")
     axes[-1, 0].set_xlabel("step")
     fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def count_curves(cases: dict[str, tuple[int, list[dict[str, Any] | None]]], path: Path, title: str) -> Path | None:
+    """Discovery: each case's validation MSE against the number of new primitives tried (one line per seed, log scale),
+    the chosen count circled and the true count shaded."""
+    cases = {k: (true, [r for r in runs if r is not None]) for k, (true, runs) in cases.items()}
+    cases = {k: v for k, v in cases.items() if v[1]}
+    if not cases:
+        return None
+    fig, axes = plt.subplots(1, len(cases), figsize=(2.6 * len(cases), 2.6), squeeze=False)
+    cmap = plt.get_cmap("tab10")
+    for ax, (name, (true, runs)) in zip(axes[0], cases.items()):
+        ax.axvspan(true - 0.3, true + 0.3, color="0.9", zorder=0)
+        for i, r in enumerate(runs):
+            n = [c["new"] for c in r["candidates"]]
+            mse = [c["val_mse"] for c in r["candidates"]]
+            ax.plot(n, mse, "-o", ms=3, lw=1, color=cmap(i % 10))
+            if r["chosen"] in n:
+                ax.plot([r["chosen"]], [mse[n.index(r["chosen"])]], "o", ms=9, mfc="none", color=cmap(i % 10))
+        ax.set_yscale("log")
+        ax.set_title(name, fontsize=8)
+        ax.set_xlabel("new primitives", fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes[0, 0].set_ylabel("validation MSE (normalized)", fontsize=8)
+    fig.suptitle(title + " (grey: true count; circled: chosen)", fontsize=9)
     fig.tight_layout()
     return _save(fig, path)

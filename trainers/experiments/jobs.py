@@ -16,6 +16,8 @@ Kinds (parameters):
   disturbance; ``trace_tries``: also trace a recovered episode, step by step, with the expert shadowing).
 - ``expert``: the scripted expert on the same episodes (``env_id``, ``episodes``, ``env_seed``, ``env_kwargs``).
 - ``latent``: a PICO fit job's metacontroller states over its test demos, projected to 2-D.
+- ``discover``: how many primitives the demos need beyond a library (``data``, ``seed``, ``config``: DiscoverConfig fields, e.g.
+  ``missing``; ``library``: a pretrain job, or a discover job whose grown library it starts from; none: fully unsupervised).
 
 Every run uses ``seed`` as its split seed too: seed ``s`` is one random 80/20 split of the demos.
 """
@@ -41,6 +43,7 @@ from trainers.core.data import make_splits, pad_batch, sequence_data
 from trainers.core.evaluation import predict_episodes
 from trainers.core.policy import PicoPolicy, evaluate_closed_loop, evaluate_expert, trace_episode
 from trainers.core.registry import get_method
+from trainers.discovery import DiscoverConfig, discover
 from trainers.methods.library import PretrainConfig, pretrain_library
 
 __all__ = ["Job", "JobError", "job_result", "run_job"]
@@ -224,4 +227,16 @@ def _latent(p, inputs, store, name, progress):
     return out
 
 
-_KINDS = {"pretrain": _pretrain, "fit": _fit, "rollout": _rollout, "expert": _expert, "latent": _latent}
+def _discover(p, inputs, store, name, progress):
+    ds = datasets.load(p["data"])
+    extra = {}
+    if "library" in inputs:
+        extra["library"] = inputs["library"]["library"]
+        if extra["library"] is None:  # e.g. adding again what a first `library add` should have added: nothing to start from
+            return {"chosen": None, "skipped": f"its input {inputs['library']['job']} found no new primitive, so it grew no library to start from"}
+    cfg = _config(DiscoverConfig, get_method("pico").defaults_for(ds.env_id), p, store, name, progress, **extra)
+    r = discover(dataclasses.replace(cfg, name=f"{name}/search"), ds, progress=lambda line: None)
+    return {k: r[k] for k in ("chosen", "reason", "candidates", "settings", "library", "library_in", "new_names", "model", "test", "run")}
+
+
+_KINDS = {"pretrain": _pretrain, "fit": _fit, "rollout": _rollout, "expert": _expert, "latent": _latent, "discover": _discover}

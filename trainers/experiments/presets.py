@@ -49,6 +49,8 @@ PRESETS: dict[str, Preset] = {
                pretrain={"primitive_inputs": "slot"}, fit={**_DIAL_META, "epochs": 30, "motion_evidence": True, "evidence_change": True}),
         Preset("dial-bidirectional", "dial", "Table II, offline segmentation: bidirectional slot metacontroller (sees the whole demo), 10 epochs",
                fit={**_DIAL_META, "epochs": 10, "bidirectional": True}),
+        Preset("dial-gap", "dial", "discovery on the dial (digits missing): state-input library, flat bidirectional metacontroller (sees the whole demo), NLL loss, 10 epochs, then a 20-epoch refit of the gap primitives",
+               fit={**_DIAL_META, "epochs": 10, "bidirectional": True, "metacontroller": "flat", "loss": "nll", "refit_epochs": 20}),
         Preset("dial-closed-loop", "dial", "closed loop: `control` feature set (no joint velocities), 15 epochs; the dial's policy mode is argmax",
                pretrain={"features": "control"}, fit={"features": "control", "epochs": 15}),
     )

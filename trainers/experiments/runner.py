@@ -302,6 +302,8 @@ def run_experiments(
         brief = ", ".join(f"{k} {m[k]:.4g}" for k in ("label_accuracy", "action_mse") if k in m)
         if "success_rate" in result:
             brief = f"success {result['success_rate']:.0%} of {result['episodes']}"
+        if "chosen" in result:
+            brief = result.get("skipped") or f"{result['chosen']} new primitive(s) found; " + brief
         bar.write(f"done {job.id} in {result['wall_s']:.0f} s" + (f": {brief}" if brief else ""))
 
     last_report = [time.perf_counter()]

@@ -17,6 +17,7 @@ import numpy as np
 
 from pico_gym import env_class
 from trainers.core.registry import get_method
+from trainers.discovery import DiscoverConfig
 from trainers.experiments import figures
 from trainers.experiments.jobs import ENV_SEED_BASE, Job
 from trainers.experiments.presets import get_preset
@@ -108,6 +109,16 @@ class Context:
         tag = "expert" if disturbance is None else f"expert_{disturbance}"
         return Job.make("expert", f"{_short(env_id)}__{tag}__s{seed}",
                         {"env_id": env_id, "episodes": self.profile.rollouts, "env_seed": ENV_SEED_BASE + seed, **_disturbance(disturbance)})
+
+    def discover(self, env_id: str, seed: int, preset: str, label: str, missing: tuple[str, ...] = (), library: "Job | bool" = True) -> Job:
+        """Discovery of the number of new primitives (``library``: True = the preset's pretrained library, a discover job = the
+        library it grew, False = none) with ``missing`` primitives removed from the library."""
+        lib = self.library(env_id, seed, preset) if library is True else (library or None)
+        d = DiscoverConfig()  # the search's settings are part of the job's id: a changed default is a new run
+        config = {"max_new": d.max_new, "margin": d.margin, "min_share": d.min_share, **get_preset(preset).fit,
+                  **({"missing": list(missing)} if missing else {})}
+        return Job.make("discover", f"{_short(env_id)}__{label}__s{seed}", {**self._base(env_id, seed), "config": self._scaled(DiscoverConfig, config)},
+                        library=lib)
 
     def husky_frozen(self, seed: int) -> Job:
         return self.pico(HUSKY, seed, "husky-frozen")
@@ -339,6 +350,101 @@ def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False)
     return [table], [f for f in figs if f]
 
 
+# ---------------------------------------------------------------- husky-count, dial-count, library-growth (beyond the paper)
+
+#: (case, missing primitives, start from the pretrained library?) -> the true number of new primitives
+HUSKY_COUNT_CASES = (("nothing missing", (), True), ("reach missing", ("reach",), True), ("grasp missing", ("grasp",), True),
+                     ("lift missing", ("lift",), True), ("grasp and lift missing", ("grasp", "lift"), True), ("no library", (), False))
+DIAL_COUNT_CASES = tuple((f"{n} digit{'s' if n != 1 else ''} missing", tuple(f"press_{d}" for d in range(1, n + 1)), True) for n in range(4))
+
+
+def _husky_count_preset(missing: tuple[str, ...], library: bool) -> str:
+    return "husky-gap-long" if "lift" in missing or not library else "husky-gap"
+
+
+def _count_label(case: str) -> str:
+    return "count_" + case.replace(" missing", "").replace(" ", "_")
+
+
+def _husky_count_job(c: Context, s: int, case: str, missing, library: bool) -> Job:
+    return c.discover(HUSKY, s, _husky_count_preset(missing, library), _count_label(case), missing, library)
+
+
+def _count_jobs(c: Context, env: str) -> dict[str, Job]:
+    cases = HUSKY_COUNT_CASES if env == HUSKY else DIAL_COUNT_CASES
+    jobs = {}
+    for case, missing, library in cases:
+        for s in c.profile.seeds:
+            jobs[f"{case}/s{s}"] = _husky_count_job(c, s, case, missing, library) if env == HUSKY else c.discover(DIAL, s, "dial-gap", _count_label(case), missing)
+    return jobs
+
+
+def _told(r: dict | None, n: int) -> dict | None:
+    """The search's candidate with the true count ``n`` (the run that was told the count), when the search fitted it."""
+    return None if r is None else next((x for x in r.get("candidates", []) if x["new"] == n), None)
+
+
+def _count_report(c: Context, results, out: Path, env: str):
+    seeds = c.profile.seeds
+    cases = HUSKY_COUNT_CASES if env == HUSKY else DIAL_COUNT_CASES
+    rows, right_all = [], []
+    for case, missing, library in cases:
+        true = len(missing) if library else len(HUSKY_PRIMITIVES)
+        runs = _runs(results, case, seeds)
+        chosen = [None if r is None else r["chosen"] for r in runs]
+        right = [x == true for x in chosen if x is not None]
+        right_all += right
+        h_found = [_test(r, "hungarian_accuracy") for r in runs]
+        h_told = [None if _told(r, true) is None else _told(r, true)["test"].get("hungarian_accuracy") for r in runs]
+        diffs = [a - b for a, b in zip(h_found, h_told) if a is not None and b is not None]
+        rows.append({"case": case, "true count": true, "found (per seed)": " / ".join("-" if x is None else str(x) for x in chosen),
+                     "right count": f"{sum(right)} of {len(right)}" if right else "-",
+                     "hungarian accuracy (found count)": _stat(h_found, True), "hungarian accuracy (told the count)": _stat(h_told, True),
+                     "found - told (points)": _stat([100 * d for d in diffs], False) if diffs else "-"})
+    preset = "husky-gap / husky-gap-long" if env == HUSKY else "dial-gap"
+    settings = DiscoverConfig()
+    table = Table(f"{'Husky' if env == HUSKY else 'Dial'}: how many primitives are missing? (`pico-train discover`, {preset}; right count in "
+                  f"{sum(right_all)} of {len(right_all)} (case, seed) pairs)",
+                  ["case", "true count", "found (per seed)", "right count", "hungarian accuracy (found count)", "hungarian accuracy (told the count)",
+                   "found - told (points)"], rows,
+                  [f"Grow one gap primitive at a time: accept one more if the validation reconstruction MSE falls by {settings.margin:.0%} or more and "
+                   f"every gap primitive wins {settings.min_share:.0%} of the validation steps (trainers/discovery.py). 'Told the count' is the "
+                   "search's own candidate with the true count (the same fit as `fit --new-primitives N`), '-' where the search stopped before it.",
+                   "Targets: the right count in 90% of the pairs; Hungarian accuracy within 2 points of the told run."])
+    curves = {case: (len(missing) if library else len(HUSKY_PRIMITIVES), _runs(results, case, seeds)) for case, missing, library in cases}
+    figs = [figures.count_curves(curves, out / "counts.png", f"{'Husky' if env == HUSKY else 'Dial'}: validation MSE per candidate count")]
+    return [table], [f for f in figs if f]
+
+
+def _growth_jobs(c: Context) -> dict[str, Job]:
+    jobs = {}
+    for s in c.profile.seeds:
+        first = _husky_count_job(c, s, "lift missing", ("lift",), True)
+        jobs[f"add/s{s}"] = first
+        jobs[f"add again/s{s}"] = c.discover(HUSKY, s, "husky-gap", "regrow_lift", library=first)
+        jobs[f"pretrained/s{s}"] = c.husky_frozen(s)
+    return jobs
+
+
+def _growth_report(c: Context, results, out: Path):
+    rows = []
+    for s in c.profile.seeds:
+        first, again, pre = results.get(f"add/s{s}"), results.get(f"add again/s{s}"), results.get(f"pretrained/s{s}")
+        grown = _told(again, 0)
+        second = "-" if again is None else ("- (the first add found nothing)" if again.get("chosen") is None else str(again["chosen"]))
+        rows.append({"seed": s, "first add: primitives added": "-" if first is None else f"{first['chosen']} {first['new_names']}",
+                     "second add (same data): added": second,
+                     "label accuracy, grown library": _stat([None if grown is None else grown["test"].get("label_accuracy")], True),
+                     "label accuracy, pretrained library": _stat([_test(pre, "label_accuracy")], True)})
+    table = Table("A library that grows: Husky library without lift, `library add` of the Husky demos (which contain lift), then the same data again",
+                  ["seed", "first add: primitives added", "second add (same data): added", "label accuracy, grown library",
+                   "label accuracy, pretrained library"], rows,
+                  ["Expected: exactly one primitive the first time, none the second. 'Grown library': PICO with the grown library frozen "
+                   "(the second search's 0-new candidate; the new primitive is matched to lift by the Hungarian method); "
+                   "'pretrained': Table I's PICO (husky-frozen) on the same split."])
+    return [table], []
+
+
 # ---------------------------------------------------------------- latent (Figure 5)
 
 
@@ -399,6 +505,12 @@ EXPERIMENTS: dict[str, Experiment] = {
                    _closed_loop_report, (HUSKY, DIAL)),
         Experiment("disturbances", "beyond the paper: the closed-loop policies under each env's disturbances (cube moved or dropped; arm "
                    "pushed, keys re-shuffled)", lambda c: _closed_loop_jobs(c, True), lambda c, r, o: _closed_loop_report(c, r, o, True), (HUSKY, DIAL)),
+        Experiment("husky-count", "beyond the paper: how many primitives are missing (0, 1, 2, or no library) on the Husky, found by `discover`",
+                   lambda c: _count_jobs(c, HUSKY), lambda c, r, o: _count_report(c, r, o, HUSKY), (HUSKY,)),
+        Experiment("dial-count", "beyond the paper: how many digits are missing (0 to 3) on the dial, found by `discover`",
+                   lambda c: _count_jobs(c, DIAL), lambda c, r, o: _count_report(c, r, o, DIAL), (DIAL,)),
+        Experiment("library-growth", "beyond the paper: a Husky library without lift grows by exactly one primitive, then by none",
+                   _growth_jobs, _growth_report, (HUSKY,)),
         Experiment("latent", "Figure 5: the metacontroller's hidden states, projected to 2-D", _latent_jobs, _latent_report, (HUSKY,)),
         Experiment("demo", "the main job: PICO, TACO and CTC side by side on a small Husky dataset, and closed loop", _demo_jobs, _demo_report,
                    (HUSKY,), in_all=False),

@@ -14,20 +14,28 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
-from typing import Any
+import os
+import re
+from pathlib import Path
+from typing import Any, Sequence
 
 import numpy as np
 import torch
 from torch import nn
 
 from pico_gym import datasets
-from trainers.core.checkpoint import TrainedModel
+from pico_gym.files import OutputError, check_output_path
+from trainers.core.checkpoint import CheckpointError, TrainedModel
 from trainers.core.data import Normalizer, fit_state_normalizer, sequence_data, step_batches
 from trainers.core.loop import Run, TrainConfig, filter_by_noise, run_name, seeded_setup, split_train_val, train_loop
 from trainers.core.nets import StackedMLP
 
-__all__ = ["PretrainConfig", "balanced_primitive_mse", "own_primitive_actions", "pretrain_library", "slot_inputs", "train_primitives"]
+__all__ = [
+    "LIBRARY_FORMAT", "PretrainConfig", "balanced_primitive_mse", "check_library_fits", "fresh_names", "grow_library", "library_record", "load_library", "next_library_path",
+    "own_primitive_actions", "pretrain_library", "remove_primitives", "rename_primitive", "save_library", "slot_inputs", "train_primitives",
+]
 
 
 @dataclasses.dataclass
@@ -138,6 +146,10 @@ def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None =
         "library", net, kwargs, cfg, dataset, splits["train"], names, features, state_norm, action_norm
     )
     name = cfg.name or run_name(dataset.env_id, cfg.exp_name, cfg.seed)
+    origin = {"origin": "pretrained", "dataset": cfg.data, "dataset_sha256": trained.dataset_sha256,
+              "run": str(Path(cfg.run_dir) / name) if cfg.run_dir else None}
+    trained.extra["library"] = {"format": LIBRARY_FORMAT, "version": 1, "parent": None,
+                                "primitives": [{"name": n, "version": 1, **origin} for n in names]}
     run = Run(cfg.run_dir, name, cfg, resume=cfg.resume, dataset_sha256=trained.dataset_sha256) if cfg.run_dir else None
     if run is not None and run.finished is not None:  # resumed after it finished: nothing to do
         return TrainedModel.load(run.path / "library.pt"), run.finished
@@ -174,3 +186,166 @@ def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None =
         run.write_json("eval.json", {k: v for k, v in summary.items() if k != "history"})
     summary["run"] = str(run.path) if run is not None else None
     return trained, summary
+
+
+# ---------------------------------------------------------------- library files: versions and provenance
+
+#: the library record format this pico_gym reads and writes (``extra["library"]`` of a library checkpoint)
+LIBRARY_FORMAT = 1
+
+
+def library_record(trained: TrainedModel, path: str | os.PathLike | None = None) -> dict[str, Any]:
+    """The library's version and each primitive's provenance.
+
+    ``{"format": 1, "version": V, "parent": <file it was derived from> | None, "primitives": [{"name",
+    "version" (the library version that added it), "origin" ("pretrained" | "discovered"), "dataset",
+    "dataset_sha256", "run"}]}``. A library written before versions existed reads as version 1, every
+    primitive pretrained on the checkpoint's dataset. Raises :class:`CheckpointError` (naming ``path``) for
+    a record of another format, or one that does not match the networks.
+    """
+    where = str(path or "<library>")
+    rec = trained.extra.get("library")
+    if rec is None:
+        origin = {"origin": "pretrained", "dataset": trained.config.get("data"), "dataset_sha256": trained.dataset_sha256, "run": None}
+        return {"format": LIBRARY_FORMAT, "version": 1, "parent": None, "primitives": [{"name": n, "version": 1, **origin} for n in trained.primitive_names]}
+    if not isinstance(rec, dict) or rec.get("format") != LIBRARY_FORMAT:
+        fmt = rec.get("format") if isinstance(rec, dict) else type(rec).__name__
+        raise CheckpointError(f"{where}: library format {fmt!r} is not one this pico_gym reads (format {LIBRARY_FORMAT}); upgrade pico_gym")
+    names = [p.get("name") for p in rec.get("primitives", [])]
+    if names != list(trained.primitive_names) or len(set(names)) != len(names) or not isinstance(rec.get("version"), int):
+        raise CheckpointError(f"{where}: the library record (primitives {names}, version {rec.get('version')!r}) does not match its networks {trained.primitive_names}")
+    return copy.deepcopy(rec)
+
+
+def load_library(path: str | os.PathLike) -> TrainedModel:
+    """A primitive library checkpoint (``library.pt``, a ``library.vN.pt`` or a ``pretrain`` run folder), its record checked."""
+    trained = TrainedModel.load(path)
+    if trained.kind != "library":
+        raise CheckpointError(f"{path}: expected a primitive library (`pico-train pretrain`, `library add`), got a {trained.kind!r} checkpoint")
+    library_record(trained, path)
+    return trained
+
+
+def check_library_fits(lib: TrainedModel, path: str | os.PathLike, dataset: datasets.DemoDataset) -> None:
+    """Refuse a library whose primitives cannot read ``dataset``'s states or write its actions (error names the file)."""
+    if lib.env_id != dataset.env_id:
+        raise ValueError(f"{path}: the library was trained on {lib.env_id}, the dataset is for {dataset.env_id}")
+    ep = dataset.episodes[0]
+    action_size = int(ep.actions.shape[1])
+    if lib.model.out_size != action_size:
+        raise ValueError(f"{path}: the library's primitives output {lib.model.out_size}-D actions, the dataset's actions are {action_size}-D")
+    try:
+        width = int(lib.features.extract({k: v[:1] for k, v in ep.observations.items()}).shape[-1])
+    except (KeyError, IndexError, ValueError) as exc:
+        raise ValueError(f"{path}: the library's feature set {lib.features.name!r} does not fit the dataset's observations ({exc})") from None
+    if width != lib.model.in_size:
+        raise ValueError(f"{path}: the library's primitives read {lib.model.in_size}-D states, its feature set gives {width}-D on this dataset")
+
+
+def next_library_path(path: str | os.PathLike, version: int) -> Path:
+    """Where version ``version`` of the library at ``path`` goes by default: ``lib.pt`` / ``lib.v2.pt`` -> ``lib.v<version>.pt``;
+    a run folder -> ``<folder>/library.v<version>.pt``."""
+    path = Path(path)
+    if path.is_dir():
+        return path / f"library.v{version}.pt"
+    stem = re.sub(r"\.v\d+$", "", path.stem)
+    return path.with_name(f"{stem}.v{version}.pt")
+
+
+def save_library(trained: TrainedModel, path: str | os.PathLike) -> Path:
+    """Write a library version to ``path``; an existing file is never replaced (a version is written once)."""
+    if Path(path).exists():
+        raise OutputError(f"{str(path)!r} exists: a library version is never overwritten; give another --out")
+    path = check_output_path(path, (".pt",), overwrite=True, what="library", option="--out")
+    library_record(trained, path)
+    return trained.save(path)
+
+
+def _derived(trained: TrainedModel, net: StackedMLP, names: list[str], primitives: list[dict[str, Any]], parent, version: int | None = None) -> TrainedModel:
+    """``trained`` with networks ``net`` named ``names``: the next library version (or ``version``)."""
+    version = library_record(trained, parent)["version"] + 1 if version is None else version
+    for p in primitives:
+        p.setdefault("version", version)
+    out = dataclasses.replace(
+        trained,
+        model=net,
+        model_kwargs={"num": net.num, "in_size": net.in_size, "hidden": list(net.hidden), "out_size": net.out_size,
+                      **({"inputs": net.inputs} if net.inputs is not None else {})},
+        primitive_names=list(names),
+        extra={**copy.deepcopy(trained.extra),
+               "library": {"format": LIBRARY_FORMAT, "version": version, "parent": None if parent is None else str(parent), "primitives": primitives}},
+    )
+    library_record(out)
+    return out
+
+
+def fresh_names(taken: Sequence[str], n: int, names: Sequence[str] | None = None) -> list[str]:
+    """``names`` (checked unique and not in ``taken``), or the first ``n`` unused ``new_0``, ``new_1``, ..."""
+    if names:
+        names = list(names)
+        if len(names) != n:
+            raise ValueError(f"{n} new primitive(s) but {len(names)} name(s) given: {names}")
+        clash = [x for x in names if x in taken] + [x for i, x in enumerate(names) if x in names[:i]]
+        if clash:
+            raise ValueError(f"primitive name(s) {sorted(set(clash))} already taken (library: {list(taken)})")
+        return names
+    out, i = [], 0
+    while len(out) < n:
+        if f"new_{i}" not in taken:
+            out.append(f"new_{i}")
+        i += 1
+    return out
+
+
+def grow_library(base: TrainedModel | None, new: StackedMLP, trained_with: TrainedModel, names: Sequence[str], provenance: dict[str, Any],
+                 parent: str | os.PathLike | None = None) -> TrainedModel:
+    """A new library version: ``base``'s primitives, then the networks of ``new`` named ``names``.
+
+    ``trained_with`` is the PICO model whose gap primitives ``new`` are (its features and normalizers are the
+    library's when there is a ``base``). ``provenance``: ``dataset``, ``dataset_sha256``, ``run`` of the new ones.
+    Without a ``base`` the library starts here (version 1), from ``trained_with``'s features and normalizers.
+    """
+    names = list(names)
+    if len(names) != new.num:
+        raise ValueError(f"{new.num} new primitive(s), {len(names)} name(s)")
+    added = [{"name": n, "origin": "discovered", **provenance} for n in names]
+    if base is None:
+        net = new.select(range(new.num))
+        tm = TrainedModel(
+            kind="library", model=net, model_kwargs={}, config=dict(trained_with.config), env_id=trained_with.env_id,
+            env_kwargs=dict(trained_with.env_kwargs), dataset_primitive_names=list(trained_with.dataset_primitive_names), primitive_names=names,
+            features=trained_with.features, state_norm=trained_with.state_norm, action_norm=trained_with.action_norm,
+            train_episodes=list(trained_with.train_episodes), dataset_sha256=trained_with.dataset_sha256,
+        )
+        return _derived(tm, net, names, added, None, version=1)
+    rec = library_record(base, parent)
+    fresh_names(base.primitive_names, len(names), names)  # refuses a name the library has
+    return _derived(base, StackedMLP.concat([base.model, new]), base.primitive_names + names, rec["primitives"] + added, parent)
+
+
+def rename_primitive(trained: TrainedModel, old: str, new: str, parent: str | os.PathLike | None = None) -> TrainedModel:
+    """The next version of the library with primitive ``old`` called ``new`` (same networks)."""
+    names = list(trained.primitive_names)
+    if old not in names:
+        raise ValueError(f"{parent or 'the library'} has no primitive {old!r}; it has {names}")
+    if new in names:
+        raise ValueError(f"{parent or 'the library'} already has a primitive {new!r}")
+    prims = library_record(trained, parent)["primitives"]
+    for p in prims:
+        if p["name"] == old:
+            p["name"] = new
+    names[names.index(old)] = new
+    return _derived(trained, trained.model.select(range(trained.model.num)), names, prims, parent)
+
+
+def remove_primitives(trained: TrainedModel, remove: Sequence[str], parent: str | os.PathLike | None = None) -> TrainedModel:
+    """The next version of the library without the primitives ``remove``."""
+    names = list(trained.primitive_names)
+    unknown = [n for n in remove if n not in names]
+    if unknown:
+        raise ValueError(f"{parent or 'the library'} has no primitive(s) {unknown}; it has {names}")
+    keep = [i for i, n in enumerate(names) if n not in remove]
+    if not keep:
+        raise ValueError(f"removing {list(remove)} would leave {parent or 'the library'} empty")
+    prims = library_record(trained, parent)["primitives"]
+    return _derived(trained, trained.model.select(keep), [names[i] for i in keep], [prims[i] for i in keep], parent)

@@ -37,7 +37,7 @@ from trainers.core.evaluation import predict_sequences
 from trainers.core.loop import TrainConfig, masked_mse, seed_everything, window_defaults
 from trainers.core.nets import RecurrentEncoder, SlotRecurrentEncoder, StackedMLP
 from trainers.core.sequence_fit import fit_sequence_model
-from trainers.methods.library import PretrainConfig, train_primitives
+from trainers.methods.library import PretrainConfig, check_library_fits, fresh_names, load_library, train_primitives
 
 __all__ = ["DEFAULT_MODES", "PicoConfig", "PicoModel", "PicoOutput", "blend_actions", "build_pico", "env_defaults", "fit_inverse_dynamics", "fit_pico", "mixture_mse", "mixture_nll", "pico_loss", "refit_gap_primitives"]
 
@@ -343,14 +343,12 @@ def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.nda
     """Create the (untrained) PICO model for ``dataset``: load/trim the library, add gap primitives, fit normalizers."""
     names = dataset.primitive_names
     if cfg.library is not None:
-        lib = TrainedModel.load(cfg.library)
-        if lib.kind != "library":
-            raise CheckpointError(f"{cfg.library}: expected a primitive library from `pico-train pretrain`, got a {lib.kind!r} checkpoint")
-        if lib.env_id != dataset.env_id:
-            raise ValueError(f"library was trained on {lib.env_id}, dataset is {dataset.env_id}")
+        lib = load_library(cfg.library)
+        check_library_fits(lib, cfg.library, dataset)
         if cfg.features is not None and cfg.features != lib.features.name:
             raise ValueError(f"--features {cfg.features!r} differs from the library's feature set {lib.features.name!r}")
-        if sorted(int(i) for i in train_idx) != sorted(int(i) for i in lib.train_episodes):
+        same_data = lib.dataset_sha256 is None or dataset.sha256 is None or lib.dataset_sha256 == dataset.sha256
+        if same_data and sorted(int(i) for i in train_idx) != sorted(int(i) for i in lib.train_episodes):
             raise ValueError(
                 "the library was pretrained on a different train split than this fit uses "
                 "(pass the same --split-seed to pretrain and fit, and the same dataset)"
@@ -373,7 +371,7 @@ def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.nda
         action_norm = Normalizer.fit([e.actions for e in train_eps])
         lib_names, prim_hidden, lib_net = [], tuple(cfg.primitive_hidden), None
         n_new = len(names) if cfg.new_primitives is None else cfg.new_primitives
-    gap_names = [f"new_{i}" for i in range(n_new)]
+    gap_names = fresh_names(lib_names, n_new)
     kwargs = {
         "state_size": features.size,
         "action_size": int(dataset.episodes[0].actions.shape[1]),

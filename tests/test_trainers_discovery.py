@@ -1,0 +1,163 @@
+"""Discovery of the number of missing primitives, and library files with versions (`pico-train discover`, `pico-train library`)."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from pico_gym import datasets
+from trainers.cli import main
+from trainers.core.checkpoint import CheckpointError, TrainedModel
+from trainers.core.nets import StackedMLP
+from trainers.discovery import DiscoverConfig, discover
+from trainers.methods.pico import PicoConfig, fit_pico
+from trainers.methods.library import (
+    PretrainConfig, grow_library, library_record, load_library, next_library_path, pretrain_library, remove_primitives, rename_primitive,
+    save_library,
+)
+from trainers.synthetic import two_primitive_dataset
+
+torch.set_num_threads(1)
+
+#: every candidate fit of these tests (the synthetic task: 2 primitives, 60 demos)
+FIT = {"epochs": 15, "loss": "nll", "refit_epochs": 20, "progress": False}
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("disc")
+    path = folder / "syn.npz"
+    datasets.save(two_primitive_dataset(60, seed=0), path)
+    lib, _ = pretrain_library(PretrainConfig(data=str(path), epochs=30, progress=False, run_dir=str(folder), name="lib"), datasets.load(path))
+    return folder, path, folder / "lib" / "library.pt"
+
+
+def _discover(folder, path, name, **kw):
+    return discover(DiscoverConfig(data=str(path), run_dir=str(folder), name=name, **{**FIT, **kw}), progress=lambda line: None)
+
+
+def test_a_library_that_explains_the_data_gets_nothing_new(data):
+    folder, path, lib = data
+    r = _discover(folder, path, "full", library=str(lib))
+    assert r["chosen"] == 0 and r["library"] is None and r["new_names"] == []
+    assert [c["new"] for c in r["candidates"]] == [0, 1] and not r["candidates"][1]["accepted"]
+    assert json.loads((folder / "full" / "discovery.json").read_text())["chosen"] == 0
+
+
+def test_one_missing_primitive_is_found_and_grows_the_library_by_one(data):
+    folder, path, lib = data
+    r = _discover(folder, path, "one", library=str(lib), missing=("to_second",))
+    assert r["chosen"] == 1 and [c["new"] for c in r["candidates"]] == [0, 1, 2]
+    assert r["candidates"][1]["gain"] > 0.5  # the missing behaviour costs the library most of its error
+    assert r["test"]["mapping"]["new_0"] == "to_second" and r["test"]["hungarian_accuracy"] > 0.85
+    grown = load_library(r["library"])
+    rec = library_record(grown)
+    assert grown.primitive_names == ["to_first", "new_0"] and rec["version"] == 3  # v1, v2 without to_second, v3 with the new one
+    assert [p["origin"] for p in rec["primitives"]] == ["pretrained", "discovered"] and rec["primitives"][1]["run"] == r["model"]
+    # the grown library's new network is the chosen model's gap primitive, the old one the pretrained network
+    chosen = TrainedModel.load(r["model"])
+    x = torch.randn(5, grown.model.in_size)
+    assert torch.equal(grown.model(x)[:, 1], chosen.model.gap(x)[:, 0])
+    assert torch.equal(grown.model(x)[:, 0], load_library(lib).model(x)[:, 0])
+
+
+def test_without_a_library_the_search_finds_both_primitives(data):
+    folder, path, _ = data
+    r = _discover(folder, path, "none")
+    assert r["chosen"] == 2 and r["candidates"][0]["new"] == 1
+    grown = load_library(r["library"])
+    assert grown.primitive_names == ["new_0", "new_1"] and library_record(grown)["version"] == 1
+
+
+def test_library_add_writes_the_next_version_and_adding_again_adds_nothing(data, capsys):
+    folder, path, lib = data
+    small = folder / "no_second.pt"
+    assert main(["library", "remove", str(lib), "to_second", "--out", str(small)]) == 0
+    fit = ["--epochs", "15", "--loss", "nll", "--refit-epochs", "20", "--no-progress", "--run-dir", str(folder)]
+    assert main(["library", "add", str(small), str(path), "--names", "second", "--name", "add1", *fit]) == 0
+    out = capsys.readouterr().out
+    v3 = next_library_path(small, 3)
+    assert v3.name == "no_second.v3.pt" and f"{v3}: library version 3" in out
+    assert load_library(v3).primitive_names == ["to_first", "second"]
+    assert main(["library", "add", str(v3), str(path), "--name", "add2", *fit]) == 0
+    assert "nothing added" in capsys.readouterr().out
+    assert not next_library_path(v3, 4).exists()
+    assert main(["library", "show", str(v3)]) == 0
+    shown = capsys.readouterr().out
+    assert "second" in shown and "discovered" in shown and "v3" in shown
+
+
+def test_rename_and_remove_write_new_versions_and_never_overwrite(data, tmp_path, capsys):
+    _, _, lib = data
+    before = lib.read_bytes()
+    out = tmp_path / "renamed.pt"
+    assert main(["library", "rename", str(lib), "to_first", "first", "--out", str(out)]) == 0
+    assert load_library(out).primitive_names == ["first", "to_second"] and library_record(load_library(out))["version"] == 2
+    assert main(["library", "rename", str(lib), "to_first", "again", "--out", str(out)]) == 2  # exists: refused before any change
+    assert "never overwritten" in capsys.readouterr().err and load_library(out).primitive_names == ["first", "to_second"]
+    assert lib.read_bytes() == before
+    trained = load_library(lib)
+    with pytest.raises(ValueError, match="no primitive"):
+        rename_primitive(trained, "nope", "x")
+    with pytest.raises(ValueError, match="already has"):
+        rename_primitive(trained, "to_first", "to_second")
+    with pytest.raises(ValueError, match="empty"):
+        remove_primitives(trained, ["to_first", "to_second"])
+    with pytest.raises(OSError, match="never overwritten"):
+        save_library(trained, out)
+
+
+def test_a_library_from_before_versions_reads_as_version_1_and_an_unknown_format_is_refused(data, tmp_path):
+    _, _, lib = data
+    trained = load_library(lib)
+    old = tmp_path / "old.pt"
+    trained.extra.pop("library")
+    trained.save(old)
+    rec = library_record(load_library(old))
+    assert rec["version"] == 1 and [p["name"] for p in rec["primitives"]] == ["to_first", "to_second"]
+    future = tmp_path / "future.pt"
+    trained.extra["library"] = {"format": 99, "version": 7, "primitives": []}
+    trained.save(future)
+    with pytest.raises(CheckpointError, match=r"future\.pt.*library format 99"):
+        load_library(future)
+
+
+def test_bad_discovery_input_is_a_clear_error(data, tmp_path):
+    folder, path, lib = data
+    with pytest.raises(ValueError, match="more primitives than the .* training steps"):
+        _discover(folder, path, "huge", library=str(lib), max_new=10**7)
+    with pytest.raises(ValueError, match="drop --new-primitives"):
+        DiscoverConfig(data=str(path), new_primitives=1)
+    with pytest.raises(ValueError, match="--margin"):
+        DiscoverConfig(data=str(path), margin=1.5)
+    other = tmp_path / "other.npz"  # same env id, 3-D actions instead of 2-D
+    ds = two_primitive_dataset(8, seed=1)
+    wide = [dataclasses.replace(e, actions=np.zeros((e.length, 3), np.float32), executed_actions=np.zeros((e.length, 3), np.float32)) for e in ds.episodes]
+    datasets.save(dataclasses.replace(ds, episodes=wide, metadata={**ds.metadata, "action_size": 3}), other)
+    with pytest.raises(ValueError, match=r"library\.pt: the library's primitives output 2-D actions, the dataset's actions are 3-D"):
+        _discover(folder, other, "bad", library=str(lib), epochs=1)
+    pico, _ = fit_pico(PicoConfig(data=str(path), library=str(lib), epochs=1, run_dir="", progress=False), datasets.load(path))
+    pico.save(tmp_path / "pico.pt")
+    with pytest.raises(CheckpointError, match=r"pico\.pt: expected a primitive library"):
+        load_library(tmp_path / "pico.pt")
+
+
+def test_stacked_networks_concatenate_in_order():
+    torch.manual_seed(0)
+    a, b = StackedMLP(2, 4, (8,), 3), StackedMLP(1, 4, (8,), 3)
+    x = torch.randn(6, 4)
+    both = StackedMLP.concat([a, b])
+    assert both.num == 3 and torch.equal(both(x), torch.cat([a(x), b(x)], -2))
+    with pytest.raises(ValueError, match="per-network inputs"):
+        StackedMLP.concat([a, StackedMLP(1, 4, (8,), 3, inputs=[[0, 1]])])
+    with pytest.raises(ValueError, match="cannot stack"):
+        StackedMLP.concat([a, StackedMLP(1, 4, (9,), 3)])
+
+
+def test_grow_library_refuses_a_name_it_has(data):
+    _, _, lib = data
+    trained = load_library(lib)
+    with pytest.raises(ValueError, match="already taken"):
+        grow_library(trained, StackedMLP(1, trained.model.in_size, trained.model.hidden, trained.model.out_size), trained, ["to_first"], {})

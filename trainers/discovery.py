@@ -1,0 +1,220 @@
+"""How many primitives does a dataset need beyond a library? (``pico-train discover``, ``pico-train library add``)
+
+The paper's gap discovery is told how many primitives are missing. Here the count is
+found by **growing one gap primitive at a time**:
+
+1. fit PICO with the library and ``n`` gap primitives (``n = 0`` with a library, ``1``
+   without one), on the train split only;
+2. score it on the validation demos (carved out of the train split, never trained
+   on; the test split is not looked at): the reconstruction MSE in normalized action
+   units (of the blended action with ``--loss blend``; with ``mixture`` / ``nll``, which
+   score each primitive on its own action, of each step's most likely primitive) and
+   each gap primitive's *share*, the fraction of validation steps whose most likely
+   primitive it is;
+3. accept ``n + 1`` over ``n`` when it lowers the validation MSE by at least
+   ``margin`` (relative: ``mse[n + 1] <= (1 - margin) mse[n]``) **and** every gap
+   primitive of the ``n + 1`` model wins at least ``min_share`` of the steps;
+   stop at the first ``n + 1`` that is not accepted (or at ``max_new``).
+
+Why this rule: a missing behaviour costs the library a large error on its steps, and
+one primitive that learns it removes most of that error (Husky: the validation MSE
+falls several-fold), whereas a primitive that duplicates one the library has only
+fits noise and boundary steps: a small gain, and it wins few steps. Growing is also
+the natural operation for a library that keeps receiving new data, and every
+candidate is a complete PICO fit whose figures are reported (``discovery.json``),
+so the choice can be checked. The cost is one PICO fit per candidate count
+(``chosen + 2`` fits with a library).
+
+The chosen model's gap primitives become library primitives
+(:func:`trainers.methods.library.grow_library`): ``pico-train library add`` writes
+them as the library's next version; when the count is 0, nothing is written.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pico_gym import datasets
+from pico_gym.files import atomic_write
+from trainers.core.checkpoint import TrainedModel
+from trainers.core.data import make_splits
+from trainers.core.evaluation import predict_episodes
+from trainers.core.loop import filter_by_noise, split_train_val
+from trainers.methods.library import fresh_names, grow_library, library_record, load_library, remove_primitives
+from trainers.methods.pico import PicoConfig, fit_pico
+
+__all__ = ["DiscoverConfig", "discover", "format_discovery", "library_lines"]
+
+
+@dataclasses.dataclass
+class DiscoverConfig(PicoConfig):
+    """Gap discovery without a given count: PICO fits with 0, 1, 2, ... gap primitives until one more stops paying off."""
+
+    max_new: int = 4
+    """most gap primitives to try"""
+    margin: float = 0.3
+    """accept one more gap primitive only if it lowers the validation reconstruction MSE by at least this fraction"""
+    min_share: float = 0.02
+    """... and every gap primitive then wins at least this fraction of the validation steps"""
+    names: tuple[str, ...] = ()
+    """names of the discovered primitives, in order (default new_0, new_1, ...; unused names are ignored)"""
+    exp_name: str = "discover"
+    """experiment name used in the run name"""
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.new_primitives is not None:
+            raise ValueError("discover finds the number of new primitives itself: drop --new-primitives (use `fit` to give it)")
+        if isinstance(self.max_new, bool) or not isinstance(self.max_new, int) or self.max_new < 0:
+            raise ValueError(f"--max-new must be an integer >= 0, got {self.max_new!r}")
+        if not 0.0 <= self.margin < 1.0:
+            raise ValueError(f"--margin must be in [0, 1), got {self.margin!r}")
+        if not 0.0 <= self.min_share < 1.0:
+            raise ValueError(f"--min-share must be in [0, 1), got {self.min_share!r}")
+        if self.library is None and self.max_new < 1:
+            raise ValueError("without a --library, discover needs --max-new >= 1 (there is nothing to start from)")
+        if not self.run_dir:
+            raise ValueError("discover writes its candidates' runs: give a --run-dir")
+
+
+def _scores(trained: TrainedModel, episodes, loss: str) -> dict[str, Any]:
+    """Validation figures of one candidate: reconstruction MSE (normalized units) and each primitive's step share.
+
+    The MSE is that of the action PICO's loss fits: the blended action for ``loss="blend"``; for ``mixture`` /
+    ``nll`` (each primitive scored on its own action) the action of each step's most likely primitive.
+    """
+    preds = predict_episodes(trained, episodes, 32)
+    norm = trained.action_norm
+
+    def action(p):
+        if loss == "blend":
+            return p["action"]
+        return p["primitive_actions"][np.arange(len(p["lam"])), p["lam"].argmax(-1)]
+
+    err = np.concatenate([(norm.normalize(action(p)) - norm.normalize(e.actions)) ** 2 for p, e in zip(preds, episodes)])
+    won = np.concatenate([p["lam"].argmax(-1) for p in preds])
+    shares = np.bincount(won, minlength=len(trained.primitive_names)) / max(len(won), 1)
+    return {"val_mse": float(err.mean()), "shares": {n: float(s) for n, s in zip(trained.primitive_names, shares)}}
+
+
+def _write_json(path: Path, data: Any) -> None:
+    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
+    atomic_write(path, lambda fh: fh.write(text.encode()))
+
+
+def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, progress: Any = print) -> dict[str, Any]:
+    """Run the growing search (module docstring); returns the summary written to ``<run>/discovery.json``.
+
+    Keys: ``chosen`` (the count), ``reason``, ``candidates`` (per count: ``val_mse``, ``shares``, ``gain``,
+    ``accepted``, ``run``), ``test`` (the chosen model's test metrics), ``told`` (per candidate count:
+    its test metrics, to compare with a run that was told the count), ``library`` (the grown library's file, or None
+    when nothing was found), ``model`` (the chosen candidate's run folder). ``progress`` gets one line per candidate.
+    """
+    dataset = dataset if dataset is not None else datasets.load(cfg.data)
+    base = load_library(cfg.library) if cfg.library is not None else None
+    if base is not None and cfg.missing:  # the library the search grows: without the --missing primitives (as every fit uses it)
+        base = remove_primitives(base, cfg.missing, cfg.library)
+    splits = make_splits(dataset, cfg.split_seed)
+    train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
+    if len(val_idx) == 0:
+        raise ValueError(f"discover scores candidates on validation demos, but the {len(train_idx)} training demo(s) leave none: "
+                         "use more demos or a larger --val-fraction")
+    train_steps = sum(dataset.episodes[i].length for i in train_idx)
+    if cfg.max_new >= train_steps:
+        raise ValueError(f"--max-new {cfg.max_new} asks for more primitives than the {train_steps} training steps of {cfg.data} could hold")
+    name = cfg.name or f"{Path(str(cfg.data)).stem}__{cfg.exp_name}__s{cfg.seed}"
+    out = Path(cfg.run_dir) / name
+    out.mkdir(parents=True, exist_ok=True)
+    val_eps = [dataset.episodes[i] for i in val_idx]
+    test_eps = [dataset.episodes[i] for i in splits["test"]]
+    fit_fields = {f.name for f in dataclasses.fields(PicoConfig)}
+    pico_cfg = PicoConfig(**{k: v for k, v in dataclasses.asdict(cfg).items() if k in fit_fields})
+    candidates, models, chosen, reason = [], {}, None, ""
+    start = 0 if base is not None and base.model.num > 0 else 1
+    for n in range(start, cfg.max_new + 1):
+        trained, summary = fit_pico(dataclasses.replace(pico_cfg, new_primitives=n, name=f"{name}/new{n}"), dataset)
+        score = _scores(trained, val_eps, cfg.loss)
+        gaps = trained.model.gap_names
+        row = {"new": n, **score, "run": summary.get("run"), "epochs_run": summary.get("epochs_run"),
+               "gap_min_share": min((score["shares"][g] for g in gaps), default=None),
+               "test": {k: summary["test"].get(k) for k in ("label_accuracy", "hungarian_accuracy", "action_mse") if k in summary["test"]}}
+        if candidates:
+            prev = candidates[-1]
+            row["gain"] = 1.0 - row["val_mse"] / prev["val_mse"] if prev["val_mse"] > 0 else 0.0
+            row["accepted"] = row["gain"] >= cfg.margin and row["gap_min_share"] >= cfg.min_share
+        else:
+            row["gain"], row["accepted"] = None, True
+        candidates.append(row)
+        models[n] = (trained, summary)
+        gain = "" if row["gain"] is None else f", MSE change {-row['gain']:+.1%} -> {'accepted' if row['accepted'] else 'rejected'}"
+        progress(f"discover: {n} new primitive(s): validation MSE {row['val_mse']:.5g}"
+                 + ("" if row["gap_min_share"] is None else f", smallest gap share {row['gap_min_share']:.1%}") + gain)
+        if not row["accepted"]:
+            chosen = n - 1
+            why = (f"the validation MSE changed by {-row['gain']:+.1%} (accepting needs a fall of {cfg.margin:.0%} or more)" if row["gain"] < cfg.margin
+                   else f"a gap primitive won only {row['gap_min_share']:.1%} of the steps (< min share {cfg.min_share:.0%})")
+            reason = f"{chosen} new primitive(s): with {n}, {why}"
+            break
+    if chosen is None:
+        chosen = candidates[-1]["new"]
+        reason = f"{chosen} new primitive(s): every count up to --max-new {cfg.max_new} paid off (raise --max-new to look further)"
+    trained, summary = models[chosen]
+    result: dict[str, Any] = {
+        "chosen": chosen,
+        "reason": reason,
+        "candidates": candidates,
+        "settings": {"max_new": cfg.max_new, "margin": cfg.margin, "min_share": cfg.min_share},
+        "data": str(cfg.data),
+        "dataset_sha256": dataset.sha256,
+        "library_in": None if cfg.library is None else str(cfg.library),
+        "model": summary.get("run"),
+        "test": summary["test"] if test_eps else {},
+        "library": None,
+        "new_names": [],
+    }
+    if chosen > 0:
+        taken = base.primitive_names if base is not None else []
+        names = fresh_names(taken, chosen, list(cfg.names[:chosen]) if cfg.names else None)
+        grown = grow_library(base, trained.model.gap, trained, names,
+                             {"dataset": str(cfg.data), "dataset_sha256": dataset.sha256, "run": summary.get("run")}, cfg.library)
+        path = out / "library.pt"
+        grown.save(path)
+        result.update(library=str(path), new_names=names)
+    _write_json(out / "discovery.json", result)
+    result["run"] = str(out)
+    return result
+
+
+def format_discovery(r: dict[str, Any]) -> str:
+    """Human-readable lines for a :func:`discover` result."""
+    lines = [f"chosen: {r['reason']}", "candidates (validation demos of the train split):",
+             "  new  val MSE     change    smallest gap share  accepted  test label acc"]
+    for c in r["candidates"]:
+        gain = "-" if c["gain"] is None else f"{-c['gain']:+.1%}"
+        share = "-" if c["gap_min_share"] is None else f"{c['gap_min_share']:.1%}"
+        acc = c["test"].get("label_accuracy")
+        lines.append(f"  {c['new']:<4d} {c['val_mse']:<10.5g} {gain:<9s} {share:<19s} {'yes' if c['accepted'] else 'no':<9s} "
+                     + ("-" if acc is None else f"{acc:.4f}"))
+    t = r.get("test") or {}
+    if "label_accuracy" in t:
+        lines.append(f"chosen model on the test split: label accuracy {t['label_accuracy']:.4f}, hungarian {t['hungarian_accuracy']:.4f}, "
+                     f"action MSE {t['action_mse']:.5f}")
+    lines.append(f"model: {r['model']}")
+    lines.append(f"library: {r['library']} (new primitives {r['new_names']})" if r["library"] else "library: nothing new found, no library written")
+    return "\n".join(lines)
+
+
+def library_lines(lib: TrainedModel, path: Any) -> list[str]:
+    """``pico-train library show``: the version and each primitive's provenance."""
+    rec = library_record(lib, path)
+    lines = [f"{path}: library version {rec['version']} of {lib.env_id}, {lib.model.num} primitive(s), feature set {lib.features.name!r}"
+             + (f", derived from {rec['parent']}" if rec.get("parent") else "")]
+    for p in rec["primitives"]:
+        sha = (p.get("dataset_sha256") or "")[:12]
+        lines.append(f"  {p['name']:<12s} v{p['version']}  {p['origin']:<10s}  data {p.get('dataset')} ({sha or 'no hash'})  run {p.get('run')}")
+    return lines
