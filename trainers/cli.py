@@ -16,6 +16,10 @@ Examples::
     pico-train demo
     pico-train experiment husky-table --jobs 2          # Table I, 5 seeds: results/husky-table/
 
+Wherever a command takes a dataset file it also takes a Minari dataset, as
+``minari:<dataset id>`` (read from ``--minari-root``, else ``$MINARI_DATASETS_PATH``,
+else ``~/.minari/datasets``; docs/trainers.md, "Minari datasets").
+
 Every training option can also come from ``--config FILE.json`` (keys = option
 names with underscores; unknown keys are an error); options given on the
 command line win over the file, the file over the per-env defaults. Every
@@ -144,14 +148,15 @@ def _one_thread() -> None:
 def _add_output_options(c: argparse.ArgumentParser) -> None:
     c.add_argument("--out", required=True, help="output dataset file (.npz), or the Minari dataset id with --format minari")
     c.add_argument("--format", choices=("npz", "minari"), default="npz", help="npz: pico_gym's file (docs/dataset.md); minari: a Minari dataset (extra pico_gym[minari])")
-    c.add_argument("--minari-root", default=None, help="with --format minari: Minari's datasets folder (default $MINARI_DATASETS_PATH or ~/.minari/datasets)")
+    c.add_argument("--minari-root", default=None, help="Minari's datasets folder: where --format minari writes, and where a minari:<id> dataset is read "
+                   "(default $MINARI_DATASETS_PATH or ~/.minari/datasets)")
     c.add_argument("--overwrite", action="store_true", help="replace an existing --out (otherwise an existing file or Minari id is an error, before the work)")
 
 
 def cmd_dataset_info(args: argparse.Namespace) -> int:
     from pico_gym import datasets
 
-    print(datasets.summarize(datasets.load(args.file)))
+    print(datasets.summarize(datasets.load_any(args.file, args.minari_root)))
     return 0
 
 
@@ -214,9 +219,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     spec = _spec(args)
     fit = spec.fit_function
-    dataset = datasets.load(args.data)
     args_ns = argparse.Namespace(**{k: v for k, v in vars(args).items() if k not in ("seeds", "method", "preset")})
     args_ns.data = args.data
+    # where the data is (--minari-root may come from --config): resolved once before the per-env defaults are known
+    where = resolve_config(spec.config_class, args_ns, _preset_overrides(spec, args.preset), args.config)
+    dataset = datasets.load_any(args.data, where.minari_root)
     seeds = getattr(args, "seeds", None)
     preset = dict(spec.preset)
     clash = sorted(k for k in preset if hasattr(args_ns, k) and getattr(args_ns, k) != preset[k])
@@ -279,10 +286,15 @@ def _require_policy(tm, args: argparse.Namespace) -> None:
                          f"pico_gym envs are {pico_gym.env_ids()}")
 
 
+def _minari_root(tm, args: argparse.Namespace) -> str | None:
+    """Where a ``minari:<id>`` dataset of a command on a checkpoint is read: ``--minari-root``, else the training run's."""
+    return args.minari_root if args.minari_root is not None else tm.config.get("minari_root")
+
+
 def _evaluation_dataset(tm, args: argparse.Namespace):
     """The dataset a checkpoint is evaluated on: ``--data`` (the user's explicit choice: no hash check), else the
-    one it was trained on, which must still hold the same content (sha256) as at training time. Its env must be
-    the checkpoint's."""
+    one it was trained on, which must still hold the same content (sha256; a Minari dataset's digest) as at
+    training time. Its env must be the checkpoint's."""
     from pico_gym import datasets
 
     if args.data is not None:
@@ -291,7 +303,7 @@ def _evaluation_dataset(tm, args: argparse.Namespace):
         path = tm.config.get("data")
         if not path:
             raise ValueError(f"{args.checkpoint} does not record its dataset file (trained on a dataset in memory); pass --data")
-    dataset = datasets.load(path)
+    dataset = datasets.load_any(path, _minari_root(tm, args))
     if args.data is None and tm.dataset_sha256 and dataset.sha256 != tm.dataset_sha256:
         raise ValueError(
             f"{path} changed since {args.checkpoint} was trained on it: sha256 {tm.dataset_sha256} then, {dataset.sha256} now; "
@@ -331,7 +343,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise ValueError(f"dataset has no split {args.split!r}; splits are {sorted(splits)}")
     if len(splits[args.split]) == 0:
         raise ValueError(f"split {args.split!r} of {data_path} is empty")
-    m = evaluate(tm, [dataset.episodes[i] for i in splits[args.split]], tolerance=args.tolerance)
+    m = evaluate(tm, [dataset.episodes[i] for i in splits[args.split]], tolerance=args.tolerance, label_names=dataset.primitive_names)
     print(f"checkpoint: {args.checkpoint} ({tm.kind}, {'causal' if getattr(tm.model, 'causal', False) else 'offline'}), data: {data_path} [{args.split}]")
     print(format_report(m))
     if args.json:
@@ -399,6 +411,7 @@ def cmd_dart(args: argparse.Namespace) -> int:
 
 
 def cmd_dagger(args: argparse.Namespace) -> int:
+    from pico_gym.datasets.sources import source_bytes
     from trainers.dagger import aggregate, collect_dagger
 
     if args.format != "npz":
@@ -413,7 +426,7 @@ def cmd_dagger(args: argparse.Namespace) -> int:
     tm = _load_trained(args)
     _require_policy(tm, args)
     data_path, dataset = _evaluation_dataset(tm, args)
-    with _dataset_output(args, dataset.env_id, extra_bytes=Path(data_path).stat().st_size):  # the aggregate holds the base dataset too
+    with _dataset_output(args, dataset.env_id, extra_bytes=source_bytes(data_path, _minari_root(tm, args))):  # the aggregate holds the base dataset too
         episodes, info = collect_dagger(tm, args.episodes, seed=args.seed, mode=args.mode, beta=args.beta,
                                         takeover_steps=args.takeover_steps, takeover_threshold=args.takeover_threshold)
         print(f"DAgger with {args.checkpoint}: the learner succeeded alone in {info['learner_successes']} of {args.episodes} "
@@ -456,7 +469,7 @@ def _add_training_parser(sub, name: str, spec, helptext: str, method_choices: li
             for short, env in (("Husky", "pico_gym/HuskyUR5ReachGraspLift-v0"), ("dial", "pico_gym/JacoDial-v0"))
         ) + ". Pass 'none' to unset an optional value."
     c = sub.add_parser(name, help=helptext, description=desc, formatter_class=argparse.RawDescriptionHelpFormatter)
-    c.add_argument("data", help="dataset file (.npz) written by `pico-train collect`")
+    c.add_argument("data", help="dataset file (.npz) written by `pico-train collect`, or minari:<dataset id> (a Minari dataset, see --minari-root)")
     if method_choices is not None:
         c.add_argument("--method", choices=method_choices, default="pico", help="training method (options below are this method's; see `--method NAME --help`)")
     c.add_argument("--config", default=None, help="JSON file of options (keys as below with underscores); command-line options override it")
@@ -489,7 +502,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_collect)
 
     c = sub.add_parser("dataset-info", help="print a dataset summary", formatter_class=fmt)
-    c.add_argument("file", help="dataset file (.npz)")
+    c.add_argument("file", help="dataset file (.npz), or minari:<dataset id>")
+    c.add_argument("--minari-root", default=None, help="Minari's datasets folder for a minari:<id> dataset (default $MINARI_DATASETS_PATH or ~/.minari/datasets)")
     c.set_defaults(func=cmd_dataset_info)
 
     fit_methods = [m.name for m in METHODS.values() if m.command is None]
@@ -502,7 +516,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
 
     c = sub.add_parser("eval", help="test-split metrics of a checkpoint (label accuracy, MSE, confusion, boundary F1)", formatter_class=fmt)
     c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
-    c.add_argument("--data", default=None, help="dataset (default: the one the model was trained on)")
+    c.add_argument("--data", default=None, help="dataset file or minari:<id> (default: the one the model was trained on)")
+    c.add_argument("--minari-root", default=None, help="Minari's datasets folder for a minari:<id> dataset (default: the training run's, else $MINARI_DATASETS_PATH or ~/.minari/datasets)")
     c.add_argument("--split", default="test", help="dataset split to evaluate")
     c.add_argument("--split-seed", type=int, default=None, help="with --data: re-split with this seed (default: the stored split)")
     c.add_argument("--tolerance", type=int, default=5, help="boundary F1 tolerance in steps")

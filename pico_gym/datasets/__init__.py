@@ -4,6 +4,7 @@
 >>> ds = datasets.collect("pico_gym/JacoDial-v0", episodes=4, seed=0)   # doctest: +SKIP
 >>> datasets.save(ds, "data/dial.npz"); ds = datasets.load("data/dial.npz")  # doctest: +SKIP
 >>> train = ds.split("train")                                             # doctest: +SKIP
+>>> ds = datasets.load_any("minari:pico_gym/dial/expert-v0")             # doctest: +SKIP
 """
 
 from pico_gym.datasets.collect import (
@@ -17,11 +18,14 @@ from pico_gym.datasets.collect import (
     run_episode,
     summarize,
 )
-from pico_gym.datasets.format import FORMAT_VERSION, DatasetError, DemoDataset, Episode, load, save, split_indices
+from pico_gym.datasets.format import FORMAT_VERSION, UNLABELED, DatasetError, DemoDataset, Episode, load, save, split_indices
+from pico_gym.datasets.sources import MINARI_PREFIX, load_any
 
 __all__ = [
     "DEFAULTS",
     "FORMAT_VERSION",
+    "MINARI_PREFIX",
+    "UNLABELED",
     "CollectionError",
     "DartNoise",
     "DatasetError",
@@ -31,6 +35,7 @@ __all__ = [
     "defaults_for",
     "episode_seed",
     "load",
+    "load_any",
     "replay_episode",
     "run_episode",
     "save",

@@ -341,9 +341,10 @@ def summarize(dataset: DemoDataset) -> str:
     lengths = np.array([e.length for e in dataset.episodes])
     prims = np.concatenate([e.primitives for e in dataset.episodes])
     names = dataset.primitive_names
-    counts = np.bincount(prims, minlength=len(names))
+    counts = np.bincount(prims[prims >= 0], minlength=len(names))
     c = dataset.metadata.get("collection", {})
-    lines = [
+    lines = [f"source:         {dataset.source}"] if dataset.source else []
+    lines += [
         f"env:            {dataset.env_id} {dataset.metadata.get('env_kwargs', {})}",
         f"episodes:       {len(dataset)}",
         f"steps:          {int(lengths.sum())}",
@@ -352,7 +353,7 @@ def summarize(dataset: DemoDataset) -> str:
         f"collection: {c.get('attempts', '?')} attempts, {c.get('failures', '?')} failures",
         f"noise:          {c.get('noise', '?')}",
         f"noise levels:   " + ", ".join(f"{lv:g}: {n}" for lv, n in zip(*np.unique([e.noise_level for e in dataset.episodes], return_counts=True))),
-        "steps per primitive:",
+        "steps per primitive:" if names else "steps per primitive: none (no ground-truth primitive labels)",
     ]
     lines += [f"  {i:2d} {name:<12s} {counts[i]:8d} ({counts[i] / max(counts.sum(), 1):.1%})" for i, name in enumerate(names)]
     lines.append("splits:         " + ", ".join(f"{k}: {len(v)}" for k, v in sorted(dataset.splits.items())))

@@ -12,6 +12,11 @@ action (the error names the field, episode and step) and action or observation
 widths that do not match the metadata or the registered env's spaces. A loaded
 dataset carries the sha256 of its file (``DemoDataset.sha256``), which a training
 run records and ``pico-train eval`` / ``dart`` / ``dagger`` check.
+
+A dataset without ground-truth primitive labels (a Minari dataset recorded by
+another tool, see :mod:`pico_gym.datasets.minari_import`) has
+``metadata["primitive_names"] == []`` and every label :data:`UNLABELED` (-1);
+the loader refuses a file that mixes the two.
 """
 
 from __future__ import annotations
@@ -34,13 +39,17 @@ from pico_gym.files import atomic_write, sha256_file
 FORMAT_NAME = "pico_gym.demos"
 FORMAT_VERSION = 1
 OBS_KEYS = ("observation", "achieved_goal", "desired_goal")
+#: the label of every step of a dataset without ground-truth primitive labels
+UNLABELED = -1
 
 __all__ = [
     "estimate_dataset_bytes",
+    "from_arrays",
     "DatasetError",
     "DemoDataset",
     "Episode",
     "FORMAT_VERSION",
+    "UNLABELED",
     "load",
     "save",
     "split_indices",
@@ -62,7 +71,8 @@ class Episode:
         final_observation: ``{key: (d,) float64}``, the observation after the last action.
         actions: ``(T, A) float32`` clean expert actions in ``[-1, 1]`` (the imitation target).
         executed_actions: ``(T, A) float32`` actions sent to the env (clean + DART noise, clipped).
-        primitives: ``(T,) int64`` ground-truth primitive label of each step.
+        primitives: ``(T,) int64`` ground-truth primitive label of each step
+            (:data:`UNLABELED` = -1 everywhere in a dataset without labels).
         rewards: ``(T,) float32`` env rewards.
         success: whether the episode ended with ``info["is_success"]``.
         seed: the ``env.reset`` seed; with the collection settings it replays the episode exactly.
@@ -92,13 +102,16 @@ class DemoDataset:
     """Episodes plus metadata and named splits (lists of episode indices).
 
     ``sha256`` is the hash of the file the dataset was loaded from or last saved to
-    (``None`` for a dataset built in memory): what a training run records.
+    (``None`` for a dataset built in memory): what a training run records. For a
+    Minari dataset it is the digest of its files (:func:`pico_gym.datasets.minari_import.minari_digest`).
+    ``source`` names where it was loaded from: the ``.npz`` path or ``minari:<dataset id>``.
     """
 
     episodes: list[Episode]
     metadata: dict[str, Any]
     splits: dict[str, np.ndarray]
     sha256: str | None = None
+    source: str | None = None
 
     @property
     def env_id(self) -> str:
@@ -107,6 +120,11 @@ class DemoDataset:
     @property
     def primitive_names(self) -> list[str]:
         return list(self.metadata["primitive_names"])
+
+    @property
+    def labeled(self) -> bool:
+        """Whether the steps carry ground-truth primitive labels (``primitive_names`` non-empty)."""
+        return bool(self.metadata["primitive_names"])
 
     @property
     def obs_fields(self) -> list[dict[str, Any]]:
@@ -274,8 +292,9 @@ def load(path: str | os.PathLike) -> DemoDataset:
         raise
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
         raise DatasetError(f"{path}: truncated or corrupted dataset file ({type(exc).__name__}: {exc})") from exc
-    dataset = _from_arrays(path, meta, arrays)
+    dataset = from_arrays(path, meta, arrays)
     dataset.sha256 = sha256
+    dataset.source = str(path)
     return dataset
 
 
@@ -340,7 +359,10 @@ def _check_widths(path: Path, meta: dict, a: dict[str, np.ndarray]) -> None:
             raise DatasetError(f"{path}: observations have {obs_width} values, but {env_id}'s observation has {cls.obs_layout.size}")
 
 
-def _from_arrays(path: Path, meta: dict, a: dict[str, np.ndarray]) -> DemoDataset:
+def from_arrays(path: Path | str, meta: dict, a: dict[str, np.ndarray]) -> DemoDataset:
+    """The entries of a dataset file (docs/dataset.md: ``episode_offsets``, ``actions``, ``obs.observation``...) as a
+    checked :class:`DemoDataset` (:func:`load` and :func:`pico_gym.datasets.minari_import.load_minari` share it);
+    ``path`` names the source in the errors."""
     offsets = a["episode_offsets"]
     n = offsets.size - 1
     total = int(offsets[-1]) if n >= 0 else -1
@@ -356,6 +378,8 @@ def _from_arrays(path: Path, meta: dict, a: dict[str, np.ndarray]) -> DemoDatase
             raise DatasetError(f"{path}: entry {k!r} has {a[k].shape[0]} episodes, offsets say {n}")
     _check_widths(path, meta, a)
     _check_finite(path, meta, a, offsets)
+    if not meta.get("primitive_names", True) and np.any(a["primitives"] != UNLABELED):
+        raise DatasetError(f"{path}: the metadata names no primitives (an unlabeled dataset) but 'primitives' holds labels other than {UNLABELED}")
     episodes = []
     for i in range(n):
         s = slice(int(offsets[i]), int(offsets[i + 1]))

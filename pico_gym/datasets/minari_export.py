@@ -6,10 +6,17 @@ stepping its ``DataCollector``). The written dataset opens with
 ``minari.load_dataset(dataset_id)``; primitive labels, the executed (noisy)
 actions and the DART noise level are kept in each episode's ``infos``, and the
 recorded ``actions`` are the clean expert actions, as in the ``.npz`` file.
+The dataset's own metadata (env, primitive names, observation layout,
+collection settings), its splits and each episode's success and seed are kept
+as one JSON string under the Minari metadata key ``pico_gym``
+(:data:`MINARI_METADATA_KEY`), so :func:`pico_gym.datasets.minari_import.load_minari`
+gives back what the ``.npz`` file holds. A dataset of an env id Gymnasium does
+not know (the synthetic test data) is written with its spaces instead of its env.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from pathlib import Path
@@ -19,17 +26,48 @@ import numpy as np
 from pico_gym.datasets.format import OBS_KEYS, DemoDataset
 from pico_gym.files import OutputError, check_writable_folder
 
-__all__ = ["check_minari_output", "export_minari", "minari_dataset_path"]
+__all__ = ["MINARI_METADATA_FORMAT", "MINARI_METADATA_KEY", "check_minari_output", "export_minari", "minari_dataset_path", "require_minari"]
+
+#: the Minari metadata key holding the pico_gym metadata, splits and episode facts (a JSON string)
+MINARI_METADATA_KEY = "pico_gym"
+#: the ``format`` inside it
+MINARI_METADATA_FORMAT = "pico_gym.minari"
 
 
-def _require_minari():
+def require_minari(what: str = "Minari export"):
+    """Import Minari (the optional extra) or raise an ImportError saying how to install it; returns
+    ``(EpisodeBuffer, create_dataset_from_buffers)``."""
     try:
         import minari  # noqa: F401
         from minari.data_collector.episode_buffer import EpisodeBuffer
         from minari.utils import create_dataset_from_buffers
     except ImportError as exc:  # pragma: no cover - exercised only without the extra
-        raise ImportError('Minari export needs the optional extra: pip install "pico_gym[minari]"') from exc
+        raise ImportError(f'{what} needs the optional extra: pip install "pico_gym[minari]" (minari and h5py)') from exc
     return EpisodeBuffer, create_dataset_from_buffers
+
+
+def _spaces(dataset: DemoDataset):
+    """Observation and action spaces read off the data, for an env id Gymnasium cannot make."""
+    from gymnasium import spaces
+
+    ep = dataset.episodes[0]
+    obs = spaces.Dict({k: spaces.Box(-np.inf, np.inf, shape=(ep.observations[k].shape[1],), dtype=np.float64) for k in OBS_KEYS})
+    return obs, spaces.Box(-1.0, 1.0, shape=(ep.actions.shape[1],), dtype=np.float32)
+
+
+def _pico_metadata(dataset: DemoDataset) -> str:
+    """What the Minari fields do not hold: the metadata, the splits, each episode's success and seed (JSON)."""
+    return json.dumps(
+        {
+            "format": MINARI_METADATA_FORMAT,
+            "version": 1,
+            "metadata": dataset.metadata,
+            "splits": {k: [int(i) for i in v] for k, v in sorted(dataset.splits.items())},
+            "success": [bool(e.success) for e in dataset.episodes],
+            "seed": [int(e.seed) for e in dataset.episodes],
+        },
+        sort_keys=True,
+    )
 
 
 def minari_dataset_path(dataset_id: str, root: str | os.PathLike | None = None) -> Path:
@@ -41,7 +79,7 @@ def minari_dataset_path(dataset_id: str, root: str | os.PathLike | None = None) 
 def check_minari_output(dataset_id: str, root: str | os.PathLike | None = None, overwrite: bool = False) -> Path:
     """Check before the work that ``dataset_id`` can be written: the extra is installed, the id is well formed,
     no such dataset exists (unless ``overwrite``) and its folder is writable; returns the dataset's folder."""
-    _require_minari()
+    require_minari()
     from minari.dataset.minari_dataset import parse_dataset_id
 
     try:
@@ -68,7 +106,7 @@ def export_minari(dataset: DemoDataset, dataset_id: str, root: str | os.PathLike
     Returns:
         the ``minari.MinariDataset``.
     """
-    EpisodeBuffer, create_dataset_from_buffers = _require_minari()
+    EpisodeBuffer, create_dataset_from_buffers = require_minari()
     import warnings
 
     import gymnasium as gym
@@ -85,10 +123,11 @@ def export_minari(dataset: DemoDataset, dataset_id: str, root: str | os.PathLike
         truncations[-1] = not ep.success
         # Minari infos hold one entry per observation (T + 1); the reset entry repeats step 0
         infos = {
-            "primitive": np.concatenate([ep.primitives[:1], ep.primitives]),
             "executed_action": np.concatenate([ep.executed_actions[:1], ep.executed_actions]),
             "noise_level": np.full(T + 1, ep.noise_level),
         }
+        if dataset.labeled:  # an unlabeled dataset has no labels to write
+            infos["primitive"] = np.concatenate([ep.primitives[:1], ep.primitives])
         buffers.append(
             EpisodeBuffer(
                 id=i,
@@ -103,7 +142,8 @@ def export_minari(dataset: DemoDataset, dataset_id: str, root: str | os.PathLike
         )
     old = os.environ.get("MINARI_DATASETS_PATH")
     if root is not None:
-        Path(root).mkdir(parents=True, exist_ok=True)
+        root = Path(root).absolute()  # Minari joins a relative root onto the dataset's own folder when it sizes it
+        root.mkdir(parents=True, exist_ok=True)
         os.environ["MINARI_DATASETS_PATH"] = str(root)
     folder = minari_dataset_path(dataset_id, root)
     backup = None
@@ -114,15 +154,20 @@ def export_minari(dataset: DemoDataset, dataset_id: str, root: str | os.PathLike
         os.replace(folder, backup)
     written = False
     try:
-        env = gym.make(dataset.env_id, **dataset.metadata.get("env_kwargs", {}))
+        if dataset.env_id in gym.registry:
+            where = {"env": gym.make(dataset.env_id, **dataset.metadata.get("env_kwargs", {}))}
+        else:  # not an env Gymnasium can make (the synthetic data): the spaces say what the data is
+            obs_space, action_space = _spaces(dataset)
+            where = {"observation_space": obs_space, "action_space": action_space}
         names = ", ".join(dataset.primitive_names)
         with warnings.catch_warnings():
             # Minari advises setting a code permalink / contact email / separate eval env: none applies
             warnings.filterwarnings("ignore", message=r"`(code_permalink|author_email|eval_env)` is set to None")
+            warnings.filterwarnings("ignore", message=r"env_spec is None")  # an env Gymnasium cannot make: the spaces are given
             result = create_dataset_from_buffers(
                 dataset_id=dataset_id,
                 buffer=buffers,
-                env=env,
+                **where,
                 algorithm_name="pico_gym scripted expert + DART noise",
                 author="pico_gym",
                 description=(
@@ -132,6 +177,7 @@ def export_minari(dataset: DemoDataset, dataset_id: str, root: str | os.PathLike
                 ),
                 data_format="hdf5",
             )
+            result.storage.update_metadata({MINARI_METADATA_KEY: _pico_metadata(dataset)})
             written = True
             return result
     finally:

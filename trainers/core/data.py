@@ -43,6 +43,7 @@ __all__ = [
     "StepBatch",
     "label_sketch",
     "pad_batch",
+    "require_labels",
     "sequence_data",
     "step_batches",
     "training_batches",
@@ -136,7 +137,8 @@ _DEFAULT_SET = {HUSKY: "paper", HUSKY_DENSE: "paper", DIAL: "paper"}
 
 
 def default_feature_set(env_id: str) -> str:
-    """The default feature set name of an env (``"full"`` for unknown envs)."""
+    """The default feature set name of an env (``"full"`` for other envs: the whole observation and both goals,
+    e.g. a foreign Minari dataset's whole flattened observation)."""
     return _DEFAULT_SET.get(env_id, "full")
 
 
@@ -255,6 +257,16 @@ def feature_field_indices(features: ResolvedFeatures, metadata: Mapping[str, Any
         if not found:
             raise KeyError(f"observation field {name!r} is not part of feature set {features.name!r}")
     return out
+
+
+def require_labels(dataset: DemoDataset, method: str, why: str) -> None:
+    """Refuse a dataset without ground-truth primitive labels (:attr:`DemoDataset.labeled`) for ``method``, which needs them ``why``."""
+    if not dataset.labeled:
+        raise ValueError(
+            f"{dataset.source or 'the dataset'} has no ground-truth primitive labels (a Minari dataset's infos['primitive']); "
+            f"{method} needs them: {why}. Without labels train `pico-train fit --method pico --new-primitives N` "
+            "(reconstruction only) or `--method bc`"
+        )
 
 
 def resolve_features(dataset: DemoDataset, name: str) -> ResolvedFeatures:

@@ -3,6 +3,11 @@
 Causal models are run over each test episode from a zero recurrent state, as
 a policy would see it; every real step counts. Actions are compared in the
 dataset's action units (de-normalized), the paper's MSE.
+
+Episodes without ground-truth labels (an unlabeled Minari dataset) get the
+metrics that need none: the action MSE and each primitive's share of the steps;
+the result names the metrics that need labels (:data:`LABEL_METRICS`) under
+``needs_labels`` instead of reporting them.
 """
 
 from __future__ import annotations
@@ -17,7 +22,10 @@ from trainers.core import metrics
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import SequenceData, pad_batch, sequence_data
 
-__all__ = ["evaluate", "label_mapping", "predict_episodes", "predict_sequences"]
+__all__ = ["LABEL_METRICS", "evaluate", "label_mapping", "predict_episodes", "predict_sequences"]
+
+#: the :func:`evaluate` results that compare with ground-truth labels (absent for episodes without labels)
+LABEL_METRICS = ("label_accuracy", "hungarian_accuracy", "boundary_f1", "mapping", "confusion", "switch_lag", "blend_mse_by_primitive", "primitive_mse")
 
 
 @torch.no_grad()
@@ -57,9 +65,10 @@ def predict_episodes(trained: TrainedModel, episodes: Sequence[Episode], batch_s
     return preds
 
 
-def label_mapping(trained: TrainedModel) -> dict[int, int]:
-    """Model primitive index -> dataset label for primitives that carry a dataset name (library primitives)."""
-    names = trained.dataset_primitive_names
+def label_mapping(trained: TrainedModel, names: Sequence[str] | None = None) -> dict[int, int]:
+    """Model primitive index -> dataset label for primitives that carry a dataset name (library primitives);
+    ``names`` are the dataset's label names (default: those of the dataset the model was trained on)."""
+    names = list(trained.dataset_primitive_names if names is None else names)
     return {j: names.index(n) for j, n in enumerate(trained.primitive_names) if n in names}
 
 
@@ -72,18 +81,23 @@ def label_scores(
     return {"label_accuracy": acc, "mapping": mapping, "hungarian_accuracy": h_acc, "hungarian_mapping": h_map}
 
 
-def evaluate(trained: TrainedModel, episodes: Sequence[Episode], batch_size: int = 32, tolerance: int = 5) -> dict[str, Any]:
-    """Test metrics of ``trained`` on ``episodes``.
+def evaluate(
+    trained: TrainedModel, episodes: Sequence[Episode], batch_size: int = 32, tolerance: int = 5, label_names: Sequence[str] | None = None
+) -> dict[str, Any]:
+    """Test metrics of ``trained`` on ``episodes`` (whose labels are named ``label_names``, default: the training dataset's).
 
     Keys: ``action_mse`` (dataset action units), ``action_mse_normalized``,
-    ``steps``; for models that label steps (all but BC) also ``label_accuracy`` (library primitives keep their
+    ``steps``; for models that label steps (all but BC) also ``primitive_step_share``
+    (model primitive name -> fraction of the steps whose argmax label it is) and, when the
+    episodes carry ground-truth labels, ``label_accuracy`` (library primitives keep their
     names, gap primitives are matched to the remaining labels),
     ``hungarian_accuracy`` (all primitives matched freely), ``mapping``
     (model primitive name -> dataset primitive name), ``confusion`` (rows =
     model primitives, columns = dataset primitives), ``boundary_f1``,
     ``blend_mse_by_primitive`` (blended-action MSE on the steps of each true
     primitive) and ``primitive_mse`` (MSE of the matched primitive's *own*
-    action on the steps of each true primitive).
+    action on the steps of each true primitive). Without labels, ``needs_labels``
+    lists those metrics (:data:`LABEL_METRICS`) instead.
     """
     preds = predict_episodes(trained, episodes, batch_size)
     actions = [e.actions for e in episodes]
@@ -98,9 +112,15 @@ def evaluate(trained: TrainedModel, episodes: Sequence[Episode], batch_size: int
     }
     if "lam" not in preds[0]:
         return out
-    names, model_names = trained.dataset_primitive_names, trained.primitive_names
+    names = list(trained.dataset_primitive_names if label_names is None else label_names)
+    model_names = trained.primitive_names
     labels = [p["lam"].argmax(-1) for p in preds]
-    scores = label_scores(labels, truth, len(model_names), len(names), label_mapping(trained))
+    shares = metrics.step_shares(labels, len(model_names))
+    out["primitive_step_share"] = {n: float(v) for n, v in zip(model_names, shares)}
+    if not names or any(np.any(t < 0) for t in truth):
+        out["needs_labels"] = list(LABEL_METRICS)
+        return out
+    scores = label_scores(labels, truth, len(model_names), len(names), label_mapping(trained, names))
     mapping = scores["mapping"]
     conf = metrics.confusion_matrix(labels, truth, len(model_names), len(names))
     all_truth = np.concatenate(truth)
@@ -163,6 +183,11 @@ def _lag_lines(lags: dict[str, dict[str, Any]], most: int = 4):
 def format_report(m: dict[str, Any]) -> str:
     """Human-readable lines for an :func:`evaluate` result."""
     lines = [f"test episodes: {m['episodes']}, steps: {m['steps']}", f"action MSE:          {m['action_mse']:.5f}  (normalized {m['action_mse_normalized']:.4f})"]
+    if "primitive_step_share" in m:
+        lines.append("primitive step share: " + ", ".join(f"{k} {v:.1%}" for k, v in m["primitive_step_share"].items()) + "  (argmax label)")
+    if "needs_labels" in m:
+        lines.append("not reported:        label accuracy, Hungarian accuracy and boundary F1 (and the mapping, confusion, "
+                     "switch lag and per-primitive MSE) need ground-truth primitive labels; these episodes have none")
     if "label_accuracy" in m:
         bf = m["boundary_f1"]
         lines += [

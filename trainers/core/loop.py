@@ -18,7 +18,7 @@ resumed run continues exactly as the uninterrupted one would have.
 Resuming (``--resume``) refuses changed settings (the error names each changed key
 with the run's value and the new one) and a changed dataset (its sha256). Only
 :data:`RESUME_MAY_CHANGE` may differ: ``--threads`` and ``--progress`` (how it runs),
-``--run-dir`` and ``--data`` (where things are; the dataset's content is checked by
+``--run-dir``, ``--data`` and ``--minari-root`` (where things are; the dataset's content is checked by
 hash), and ``--epochs``, which may be raised to train on but never set below the
 epochs already run. A finished run (``eval.json``) resumed with nothing left to do
 (its epochs are reached or early stopping ended it) trains and writes nothing and
@@ -54,7 +54,7 @@ from trainers.core.data import default_feature_set, make_splits, resolve_feature
 __all__ = ["RESUME_MAY_CHANGE", "TrainConfig", "Run", "filter_by_noise", "masked_mse", "run_name", "seeded_setup", "window_defaults", "seed_everything", "train_loop", "split_train_val"]
 
 #: config keys a resumed run may change (``epochs`` only upwards, ``data`` only to a file of the same content)
-RESUME_MAY_CHANGE = ("resume", "progress", "threads", "run_dir", "data", "epochs")
+RESUME_MAY_CHANGE = ("resume", "progress", "threads", "run_dir", "data", "minari_root", "epochs")
 
 
 @dataclasses.dataclass
@@ -62,7 +62,9 @@ class TrainConfig:
     """Settings shared by every trainer."""
 
     data: str = ""
-    """dataset file (.npz) written by `pico-train collect`"""
+    """dataset file (.npz) written by `pico-train collect`, or minari:<dataset id> for a Minari dataset"""
+    minari_root: str | None = None
+    """with a minari:<id> dataset: Minari's datasets folder (default $MINARI_DATASETS_PATH or ~/.minari/datasets)"""
     seed: int = 0
     """seed of weight init, minibatch order and the train/validation carve-out"""
     split_seed: int | None = None

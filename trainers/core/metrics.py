@@ -11,6 +11,7 @@
   discovered primitives are matched.
 * :func:`boundary_f1`: precision/recall/F1 of segment boundaries, a predicted
   boundary counting as a hit if an unused true boundary lies within ``tolerance`` steps.
+* :func:`step_shares`: the fraction of steps given to each predicted primitive (needs no labels).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ __all__ = [
     "hungarian_accuracy",
     "hungarian_mapping",
     "label_accuracy",
+    "step_shares",
 ]
 
 
@@ -49,6 +51,15 @@ def label_accuracy(predicted, true) -> float:
     if p.shape != t.shape:
         raise ValueError(f"label_accuracy: shapes differ, {p.shape} vs {t.shape}")
     return float(np.mean(p == t)) if p.size else float("nan")
+
+
+def step_shares(predicted, n: int) -> np.ndarray:
+    """``(n,)`` fraction of all steps whose predicted label is ``k`` (all zeros for no steps)."""
+    p = _cat(predicted).astype(np.int64)
+    if p.size and (p.min() < 0 or p.max() >= n):
+        raise ValueError(f"labels out of range: predicted in 0..{n - 1}")
+    counts = np.bincount(p, minlength=n).astype(np.float64)
+    return counts / p.size if p.size else counts
 
 
 def confusion_matrix(predicted, true, n_pred: int, n_true: int) -> np.ndarray:

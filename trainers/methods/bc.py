@@ -86,7 +86,7 @@ class GRUBCModel(nn.Module):
 
 def fit_bc(cfg: BCConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
     """Train the plain recurrent BC policy; returns it and a summary with test metrics."""
-    dataset = dataset if dataset is not None else datasets.load(cfg.data)
+    dataset = dataset if dataset is not None else datasets.load_any(cfg.data, cfg.minari_root)
     splits, features, train_all = seeded_setup(cfg, dataset)
     kwargs = {
         "state_size": features.size,

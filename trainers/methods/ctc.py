@@ -30,7 +30,7 @@ from torch import nn
 from pico_gym import datasets
 from trainers.core.alignment import monotonic_log_likelihood, monotonic_viterbi
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.data import Normalizer, fit_state_normalizer
+from trainers.core.data import Normalizer, fit_state_normalizer, require_labels
 from trainers.core.evaluation import predict_sequences
 from trainers.core.loop import TrainConfig, seeded_setup
 from trainers.core.nets import RecurrentEncoder, StackedMLP, mlp
@@ -200,7 +200,8 @@ def _fit_segment_policies(trained: TrainedModel, cfg: CTCConfig, train, val) -> 
 
 def fit_ctc(cfg: CTCConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
     """Train the classifier (validation NLL), then the sub-policies on its segments; returns the model and a summary with the test metrics."""
-    dataset = dataset if dataset is not None else datasets.load(cfg.data)
+    dataset = dataset if dataset is not None else datasets.load_any(cfg.data, cfg.minari_root)
+    require_labels(dataset, "CTC", "it aligns each demo to its task sketch, the sequence of its primitive labels")
     splits, features, train_all = seeded_setup(cfg, dataset)
     kwargs = {
         "state_size": features.size,

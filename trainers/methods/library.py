@@ -23,7 +23,7 @@ from torch import nn
 
 from pico_gym import datasets
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.data import Normalizer, fit_state_normalizer, sequence_data, step_batches
+from trainers.core.data import Normalizer, fit_state_normalizer, require_labels, sequence_data, step_batches
 from trainers.core.loop import Run, TrainConfig, filter_by_noise, run_name, seeded_setup, split_train_val, train_loop
 from trainers.core.nets import StackedMLP
 
@@ -124,7 +124,8 @@ def slot_inputs(features, num: int) -> list[list[int]]:
 
 def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
     """Train the primitive library on the train split; returns it and a summary (per-primitive test MSE)."""
-    dataset = dataset if dataset is not None else datasets.load(cfg.data)
+    dataset = dataset if dataset is not None else datasets.load_any(cfg.data, cfg.minari_root)
+    require_labels(dataset, "library pretraining", "each primitive is regressed on the steps labeled with it")
     splits, features, train_all = seeded_setup(cfg, dataset)
     state_norm = fit_state_normalizer(features, train_all)
     action_norm = Normalizer.fit([e.actions for e in train_all])

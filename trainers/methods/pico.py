@@ -59,7 +59,7 @@ class PicoConfig(TrainConfig):
     missing: tuple[str, ...] = ()
     """primitive names to remove from the library (gap discovery), e.g. --missing grasp"""
     new_primitives: int | None = None
-    """randomly initialized gap primitives to add (default: number of --missing, or all the dataset's primitives without a library)"""
+    """randomly initialized gap primitives to add (default: number of --missing, or all the dataset's primitives without a library; a dataset without labels needs it)"""
     freeze_library: bool = True
     """keep the pretrained library's weights fixed (else fine-tune them)"""
     encoder: tuple[int, ...] = (128,)
@@ -372,6 +372,9 @@ def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.nda
         state_norm = fit_state_normalizer(features, train_eps)
         action_norm = Normalizer.fit([e.actions for e in train_eps])
         lib_names, prim_hidden, lib_net = [], tuple(cfg.primitive_hidden), None
+        if cfg.new_primitives is None and not dataset.labeled:
+            raise ValueError(f"{dataset.source or 'the dataset'} has no ground-truth primitive labels, so the number of primitives "
+                             "is not known: pass --new-primitives N (PICO then trains on action reconstruction alone)")
         n_new = len(names) if cfg.new_primitives is None else cfg.new_primitives
     gap_names = [f"new_{i}" for i in range(n_new)]
     kwargs = {
@@ -495,7 +498,7 @@ def refit_gap_primitives(trained: TrainedModel, cfg: PicoConfig, train, val) -> 
 
 def fit_pico(cfg: PicoConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
     """Train PICO per ``cfg`` (then the gap-primitive refit if ``cfg.refit_epochs``); returns the best model and a summary with the test-split metrics."""
-    dataset = dataset if dataset is not None else datasets.load(cfg.data)
+    dataset = dataset if dataset is not None else datasets.load_any(cfg.data, cfg.minari_root)
     seed_everything(cfg.seed, cfg.threads)
     splits = make_splits(dataset, cfg.split_seed)
     trained = build_pico(cfg, dataset, splits["train"])

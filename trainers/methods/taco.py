@@ -32,7 +32,7 @@ from torch import nn
 from pico_gym import datasets
 from trainers.core.alignment import monotonic_log_likelihood, monotonic_posteriors
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.data import Normalizer, fit_state_normalizer
+from trainers.core.data import Normalizer, fit_state_normalizer, require_labels
 from trainers.core.loop import TrainConfig, seeded_setup
 from trainers.core.nets import RecurrentEncoder, StackedMLP
 from trainers.core.sequence_fit import fit_sequence_model
@@ -255,7 +255,8 @@ def taco_loss(model: TacoModel, batch, state=None) -> tuple[torch.Tensor, None]:
 
 def fit_taco(cfg: TacoConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
     """Train TACO on the train split (early stopping on the validation NLL); returns the model and a summary with the test metrics."""
-    dataset = dataset if dataset is not None else datasets.load(cfg.data)
+    dataset = dataset if dataset is not None else datasets.load_any(cfg.data, cfg.minari_root)
+    require_labels(dataset, "TACO", "it aligns each demo to its task sketch, the sequence of its primitive labels")
     splits, features, train_all = seeded_setup(cfg, dataset)
     kwargs = {
         "state_size": features.size,
