@@ -115,7 +115,7 @@ def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, p
     its test metrics, to compare with a run that was told the count), ``library`` (the grown library's file, or None
     when nothing was found), ``model`` (the chosen candidate's run folder). ``progress`` gets one line per candidate.
     """
-    dataset = dataset if dataset is not None else datasets.load(cfg.data)
+    dataset = dataset if dataset is not None else datasets.load_any(cfg.data, cfg.minari_root)
     base = load_library(cfg.library) if cfg.library is not None else None
     if base is not None and cfg.missing:  # the library the search grows: without the --missing primitives (as every fit uses it)
         base = remove_primitives(base, cfg.missing, cfg.library)
