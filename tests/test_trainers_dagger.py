@@ -1,5 +1,7 @@
 """DAgger: on-policy episodes labeled by the shadowing expert, the takeover, and aggregation as training-only data."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -8,12 +10,14 @@ import pico_gym
 from pico_gym import datasets
 from trainers.dagger import aggregate, base_episode_count, run_dagger_episode
 from trainers.core.data import make_splits
+from trainers.core.loop import split_train_val
 from trainers.methods.pico import PicoConfig, fit_pico
 from trainers.core.policy import PicoPolicy, make_env
 from trainers.synthetic import two_primitive_dataset
 
 torch.set_num_threads(1)
 HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
+DIAL = "pico_gym/JacoDial-v0"
 
 
 def test_aggregated_episodes_are_training_data_only():
@@ -75,3 +79,53 @@ def test_dagger_episode_records_the_experts_labels_and_hands_over(husky_policy):
     env.close()
     with pytest.raises(ValueError, match="beta"):
         run_dagger_episode(policy, make_env(HUSKY), expert, ep_seed=1, beta=2.0)
+
+
+def test_weighted_aggregation_repeats_the_new_episodes_in_train_and_never_splits_a_demo():
+    ds = two_primitive_dataset(20, seed=1)
+    agg = aggregate(ds, ds.episodes[:3], {"source": "test"}, weight=3)
+    agg = aggregate(agg, ds.episodes[:1], {"source": "round 2"})  # weight 1
+    for seed in (0, 5):
+        train = make_splits(agg, seed)["train"]
+        assert [int((train == i).sum()) for i in (20, 21, 22, 23)] == [3, 3, 3, 1]
+        np.testing.assert_array_equal(make_splits(agg, seed)["test"], make_splits(ds, seed)["test"])
+        tr, va = split_train_val(train, 0.25, seed)
+        assert not set(tr) & set(va) and len(va) == round(0.25 * len(set(train)))
+        assert sorted(set(tr) | set(va)) == sorted(set(train)) and len(tr) + len(va) + 2 * sum(i in va for i in (20, 21, 22)) == len(train)
+    stored = make_splits(agg, None)["train"]
+    assert int((stored == 21).sum()) == 3 and int((stored == 23).sum()) == 1
+    plain = np.arange(30)[::-1].copy()  # without repeats the carve-out is what it always was
+    tr, va = split_train_val(plain, 0.1, 3)
+    perm = np.random.default_rng([3, 0x7A1]).permutation(30)
+    np.testing.assert_array_equal(va, np.sort(plain[perm[:3]]))
+    with pytest.raises(ValueError, match="weight"):
+        aggregate(ds, ds.episodes[:1], {}, weight=0)
+
+
+def test_dagger_rounds_collect_retrain_and_report_round_by_round(tmp_path, capsys):
+    from trainers.cli import main
+
+    data = tmp_path / "dial.npz"
+    datasets.save(datasets.collect(DIAL, episodes=5, seed=0, progress=False), data)
+    tiny = ["--epochs", "1", "--no-progress", "--run-dir", str(tmp_path / "runs")]
+    assert main(["pretrain", str(data), "--name", "lib", "--primitive-hidden", "16", *tiny]) == 0
+    assert main(["fit", str(data), "--library", str(tmp_path / "runs" / "lib"), "--name", "pico", "--hidden", "8", "--encoder", "8", *tiny]) == 0
+    out = tmp_path / "rounds"
+    assert main(["dagger-rounds", str(tmp_path / "runs" / "pico"), "--out", str(out), "--max-rounds", "2", "--episodes", "2",
+                 "--eval-episodes", "2", "--weight", "2", "--patience", "2", "--takeover-steps", "10"]) == 0
+    printed = capsys.readouterr().out
+    assert "best: round" in printed and "expert labels" in printed
+    r = json.loads((out / "rounds.json").read_text())
+    assert [x["round"] for x in r["rounds"]] == [0, 1, 2] and r["settings"]["weight"] == 2
+    labels = [x["expert_labels"] for x in r["rounds"]]
+    assert labels[0] == 0 < labels[1] < labels[2] and [x["dagger_episodes"] for x in r["rounds"]] == [0, 2, 4]
+    second = datasets.load(out / "round2" / "data.npz")
+    assert base_episode_count(second) == 5 and len(second) == 9
+    assert [x["weight"] for x in second.metadata["aggregation"]["rounds"]] == [2, 2]
+    assert labels[2] == sum(e.length for e in second.episodes[5:])
+    for k in (1, 2):  # each round retrained the library and PICO on its aggregated data
+        assert (out / f"round{k}" / "library" / "library.pt").is_file() and (out / f"round{k}" / "fit" / "best.pt").is_file()
+    assert main(["dagger-rounds", str(tmp_path / "runs" / "pico"), "--out", str(out)]) == 2  # never into a used folder
+    assert "not empty" in capsys.readouterr().err
+    assert main(["dagger-rounds", str(tmp_path / "runs" / "lib"), "--out", str(tmp_path / "x")]) == 2
+    assert "not a causal policy" in capsys.readouterr().err

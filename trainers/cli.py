@@ -13,6 +13,7 @@ Examples::
     pico-train rollout runs/husky_pico --episodes 100 --video husky.mp4
     pico-train dart runs/husky_pico --episodes 100 --out data/husky_dart1.npz
     pico-train dagger runs/husky_pico --episodes 50 --out data/husky_dagger1.npz
+    pico-train dagger-rounds runs/dial_pico --out runs/dial_dagger --max-rounds 4 --episodes 100
     pico-train discover data/husky.npz --library runs/husky_lib --preset husky-gap   # how many primitives are missing?
     pico-train library add runs/husky_lib/library.pt data/new_demos.npz --preset husky-gap
     pico-train library show runs/husky_lib/library.v2.pt
@@ -494,6 +495,17 @@ def cmd_library(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_dagger_rounds(args: argparse.Namespace) -> int:
+    from trainers.dagger import DaggerRounds, dagger_rounds, format_rounds
+
+    settings = DaggerRounds(**{f.name: getattr(args, f.name) for f in dataclasses.fields(DaggerRounds) if hasattr(args, f.name)})
+    _one_thread()
+    r = dagger_rounds(args.checkpoint, args.out, settings)
+    print(format_rounds(r))
+    print(f"rounds: {Path(args.out) / 'rounds.json'}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from trainers.demo import run_demo
 
@@ -660,6 +672,17 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     c.add_argument("--takeover-steps", type=int, default=25, help="the expert takes over after this many steps in a row far from its action")
     c.add_argument("--takeover-threshold", type=float, default=0.5, help="'far': max |learner - expert| over action dims above this")
     c.set_defaults(func=cmd_dagger)
+
+    from trainers.dagger import DaggerRounds
+
+    c = sub.add_parser("dagger-rounds", help="DAgger rounds (collect, aggregate, retrain, evaluate) until closed-loop success stops rising",
+                       description=(DaggerRounds.__doc__ or "") + " Round 0 is the checkpoint itself; every round is evaluated on the same "
+                       "env seeds (10000 + the run's seed), never used for a demo or a DAgger episode. The report lists each round's success, "
+                       "failures, and the expert labels used so far.")
+    c.add_argument("checkpoint", help="a trained causal policy (`fit` run of pico, bc or taco)")
+    c.add_argument("--out", required=True, help="new folder for the rounds' datasets, runs and rounds.json")
+    add_dataclass_arguments(c, DaggerRounds)
+    c.set_defaults(func=cmd_dagger_rounds)
 
     c = sub.add_parser("demo", help="the README's main job: PICO, TACO and CTC side by side on a small Husky dataset, then closed loop",
                        formatter_class=fmt)

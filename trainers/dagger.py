@@ -24,24 +24,35 @@ DAgger puts exactly those states into the data, labeled by the expert:
   appends the rest to ``train``.
 
 ``pico-train dagger CHECKPOINT --episodes 50 --out data/husky_dagger1.npz``
-collects and aggregates; retrain on the new file with the same split seed.
+collects and aggregates one round; retrain on the new file with the same split seed.
+``pico-train dagger-rounds CHECKPOINT --out runs/dagger`` (:func:`dagger_rounds`) runs
+rounds of collect, aggregate, retrain and evaluate until the closed-loop success stops rising,
+and reports them round by round.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
+import json
+import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from pico_gym.datasets import DemoDataset, Episode, episode_seed
+from pico_gym.datasets import DemoDataset, Episode, episode_seed, load_any, save
 from pico_gym.datasets.collect import EpisodeRecorder
 from pico_gym.datasets.format import OBS_KEYS
+from pico_gym.files import atomic_write
 from pico_gym.progress import progress_bar
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.policy import PicoPolicy, make_env
+from trainers.core.config import config_from_dict
+from trainers.core.policy import PicoPolicy, evaluate_closed_loop, make_env
+from trainers.core.registry import get_method
+from trainers.methods.library import PretrainConfig, load_library, pretrain_library
 
-__all__ = ["aggregate", "base_episode_count", "collect_dagger", "run_dagger_episode"]
+__all__ = ["DaggerRounds", "aggregate", "base_episode_count", "collect_dagger", "dagger_rounds", "format_rounds", "run_dagger_episode"]
 
 
 def run_dagger_episode(
@@ -149,10 +160,16 @@ def base_episode_count(dataset: DemoDataset) -> int:
     return int(dataset.metadata.get("aggregation", {}).get("base_episodes", len(dataset)))
 
 
-def aggregate(dataset: DemoDataset, episodes: list[Episode], info: dict[str, Any]) -> DemoDataset:
-    """A new dataset: ``dataset`` plus ``episodes`` as training-only data (``info`` goes into the metadata)."""
+def aggregate(dataset: DemoDataset, episodes: list[Episode], info: dict[str, Any], weight: int = 1) -> DemoDataset:
+    """A new dataset: ``dataset`` plus ``episodes`` as training-only data (``info`` goes into the metadata).
+
+    ``weight``: how many times each new episode counts in the training split (it is listed that many
+    times, so every epoch's batches and the library's steps hold it that often); the demos count once.
+    """
     if not episodes:
         raise ValueError("nothing to aggregate: no episodes")
+    if isinstance(weight, bool) or not isinstance(weight, (int, np.integer)) or weight < 1:
+        raise ValueError(f"the aggregation weight must be an integer >= 1, got {weight!r}")
     ref = dataset.episodes[0]
     for ep in episodes:
         for k in OBS_KEYS:
@@ -162,8 +179,148 @@ def aggregate(dataset: DemoDataset, episodes: list[Episode], info: dict[str, Any
             raise ValueError(f"episode actions have shape {ep.actions.shape[1:]}, the dataset's {ref.actions.shape[1:]}")
     meta = copy.deepcopy(dataset.metadata)
     agg = meta.setdefault("aggregation", {"base_episodes": len(dataset), "rounds": []})
-    agg["rounds"].append(dict(info, first_episode=len(dataset), episodes=len(episodes)))
+    agg["rounds"].append(dict(info, first_episode=len(dataset), episodes=len(episodes), weight=int(weight)))
     all_eps = list(dataset.episodes) + list(episodes)
     splits = {k: np.asarray(v, dtype=np.int64) for k, v in dataset.splits.items()}
-    splits["train"] = np.concatenate([splits.get("train", np.zeros(0, np.int64)), np.arange(len(dataset), len(all_eps))])
+    new_train = np.tile(np.arange(len(dataset), len(all_eps), dtype=np.int64), int(weight))
+    splits["train"] = np.concatenate([splits.get("train", np.zeros(0, np.int64)), new_train])
     return DemoDataset(episodes=all_eps, metadata=meta, splits=splits)
+
+
+# ---------------------------------------------------------------- rounds until success stops rising
+
+#: checkpoint kind -> the registered method that retrains it (TACO: its network decides the variant)
+_RETRAIN = {"pico": "pico", "bc_gru": "bc", "taco": "taco-{network}"}
+#: env-reset seeds of round r's DAgger episodes: episode_seed(COLLECT_SEED_BASE + 1000 r + seed, i) (32-bit hashes: never an
+#: evaluation seed, which are ENV_SEED_BASE + seed + i)
+COLLECT_SEED_BASE = 100
+#: evaluation episodes of seed s reset with seeds from ENV_SEED_BASE + s (as the closed-loop table's)
+ENV_SEED_BASE = 10_000
+
+
+@dataclasses.dataclass
+class DaggerRounds:
+    """``pico-train dagger-rounds``: collect, aggregate, retrain, evaluate, until closed-loop success stops rising."""
+
+    max_rounds: int = 4
+    """most DAgger rounds"""
+    episodes: int = 100
+    """on-policy episodes collected per round (labeled by the shadowing expert)"""
+    eval_episodes: int = 100
+    """closed-loop episodes per evaluation (the same env seeds every round: ENV_SEED_BASE + seed)"""
+    weight: int = 1
+    """how many times each DAgger episode counts in the training split (the demos count once)"""
+    beta: float = 0.0
+    """per-step probability that the expert's action is executed instead of the learner's"""
+    takeover_steps: int = 25
+    """the expert takes over after this many steps in a row far from its action (the takeover window)"""
+    takeover_threshold: float = 0.5
+    """'far': max |learner - expert| over the action dims above this"""
+    patience: int = 1
+    """stop after this many rounds in a row without a new best success rate"""
+    mode: str | None = None
+    """policy mode (default: the model's for the env)"""
+
+    def __post_init__(self):
+        for name in ("max_rounds", "episodes", "eval_episodes", "weight", "takeover_steps", "patience"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be an integer >= 1, got {v!r}")
+        if not 0.0 <= self.beta <= 1.0:
+            raise ValueError(f"--beta must be in [0, 1], got {self.beta}")
+        if not (math.isfinite(self.takeover_threshold) and self.takeover_threshold >= 0):
+            raise ValueError(f"--takeover-threshold must be a finite number >= 0, got {self.takeover_threshold}")
+
+
+def _write_json(path: Path, data: Any) -> None:
+    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
+    atomic_write(path, lambda fh: fh.write(text.encode()))
+
+
+def _retrain(trained: TrainedModel, dataset: DemoDataset, data_path: Path, folder: Path) -> tuple[TrainedModel, dict[str, Any]]:
+    """Train the checkpoint's method again, with its own settings, on ``dataset`` (saved at ``data_path``); a PICO model
+    with a pretrained library gets its library pretrained again on the same data first (with the library's settings)."""
+    if trained.kind not in _RETRAIN:
+        raise ValueError(f"DAgger rounds retrain pico, bc or taco checkpoints, not {trained.kind!r}")
+    spec = get_method(_RETRAIN[trained.kind].format(network=trained.config.get("network", "mlp")))
+    where = {"data": str(data_path), "run_dir": str(folder), "resume": False, "progress": False}
+    cfg = config_from_dict(spec.config_class, {**trained.config, **where, "name": "fit"})
+    if getattr(cfg, "library", None):
+        lib = load_library(cfg.library)
+        lib_cfg = config_from_dict(PretrainConfig, {**lib.config, **where, "name": "library"})
+        _, s = pretrain_library(lib_cfg, dataset)
+        cfg = dataclasses.replace(cfg, library=s["library"])
+    return spec.fit_function(cfg, dataset)
+
+
+def _evaluate(trained: TrainedModel, settings: DaggerRounds, seed: int) -> dict[str, Any]:
+    r = evaluate_closed_loop(PicoPolicy(trained, mode=settings.mode), episodes=settings.eval_episodes, seed=ENV_SEED_BASE + seed)
+    return {k: r[k] for k in ("success_rate", "outcomes", "mean_length")}
+
+
+def dagger_rounds(checkpoint: str | Path, out: str | Path, settings: DaggerRounds, progress: Any = print) -> dict[str, Any]:
+    """DAgger rounds from ``checkpoint`` (a ``fit`` run of pico, bc or taco) into ``out``; returns the summary in ``out/rounds.json``.
+
+    Round ``r`` collects ``settings.episodes`` on-policy episodes with the current policy (the shadowing expert labels
+    them), aggregates them into the previous round's data (``out/round<r>/data.npz``), retrains the method with the
+    checkpoint's own settings and split seed (and, for PICO, its library: ``out/round<r>/library``), and evaluates
+    ``settings.eval_episodes`` closed-loop episodes on the same env seeds as round 0. It stops after ``patience``
+    rounds without a new best success rate, or after ``max_rounds``. ``rounds`` lists every round (success, outcomes,
+    expert labels used, offline test metrics); ``best`` is the round with the highest success (the earliest on ties).
+    """
+    out = Path(out)
+    trained = TrainedModel.load(checkpoint)
+    if not hasattr(trained.model, "act") or not getattr(trained.model, "causal", False):
+        raise ValueError(f"{checkpoint} is not a causal policy (pico, bc or taco from `pico-train fit`)")
+    data_path = trained.config.get("data")
+    if not data_path:
+        raise ValueError(f"{checkpoint} does not record its dataset file")
+    dataset = load_any(data_path, trained.config.get("minari_root"))
+    if trained.dataset_sha256 and dataset.sha256 != trained.dataset_sha256:
+        raise ValueError(f"{data_path} changed since {checkpoint} was trained on it (sha256 {trained.dataset_sha256} then, {dataset.sha256} now)")
+    if out.exists() and any(out.iterdir()):
+        raise OSError(f"--out {str(out)!r} exists and is not empty; pick another folder")
+    out.mkdir(parents=True, exist_ok=True)
+    seed = int(trained.config.get("seed", 0))
+    first = _evaluate(trained, settings, seed)
+    rounds = [{"round": 0, "run": str(checkpoint), "data": str(data_path), **first, "expert_labels": 0, "dagger_episodes": 0}]
+    progress(f"dagger-rounds: round 0 ({checkpoint}): success {first['success_rate']:.1%} of {settings.eval_episodes}")
+    best, stale, labels, current = 0, 0, 0, trained
+    for r in range(1, settings.max_rounds + 1):
+        folder = out / f"round{r}"
+        episodes, info = collect_dagger(current, settings.episodes, seed=COLLECT_SEED_BASE + 1000 * r + seed, mode=settings.mode,
+                                        beta=settings.beta, takeover_steps=settings.takeover_steps,
+                                        takeover_threshold=settings.takeover_threshold, progress=False)
+        labels += info["steps"]
+        dataset = aggregate(dataset, episodes, dict(info, checkpoint=str(rounds[-1]["run"]), round=r), weight=settings.weight)
+        path = folder / "data.npz"
+        folder.mkdir(parents=True, exist_ok=True)
+        save(dataset, path)
+        current, summary = _retrain(current, dataset, path, folder)
+        row = {"round": r, "run": summary["run"], "data": str(path), **_evaluate(current, settings, seed), "expert_labels": labels,
+               "dagger_episodes": r * settings.episodes, "learner_alone": info["learner_successes"], "takeovers": info["takeovers"],
+               "test": {k: summary["test"].get(k) for k in ("label_accuracy", "action_mse", "action_mse_normalized") if k in summary["test"]}}
+        rounds.append(row)
+        improved = row["success_rate"] > rounds[best]["success_rate"]
+        best, stale = (r, 0) if improved else (best, stale + 1)
+        progress(f"dagger-rounds: round {r}: success {row['success_rate']:.1%} (learner alone in {info['learner_successes']} of "
+                 f"{settings.episodes} DAgger episodes, {info['takeovers']} takeovers, {labels} expert labels so far)")
+        _write_json(out / "rounds.json", {"settings": dataclasses.asdict(settings), "rounds": rounds, "best": best})
+        if stale >= settings.patience:
+            break
+    result = {"settings": dataclasses.asdict(settings), "rounds": rounds, "best": best, "seed": seed}
+    _write_json(out / "rounds.json", result)
+    return result
+
+
+def format_rounds(r: dict[str, Any]) -> str:
+    """The round-by-round table ``pico-train dagger-rounds`` prints."""
+    lines = ["round  success  wrong press  time limit  DAgger episodes  expert labels  test label acc  run"]
+    for x in r["rounds"]:
+        o = x["outcomes"]
+        acc = x.get("test", {}).get("label_accuracy")
+        lines.append(f"{x['round']:<6d} {x['success_rate']:<8.1%} {o.get('wrong_press', 0):<12d} {o.get('time_limit', 0):<11d} "
+                     f"{x['dagger_episodes']:<16d} {x['expert_labels']:<14d} {'-' if acc is None else f'{acc:.4f}':<15s} {x['run']}")
+    b = r["rounds"][r["best"]]
+    lines.append(f"best: round {r['best']} ({b['success_rate']:.1%}), {b['expert_labels']} expert labels beyond the demos: {b['run']}")
+    return "\n".join(lines)

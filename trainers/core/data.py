@@ -329,7 +329,8 @@ def make_splits(dataset: DemoDataset, split_seed: int | None) -> dict[str, np.nd
     """The dataset's stored train/test split, or a fresh seeded one with the same fractions.
 
     Episodes aggregated after the original demos (DAgger, ``metadata["aggregation"]``) are training data
-    only: a seeded split partitions the original demos and appends the aggregated ones to ``train``.
+    only: a seeded split partitions the original demos and appends the aggregated ones to ``train``, each
+    as many times as its round's ``weight`` (default 1; :func:`aggregated_train_indices`).
     """
     if split_seed is None:
         if "train" not in dataset.splits or "test" not in dataset.splits:
@@ -339,8 +340,22 @@ def make_splits(dataset: DemoDataset, split_seed: int | None) -> dict[str, np.nd
     base = int(dataset.metadata.get("aggregation", {}).get("base_episodes", len(dataset)))
     splits = split_indices(base, dict(fractions), int(split_seed))
     if base < len(dataset):
-        splits["train"] = np.concatenate([splits["train"], np.arange(base, len(dataset), dtype=np.int64)])
+        splits["train"] = np.concatenate([splits["train"], aggregated_train_indices(dataset.metadata, len(dataset))])
     return splits
+
+
+def aggregated_train_indices(metadata: Mapping[str, Any], total: int) -> np.ndarray:
+    """The training indices of the aggregated episodes: each round's episodes, repeated ``weight`` times (in order)."""
+    agg = metadata.get("aggregation", {})
+    base = int(agg.get("base_episodes", total))
+    parts, covered = [], base
+    for r in agg.get("rounds", []):
+        first, n, w = int(r.get("first_episode", covered)), int(r.get("episodes", 0)), int(r.get("weight", 1))
+        parts.append(np.tile(np.arange(first, first + n, dtype=np.int64), w))
+        covered = first + n
+    if covered < total:  # episodes no round describes count once
+        parts.append(np.arange(covered, total, dtype=np.int64))
+    return np.concatenate(parts) if parts else np.zeros(0, np.int64)
 
 
 @dataclasses.dataclass

@@ -182,8 +182,16 @@ def filter_by_noise(dataset, idx: np.ndarray, max_noise: float | None) -> np.nda
 
 
 def split_train_val(train_idx: np.ndarray, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Seeded carve-out of validation demos from the training demos (at least one each when possible)."""
+    """Seeded carve-out of validation demos from the training demos (at least one each when possible).
+
+    A demo listed more than once (a weighted DAgger episode) is carved out as one demo: it lands in
+    validation or in training with all its copies, never in both.
+    """
     train_idx = np.asarray(train_idx, dtype=np.int64)
+    unique, counts = np.unique(train_idx, return_counts=True)
+    if unique.size < train_idx.size:
+        val_u, train_u = split_train_val(unique, val_fraction, seed)[::-1]
+        return np.sort(np.repeat(train_u, counts[np.searchsorted(unique, train_u)])), val_u
     n = train_idx.size
     n_val = int(round(val_fraction * n))
     if val_fraction > 0 and n >= 2:
