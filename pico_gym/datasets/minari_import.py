@@ -250,6 +250,26 @@ def _concat(parts: list[np.ndarray], dtype) -> np.ndarray:
     return np.concatenate(parts).astype(dtype)
 
 
+def _arrays(lengths, acts, execs, labels, rewards, success, seeds, noise, obs, final, splits) -> dict[str, np.ndarray]:
+    """The arrays of a pico_gym dataset file from per-episode lists (observations per key of OBS_KEYS)."""
+    arrays = {
+        "episode_offsets": _offsets(lengths),
+        "actions": _concat(acts, np.float32),
+        "executed_actions": _concat(execs, np.float32),
+        "primitives": _concat(labels, np.int64),
+        "rewards": _concat(rewards, np.float32),
+        "success": np.array(success, dtype=bool),
+        "seed": np.array(seeds, dtype=np.int64),
+        "noise_level": np.array(noise, dtype=np.float64),
+    }
+    for k in OBS_KEYS:
+        arrays[f"obs.{k}"] = _concat(obs[k], np.float64)
+        arrays[f"final_obs.{k}"] = np.stack(final[k]).astype(np.float64)
+    for split, idx in splits.items():
+        arrays[f"split.{split}"] = np.asarray(idx, dtype=np.int64)
+    return arrays
+
+
 def _offsets(lengths: list[int]) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
 
@@ -290,22 +310,8 @@ def _ours(name: str, stored: Any, episodes) -> tuple[dict, dict[str, np.ndarray]
     if labels is None:  # the labels were stripped from the infos: an unlabeled dataset
         meta["primitive_names"] = []
         labels = [np.full(T, UNLABELED, np.int64) for T in lengths]
-    arrays = {
-        "episode_offsets": _offsets(lengths),
-        "actions": _concat(acts, np.float32),
-        "executed_actions": _concat(execs, np.float32),
-        "primitives": _concat(labels, np.int64),
-        "rewards": _concat(rewards, np.float32),
-        "success": np.array(p["success"], dtype=bool),
-        "seed": np.array(p["seed"], dtype=np.int64),
-        "noise_level": np.array(noise, dtype=np.float64),
-    }
-    for k in OBS_KEYS:
-        arrays[f"obs.{k}"] = _concat(obs[k], np.float64)
-        arrays[f"final_obs.{k}"] = np.stack(final[k]).astype(np.float64)
-    for split, idx in p.get("splits", {}).items():
-        arrays[f"split.{split}"] = np.asarray(idx, dtype=np.int64)
-    return meta, arrays
+    splits = {split: np.asarray(idx, dtype=np.int64) for split, idx in p.get("splits", {}).items()}
+    return meta, _arrays(lengths, acts, execs, labels, rewards, p["success"], p["seed"], noise, obs, final, splits)
 
 
 def _json_or_empty(x: Any) -> dict:
@@ -384,19 +390,5 @@ def _foreign(name: str, dataset_id: str, episodes, seeds, env_spec) -> tuple[dic
         "minari": {"dataset_id": dataset_id, "split_seed": split_seed, "split_fractions": fractions,
                    "observation": "as recorded (pico_gym env)" if keep_keys else "flattened (docs/trainers.md, 'Minari datasets')"},
     }
-    arrays = {
-        "episode_offsets": _offsets(lengths),
-        "actions": _concat(acts, np.float32),
-        "executed_actions": _concat(execs, np.float32),
-        "primitives": _concat(labels, np.int64),
-        "rewards": _concat(rewards, np.float32),
-        "success": np.array(success, dtype=bool),
-        "seed": np.array([-1 if s is None else int(s) for s in seeds], dtype=np.int64),
-        "noise_level": np.array(noise, dtype=np.float64),
-    }
-    for k in OBS_KEYS:
-        arrays[f"obs.{k}"] = _concat(obs[k], np.float64)
-        arrays[f"final_obs.{k}"] = np.stack(final[k]).astype(np.float64)
-    for split, idx in split_indices(len(episodes), fractions, split_seed).items():
-        arrays[f"split.{split}"] = idx
-    return meta, arrays
+    seeds = [-1 if s is None else int(s) for s in seeds]
+    return meta, _arrays(lengths, acts, execs, labels, rewards, success, seeds, noise, obs, final, split_indices(len(episodes), fractions, split_seed))
