@@ -161,3 +161,15 @@ def test_grow_library_refuses_a_name_it_has(data):
     trained = load_library(lib)
     with pytest.raises(ValueError, match="already taken"):
         grow_library(trained, StackedMLP(1, trained.model.in_size, trained.model.hidden, trained.model.out_size), trained, ["to_first"], {})
+
+
+def test_new_demos_from_another_dataset_grow_a_library_trained_elsewhere(data, tmp_path):
+    folder, _, lib = data
+    small = remove_primitives(load_library(lib), ["to_second"], lib)
+    save_library(small, tmp_path / "first_only.pt")
+    other = tmp_path / "new_demos.npz"  # other demos of the same task, other splits: the library's split is not this data's
+    datasets.save(two_primitive_dataset(60, seed=7), other)
+    r = _discover(tmp_path, other, "other", library=str(tmp_path / "first_only.pt"))
+    assert r["chosen"] == 1 and r["test"]["mapping"]["new_0"] == "to_second"
+    prov = library_record(load_library(r["library"]))["primitives"]
+    assert prov[0]["dataset_sha256"] == load_library(lib).dataset_sha256 and prov[1]["dataset_sha256"] == datasets.load(other).sha256
