@@ -18,7 +18,7 @@ import time
 
 import gymnasium as gym
 import numpy as np
-from tqdm import tqdm
+from pico_gym.progress import progress_bar
 
 import pico_gym
 from pico_gym import datasets
@@ -40,7 +40,7 @@ def main() -> None:
     for level in args.noise:
         t0, steps = time.perf_counter(), 0
         ok, lengths, in_order, counts, failed = [], [], [], [], []
-        for seed in tqdm(seeds, desc=f"noise {level:g}", leave=False):
+        for seed in progress_bar(total=len(seeds), iterable=seeds, desc=f"noise {level:g}", leave=False):
             ep = datasets.run_episode(env, seed, datasets.DartNoise(levels=(level,), hold_steps=tuple(args.hold)), expert=expert)
             steps += ep.length
             ok.append(ep.success)

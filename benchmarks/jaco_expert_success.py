@@ -30,9 +30,9 @@ def run_expert(seeds, noise: float, progress_bar: bool = True) -> dict:
     successes, lengths, wrong = [], [], 0
     iterator = seeds
     if progress_bar:
-        from tqdm import tqdm
+        from pico_gym.progress import progress_bar as bar
 
-        iterator = tqdm(seeds, desc=f"noise {noise}", leave=False)
+        iterator = bar(total=len(seeds), desc=f"noise {noise}", leave=False, iterable=seeds)
     for seed in iterator:
         obs, info = env.reset(seed=seed)
         steps = 0
