@@ -122,6 +122,13 @@ FEATURE_SETS: dict[str, dict[str, FeatureSet]] = {
             "with velocity servos they trace the previous command, and primitives that see them copy it",
             ((OBSERVATION, ("joint_pos", "key_vectors")), ("desired_goal", None), ("achieved_goal", None)),
         ),
+        "control-slots": FeatureSet(
+            "control-slots",
+            "the 'control' set with key_vectors as its slot field: slot-input primitives (`pretrain --primitive-inputs slot`) read "
+            "the joint angles, the task and its progress, and their own key's vector only",
+            ((OBSERVATION, ("joint_pos", "key_vectors")), ("desired_goal", None), ("achieved_goal", None)),
+            slots="key_vectors",
+        ),
         "full": FeatureSet(
             "full", "observation, achieved_goal and desired_goal", ((OBSERVATION, None), ("achieved_goal", None), ("desired_goal", None))
         ),
