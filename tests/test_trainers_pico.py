@@ -477,3 +477,16 @@ def test_slot_primitive_inputs_need_a_slot_field():
         PretrainConfig(primitive_inputs="digits")
     with pytest.raises(ValueError, match="slot field"):
         slot_inputs(ResolvedFeatures("paper", (("observation", 0, 5, "observation"),)), 2)
+
+
+def test_dial_control_slots_set_gives_each_slot_primitive_its_own_key_and_the_task():
+    from trainers.core.data import feature_set
+    from trainers.methods.library import slot_inputs
+
+    meta = {"obs_layout": [{"name": "joint_pos", "size": 9}, {"name": "key_vectors", "size": 30}, {"name": "joint_vel", "size": 9}]}
+    fs = ResolvedFeatures.resolve(feature_set("pico_gym/JacoDial-v0", "control-slots"), meta, goal_size=40)
+    plain = ResolvedFeatures.resolve(feature_set("pico_gym/JacoDial-v0", "control"), meta, goal_size=40)
+    assert fs.parts == plain.parts and fs.slot_range == (9, 39) and plain.slot_range is None
+    rows = slot_inputs(fs, 10)
+    shared = list(range(9)) + list(range(39, fs.size))  # joint angles, then the task and its progress
+    assert rows[3] == shared + [18, 19, 20] and all(len(r) == len(shared) + 3 for r in rows)
