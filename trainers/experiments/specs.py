@@ -88,8 +88,10 @@ class Context:
 
     def fit(self, env_id: str, method: str, seed: int, preset: str | None = None, library: Job | None = None, label: str | None = None,
             **config: Any) -> Job:
-        cfg = {**(get_preset(preset).fit if preset else {}), **config}
         cls = get_method(method).config_class
+        fields = {f.name for f in dataclasses.fields(cls)}
+        # a PICO preset given to another method (plain BC under the closed-loop presets): the settings it has (features, epochs)
+        cfg = {**{k: v for k, v in (get_preset(preset).fit if preset else {}).items() if k in fields}, **config}
         label = label or (preset or method)
         return Job.make("fit", f"{_short(env_id)}__{label}__s{seed}", {**self._base(env_id, seed), "method": method,
                                                                       "config": self._scaled(cls, cfg)}, library=library)
