@@ -17,18 +17,20 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
+import json
 import os
 import secrets
 import shutil
 import tempfile
 import time
 from pathlib import Path
-from typing import BinaryIO, Callable, Sequence
+from typing import Any, BinaryIO, Callable, Sequence
 
 __all__ = [
     "STALE_AFTER_S",
     "OutputError",
     "OutputLock",
+    "atomic_write_json",
     "atomic_write",
     "check_output_path",
     "check_writable_folder",
@@ -190,6 +192,12 @@ def atomic_write(target: str | os.PathLike, write: Callable[[BinaryIO], None], o
             os.unlink(tmp)
         raise
     return target
+
+
+def atomic_write_json(target: str | os.PathLike, data: Any, indent: int = 2, sort_keys: bool = True) -> Path:
+    """Write ``data`` as JSON text (``indent``, a final newline) with :func:`atomic_write`."""
+    text = json.dumps(data, indent=indent, sort_keys=sort_keys) + "\n"
+    return atomic_write(target, lambda fh: fh.write(text.encode()))
 
 
 def fallback_path(target: str | os.PathLike) -> Path:

@@ -326,10 +326,9 @@ def _check_json_output(args: argparse.Namespace) -> None:
 
 
 def _write_json(path: str, data: Any) -> None:
-    from pico_gym.files import atomic_write
+    from pico_gym.files import atomic_write_json
 
-    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
-    atomic_write(path, lambda fh: fh.write(text.encode()))
+    atomic_write_json(path, data)
 
 
 def cmd_eval(args: argparse.Namespace) -> int:

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -44,7 +43,7 @@ import numpy as np
 from pico_gym.datasets import DemoDataset, Episode, episode_seed, load_any, save
 from pico_gym.datasets.collect import EpisodeRecorder
 from pico_gym.datasets.format import OBS_KEYS
-from pico_gym.files import atomic_write
+from pico_gym.files import atomic_write_json
 from pico_gym.progress import progress_bar
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.config import config_from_dict
@@ -232,11 +231,6 @@ class DaggerRounds:
             raise ValueError(f"--takeover-threshold must be a finite number >= 0, got {self.takeover_threshold}")
 
 
-def _write_json(path: Path, data: Any) -> None:
-    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
-    atomic_write(path, lambda fh: fh.write(text.encode()))
-
-
 def _retrain(trained: TrainedModel, dataset: DemoDataset, data_path: Path, folder: Path) -> tuple[TrainedModel, dict[str, Any]]:
     """Train the checkpoint's method again, with its own settings, on ``dataset`` (saved at ``data_path``); a PICO model
     with a pretrained library gets its library pretrained again on the same data first (with the library's settings)."""
@@ -305,11 +299,11 @@ def dagger_rounds(checkpoint: str | Path, out: str | Path, settings: DaggerRound
         best, stale = (r, 0) if improved else (best, stale + 1)
         progress(f"dagger-rounds: round {r}: success {row['success_rate']:.1%} (learner alone in {info['learner_successes']} of "
                  f"{settings.episodes} DAgger episodes, {info['takeovers']} takeovers, {labels} expert labels so far)")
-        _write_json(out / "rounds.json", {"settings": dataclasses.asdict(settings), "rounds": rounds, "best": best})
+        atomic_write_json(out / "rounds.json", {"settings": dataclasses.asdict(settings), "rounds": rounds, "best": best})
         if stale >= settings.patience:
             break
     result = {"settings": dataclasses.asdict(settings), "rounds": rounds, "best": best, "seed": seed}
-    _write_json(out / "rounds.json", result)
+    atomic_write_json(out / "rounds.json", result)
     return result
 
 

@@ -33,14 +33,13 @@ them as the library's next version; when the count is 0, nothing is written.
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from pico_gym import datasets
-from pico_gym.files import atomic_write
+from pico_gym.files import atomic_write_json
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import make_splits
 from trainers.core.evaluation import predict_episodes
@@ -100,11 +99,6 @@ def _scores(trained: TrainedModel, episodes, loss: str) -> dict[str, Any]:
     won = np.concatenate([p["lam"].argmax(-1) for p in preds])
     shares = np.bincount(won, minlength=len(trained.primitive_names)) / max(len(won), 1)
     return {"val_mse": float(err.mean()), "shares": {n: float(s) for n, s in zip(trained.primitive_names, shares)}}
-
-
-def _write_json(path: Path, data: Any) -> None:
-    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
-    atomic_write(path, lambda fh: fh.write(text.encode()))
 
 
 def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, progress: Any = print) -> dict[str, Any]:
@@ -185,7 +179,7 @@ def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, p
         path = out / "library.pt"
         grown.save(path)
         result.update(library=str(path), new_names=names)
-    _write_json(out / "discovery.json", result)
+    atomic_write_json(out / "discovery.json", result)
     result["run"] = str(out)
     return result
 

@@ -45,7 +45,7 @@ import torch
 from torch import nn
 
 from pico_gym import datasets
-from pico_gym.files import atomic_write
+from pico_gym.files import atomic_write, atomic_write_json
 from pico_gym.progress import progress_bar
 from trainers.core.checkpoint import CheckpointError, TrainedModel, load_checkpoint
 from trainers.core.config import ConfigError, config_to_dict
@@ -296,8 +296,7 @@ class Run:
 
     def write_json(self, filename: str, data: Any) -> Path:
         self.start()
-        text = json.dumps(data, indent=2, sort_keys=True) + "\n"
-        return atomic_write(self.path / filename, lambda fh: fh.write(text.encode()))
+        return atomic_write_json(self.path / filename, data)
 
     @property
     def last(self) -> Path:

@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from pico_gym import datasets
-from pico_gym.files import atomic_write
+from pico_gym.files import atomic_write_json
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.config import config_from_dict
 from trainers.core.data import make_splits, pad_batch, sequence_data
@@ -129,7 +129,7 @@ def run_job(job: Job, store: str | Path, progress: bool = False) -> dict[str, An
         raise JobError(f"job {job.id} ({job.kind}) failed: {type(exc).__name__}: {exc}") from exc
     result = {"job": job.id, "kind": job.kind, "params": job.p, "inputs": {k: d.id for k, d in job.deps}, **out,
               "wall_s": round(time.perf_counter() - t0, 1)}
-    atomic_write(folder / "result.json", lambda f: f.write((json.dumps(result, indent=1) + "\n").encode()))
+    atomic_write_json(folder / "result.json", result, indent=1, sort_keys=False)
     return result
 
 

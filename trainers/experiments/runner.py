@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from pico_gym import datasets
-from pico_gym.files import atomic_write, sha256_file
+from pico_gym.files import atomic_write, atomic_write_json, sha256_file
 from pico_gym.progress import progress_bar
 from trainers.experiments.jobs import Job, job_result, run_job
 from trainers.experiments.specs import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table
@@ -206,7 +206,7 @@ def write_report(name: str, ctx: Context, jobs: dict[str, Job], store: Path, out
         w.writerows([[t.title] + [r.get(c, "") for c in t.columns] for r in t.rows])
     atomic_write(folder / "table.csv", lambda f: f.write(buf.getvalue().encode()))
     runs = [{"name": k, "job": j.id, "config": _run_config(results[k]), "result": results[k]} for k, j in jobs.items()]
-    atomic_write(folder / "runs.json", lambda f: f.write((json.dumps(runs, indent=1) + "\n").encode()))
+    atomic_write_json(folder / "runs.json", runs, indent=1, sort_keys=False)
     return text
 
 
