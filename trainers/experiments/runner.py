@@ -17,8 +17,9 @@ the same tables. ``--quick`` runs the whole sweep on tiny data in a few minutes:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import csv
+import dataclasses
+import fnmatch
 import io
 import json
 import multiprocessing as mp
@@ -260,8 +261,13 @@ def run_experiments(
     command: str = "pico-train experiment",
     seeds: list[int] | None = None,
     report_only: bool = False,
+    only: list[str] | None = None,
 ) -> dict[str, Any]:
-    """Run experiments ``names`` (``all`` = every one); returns ``{"tables": {name: markdown}, "failed": {job id: traceback}}``."""
+    """Run experiments ``names`` (``all`` = every one); returns ``{"tables": {name: markdown}, "failed": {job id: traceback}}``.
+
+    ``only``: shell patterns on the runs' names in the tables (``dial/pico/*``, ``taco-*/s0``); only the matching runs and
+    their inputs run, and the tables show every run complete so far.
+    """
     names = [n for n, e in EXPERIMENTS.items() if e.in_all] if "all" in names else names
     for n in names:
         if n not in EXPERIMENTS:
@@ -283,7 +289,10 @@ def run_experiments(
     envs = sorted({e for n in names for e in EXPERIMENTS[n].envs})
     ctx = Context(profile, ensure_datasets(profile, envs, data_dir, jobs, progress, collect=not report_only))
     named = {n: EXPERIMENTS[n].jobs(ctx) for n in names}
-    everything = _dependencies(j for js in named.values() for j in js.values())
+    chosen = [j for js in named.values() for k, j in js.items() if not only or any(fnmatch.fnmatchcase(k, pat) for pat in only)]
+    if only and not chosen:
+        raise ValueError(f"--only {' '.join(only)} matches no run of {', '.join(names)}; their runs are named like {', '.join(list(k for js in named.values() for k in js)[:3])}")
+    everything = _dependencies(chosen)
     complete_ids = {j.id for j in everything if job_result(store, j) is not None}
     complete = len(complete_ids)
     print(f"{', '.join(names)}: {len(everything)} runs, {complete} already complete; store {store}", flush=True)
@@ -359,13 +368,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, help="results folder (default results/, results-quick/ with --quick)")
     p.add_argument("--data-dir", default=None, help="where the datasets are (collected there when missing; default data/, OUT/data with --quick)")
     p.add_argument("--docs", default=None, help="also write each table into this markdown file, between <!-- experiment NAME --> markers")
+    p.add_argument("--only", nargs="+", default=None, metavar="PATTERN",
+                   help="run only the runs whose table names match one of these shell patterns (e.g. 'dial/pico/*'), and their inputs")
     p.add_argument("--report-only", action="store_true", help="run nothing: write the tables and figures of the runs complete so far")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (one line per finished run is still printed)")
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     r = run_experiments(args.names, "quick" if args.quick else "full", args.out, args.data_dir, args.jobs, args.backend, args.address, not args.no_progress, args.docs,
-                        seeds=args.seeds, report_only=args.report_only, command="pico-train experiment " + " ".join(a for a in (sys.argv[2:] if sys.argv[1:2] == ["experiment"] else args.names) if a != "--report-only"))
+                        seeds=args.seeds, report_only=args.report_only, only=args.only, command="pico-train experiment " + " ".join(a for a in (sys.argv[2:] if sys.argv[1:2] == ["experiment"] else args.names) if a != "--report-only"))
     for text in r["tables"].values():
         print(text)
     if r["failed"]:
