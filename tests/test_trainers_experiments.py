@@ -155,6 +155,22 @@ def test_a_resumed_sweep_runs_only_what_is_missing_and_gives_the_same_tables(qui
         assert (out / n / "table.csv").read_text() == before[n]
 
 
+def test_only_runs_the_matching_runs_and_their_inputs(quick, capsys):
+    out, _, _ = quick
+    runs = {x["name"]: x["job"] for x in json.loads((out / "husky-table" / "runs.json").read_text())}
+    for name in ("ctc-mlp/s1", "taco-mlp/s1"):  # two runs lost, as if killed
+        (out / "runs" / runs[name] / "result.json").unlink()
+    r = run_experiments(["husky-table"], profile="quick", out=out, jobs=1, progress=False, only=["ctc-*/s1"])
+    printed = capsys.readouterr().out
+    assert r["runs"] == 2 and f"done {runs['ctc-mlp/s1']}" in printed and printed.count("done ") == 1  # the lost CTC run only
+    assert not (out / "runs" / runs["taco-mlp/s1"] / "result.json").exists()
+    assert "9 of 10 runs complete" in (out / "husky-table" / "table.md").read_text()  # the table shows everything complete
+    with pytest.raises(ValueError, match="matches no run of husky-table; their runs are named like pico/s0"):
+        run_experiments(["husky-table"], profile="quick", out=out, progress=False, only=["dial/*"])
+    run_experiments(["husky-table"], profile="quick", out=out, jobs=1, progress=False)  # leave the module's sweep complete
+    assert (out / "runs" / runs["taco-mlp/s1"] / "result.json").exists()
+
+
 def test_ray_backend_gives_the_same_runs_as_the_local_pool(quick, tmp_path):
     pytest.importorskip("ray", reason="the Ray backend is the optional extra pico_gym[ray]; scripts/_venv.sh installs it for the tests")
     out, _, _ = quick
