@@ -171,6 +171,25 @@ def test_only_runs_the_matching_runs_and_their_inputs(quick, capsys):
     assert (out / "runs" / runs["taco-mlp/s1"] / "result.json").exists()
 
 
+def test_plan_counts_what_is_left_and_estimates_it_from_the_other_seeds(quick, capsys):
+    out, _, _ = quick
+    runs = {x["name"]: x for x in json.loads((out / "husky-table" / "runs.json").read_text())}
+    table = (out / "husky-table" / "table.md").read_text()
+    lost = out / "runs" / runs["taco-mlp/s1"]["job"] / "result.json"
+    kept = lost.read_text()
+    lost.unlink()
+    try:
+        r = run_experiments(["husky-table", "latent"], profile="quick", out=out, jobs=2, progress=False, plan_only=True)
+    finally:
+        lost.write_text(kept)
+    rows = {line.split(" | ")[0].strip("| "): line.split(" | ")[1:] for line in r["plan"].splitlines() if line.startswith("| ")}
+    est = runs["taco-mlp/s0"]["result"]["wall_s"] / 60  # the same run type on the other seed
+    assert rows["husky-table"][:3] == ["12", "11", "1"] and rows["latent"][2] == "0" and rows["all of them"][2] == "1"
+    assert rows["husky-table"][3] == f"{est:.1f}" and rows["husky-table"][4] == "0 |"
+    assert f"estimated wall time with --jobs 2: {est / 2:.1f} min" in r["plan"] and r["plan"] in capsys.readouterr().out
+    assert (out / "husky-table" / "table.md").read_text() == table  # nothing ran, nothing was rewritten
+
+
 def test_ray_backend_gives_the_same_runs_as_the_local_pool(quick, tmp_path):
     pytest.importorskip("ray", reason="the Ray backend is the optional extra pico_gym[ray]; scripts/_venv.sh installs it for the tests")
     out, _, _ = quick

@@ -28,6 +28,7 @@ import os
 import platform
 import re
 import signal
+import statistics
 import sys
 import time
 import traceback
@@ -142,7 +143,7 @@ def ensure_datasets(profile: Profile, envs: Iterable[str], data_dir: Path, worke
             if ds.env_id != env:
                 raise ValueError(f"{path}: a dataset of {ds.env_id!r}, the experiment needs {env!r}; move it away or pass another --data-dir")
         elif not collect:
-            raise FileNotFoundError(f"{path}: no dataset to report on (run the experiment without --report-only to collect it)")
+            raise FileNotFoundError(f"{path}: no dataset to report on (run the experiment without --report-only / --plan to collect it)")
         else:
             n = profile.episodes[env]
             print(f"collecting {n} demos of {env} -> {path} (seed 0)", flush=True)
@@ -180,6 +181,53 @@ def _timing(store: Path, jobs: list[Job]) -> tuple[float, float]:
             starts.append(end - wall)
             ends.append(end)
     return total, (max(ends) - min(starts)) if ends else 0.0
+
+
+def _run_type(label: str) -> str:
+    """A run's kind without its seed: ``husky__taco-rnn__s3`` -> ``husky__taco-rnn`` (rollouts keep ``__rollout``)."""
+    return re.sub(r"__s\d+$", "", label)
+
+
+def measured_run_times(store: Path) -> dict[str, list[float]]:
+    """Run time (s) of every complete run in ``store``, by run type (:func:`_run_type`)."""
+    times: dict[str, list[float]] = {}
+    for f in sorted(Path(store).glob("*/result.json")):
+        label = re.sub(r"__[0-9a-f]{10}$", "", f.parent.name)
+        wall = json.loads(f.read_text()).get("wall_s")
+        if wall is not None:
+            times.setdefault(_run_type(label), []).append(float(wall))
+    return times
+
+
+def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int) -> str:
+    """What is left to run, per experiment and in all, with run times estimated from the store's complete runs.
+
+    A pending run's estimate is the median run time of the complete runs of its type (the same settings on
+    other seeds), else of the nearest measured type it extends (``husky__expert_drop`` -> ``husky__expert``, a
+    disturbed rollout -> the undisturbed one); types with neither are listed as unmeasured. Runs shared by experiments count
+    once in the total. The wall-time estimate is run time / ``jobs`` (runs at once, one CPU core each).
+    """
+    measured = {t: statistics.median(v) for t, v in measured_run_times(store).items()}
+
+    def time_of(t: str) -> float | None:
+        while t not in measured and "_" in t.strip("_"):
+            t = t.rsplit("_", 1)[0].rstrip("_")
+        return measured.get(t)
+
+    groups = {n: _dependencies(js.values()) for n, js in named.items()}
+    groups["all of them"] = _dependencies(j for js in named.values() for j in js.values())
+    lines = [f"plan (store {store}): a pending run's time is the median of the complete runs of its type (other seeds, or the "
+             "nearest measured type it extends)", "",
+             "| experiment | runs | complete | to run | estimated run time (min) | of them unmeasured |", "|---|---|---|---|---|---|"]
+    for name, group in groups.items():
+        todo = [_run_type(j.label) for j in group if job_result(store, j) is None]
+        est = sum(time_of(t) or 0.0 for t in todo) / 60
+        lines.append(f"| {name} | {len(group)} | {len(group) - len(todo)} | {len(todo)} | {est:.1f} | {sum(time_of(t) is None for t in todo)} |")
+    unmeasured = sorted({t for t in todo if time_of(t) is None})  # the last group: all of them
+    lines += ["", f"estimated wall time with --jobs {jobs}: {est / jobs:.1f} min, plus the unmeasured runs"]
+    if unmeasured:
+        lines.append("unmeasured run types (no complete run yet): " + ", ".join(unmeasured))
+    return "\n".join(lines)
 
 
 def write_report(name: str, ctx: Context, jobs: dict[str, Job], store: Path, out: Path, command: str) -> str:
@@ -262,11 +310,13 @@ def run_experiments(
     seeds: list[int] | None = None,
     report_only: bool = False,
     only: list[str] | None = None,
+    plan_only: bool = False,
 ) -> dict[str, Any]:
     """Run experiments ``names`` (``all`` = every one); returns ``{"tables": {name: markdown}, "failed": {job id: traceback}}``.
 
     ``only``: shell patterns on the runs' names in the tables (``dial/pico/*``, ``taco-*/s0``); only the matching runs and
-    their inputs run, and the tables show every run complete so far.
+    their inputs run, and the tables show every run complete so far. ``plan_only``: run nothing and write nothing;
+    print (and return as ``"plan"``) what is left to run, with run times estimated from the store (:func:`plan`).
     """
     names = [n for n, e in EXPERIMENTS.items() if e.in_all] if "all" in names else names
     for n in names:
@@ -287,12 +337,17 @@ def run_experiments(
     store = out / "runs"
     t0 = time.perf_counter()
     envs = sorted({e for n in names for e in EXPERIMENTS[n].envs})
-    ctx = Context(profile, ensure_datasets(profile, envs, data_dir, jobs, progress, collect=not report_only))
+    ctx = Context(profile, ensure_datasets(profile, envs, data_dir, jobs, progress, collect=not (report_only or plan_only)))
     named = {n: EXPERIMENTS[n].jobs(ctx) for n in names}
     chosen = [j for js in named.values() for k, j in js.items() if not only or any(fnmatch.fnmatchcase(k, pat) for pat in only)]
     if only and not chosen:
         raise ValueError(f"--only {' '.join(only)} matches no run of {', '.join(names)}; their runs are named like {', '.join(list(k for js in named.values() for k in js)[:3])}")
     everything = _dependencies(chosen)
+    if plan_only:
+        ids = {j.id for j in chosen}
+        text = plan({n: {k: j for k, j in js.items() if j.id in ids} for n, js in named.items()}, store, jobs)
+        print(text, flush=True)
+        return {"plan": text, "tables": {}, "failed": {}, "runs": len(everything)}
     complete_ids = {j.id for j in everything if job_result(store, j) is not None}
     complete = len(complete_ids)
     print(f"{', '.join(names)}: {len(everything)} runs, {complete} already complete; store {store}", flush=True)
@@ -370,13 +425,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--docs", default=None, help="also write each table into this markdown file, between <!-- experiment NAME --> markers")
     p.add_argument("--only", nargs="+", default=None, metavar="PATTERN",
                    help="run only the runs whose table names match one of these shell patterns (e.g. 'dial/pico/*'), and their inputs")
+    p.add_argument("--plan", action="store_true", help="run nothing: print the runs left to do and their estimated run time (from the complete runs of the same kind)")
     p.add_argument("--report-only", action="store_true", help="run nothing: write the tables and figures of the runs complete so far")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (one line per finished run is still printed)")
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     r = run_experiments(args.names, "quick" if args.quick else "full", args.out, args.data_dir, args.jobs, args.backend, args.address, not args.no_progress, args.docs,
-                        seeds=args.seeds, report_only=args.report_only, only=args.only, command="pico-train experiment " + " ".join(a for a in (sys.argv[2:] if sys.argv[1:2] == ["experiment"] else args.names) if a != "--report-only"))
+                        seeds=args.seeds, report_only=args.report_only, only=args.only, plan_only=args.plan, command="pico-train experiment " + " ".join(a for a in (sys.argv[2:] if sys.argv[1:2] == ["experiment"] else args.names) if a != "--report-only"))
     for text in r["tables"].values():
         print(text)
     if r["failed"]:
