@@ -89,6 +89,37 @@ class StackedMLP(nn.Module):
             h = torch.baddbmm(b[idx][:, None, :], torch.relu(h), W[idx])
         return h.reshape(B, L, T, self.out_size).transpose(1, 2)
 
+    def forward_own(self, x: torch.Tensor, which: torch.Tensor) -> torch.Tensor:
+        """Row ``i`` of ``x`` ``(N, in)`` through network ``which[i]`` only: ``(N, out)``.
+
+        Equals ``forward(x)[arange(N), which]`` (to float rounding) at about ``1 / K``
+        of its cost: the rows are grouped by network and each network present runs once on its own rows
+        (library pretraining, where every step trains only its own primitive).
+        """
+        n = x.shape[0]
+        if which.shape != (n,):
+            raise ValueError(f"which must give one network per row: shape ({n},), got {tuple(which.shape)}")
+        if n == 0:
+            return x.new_zeros(0, self.out_size)
+        order = torch.argsort(which, stable=True)
+        counts = torch.bincount(which, minlength=self.num).tolist()
+        rows = x[order]
+        weights = [W.unbind(0) for W in self.weights]  # unbind once: one gradient per parameter, not one per network
+        biases = [b.unbind(0) for b in self.biases]
+        cols = None if self.inputs is None else self._inputs.reshape(self.num, -1)
+        outs, start = [], 0
+        for k, c in enumerate(counts):
+            if c == 0:
+                continue
+            h = rows[start:start + c]
+            if cols is not None:
+                h = h.index_select(1, cols[k])
+            for layer, (W, b) in enumerate(zip(weights, biases)):
+                h = torch.addmm(b[k], torch.relu(h) if layer else h, W[k])
+            outs.append(h)
+            start += c
+        return torch.cat(outs)[torch.argsort(order)]
+
     @classmethod
     def concat(cls, parts: Sequence["StackedMLP"]) -> "StackedMLP":
         """One StackedMLP holding copies of every network of ``parts``, in order (all share sizes and read the whole input)."""

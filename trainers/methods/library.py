@@ -62,8 +62,8 @@ class PretrainConfig(TrainConfig):
 
 
 def own_primitive_actions(net: StackedMLP, s: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """Each step's action from its own primitive: ``net(s)[i, y[i]]``."""
-    return net(s)[torch.arange(len(y)), y]
+    """Each step's action from its own primitive: ``net(s)[i, y[i]]`` (computed for that primitive only)."""
+    return net.forward_own(s, y)
 
 
 def balanced_primitive_mse(net: StackedMLP, s: torch.Tensor, a: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
