@@ -4,7 +4,9 @@ Prints timesteps per second of one forward+backward+Adam step over truncated
 BPTT windows (Husky-like shapes by default: 52 state features, 7-D actions,
 3 primitives, 8 episodes x 200-step windows), the PICO/BC ratio (target <= 1.5),
 the per-step latency of ``PicoPolicy.predict`` for one env (target well under 1 ms), and the speed of the
-bidirectional (offline) encoder, ``trainers.core.nets.BidirectionalRNN`` against torch's GRU on packed sequences.
+bidirectional (offline) encoder, ``trainers.core.nets.BidirectionalRNN`` against torch's GRU on packed sequences, and
+one library-pretraining step (each step through its own primitive, ``StackedMLP.forward_own``) against computing every
+primitive on every step and keeping its own (the code before ``forward_own``), for the Husky's 3 and the dial's 10 primitives.
 ``--methods`` adds one forward+backward+Adam pass of each registered method's own loss with its
 default sizes (TACO and CTC on whole episodes, as they train; PICO and BC in windows), in steps per
 second and as a ratio to PICO's, measured in the same run.
@@ -163,6 +165,30 @@ def bidirectional_speed(batch: int = 160, length: int = 300, size: int = 64, rep
     return times[0], times[1]
 
 
+def library_step_speed(K: int, F: int, A: int, hidden, steps: int = 256, repeats: int = 20) -> tuple[float, float]:
+    """Seconds per pretraining step (loss, backward, Adam) of ``K`` primitives on a ``steps``-step batch: own network only, all K then gather."""
+    from trainers.core.nets import StackedMLP
+
+    g = torch.Generator().manual_seed(0)
+    net = StackedMLP(K, F, hidden, A)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    x, a = torch.randn(steps, F, generator=g), torch.randn(steps, A, generator=g)
+    y = torch.randint(0, K, (steps,), generator=g)
+    rows = torch.arange(steps)
+    variants = {"own": lambda: net.forward_own(x, y), "all": lambda: net(x)[rows, y]}
+    best = {}
+    for _ in range(3):  # interleaved rounds, best of each
+        for name, fn in variants.items():
+            t0 = time.perf_counter()
+            for _ in range(repeats):
+                loss = ((fn() - a) ** 2).mean()
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+            best[name] = min(best.get(name, float("inf")), (time.perf_counter() - t0) / repeats)
+    return best["own"], best["all"]
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", default=None, help="use this dataset's train split (default: random Husky-shaped tensors)")
@@ -223,6 +249,10 @@ def main() -> None:
     ours, packed = bidirectional_speed()
     print(f"bidirectional GRU, 160 ragged sequences x <= 300 steps, forward+backward: BidirectionalRNN {ours:.3f} s, "
           f"torch packed {packed:.3f} s, ratio packed/ours {packed / ours:.1f}")
+    for name, K, F, A in (("Husky", 3, 52, 7), ("dial", 10, 48, 9)):
+        own, every = library_step_speed(K, F, A, args.primitive_hidden)
+        print(f"library pretraining step, {name} ({K} primitives, 256 steps): own network {own * 1e3:.1f} ms, "
+              f"all {K} then gather {every * 1e3:.1f} ms, ratio {every / own:.1f}x")
 
 
 if __name__ == "__main__":
