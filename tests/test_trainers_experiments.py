@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
 from pico_gym import datasets
 from trainers.cli import main as cli_main
@@ -53,8 +54,14 @@ def test_run_job_saves_its_result_once_and_reruns_an_interrupted_folder(tmp_path
     assert run_job(job, tmp_path / "store") == r and not calls  # complete: not run again
     (tmp_path / "store" / job.id / "result.json").unlink()  # as a killed run leaves it: a folder without a result
     (tmp_path / "store" / job.id / "stale").write_text("x")
-    run_job(job, tmp_path / "store")
-    assert len(calls) == 1 and not (tmp_path / "store" / job.id / "stale").exists()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        monkeypatch.setitem(jobs_mod._KINDS, "fit", lambda *a: calls.append(torch.get_num_threads()) or {"test": {}})
+        run_job(job, tmp_path / "store")
+    finally:
+        torch.set_num_threads(threads)
+    assert calls == [1] and not (tmp_path / "store" / job.id / "stale").exists()  # rerun, on 1 torch thread
 
 
 def test_a_job_whose_input_has_not_run_is_refused(tmp_path):

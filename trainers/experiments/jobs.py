@@ -102,11 +102,17 @@ def job_result(store: Path, job: Job) -> dict[str, Any] | None:
     return json.loads(f.read_text()) if f.is_file() else None
 
 
+#: torch threads of every job (rollouts and experts included; the training configs say the same)
+JOB_THREADS = 1
+
+
 def run_job(job: Job, store: str | Path, progress: bool = False) -> dict[str, Any]:
     """Run ``job`` (unless complete) in ``store/<job.id>/`` and return its result.
 
     Its dependencies must be complete. A folder without ``result.json`` is the
-    remains of an interrupted run: it is removed first.
+    remains of an interrupted run: it is removed first. Every job runs with 1 torch thread (training jobs set
+    it from their config too): the runner runs ``--jobs`` of them at once, one per core, and a rollout's
+    per-step forward passes are far slower with threads that wait on each other.
     """
     store = Path(store)
     done = job_result(store, job)
@@ -123,6 +129,7 @@ def run_job(job: Job, store: str | Path, progress: bool = False) -> dict[str, An
             raise JobError(f"job {job.id}: its input {name!r} ({d.id}) has not run")
         inputs[name] = r
     t0 = time.perf_counter()
+    torch.set_num_threads(JOB_THREADS)
     try:
         out = _KINDS[job.kind](job.p, inputs, store, job.id, progress)
     except Exception as exc:
