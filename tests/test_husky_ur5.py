@@ -83,6 +83,29 @@ def test_expert_recovers_when_the_cube_is_taken_away(env):
     assert success
 
 
+def test_a_fresh_expert_shadowing_mid_task_finds_the_phase_from_the_observation(env):
+    """An expert that did not drive the arm (DAgger, traces) labels a grasp in progress grasp and a lifted cube lift."""
+    driver = pico_gym.make_expert(env)
+    obs, _ = env.reset(seed=3)
+    grasping = lifting = None
+    for _ in range(3000):
+        action, phase = driver.act(obs)
+        if phase == GRASP and driver.grasp_steps == 30:
+            grasping = obs
+        cube_z = obs["observation"][driver.layout["cube_pos"]][2]
+        if phase == LIFT and cube_z > env.unwrapped.table_top_z + env.unwrapped.cube_half_size + 0.03:
+            lifting = obs
+            break
+        obs, *_ = env.step(action)
+    assert grasping is not None and lifting is not None
+    for state, labels in ((grasping, [GRASP, GRASP]), (lifting, [GRASP, LIFT])):
+        shadow = pico_gym.make_expert(env)  # starts in reach, as when it shadows another controller
+        assert [shadow.act(state)[1] for _ in labels] == labels
+    opened = {k: v.copy() for k, v in grasping.items()}  # the same state with the fingers wide open: still reach
+    opened["observation"][driver.layout["gripper_opening"]] = 0.085
+    assert pico_gym.make_expert(env).act(opened)[1] == REACH
+
+
 def test_expert_acts_from_its_own_kinematics(env):
     expert = pico_gym.make_expert(env)
     assert isinstance(expert, HuskyUR5Expert)

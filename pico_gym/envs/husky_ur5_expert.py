@@ -24,6 +24,12 @@ Phases (labels index ``primitive_names``):
 * ``grasp`` (1): hold still at the cube and close until the fingers stop on it.
 * ``lift`` (2): carry the cube to the goal.
 
+Shadowing (the expert labelling another controller's states: DAgger, closed-loop traces): the phase also
+follows the observation where that controller got ahead of it: fingers closing around the cube send
+``reach`` to ``grasp``, and a cube already lifted in closed fingers sends ``grasp`` to ``lift`` at once.
+In the expert's own episodes neither fires (its reach keeps the gripper open, its grasp the cube on the
+table), so its demonstrations are unchanged.
+
 Recovery: a grasp that closes on nothing, or a cube that leaves the fingers
 during lift, sends the expert back to ``reach`` (so does the env's
 ``disturbance="drop"``). A cube that moves during the reach (``"cube_shift"``)
@@ -114,6 +120,7 @@ class HuskyUR5Expert(ScriptedExpert):
         self._jacr = np.zeros((3, self.model.nv))
         self.dt = e.dt
         self.cube_width = 2.0 * e.cube_half_size
+        self._cube_rest_z = e.table_top_z + e.cube_half_size  # the cube's centre height on the table
         # steady-state servo lag per unit joint speed (s): (servo kv + joint damping) / kp
         gain = self.model.actuator_gainprm[:6, 0]
         self._servo_lag = (-self.model.actuator_biasprm[:6, 2] + self.model.dof_damping[self._dof_idx]) / gain
@@ -157,15 +164,21 @@ class HuskyUR5Expert(ScriptedExpert):
         xy_err = float(np.linalg.norm(grasp_point[:2] - grip[:2]))
 
         # ---- phase transitions (from observed conditions) ----
+        around_cube = np.linalg.norm(rel) < 0.02 and self.cube_width - 0.015 <= opening < self.cube_width + 0.01
         if self.phase == REACH:
             if self.descending and xy_err < 0.01 and abs(grasp_point[2] - grip[2]) < 0.008:
                 self.phase, self.grasp_steps = GRASP, 0
+            elif around_cube:
+                # the fingers are already closing on the cube, brought there by another controller (shadowing a
+                # learner: DAgger, traces); the expert's own reach keeps the gripper open, so this never fires there
+                self.phase, self.grasp_steps = GRASP, 0
         elif self.phase == GRASP:
             self.grasp_steps += 1
+            held = opening < self.cube_width + 0.004 and abs(opening_vel) < 0.01
             if opening < self.cube_width - 0.015 or np.linalg.norm(rel) > 0.03:
                 self._back_to_reach()  # closed on nothing, or pushed the cube away
-            elif self.grasp_steps >= self.min_grasp_steps and opening < self.cube_width + 0.004 and abs(opening_vel) < 0.01:
-                self.phase = LIFT
+            elif held and (self.grasp_steps >= self.min_grasp_steps or cube[2] > self._cube_rest_z + 0.01):
+                self.phase = LIFT  # a firm grasp (or, shadowing, a cube already lifted in the fingers): lift
         elif self.phase == LIFT:
             if opening < self.cube_width - 0.015 or np.linalg.norm(rel) > 0.035:
                 self._back_to_reach()  # the cube slipped out
