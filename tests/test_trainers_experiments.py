@@ -186,15 +186,19 @@ def test_plan_counts_what_is_left_and_estimates_it_from_the_other_seeds(quick, c
     kept = lost.read_text()
     lost.unlink()
     try:
-        r = run_experiments(["husky-table", "latent"], profile="quick", out=out, jobs=2, progress=False, plan_only=True)
+        r = run_experiments(["husky-table", "latent"], profile="quick", out=out, jobs=2, progress=False, plan_only=True,
+                            docs=out / "plan.md")
     finally:
         lost.write_text(kept)
     rows = {line.split(" | ")[0].strip("| "): line.split(" | ")[1:] for line in r["plan"].splitlines() if line.startswith("| ")}
     est = runs["taco-mlp/s0"]["result"]["wall_s"] / 60  # the same run type on the other seed
-    assert rows["husky-table"][:3] == ["12", "11", "1"] and rows["latent"][2] == "0" and rows["all of them"][2] == "1"
-    assert rows["husky-table"][3] == f"{est:.1f}" and rows["husky-table"][4] == "0 |"
+    assert rows["husky-table"][:2] == ["12", "11"] and rows["husky-table"][3] == "1" and rows["latent"][3] == "0" and rows["all of them"][3] == "1"
+    spent = sum(x["result"]["wall_s"] for x in runs.values() if x["name"] != "taco-mlp/s1") / 60  # + the 2 libraries
+    assert float(rows["husky-table"][2]) >= round(spent, 1) - 0.05
+    assert rows["husky-table"][4] == f"{est:.1f}" and rows["husky-table"][5] == "0 |"
     assert f"estimated wall time with --jobs 2: {est / 2:.1f} min" in r["plan"] and r["plan"] in capsys.readouterr().out
-    assert (out / "husky-table" / "table.md").read_text() == table  # nothing ran, nothing was rewritten
+    assert (out / "husky-table" / "table.md").read_text() == table  # nothing ran, no table was rewritten
+    assert r["plan"] in (out / "plan.md").read_text() and "<!-- experiment plan -->" in (out / "plan.md").read_text()
 
 
 def test_ray_backend_gives_the_same_runs_as_the_local_pool(quick, tmp_path):

@@ -218,13 +218,18 @@ def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int) -> str:
     groups["all of them"] = _dependencies(j for js in named.values() for j in js.values())
     lines = [f"plan (store {store}): a pending run's time is the median of the complete runs of its type (other seeds, or the "
              "nearest measured type it extends)", "",
-             "| experiment | runs | complete | to run | estimated run time (min) | of them unmeasured |", "|---|---|---|---|---|---|"]
+             "| experiment | runs | complete | their run time (min) | to run | estimated run time (min) | of them unmeasured |",
+             "|---|---|---|---|---|---|---|"]
     for name, group in groups.items():
-        todo = [_run_type(j.label) for j in group if job_result(store, j) is None]
+        results = [job_result(store, j) for j in group]
+        todo = [_run_type(j.label) for j, r in zip(group, results) if r is None]
+        spent = sum(float(r.get("wall_s", 0.0)) for r in results if r is not None) / 60
         est = sum(time_of(t) or 0.0 for t in todo) / 60
-        lines.append(f"| {name} | {len(group)} | {len(group) - len(todo)} | {len(todo)} | {est:.1f} | {sum(time_of(t) is None for t in todo)} |")
+        lines.append(f"| {name} | {len(group)} | {len(group) - len(todo)} | {spent:.1f} | {len(todo)} | {est:.1f} | "
+                     f"{sum(time_of(t) is None for t in todo)} |")
     unmeasured = sorted({t for t in todo if time_of(t) is None})  # the last group: all of them
-    lines += ["", f"estimated wall time with --jobs {jobs}: {est / jobs:.1f} min, plus the unmeasured runs"]
+    lines += ["", f"estimated wall time with --jobs {jobs}: {est / jobs:.1f} min, plus the unmeasured runs "
+              f"(the whole sweep from nothing: {(spent + est) / jobs:.1f} min plus those)"]
     if unmeasured:
         lines.append("unmeasured run types (no complete run yet): " + ", ".join(unmeasured))
     return "\n".join(lines)
@@ -315,8 +320,9 @@ def run_experiments(
     """Run experiments ``names`` (``all`` = every one); returns ``{"tables": {name: markdown}, "failed": {job id: traceback}}``.
 
     ``only``: shell patterns on the runs' names in the tables (``dial/pico/*``, ``taco-*/s0``); only the matching runs and
-    their inputs run, and the tables show every run complete so far. ``plan_only``: run nothing and write nothing;
-    print (and return as ``"plan"``) what is left to run, with run times estimated from the store (:func:`plan`).
+    their inputs run, and the tables show every run complete so far. ``plan_only``: run nothing and write no
+    table; print (and return as ``"plan"``) what is left to run, with run times estimated from the store (:func:`plan`),
+    and with ``docs`` write it there between ``<!-- experiment plan -->`` markers.
     """
     names = [n for n, e in EXPERIMENTS.items() if e.in_all] if "all" in names else names
     for n in names:
@@ -347,6 +353,8 @@ def run_experiments(
         ids = {j.id for j in chosen}
         text = plan({n: {k: j for k, j in js.items() if j.id in ids} for n, js in named.items()}, store, jobs)
         print(text, flush=True)
+        if docs is not None:  # the plan's block: `<!-- experiment plan -->`
+            update_docs(Path(docs), "plan", f"`{command} --plan`, on {machine()}:\n\n{text}\n", out)
         return {"plan": text, "tables": {}, "failed": {}, "runs": len(everything)}
     complete_ids = {j.id for j in everything if job_result(store, j) is not None}
     complete = len(complete_ids)
@@ -432,7 +440,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     r = run_experiments(args.names, "quick" if args.quick else "full", args.out, args.data_dir, args.jobs, args.backend, args.address, not args.no_progress, args.docs,
-                        seeds=args.seeds, report_only=args.report_only, only=args.only, plan_only=args.plan, command="pico-train experiment " + " ".join(a for a in (sys.argv[2:] if sys.argv[1:2] == ["experiment"] else args.names) if a != "--report-only"))
+                        seeds=args.seeds, report_only=args.report_only, only=args.only, plan_only=args.plan, command="pico-train experiment " + " ".join(a for a in (sys.argv[2:] if sys.argv[1:2] == ["experiment"] else args.names) if a not in ("--report-only", "--plan")))
     for text in r["tables"].values():
         print(text)
     if r["failed"]:
