@@ -216,18 +216,18 @@ def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int) -> str:
 
     groups = {n: _dependencies(js.values()) for n, js in named.items()}
     groups["all of them"] = _dependencies(j for js in named.values() for j in js.values())
+    pending = {j.id: _run_type(j.label) for j in groups["all of them"] if job_result(store, j) is None}  # each result read once
     lines = [f"plan (store {store}): a pending run's time is the median of the complete runs of its type (other seeds, or the "
              "nearest measured type it extends)", "",
              "| experiment | runs | complete | their run time (min) | to run | estimated run time (min) | of them unmeasured |",
              "|---|---|---|---|---|---|---|"]
     for name, group in groups.items():
-        results = [job_result(store, j) for j in group]
-        todo = [_run_type(j.label) for j, r in zip(group, results) if r is None]
-        spent = sum(float(r.get("wall_s", 0.0)) for r in results if r is not None) / 60
+        todo = [pending[j.id] for j in group if j.id in pending]
+        spent = _timing(store, [j for j in group if j.id not in pending])[0] / 60
         est = sum(time_of(t) or 0.0 for t in todo) / 60
         lines.append(f"| {name} | {len(group)} | {len(group) - len(todo)} | {spent:.1f} | {len(todo)} | {est:.1f} | "
                      f"{sum(time_of(t) is None for t in todo)} |")
-    unmeasured = sorted({t for t in todo if time_of(t) is None})  # the last group: all of them
+    unmeasured = sorted({t for t in pending.values() if time_of(t) is None})
     lines += ["", f"estimated wall time with --jobs {jobs}: {est / jobs:.1f} min, plus the unmeasured runs "
               f"(the whole sweep from nothing: {(spent + est) / jobs:.1f} min plus those)"]
     if unmeasured:
