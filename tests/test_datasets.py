@@ -308,3 +308,24 @@ def test_collect_into_a_log_file_writes_a_few_bar_frames_not_one_per_demo(tmp_pa
     frames = [f for f in log.getvalue().replace("\r", "\n").splitlines() if f.strip()]
     assert 1 <= len(frames) <= 4, frames
     assert "200/200" in frames[-1]
+
+
+def test_cli_collect_under_a_disturbance_and_with_the_envs_default_episode_count(tmp_path, capsys, monkeypatch):
+    """``collect --disturbance`` records demos under the env option (kept in the metadata, so replays use it);
+    without ``--episodes`` the env's default count is collected (it used to crash the free-space check)."""
+    from pico_gym import datasets
+    from trainers.cli import main
+
+    out = tmp_path / "imp.npz"
+    assert main(["collect", DIAL, "--episodes", "2", "--disturbance", "impulse", "--out", str(out)]) == 0
+    ds = datasets.load(out)
+    assert ds.metadata["env_kwargs"] == {"disturbance": "impulse"} and len(ds) == 2
+    capsys.readouterr()
+    assert main(["collect", DIAL, "--episodes", "2", "--disturbance", "drop", "--out", str(tmp_path / "bad.npz")]) == 2
+    assert "--disturbance: pico_gym/JacoDial-v0 offers ['none', 'impulse', 'reshuffle'], got 'drop'" in capsys.readouterr().err
+    assert not (tmp_path / "bad.npz").exists()
+
+    real = datasets.defaults_for
+    monkeypatch.setattr(datasets, "defaults_for", lambda env_id: {**real(env_id), "episodes": 2})
+    assert main(["collect", DIAL, "--out", str(tmp_path / "default.npz")]) == 0
+    assert len(datasets.load(tmp_path / "default.npz")) == 2

@@ -189,6 +189,9 @@ BAD_INPUTS: list[Bad] = [
     Bad("rollout-library", "rollout of a primitive library", ValueError, "is a primitive library", lambda c: ["rollout", str(c.dial_lib), "--episodes", "1"]),
     Bad("rollout-synthetic-env", "rollout of a model of the env-free synthetic dataset", ValueError,
         f"was trained on '{SYN_ENV}', not a pico_gym env: rollout runs the policy in its env", lambda c: ["rollout", str(c.syn_run), "--episodes", "1"]),
+    Bad("rollout-disturbance-of-the-other-env", "rollout --disturbance drop on the dial (a Husky disturbance)", ValueError,
+        "--disturbance: pico_gym/JacoDial-v0 offers ['none', 'impulse', 'reshuffle'], got 'drop'",
+        lambda c: ["rollout", str(c.dial_bc), "--episodes", "1", "--disturbance", "drop"]),
     Bad("rollout-json-folder-is-a-file", "rollout --json FILE/r.json", OutputError, "is not a folder",
         lambda c: ["rollout", str(c.dial_bc), "--json", str(c.syn / "r.json")]),
     # training configs (TrainConfig.__post_init__, and each method's own)

@@ -118,8 +118,11 @@ def test_quick_closed_loop_runs_the_expert_on_the_same_episodes_and_it_succeeds(
     assert rows[("husky", "scripted expert")][3] == "100.0 +- 0.0%" and rows[("dial", "scripted expert")][3] == "100.0 +- 0.0%"
     assert {p for _, p in rows} == {"scripted expert", "PICO (husky-closed-loop)", "PICO (dial-closed-loop)", "TACO (MLP)", "plain BC (GRU, control features)"}
     disturbed = {(row[1], row[2]): row for row in _csv(out / "disturbances" / "table.csv")[1:]}
-    assert {e for e, _ in disturbed} == {"husky/cube_shift", "husky/drop", "dial/impulse", "dial/reshuffle"}
-    assert all(disturbed[(e, "scripted expert")][3] == "100.0 +- 0.0%" for e, _ in disturbed)  # the closed-loop experts recover
+    assert {e for e, _ in disturbed} == {"husky", "husky/cube_shift", "husky/drop", "dial/impulse", "dial/reshuffle"}
+    assert all(disturbed[(e, "scripted expert")][3] == "100.0 +- 0.0%" for e, _ in disturbed if e != "husky")  # the closed-loop experts recover
+    # PICO trained on demos collected under `drop` (the expert's recoveries), undisturbed and under each Husky disturbance
+    recovery = "PICO (husky-closed-loop) trained on drop demos"
+    assert {e for e, p in disturbed if p == recovery} == {"husky", "husky/cube_shift", "husky/drop"} and [p for e, p in disturbed if e == "husky"] == [recovery]
     # the disturbed rollouts reuse the closed-loop table's trained policies (same fit jobs), on the same env seeds
     runs = {x["name"]: x["result"] for x in json.loads((out / "disturbances" / "runs.json").read_text())}
     plain = {x["name"]: x["result"] for x in json.loads((out / "closed-loop" / "runs.json").read_text())}
@@ -128,6 +131,14 @@ def test_quick_closed_loop_runs_the_expert_on_the_same_episodes_and_it_succeeds(
     trace = runs["husky/drop/pico/s0"]["trace"]  # PICO's primitive and the shadowing expert's label at every step of one episode
     assert len(trace["policy"]) == len(trace["expert"]) > 0 and set(trace["policy"]) <= {0, 1, 2} and trace["primitive_names"] == ["reach", "grasp", "lift"]
     assert "trace" not in runs["husky/drop/pico/s1"] and "trace" not in plain["husky/pico/s0"]
+    fit = json.loads((out / "runs" / runs["husky/pico-drop-demos/s0"]["inputs"]["fit"] / "result.json").read_text())
+    drop_demos = datasets.load(fit["params"]["data"])
+    assert Path(fit["params"]["data"]).name == "husky_drop_quick.npz" and drop_demos.metadata["env_kwargs"] == {"disturbance": "drop"}
+    assert len(drop_demos) == len(datasets.load(out / "data" / "husky_quick.npz"))  # as many demos as the undisturbed set
+    # the same model under each setting; undisturbed said explicitly, or its env would inherit its demos' `drop`
+    assert runs["husky/pico-drop-demos/s0"]["params"]["env_kwargs"] == {"disturbance": None}
+    assert runs["husky/drop/pico-drop-demos/s0"]["params"]["env_kwargs"] == {"disturbance": "drop"} and runs["husky/drop/pico-drop-demos/s0"]["trace"]
+    assert len({runs[f"{t}/pico-drop-demos/s0"]["inputs"]["fit"] for t in ("husky", "husky/cube_shift", "husky/drop")}) == 1
 
 
 def test_shared_runs_run_once(quick):
@@ -299,3 +310,15 @@ def test_the_main_job_prints_pico_taco_and_ctc_side_by_side_with_closed_loop(tmp
     assert "- (not a policy)" in report and "closed-loop success" in report
     assert f"figure: {tmp_path}/demo/label_traces.png" in report and (tmp_path / "demo" / "label_traces.png").read_bytes()[:8] == PNG
     assert (tmp_path / "data" / "husky_demo.npz").is_file()
+
+
+def test_a_dataset_collected_under_other_env_options_is_refused(tmp_path):
+    """The file of a data key with a disturbance must hold demos collected under it (and the plain one, undisturbed demos)."""
+    from trainers.experiments.runner import ensure_datasets
+    from trainers.experiments.specs import DIAL, PROFILES, data_key
+
+    datasets.save(datasets.collect(DIAL, episodes=1, seed=0), tmp_path / "dial_impulse_quick.npz")
+    with pytest.raises(ValueError, match=r"dial_impulse_quick.npz: demos of 'pico_gym/JacoDial-v0' \{\}, the experiment needs .* \{'disturbance': 'impulse'\}"):
+        ensure_datasets(PROFILES["quick"], [data_key(DIAL, "impulse")], tmp_path, 1, False)
+    (tmp_path / "dial_impulse_quick.npz").rename(tmp_path / "dial_quick.npz")
+    assert ensure_datasets(PROFILES["quick"], [DIAL], tmp_path, 1, False)[DIAL].demos == 1

@@ -88,14 +88,28 @@ def _dataset_output(args: argparse.Namespace, env_id: str, extra_bytes: int = 0)
         yield
 
 
-def cmd_collect(args: argparse.Namespace) -> int:
+def _disturbance_kwargs(env_id: str, name: str | None) -> dict:
+    """The env keyword arguments of ``--disturbance``: none given: ``{}``; ``none``: ``{"disturbance": None}``
+    (undisturbed, also for a model trained on disturbed demos); else one of the env's ``disturbances``."""
     import pico_gym
+
+    offered = pico_gym.env_class(env_id).disturbances  # a clear error listing the pico_gym envs
+    if name is None:
+        return {}
+    if name != "none" and name not in offered:
+        raise ValueError(f"--disturbance: {env_id} offers {['none', *offered]}, got {name!r}")
+    return {"disturbance": None if name == "none" else name}
+
+
+def cmd_collect(args: argparse.Namespace) -> int:
     from pico_gym import datasets
 
     _at_least(args, 1, "episodes", "workers")
     _at_least(args, 0, "seed")
-    pico_gym.env_class(args.env_id)  # a clear error listing the pico_gym envs
+    env_kwargs = {k: v for k, v in _disturbance_kwargs(args.env_id, args.disturbance).items() if v is not None}
     d = datasets.defaults_for(args.env_id)
+    if args.episodes is None:  # the env's paper default, resolved here so the free-space check before the work counts it
+        args.episodes = d["episodes"]
     base = d["noise"]
     noise = datasets.DartNoise(
         levels=tuple(args.noise_levels) if args.noise_levels is not None else base.levels,
@@ -103,7 +117,8 @@ def cmd_collect(args: argparse.Namespace) -> int:
     )
     with _dataset_output(args, args.env_id):
         ds = datasets.collect(
-            args.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers, only_success=not args.keep_failures, progress=True
+            args.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers, only_success=not args.keep_failures, progress=True,
+            env_kwargs=env_kwargs,
         )
         return _write_dataset(ds, args)
 
@@ -378,9 +393,12 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     _one_thread()
     tm = _load_trained(args)
     _require_policy(tm, args)
+    env_kwargs = _disturbance_kwargs(tm.env_id, args.disturbance)
     policy = PicoPolicy(tm, mode=args.mode)
-    r = evaluate_closed_loop(policy, episodes=args.episodes, n_envs=args.n_envs, seed=args.seed, stop_on_success=args.stop_on_success)
-    print(f"{policy.trained.env_id}: {r['episodes']} episodes ({policy.mode})")
+    r = evaluate_closed_loop(policy, episodes=args.episodes, n_envs=args.n_envs, seed=args.seed, stop_on_success=args.stop_on_success,
+                             env_kwargs=env_kwargs)
+    setting = {**(tm.env_kwargs or {}), **env_kwargs}
+    print(f"{policy.trained.env_id}: {r['episodes']} episodes ({policy.mode}" + (f", {setting}" if setting else "") + ")")
     print(f"mean return:    {r['mean_return']:.3f} +- {r['std_return']:.3f}")
     print(f"success rate:   {r['success_rate']:.1%}")
     print(f"episode length: {r['mean_length']:.1f}")
@@ -569,6 +587,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     c.add_argument("--noise-levels", type=float, nargs="+", default=None, help="per-episode DART noise std levels, fraction of the action range (default: the env's)")
     c.add_argument("--hold-steps", type=int, nargs=2, default=None, metavar=("LO", "HI"), help="hold each noise sample for LO..HI steps (default: the env's)")
     c.add_argument("--keep-failures", action="store_true", help="keep unsuccessful demos too")
+    c.add_argument("--disturbance", default=None, help="demos under one of the env's disturbances (env option `disturbance`, every episode), "
+                   "e.g. drop on the Husky: the expert's recoveries (default: none)")
     c.set_defaults(func=cmd_collect)
 
     c = sub.add_parser("dataset-info", help="print a dataset summary", formatter_class=fmt)
@@ -646,6 +666,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     c.add_argument("--video", default=None, help="also render one episode to this file (.mp4/.gif; needs imageio)")
     c.add_argument("--video-steps", type=int, default=1000, help="at most this many steps in the video")
     c.add_argument("--json", default=None, help="also write the results to this JSON file")
+    c.add_argument("--disturbance", default=None, help="roll out under one of the env's disturbances (env option `disturbance`), or `none` for "
+                   "the undisturbed env (default: the env settings of the model's demos)")
     c.set_defaults(func=cmd_rollout)
 
     c = sub.add_parser("dart", help="iterative DART: estimate the noise covariance from a policy's errors, collect again", formatter_class=fmt)

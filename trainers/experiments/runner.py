@@ -39,7 +39,7 @@ from pico_gym import datasets
 from pico_gym.files import atomic_write, atomic_write_json, sha256_file
 from pico_gym.progress import progress_bar
 from trainers.experiments.jobs import Job, job_result, run_job
-from trainers.experiments.specs import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table
+from trainers.experiments.specs import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table, split_data_key
 
 __all__ = ["add_arguments", "run_experiments", "main"]
 
@@ -132,24 +132,31 @@ class RayBackend:
 # ---------------------------------------------------------------- datasets
 
 
-def ensure_datasets(profile: Profile, envs: Iterable[str], data_dir: Path, workers: int, progress: bool, collect: bool = True) -> dict[str, DataRef]:
-    """Each env's dataset of the profile: ``DATA_DIR/<env>.npz`` (``<env>_quick.npz`` for quick), collected (seed 0) when missing."""
+def ensure_datasets(profile: Profile, keys: Iterable[str], data_dir: Path, workers: int, progress: bool, collect: bool = True) -> dict[str, DataRef]:
+    """The profile's dataset of each data key (:func:`~trainers.experiments.specs.data_key`), collected (seed 0) when missing.
+
+    ``DATA_DIR/<env>.npz`` (``<env>_quick.npz`` for quick); a key with a disturbance: ``DATA_DIR/<env>_<disturbance>.npz``, the
+    same number of demos collected under that env option (every episode disturbed).
+    """
     out = {}
-    for env in envs:
-        suffix = "" if profile.name == "full" else f"_{profile.name}"
+    for key in keys:
+        env, disturbance = split_data_key(key)
+        env_kwargs = {} if disturbance is None else {"disturbance": disturbance}
+        suffix = ("" if disturbance is None else f"_{disturbance}") + ("" if profile.name == "full" else f"_{profile.name}")
         path = data_dir / f"{DATA_FILES[env]}{suffix}.npz"
         if path.is_file():
             ds = datasets.load(path)
-            if ds.env_id != env:
-                raise ValueError(f"{path}: a dataset of {ds.env_id!r}, the experiment needs {env!r}; move it away or pass another --data-dir")
+            if ds.env_id != env or (ds.metadata.get("env_kwargs") or {}) != env_kwargs:
+                raise ValueError(f"{path}: demos of {ds.env_id!r} {ds.metadata.get('env_kwargs') or {}}, the experiment needs {env!r} "
+                                 f"{env_kwargs}; move it away or pass another --data-dir")
         elif not collect:
             raise FileNotFoundError(f"{path}: no dataset to report on (run the experiment without --report-only / --plan to collect it)")
         else:
             n = profile.episodes[env]
-            print(f"collecting {n} demos of {env} -> {path} (seed 0)", flush=True)
-            ds = datasets.collect(env, episodes=n, seed=0, workers=workers, progress=progress)
+            print(f"collecting {n} demos of {env}{f' {env_kwargs}' if env_kwargs else ''} -> {path} (seed 0)", flush=True)
+            ds = datasets.collect(env, episodes=n, seed=0, workers=workers, progress=progress, env_kwargs=env_kwargs)
             datasets.save(ds, path)
-        out[env] = DataRef(env, str(path), sha256_file(path), len(ds), int(ds.num_steps))
+        out[key] = DataRef(env, str(path), sha256_file(path), len(ds), int(ds.num_steps))
     return out
 
 

@@ -23,7 +23,7 @@ from trainers.experiments.jobs import ENV_SEED_BASE, Job
 from trainers.experiments.presets import get_preset
 from trainers.methods.library import PretrainConfig
 
-__all__ = ["EXPERIMENTS", "PROFILES", "Context", "DataRef", "Experiment", "Profile", "Table"]
+__all__ = ["EXPERIMENTS", "PROFILES", "Context", "DataRef", "Experiment", "Profile", "Table", "data_key", "split_data_key"]
 
 HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
 DIAL = "pico_gym/JacoDial-v0"
@@ -54,6 +54,17 @@ PROFILES = {
 }
 
 
+def data_key(env_id: str, disturbance: str | None = None) -> str:
+    """The name of a sweep's dataset: the env id (its demos), or ``ENV+DISTURBANCE`` (demos collected under that env option)."""
+    return env_id if disturbance is None else f"{env_id}+{disturbance}"
+
+
+def split_data_key(key: str) -> tuple[str, str | None]:
+    """(env id, disturbance or None) of a :func:`data_key`."""
+    env_id, _, disturbance = key.partition("+")
+    return env_id, disturbance or None
+
+
 @dataclasses.dataclass(frozen=True)
 class DataRef:
     """A dataset by path and content hash (the hash is part of every job id that reads it)."""
@@ -69,6 +80,7 @@ class DataRef:
 class Context:
     profile: Profile
     data: dict[str, DataRef]
+    """by :func:`data_key`; the job builders take a data key wherever they take an env id"""
 
     # -- job builders (the same arguments give the same job, hence one run) --
 
@@ -100,10 +112,14 @@ class Context:
         """PICO with the preset's library (its pretrain settings, on the same split) and fit settings."""
         return self.fit(env_id, "pico", seed, preset, self.library(env_id, seed, preset), label, **config)
 
-    def rollout(self, fit: Job, seed: int, disturbance: str | None = None, trace: bool = False) -> Job:
-        """``fit``'s model closed loop on the profile's episodes (with ``disturbance``: that env option; ``trace``: and a traced recovery)."""
+    def rollout(self, fit: Job, seed: int, disturbance: str | None = None, trace: bool = False, disturbed_demos: bool = False) -> Job:
+        """``fit``'s model closed loop on the profile's episodes (with ``disturbance``: that env option; ``trace``: and a traced recovery).
+
+        ``disturbed_demos``: ``fit`` learned from demos under a disturbance, which its env would inherit: undisturbed is then said
+        explicitly (``disturbance=None`` in the env options)."""
         tag = "rollout" if disturbance is None else f"rollout_{disturbance}"
-        extra = {**_disturbance(disturbance), **({"trace_tries": self.profile.trace_tries} if trace and self.profile.trace_tries else {})}
+        env = _disturbance(disturbance) or ({"env_kwargs": {"disturbance": None}} if disturbed_demos else {})
+        extra = {**env, **({"trace_tries": self.profile.trace_tries} if trace and self.profile.trace_tries else {})}
         return Job.make("rollout", fit.label.replace("__s", f"__{tag}__s", 1),
                         {"episodes": self.profile.rollouts, "env_seed": ENV_SEED_BASE + seed, **extra}, fit=fit)
 
@@ -131,8 +147,11 @@ def _disturbance(name: str | None) -> dict[str, Any]:
     return {} if name is None else {"env_kwargs": {"disturbance": name}}
 
 
-def _short(env_id: str) -> str:
-    return "husky" if "Husky" in env_id else "dial" if "Dial" in env_id else env_id.split("/")[-1]
+def _short(key: str) -> str:
+    """A data key's name in job labels: husky, dial, or e.g. husky-drop (the Husky demos collected under ``drop``)."""
+    env_id, disturbance = split_data_key(key)
+    short = "husky" if "Husky" in env_id else "dial" if "Dial" in env_id else env_id.split("/")[-1]
+    return short if disturbance is None else f"{short}-{disturbance.replace('_', '-')}"
 
 
 @dataclasses.dataclass
@@ -154,6 +173,7 @@ class Experiment:
     report: Callable[[Context, dict[str, dict[str, Any] | None], Path], tuple[list[Table], list[Path]]]
     """(the tables, the figures it wrote under the folder) from the named jobs' results (None = not run)"""
     envs: tuple[str, ...]
+    """the datasets it reads, by :func:`data_key` (an env id: its demos; ``ENV+DISTURBANCE``: demos under that disturbance)"""
     in_all: bool = True
     """part of ``experiment all``"""
 
@@ -308,6 +328,16 @@ def _settings(disturbed: bool) -> list[tuple[str, str | None]]:
     return [(env, d) for env in (HUSKY, DIAL) for d in (env_class(env).disturbances if disturbed else (None,))]
 
 
+#: env -> the disturbances PICO is also trained under (the closed-loop preset on demos collected under that env option, so they
+#: hold the expert's recoveries), in the disturbances table: on the Husky after a drop the plain policy stays in lift
+RECOVERY_DEMOS = {HUSKY: ("drop",)}
+
+
+def _recovery(trained_under: str) -> str:
+    """The table's key of PICO trained on demos under ``trained_under``."""
+    return f"pico-{trained_under.replace('_', '-')}-demos"
+
+
 def _closed_loop_jobs(c: Context, disturbed: bool = False) -> dict[str, Job]:
     jobs = {}
     for env, d in _settings(disturbed):
@@ -316,16 +346,25 @@ def _closed_loop_jobs(c: Context, disturbed: bool = False) -> dict[str, Job]:
             jobs[f"{tag}/expert/s{s}"] = c.expert(env, s, d)
             for key, fit in _policies(c, env, s).items():
                 jobs[f"{tag}/{key}/s{s}"] = c.rollout(fit, s, d, trace=d is not None and key == "pico" and s == c.profile.seeds[0])
+    for env, u, s in [(env, u, s) for env, under in RECOVERY_DEMOS.items() for u in under for s in c.profile.seeds] if disturbed else ():
+        fit = c.pico(data_key(env, u), s, CLOSED_LOOP_PRESETS[env])
+        for d in (None, *env_class(env).disturbances):
+            tag = _short(env) if d is None else f"{_short(env)}/{d}"
+            jobs[f"{tag}/{_recovery(u)}/s{s}"] = c.rollout(fit, s, d, trace=d == u and s == c.profile.seeds[0], disturbed_demos=True)
     return jobs
 
 
 def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False):
     seeds = c.profile.seeds
     rows, bars = [], {}
-    for env, d in _settings(disturbed):
+    policies = (("expert", "scripted expert"), ("pico", "PICO ({preset})"), ("taco-mlp", "TACO (MLP)"), ("bc", "plain BC (GRU, control features)"))
+    recovery = {env: [(_recovery(u), f"PICO ({{preset}}) trained on {u} demos") for u in under]
+                for env, under in (RECOVERY_DEMOS.items() if disturbed else ())}
+    settings = [(env, None, recovery[env]) for env in recovery] + [(env, d, [*policies, *recovery.get(env, [])]) for env, d in _settings(disturbed)]
+    for env, d, named in sorted(settings, key=lambda x: (x[0] != HUSKY, x[1] is not None)):
         tag = _short(env) if d is None else f"{_short(env)}/{d}"
-        for key, name in (("expert", "scripted expert"), ("pico", f"PICO ({CLOSED_LOOP_PRESETS[env]})"), ("taco-mlp", "TACO (MLP)"),
-                          ("bc", "plain BC (GRU, control features)")):
+        for key, name in named:
+            name = name.format(preset=CLOSED_LOOP_PRESETS[env])
             runs = _runs(results, f"{tag}/{key}", seeds)
             succ = [None if r is None else r["success_rate"] for r in runs]
             fails: dict[str, int] = {}
@@ -337,16 +376,22 @@ def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False)
                          "per seed (%)": _per_seed(succ, True), "failures (all seeds)": ", ".join(f"{k} {v}" for k, v in fails.items()) or "none"})
             bars.setdefault(tag, {})[name] = succ
     what = "under each env's disturbances (env option `disturbance`, once per episode)" if disturbed else "undisturbed"
+    notes = ["The expert runs the same episodes. TACO's sub-policies follow the env's task sketch and stop by their stop heads. "
+             "The policies are the same trained models in both closed-loop tables (trained on undisturbed demos)."]
+    if disturbed:
+        notes.append("Except the rows 'trained on ... demos': PICO with the same settings on as many demos collected under that disturbance "
+                     "(every demo holds the expert's recovery), rolled out undisturbed (the first row) and under each disturbance.")
     table = Table(f"Closed loop, {what}: full-task success over {c.profile.rollouts} episodes per seed (evaluate_policy; env seeds "
                   f"{ENV_SEED_BASE} + seed, never used for a demo)", ["env", "policy", "success", "seeds", "per seed (%)", "failures (all seeds)"],
-                  rows, ["The expert runs the same episodes. TACO's sub-policies follow the env's task sketch and stop by their stop heads. "
-                         "The policies are the same trained models in both closed-loop tables (trained on undisturbed demos)."])
+                  rows, notes)
     name = "disturbances" if disturbed else "closed_loop"
     figs = [figures.success_bars(bars, out / f"{name}.png", f"Closed-loop success, {what} (std over seeds)")]
     if disturbed:
         s0 = seeds[0]
         traces = {tag: (results.get(f"{tag}/pico/s{s0}") or {}).get("trace") for env, d in _settings(True)
                   for tag in [f"{_short(env)}/{d}"]}
+        traces.update({f"{_short(env)}/{u}, {key}": (results.get(f"{_short(env)}/{u}/{key}/s{s0}") or {}).get("trace")
+                       for env, under in RECOVERY_DEMOS.items() for u in under for key in [_recovery(u)]})
         figs.append(figures.recovery_traces(traces, out / "recovery_traces.png",
                                             f"PICO (seed {s0}) under each disturbance: its primitive and the one the shadowing expert needs"))
     return [table], [f for f in figs if f]
@@ -506,7 +551,8 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment("closed-loop", "beyond the paper: success of the expert, PICO, TACO and plain BC on both envs", _closed_loop_jobs,
                    _closed_loop_report, (HUSKY, DIAL)),
         Experiment("disturbances", "beyond the paper: the closed-loop policies under each env's disturbances (cube moved or dropped; arm "
-                   "pushed, keys re-shuffled)", lambda c: _closed_loop_jobs(c, True), lambda c, r, o: _closed_loop_report(c, r, o, True), (HUSKY, DIAL)),
+                   "pushed, keys re-shuffled)", lambda c: _closed_loop_jobs(c, True), lambda c, r, o: _closed_loop_report(c, r, o, True),
+                   (HUSKY, DIAL, *(data_key(env, u) for env, under in RECOVERY_DEMOS.items() for u in under))),
         Experiment("husky-count", "beyond the paper: how many primitives are missing (0, 1, 2, or no library) on the Husky, found by `discover`",
                    lambda c: _count_jobs(c, HUSKY), lambda c, r, o: _count_report(c, r, o, HUSKY), (HUSKY,)),
         Experiment("dial-count", "beyond the paper: how many digits are missing (0 to 3) on the dial, found by `discover`",
