@@ -324,6 +324,10 @@ def test_cli_collect_under_a_disturbance_and_with_the_envs_default_episode_count
     assert main(["collect", DIAL, "--episodes", "2", "--disturbance", "drop", "--out", str(tmp_path / "bad.npz")]) == 2
     assert "--disturbance: pico_gym/JacoDial-v0 offers ['none', 'impulse', 'reshuffle'], got 'drop'" in capsys.readouterr().err
     assert not (tmp_path / "bad.npz").exists()
+    assert main(["collect", DIAL, "--episodes", "2", "--disturbance-probability", "0.5", "--out", str(tmp_path / "bad.npz")]) == 2
+    assert "--disturbance-probability needs --disturbance" in capsys.readouterr().err
+    assert main(["collect", DIAL, "--episodes", "2", "--disturbance", "impulse", "--disturbance-probability", "0.5", "--out", str(tmp_path / "half.npz")]) == 0
+    assert datasets.load(tmp_path / "half.npz").metadata["env_kwargs"] == {"disturbance": "impulse", "disturbance_probability": 0.5}
 
     real = datasets.defaults_for
     monkeypatch.setattr(datasets, "defaults_for", lambda env_id: {**real(env_id), "episodes": 2})

@@ -179,3 +179,38 @@ def test_bad_disturbance_values_raise(env_id, bad, valid):
     with pytest.raises(ValueError, match="disturbance") as err:
         gym.make(env_id, disturbance=bad)
     assert all(repr(v) in str(err.value) for v in valid), str(err.value)
+
+
+# ---- disturbance_probability ----
+
+
+def _disturbed_episodes(p: float | None, n: int = 40) -> list[bool]:
+    """Which of ``n`` dial episodes (seeds 0..n-1, zero actions) get the impulse (due at a step in 10-100)."""
+    env = gym.make(DIAL, disturbance="impulse", **({} if p is None else {"disturbance_probability": p}))
+    out = []
+    for seed in range(n):
+        env.reset(seed=seed)
+        for _ in range(101):
+            *_, info = env.step(np.zeros(env.action_space.shape))
+        out.append(info["disturbed"])
+    return out
+
+
+def test_disturbance_probability_disturbs_that_share_of_the_episodes():
+    assert all(_disturbed_episodes(None)) and _disturbed_episodes(1.0) == _disturbed_episodes(None)
+    assert not any(_disturbed_episodes(0.0))
+    half = _disturbed_episodes(0.5)
+    assert 10 <= sum(half) <= 30, sum(half)  # binomial(40, 0.5): 20 +- 3.2
+    assert half == _disturbed_episodes(0.5)  # the coin is drawn from the env's seeded RNG
+
+
+def test_probability_one_draws_the_same_episode_as_without_it():
+    a, b = gym.make(HUSKY, disturbance="drop"), gym.make(HUSKY, disturbance="drop", disturbance_probability=1.0)
+    a.reset(seed=4), b.reset(seed=4)
+    assert a.unwrapped._disturb_trigger == b.unwrapped._disturb_trigger and a.unwrapped._disturb_offset == b.unwrapped._disturb_offset
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, "half", True, float("nan")])
+def test_bad_disturbance_probability_raises(bad):
+    with pytest.raises(ValueError, match=r"disturbance_probability must be a number in \[0, 1\]"):
+        gym.make(DIAL, disturbance="impulse", disturbance_probability=bad)

@@ -88,7 +88,7 @@ def test_end_to_end_husky(tmp_path, capsys):
     ends = out.split("outcomes:")[1].splitlines()[0].split(",")
     assert sum(int(e.split()[-1]) for e in ends) == 1  # one episode, one way it ended
     assert main(["rollout", f"{runs}/gap", "--episodes", "1", "--disturbance", "cube_shift"]) == 0
-    assert "(blend, {'disturbance': 'cube_shift'})" in capsys.readouterr().out  # the env option reaches the env
+    assert "(blend, {'disturbance': 'cube_shift', 'disturbance_probability': 1.0})" in capsys.readouterr().out  # every episode
     assert main(["dart", f"{runs}/gap", "--episodes", "1", "--out", str(tmp_path / "dart.npz")]) == 0
     assert "covariance" in capsys.readouterr().out and (tmp_path / "dart.npz").is_file()
     agg = tmp_path / "dagger.npz"

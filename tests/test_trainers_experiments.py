@@ -120,25 +120,27 @@ def test_quick_closed_loop_runs_the_expert_on_the_same_episodes_and_it_succeeds(
     disturbed = {(row[1], row[2]): row for row in _csv(out / "disturbances" / "table.csv")[1:]}
     assert {e for e, _ in disturbed} == {"husky", "husky/cube_shift", "husky/drop", "dial/impulse", "dial/reshuffle"}
     assert all(disturbed[(e, "scripted expert")][3] == "100.0 +- 0.0%" for e, _ in disturbed if e != "husky")  # the closed-loop experts recover
-    # PICO trained on demos collected under `drop` (the expert's recoveries), undisturbed and under each Husky disturbance
-    recovery = "PICO (husky-closed-loop) trained on drop demos"
-    assert {e for e, p in disturbed if p == recovery} == {"husky", "husky/cube_shift", "husky/drop"} and [p for e, p in disturbed if e == "husky"] == [recovery]
-    # the disturbed rollouts reuse the closed-loop table's trained policies (same fit jobs), on the same env seeds
-    runs = {x["name"]: x["result"] for x in json.loads((out / "disturbances" / "runs.json").read_text())}
-    plain = {x["name"]: x["result"] for x in json.loads((out / "closed-loop" / "runs.json").read_text())}
+    # PICO trained on demos collected under `drop` (in every demo, or in half), undisturbed and under each Husky disturbance
+    recovery = ["PICO (husky-closed-loop) trained on drop demos", "PICO (husky-closed-loop) trained on drop demos (50% of them; the rest undisturbed)"]
+    for name in recovery:
+        assert {e for e, p in disturbed if p == name} == {"husky", "husky/cube_shift", "husky/drop"}
+    assert [p for e, p in disturbed if e == "husky"] == recovery
     assert runs["husky/drop/pico/s0"]["inputs"] == plain["husky/pico/s0"]["inputs"]
     assert runs["husky/drop/pico/s0"]["params"] == {**plain["husky/pico/s0"]["params"], "env_kwargs": {"disturbance": "drop"}, "trace_tries": 1}
     trace = runs["husky/drop/pico/s0"]["trace"]  # PICO's primitive and the shadowing expert's label at every step of one episode
     assert len(trace["policy"]) == len(trace["expert"]) > 0 and set(trace["policy"]) <= {0, 1, 2} and trace["primitive_names"] == ["reach", "grasp", "lift"]
     assert "trace" not in runs["husky/drop/pico/s1"] and "trace" not in plain["husky/pico/s0"]
-    fit = json.loads((out / "runs" / runs["husky/pico-drop-demos/s0"]["inputs"]["fit"] / "result.json").read_text())
-    drop_demos = datasets.load(fit["params"]["data"])
-    assert Path(fit["params"]["data"]).name == "husky_drop_quick.npz" and drop_demos.metadata["env_kwargs"] == {"disturbance": "drop"}
-    assert len(drop_demos) == len(datasets.load(out / "data" / "husky_quick.npz"))  # as many demos as the undisturbed set
-    # the same model under each setting; undisturbed said explicitly, or its env would inherit its demos' `drop`
-    assert runs["husky/pico-drop-demos/s0"]["params"]["env_kwargs"] == {"disturbance": None}
-    assert runs["husky/drop/pico-drop-demos/s0"]["params"]["env_kwargs"] == {"disturbance": "drop"} and runs["husky/drop/pico-drop-demos/s0"]["trace"]
-    assert len({runs[f"{t}/pico-drop-demos/s0"]["inputs"]["fit"] for t in ("husky", "husky/cube_shift", "husky/drop")}) == 1
+    for key, file, options in (("pico-drop-demos", "husky_drop_quick.npz", {"disturbance": "drop"}),
+                               ("pico-drop-p0.5-demos", "husky_drop_p0.5_quick.npz", {"disturbance": "drop", "disturbance_probability": 0.5})):
+        fit = json.loads((out / "runs" / runs[f"husky/{key}/s0"]["inputs"]["fit"] / "result.json").read_text())
+        demos = datasets.load(fit["params"]["data"])
+        assert Path(fit["params"]["data"]).name == file and demos.metadata["env_kwargs"] == options
+        assert len(demos) == len(datasets.load(out / "data" / "husky_quick.npz"))  # as many demos as the undisturbed set
+        # the same model under each setting, said in full, or its env would inherit its demos' options
+        assert runs[f"husky/{key}/s0"]["params"]["env_kwargs"] == {"disturbance": None}
+        assert runs[f"husky/drop/{key}/s0"]["params"]["env_kwargs"] == {"disturbance": "drop", "disturbance_probability": 1.0}
+        assert runs[f"husky/drop/{key}/s0"]["trace"] and "trace" not in runs[f"husky/cube_shift/{key}/s0"]
+        assert len({runs[f"{t}/{key}/s0"]["inputs"]["fit"] for t in ("husky", "husky/cube_shift", "husky/drop")}) == 1
 
 
 def test_shared_runs_run_once(quick):

@@ -88,17 +88,22 @@ def _dataset_output(args: argparse.Namespace, env_id: str, extra_bytes: int = 0)
         yield
 
 
-def _disturbance_kwargs(env_id: str, name: str | None) -> dict:
+def _disturbance_kwargs(env_id: str, name: str | None, probability: float = 1.0) -> dict:
     """The env keyword arguments of ``--disturbance``: none given: ``{}``; ``none``: ``{"disturbance": None}``
-    (undisturbed, also for a model trained on disturbed demos); else one of the env's ``disturbances``."""
+    (undisturbed, also for a model trained on disturbed demos); else one of the env's ``disturbances``, in
+    ``probability`` of the episodes (1: every one, said explicitly, so a model's demos' lower share is overridden)."""
     import pico_gym
 
     offered = pico_gym.env_class(env_id).disturbances  # a clear error listing the pico_gym envs
+    if not 0.0 <= probability <= 1.0:
+        raise ValueError(f"--disturbance-probability must be in [0, 1], got {probability}")
     if name is None:
+        if probability != 1.0:
+            raise ValueError("--disturbance-probability needs --disturbance")
         return {}
     if name != "none" and name not in offered:
         raise ValueError(f"--disturbance: {env_id} offers {['none', *offered]}, got {name!r}")
-    return {"disturbance": None if name == "none" else name}
+    return {"disturbance": None} if name == "none" else {"disturbance": name, "disturbance_probability": probability}
 
 
 def cmd_collect(args: argparse.Namespace) -> int:
@@ -106,7 +111,8 @@ def cmd_collect(args: argparse.Namespace) -> int:
 
     _at_least(args, 1, "episodes", "workers")
     _at_least(args, 0, "seed")
-    env_kwargs = {k: v for k, v in _disturbance_kwargs(args.env_id, args.disturbance).items() if v is not None}
+    env_kwargs = _disturbance_kwargs(args.env_id, args.disturbance, args.disturbance_probability)
+    env_kwargs = {k: v for k, v in env_kwargs.items() if v is not None and (k, v) != ("disturbance_probability", 1.0)}  # the defaults
     d = datasets.defaults_for(args.env_id)
     if args.episodes is None:  # the env's paper default, resolved here so the free-space check before the work counts it
         args.episodes = d["episodes"]
@@ -587,8 +593,10 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     c.add_argument("--noise-levels", type=float, nargs="+", default=None, help="per-episode DART noise std levels, fraction of the action range (default: the env's)")
     c.add_argument("--hold-steps", type=int, nargs=2, default=None, metavar=("LO", "HI"), help="hold each noise sample for LO..HI steps (default: the env's)")
     c.add_argument("--keep-failures", action="store_true", help="keep unsuccessful demos too")
-    c.add_argument("--disturbance", default=None, help="demos under one of the env's disturbances (env option `disturbance`, every episode), "
+    c.add_argument("--disturbance", default=None, help="demos under one of the env's disturbances (env option `disturbance`), "
                    "e.g. drop on the Husky: the expert's recoveries (default: none)")
+    c.add_argument("--disturbance-probability", type=float, default=1.0, help="with --disturbance: the share of episodes disturbed "
+                   "(env option `disturbance_probability`, each episode's coin from its seed)")
     c.set_defaults(func=cmd_collect)
 
     c = sub.add_parser("dataset-info", help="print a dataset summary", formatter_class=fmt)

@@ -210,13 +210,18 @@ class PicoMujocoGoalEnv(GoalEnv):
     _divergence_limit: ClassVar[float] = 1e6
     _divergence_limit2: ClassVar[float] = _divergence_limit**2
 
-    def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 360, disturbance: str | None = None):
+    def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 360, disturbance: str | None = None,
+                 disturbance_probability: float = 1.0):
         if disturbance is not None and disturbance not in self.disturbances:
             raise ValueError(
                 f"{type(self).__name__}: disturbance must be None or one of {list(self.disturbances)}, got {disturbance!r}"
             )
+        if isinstance(disturbance_probability, bool) or not isinstance(disturbance_probability, (int, float)) or not 0.0 <= disturbance_probability <= 1.0:
+            raise ValueError(f"{type(self).__name__}: disturbance_probability must be a number in [0, 1], got {disturbance_probability!r}")
         self.disturbance = disturbance
+        self.disturbance_probability = float(disturbance_probability)
         self.disturbed = False  # the episode's disturbance has happened (always False without one)
+        self._disturb_episode = False  # this episode is one of the disturbed ones (drawn at reset)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if render_mode == "human":
@@ -268,9 +273,10 @@ class PicoMujocoGoalEnv(GoalEnv):
     def _after_substeps(self) -> None:
         """Update task state after the physics steps of one control step (optional)."""
 
-    # Disturbances (the constructor's ``disturbance``, one of ``disturbances``): once per episode the env
-    # perturbs its own state. Both hooks run only when a disturbance is set, so without one nothing is drawn
-    # from ``self.np_random`` and the env is exactly the undisturbed one.
+    # Disturbances (the constructor's ``disturbance``, one of ``disturbances``): once per episode (each episode
+    # with probability ``disturbance_probability``, default 1) the env perturbs its own state. Both hooks run only
+    # when a disturbance is set, so without one nothing is drawn from ``self.np_random`` and the env is exactly
+    # the undisturbed one; with probability 1 no coin is drawn (the draws are those of the setting without it).
     def _plan_disturbance(self) -> None:
         """Draw this episode's disturbance (when, how much) from ``self.np_random``; called by ``reset`` after
         ``_sample_goal``, so the initial state and goal are those of the undisturbed env."""
@@ -314,6 +320,8 @@ class PicoMujocoGoalEnv(GoalEnv):
         self.goal = np.asarray(self._sample_goal(), dtype=np.float64)
         if self.disturbance is not None:
             self.disturbed = False
+            p = self.disturbance_probability
+            self._disturb_episode = p >= 1.0 or bool(self.np_random.random() < p)
             self._plan_disturbance()
         self.episode_count += 1
         obs = self._get_obs()
@@ -349,7 +357,7 @@ class PicoMujocoGoalEnv(GoalEnv):
         mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
         self._check_diverged(warnings_before)
         self._after_substeps()
-        if self.disturbance is not None and not self.disturbed:
+        if self.disturbance is not None and self._disturb_episode and not self.disturbed:
             self.disturbed = self._disturb()
         obs = self._get_obs()
         info = self._get_info()

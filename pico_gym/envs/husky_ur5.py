@@ -121,6 +121,9 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
     * ``reset(options=...)`` takes no options (an unknown key is a ``ValueError``).
     * ``disturbance``: ``None`` (default: no disturbance), ``"cube_shift"`` or ``"drop"``, see Disturbances;
       any other value is a ``ValueError`` naming these.
+    * ``disturbance_probability``: in [0, 1] (default 1: every episode): each episode is disturbed with this
+      probability, drawn from ``self.np_random`` at ``reset`` (only when below 1); e.g. demos of which about
+      half hold a recovery.
 
     ## Disturbances
 
@@ -230,11 +233,13 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         width: int = 480,
         height: int = 360,
         disturbance: str | None = None,
+        disturbance_probability: float = 1.0,
     ):
         if reward_type not in ("sparse", "dense"):
             raise ValueError(f"reward_type must be 'sparse' or 'dense', got {reward_type!r}")
         self.reward_type = reward_type
-        super().__init__(render_mode=render_mode, width=width, height=height, disturbance=disturbance)
+        super().__init__(render_mode=render_mode, width=width, height=height, disturbance=disturbance,
+                         disturbance_probability=disturbance_probability)
 
     # ---- setup: cache every id and address once ----
     def _setup(self) -> None:

@@ -153,6 +153,8 @@ class JacoDialEnv(PicoMujocoGoalEnv):
     computed from the kinematics of the observed joint angles (refreshed after the
     physics steps). ``disturbance``: ``None`` (default: no disturbance), ``"impulse"`` or
     ``"reshuffle"``, see Disturbances; any other value is a ``ValueError`` naming these.
+    ``disturbance_probability`` in [0, 1] (default 1: every episode): each episode is disturbed with this
+    probability, drawn from ``self.np_random`` at ``reset`` (only when below 1).
 
     ## Disturbances
 
@@ -208,8 +210,10 @@ class JacoDialEnv(PicoMujocoGoalEnv):
 
     disturbances: ClassVar[tuple[str, ...]] = ("impulse", "reshuffle")
 
-    def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 360, disturbance: str | None = None):
-        super().__init__(render_mode=render_mode, width=width, height=height, disturbance=disturbance)
+    def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 360, disturbance: str | None = None,
+                 disturbance_probability: float = 1.0):
+        super().__init__(render_mode=render_mode, width=width, height=height, disturbance=disturbance,
+                         disturbance_probability=disturbance_probability)
 
     # ---- setup: every id and address is looked up once here ----
     def _setup(self) -> None:

@@ -135,14 +135,14 @@ class RayBackend:
 def ensure_datasets(profile: Profile, keys: Iterable[str], data_dir: Path, workers: int, progress: bool, collect: bool = True) -> dict[str, DataRef]:
     """The profile's dataset of each data key (:func:`~trainers.experiments.specs.data_key`), collected (seed 0) when missing.
 
-    ``DATA_DIR/<env>.npz`` (``<env>_quick.npz`` for quick); a key with a disturbance: ``DATA_DIR/<env>_<disturbance>.npz``, the
-    same number of demos collected under that env option (every episode disturbed).
+    ``DATA_DIR/<env>.npz`` (``<env>_quick.npz`` for quick); a key with a disturbance: ``DATA_DIR/<env>_<disturbance>[_p<P>].npz``,
+    the same number of demos collected under those env options (every episode disturbed, or a share ``P`` of them).
     """
     out = {}
     for key in keys:
-        env, disturbance = split_data_key(key)
-        env_kwargs = {} if disturbance is None else {"disturbance": disturbance}
-        suffix = ("" if disturbance is None else f"_{disturbance}") + ("" if profile.name == "full" else f"_{profile.name}")
+        env, env_kwargs = split_data_key(key)
+        options = "".join(f"_{v}" if k == "disturbance" else f"_p{v:g}" for k, v in env_kwargs.items())
+        suffix = options + ("" if profile.name == "full" else f"_{profile.name}")
         path = data_dir / f"{DATA_FILES[env]}{suffix}.npz"
         if path.is_file():
             ds = datasets.load(path)

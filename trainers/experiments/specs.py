@@ -54,15 +54,21 @@ PROFILES = {
 }
 
 
-def data_key(env_id: str, disturbance: str | None = None) -> str:
-    """The name of a sweep's dataset: the env id (its demos), or ``ENV+DISTURBANCE`` (demos collected under that env option)."""
-    return env_id if disturbance is None else f"{env_id}+{disturbance}"
+def data_key(env_id: str, disturbance: str | None = None, probability: float = 1.0) -> str:
+    """The name of a sweep's dataset: the env id (its demos), or ``ENV+DISTURBANCE`` (demos collected under that env
+    option), ``ENV+DISTURBANCE@P`` with ``P`` the share of disturbed episodes (env option ``disturbance_probability``)."""
+    if disturbance is None:
+        return env_id
+    return f"{env_id}+{disturbance}" + ("" if probability == 1.0 else f"@{probability:g}")
 
 
-def split_data_key(key: str) -> tuple[str, str | None]:
-    """(env id, disturbance or None) of a :func:`data_key`."""
-    env_id, _, disturbance = key.partition("+")
-    return env_id, disturbance or None
+def split_data_key(key: str) -> tuple[str, dict[str, Any]]:
+    """(env id, the env options its demos were collected under) of a :func:`data_key`."""
+    env_id, _, rest = key.partition("+")
+    if not rest:
+        return env_id, {}
+    disturbance, _, p = rest.partition("@")
+    return env_id, {"disturbance": disturbance, **({"disturbance_probability": float(p)} if p else {})}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,10 +121,12 @@ class Context:
     def rollout(self, fit: Job, seed: int, disturbance: str | None = None, trace: bool = False, disturbed_demos: bool = False) -> Job:
         """``fit``'s model closed loop on the profile's episodes (with ``disturbance``: that env option; ``trace``: and a traced recovery).
 
-        ``disturbed_demos``: ``fit`` learned from demos under a disturbance, which its env would inherit: undisturbed is then said
-        explicitly (``disturbance=None`` in the env options)."""
+        ``disturbed_demos``: ``fit`` learned from demos under a disturbance, which its env would inherit: the setting is then said
+        in full (``disturbance=None``, or the disturbance in every episode)."""
         tag = "rollout" if disturbance is None else f"rollout_{disturbance}"
-        env = _disturbance(disturbance) or ({"env_kwargs": {"disturbance": None}} if disturbed_demos else {})
+        env = _disturbance(disturbance)
+        if disturbed_demos:  # every episode disturbed (the demos' share overridden), or none
+            env = {"env_kwargs": {"disturbance": None} if disturbance is None else {"disturbance": disturbance, "disturbance_probability": 1.0}}
         extra = {**env, **({"trace_tries": self.profile.trace_tries} if trace and self.profile.trace_tries else {})}
         return Job.make("rollout", fit.label.replace("__s", f"__{tag}__s", 1),
                         {"episodes": self.profile.rollouts, "env_seed": ENV_SEED_BASE + seed, **extra}, fit=fit)
@@ -149,9 +157,9 @@ def _disturbance(name: str | None) -> dict[str, Any]:
 
 def _short(key: str) -> str:
     """A data key's name in job labels: husky, dial, or e.g. husky-drop (the Husky demos collected under ``drop``)."""
-    env_id, disturbance = split_data_key(key)
+    env_id, options = split_data_key(key)
     short = "husky" if "Husky" in env_id else "dial" if "Dial" in env_id else env_id.split("/")[-1]
-    return short if disturbance is None else f"{short}-{disturbance.replace('_', '-')}"
+    return short + "".join(f"-{v}" if k == "disturbance" else f"-p{v:g}" for k, v in options.items()).replace("_", "-")
 
 
 @dataclasses.dataclass
@@ -328,14 +336,19 @@ def _settings(disturbed: bool) -> list[tuple[str, str | None]]:
     return [(env, d) for env in (HUSKY, DIAL) for d in (env_class(env).disturbances if disturbed else (None,))]
 
 
-#: env -> the disturbances PICO is also trained under (the closed-loop preset on demos collected under that env option, so they
-#: hold the expert's recoveries), in the disturbances table: on the Husky after a drop the plain policy stays in lift
-RECOVERY_DEMOS = {HUSKY: ("drop",)}
+#: env -> (disturbance, share of disturbed demos) PICO is also trained under, in the disturbances table: the closed-loop preset on
+#: as many demos collected under that env option (the disturbed ones hold the expert's recoveries). On the Husky after a drop
+#: the plain policy stays in lift; with a drop in every demo it learns to leave lift at the drop's height even without one
+RECOVERY_DEMOS = {HUSKY: (("drop", 1.0), ("drop", 0.5))}
 
 
-def _recovery(trained_under: str) -> str:
-    """The table's key of PICO trained on demos under ``trained_under``."""
-    return f"pico-{trained_under.replace('_', '-')}-demos"
+def _recovery(disturbance: str, p: float) -> str:
+    """The table's key of PICO trained on demos with ``disturbance`` in a share ``p`` of them."""
+    return f"pico-{disturbance.replace('_', '-')}{'' if p == 1.0 else f'-p{p:g}'}-demos"
+
+
+def _recovery_name(disturbance: str, p: float) -> str:
+    return f"PICO ({{preset}}) trained on {disturbance} demos" + ("" if p == 1.0 else f" ({p:.0%} of them; the rest undisturbed)")
 
 
 def _closed_loop_jobs(c: Context, disturbed: bool = False) -> dict[str, Job]:
@@ -346,11 +359,11 @@ def _closed_loop_jobs(c: Context, disturbed: bool = False) -> dict[str, Job]:
             jobs[f"{tag}/expert/s{s}"] = c.expert(env, s, d)
             for key, fit in _policies(c, env, s).items():
                 jobs[f"{tag}/{key}/s{s}"] = c.rollout(fit, s, d, trace=d is not None and key == "pico" and s == c.profile.seeds[0])
-    for env, u, s in [(env, u, s) for env, under in RECOVERY_DEMOS.items() for u in under for s in c.profile.seeds] if disturbed else ():
-        fit = c.pico(data_key(env, u), s, CLOSED_LOOP_PRESETS[env])
+    for env, (u, p), s in [(env, x, s) for env, under in RECOVERY_DEMOS.items() for x in under for s in c.profile.seeds] if disturbed else ():
+        fit = c.pico(data_key(env, u, p), s, CLOSED_LOOP_PRESETS[env])
         for d in (None, *env_class(env).disturbances):
             tag = _short(env) if d is None else f"{_short(env)}/{d}"
-            jobs[f"{tag}/{_recovery(u)}/s{s}"] = c.rollout(fit, s, d, trace=d == u and s == c.profile.seeds[0], disturbed_demos=True)
+            jobs[f"{tag}/{_recovery(u, p)}/s{s}"] = c.rollout(fit, s, d, trace=d == u and s == c.profile.seeds[0], disturbed_demos=True)
     return jobs
 
 
@@ -358,8 +371,7 @@ def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False)
     seeds = c.profile.seeds
     rows, bars = [], {}
     policies = (("expert", "scripted expert"), ("pico", "PICO ({preset})"), ("taco-mlp", "TACO (MLP)"), ("bc", "plain BC (GRU, control features)"))
-    recovery = {env: [(_recovery(u), f"PICO ({{preset}}) trained on {u} demos") for u in under]
-                for env, under in (RECOVERY_DEMOS.items() if disturbed else ())}
+    recovery = {env: [(_recovery(u, p), _recovery_name(u, p)) for u, p in under] for env, under in (RECOVERY_DEMOS.items() if disturbed else ())}
     settings = [(env, None, recovery[env]) for env in recovery] + [(env, d, [*policies, *recovery.get(env, [])]) for env, d in _settings(disturbed)]
     for env, d, named in sorted(settings, key=lambda x: (x[0] != HUSKY, x[1] is not None)):
         tag = _short(env) if d is None else f"{_short(env)}/{d}"
@@ -380,7 +392,8 @@ def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False)
              "The policies are the same trained models in both closed-loop tables (trained on undisturbed demos)."]
     if disturbed:
         notes.append("Except the rows 'trained on ... demos': PICO with the same settings on as many demos collected under that disturbance "
-                     "(every demo holds the expert's recovery), rolled out undisturbed (the first row) and under each disturbance.")
+                     "(in every demo, or in the share given; a disturbed demo holds the expert's recovery), rolled out undisturbed (the first "
+                     "rows) and under each disturbance in every episode.")
     table = Table(f"Closed loop, {what}: full-task success over {c.profile.rollouts} episodes per seed (evaluate_policy; env seeds "
                   f"{ENV_SEED_BASE} + seed, never used for a demo)", ["env", "policy", "success", "seeds", "per seed (%)", "failures (all seeds)"],
                   rows, notes)
@@ -391,7 +404,7 @@ def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False)
         traces = {tag: (results.get(f"{tag}/pico/s{s0}") or {}).get("trace") for env, d in _settings(True)
                   for tag in [f"{_short(env)}/{d}"]}
         traces.update({f"{_short(env)}/{u}, {key}": (results.get(f"{_short(env)}/{u}/{key}/s{s0}") or {}).get("trace")
-                       for env, under in RECOVERY_DEMOS.items() for u in under for key in [_recovery(u)]})
+                       for env, under in RECOVERY_DEMOS.items() for u, p in under for key in [_recovery(u, p)]})
         figs.append(figures.recovery_traces(traces, out / "recovery_traces.png",
                                             f"PICO (seed {s0}) under each disturbance: its primitive and the one the shadowing expert needs"))
     return [table], [f for f in figs if f]
@@ -552,7 +565,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                    _closed_loop_report, (HUSKY, DIAL)),
         Experiment("disturbances", "beyond the paper: the closed-loop policies under each env's disturbances (cube moved or dropped; arm "
                    "pushed, keys re-shuffled)", lambda c: _closed_loop_jobs(c, True), lambda c, r, o: _closed_loop_report(c, r, o, True),
-                   (HUSKY, DIAL, *(data_key(env, u) for env, under in RECOVERY_DEMOS.items() for u in under))),
+                   (HUSKY, DIAL, *(data_key(env, u, p) for env, under in RECOVERY_DEMOS.items() for u, p in under))),
         Experiment("husky-count", "beyond the paper: how many primitives are missing (0, 1, 2, or no library) on the Husky, found by `discover`",
                    lambda c: _count_jobs(c, HUSKY), lambda c, r, o: _count_report(c, r, o, HUSKY), (HUSKY,)),
         Experiment("dial-count", "beyond the paper: how many digits are missing (0 to 3) on the dial, found by `discover`",
