@@ -125,6 +125,9 @@ def test_quick_closed_loop_runs_the_expert_on_the_same_episodes_and_it_succeeds(
     for name in recovery:
         assert {e for e, p in disturbed if p == name} == {"husky", "husky/cube_shift", "husky/drop"}
     assert [p for e, p in disturbed if e == "husky"] == recovery
+    # the disturbed rollouts reuse the closed-loop table's trained policies (same fit jobs), on the same env seeds
+    runs = {x["name"]: x["result"] for x in json.loads((out / "disturbances" / "runs.json").read_text())}
+    plain = {x["name"]: x["result"] for x in json.loads((out / "closed-loop" / "runs.json").read_text())}
     assert runs["husky/drop/pico/s0"]["inputs"] == plain["husky/pico/s0"]["inputs"]
     assert runs["husky/drop/pico/s0"]["params"] == {**plain["husky/pico/s0"]["params"], "env_kwargs": {"disturbance": "drop"}, "trace_tries": 1}
     trace = runs["husky/drop/pico/s0"]["trace"]  # PICO's primitive and the shadowing expert's label at every step of one episode
