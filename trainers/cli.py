@@ -93,6 +93,7 @@ def _disturbance_kwargs(env_id: str, name: str | None, probability: float = 1.0)
     (undisturbed, also for a model trained on disturbed demos); else one of the env's ``disturbances``, in
     ``probability`` of the episodes (1: every one, said explicitly, so a model's demos' lower share is overridden)."""
     import pico_gym
+    from trainers.core.policy import disturbance_setting
 
     offered = pico_gym.env_class(env_id).disturbances  # a clear error listing the pico_gym envs
     if not 0.0 <= probability <= 1.0:
@@ -103,7 +104,7 @@ def _disturbance_kwargs(env_id: str, name: str | None, probability: float = 1.0)
         return {}
     if name != "none" and name not in offered:
         raise ValueError(f"--disturbance: {env_id} offers {['none', *offered]}, got {name!r}")
-    return {"disturbance": None} if name == "none" else {"disturbance": name, "disturbance_probability": probability}
+    return disturbance_setting(None) if name == "none" else {**disturbance_setting(name), "disturbance_probability": probability}
 
 
 def cmd_collect(args: argparse.Namespace) -> int:

@@ -128,6 +128,15 @@ def make_env(env_id: str, env_kwargs: dict[str, Any] | None = None, stop_on_succ
     return StopOnSuccess(env) if stop_on_success else env
 
 
+def disturbance_setting(disturbance: str | None) -> dict[str, Any]:
+    """The env options of a closed-loop setting said in full: undisturbed, or ``disturbance`` in every episode.
+
+    Passed as ``env_kwargs`` they override whatever a model's demos were collected under (a disturbance, or a
+    share of disturbed episodes), so the same model can be measured in each setting.
+    """
+    return {"disturbance": None} if disturbance is None else {"disturbance": disturbance, "disturbance_probability": 1.0}
+
+
 def evaluate_closed_loop(
     policy: PicoPolicy,
     episodes: int = 100,

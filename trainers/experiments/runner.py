@@ -39,7 +39,7 @@ from pico_gym import datasets
 from pico_gym.files import atomic_write, atomic_write_json, sha256_file
 from pico_gym.progress import progress_bar
 from trainers.experiments.jobs import Job, job_result, run_job
-from trainers.experiments.specs import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table, split_data_key
+from trainers.experiments.specs import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table, options_tag, split_data_key
 
 __all__ = ["add_arguments", "run_experiments", "main"]
 
@@ -141,8 +141,7 @@ def ensure_datasets(profile: Profile, keys: Iterable[str], data_dir: Path, worke
     out = {}
     for key in keys:
         env, env_kwargs = split_data_key(key)
-        options = "".join(f"_{v}" if k == "disturbance" else f"_p{v:g}" for k, v in env_kwargs.items())
-        suffix = options + ("" if profile.name == "full" else f"_{profile.name}")
+        suffix = options_tag(env_kwargs, "_") + ("" if profile.name == "full" else f"_{profile.name}")
         path = data_dir / f"{DATA_FILES[env]}{suffix}.npz"
         if path.is_file():
             ds = datasets.load(path)

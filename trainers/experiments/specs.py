@@ -16,6 +16,7 @@ from typing import Any, Callable
 import numpy as np
 
 from pico_gym import env_class
+from trainers.core.policy import disturbance_setting
 from trainers.core.registry import get_method
 from trainers.discovery import DiscoverConfig
 from trainers.experiments import figures
@@ -23,7 +24,7 @@ from trainers.experiments.jobs import ENV_SEED_BASE, Job
 from trainers.experiments.presets import get_preset
 from trainers.methods.library import PretrainConfig
 
-__all__ = ["EXPERIMENTS", "PROFILES", "Context", "DataRef", "Experiment", "Profile", "Table", "data_key", "split_data_key"]
+__all__ = ["EXPERIMENTS", "PROFILES", "Context", "DataRef", "Experiment", "Profile", "Table", "data_key", "options_tag", "split_data_key"]
 
 HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
 DIAL = "pico_gym/JacoDial-v0"
@@ -69,6 +70,11 @@ def split_data_key(key: str) -> tuple[str, dict[str, Any]]:
         return env_id, {}
     disturbance, _, p = rest.partition("@")
     return env_id, {"disturbance": disturbance, **({"disturbance_probability": float(p)} if p else {})}
+
+
+def options_tag(options: dict[str, Any], sep: str) -> str:
+    """A data key's env options in a name, each after ``sep``: ``drop``, then ``p0.5`` for the share (data files, job labels)."""
+    return "".join(f"{sep}{v}" if k == "disturbance" else f"{sep}p{v:g}" for k, v in options.items())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,9 +130,7 @@ class Context:
         ``disturbed_demos``: ``fit`` learned from demos under a disturbance, which its env would inherit: the setting is then said
         in full (``disturbance=None``, or the disturbance in every episode)."""
         tag = "rollout" if disturbance is None else f"rollout_{disturbance}"
-        env = _disturbance(disturbance)
-        if disturbed_demos:  # every episode disturbed (the demos' share overridden), or none
-            env = {"env_kwargs": {"disturbance": None} if disturbance is None else {"disturbance": disturbance, "disturbance_probability": 1.0}}
+        env = {"env_kwargs": disturbance_setting(disturbance)} if disturbed_demos else _disturbance(disturbance)
         extra = {**env, **({"trace_tries": self.profile.trace_tries} if trace and self.profile.trace_tries else {})}
         return Job.make("rollout", fit.label.replace("__s", f"__{tag}__s", 1),
                         {"episodes": self.profile.rollouts, "env_seed": ENV_SEED_BASE + seed, **extra}, fit=fit)
@@ -159,7 +163,7 @@ def _short(key: str) -> str:
     """A data key's name in job labels: husky, dial, or e.g. husky-drop (the Husky demos collected under ``drop``)."""
     env_id, options = split_data_key(key)
     short = "husky" if "Husky" in env_id else "dial" if "Dial" in env_id else env_id.split("/")[-1]
-    return short + "".join(f"-{v}" if k == "disturbance" else f"-p{v:g}" for k, v in options.items()).replace("_", "-")
+    return short + options_tag(options, "-").replace("_", "-")
 
 
 @dataclasses.dataclass
