@@ -4,6 +4,7 @@ the Ray backend, presets, and a SIGTERM that ends the pool's workers."""
 import csv
 import json
 import os
+import platform
 import signal
 import subprocess
 import sys
@@ -62,6 +63,23 @@ def test_run_job_saves_its_result_once_and_reruns_an_interrupted_folder(tmp_path
     finally:
         torch.set_num_threads(threads)
     assert calls == [1] and not (tmp_path / "store" / job.id / "stale").exists()  # rerun, on 1 torch thread
+
+
+def test_a_job_another_process_is_running_is_refused_and_its_folder_kept(tmp_path):
+    from pico_gym.files import OutputError, OutputLock
+
+    data = tmp_path / "syn.npz"
+    datasets.save(two_primitive_dataset(6), data)
+    job = _fit_job(data, epochs=1)
+    (tmp_path / "store" / job.id).mkdir(parents=True)
+    (tmp_path / "store" / job.id / "partial").write_text("the other process's work")
+    with OutputLock(tmp_path / "store" / job.id):  # as a second sweep on the same store holds it
+        with pytest.raises(OutputError, match=rf"being written by another process \(pid {os.getpid()}"):
+            run_job(job, tmp_path / "store")
+        assert (tmp_path / "store" / job.id / "partial").read_text() == "the other process's work"
+    r = run_job(job, tmp_path / "store")  # released: it runs
+    assert r["machine"].startswith(platform.machine()) and "CPU cores" in r["machine"]
+    assert sorted(p.name for p in (tmp_path / "store").iterdir()) == [job.id]  # no lock file left beside it
 
 
 def test_a_job_whose_input_has_not_run_is_refused(tmp_path):
@@ -176,6 +194,30 @@ def test_a_resumed_sweep_runs_only_what_is_missing_and_gives_the_same_tables(qui
     assert printed.count("done ") == 1
     for n in ("husky-table", "husky-discovery"):
         assert (out / n / "table.csv").read_text() == before[n]
+
+
+def test_a_fresh_checkout_reports_the_recorded_rows_and_runs_only_the_new_ones(quick, tmp_path, capsys):
+    """--recorded: a clone has results/*/runs.json but no store; the recorded rows are reported, not run again."""
+    out, _, _ = quick
+    clone = tmp_path / "clone"
+    for n in ("husky-table", "husky-discovery"):
+        (clone / n).mkdir(parents=True)
+        (clone / n / "runs.json").write_bytes((out / n / "runs.json").read_bytes())
+    rows = json.loads((clone / "husky-table" / "runs.json").read_text())
+    lost = next(x for x in rows if x["name"] == "ctc-mlp/s1")  # one row never recorded: it runs, and only it
+    lost["result"] = None
+    (clone / "husky-table" / "runs.json").write_text(json.dumps(rows))
+    r = run_experiments(["husky-table"], profile="quick", out=clone, data_dir=out / "data", jobs=1, progress=False, recorded=True)
+    printed = capsys.readouterr().out
+    assert "1 to run" in printed and f"done {lost['job']}" in printed and printed.count("done ") == 1 and not r["failed"]
+    assert (clone / "husky-table" / "table.csv").read_text() == (out / "husky-table" / "table.csv").read_text()
+    assert "(9 of them from the committed `runs.json`" in (clone / "husky-table" / "table.md").read_text()
+    assert [x["job"] for x in json.loads((clone / "husky-table" / "runs.json").read_text())] == [x["job"] for x in rows]
+    plan = run_experiments(["husky-table"], profile="quick", out=clone, data_dir=out / "data", recorded=True, plan_only=True)["plan"]
+    assert f"| husky-table | {r['runs']} | {r['runs']} | " in plan and "| 0 | 0.0 | 0 |" in plan  # nothing left
+    (clone / "husky-discovery" / "runs.json").write_text('[{"name": "x"}]')
+    with pytest.raises(ValueError, match="husky-discovery/runs.json: not a runs.json the runner wrote"):
+        run_experiments(["husky-table"], profile="quick", out=clone, data_dir=out / "data", recorded=True, report_only=True)
 
 
 def test_only_runs_the_matching_runs_and_their_inputs(quick, capsys):

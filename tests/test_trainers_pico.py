@@ -514,3 +514,23 @@ def test_dial_control_slots_set_gives_each_slot_primitive_its_own_key_and_the_ta
     rows = slot_inputs(fs, 10)
     shared = list(range(9)) + list(range(39, fs.size))  # joint angles, then the task and its progress
     assert rows[3] == shared + [18, 19, 20] and all(len(r) == len(shared) + 3 for r in rows)
+
+
+def test_dial_closed_loop_metacontroller_reads_only_the_task_and_its_progress():
+    """The dial-closed-loop preset hides where the arm is (joint angles, key vectors) from the metacontroller: in closed
+    loop a label that follows the fingertip picks the key the arm drifts to (docs/results.md, "Dial closed loop")."""
+    import dataclasses as dc
+
+    from pico_gym.envs.jaco_dial import JacoDialEnv
+    from trainers.core.data import feature_field_indices, feature_set
+    from trainers.experiments.presets import get_preset
+    from trainers.methods.pico import _meta_inputs
+
+    dial = "pico_gym/JacoDial-v0"
+    fit = get_preset("dial-closed-loop").fit
+    meta = {"obs_layout": [dc.asdict(f) for f in JacoDialEnv.obs_layout.fields]}
+    features = ResolvedFeatures.resolve(feature_set(dial, fit["features"]), meta, goal_size=40)
+    keep = _meta_inputs(features, meta, fit["meta_exclude"])
+    arm = feature_field_indices(features, meta, ["joint_pos", "key_vectors"])
+    assert len(keep) == 2 * 40 and len(arm) == 9 + 30 and sorted(keep + arm) == list(range(features.size))
+    assert keep == list(range(39, 119))  # desired_goal and achieved_goal, after the 39-D state

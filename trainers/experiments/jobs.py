@@ -27,6 +27,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
+import platform
 import shutil
 import time
 from pathlib import Path
@@ -36,7 +38,7 @@ import numpy as np
 import torch
 
 from pico_gym import datasets
-from pico_gym.files import atomic_write_json
+from pico_gym.files import OutputLock, atomic_write_json
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.config import config_from_dict
 from trainers.core.data import make_splits, pad_batch, sequence_data
@@ -46,7 +48,7 @@ from trainers.core.registry import get_method
 from trainers.discovery import DiscoverConfig, discover
 from trainers.methods.library import PretrainConfig, pretrain_library
 
-__all__ = ["Job", "JobError", "job_result", "run_job"]
+__all__ = ["Job", "JobError", "job_result", "machine", "run_job"]
 
 #: the env seeds of closed-loop episodes: never used to collect a demo (those start at 0)
 ENV_SEED_BASE = 10_000
@@ -106,16 +108,42 @@ def job_result(store: Path, job: Job) -> dict[str, Any] | None:
 JOB_THREADS = 1
 
 
+def _cpu_model() -> str:
+    """The CPU's model name (Linux ``/proc/cpuinfo``), else ``platform.processor()``, else ``unknown CPU``."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def machine() -> str:
+    """What a result ran on: architecture (CPU model), cores, Python and torch versions (float results differ across CPUs)."""
+    return f"{platform.machine()} ({_cpu_model()}), {os.cpu_count()} CPU cores, Python {platform.python_version()}, torch {torch.__version__}"
+
+
 def run_job(job: Job, store: str | Path, progress: bool = False) -> dict[str, Any]:
     """Run ``job`` (unless complete) in ``store/<job.id>/`` and return its result.
 
     Its dependencies must be complete. A folder without ``result.json`` is the
-    remains of an interrupted run: it is removed first. Every job runs with 1 torch thread (training jobs set
+    remains of an interrupted run: it is removed first. While it runs the job holds a lock beside its folder
+    (:class:`~pico_gym.files.OutputLock`): another process running the same job (a second sweep on the same
+    store) gets an error naming this one's pid, and the folder is left alone. Every job runs with 1 torch thread (training jobs set
     it from their config too): the runner runs ``--jobs`` of them at once, one per core, and a rollout's
     per-step forward passes are far slower with threads that wait on each other.
     """
     store = Path(store)
     done = job_result(store, job)
+    if done is not None:
+        return done
+    with OutputLock(store / job.id):  # a second sweep on the same store fails this job at once instead of clearing its folder
+        return _run_locked(job, store, progress)
+
+
+def _run_locked(job: Job, store: Path, progress: bool) -> dict[str, Any]:
+    done = job_result(store, job)  # it may have completed while we waited to look
     if done is not None:
         return done
     folder = store / job.id
@@ -135,7 +163,7 @@ def run_job(job: Job, store: str | Path, progress: bool = False) -> dict[str, An
     except Exception as exc:
         raise JobError(f"job {job.id} ({job.kind}) failed: {type(exc).__name__}: {exc}") from exc
     result = {"job": job.id, "kind": job.kind, "params": job.p, "inputs": {k: d.id for k, d in job.deps}, **out,
-              "wall_s": round(time.perf_counter() - t0, 1)}
+              "wall_s": round(time.perf_counter() - t0, 1), "machine": machine()}
     atomic_write_json(folder / "result.json", result, indent=1, sort_keys=False)
     return result
 

@@ -51,8 +51,10 @@ PRESETS: dict[str, Preset] = {
                fit={**_DIAL_META, "epochs": 10, "bidirectional": True}),
         Preset("dial-gap", "dial", "discovery on the dial (digits missing): state-input library, flat bidirectional metacontroller (sees the whole demo), NLL loss, 10 epochs, then a 20-epoch refit of the gap primitives",
                fit={**_DIAL_META, "epochs": 10, "bidirectional": True, "metacontroller": "flat", "loss": "nll", "refit_epochs": 20}),
-        Preset("dial-closed-loop", "dial", "closed loop: slot-input library on the `control-slots` feature set (no joint velocities; primitive k reads the joint angles, the task and key k), flat metacontroller, 15 epochs; the dial's policy mode is argmax",
-               pretrain={"features": "control-slots", "primitive_inputs": "slot"}, fit={"features": "control-slots", "metacontroller": "flat", "epochs": 15}),
+        Preset("dial-closed-loop", "dial", "closed loop: slot-input library on the `control-slots` feature set (no joint velocities; primitive k reads the joint angles, the task and key k), "
+               "flat metacontroller that reads the task and its progress only (meta_exclude joint_pos key_vectors: where the arm is must not pick the key), 15 epochs; the dial's policy mode is argmax",
+               pretrain={"features": "control-slots", "primitive_inputs": "slot"},
+               fit={"features": "control-slots", "metacontroller": "flat", "meta_exclude": ("joint_pos", "key_vectors"), "epochs": 15}),
     )
 }
 

@@ -7,7 +7,11 @@ rollouts), in a local process pool (``--jobs N``) or as Ray tasks
 (``--backend ray``), and writes ``OUT/<experiment>/``: ``table.md``,
 ``table.csv``, the figures (PNG) and ``runs.json`` (every run's settings and
 metrics). An interrupted sweep started again skips what is complete and gives
-the same tables. ``--quick`` runs the whole sweep on tiny data in a few minutes::
+the same tables. The store is not committed, ``runs.json`` is: with ``--recorded`` a row
+whose run is not in the store is reported from the ``runs.json`` of ``OUT``
+(:func:`recorded_results`, the committed record of earlier sweeps) and not run again,
+while the inputs a new row needs are (so a fresh clone can add seeds to the tables
+without re-running the recorded ones). ``--quick`` runs the whole sweep on tiny data in a few minutes::
 
     pico-train experiment husky-table --jobs 2
     pico-train experiment all --quick
@@ -17,6 +21,7 @@ the same tables. ``--quick`` runs the whole sweep on tiny data in a few minutes:
 from __future__ import annotations
 
 import argparse
+import collections
 import csv
 import dataclasses
 import fnmatch
@@ -25,7 +30,6 @@ import json
 import multiprocessing as mp
 import queue
 import os
-import platform
 import re
 import signal
 import statistics
@@ -38,7 +42,7 @@ from typing import Any, Iterable
 from pico_gym import datasets
 from pico_gym.files import atomic_write, atomic_write_json, sha256_file
 from pico_gym.progress import progress_bar
-from trainers.experiments.jobs import Job, job_result, run_job
+from trainers.experiments.jobs import Job, job_result, machine, run_job
 from trainers.experiments.specs import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table, options_tag, split_data_key
 
 __all__ = ["add_arguments", "run_experiments", "main"]
@@ -169,18 +173,43 @@ def _markdown(t: Table) -> str:
     return "\n".join(lines + [""] + t.notes)
 
 
-def machine() -> str:
-    import torch
+def recorded_results(out: Path) -> dict[str, dict[str, Any]]:
+    """Job id -> result of every complete row in ``out/*/runs.json`` (what earlier sweeps wrote, committed with the docs).
 
-    return f"{platform.machine()}, {os.cpu_count()} CPU cores, Python {platform.python_version()}, torch {torch.__version__}"
+    A job id hashes the run's settings and the ids of its inputs (datasets by sha256), so a recorded result stands
+    for exactly the run the sweep would do. A malformed file is an error naming it, not an empty record.
+    """
+    record: dict[str, dict[str, Any]] = {}
+    for f in sorted(Path(out).glob("*/runs.json")):
+        try:
+            for row in _read_runs(f):
+                name, job, result = row["name"], row["job"], row["result"]
+                if result is not None:
+                    if result["job"] != job:
+                        raise ValueError(f"row {name!r}: result of job {result['job']!r} under job {job!r}")
+                    record[job] = result
+        except (ValueError, KeyError, TypeError, AttributeError) as e:
+            raise ValueError(f"{f}: not a runs.json the runner wrote ({e}); move it away or restore it from git") from None
+    return record
 
 
-def _timing(store: Path, jobs: list[Job]) -> tuple[float, float]:
-    """(sum of the complete runs' run times, wall time from the first one's start to the last one's end), seconds."""
+def _to_run(chosen: Iterable[Job], store: Path, record: dict[str, dict[str, Any]]) -> list[Job]:
+    """The jobs to run for rows ``chosen``: rows with no result (store or record) and their inputs not in the store."""
+    missing = [j for j in chosen if j.id not in record and job_result(store, j) is None]
+    return [j for j in _dependencies(missing) if job_result(store, j) is None]
+
+
+def _timing(store: Path, jobs: list[Job], record: dict[str, dict[str, Any]] | None = None) -> tuple[float, float]:
+    """(sum of the complete runs' run times, wall time from the first one's start to the last one's end), seconds.
+
+    A run only in ``record`` adds its run time to the sum, not to the span (its end time is not known).
+    """
     total, starts, ends = 0.0, [], []
     for j in jobs:
         f = store / j.id / "result.json"
-        if f.is_file():
+        if not f.is_file() and j.id in (record or {}):
+            total += float(record[j.id].get("wall_s", 0.0))
+        elif f.is_file():
             wall = float(json.loads(f.read_text()).get("wall_s", 0.0))
             end = f.stat().st_mtime
             total += wall
@@ -205,15 +234,21 @@ def measured_run_times(store: Path) -> dict[str, list[float]]:
     return times
 
 
-def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int) -> str:
+def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int, record: dict[str, dict[str, Any]] | None = None) -> str:
     """What is left to run, per experiment and in all, with run times estimated from the store's complete runs.
 
     A pending run's estimate is the median run time of the complete runs of its type (the same settings on
     other seeds), else of the nearest measured type it extends (``husky__expert_drop`` -> ``husky__expert``, a
     disturbed rollout -> the undisturbed one); types with neither are listed as unmeasured. Runs shared by experiments count
-    once in the total. The wall-time estimate is run time / ``jobs`` (runs at once, one CPU core each).
+    once in the total. The wall-time estimate is run time / ``jobs`` (runs at once, one CPU core each). Rows in
+    ``record`` (:func:`recorded_results`) are complete, and their run times count as measured.
     """
-    measured = {t: statistics.median(v) for t, v in measured_run_times(store).items()}
+    record = record or {}
+    measured = measured_run_times(store)
+    for r in record.values():
+        if r.get("wall_s") is not None:
+            measured.setdefault(_run_type(re.sub(r"__[0-9a-f]{10}$", "", r["job"])), []).append(float(r["wall_s"]))
+    measured = {t: statistics.median(v) for t, v in measured.items()}
 
     def time_of(t: str) -> float | None:
         while t not in measured and "_" in t.strip("_"):
@@ -222,14 +257,14 @@ def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int) -> str:
 
     groups = {n: _dependencies(js.values()) for n, js in named.items()}
     groups["all of them"] = _dependencies(j for js in named.values() for j in js.values())
-    pending = {j.id: _run_type(j.label) for j in groups["all of them"] if job_result(store, j) is None}  # each result read once
+    pending = {j.id: _run_type(j.label) for j in _to_run([j for js in named.values() for j in js.values()], store, record)}
     lines = [f"plan (store {store}): a pending run's time is the median of the complete runs of its type (other seeds, or the "
              "nearest measured type it extends)", "",
              "| experiment | runs | complete | their run time (min) | to run | estimated run time (min) | of them unmeasured |",
              "|---|---|---|---|---|---|---|"]
     for name, group in groups.items():
         todo = [pending[j.id] for j in group if j.id in pending]
-        spent = _timing(store, [j for j in group if j.id not in pending])[0] / 60
+        spent = _timing(store, [j for j in group if j.id not in pending], record)[0] / 60
         est = sum(time_of(t) or 0.0 for t in todo) / 60
         lines.append(f"| {name} | {len(group)} | {len(group) - len(todo)} | {spent:.1f} | {len(todo)} | {est:.1f} | "
                      f"{sum(time_of(t) is None for t in todo)} |")
@@ -241,19 +276,28 @@ def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int) -> str:
     return "\n".join(lines)
 
 
-def write_report(name: str, ctx: Context, jobs: dict[str, Job], store: Path, out: Path, command: str) -> str:
-    """``out/<name>/``: table.md, table.csv, figures, runs.json; returns the markdown."""
+def write_report(name: str, ctx: Context, jobs: dict[str, Job], store: Path, out: Path, command: str,
+                 record: dict[str, dict[str, Any]] | None = None) -> str:
+    """``out/<name>/``: table.md, table.csv, figures, runs.json; returns the markdown.
+
+    A row not in the store comes from ``record`` (:func:`recorded_results`) when it is there.
+    """
     exp = EXPERIMENTS[name]
-    results = {k: job_result(store, j) for k, j in jobs.items()}
+    record = record or {}
+    stored = {k: job_result(store, j) for k, j in jobs.items()}
+    results = {k: r if r is not None else record.get(j.id) for (k, j), r in zip(jobs.items(), stored.values())}
     folder = out / name
     tables, figs = exp.report(ctx, results, folder)
     complete = sum(r is not None for r in results.values())
-    compute_s, span = _timing(store, _dependencies(jobs.values()))
+    from_record = sum(r is None and results[k] is not None for k, r in stored.items())
+    compute_s, span = _timing(store, _dependencies(jobs.values()), record)
     data = "; ".join(f"`{d.path}` ({d.demos} demos, {d.steps:,} steps, sha256 {d.sha256[:12]})" for e, d in ctx.data.items() if e in exp.envs)
     md = [f"## {exp.help}", "",
           f"`{command}` (profile {ctx.profile.name}: seeds {list(ctx.profile.seeds)}, closed loop {ctx.profile.rollouts} episodes per seed). "
-          f"{complete} of {len(results)} runs complete. Data: {data}. Compute: {compute_s / 60:.1f} min of run time; "
-          f"{span / 60:.1f} min from the first run's start to the last one's end, on {machine()}.", ""]
+          f"{complete} of {len(results)} runs complete"
+          + (f" ({from_record} of them from the committed `runs.json` of earlier sweeps, their inputs' run time not counted)" if from_record else "")
+          + f". Data: {data}. Compute: {compute_s / 60:.1f} min of run time; "
+          f"{span / 60:.1f} min from the first run's start to the last one's end in this store. {_machines(results.values())}", ""]
     for t in tables:
         md += [_markdown(t), ""]
     md += [f"![{f.stem}]({f.name})" for f in figs]
@@ -265,9 +309,22 @@ def write_report(name: str, ctx: Context, jobs: dict[str, Job], store: Path, out
         w.writerow(["table"] + t.columns)
         w.writerows([[t.title] + [r.get(c, "") for c in t.columns] for r in t.rows])
     atomic_write(folder / "table.csv", lambda f: f.write(buf.getvalue().encode()))
-    runs = [{"name": k, "job": j.id, "config": _run_config(results[k]), "result": results[k]} for k, j in jobs.items()]
+    before = {row["job"]: row.get("config") for row in _read_runs(folder / "runs.json")}
+    runs = [{"name": k, "job": j.id, "config": _run_config(results[k]) or before.get(j.id), "result": results[k]} for k, j in jobs.items()]
     atomic_write_json(folder / "runs.json", runs, indent=1, sort_keys=False)
     return text
+
+
+def _machines(results: Iterable[dict[str, Any] | None]) -> str:
+    """Where the complete rows ran (each result names its machine; results written before 2026-12-18 do not)."""
+    seen = collections.Counter(r.get("machine", "a machine the result does not name (written before 2026-12-18)") for r in results if r)
+    if len(seen) <= 1:
+        return f"Run on {next(iter(seen), machine())}."
+    return "Rows run on: " + "; ".join(f"{m} ({n})" for m, n in seen.most_common()) + "."
+
+
+def _read_runs(f: Path) -> list[dict[str, Any]]:
+    return json.loads(f.read_text()) if f.is_file() else []
 
 
 def _run_config(result: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -322,13 +379,15 @@ def run_experiments(
     report_only: bool = False,
     only: list[str] | None = None,
     plan_only: bool = False,
+    recorded: bool = False,
 ) -> dict[str, Any]:
     """Run experiments ``names`` (``all`` = every one); returns ``{"tables": {name: markdown}, "failed": {job id: traceback}}``.
 
     ``only``: shell patterns on the runs' names in the tables (``dial/pico/*``, ``taco-*/s0``); only the matching runs and
     their inputs run, and the tables show every run complete so far. ``plan_only``: run nothing and write no
     table; print (and return as ``"plan"``) what is left to run, with run times estimated from the store (:func:`plan`),
-    and with ``docs`` write it there between ``<!-- experiment plan -->`` markers.
+    and with ``docs`` write it there between ``<!-- experiment plan -->`` markers. ``recorded``: rows in the committed
+    ``OUT/*/runs.json`` (:func:`recorded_results`) count as complete (reported from there, not run again).
     """
     names = [n for n, e in EXPERIMENTS.items() if e.in_all] if "all" in names else names
     for n in names:
@@ -354,19 +413,22 @@ def run_experiments(
     chosen = [j for js in named.values() for k, j in js.items() if not only or any(fnmatch.fnmatchcase(k, pat) for pat in only)]
     if only and not chosen:
         raise ValueError(f"--only {' '.join(only)} matches no run of {', '.join(names)}; their runs are named like {', '.join(list(k for js in named.values() for k in js)[:3])}")
+    record = recorded_results(out) if recorded else {}
     everything = _dependencies(chosen)
     if plan_only:
         ids = {j.id for j in chosen}
-        text = plan({n: {k: j for k, j in js.items() if j.id in ids} for n, js in named.items()}, store, jobs)
+        text = plan({n: {k: j for k, j in js.items() if j.id in ids} for n, js in named.items()}, store, jobs, record)
         print(text, flush=True)
         if docs is not None:  # the plan's block: `<!-- experiment plan -->`
-            update_docs(Path(docs), "plan", f"`{command} --plan`, on {machine()}:\n\n{text}\n", out)
+            update_docs(Path(docs), "plan", f"`{command} --plan{' --recorded' if recorded else ''}`, on {machine()}:\n\n{text}\n", out)
         return {"plan": text, "tables": {}, "failed": {}, "runs": len(everything)}
+    to_run = _to_run(chosen, store, record)
     complete_ids = {j.id for j in everything if job_result(store, j) is not None}
-    complete = len(complete_ids)
-    print(f"{', '.join(names)}: {len(everything)} runs, {complete} already complete; store {store}", flush=True)
+    from_record = sum(j.id in record and j.id not in complete_ids for j in chosen)
+    print(f"{', '.join(names)}: {len(everything)} runs, {len(complete_ids)} already complete"
+          + (f", {from_record} more rows from the record (runs.json)" if recorded else "") + f"; {len(to_run)} to run; store {store}", flush=True)
     failed: dict[str, str] = {}
-    bar = progress_bar(total=len(everything), initial=complete, desc="runs", unit="run", disable=not progress)
+    bar = progress_bar(total=len(to_run), desc="runs", unit="run", disable=not progress)
 
     def done(job: Job, result: dict[str, Any] | None, error: str | None) -> None:
         bar.update(1)
@@ -388,13 +450,13 @@ def run_experiments(
 
     def report() -> dict[str, str]:
         last_report[0] = time.perf_counter()
-        texts = {n: write_report(n, ctx, named[n], store, out, command) for n in names}
+        texts = {n: write_report(n, ctx, named[n], store, out, command, record) for n in names}
         if docs is not None:
             for n, text in texts.items():
                 update_docs(Path(docs), n, text, out / n)
         return texts
 
-    pending = [] if report_only else [j for j in everything if j.id not in complete_ids]
+    pending = [] if report_only else to_run
     be = None if not pending else RayBackend(str(store), jobs, address) if backend == "ray" else LocalBackend(str(store), jobs)
     running: set[str] = set()
     capacity = max(1, jobs)
@@ -442,11 +504,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plan", action="store_true", help="run nothing: print the runs left to do and their estimated run time (from the complete runs of the same kind)")
     p.add_argument("--report-only", action="store_true", help="run nothing: write the tables and figures of the runs complete so far")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (one line per finished run is still printed)")
+    p.add_argument("--recorded", action="store_true", help="rows in OUT/*/runs.json (the committed results of earlier sweeps) count as "
+                   "complete: reported from there, not run again; what a new row needs still runs")
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     r = run_experiments(args.names, "quick" if args.quick else "full", args.out, args.data_dir, args.jobs, args.backend, args.address, not args.no_progress, args.docs,
-                        seeds=args.seeds, report_only=args.report_only, only=args.only, plan_only=args.plan, command="pico-train experiment " + " ".join(a for a in (sys.argv[2:] if sys.argv[1:2] == ["experiment"] else args.names) if a not in ("--report-only", "--plan")))
+                        seeds=args.seeds, report_only=args.report_only, only=args.only, plan_only=args.plan, recorded=args.recorded,
+                        command="pico-train experiment " + " ".join(a for a in (sys.argv[2:] if sys.argv[1:2] == ["experiment"] else args.names) if a not in ("--report-only", "--plan", "--recorded")))
     for text in r["tables"].values():
         print(text)
     if r["failed"]:
