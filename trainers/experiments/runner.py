@@ -218,6 +218,11 @@ def _timing(store: Path, jobs: list[Job], record: dict[str, dict[str, Any]] | No
     return total, (max(ends) - min(starts)) if ends else 0.0
 
 
+def _label(job_id: str) -> str:
+    """A job id without its hash: ``husky__taco-rnn__s3__0123456789`` -> ``husky__taco-rnn__s3``."""
+    return re.sub(r"__[0-9a-f]{10}$", "", job_id)
+
+
 def _run_type(label: str) -> str:
     """A run's kind without its seed: ``husky__taco-rnn__s3`` -> ``husky__taco-rnn`` (rollouts keep ``__rollout``)."""
     return re.sub(r"__s\d+$", "", label)
@@ -227,7 +232,7 @@ def measured_run_times(store: Path) -> dict[str, list[float]]:
     """Run time (s) of every complete run in ``store``, by run type (:func:`_run_type`)."""
     times: dict[str, list[float]] = {}
     for f in sorted(Path(store).glob("*/result.json")):
-        label = re.sub(r"__[0-9a-f]{10}$", "", f.parent.name)
+        label = _label(f.parent.name)
         wall = json.loads(f.read_text()).get("wall_s")
         if wall is not None:
             times.setdefault(_run_type(label), []).append(float(wall))
@@ -247,7 +252,7 @@ def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int, record: dict[
     measured = measured_run_times(store)
     for r in record.values():
         if r.get("wall_s") is not None:
-            measured.setdefault(_run_type(re.sub(r"__[0-9a-f]{10}$", "", r["job"])), []).append(float(r["wall_s"]))
+            measured.setdefault(_run_type(_label(r["job"])), []).append(float(r["wall_s"]))
     measured = {t: statistics.median(v) for t, v in measured.items()}
 
     def time_of(t: str) -> float | None:
@@ -285,7 +290,7 @@ def write_report(name: str, ctx: Context, jobs: dict[str, Job], store: Path, out
     exp = EXPERIMENTS[name]
     record = record or {}
     stored = {k: job_result(store, j) for k, j in jobs.items()}
-    results = {k: r if r is not None else record.get(j.id) for (k, j), r in zip(jobs.items(), stored.values())}
+    results = {k: stored[k] if stored[k] is not None else record.get(j.id) for k, j in jobs.items()}
     folder = out / name
     tables, figs = exp.report(ctx, results, folder)
     complete = sum(r is not None for r in results.values())
