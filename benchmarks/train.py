@@ -6,7 +6,8 @@ BPTT windows (Husky-like shapes by default: 52 state features, 7-D actions,
 the per-step latency of ``PicoPolicy.predict`` for one env (target well under 1 ms), and the speed of the
 bidirectional (offline) encoder, ``trainers.core.nets.BidirectionalRNN`` against torch's GRU on packed sequences, and
 one library-pretraining step (each step through its own primitive, ``StackedMLP.forward_own``) against computing every
-primitive on every step and keeping its own (the code before ``forward_own``), for the Husky's 3 and the dial's 10 primitives.
+primitive on every step and keeping its own (the code before ``forward_own``), for the Husky's 3 and the dial's 10 primitives,
+and one closed-loop step of stacked MLPs (``StackedMLP._layers``) against indexing their ``nn.ParameterList`` (the code before).
 ``--methods`` adds one forward+backward+Adam pass of each registered method's own loss with its
 default sizes (TACO and CTC on whole episodes, as they train; PICO and BC in windows), in steps per
 second and as a ratio to PICO's, measured in the same run.
@@ -189,6 +190,32 @@ def library_step_speed(K: int, F: int, A: int, hidden, steps: int = 256, repeats
     return best["own"], best["all"]
 
 
+def stacked_step_latency(K: int = 3, F: int = 52, A: int = 7, hidden=(300, 200, 100), steps: int = 3000) -> tuple[float, float]:
+    """Seconds per closed-loop forward (one row, no grad) of ``K`` stacked MLPs (TACO's sub-policy sizes): ``StackedMLP.forward``
+    against the same layers read by indexing the ``nn.ParameterList`` (the code before ``StackedMLP._layers``)."""
+    from trainers.core.nets import StackedMLP
+
+    net = StackedMLP(K, F, hidden, A).eval()
+    x = torch.randn(1, F)
+
+    def indexed():
+        h = torch.baddbmm(net.biases[0][:, None, :], x.unsqueeze(0).expand(K, 1, F), net.weights[0])
+        for W, b in zip(list(net.weights)[1:], list(net.biases)[1:]):
+            h = torch.baddbmm(b[:, None, :], torch.relu(h), W)
+        return h.transpose(0, 1)
+
+    best = {}
+    with torch.inference_mode():
+        assert torch.equal(indexed().reshape(1, K, A), net(x)), "the two forwards differ"
+        for _ in range(3):  # interleaved rounds, best of each
+            for name, fn in (("ours", lambda: net(x)), ("indexed", indexed)):
+                t0 = time.perf_counter()
+                for _ in range(steps):
+                    fn()
+                best[name] = min(best.get(name, float("inf")), (time.perf_counter() - t0) / steps)
+    return best["ours"], best["indexed"]
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", default=None, help="use this dataset's train split (default: random Husky-shaped tensors)")
@@ -246,6 +273,9 @@ def main() -> None:
             f"{n} {r:,.0f} steps/s ({r / rates['pico']:.2f}x PICO)" for n, r in rates.items()))
     lat = predict_latency(pico.eval(), F)
     print(f"PicoPolicy.predict latency (1 env): {lat * 1e3:.3f} ms/step (target well under 1 ms)")
+    ours, indexed = stacked_step_latency()
+    print(f"closed-loop StackedMLP forward (3 MLPs 300-200-100, 1 row): {ours * 1e3:.3f} ms, "
+          f"indexing the ParameterList {indexed * 1e3:.3f} ms, ratio {indexed / ours:.1f}x")
     ours, packed = bidirectional_speed()
     print(f"bidirectional GRU, 160 ragged sequences x <= 300 steps, forward+backward: BidirectionalRNN {ours:.3f} s, "
           f"torch packed {packed:.3f} s, ratio packed/ours {packed / ours:.1f}")

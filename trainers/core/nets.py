@@ -56,6 +56,14 @@ class StackedMLP(nn.Module):
             self.weights.append(nn.Parameter(torch.empty(self.num, fan_in, fan_out).uniform_(-bound, bound)))
             self.biases.append(nn.Parameter(torch.empty(self.num, fan_out).uniform_(-bound, bound)))
 
+    def _layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """``(weight (K, in, out), bias (K, out))`` of each layer, in order.
+
+        Read through ``parameters(recurse=False)``: indexing or iterating an ``nn.ParameterList`` costs
+        about 10 us an item, a visible share of a closed-loop step (``benchmarks/train.py`` compares the two).
+        """
+        return list(zip(self.weights.parameters(recurse=False), self.biases.parameters(recurse=False)))
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         lead = x.shape[:-1]
         x = x.reshape(-1, self.in_size)
@@ -67,8 +75,9 @@ class StackedMLP(nn.Module):
         else:  # network k reads x[..., inputs[k]]
             xk = x.index_select(-1, self._inputs).reshape(n, K, -1).transpose(0, 1)
         # every layer is one batched matmul
-        h = torch.baddbmm(self.biases[0][:, None, :], xk, self.weights[0])
-        for W, b in zip(list(self.weights)[1:], list(self.biases)[1:]):
+        (W0, b0), *rest = self._layers()
+        h = torch.baddbmm(b0[:, None, :], xk, W0)
+        for W, b in rest:
             h = torch.baddbmm(b[:, None, :], torch.relu(h), W)
         return h.transpose(0, 1).reshape(*lead, K, self.out_size)
 
@@ -84,8 +93,9 @@ class StackedMLP(nn.Module):
         L = which.shape[1]
         idx = which.reshape(-1)
         h = x.unsqueeze(1).expand(B, L, T, self.in_size).reshape(B * L, T, self.in_size)
-        h = torch.baddbmm(self.biases[0][idx][:, None, :], h, self.weights[0][idx])
-        for W, b in zip(list(self.weights)[1:], list(self.biases)[1:]):
+        (W0, b0), *rest = self._layers()
+        h = torch.baddbmm(b0[idx][:, None, :], h, W0[idx])
+        for W, b in rest:
             h = torch.baddbmm(b[idx][:, None, :], torch.relu(h), W[idx])
         return h.reshape(B, L, T, self.out_size).transpose(1, 2)
 
@@ -104,8 +114,7 @@ class StackedMLP(nn.Module):
         order = torch.argsort(which, stable=True)
         counts = torch.bincount(which, minlength=self.num).tolist()
         rows = x[order]
-        weights = [W.unbind(0) for W in self.weights]  # unbind once: one gradient per parameter, not one per network
-        biases = [b.unbind(0) for b in self.biases]
+        layers = [(W.unbind(0), b.unbind(0)) for W, b in self._layers()]  # unbind once: one gradient per parameter, not one per network
         cols = None if self.inputs is None else self._inputs.reshape(self.num, -1)
         outs, start = [], 0
         for k, c in enumerate(counts):
@@ -114,7 +123,7 @@ class StackedMLP(nn.Module):
             h = rows[start:start + c]
             if cols is not None:
                 h = h.index_select(1, cols[k])
-            for layer, (W, b) in enumerate(zip(weights, biases)):
+            for layer, (W, b) in enumerate(layers):
                 h = torch.addmm(b[k], torch.relu(h) if layer else h, W[k])
             outs.append(h)
             start += c
