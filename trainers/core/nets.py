@@ -60,7 +60,7 @@ class StackedMLP(nn.Module):
         """``(weight (K, in, out), bias (K, out))`` of each layer, in order.
 
         Read through ``parameters(recurse=False)``: indexing or iterating an ``nn.ParameterList`` costs
-        about 10 us an item, a visible share of a closed-loop step (``benchmarks/train.py`` compares the two).
+        several microseconds an item, a visible share of a closed-loop step (``benchmarks/train.py`` compares the two).
         """
         return list(zip(self.weights.parameters(recurse=False), self.biases.parameters(recurse=False)))
 
