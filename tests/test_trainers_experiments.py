@@ -139,7 +139,8 @@ def test_quick_closed_loop_runs_the_expert_on_the_same_episodes_and_it_succeeds(
     assert {e for e, _ in disturbed} == {"husky", "husky/cube_shift", "husky/drop", "dial/impulse", "dial/reshuffle"}
     assert all(disturbed[(e, "scripted expert")][3] == "100.0 +- 0.0%" for e, _ in disturbed if e != "husky")  # the closed-loop experts recover
     # PICO trained on demos collected under `drop` (in every demo, or in half), undisturbed and under each Husky disturbance
-    recovery = ["PICO (husky-closed-loop) trained on drop demos", "PICO (husky-closed-loop) trained on drop demos (50% of them; the rest undisturbed)"]
+    recovery = ["PICO (husky-closed-loop) trained on drop demos", "PICO (husky-closed-loop) trained on drop demos (50% of them; the rest undisturbed)",
+                "PICO (husky-closed-loop-grip) trained on drop demos (50% of them; the rest undisturbed)"]
     for name in recovery:
         assert {e for e, p in disturbed if p == name} == {"husky", "husky/cube_shift", "husky/drop"}
     assert [p for e, p in disturbed if e == "husky"] == recovery
@@ -152,7 +153,8 @@ def test_quick_closed_loop_runs_the_expert_on_the_same_episodes_and_it_succeeds(
     assert len(trace["policy"]) == len(trace["expert"]) > 0 and set(trace["policy"]) <= {0, 1, 2} and trace["primitive_names"] == ["reach", "grasp", "lift"]
     assert "trace" not in runs["husky/drop/pico/s1"] and "trace" not in plain["husky/pico/s0"]
     for key, file, options in (("pico-drop-demos", "husky_drop_quick.npz", {"disturbance": "drop"}),
-                               ("pico-drop-p0.5-demos", "husky_drop_p0.5_quick.npz", {"disturbance": "drop", "disturbance_probability": 0.5})):
+                               ("pico-drop-p0.5-demos", "husky_drop_p0.5_quick.npz", {"disturbance": "drop", "disturbance_probability": 0.5}),
+                               ("pico-grip-drop-p0.5-demos", "husky_drop_p0.5_quick.npz", {"disturbance": "drop", "disturbance_probability": 0.5})):
         fit = json.loads((out / "runs" / runs[f"husky/{key}/s0"]["inputs"]["fit"] / "result.json").read_text())
         demos = datasets.load(fit["params"]["data"])
         assert Path(fit["params"]["data"]).name == file and demos.metadata["env_kwargs"] == options
@@ -162,6 +164,11 @@ def test_quick_closed_loop_runs_the_expert_on_the_same_episodes_and_it_succeeds(
         assert runs[f"husky/drop/{key}/s0"]["params"]["env_kwargs"] == {"disturbance": "drop", "disturbance_probability": 1.0}
         assert runs[f"husky/drop/{key}/s0"]["trace"] and "trace" not in runs[f"husky/cube_shift/{key}/s0"]
         assert len({runs[f"{t}/{key}/s0"]["inputs"]["fit"] for t in ("husky", "husky/cube_shift", "husky/drop")}) == 1
+        assert fit["params"]["config"]["features"] == ("control-grip" if "grip" in key else "control")
+    # the grip variant differs from the p0.5 row by its feature set only: another fit and library, the same demos
+    grip, p05 = (json.loads((out / "runs" / runs[f"husky/{k}/s0"]["inputs"]["fit"] / "result.json").read_text()) for k in ("pico-grip-drop-p0.5-demos", "pico-drop-p0.5-demos"))
+    assert grip["params"]["data"] == p05["params"]["data"] and grip["inputs"]["library"] != p05["inputs"]["library"]
+    assert {k: v for k, v in grip["params"]["config"].items() if k != "features"} == {k: v for k, v in p05["params"]["config"].items() if k != "features"}
 
 
 def test_shared_runs_run_once(quick):

@@ -391,6 +391,11 @@ def test_husky_control_features_hide_the_command_traces_from_the_metacontroller_
     assert len(hidden) == 1 + 1 + 6 + 6 and len(keep) == control.size - len(hidden) and not set(keep) & set(hidden)
     # the gripper opening itself (a physical quantity, needed to see the grasp close) stays visible
     assert set(feature_field_indices(control, meta, ["gripper_opening"])) <= set(keep)
+    # control-grip: the same state; of the traces, the metacontroller sees the filtered gripper command (the grasp timer) only
+    grip = ResolvedFeatures.resolve(feature_set(husky, "control-grip"), meta, goal_size=3)
+    assert grip.parts == paper.parts and set(grip.meta_exclude) == set(HUSKY_COMMAND_TRACES) - {"gripper_target"}
+    keep_grip = _meta_inputs(grip, meta, grip.meta_exclude)
+    assert set(keep_grip) - set(keep) == set(feature_field_indices(grip, meta, ["gripper_target"])) and len(keep_grip) == len(keep) + 1
 
 
 @pytest.mark.parametrize("cell,slots,change", [("gru", None, False), ("lstm", None, True), ("gru", (2, 5), True), ("lstm", (2, 5), False)])

@@ -100,6 +100,14 @@ _HUSKY_SETS = {
         ((OBSERVATION, None), ("desired_goal", None)),
         meta_exclude=HUSKY_COMMAND_TRACES,
     ),
+    "control-grip": FeatureSet(
+        "control-grip",
+        "the 'control' set, except that the metacontroller also sees gripper_target: the expert lifts after 0.6 s of closing "
+        "(its grasp timer), and the filtered close command, still decaying after the fingers have stopped on the cube, is the one "
+        "observed quantity that tells how long the gripper has been closing",
+        ((OBSERVATION, None), ("desired_goal", None)),
+        meta_exclude=tuple(f for f in HUSKY_COMMAND_TRACES if f != "gripper_target"),
+    ),
     "full": FeatureSet(
         "full", "observation, achieved_goal and desired_goal", ((OBSERVATION, None), ("achieved_goal", None), ("desired_goal", None))
     ),

@@ -45,6 +45,9 @@ PRESETS: dict[str, Preset] = {
                fit={"loss": "nll", "epochs": 40, "refit_epochs": 40}),
         Preset("husky-closed-loop", "husky", "closed loop: the metacontroller and library read the `control` feature set (no traces of the expert's previous commands), 40 epochs",
                pretrain={"features": "control"}, fit={"features": "control", "epochs": 40}),
+        Preset("husky-closed-loop-grip", "husky", "closed loop with the grasp timer in view: as husky-closed-loop on the `control-grip` feature set "
+               "(the metacontroller also sees the filtered gripper command, which tells how long the gripper has been closing)",
+               pretrain={"features": "control-grip"}, fit={"features": "control-grip", "epochs": 40}),
         Preset("dial-causal", "dial", "Table II, causal PICO: slot-input library (primitive k reads the joint angles + key k), slot metacontroller with motion evidence and its change, 30 epochs",
                pretrain={"primitive_inputs": "slot"}, fit={**_DIAL_META, "epochs": 30, "motion_evidence": True, "evidence_change": True}),
         Preset("dial-bidirectional", "dial", "Table II, offline segmentation: bidirectional slot metacontroller (sees the whole demo), 10 epochs",

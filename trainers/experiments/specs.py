@@ -340,19 +340,22 @@ def _settings(disturbed: bool) -> list[tuple[str, str | None]]:
     return [(env, d) for env in (HUSKY, DIAL) for d in (env_class(env).disturbances if disturbed else (None,))]
 
 
-#: env -> (disturbance, share of disturbed demos) PICO is also trained under, in the disturbances table: the closed-loop preset on
+#: env -> (disturbance, share of disturbed demos, preset) PICO is also trained under, in the disturbances table: the preset on
 #: as many demos collected under that env option (the disturbed ones hold the expert's recoveries). On the Husky after a drop
-#: the plain policy stays in lift; with a drop in every demo it learns to leave lift at the drop's height even without one
-RECOVERY_DEMOS = {HUSKY: (("drop", 1.0), ("drop", 0.5))}
+#: the plain policy stays in lift; with a drop in every demo it learns to leave lift at the drop's height even without one.
+#: ``husky-closed-loop-grip`` lets the metacontroller see the grasp timer (the filtered gripper command), which the
+#: ``husky-closed-loop`` policies trained on the drop demos miss (they stay in grasp where the expert lifts)
+RECOVERY_DEMOS = {HUSKY: (("drop", 1.0, "husky-closed-loop"), ("drop", 0.5, "husky-closed-loop"), ("drop", 0.5, "husky-closed-loop-grip"))}
 
 
-def _recovery(disturbance: str, p: float) -> str:
-    """The table's key of PICO trained on demos with ``disturbance`` in a share ``p`` of them."""
-    return f"pico-{disturbance.replace('_', '-')}{'' if p == 1.0 else f'-p{p:g}'}-demos"
+def _recovery(disturbance: str, p: float, preset: str) -> str:
+    """The table's key of PICO (``preset``) trained on demos with ``disturbance`` in a share ``p`` of them."""
+    variant = preset.removeprefix("husky-closed-loop").removeprefix("dial-closed-loop").lstrip("-")
+    return f"pico-{variant + '-' if variant else ''}{disturbance.replace('_', '-')}{'' if p == 1.0 else f'-p{p:g}'}-demos"
 
 
-def _recovery_name(disturbance: str, p: float) -> str:
-    return f"PICO ({{preset}}) trained on {disturbance} demos" + ("" if p == 1.0 else f" ({p:.0%} of them; the rest undisturbed)")
+def _recovery_name(disturbance: str, p: float, preset: str) -> str:
+    return f"PICO ({preset}) trained on {disturbance} demos" + ("" if p == 1.0 else f" ({p:.0%} of them; the rest undisturbed)")
 
 
 def _closed_loop_jobs(c: Context, disturbed: bool = False) -> dict[str, Job]:
@@ -363,11 +366,11 @@ def _closed_loop_jobs(c: Context, disturbed: bool = False) -> dict[str, Job]:
             jobs[f"{tag}/expert/s{s}"] = c.expert(env, s, d)
             for key, fit in _policies(c, env, s).items():
                 jobs[f"{tag}/{key}/s{s}"] = c.rollout(fit, s, d, trace=d is not None and key == "pico" and s == c.profile.seeds[0])
-    for env, (u, p), s in [(env, x, s) for env, under in RECOVERY_DEMOS.items() for x in under for s in c.profile.seeds] if disturbed else ():
-        fit = c.pico(data_key(env, u, p), s, CLOSED_LOOP_PRESETS[env])
+    for env, (u, p, preset), s in [(env, x, s) for env, under in RECOVERY_DEMOS.items() for x in under for s in c.profile.seeds] if disturbed else ():
+        fit = c.pico(data_key(env, u, p), s, preset)
         for d in (None, *env_class(env).disturbances):
             tag = _short(env) if d is None else f"{_short(env)}/{d}"
-            jobs[f"{tag}/{_recovery(u, p)}/s{s}"] = c.rollout(fit, s, d, trace=d == u and s == c.profile.seeds[0], disturbed_demos=True)
+            jobs[f"{tag}/{_recovery(u, p, preset)}/s{s}"] = c.rollout(fit, s, d, trace=d == u and s == c.profile.seeds[0], disturbed_demos=True)
     return jobs
 
 
@@ -375,7 +378,7 @@ def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False)
     seeds = c.profile.seeds
     rows, bars = [], {}
     policies = (("expert", "scripted expert"), ("pico", "PICO ({preset})"), ("taco-mlp", "TACO (MLP)"), ("bc", "plain BC (GRU, control features)"))
-    recovery = {env: [(_recovery(u, p), _recovery_name(u, p)) for u, p in under] for env, under in (RECOVERY_DEMOS.items() if disturbed else ())}
+    recovery = {env: [(_recovery(*x), _recovery_name(*x)) for x in under] for env, under in (RECOVERY_DEMOS.items() if disturbed else ())}
     settings = [(env, None, recovery[env]) for env in recovery] + [(env, d, [*policies, *recovery.get(env, [])]) for env, d in _settings(disturbed)]
     for env, d, named in sorted(settings, key=lambda x: (x[0] != HUSKY, x[1] is not None)):
         tag = _short(env) if d is None else f"{_short(env)}/{d}"
@@ -408,7 +411,7 @@ def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False)
         traces = {tag: (results.get(f"{tag}/pico/s{s0}") or {}).get("trace") for env, d in _settings(True)
                   for tag in [f"{_short(env)}/{d}"]}
         traces.update({f"{_short(env)}/{u}, {key}": (results.get(f"{_short(env)}/{u}/{key}/s{s0}") or {}).get("trace")
-                       for env, under in RECOVERY_DEMOS.items() for u, p in under for key in [_recovery(u, p)]})
+                       for env, under in RECOVERY_DEMOS.items() for u, p, preset in under for key in [_recovery(u, p, preset)]})
         figs.append(figures.recovery_traces(traces, out / "recovery_traces.png",
                                             f"PICO (seed {s0}) under each disturbance: its primitive and the one the shadowing expert needs"))
     return [table], [f for f in figs if f]
@@ -569,7 +572,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                    _closed_loop_report, (HUSKY, DIAL)),
         Experiment("disturbances", "beyond the paper: the closed-loop policies under each env's disturbances (cube moved or dropped; arm "
                    "pushed, keys re-shuffled)", lambda c: _closed_loop_jobs(c, True), lambda c, r, o: _closed_loop_report(c, r, o, True),
-                   (HUSKY, DIAL, *(data_key(env, u, p) for env, under in RECOVERY_DEMOS.items() for u, p in under))),
+                   (HUSKY, DIAL, *dict.fromkeys(data_key(env, u, p) for env, under in RECOVERY_DEMOS.items() for u, p, _ in under))),
         Experiment("husky-count", "beyond the paper: how many primitives are missing (0, 1, 2, or no library) on the Husky, found by `discover`",
                    lambda c: _count_jobs(c, HUSKY), lambda c, r, o: _count_report(c, r, o, HUSKY), (HUSKY,)),
         Experiment("dial-count", "beyond the paper: how many digits are missing (0 to 3) on the dial, found by `discover`",
