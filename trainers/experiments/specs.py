@@ -398,7 +398,7 @@ def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False)
     notes = ["The expert runs the same episodes. TACO's sub-policies follow the env's task sketch and stop by their stop heads. "
              "The policies are the same trained models in both closed-loop tables (trained on undisturbed demos)."]
     if disturbed:
-        notes.append("Except the rows 'trained on ... demos': PICO with the same settings on as many demos collected under that disturbance "
+        notes.append("Except the rows 'trained on ... demos': PICO with the preset the row names on as many demos collected under that disturbance "
                      "(in every demo, or in the share given; a disturbed demo holds the expert's recovery), rolled out undisturbed (the first "
                      "rows) and under each disturbance in every episode.")
     table = Table(f"Closed loop, {what}: full-task success over {c.profile.rollouts} episodes per seed (evaluate_policy; env seeds "
