@@ -350,7 +350,8 @@ RECOVERY_DEMOS = {HUSKY: (("drop", 1.0, "husky-closed-loop"), ("drop", 0.5, "hus
 
 def _recovery(disturbance: str, p: float, preset: str) -> str:
     """The table's key of PICO (``preset``) trained on demos with ``disturbance`` in a share ``p`` of them."""
-    variant = preset.removeprefix("husky-closed-loop").removeprefix("dial-closed-loop").lstrip("-")
+    base = next((b for b in CLOSED_LOOP_PRESETS.values() if preset.startswith(b)), "")
+    variant = preset.removeprefix(base).lstrip("-")  # husky-closed-loop-grip -> grip
     return f"pico-{variant + '-' if variant else ''}{disturbance.replace('_', '-')}{'' if p == 1.0 else f'-p{p:g}'}-demos"
 
 
