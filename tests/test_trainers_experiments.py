@@ -19,7 +19,7 @@ from trainers.cli import main as cli_main
 from trainers.experiments import jobs as jobs_mod
 from trainers.experiments.jobs import Job, job_result, run_job
 from trainers.experiments.runner import run_experiments
-from trainers.experiments.specs import EXPERIMENTS
+from trainers.experiments.specs import EXPERIMENTS, TACO_STDS
 
 IN_ALL = {n for n, e in EXPERIMENTS.items() if e.in_all}
 from trainers.synthetic import two_primitive_dataset
@@ -111,7 +111,7 @@ def test_quick_all_writes_every_experiments_tables_and_figures(quick):
     assert not r["failed"]
     figures = {"husky-table": ["label_traces.png"], "husky-discovery": ["discovery.png", "label_traces.png"], "dial-table": [],
                "closed-loop": ["closed_loop.png"], "disturbances": ["disturbances.png", "recovery_traces.png"], "latent": ["latent.png"],
-               "husky-count": ["counts.png"], "dial-count": ["counts.png"], "library-growth": []}
+               "husky-count": ["counts.png"], "dial-count": ["counts.png"], "library-growth": [], "taco-tuning": []}
     assert set(r["tables"]) == IN_ALL == set(figures) and "demo" not in IN_ALL  # the main job is not part of `all`
     for name, pngs in figures.items():
         folder = out / name
@@ -178,6 +178,39 @@ def test_shared_runs_run_once(quick):
     assert next(x["job"] for x in tables["husky-discovery"] if x["name"] == "full/s0") == pico  # Figure 4's full library is Table I's run
     assert tables["latent"][0]["result"]["inputs"]["fit"] == pico
     assert len(list((out / "runs").iterdir())) == r["runs"]
+    tuning = {x["name"]: x for x in json.loads((out / "taco-tuning" / "runs.json").read_text())}
+    taco = {x["name"]: x["job"] for x in tables["husky-table"]}
+    assert [tuning[f"std {TACO_STDS[0]:g}/s{s}"]["job"] for s in (0, 1)] == [taco["taco-mlp/s0"], taco["taco-mlp/s1"]]  # the reference std is Table I's run
+
+
+def test_quick_taco_tuning_chooses_the_std_on_validation_and_shows_test(quick):
+    out, _, _ = quick
+    runs = {x["name"]: x["result"] for x in json.loads((out / "taco-tuning" / "runs.json").read_text())}
+    for sd in TACO_STDS:
+        r = runs[f"std {sd:g}/s0"]
+        assert r["params"]["config"].get("action_std", TACO_STDS[0]) == sd and r["params"]["method"] == "taco-mlp"
+        assert 0.0 <= r["val"]["val_label_acc"] <= 1.0 and r["val"]["monitor"] == "val_loss"  # the kept epoch's validation figures
+    rows = _csv(out / "taco-tuning" / "table.csv")
+    assert [row[1].split(" ")[0] for row in rows[1:]] == [f"{sd:g}" for sd in TACO_STDS]
+    val = [float(row[2].split(" ")[0].rstrip("%")) for row in rows[1:]]
+    chosen = [row[-1] for row in rows[1:]]
+    assert chosen.count("yes") == 1 and chosen[val.index(max(val))] == "yes"  # the highest mean validation accuracy is chosen
+
+
+def test_a_fit_result_without_val_gets_its_kept_epochs_validation_from_its_run_folder(tmp_path):
+    """Results written before fits recorded `val`: read from the run's metrics.jsonl at the lowest monitored value."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "eval.json").write_text(json.dumps({"monitor": "val_loss"}))
+    epochs = [{"epoch": 1, "val_loss": 3.0, "val_label_acc": 0.5}, {"epoch": 2, "val_loss": 2.0, "val_label_acc": 0.7},
+              {"epoch": 3, "val_loss": 2.5, "val_label_acc": 0.9, "train_loss": 1.0}]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(e) + "\n" for e in epochs))
+    job = Job.make("fit", "old", {"x": 1})
+    (tmp_path / "store" / job.id).mkdir(parents=True)
+    (tmp_path / "store" / job.id / "result.json").write_text(json.dumps({"job": job.id, "kind": "fit", "run": str(run)}))
+    assert job_result(tmp_path / "store", job)["val"] == {"epoch": 2, "monitor": "val_loss", "val_loss": 2.0, "val_label_acc": 0.7}
+    (run / "metrics.jsonl").unlink()  # the run folder is gone (a fresh clone): the result stays as it was written
+    assert "val" not in job_result(tmp_path / "store", job)
 
 
 def test_docs_get_each_table_between_markers_and_keep_the_rest(quick):

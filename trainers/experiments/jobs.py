@@ -99,9 +99,41 @@ def _jsonable(x: Any) -> Any:
 
 
 def job_result(store: Path, job: Job) -> dict[str, Any] | None:
-    """The job's saved result, or None when it has not completed."""
+    """The job's saved result, or None when it has not completed.
+
+    A fit result written before results kept their ``val`` figures gets them from its run folder
+    (:func:`kept_validation`) when that is still there.
+    """
     f = Path(store) / job.id / "result.json"
-    return json.loads(f.read_text()) if f.is_file() else None
+    if not f.is_file():
+        return None
+    result = json.loads(f.read_text())
+    if result.get("kind") == "fit" and "val" not in result and result.get("run"):
+        val = kept_validation(result["run"])
+        if val is not None:
+            result["val"] = val
+    return result
+
+
+def _kept_record(history: list[dict[str, Any]], monitor: str) -> dict[str, Any] | None:
+    """The validation figures (``val_*``, and ``epoch``) of the epoch with the lowest ``monitor``: the weights a fit keeps."""
+    scored = [h for h in history if isinstance(h.get(monitor), (int, float))]
+    if not scored:
+        return None
+    best = min(scored, key=lambda h: h[monitor])  # the first of equal values, as the training loop keeps it
+    return {"epoch": best.get("epoch"), "monitor": monitor, **{k: v for k, v in best.items() if k.startswith("val_")}}
+
+
+def kept_validation(run: str | Path) -> dict[str, Any] | None:
+    """:func:`_kept_record` of a finished fit's run folder (its ``eval.json`` names the monitor, ``metrics.jsonl`` has
+    every epoch); None when the folder or either file is missing."""
+    run = Path(run)
+    try:
+        monitor = json.loads((run / "eval.json").read_text())["monitor"]
+        history = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    except (OSError, KeyError, ValueError):
+        return None
+    return _kept_record(history, monitor)
 
 
 #: torch threads of every job (rollouts and experts included; the training configs say the same)
@@ -189,6 +221,9 @@ def _fit(p, inputs, store, name, progress):
     keep = ("label_accuracy", "hungarian_accuracy", "action_mse", "primitive_mse", "mapping", "boundary_f1")
     out = {"run": s["run"], "env_id": ds.env_id, "epochs_run": s.get("epochs_run"), "test": {k: s["test"][k] for k in keep if k in s["test"]},
            "primitive_names": list(ds.primitive_names), "acts": hasattr(trained.model, "act")}
+    val = _kept_record(s.get("history") or [], s.get("monitor", "val_mse"))
+    if val is not None:
+        out["val"] = val
     if "mapping" in s["test"]:
         out["trace"] = _label_trace(trained, ds, p["seed"], s["test"]["mapping"])
     return out

@@ -24,7 +24,7 @@ from trainers.experiments.jobs import ENV_SEED_BASE, Job
 from trainers.experiments.presets import get_preset
 from trainers.methods.library import PretrainConfig
 
-__all__ = ["EXPERIMENTS", "PROFILES", "Context", "DataRef", "Experiment", "Profile", "Table", "data_key", "options_tag", "split_data_key"]
+__all__ = ["EXPERIMENTS", "PROFILES", "Context", "DataRef", "Experiment", "Profile", "TACO_STDS", "Table", "data_key", "options_tag", "split_data_key"]
 
 HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
 DIAL = "pico_gym/JacoDial-v0"
@@ -248,6 +248,52 @@ def _husky_table_report(c: Context, results, out: Path):
     traces = {name: results.get(f"{key}/s{seeds[0]}") for name, key in (("PICO", "pico"), ("TACO (MLP)", "taco-mlp"), ("CTC (MLP)", "ctc-mlp"))}
     figs = [figures.label_traces(traces, out / "label_traces.png", f"Husky test demo, seed {seeds[0]}: predicted vs ground-truth primitive")]
     return [table], [f for f in figs if f]
+
+
+# ---------------------------------------------------------------- taco-tuning (Table I's TACO, its action std)
+
+#: TACO's action std (normalized action units) tried on the Husky; the first is the reference's, the default of Table I
+TACO_STDS = (0.6, 2.0)
+
+
+def _taco_std_label(std: float) -> str:
+    return "taco-mlp" if std == TACO_STDS[0] else f"taco-mlp-std{std:g}"
+
+
+def _taco_tuning_jobs(c: Context) -> dict[str, Job]:
+    """TACO (MLP) on the Husky at each std of :data:`TACO_STDS`; the reference std's job is Table I's (same id)."""
+    default = get_method("taco-mlp").config_class().action_std
+    if default != TACO_STDS[0]:
+        raise ValueError(f"TACO_STDS must start with TACO's default action std {default}, got {TACO_STDS}")
+    return {f"std {sd:g}/s{s}": c.fit(HUSKY, "taco-mlp", s, label=_taco_std_label(sd), **({} if sd == default else {"action_std": sd}))
+            for s in c.profile.seeds for sd in TACO_STDS}
+
+
+def _val(r: dict | None, key: str) -> float | None:
+    return None if r is None else (r.get("val") or {}).get(key)
+
+
+def _taco_tuning_report(c: Context, results, out: Path):
+    seeds = c.profile.seeds
+    rows, val_means = [], {}
+    for sd in TACO_STDS:
+        runs = _runs(results, f"std {sd:g}", seeds)
+        val, test = [_val(r, "val_label_acc") for r in runs], [_test(r, "label_accuracy") for r in runs]
+        done = [v for v in val if v is not None]
+        val_means[sd] = float(np.mean(done)) if done else None
+        rows.append({"action std": f"{sd:g}" + (" (reference)" if sd == TACO_STDS[0] else ""), "validation label accuracy": _stat(val, True),
+                     "per seed (validation, %)": _per_seed(val, True), "test label accuracy": _stat(test, True),
+                     "per seed (test, %)": _per_seed(test, True), "seeds": len(done)})
+    scored = {sd: v for sd, v in val_means.items() if v is not None}
+    chosen = max(scored, key=scored.get) if len(scored) == len(TACO_STDS) else None
+    for row, sd in zip(rows, TACO_STDS):
+        row["chosen (highest validation)"] = "-" if chosen is None else ("yes" if sd == chosen else "no")
+    table = Table("TACO (MLP) on the Husky: the action std, chosen on the validation demos (mean +- std over seeds)",
+                  ["action std", "validation label accuracy", "per seed (validation, %)", "test label accuracy", "per seed (test, %)", "seeds",
+                   "chosen (highest validation)"], rows,
+                  ["Validation: the demos each fit holds out of its train split, at the epoch whose weights it keeps (lowest validation NLL). "
+                   "The test column is shown, not used to choose. Same splits as Table I (split seed = seed)."])
+    return [table], []
 
 
 # ---------------------------------------------------------------- husky-discovery (Figure 4)
@@ -566,6 +612,8 @@ EXPERIMENTS: dict[str, Experiment] = {
     e.name: e
     for e in (
         Experiment("husky-table", "Table I: PICO (frozen library), TACO and CTC (MLP, RNN) on the Husky", _husky_table_jobs, _husky_table_report, (HUSKY,)),
+        Experiment("taco-tuning", "beyond the paper: TACO's action std on the Husky, chosen on validation demos (Table I's baseline, tuned)",
+                   _taco_tuning_jobs, _taco_tuning_report, (HUSKY,)),
         Experiment("husky-discovery", "Figure 4: full library, then reach, grasp, lift each replaced by a gap primitive", _husky_discovery_jobs,
                    _husky_discovery_report, (HUSKY,)),
         Experiment("dial-table", "Table II: PICO causal and bidirectional, TACO and CTC (MLP, RNN) on the dial", _dial_table_jobs, _dial_table_report, (DIAL,)),
