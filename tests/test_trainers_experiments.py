@@ -19,7 +19,7 @@ from trainers.cli import main as cli_main
 from trainers.experiments import jobs as jobs_mod
 from trainers.experiments.jobs import Job, job_result, run_job
 from trainers.experiments.runner import run_experiments
-from trainers.experiments.specs import EXPERIMENTS, TACO_STDS
+from trainers.experiments.specs import EXPERIMENTS, TACO_STDS, TACO_TUNED_STD
 
 IN_ALL = {n for n, e in EXPERIMENTS.items() if e.in_all}
 from trainers.synthetic import two_primitive_dataset
@@ -124,7 +124,8 @@ def test_quick_all_writes_every_experiments_tables_and_figures(quick):
     rows = _csv(out / "husky-table" / "table.csv")
     assert rows[0][:4] == ["table", "method", "paper label accuracy", "label accuracy"]
     by_method = {row[1]: row for row in rows[1:]}
-    assert set(by_method) == {"PICO (frozen library)", "TACO (MLP)", "TACO (RNN)", "CTC (MLP)", "CTC (RNN)"}
+    tuned = f"TACO (MLP), action std {TACO_TUNED_STD:g} (tuned: taco-tuning)"
+    assert set(by_method) == {"PICO (frozen library)", "TACO (MLP)", tuned, "TACO (RNN)", "CTC (MLP)", "CTC (RNN)"}
     assert by_method["TACO (MLP)"][2] == "74%" and all(row[6] == "2" for row in rows[1:])  # the paper beside ours; 2 seeds each
     dial = {row[1]: row for row in _csv(out / "dial-table" / "table.csv")[1:]}
     assert dial["TACO (RNN)"][2] == "NaN" and dial["PICO causal (the policy)"][6] == "2"
@@ -181,6 +182,7 @@ def test_shared_runs_run_once(quick):
     tuning = {x["name"]: x for x in json.loads((out / "taco-tuning" / "runs.json").read_text())}
     taco = {x["name"]: x["job"] for x in tables["husky-table"]}
     assert [tuning[f"std {TACO_STDS[0]:g}/s{s}"]["job"] for s in (0, 1)] == [taco["taco-mlp/s0"], taco["taco-mlp/s1"]]  # the reference std is Table I's run
+    assert [tuning[f"std {TACO_TUNED_STD:g}/s{s}"]["job"] for s in (0, 1)] == [taco["taco-mlp tuned/s0"], taco["taco-mlp tuned/s1"]]  # and the tuned row
 
 
 def test_quick_taco_tuning_chooses_the_std_on_validation_and_shows_test(quick):
