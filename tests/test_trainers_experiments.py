@@ -253,7 +253,7 @@ def test_a_fresh_checkout_reports_the_recorded_rows_and_runs_only_the_new_ones(q
     printed = capsys.readouterr().out
     assert "1 to run" in printed and f"done {lost['job']}" in printed and printed.count("done ") == 1 and not r["failed"]
     assert (clone / "husky-table" / "table.csv").read_text() == (out / "husky-table" / "table.csv").read_text()
-    assert "(9 of them from the committed `runs.json`" in (clone / "husky-table" / "table.md").read_text()
+    assert "(11 of them from the committed `runs.json`" in (clone / "husky-table" / "table.md").read_text()
     assert [x["job"] for x in json.loads((clone / "husky-table" / "runs.json").read_text())] == [x["job"] for x in rows]
     plan = run_experiments(["husky-table"], profile="quick", out=clone, data_dir=out / "data", recorded=True, plan_only=True)["plan"]
     assert f"| husky-table | {r['runs']} | {r['runs']} | " in plan and "| 0 | 0.0 | 0 |" in plan  # nothing left
@@ -271,7 +271,7 @@ def test_only_runs_the_matching_runs_and_their_inputs(quick, capsys):
     printed = capsys.readouterr().out
     assert r["runs"] == 2 and f"done {runs['ctc-mlp/s1']}" in printed and printed.count("done ") == 1  # the lost CTC run only
     assert not (out / "runs" / runs["taco-mlp/s1"] / "result.json").exists()
-    assert "9 of 10 runs complete" in (out / "husky-table" / "table.md").read_text()  # the table shows everything complete
+    assert "11 of 12 runs complete" in (out / "husky-table" / "table.md").read_text()  # the table shows everything complete
     with pytest.raises(ValueError, match="matches no run of husky-table; their runs are named like pico/s0"):
         run_experiments(["husky-table"], profile="quick", out=out, progress=False, only=["dial/*"])
     run_experiments(["husky-table"], profile="quick", out=out, jobs=1, progress=False)  # leave the module's sweep complete
@@ -292,7 +292,7 @@ def test_plan_counts_what_is_left_and_estimates_it_from_the_other_seeds(quick, c
         lost.write_text(kept)
     rows = {line.split(" | ")[0].strip("| "): line.split(" | ")[1:] for line in r["plan"].splitlines() if line.startswith("| ")}
     est = runs["taco-mlp/s0"]["result"]["wall_s"] / 60  # the same run type on the other seed
-    assert rows["husky-table"][:2] == ["12", "11"] and rows["husky-table"][3] == "1" and rows["latent"][3] == "0" and rows["all of them"][3] == "1"
+    assert rows["husky-table"][:2] == ["14", "13"] and rows["husky-table"][3] == "1" and rows["latent"][3] == "0" and rows["all of them"][3] == "1"
     spent = sum(x["result"]["wall_s"] for x in runs.values() if x["name"] != "taco-mlp/s1") / 60  # + the 2 libraries
     assert float(rows["husky-table"][2]) >= round(spent, 1) - 0.05
     assert rows["husky-table"][4] == f"{est:.1f}" and rows["husky-table"][5] == "0 |"
@@ -305,10 +305,10 @@ def test_ray_backend_gives_the_same_runs_as_the_local_pool(quick, tmp_path):
     pytest.importorskip("ray", reason="the Ray backend is the optional extra pico_gym[ray]; scripts/_venv.sh installs it for the tests")
     out, _, _ = quick
     r = run_experiments(["husky-table"], profile="quick", out=tmp_path, data_dir=out / "data", jobs=2, backend="ray", progress=False, seeds=[0])
-    assert not r["failed"] and r["runs"] == 6  # the library and 5 fits of seed 0, as Ray tasks
+    assert not r["failed"] and r["runs"] == 7  # the library and 6 fits of seed 0, as Ray tasks
     local = {x["job"]: x["result"] for x in json.loads((out / "husky-table" / "runs.json").read_text())}
     remote = json.loads((tmp_path / "husky-table" / "runs.json").read_text())
-    assert len(remote) == 5 and all(x["job"] in local for x in remote)  # the same job ids
+    assert len(remote) == 6 and all(x["job"] in local for x in remote)  # the same job ids
     for x in remote:
         assert x["result"]["test"] == local[x["job"]]["test"], x["name"]  # and the same metrics, to the last digit
         assert x["result"]["trace"] == local[x["job"]]["trace"]
