@@ -18,7 +18,7 @@ from pico_gym import datasets
 from trainers.cli import main as cli_main
 from trainers.experiments import jobs as jobs_mod
 from trainers.experiments.jobs import Job, job_result, run_job
-from trainers.experiments.runner import run_experiments
+from trainers.experiments.runner import run_experiments, runs_json_text
 from trainers.experiments.specs import EXPERIMENTS, TACO_STDS, TACO_TUNED_STD
 
 IN_ALL = {n for n, e in EXPERIMENTS.items() if e.in_all}
@@ -135,8 +135,16 @@ def test_quick_closed_loop_runs_the_expert_on_the_same_episodes_and_it_succeeds(
     out, _, _ = quick
     rows = {(row[1], row[2]): row for row in _csv(out / "closed-loop" / "table.csv")[1:]}
     assert rows[("husky", "scripted expert")][3] == "100.0 +- 0.0%" and rows[("dial", "scripted expert")][3] == "100.0 +- 0.0%"
-    assert {p for _, p in rows} == {"scripted expert", "PICO (husky-closed-loop)", "PICO (dial-closed-loop)", "TACO (MLP)", "plain BC (GRU, control features)"}
+    tuned = f"TACO (MLP), action std {TACO_TUNED_STD:g} (tuned)"
+    assert {p for _, p in rows} == {"scripted expert", "PICO (husky-closed-loop)", "PICO (dial-closed-loop)", "TACO (MLP)", tuned, "plain BC (GRU, control features)"}
+    assert {e for e, p in rows if p == tuned} == {"husky"}  # tuned on the Husky only
+    # the tuned TACO rolled out is Table I's tuned run (the same fit job), not another fit
+    table = {x["name"]: x["job"] for x in json.loads((out / "husky-table" / "runs.json").read_text())}
+    loop = {x["name"]: x["result"] for x in json.loads((out / "closed-loop" / "runs.json").read_text())}
+    assert [loop[f"husky/taco-mlp tuned/s{s}"]["inputs"]["fit"] for s in (0, 1)] == [table[f"taco-mlp tuned/s{s}"] for s in (0, 1)]
+    assert loop["husky/taco-mlp tuned/s0"]["inputs"]["fit"] != loop["husky/taco-mlp/s0"]["inputs"]["fit"]
     disturbed = {(row[1], row[2]): row for row in _csv(out / "disturbances" / "table.csv")[1:]}
+    assert tuned not in {p for _, p in disturbed}
     assert {e for e, _ in disturbed} == {"husky", "husky/cube_shift", "husky/drop", "dial/impulse", "dial/reshuffle"}
     assert all(disturbed[(e, "scripted expert")][3] == "100.0 +- 0.0%" for e, _ in disturbed if e != "husky")  # the closed-loop experts recover
     # PICO trained on demos collected under `drop` (in every demo, or in half), undisturbed and under each Husky disturbance
@@ -197,6 +205,18 @@ def test_quick_taco_tuning_chooses_the_std_on_validation_and_shows_test(quick):
     val = [float(row[2].split(" ")[0].rstrip("%")) for row in rows[1:]]
     chosen = [row[-1] for row in rows[1:]]
     assert chosen.count("yes") == 1 and chosen[val.index(max(val))] == "yes"  # the highest mean validation accuracy is chosen
+
+
+def test_runs_json_puts_a_list_of_numbers_on_one_line_and_reads_back_unchanged(quick):
+    out, _, _ = quick
+    runs = json.loads((out / "disturbances" / "runs.json").read_text())
+    trace = runs_json_text(runs)
+    assert (out / "disturbances" / "runs.json").read_text() == trace and json.loads(trace) == runs
+    steps = next(x["result"]["trace"]["policy"] for x in runs if (x["result"] or {}).get("trace"))
+    assert len(steps) > 10 and json.dumps(steps) in trace  # the trace on one line
+    tricky = [{"text": "[\n1,\n2\n]", "nested": [[1, -2.5e-3], [3]], "empty": [], "flags": [True, 1], "name": "a [1, 2]"}]
+    text = runs_json_text(tricky)
+    assert json.loads(text) == tricky and '"nested": [\n   [1, -0.0025],\n   [3]\n  ]' in text and '"flags": [\n   true,' in text
 
 
 def test_a_fit_result_without_val_gets_its_kept_epochs_validation_from_its_run_folder(tmp_path):

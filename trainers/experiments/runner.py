@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from pico_gym import datasets
-from pico_gym.files import atomic_write, atomic_write_json, sha256_file
+from pico_gym.files import atomic_write, sha256_file
 from pico_gym.progress import progress_bar
 from trainers.experiments.jobs import Job, job_result, machine, run_job
 from trainers.experiments.specs import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table, options_tag, split_data_key
@@ -316,8 +316,21 @@ def write_report(name: str, ctx: Context, jobs: dict[str, Job], store: Path, out
     atomic_write(folder / "table.csv", lambda f: f.write(buf.getvalue().encode()))
     before = {row["job"]: row.get("config") for row in _read_runs(folder / "runs.json")}
     runs = [{"name": k, "job": j.id, "config": _run_config(results[k]) or before.get(j.id), "result": results[k]} for k, j in jobs.items()]
-    atomic_write_json(folder / "runs.json", runs, indent=1, sort_keys=False)
+    text_runs = runs_json_text(runs)
+    atomic_write(folder / "runs.json", lambda f: f.write(text_runs.encode()))
     return text
+
+
+#: a JSON list of numbers as ``json.dumps(indent=1)`` writes it (one number a line); JSON strings hold no raw newline,
+#: so only real lists match, and only innermost ones (no bracket or brace inside)
+_NUMBER_LIST = re.compile(r"\[\n\s*([-+0-9.eE,\s]+?)\n\s*\]")
+
+
+def runs_json_text(runs: list[dict[str, Any]]) -> str:
+    """``runs.json``'s text: indented JSON, but each list of numbers (a per-step trace, a shape) on one line, so the
+    committed file stays small and its diffs short (``json.loads`` gives back ``runs``)."""
+    text = json.dumps(runs, indent=1)
+    return _NUMBER_LIST.sub(lambda m: "[" + ", ".join(x.strip() for x in m.group(1).split(",")) + "]", text) + "\n"
 
 
 def _machines(results: Iterable[dict[str, Any] | None]) -> str:

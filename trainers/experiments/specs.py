@@ -386,10 +386,19 @@ def _dial_table_report(c: Context, results, out: Path):
 CLOSED_LOOP_PRESETS = {HUSKY: "husky-closed-loop", DIAL: "dial-closed-loop"}
 
 
-def _policies(c: Context, env: str, s: int) -> dict[str, Job]:
-    """The closed-loop table's trained policies of one env and seed."""
+#: the closed-loop tables' policies (job key, row name); the tuned TACO only on the Husky (where ``taco-tuning`` chose its std)
+#: and only undisturbed
+POLICY_NAMES = (("expert", "scripted expert"), ("pico", "PICO ({preset})"), ("taco-mlp", "TACO (MLP)"),
+                ("taco-mlp tuned", f"TACO (MLP), action std {TACO_TUNED_STD:g} (tuned)"), ("bc", "plain BC (GRU, control features)"))
+
+
+def _policies(c: Context, env: str, s: int, disturbed: bool = False) -> dict[str, Job]:
+    """The closed-loop table's trained policies of one env and seed (the keys of :data:`POLICY_NAMES` but the expert)."""
     preset = CLOSED_LOOP_PRESETS[env]
-    return {"pico": c.pico(env, s, preset), "taco-mlp": c.fit(env, "taco-mlp", s), "bc": c.fit(env, "bc", s, preset, label=f"bc_{preset}")}
+    jobs = {"pico": c.pico(env, s, preset), "taco-mlp": c.fit(env, "taco-mlp", s)}
+    if env == HUSKY and not disturbed:
+        jobs["taco-mlp tuned"] = _taco_job(c, s, TACO_TUNED_STD)  # Table I's tuned TACO run
+    return {**jobs, "bc": c.fit(env, "bc", s, preset, label=f"bc_{preset}")}
 
 
 def _settings(disturbed: bool) -> list[tuple[str, str | None]]:
@@ -422,7 +431,7 @@ def _closed_loop_jobs(c: Context, disturbed: bool = False) -> dict[str, Job]:
         tag = _short(env) if d is None else f"{_short(env)}/{d}"
         for s in c.profile.seeds:
             jobs[f"{tag}/expert/s{s}"] = c.expert(env, s, d)
-            for key, fit in _policies(c, env, s).items():
+            for key, fit in _policies(c, env, s, disturbed).items():
                 jobs[f"{tag}/{key}/s{s}"] = c.rollout(fit, s, d, trace=d is not None and key == "pico" and s == c.profile.seeds[0])
     for env, (u, p, preset), s in [(env, x, s) for env, under in RECOVERY_DEMOS.items() for x in under for s in c.profile.seeds] if disturbed else ():
         fit = c.pico(data_key(env, u, p), s, preset)
@@ -435,9 +444,10 @@ def _closed_loop_jobs(c: Context, disturbed: bool = False) -> dict[str, Job]:
 def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False):
     seeds = c.profile.seeds
     rows, bars = [], {}
-    policies = (("expert", "scripted expert"), ("pico", "PICO ({preset})"), ("taco-mlp", "TACO (MLP)"), ("bc", "plain BC (GRU, control features)"))
+    keys = {env: {"expert", *_policies(c, env, seeds[0], disturbed)} for env in (HUSKY, DIAL)}
     recovery = {env: [(_recovery(*x), _recovery_name(*x)) for x in under] for env, under in (RECOVERY_DEMOS.items() if disturbed else ())}
-    settings = [(env, None, recovery[env]) for env in recovery] + [(env, d, [*policies, *recovery.get(env, [])]) for env, d in _settings(disturbed)]
+    settings = [(env, None, recovery[env]) for env in recovery] + [(env, d, [*((k, n) for k, n in POLICY_NAMES if k in keys[env]), *recovery.get(env, [])])
+                                                                    for env, d in _settings(disturbed)]
     for env, d, named in sorted(settings, key=lambda x: (x[0] != HUSKY, x[1] is not None)):
         tag = _short(env) if d is None else f"{_short(env)}/{d}"
         for key, name in named:
@@ -454,7 +464,8 @@ def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False)
             bars.setdefault(tag, {})[name] = succ
     what = "under each env's disturbances (env option `disturbance`, once per episode)" if disturbed else "undisturbed"
     notes = ["The expert runs the same episodes. TACO's sub-policies follow the env's task sketch and stop by their stop heads. "
-             "The policies are the same trained models in both closed-loop tables (trained on undisturbed demos)."]
+             "The policies are the same trained models in both closed-loop tables (trained on undisturbed demos); TACO (MLP) at the "
+             "reference's action std, and on the Husky undisturbed also at the std `taco-tuning` chose (Table I's tuned row, the same runs)."]
     if disturbed:
         notes.append("Except the rows 'trained on ... demos': PICO with the preset the row names on as many demos collected under that disturbance "
                      "(in every demo, or in the share given; a disturbed demo holds the expert's recovery), rolled out undisturbed (the first "
