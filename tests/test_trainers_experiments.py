@@ -19,7 +19,7 @@ from trainers.cli import main as cli_main
 from trainers.experiments import jobs as jobs_mod
 from trainers.experiments.jobs import Job, job_result, run_job
 from trainers.experiments.runner import run_experiments, runs_json_text
-from trainers.experiments.specs import EXPERIMENTS, TACO_STDS, TACO_TUNED_STD
+from trainers.experiments.specs import EXPERIMENTS, POLICY_NAMES, RECOVERY_DEMOS, TACO_STDS, TACO_TUNED_STD, _recovery_label
 
 IN_ALL = {n for n, e in EXPERIMENTS.items() if e.in_all}
 from trainers.synthetic import two_primitive_dataset
@@ -431,3 +431,8 @@ def test_a_dataset_collected_under_other_env_options_is_refused(tmp_path):
         ensure_datasets(PROFILES["quick"], [data_key(DIAL, "impulse")], tmp_path, 1, False)
     (tmp_path / "dial_impulse_quick.npz").rename(tmp_path / "dial_quick.npz")
     assert ensure_datasets(PROFILES["quick"], [DIAL], tmp_path, 1, False)[DIAL].demos == 1
+
+
+def test_the_closed_loop_figures_bar_labels_tell_every_policy_apart():
+    labels = [label for _, _, label in POLICY_NAMES] + [_recovery_label(*x) for under in RECOVERY_DEMOS.values() for x in under]
+    assert len(set(labels)) == len(labels) == 8 and "PICO grip, drop demos 50%" in labels

@@ -7,6 +7,7 @@ there was nothing to draw.
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -74,15 +75,19 @@ def bars(settings: dict[str, tuple[list[float | None], list[float | None]]], pat
 
 
 def success_bars(groups: dict[str, dict[str, list[float | None]]], path: Path, title: str) -> Path | None:
-    """Closed-loop success per policy, one panel per env, mean with std error bars over seeds."""
-    if not any(x is not None for g in groups.values() for v in g.values() for x in v):
+    """Closed-loop success per policy (``groups``: panel -> bar label -> success per seed), one panel per env, mean with
+    std error bars over seeds; a policy with no complete seed gets no bar, and each label keeps its colour in every panel."""
+    groups = {env: {n: v for n, v in g.items() if any(x is not None for x in v)} for env, g in groups.items()}
+    if not any(groups.values()):
         return None
-    fig, axes = plt.subplots(1, len(groups), figsize=(4.5 * len(groups), 3.2), squeeze=False)
+    colours = {n: plt.get_cmap("tab10")(j % 10) for j, n in enumerate(dict.fromkeys(n for g in groups.values() for n in g))}
+    width = max(4.5, 0.95 * max(len(g) for g in groups.values()) + 0.5)  # inches a panel: room for each bar's label
+    fig, axes = plt.subplots(1, len(groups), figsize=(width * len(groups), 3.6), squeeze=False)
     for ax, (env, g) in zip(axes[0], groups.items()):
         ms = [_mean_std(v) for v in g.values()]
         x = np.arange(len(g))
-        ax.bar(x, [100 * m for m, _ in ms], yerr=[100 * s for _, s in ms], capsize=4, color=[plt.get_cmap("tab10")(j) for j in range(len(g))])
-        ax.set_xticks(x, [n.split(" (")[0] for n in g], rotation=20, ha="right", fontsize=8)
+        ax.bar(x, [100 * m for m, _ in ms], yerr=[100 * s for _, s in ms], capsize=4, color=[colours[n] for n in g])
+        ax.set_xticks(x, [textwrap.fill(n, 9) for n in g], fontsize=7)
         ax.set_ylim(0, 105)
         ax.set_ylabel("success (%)")
         ax.set_title(env, fontsize=9)

@@ -386,10 +386,11 @@ def _dial_table_report(c: Context, results, out: Path):
 CLOSED_LOOP_PRESETS = {HUSKY: "husky-closed-loop", DIAL: "dial-closed-loop"}
 
 
-#: the closed-loop tables' policies (job key, row name); the tuned TACO only on the Husky (where ``taco-tuning`` chose its std)
-#: and only undisturbed
-POLICY_NAMES = (("expert", "scripted expert"), ("pico", "PICO ({preset})"), ("taco-mlp", "TACO (MLP)"),
-                ("taco-mlp tuned", f"TACO (MLP), action std {TACO_TUNED_STD:g} (tuned)"), ("bc", "plain BC (GRU, control features)"))
+#: the closed-loop tables' policies (job key, row name, the figure's bar label); the tuned TACO only on the Husky (where
+#: ``taco-tuning`` chose its std) and only undisturbed
+POLICY_NAMES = (("expert", "scripted expert", "expert"), ("pico", "PICO ({preset})", "PICO"), ("taco-mlp", "TACO (MLP)", "TACO"),
+                ("taco-mlp tuned", f"TACO (MLP), action std {TACO_TUNED_STD:g} (tuned)", f"TACO std {TACO_TUNED_STD:g}"),
+                ("bc", "plain BC (GRU, control features)", "plain BC"))
 
 
 def _policies(c: Context, env: str, s: int, disturbed: bool = False) -> dict[str, Job]:
@@ -414,15 +415,26 @@ def _settings(disturbed: bool) -> list[tuple[str, str | None]]:
 RECOVERY_DEMOS = {HUSKY: (("drop", 1.0, "husky-closed-loop"), ("drop", 0.5, "husky-closed-loop"), ("drop", 0.5, "husky-closed-loop-grip"))}
 
 
+def _variant(preset: str) -> str:
+    """What a preset adds to its env's closed-loop preset: ``husky-closed-loop-grip`` -> ``grip``, the preset itself -> ``''``."""
+    base = next((b for b in CLOSED_LOOP_PRESETS.values() if preset.startswith(b)), "")
+    return preset.removeprefix(base).lstrip("-")
+
+
 def _recovery(disturbance: str, p: float, preset: str) -> str:
     """The table's key of PICO (``preset``) trained on demos with ``disturbance`` in a share ``p`` of them."""
-    base = next((b for b in CLOSED_LOOP_PRESETS.values() if preset.startswith(b)), "")
-    variant = preset.removeprefix(base).lstrip("-")  # husky-closed-loop-grip -> grip
+    variant = _variant(preset)
     return f"pico-{variant + '-' if variant else ''}{disturbance.replace('_', '-')}{'' if p == 1.0 else f'-p{p:g}'}-demos"
 
 
 def _recovery_name(disturbance: str, p: float, preset: str) -> str:
     return f"PICO ({preset}) trained on {disturbance} demos" + ("" if p == 1.0 else f" ({p:.0%} of them; the rest undisturbed)")
+
+
+def _recovery_label(disturbance: str, p: float, preset: str) -> str:
+    """The figure's short name of :func:`_recovery_name`'s row (``PICO grip, drop demos 50%``)."""
+    variant = _variant(preset)
+    return f"PICO{' ' + variant if variant else ''}, {disturbance.replace('_', ' ')} demos" + ("" if p == 1.0 else f" {p:.0%}")
 
 
 def _closed_loop_jobs(c: Context, disturbed: bool = False) -> dict[str, Job]:
@@ -445,12 +457,12 @@ def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False)
     seeds = c.profile.seeds
     rows, bars = [], {}
     keys = {env: {"expert", *_policies(c, env, seeds[0], disturbed)} for env in (HUSKY, DIAL)}
-    recovery = {env: [(_recovery(*x), _recovery_name(*x)) for x in under] for env, under in (RECOVERY_DEMOS.items() if disturbed else ())}
-    settings = [(env, None, recovery[env]) for env in recovery] + [(env, d, [*((k, n) for k, n in POLICY_NAMES if k in keys[env]), *recovery.get(env, [])])
+    recovery = {env: [(_recovery(*x), _recovery_name(*x), _recovery_label(*x)) for x in under] for env, under in (RECOVERY_DEMOS.items() if disturbed else ())}
+    settings = [(env, None, recovery[env]) for env in recovery] + [(env, d, [*(x for x in POLICY_NAMES if x[0] in keys[env]), *recovery.get(env, [])])
                                                                     for env, d in _settings(disturbed)]
     for env, d, named in sorted(settings, key=lambda x: (x[0] != HUSKY, x[1] is not None)):
         tag = _short(env) if d is None else f"{_short(env)}/{d}"
-        for key, name in named:
+        for key, name, label in named:
             name = name.format(preset=CLOSED_LOOP_PRESETS[env])
             runs = _runs(results, f"{tag}/{key}", seeds)
             succ = [None if r is None else r["success_rate"] for r in runs]
@@ -461,7 +473,7 @@ def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False)
                         fails[k] = fails.get(k, 0) + v
             rows.append({"env": tag, "policy": name, "success": _stat(succ, True), "seeds": sum(v is not None for v in succ),
                          "per seed (%)": _per_seed(succ, True), "failures (all seeds)": ", ".join(f"{k} {v}" for k, v in fails.items()) or "none"})
-            bars.setdefault(tag, {})[name] = succ
+            bars.setdefault(tag, {})[label] = succ
     what = "under each env's disturbances (env option `disturbance`, once per episode)" if disturbed else "undisturbed"
     notes = ["The expert runs the same episodes. TACO's sub-policies follow the env's task sketch and stop by their stop heads. "
              "The policies are the same trained models in both closed-loop tables (trained on undisturbed demos); TACO (MLP) at the "
