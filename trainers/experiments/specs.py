@@ -393,11 +393,16 @@ POLICY_NAMES = (("expert", "scripted expert", "expert"), ("pico", "PICO ({preset
                 ("bc", "plain BC (GRU, control features)", "plain BC"))
 
 
+def _with_tuned_taco(env: str, disturbed: bool) -> bool:
+    """Whether a closed-loop table of ``env`` has the tuned TACO row (the Husky, undisturbed)."""
+    return env == HUSKY and not disturbed
+
+
 def _policies(c: Context, env: str, s: int, disturbed: bool = False) -> dict[str, Job]:
     """The closed-loop table's trained policies of one env and seed (the keys of :data:`POLICY_NAMES` but the expert)."""
     preset = CLOSED_LOOP_PRESETS[env]
     jobs = {"pico": c.pico(env, s, preset), "taco-mlp": c.fit(env, "taco-mlp", s)}
-    if env == HUSKY and not disturbed:
+    if _with_tuned_taco(env, disturbed):
         jobs["taco-mlp tuned"] = _taco_job(c, s, TACO_TUNED_STD)  # Table I's tuned TACO run
     return {**jobs, "bc": c.fit(env, "bc", s, preset, label=f"bc_{preset}")}
 
@@ -456,10 +461,9 @@ def _closed_loop_jobs(c: Context, disturbed: bool = False) -> dict[str, Job]:
 def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False):
     seeds = c.profile.seeds
     rows, bars = [], {}
-    keys = {env: {"expert", *_policies(c, env, seeds[0], disturbed)} for env in (HUSKY, DIAL)}
+    policies = {env: [x for x in POLICY_NAMES if x[0] != "taco-mlp tuned" or _with_tuned_taco(env, disturbed)] for env in (HUSKY, DIAL)}
     recovery = {env: [(_recovery(*x), _recovery_name(*x), _recovery_label(*x)) for x in under] for env, under in (RECOVERY_DEMOS.items() if disturbed else ())}
-    settings = [(env, None, recovery[env]) for env in recovery] + [(env, d, [*(x for x in POLICY_NAMES if x[0] in keys[env]), *recovery.get(env, [])])
-                                                                    for env, d in _settings(disturbed)]
+    settings = [(env, None, recovery[env]) for env in recovery] + [(env, d, [*policies[env], *recovery.get(env, [])]) for env, d in _settings(disturbed)]
     for env, d, named in sorted(settings, key=lambda x: (x[0] != HUSKY, x[1] is not None)):
         tag = _short(env) if d is None else f"{_short(env)}/{d}"
         for key, name, label in named:
