@@ -19,7 +19,7 @@ from trainers.cli import main as cli_main
 from trainers.experiments import jobs as jobs_mod
 from trainers.experiments.jobs import Job, job_result, run_job
 from trainers.experiments.runner import run_experiments, runs_json_text
-from trainers.experiments.specs import EXPERIMENTS, POLICY_NAMES, RECOVERY_DEMOS, TACO_STDS, TACO_TUNED_STD, _recovery_label
+from trainers.experiments.specs import EXPERIMENTS, POLICY_NAMES, RECOVERY_DEMOS, TACO_METHODS, TACO_STDS, TACO_TUNED_STD, _recovery_label
 
 IN_ALL = {n for n, e in EXPERIMENTS.items() if e.in_all}
 from trainers.synthetic import two_primitive_dataset
@@ -124,8 +124,10 @@ def test_quick_all_writes_every_experiments_tables_and_figures(quick):
     rows = _csv(out / "husky-table" / "table.csv")
     assert rows[0][:4] == ["table", "method", "paper label accuracy", "label accuracy"]
     by_method = {row[1]: row for row in rows[1:]}
-    tuned = f"TACO (MLP), action std {TACO_TUNED_STD:g} (tuned: taco-tuning)"
-    assert set(by_method) == {"PICO (frozen library)", "TACO (MLP)", tuned, "TACO (RNN)", "CTC (MLP)", "CTC (RNN)"}
+    tuned = {f"TACO ({m[5:].upper()}), action std {sd:g} (tuned: taco-tuning)" for m, sd in TACO_TUNED_STD.items()}
+    assert set(by_method) == {"PICO (frozen library)", "TACO (MLP)", "TACO (RNN)", "CTC (MLP)", "CTC (RNN)"} | tuned
+    names = [row[1] for row in rows[1:]]
+    assert all(names.index(t) == names.index(t.split(",")[0]) + 1 for t in tuned)  # a tuned row right below its reference row
     assert by_method["TACO (MLP)"][2] == "74%" and all(row[6] == "2" for row in rows[1:])  # the paper beside ours; 2 seeds each
     dial = {row[1]: row for row in _csv(out / "dial-table" / "table.csv")[1:]}
     assert dial["TACO (RNN)"][2] == "NaN" and dial["PICO causal (the policy)"][6] == "2"
@@ -135,7 +137,7 @@ def test_quick_closed_loop_runs_the_expert_on_the_same_episodes_and_it_succeeds(
     out, _, _ = quick
     rows = {(row[1], row[2]): row for row in _csv(out / "closed-loop" / "table.csv")[1:]}
     assert rows[("husky", "scripted expert")][3] == "100.0 +- 0.0%" and rows[("dial", "scripted expert")][3] == "100.0 +- 0.0%"
-    tuned = f"TACO (MLP), action std {TACO_TUNED_STD:g} (tuned)"
+    tuned = f"TACO (MLP), action std {TACO_TUNED_STD['taco-mlp']:g} (tuned)"
     assert {p for _, p in rows} == {"scripted expert", "PICO (husky-closed-loop)", "PICO (dial-closed-loop)", "TACO (MLP)", tuned, "plain BC (GRU, control features)"}
     assert {e for e, p in rows if p == tuned} == {"husky"}  # tuned on the Husky only
     # the tuned TACO rolled out is Table I's tuned run (the same fit job), not another fit
@@ -189,22 +191,27 @@ def test_shared_runs_run_once(quick):
     assert len(list((out / "runs").iterdir())) == r["runs"]
     tuning = {x["name"]: x for x in json.loads((out / "taco-tuning" / "runs.json").read_text())}
     taco = {x["name"]: x["job"] for x in tables["husky-table"]}
-    assert [tuning[f"std {TACO_STDS[0]:g}/s{s}"]["job"] for s in (0, 1)] == [taco["taco-mlp/s0"], taco["taco-mlp/s1"]]  # the reference std is Table I's run
-    assert [tuning[f"std {TACO_TUNED_STD:g}/s{s}"]["job"] for s in (0, 1)] == [taco["taco-mlp tuned/s0"], taco["taco-mlp tuned/s1"]]  # and the tuned row
+    for m in TACO_METHODS:  # the reference std is Table I's run, and the tuned std its tuned row
+        assert [tuning[f"{m} std {TACO_STDS[0]:g}/s{s}"]["job"] for s in (0, 1)] == [taco[f"{m}/s0"], taco[f"{m}/s1"]]
+        if m in TACO_TUNED_STD:
+            assert [tuning[f"{m} std {TACO_TUNED_STD[m]:g}/s{s}"]["job"] for s in (0, 1)] == [taco[f"{m} tuned/s0"], taco[f"{m} tuned/s1"]]
 
 
 def test_quick_taco_tuning_chooses_the_std_on_validation_and_shows_test(quick):
     out, _, _ = quick
     runs = {x["name"]: x["result"] for x in json.loads((out / "taco-tuning" / "runs.json").read_text())}
-    for sd in TACO_STDS:
-        r = runs[f"std {sd:g}/s0"]
-        assert r["params"]["config"].get("action_std", TACO_STDS[0]) == sd and r["params"]["method"] == "taco-mlp"
-        assert 0.0 <= r["val"]["val_label_acc"] <= 1.0 and r["val"]["monitor"] == "val_loss"  # the kept epoch's validation figures
+    for m in TACO_METHODS:
+        for sd in TACO_STDS:
+            r = runs[f"{m} std {sd:g}/s0"]
+            assert r["params"]["config"].get("action_std", TACO_STDS[0]) == sd and r["params"]["method"] == m
+            assert 0.0 <= r["val"]["val_label_acc"] <= 1.0 and r["val"]["monitor"] == "val_loss"  # the kept epoch's validation figures
     rows = _csv(out / "taco-tuning" / "table.csv")
-    assert [row[1].split(" ")[0] for row in rows[1:]] == [f"{sd:g}" for sd in TACO_STDS]
-    val = [float(row[2].split(" ")[0].rstrip("%")) for row in rows[1:]]
-    chosen = [row[-1] for row in rows[1:]]
-    assert chosen.count("yes") == 1 and chosen[val.index(max(val))] == "yes"  # the highest mean validation accuracy is chosen
+    assert [(row[1], row[2].split(" ")[0]) for row in rows[1:]] == [(f"TACO ({m[5:].upper()})", f"{sd:g}") for m in TACO_METHODS for sd in TACO_STDS]
+    for m in TACO_METHODS:  # per method, the highest mean validation accuracy is chosen (on both quick seeds)
+        block = [row for row in rows[1:] if row[1] == f"TACO ({m[5:].upper()})"]
+        val = [float(row[3].split(" ")[0].rstrip("%")) for row in block]
+        chosen = [row[-1] for row in block]
+        assert [c.split(" ")[0] for c in chosen].count("yes") == 1 and chosen[val.index(max(val))] == "yes (2 seeds)", block
 
 
 def test_runs_json_puts_a_list_of_numbers_on_one_line_and_reads_back_unchanged(quick):
@@ -273,7 +280,7 @@ def test_a_fresh_checkout_reports_the_recorded_rows_and_runs_only_the_new_ones(q
     printed = capsys.readouterr().out
     assert "1 to run" in printed and f"done {lost['job']}" in printed and printed.count("done ") == 1 and not r["failed"]
     assert (clone / "husky-table" / "table.csv").read_text() == (out / "husky-table" / "table.csv").read_text()
-    assert "(11 of them from the committed `runs.json`" in (clone / "husky-table" / "table.md").read_text()
+    assert "(13 of them from the committed `runs.json`" in (clone / "husky-table" / "table.md").read_text()
     assert [x["job"] for x in json.loads((clone / "husky-table" / "runs.json").read_text())] == [x["job"] for x in rows]
     plan = run_experiments(["husky-table"], profile="quick", out=clone, data_dir=out / "data", recorded=True, plan_only=True)["plan"]
     assert f"| husky-table | {r['runs']} | {r['runs']} | " in plan and "| 0 | 0.0 | 0 |" in plan  # nothing left
@@ -291,7 +298,7 @@ def test_only_runs_the_matching_runs_and_their_inputs(quick, capsys):
     printed = capsys.readouterr().out
     assert r["runs"] == 2 and f"done {runs['ctc-mlp/s1']}" in printed and printed.count("done ") == 1  # the lost CTC run only
     assert not (out / "runs" / runs["taco-mlp/s1"] / "result.json").exists()
-    assert "11 of 12 runs complete" in (out / "husky-table" / "table.md").read_text()  # the table shows everything complete
+    assert "13 of 14 runs complete" in (out / "husky-table" / "table.md").read_text()  # the table shows everything complete
     with pytest.raises(ValueError, match="matches no run of husky-table; their runs are named like pico/s0"):
         run_experiments(["husky-table"], profile="quick", out=out, progress=False, only=["dial/*"])
     run_experiments(["husky-table"], profile="quick", out=out, jobs=1, progress=False)  # leave the module's sweep complete
@@ -312,7 +319,7 @@ def test_plan_counts_what_is_left_and_estimates_it_from_the_other_seeds(quick, c
         lost.write_text(kept)
     rows = {line.split(" | ")[0].strip("| "): line.split(" | ")[1:] for line in r["plan"].splitlines() if line.startswith("| ")}
     est = runs["taco-mlp/s0"]["result"]["wall_s"] / 60  # the same run type on the other seed
-    assert rows["husky-table"][:2] == ["14", "13"] and rows["husky-table"][3] == "1" and rows["latent"][3] == "0" and rows["all of them"][3] == "1"
+    assert rows["husky-table"][:2] == ["16", "15"] and rows["husky-table"][3] == "1" and rows["latent"][3] == "0" and rows["all of them"][3] == "1"
     spent = sum(x["result"]["wall_s"] for x in runs.values() if x["name"] != "taco-mlp/s1") / 60  # + the 2 libraries
     assert float(rows["husky-table"][2]) >= round(spent, 1) - 0.05
     assert rows["husky-table"][4] == f"{est:.1f}" and rows["husky-table"][5] == "0 |"
@@ -325,10 +332,10 @@ def test_ray_backend_gives_the_same_runs_as_the_local_pool(quick, tmp_path):
     pytest.importorskip("ray", reason="the Ray backend is the optional extra pico_gym[ray]; scripts/_venv.sh installs it for the tests")
     out, _, _ = quick
     r = run_experiments(["husky-table"], profile="quick", out=tmp_path, data_dir=out / "data", jobs=2, backend="ray", progress=False, seeds=[0])
-    assert not r["failed"] and r["runs"] == 7  # the library and 6 fits of seed 0, as Ray tasks
+    assert not r["failed"] and r["runs"] == 8  # the library and 7 fits of seed 0, as Ray tasks
     local = {x["job"]: x["result"] for x in json.loads((out / "husky-table" / "runs.json").read_text())}
     remote = json.loads((tmp_path / "husky-table" / "runs.json").read_text())
-    assert len(remote) == 6 and all(x["job"] in local for x in remote)  # the same job ids
+    assert len(remote) == 7 and all(x["job"] in local for x in remote)  # the same job ids
     for x in remote:
         assert x["result"]["test"] == local[x["job"]]["test"], x["name"]  # and the same metrics, to the last digit
         assert x["result"]["trace"] == local[x["job"]]["trace"]

@@ -24,7 +24,7 @@ from trainers.experiments.jobs import ENV_SEED_BASE, Job
 from trainers.experiments.presets import get_preset
 from trainers.methods.library import PretrainConfig
 
-__all__ = ["EXPERIMENTS", "PROFILES", "Context", "DataRef", "Experiment", "Profile", "TACO_STDS", "TACO_TUNED_STD", "Table", "data_key", "options_tag", "split_data_key"]
+__all__ = ["EXPERIMENTS", "PROFILES", "Context", "DataRef", "Experiment", "Profile", "TACO_METHODS", "TACO_STDS", "TACO_TUNED_STD", "Table", "data_key", "options_tag", "split_data_key"]
 
 HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
 DIAL = "pico_gym/JacoDial-v0"
@@ -235,20 +235,24 @@ def _husky_table_jobs(c: Context) -> dict[str, Job]:
         jobs[f"pico/s{s}"] = c.husky_frozen(s)
         for m in BASELINES:
             jobs[f"{m}/s{s}"] = c.fit(HUSKY, m, s)
-        jobs[f"taco-mlp tuned/s{s}"] = _taco_job(c, s, TACO_TUNED_STD)  # taco-tuning's run
+        for m, sd in TACO_TUNED_STD.items():
+            jobs[f"{m} tuned/s{s}"] = _taco_job(c, s, sd, m)  # taco-tuning's run
     return jobs
 
 
 def _husky_table_report(c: Context, results, out: Path):
     seeds = c.profile.seeds
     rows = [_method_row("PICO (frozen library)", _runs(results, "pico", seeds), *HUSKY_PAPER["pico"])]
-    rows += [_method_row(m.upper().replace("-", " (", 1) + ")", _runs(results, m, seeds), *HUSKY_PAPER[m]) for m in BASELINES]
-    rows.insert(2, _method_row(f"TACO (MLP), action std {TACO_TUNED_STD:g} (tuned: taco-tuning)", _runs(results, "taco-mlp tuned", seeds),
-                               *HUSKY_PAPER["taco-mlp"]))
+    for m in BASELINES:
+        name = m.upper().replace("-", " (", 1) + ")"
+        rows.append(_method_row(name, _runs(results, m, seeds), *HUSKY_PAPER[m]))
+        if m in TACO_TUNED_STD:
+            rows.append(_method_row(f"{name}, action std {TACO_TUNED_STD[m]:g} (tuned: taco-tuning)", _runs(results, f"{m} tuned", seeds),
+                                    *HUSKY_PAPER[m]))
     table = Table("Table I: Husky UR5 reach, grasp, lift (test split, mean +- std over seeds)", TABLE_COLUMNS, rows,
                   ["Each seed is one random 80/20 split of the demos; PICO never sees labels or sketches, TACO and CTC get each demo's sketch.",
-                   f"TACO's rows use the reference's settings (action std {TACO_STDS[0]:g}), except the tuned row: the std the `taco-tuning` "
-                   "experiment chose on the validation demos.",
+                   f"TACO's rows use the reference's settings (action std {TACO_STDS[0]:g}), except the tuned rows: the std the `taco-tuning` "
+                   "experiment chose for each on the validation demos.",
                    "The paper's MSE is in its own action units; ours in the dataset's (joint velocities, 1 = pi rad/s)."])
     traces = {name: results.get(f"{key}/s{seeds[0]}") for name, key in (("PICO", "pico"), ("TACO (MLP)", "taco-mlp"), ("CTC (MLP)", "ctc-mlp"))}
     figs = [figures.label_traces(traces, out / "label_traces.png", f"Husky test demo, seed {seeds[0]}: predicted vs ground-truth primitive")]
@@ -257,25 +261,29 @@ def _husky_table_report(c: Context, results, out: Path):
 
 # ---------------------------------------------------------------- taco-tuning (Table I's TACO, its action std)
 
+#: the TACO variants ``taco-tuning`` tunes (Table I's two TACO rows)
+TACO_METHODS = ("taco-mlp", "taco-rnn")
 #: TACO's action std (normalized action units) tried on the Husky; the first is the reference's, the default of Table I
 TACO_STDS = (0.6, 2.0)
-#: the std ``taco-tuning`` chose (highest mean validation label accuracy over seeds 0-4; docs/results.md): Table I's tuned TACO row
-TACO_TUNED_STD = 2.0
+#: the std ``taco-tuning`` chose for each variant (highest mean validation label accuracy over seeds 0-4; docs/results.md):
+#: Table I's tuned TACO rows
+TACO_TUNED_STD = {"taco-mlp": 2.0, "taco-rnn": 2.0}
 
 
-def _taco_job(c: Context, seed: int, std: float) -> Job:
-    """TACO (MLP) on the Husky at action std ``std``; at the reference std, Table I's TACO (MLP) job itself (same id)."""
-    default = get_method("taco-mlp").config_class().action_std
-    if default != TACO_STDS[0] or TACO_TUNED_STD not in TACO_STDS:
-        raise ValueError(f"TACO_STDS must start with TACO's default action std {default} and hold TACO_TUNED_STD, got {TACO_STDS}")
+def _taco_job(c: Context, seed: int, std: float, method: str = "taco-mlp") -> Job:
+    """TACO ``method`` on the Husky at action std ``std``; at the reference std, Table I's TACO job itself (same id)."""
+    default = get_method(method).config_class().action_std
+    if default != TACO_STDS[0] or not set(TACO_TUNED_STD.values()) <= set(TACO_STDS) or not set(TACO_TUNED_STD) <= set(TACO_METHODS):
+        raise ValueError(f"TACO_STDS must start with {method}'s default action std {default} and hold every std of TACO_TUNED_STD "
+                         f"(for methods of TACO_METHODS), got {TACO_STDS} and {TACO_TUNED_STD}")
     if std == default:
-        return c.fit(HUSKY, "taco-mlp", seed)
-    return c.fit(HUSKY, "taco-mlp", seed, label=f"taco-mlp-std{std:g}", action_std=std)
+        return c.fit(HUSKY, method, seed)
+    return c.fit(HUSKY, method, seed, label=f"{method}-std{std:g}", action_std=std)
 
 
 def _taco_tuning_jobs(c: Context) -> dict[str, Job]:
-    """TACO (MLP) on the Husky at each std of :data:`TACO_STDS`."""
-    return {f"std {sd:g}/s{s}": _taco_job(c, s, sd) for s in c.profile.seeds for sd in TACO_STDS}
+    """Each TACO variant of :data:`TACO_METHODS` on the Husky at each std of :data:`TACO_STDS`."""
+    return {f"{m} std {sd:g}/s{s}": _taco_job(c, s, sd, m) for s in c.profile.seeds for m in TACO_METHODS for sd in TACO_STDS}
 
 
 def _val(r: dict | None, key: str) -> float | None:
@@ -284,25 +292,29 @@ def _val(r: dict | None, key: str) -> float | None:
 
 def _taco_tuning_report(c: Context, results, out: Path):
     seeds = c.profile.seeds
-    rows, vals = [], {}
-    for sd in TACO_STDS:
-        runs = _runs(results, f"std {sd:g}", seeds)
-        val, test = [_val(r, "val_label_acc") for r in runs], [_test(r, "label_accuracy") for r in runs]
-        vals[sd] = val
-        rows.append({"action std": f"{sd:g}" + (" (reference)" if sd == TACO_STDS[0] else ""), "validation label accuracy": _stat(val, True),
-                     "per seed (validation, %)": _per_seed(val, True), "test label accuracy": _stat(test, True),
-                     "per seed (test, %)": _per_seed(test, True), "seeds": sum(v is not None for v in val)})
-    # compared on the seeds every std has run (the same splits), so a missing seed cannot decide it
-    paired = [i for i in range(len(seeds)) if all(vals[sd][i] is not None for sd in TACO_STDS)]
-    means = {sd: float(np.mean([vals[sd][i] for i in paired])) for sd in TACO_STDS} if paired else {}
-    chosen = max(means, key=means.get) if means else None
-    for row, sd in zip(rows, TACO_STDS):
-        row["chosen (highest validation)"] = "-" if chosen is None else ("yes" if sd == chosen else "no")
-    table = Table("TACO (MLP) on the Husky: the action std, chosen on the validation demos (mean +- std over seeds)",
-                  ["action std", "validation label accuracy", "per seed (validation, %)", "test label accuracy", "per seed (test, %)", "seeds",
-                   "chosen (highest validation)"], rows,
+    rows = []
+    for m in TACO_METHODS:
+        block, vals = [], {}
+        for sd in TACO_STDS:
+            runs = _runs(results, f"{m} std {sd:g}", seeds)
+            val, test = [_val(r, "val_label_acc") for r in runs], [_test(r, "label_accuracy") for r in runs]
+            vals[sd] = val
+            block.append({"method": m.upper().replace("-", " (", 1) + ")", "action std": f"{sd:g}" + (" (reference)" if sd == TACO_STDS[0] else ""),
+                          "validation label accuracy": _stat(val, True), "per seed (validation, %)": _per_seed(val, True),
+                          "test label accuracy": _stat(test, True), "per seed (test, %)": _per_seed(test, True),
+                          "seeds": sum(v is not None for v in val)})
+        # compared on the seeds every std has run (the same splits), so a missing seed cannot decide it
+        paired = [i for i in range(len(seeds)) if all(vals[sd][i] is not None for sd in TACO_STDS)]
+        means = {sd: float(np.mean([vals[sd][i] for i in paired])) for sd in TACO_STDS} if paired else {}
+        chosen = max(means, key=means.get) if means else None
+        for row, sd in zip(block, TACO_STDS):
+            row["chosen (highest validation)"] = "-" if chosen is None else ("yes" if sd == chosen else "no") + f" ({len(paired)} seeds)"
+        rows += block
+    table = Table("TACO (MLP, RNN) on the Husky: the action std, chosen on the validation demos (mean +- std over seeds)",
+                  ["method", "action std", "validation label accuracy", "per seed (validation, %)", "test label accuracy", "per seed (test, %)",
+                   "seeds", "chosen (highest validation)"], rows,
                   ["Validation: the demos each fit holds out of its train split, at the epoch whose weights it keeps (lowest validation NLL). "
-                   f"Chosen: the highest mean validation accuracy over the {len(paired)} seed(s) every std has run. "
+                   "Chosen, per method: the highest mean validation accuracy over the seeds every std has run (their number in brackets). "
                    "The test column is shown, not used to choose. Same splits as Table I (split seed = seed)."])
     return [table], []
 
@@ -389,7 +401,7 @@ CLOSED_LOOP_PRESETS = {HUSKY: "husky-closed-loop", DIAL: "dial-closed-loop"}
 #: the closed-loop tables' policies (job key, row name, the figure's bar label); the tuned TACO only on the Husky (where
 #: ``taco-tuning`` chose its std) and only undisturbed
 POLICY_NAMES = (("expert", "scripted expert", "expert"), ("pico", "PICO ({preset})", "PICO"), ("taco-mlp", "TACO (MLP)", "TACO"),
-                ("taco-mlp tuned", f"TACO (MLP), action std {TACO_TUNED_STD:g} (tuned)", f"TACO std {TACO_TUNED_STD:g}"),
+                ("taco-mlp tuned", f"TACO (MLP), action std {TACO_TUNED_STD['taco-mlp']:g} (tuned)", f"TACO std {TACO_TUNED_STD['taco-mlp']:g}"),
                 ("bc", "plain BC (GRU, control features)", "plain BC"))
 
 
@@ -403,7 +415,7 @@ def _policies(c: Context, env: str, s: int, disturbed: bool = False) -> dict[str
     preset = CLOSED_LOOP_PRESETS[env]
     jobs = {"pico": c.pico(env, s, preset), "taco-mlp": c.fit(env, "taco-mlp", s)}
     if _with_tuned_taco(env, disturbed):
-        jobs["taco-mlp tuned"] = _taco_job(c, s, TACO_TUNED_STD)  # Table I's tuned TACO run
+        jobs["taco-mlp tuned"] = _taco_job(c, s, TACO_TUNED_STD["taco-mlp"])  # Table I's tuned TACO run
     return {**jobs, "bc": c.fit(env, "bc", s, preset, label=f"bc_{preset}")}
 
 
