@@ -15,6 +15,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 from pico_gym.files import atomic_write  # noqa: E402
@@ -156,7 +157,8 @@ def count_curves(cases: dict[str, tuple[int, list[dict[str, Any] | None]]], path
         ax.set_yscale("log")
         ax.set_title(name, fontsize=8)
         ax.set_xlabel("new primitives", fontsize=8)
-        ax.tick_params(labelsize=7)
+        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))  # counts are whole numbers
+        ax.tick_params(which="both", labelsize=7)  # a log axis within one decade labels its minor ticks
     axes[0, 0].set_ylabel("validation MSE (normalized)", fontsize=8)
     fig.suptitle(title + " (grey: true count; circled: chosen)", fontsize=9)
     fig.tight_layout()
