@@ -214,6 +214,11 @@ def _runs(results: dict[str, dict | None], prefix: str, seeds) -> list[dict | No
     return [results.get(f"{prefix}/s{s}") for s in seeds]
 
 
+def _display_name(method: str) -> str:
+    """A baseline's name in the tables: ``taco-mlp`` -> ``TACO (MLP)``."""
+    return method.upper().replace("-", " (", 1) + ")"
+
+
 def _method_row(name: str, runs: list[dict | None], paper_acc: str, paper_mse: str) -> dict[str, Any]:
     acc = [_test(r, "label_accuracy") for r in runs]
     mse = [_test(r, "action_mse") for r in runs]
@@ -244,7 +249,7 @@ def _husky_table_report(c: Context, results, out: Path):
     seeds = c.profile.seeds
     rows = [_method_row("PICO (frozen library)", _runs(results, "pico", seeds), *HUSKY_PAPER["pico"])]
     for m in BASELINES:
-        name = m.upper().replace("-", " (", 1) + ")"
+        name = _display_name(m)
         rows.append(_method_row(name, _runs(results, m, seeds), *HUSKY_PAPER[m]))
         if m in TACO_TUNED_STD:
             rows.append(_method_row(f"{name}, action std {TACO_TUNED_STD[m]:g} (tuned: taco-tuning)", _runs(results, f"{m} tuned", seeds),
@@ -299,7 +304,7 @@ def _taco_tuning_report(c: Context, results, out: Path):
             runs = _runs(results, f"{m} std {sd:g}", seeds)
             val, test = [_val(r, "val_label_acc") for r in runs], [_test(r, "label_accuracy") for r in runs]
             vals[sd] = val
-            block.append({"method": m.upper().replace("-", " (", 1) + ")", "action std": f"{sd:g}" + (" (reference)" if sd == TACO_STDS[0] else ""),
+            block.append({"method": _display_name(m), "action std": f"{sd:g}" + (" (reference)" if sd == TACO_STDS[0] else ""),
                           "validation label accuracy": _stat(val, True), "per seed (validation, %)": _per_seed(val, True),
                           "test label accuracy": _stat(test, True), "per seed (test, %)": _per_seed(test, True),
                           "seeds": sum(v is not None for v in val)})
@@ -386,7 +391,7 @@ def _dial_table_report(c: Context, results, out: Path):
     seeds = c.profile.seeds
     rows = [_method_row("PICO causal (the policy)", _runs(results, "pico-causal", seeds), "65%", "0.0061"),
             _method_row("PICO bidirectional (offline)", _runs(results, "pico-bidirectional", seeds), "-", "-")]
-    rows += [_method_row(m.upper().replace("-", " (", 1) + ")", _runs(results, m, seeds), *DIAL_PAPER[m]) for m in BASELINES]
+    rows += [_method_row(_display_name(m), _runs(results, m, seeds), *DIAL_PAPER[m]) for m in BASELINES]
     table = Table("Table II: Jaco dial, 4 keys of 10 shuffled every episode (test split, mean +- std over seeds)", TABLE_COLUMNS, rows,
                   ["PICO causal sees only the past (as a policy does); the bidirectional model, TACO and CTC label a whole demo offline, "
                    "and TACO and CTC are given its 4-digit sketch."])
