@@ -2,6 +2,8 @@
 
 import dataclasses
 import json
+import runpy
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +13,7 @@ from pico_gym import datasets
 from trainers.cli import main
 from trainers.core.checkpoint import CheckpointError, TrainedModel
 from trainers.core.nets import StackedMLP
-from trainers.discovery import DiscoverConfig, discover
+from trainers.discovery import DiscoverConfig, _scores, discover, split_gain
 from trainers.methods.pico import PicoConfig, fit_pico
 from trainers.methods.library import (
     PretrainConfig, grow_library, library_record, load_library, next_library_path, pretrain_library, remove_primitives, rename_primitive,
@@ -67,6 +69,12 @@ def test_without_a_library_the_search_finds_both_primitives(data):
     folder, path, _ = data
     r = _discover(folder, path, "none")
     assert r["chosen"] == 2 and r["candidates"][0]["new"] == 1
+    # the 'best' score (each step's closest primitive) is never above the chosen primitive's, step by step, on the same model
+    trained, ds = TrainedModel.load(r["model"]), datasets.load(path)
+    eps = [ds.episodes[i] for i in ds.splits["test"]]
+    chosen, best = _scores(trained, eps, "nll", "chosen"), _scores(trained, eps, "nll", "best")
+    assert 0 < best["val_mse"] <= chosen["val_mse"] and best["shares"] == chosen["shares"]
+    assert r["settings"]["score"] == "chosen"
     grown = load_library(r["library"])
     assert grown.primitive_names == ["new_0", "new_1"] and library_record(grown)["version"] == 1
 
@@ -132,6 +140,8 @@ def test_bad_discovery_input_is_a_clear_error(data, tmp_path):
         DiscoverConfig(data=str(path), new_primitives=1)
     with pytest.raises(ValueError, match="--margin"):
         DiscoverConfig(data=str(path), margin=1.5)
+    with pytest.raises(ValueError, match="--score must be 'chosen' or 'best'"):
+        DiscoverConfig(data=str(path), score="min")
     other = tmp_path / "other.npz"  # same env id, 3-D actions instead of 2-D
     ds = two_primitive_dataset(8, seed=1)
     wide = [dataclasses.replace(e, actions=np.zeros((e.length, 3), np.float32), executed_actions=np.zeros((e.length, 3), np.float32)) for e in ds.episodes]
@@ -173,3 +183,37 @@ def test_new_demos_from_another_dataset_grow_a_library_trained_elsewhere(data, t
     assert r["chosen"] == 1 and r["test"]["mapping"]["new_0"] == "to_second"
     prov = library_record(load_library(r["library"]))["primitives"]
     assert prov[0]["dataset_sha256"] == load_library(lib).dataset_sha256 and prov[1]["dataset_sha256"] == datasets.load(other).sha256
+
+
+def test_split_gain_sees_two_behaviours_that_the_state_does_not_tell_apart(data):
+    """The synthetic task's phase is not in the state: one network for both targets fits far worse than one per target."""
+    _, path, _ = data
+    ds = datasets.load(path)
+    r = split_gain(ds, ["to_first", "to_second"], (32,), epochs=15)
+    assert r["gain"] > 0.4 and r["separate"] < r["merged"]
+    assert set(r["steps"]) == {"to_first", "to_second"} and all(n > 0 for n in r["steps"].values())
+    assert split_gain(ds, ["to_first", "to_second"], (32,), epochs=15) == r  # seeded: the same figures again
+
+
+def test_split_gain_refuses_a_bad_group_and_unlabeled_data(data):
+    _, path, _ = data
+    ds = datasets.load(path)
+    with pytest.raises(ValueError, match="2 or more distinct primitives"):
+        split_gain(ds, ["to_first", "nope"], (8,))
+    with pytest.raises(ValueError, match="2 or more distinct primitives"):
+        split_gain(ds, ["to_first", "to_first"], (8,))
+    with pytest.raises(ValueError, match="epochs"):
+        split_gain(ds, ["to_first", "to_second"], (8,), epochs=0)
+    unlabeled = dataclasses.replace(ds, metadata={**ds.metadata, "primitive_names": []})
+    with pytest.raises(ValueError, match="no ground-truth primitive labels"):
+        split_gain(unlabeled, ["to_first", "to_second"], (8,))
+
+
+def test_count_probe_script_prints_one_row_per_group_and_size(data, capsys):
+    _, path, _ = data
+    probe = runpy.run_path(str(Path(__file__).parents[1] / "scripts" / "count_probe.py"), run_name="count_probe")
+    assert probe["main"]([str(path), "--group", "to_first", "to_second", "--hidden", "--hidden", "8", "--epochs", "1"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| to_first + to_second")]
+    assert [r.split(" | ")[1] for r in rows] == ["linear", "(8,)"]
+    assert probe["main"]([str(path), "--group", "to_first", "--epochs", "1"]) == 2
+    assert "2 or more distinct primitives" in capsys.readouterr().err

@@ -34,20 +34,22 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
+import torch
 
 from pico_gym import datasets
 from pico_gym.files import atomic_write_json
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.data import make_splits
+from trainers.core.data import Normalizer, default_feature_set, fit_state_normalizer, make_splits, require_labels, resolve_features, sequence_data
 from trainers.core.evaluation import predict_episodes
 from trainers.core.loop import filter_by_noise, split_train_val
+from trainers.core.nets import mlp
 from trainers.methods.library import fresh_names, grow_library, library_record, load_library, remove_primitives
 from trainers.methods.pico import PicoConfig, fit_pico
 
-__all__ = ["DiscoverConfig", "discover", "format_discovery", "library_lines"]
+__all__ = ["DiscoverConfig", "discover", "format_discovery", "library_lines", "split_gain"]
 
 
 @dataclasses.dataclass
@@ -60,6 +62,8 @@ class DiscoverConfig(PicoConfig):
     """accept one more gap primitive only if it lowers the validation reconstruction MSE by at least this fraction"""
     min_share: float = 0.02
     """... and every gap primitive then wins at least this fraction of the validation steps"""
+    score: str = "chosen"
+    """the validation MSE the margin compares: 'chosen' (the action of each step's most likely primitive; with --loss blend the blended action) or 'best' (each step's closest primitive: the library's coverage, blind to labeling errors; for a metacontroller that labels poorly, the dial's flat one)"""
     names: tuple[str, ...] = ()
     """names of the discovered primitives, in order (default new_0, new_1, ...; unused names are ignored)"""
     exp_name: str = "discover"
@@ -75,27 +79,35 @@ class DiscoverConfig(PicoConfig):
             raise ValueError(f"--margin must be in [0, 1), got {self.margin!r}")
         if not 0.0 <= self.min_share < 1.0:
             raise ValueError(f"--min-share must be in [0, 1), got {self.min_share!r}")
+        if self.score not in ("chosen", "best"):
+            raise ValueError(f"--score must be 'chosen' or 'best', got {self.score!r}")
         if self.library is None and self.max_new < 1:
             raise ValueError("without a --library, discover needs --max-new >= 1 (there is nothing to start from)")
         if not self.run_dir:
             raise ValueError("discover writes its candidates' runs: give a --run-dir")
 
 
-def _scores(trained: TrainedModel, episodes, loss: str) -> dict[str, Any]:
+def _scores(trained: TrainedModel, episodes, loss: str, score: str = "chosen") -> dict[str, Any]:
     """Validation figures of one candidate: reconstruction MSE (normalized units) and each primitive's step share.
 
-    The MSE is that of the action PICO's loss fits: the blended action for ``loss="blend"``; for ``mixture`` /
-    ``nll`` (each primitive scored on its own action) the action of each step's most likely primitive.
+    ``score="chosen"``: the MSE of the action PICO's loss fits: the blended action for ``loss="blend"``; for
+    ``mixture`` / ``nll`` (each primitive scored on its own action) the action of each step's most likely primitive.
+    ``score="best"``: each step's error is that of the primitive closest to the demonstrated action (whatever the
+    metacontroller chose): how well the library covers the data, without the metacontroller's labeling errors.
     """
     preds = predict_episodes(trained, episodes, 32)
     norm = trained.action_norm
 
-    def action(p):
+    def step_errors(p, e):
+        target = norm.normalize(e.actions)
+        if score == "best":
+            return ((norm.normalize(p["primitive_actions"]) - target[:, None]) ** 2).mean(-1).min(-1)
         if loss == "blend":
-            return p["action"]
-        return p["primitive_actions"][np.arange(len(p["lam"])), p["lam"].argmax(-1)]
+            return ((norm.normalize(p["action"]) - target) ** 2).mean(-1)
+        chosen = p["primitive_actions"][np.arange(len(p["lam"])), p["lam"].argmax(-1)]
+        return ((norm.normalize(chosen) - target) ** 2).mean(-1)
 
-    err = np.concatenate([(norm.normalize(action(p)) - norm.normalize(e.actions)) ** 2 for p, e in zip(preds, episodes)])
+    err = np.concatenate([step_errors(p, e) for p, e in zip(preds, episodes)])
     won = np.concatenate([p["lam"].argmax(-1) for p in preds])
     shares = np.bincount(won, minlength=len(trained.primitive_names)) / max(len(won), 1)
     return {"val_mse": float(err.mean()), "shares": {n: float(s) for n, s in zip(trained.primitive_names, shares)}}
@@ -132,7 +144,7 @@ def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, p
     start = 0 if base is not None and base.model.num > 0 else 1
     for n in range(start, cfg.max_new + 1):
         trained, summary = fit_pico(dataclasses.replace(pico_cfg, new_primitives=n, name=f"{name}/new{n}"), dataset)
-        score = _scores(trained, val_eps, cfg.loss)
+        score = _scores(trained, val_eps, cfg.loss, cfg.score)
         gaps = trained.model.gap_names
         row = {"new": n, **score, "run": summary.get("run"), "epochs_run": summary.get("epochs_run"),
                "gap_min_share": min((score["shares"][g] for g in gaps), default=None),
@@ -162,7 +174,7 @@ def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, p
         "chosen": chosen,
         "reason": reason,
         "candidates": candidates,
-        "settings": {"max_new": cfg.max_new, "margin": cfg.margin, "min_share": cfg.min_share},
+        "settings": {"max_new": cfg.max_new, "margin": cfg.margin, "min_share": cfg.min_share, "score": cfg.score},
         "data": str(cfg.data),
         "dataset_sha256": dataset.sha256,
         "library_in": None if cfg.library is None else str(cfg.library),
@@ -212,3 +224,73 @@ def library_lines(lib: TrainedModel, path: Any) -> list[str]:
         sha = (p.get("dataset_sha256") or "")[:12]
         lines.append(f"  {p['name']:<12s} v{p['version']}  {p['origin']:<10s}  data {p.get('dataset')} ({sha or 'no hash'})  run {p.get('run')}")
     return lines
+
+
+def split_gain(
+    dataset: datasets.DemoDataset,
+    group: Sequence[str],
+    hidden: Sequence[int],
+    epochs: int = 15,
+    seed: int = 0,
+    val_fraction: float = 0.2,
+    batch_size: int = 256,
+    features: str | None = None,
+) -> dict[str, Any]:
+    """Would reconstruction ever ask for ``group``'s primitives as separate networks? (``scripts/count_probe.py``)
+
+    With the ground-truth labels, fits (a) one MLP of hidden sizes ``hidden`` to every step of the primitives in
+    ``group`` and (b) one such MLP per primitive to its own steps; both by plain MSE regression (Adam, lr 1e-3,
+    ``epochs`` passes) on the train split's demos minus ``val_fraction`` of them, scored on those validation demos.
+    Returns ``merged`` and ``separate`` (validation MSE over the group's steps, normalized action units: the
+    separate fits' errors pooled step by step), their ``gain`` ``1 - separate / merged`` (what one more primitive
+    could at best remove from the reconstruction error of these steps; ``discover`` asks for its ``margin`` of the
+    error over *all* steps), and each primitive's ``steps`` (training) and ``own_mse``.
+
+    This is an upper bound on what any reconstruction criterion can see: when one network fits the merged steps about
+    as well as separate ones (gain near 0), the data do not say that the group is several behaviours.
+    """
+    require_labels(dataset, "the split-gain probe", "it fits each primitive on its ground-truth steps")
+    names = dataset.primitive_names
+    unknown = [g for g in group if g not in names]
+    if unknown or len(set(group)) < 2:
+        raise ValueError(f"the group must name 2 or more distinct primitives of {dataset.source or 'the dataset'} ({names}); got {list(group)}")
+    if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
+        raise ValueError(f"epochs must be an integer >= 1, got {epochs!r}")
+    train_idx, val_idx = split_train_val(make_splits(dataset, None)["train"], val_fraction, seed)
+    if len(val_idx) == 0:
+        raise ValueError(f"val_fraction {val_fraction} of {len(train_idx)} training demos leaves no validation demo")
+    feats = resolve_features(dataset, features or default_feature_set(dataset.env_id))
+    tr, va = [dataset.episodes[i] for i in train_idx], [dataset.episodes[i] for i in val_idx]
+    s_norm, a_norm = fit_state_normalizer(feats, tr), Normalizer.fit([e.actions for e in tr])
+    (S, A, Y), (Sv, Av, Yv) = ([np.concatenate(x) for x in (d.states, d.actions, d.labels)]
+                               for d in (sequence_data(tr, feats, s_norm, a_norm), sequence_data(va, feats, s_norm, a_norm)))
+    ks = [names.index(g) for g in group]
+
+    def fit(keep: np.ndarray, keep_val: np.ndarray) -> np.ndarray:
+        """Per-step squared errors (mean over action dims) on the validation steps ``keep_val`` of a net fit on ``keep``."""
+        if not keep.any():
+            raise ValueError(f"no training step is labeled {[names[k] for k in np.unique(Y[keep_val])]}: nothing to fit")
+        torch.manual_seed(seed)
+        rng = np.random.default_rng(seed)
+        net = mlp(S.shape[1], hidden, A.shape[1])
+        opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+        s, a = torch.as_tensor(S[keep], dtype=torch.float32), torch.as_tensor(A[keep], dtype=torch.float32)
+        for _ in range(epochs):
+            order = torch.as_tensor(rng.permutation(len(s)))
+            for b in order.split(batch_size):
+                loss = ((net(s[b]) - a[b]) ** 2).mean()
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+        with torch.no_grad():
+            pred = net(torch.as_tensor(Sv[keep_val], dtype=torch.float32)).numpy()
+        return ((pred - Av[keep_val]) ** 2).mean(-1)
+
+    in_group = np.isin(Yv, ks)
+    merged = fit(np.isin(Y, ks), in_group)
+    own = {names[k]: fit(Y == k, Yv == k) for k in ks}
+    separate = np.concatenate(list(own.values()))
+    m, sep = float(merged.mean()), float(separate.mean())
+    return {"group": list(group), "hidden": list(hidden), "merged": m, "separate": sep, "gain": 1.0 - sep / m if m > 0 else 0.0,
+            "steps": {names[k]: int((Y == k).sum()) for k in ks}, "own_mse": {n: float(e.mean()) if e.size else None for n, e in own.items()},
+            "val_steps": int(in_group.sum()), "seed": seed, "epochs": epochs}

@@ -52,8 +52,9 @@ PRESETS: dict[str, Preset] = {
                pretrain={"primitive_inputs": "slot"}, fit={**_DIAL_META, "epochs": 30, "motion_evidence": True, "evidence_change": True}),
         Preset("dial-bidirectional", "dial", "Table II, offline segmentation: bidirectional slot metacontroller (sees the whole demo), 10 epochs",
                fit={**_DIAL_META, "epochs": 10, "bidirectional": True}),
-        Preset("dial-gap", "dial", "discovery on the dial (digits missing): state-input library, flat bidirectional metacontroller (sees the whole demo), NLL loss, 10 epochs, then a 20-epoch refit of the gap primitives",
-               fit={**_DIAL_META, "epochs": 10, "bidirectional": True, "metacontroller": "flat", "loss": "nll", "refit_epochs": 20}),
+        Preset("dial-gap", "dial", "discovery on the dial (digits missing): state-input library, flat bidirectional metacontroller (sees the whole demo), NLL loss, "
+               "8 demos a batch (4x the updates of the default 32: at 32 and 10 epochs it labels 51% of the steps, still rising), 15 epochs, then a 20-epoch refit of the gap primitives",
+               fit={**_DIAL_META, "epochs": 15, "batch_size": 8, "bidirectional": True, "metacontroller": "flat", "loss": "nll", "refit_epochs": 20}),
         Preset("dial-closed-loop", "dial", "closed loop: slot-input library on the `control-slots` feature set (no joint velocities; primitive k reads the joint angles, the task and key k), "
                "flat metacontroller that reads the task and its progress only (meta_exclude joint_pos key_vectors: where the arm is must not pick the key), 15 epochs; the dial's policy mode is argmax",
                pretrain={"features": "control-slots", "primitive_inputs": "slot"},

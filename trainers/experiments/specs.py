@@ -140,13 +140,15 @@ class Context:
         return Job.make("expert", f"{_short(env_id)}__{tag}__s{seed}",
                         {"env_id": env_id, "episodes": self.profile.rollouts, "env_seed": ENV_SEED_BASE + seed, **_disturbance(disturbance)})
 
-    def discover(self, env_id: str, seed: int, preset: str, label: str, missing: tuple[str, ...] = (), library: "Job | bool" = True) -> Job:
+    def discover(self, env_id: str, seed: int, preset: str, label: str, missing: tuple[str, ...] = (), library: "Job | bool" = True,
+                 score: str | None = None) -> Job:
         """Discovery of the number of new primitives (``library``: True = the preset's pretrained library, a discover job = the
-        library it grew, False = none) with ``missing`` primitives removed from the library."""
+        library it grew, False = none) with ``missing`` primitives removed from the library; ``score``: the search's
+        ``--score`` when not its default (the jobs that use the default keep the ids they were measured under)."""
         lib = self.library(env_id, seed, preset) if library is True else (library or None)
         d = DiscoverConfig()  # the search's settings are part of the job's id: a changed default is a new run
         config = {"max_new": d.max_new, "margin": d.margin, "min_share": d.min_share, **get_preset(preset).fit,
-                  **({"missing": list(missing)} if missing else {})}
+                  **({"missing": list(missing)} if missing else {}), **({"score": score} if score is not None else {})}
         return Job.make("discover", f"{_short(env_id)}__{label}__s{seed}", {**self._base(env_id, seed), "config": self._scaled(DiscoverConfig, config)},
                         library=lib)
 
@@ -524,6 +526,9 @@ def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False)
 #: (case, missing primitives, start from the pretrained library?) -> the true number of new primitives
 HUSKY_COUNT_CASES = (("nothing missing", (), True), ("reach missing", ("reach",), True), ("grasp missing", ("grasp",), True),
                      ("lift missing", ("lift",), True), ("grasp and lift missing", ("grasp", "lift"), True), ("no library", (), False))
+#: the dial's search compares each step's closest primitive ("best"): its flat metacontroller labels only 60-75% of the steps,
+#: and with the chosen primitive's error a missing digit and a duplicate moved the MSE by about as much (docs/results.md)
+DIAL_COUNT_SCORE = "best"
 DIAL_COUNT_CASES = tuple((f"{n} digit{'s' if n != 1 else ''} missing", tuple(f"press_{d}" for d in range(1, n + 1)), True) for n in range(4))
 
 
@@ -544,7 +549,8 @@ def _count_jobs(c: Context, env: str) -> dict[str, Job]:
     jobs = {}
     for case, missing, library in cases:
         for s in c.profile.seeds:
-            jobs[f"{case}/s{s}"] = _husky_count_job(c, s, case, missing, library) if env == HUSKY else c.discover(DIAL, s, "dial-gap", _count_label(case), missing)
+            jobs[f"{case}/s{s}"] = (_husky_count_job(c, s, case, missing, library) if env == HUSKY
+                                    else c.discover(DIAL, s, "dial-gap", _count_label(case), missing, score=DIAL_COUNT_SCORE))
     return jobs
 
 
@@ -576,7 +582,10 @@ def _count_report(c: Context, results, out: Path, env: str):
                   f"{sum(right_all)} of {len(right_all)} (case, seed) pairs)",
                   ["case", "true count", "found (per seed)", "right count", "hungarian accuracy (found count)", "hungarian accuracy (told the count)",
                    "found - told (points)"], rows,
-                  [f"Grow one gap primitive at a time: accept one more if the validation reconstruction MSE falls by {settings.margin:.0%} or more and "
+                  [f"Grow one gap primitive at a time: accept one more if the validation reconstruction MSE "
+                   + ("(the chosen primitive's action at each step, `--score chosen`)" if env == HUSKY
+                      else f"(the closest primitive's action at each step, `--score {DIAL_COUNT_SCORE}`)")
+                   + f" falls by {settings.margin:.0%} or more and "
                    f"every gap primitive wins {settings.min_share:.0%} of the validation steps (trainers/discovery.py). 'Told the count' is the "
                    "search's own candidate with the true count (the same fit as `fit --new-primitives N`), '-' where the search stopped before it.",
                    "Targets: the right count in 90% of the pairs; Hungarian accuracy within 2 points of the told run."])
