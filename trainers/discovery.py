@@ -266,10 +266,10 @@ def split_gain(
                                for d in (sequence_data(tr, feats, s_norm, a_norm), sequence_data(va, feats, s_norm, a_norm)))
     ks = [names.index(g) for g in group]
 
-    def fit(keep: np.ndarray, keep_val: np.ndarray) -> np.ndarray:
+    def fit(keep: np.ndarray, keep_val: np.ndarray, what: Sequence[str]) -> np.ndarray:
         """Per-step squared errors (mean over action dims) on the validation steps ``keep_val`` of a net fit on ``keep``."""
-        if not keep.any():
-            raise ValueError(f"no training step is labeled {[names[k] for k in np.unique(Y[keep_val])]}: nothing to fit")
+        if not keep.any() or not keep_val.any():
+            raise ValueError(f"no {'training' if not keep.any() else 'validation'} step is labeled {list(what)}: nothing to fit or score")
         torch.manual_seed(seed)
         rng = np.random.default_rng(seed)
         net = mlp(S.shape[1], hidden, A.shape[1])
@@ -287,10 +287,10 @@ def split_gain(
         return ((pred - Av[keep_val]) ** 2).mean(-1)
 
     in_group = np.isin(Yv, ks)
-    merged = fit(np.isin(Y, ks), in_group)
-    own = {names[k]: fit(Y == k, Yv == k) for k in ks}
+    merged = fit(np.isin(Y, ks), in_group, group)
+    own = {names[k]: fit(Y == k, Yv == k, [names[k]]) for k in ks}
     separate = np.concatenate(list(own.values()))
     m, sep = float(merged.mean()), float(separate.mean())
     return {"group": list(group), "hidden": list(hidden), "merged": m, "separate": sep, "gain": 1.0 - sep / m if m > 0 else 0.0,
-            "steps": {names[k]: int((Y == k).sum()) for k in ks}, "own_mse": {n: float(e.mean()) if e.size else None for n, e in own.items()},
+            "steps": {names[k]: int((Y == k).sum()) for k in ks}, "own_mse": {n: float(e.mean()) for n, e in own.items()},
             "val_steps": int(in_group.sum()), "seed": seed, "epochs": epochs}
