@@ -13,7 +13,7 @@ from pico_gym import datasets
 from trainers.cli import main
 from trainers.core.checkpoint import CheckpointError, TrainedModel
 from trainers.core.nets import StackedMLP
-from trainers.discovery import DiscoverConfig, _scores, discover, split_gain
+from trainers.discovery import DiscoverConfig, _scores, _window_mean, discover, split_gain
 from trainers.methods.pico import PicoConfig, fit_pico
 from trainers.methods.library import (
     PretrainConfig, grow_library, library_record, load_library, next_library_path, pretrain_library, remove_primitives, rename_primitive,
@@ -217,3 +217,80 @@ def test_count_probe_script_prints_one_row_per_group_and_size(data, capsys):
     assert [r.split(" | ")[1] for r in rows] == ["linear", "(8,)"]
     assert probe["main"]([str(path), "--group", "to_first", "--epochs", "1"]) == 2
     assert "2 or more distinct primitives" in capsys.readouterr().err
+
+
+def test_the_em_search_finds_the_missing_primitive_with_one_pico_fit(data):
+    """``--search em``: the gap primitive grown by hard EM is the missing behaviour; only the chosen count is a PICO fit."""
+    folder, path, lib = data
+    r = _discover(folder, path, "em_one", library=str(lib), missing=("to_second",), search="em")
+    assert r["chosen"] == 1 and [c["new"] for c in r["candidates"]] == [0, 1, 2]
+    assert r["candidates"][1]["gain"] > 0.5 and not r["candidates"][2]["accepted"]
+    assert [c["run"] is not None for c in r["candidates"]] == [False, True, False]  # one PICO fit, the chosen count's
+    assert r["settings"]["search"] == "em" and r["settings"]["score"] == "best" and r["settings"]["em_rounds"] == 4
+    assert r["test"]["mapping"]["new_0"] == "to_second" and r["test"]["hungarian_accuracy"] > 0.85
+    assert load_library(r["library"]).primitive_names == ["to_first", "new_0"]
+    # the search's figures are those of its own fit: the same seed repeats them exactly
+    again = _discover(folder, path, "em_one_again", library=str(lib), missing=("to_second",), search="em", max_new=1)
+    assert [c["val_mse"] for c in again["candidates"]] == [c["val_mse"] for c in r["candidates"][:2]]
+
+
+def test_the_em_search_adds_nothing_to_a_library_that_explains_the_data_and_finds_both_without_one(data):
+    folder, path, lib = data
+    full = _discover(folder, path, "em_full", library=str(lib), search="em")
+    assert full["chosen"] == 0 and full["library"] is None and full["candidates"][0]["run"] is not None
+    none = _discover(folder, path, "em_none", search="em")
+    assert none["chosen"] == 2 and none["candidates"][0]["new"] == 1
+    # the count is right, but per-step EM may split the two behaviours by region of the state where the state does not tell
+    # them apart (this task's phase is not in the state), and the PICO fit started from such primitives labels poorly
+    assert set(none["test"]["mapping"]) == {"new_0", "new_1"}
+
+
+def test_bad_em_search_settings_are_clear_errors(data):
+    folder, path, lib = data
+    with pytest.raises(ValueError, match="--search must be 'pico' or 'em'"):
+        DiscoverConfig(data=str(path), search="grid")
+    with pytest.raises(ValueError, match="--search em .* use --score best"):
+        DiscoverConfig(data=str(path), search="em", score="chosen")
+    with pytest.raises(ValueError, match="--em-rounds must be an integer >= 0"):
+        DiscoverConfig(data=str(path), search="em", em_rounds=-1)
+    with pytest.raises(ValueError, match="--em-epochs must be an integer >= 1"):
+        DiscoverConfig(data=str(path), search="em", em_epochs=0)
+    with pytest.raises(ValueError, match="--em-seed-share must be in"):
+        DiscoverConfig(data=str(path), search="em", em_seed_share=1.0)
+    with pytest.raises(ValueError, match="--em-window must be an integer >= 1"):
+        DiscoverConfig(data=str(path), search="em", em_window=0)
+    assert DiscoverConfig(data=str(path)).score == "chosen" and DiscoverConfig(data=str(path), search="em").score == "best"
+    with pytest.raises(ValueError, match="gap_init does not fit the 1 gap primitive"):
+        fit_pico(PicoConfig(data=str(path), library=str(lib), missing=("to_second",), epochs=1, run_dir="", progress=False), datasets.load(path),
+                 gap_init=StackedMLP(2, 4, (8,), 2).state_dict())
+
+
+def test_the_em_window_averages_each_error_within_its_demo_only():
+    """``--em-window``: a centred moving mean of each primitive's error that never reaches into the next demo."""
+    E = np.random.default_rng(0).random((12, 3)).astype(np.float32)
+    lengths = np.array([5, 7])
+    assert _window_mean(E, lengths, 1) is E
+    want = np.concatenate([np.stack([E[s: s + n][max(0, i - 1): i + 2].mean(0) for i in range(n)]) for s, n in ((0, 5), (5, 7))])
+    np.testing.assert_allclose(_window_mean(E, lengths, 3), want, rtol=1e-5)
+    wide = _window_mean(E, lengths, 50)  # wider than a demo: every step of a demo gets its demo's mean
+    np.testing.assert_allclose(wide[:5], np.broadcast_to(E[:5].mean(0), (5, 3)), rtol=1e-5)
+    np.testing.assert_allclose(wide[5:], np.broadcast_to(E[5:].mean(0), (7, 3)), rtol=1e-5)
+
+
+def test_the_em_search_with_a_window_finds_the_missing_primitive(data):
+    folder, path, lib = data
+    r = _discover(folder, path, "em_window", library=str(lib), missing=("to_second",), search="em", em_window=5, max_new=1)
+    assert r["chosen"] == 1 and r["settings"]["em_window"] == 5
+    assert r["test"]["mapping"]["new_0"] == "to_second" and r["test"]["hungarian_accuracy"] > 0.85
+
+
+def test_primitive_errors_script_shows_which_behaviour_a_discovered_primitive_learned(data, capsys):
+    folder, path, lib = data
+    grown = _discover(folder, path, "em_errors", library=str(lib), missing=("to_second",), search="em", max_new=1)["library"]
+    script = runpy.run_path(str(Path(__file__).parents[1] / "scripts" / "primitive_errors.py"), run_name="primitive_errors")
+    assert script["main"]([grown, str(path)]) == 0
+    rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in capsys.readouterr().out.splitlines() if line.startswith("| to_")}
+    assert rows["to_second"][2] == "-" and rows["to_first"][2] != "-"  # the grown library has no primitive named to_second
+    assert float(rows["to_second"][3]) < 0.25 * float(rows["to_first"][3])  # new_0 reproduces to_second, not to_first
+    assert script["main"]([str(path), str(path)]) == 2
+    assert "primitive_errors" in capsys.readouterr().err

@@ -197,14 +197,20 @@ def test_shared_runs_run_once(quick):
             assert [tuning[f"{m} std {TACO_TUNED_STD[m]:g}/s{s}"]["job"] for s in (0, 1)] == [taco[f"{m} tuned/s0"], taco[f"{m} tuned/s1"]]
 
 
-def test_the_dial_count_scores_the_closest_primitive_and_the_husky_count_keeps_its_ids(quick):
+def test_the_dial_count_grows_by_em_beside_a_told_fit_and_the_husky_count_keeps_its_ids(quick):
     out, _, _ = quick
-    dial = json.loads((out / "dial-count" / "runs.json").read_text())
+    dial = {x["name"]: x["result"] for x in json.loads((out / "dial-count" / "runs.json").read_text())}
     husky = json.loads((out / "husky-count" / "runs.json").read_text())
-    assert dial and all(x["result"]["params"]["config"]["score"] == "best" == x["result"]["settings"]["score"] for x in dial)
-    # the Husky jobs use the default score and name none, so their ids are the ones their recorded results were measured under
-    assert husky and all("score" not in x["result"]["params"]["config"] and x["result"]["settings"]["score"] == "chosen" for x in husky)
-    assert "`--score best`" in (out / "dial-count" / "table.md").read_text() and "`--score chosen`" in (out / "husky-count" / "table.md").read_text()
+    searches = [r for n, r in dial.items() if "/told/" not in n]
+    assert searches and all(r["params"]["config"]["search"] == "em" == r["settings"]["search"] and r["settings"]["score"] == "best" for r in searches)
+    # one PICO fit per search (the chosen count), and a told fit of its own per (case, seed) with the case's missing digits
+    assert all([c["run"] is not None for c in r["candidates"]].count(True) == 1 for r in searches)
+    told = {n: r for n, r in dial.items() if "/told/" in n}
+    assert len(told) == len(searches) and told["2 digits missing/told/s0"]["params"]["config"]["missing"] == ["press_1", "press_2"]
+    # the Husky jobs use the default search and score and name neither, so their ids are the ones their results were measured under
+    assert husky and all("score" not in x["result"]["params"]["config"] and "search" not in x["result"]["params"]["config"]
+                         and x["result"]["settings"]["score"] == "chosen" for x in husky)
+    assert "`--search em`" in (out / "dial-count" / "table.md").read_text() and "`--score chosen`" in (out / "husky-count" / "table.md").read_text()
 
 
 def test_quick_taco_tuning_chooses_the_std_on_validation_and_shows_test(quick):

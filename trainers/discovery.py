@@ -44,10 +44,10 @@ from pico_gym.files import atomic_write_json
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import Normalizer, default_feature_set, fit_state_normalizer, make_splits, require_labels, resolve_features, sequence_data
 from trainers.core.evaluation import predict_episodes
-from trainers.core.loop import filter_by_noise, split_train_val
-from trainers.core.nets import mlp
-from trainers.methods.library import fresh_names, grow_library, library_record, load_library, remove_primitives
-from trainers.methods.pico import PicoConfig, fit_pico
+from trainers.core.loop import filter_by_noise, seed_everything, split_train_val
+from trainers.core.nets import StackedMLP, mlp
+from trainers.methods.library import fresh_names, grow_library, library_record, load_library, remove_primitives, train_primitives
+from trainers.methods.pico import PicoConfig, build_pico, fit_pico
 
 __all__ = ["DiscoverConfig", "discover", "format_discovery", "library_lines", "split_gain"]
 
@@ -62,8 +62,18 @@ class DiscoverConfig(PicoConfig):
     """accept one more gap primitive only if it lowers the validation reconstruction MSE by at least this fraction"""
     min_share: float = 0.02
     """... and every gap primitive then wins at least this fraction of the validation steps"""
-    score: str = "chosen"
-    """the validation MSE the margin compares: 'chosen' (the action of each step's most likely primitive; with --loss blend the blended action) or 'best' (each step's closest primitive: the library's coverage, blind to labeling errors; for a metacontroller that labels poorly, the dial's flat one)"""
+    search: str = "pico"
+    """how each candidate count is fitted: 'pico' (a full PICO fit per count) or 'em' (hard EM of the gap primitives alone, library frozen: each new one first fit to the worst-explained steps, then every step goes to its closest primitive; one PICO fit, for the chosen count, starts from the gap primitives found)"""
+    score: str | None = None
+    """the validation MSE the margin compares: 'chosen' (the action of each step's most likely primitive; with --loss blend the blended action) or 'best' (each step's closest primitive: the library's coverage, blind to labeling errors); default 'chosen' for --search pico, and 'best' (the only score it has) for --search em"""
+    em_rounds: int = 4
+    """--search em: reassign-and-refit rounds after each new gap primitive's first fit"""
+    em_epochs: int = 5
+    """--search em: most BC epochs of each fit of the gap primitives (early-stopped on the validation steps they are closest to)"""
+    em_seed_share: float = 0.05
+    """--search em: the share of the training steps, the worst explained by the primitives so far, that a new gap primitive is first fit to"""
+    em_window: int = 1
+    """--search em: steps of the moving window (within each demo) over which each primitive's error is averaged before a step goes to its closest primitive (1: each step on its own)"""
     names: tuple[str, ...] = ()
     """names of the discovered primitives, in order (default new_0, new_1, ...; unused names are ignored)"""
     exp_name: str = "discover"
@@ -79,8 +89,20 @@ class DiscoverConfig(PicoConfig):
             raise ValueError(f"--margin must be in [0, 1), got {self.margin!r}")
         if not 0.0 <= self.min_share < 1.0:
             raise ValueError(f"--min-share must be in [0, 1), got {self.min_share!r}")
+        if self.search not in ("pico", "em"):
+            raise ValueError(f"--search must be 'pico' or 'em', got {self.search!r}")
+        if self.score is None:
+            self.score = "best" if self.search == "em" else "chosen"
         if self.score not in ("chosen", "best"):
             raise ValueError(f"--score must be 'chosen' or 'best', got {self.score!r}")
+        if self.search == "em" and self.score != "best":
+            raise ValueError("--search em fits no metacontroller per candidate, so it can only score each step's closest primitive: use --score best")
+        for name in ("em_rounds", "em_epochs", "em_window"):
+            v, low = getattr(self, name), 0 if name == "em_rounds" else 1
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise ValueError(f"--{name.replace('_', '-')} must be an integer >= {low}, got {v!r}")
+        if not 0.0 < self.em_seed_share < 1.0:
+            raise ValueError(f"--em-seed-share must be in (0, 1), got {self.em_seed_share!r}")
         if self.library is None and self.max_new < 1:
             raise ValueError("without a --library, discover needs --max-new >= 1 (there is nothing to start from)")
         if not self.run_dir:
@@ -142,10 +164,17 @@ def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, p
     pico_cfg = PicoConfig(**{k: v for k, v in dataclasses.asdict(cfg).items() if k in fit_fields})
     candidates, models, chosen, reason = [], {}, None, ""
     start = 0 if base is not None and base.model.num > 0 else 1
+    em = _EmSearch(cfg, pico_cfg, dataset, train_idx, val_idx) if cfg.search == "em" else None
+    gap_states: dict[int, dict | None] = {}
     for n in range(start, cfg.max_new + 1):
-        trained, summary = fit_pico(dataclasses.replace(pico_cfg, new_primitives=n, name=f"{name}/new{n}"), dataset)
-        score = _scores(trained, val_eps, cfg.loss, cfg.score)
-        gaps = trained.model.gap_names
+        if em is not None:
+            score, gap_states[n] = em.grow(n)
+            gaps = em.gap_names(n)
+            trained, summary = None, {"test": {}}
+        else:
+            trained, summary = fit_pico(dataclasses.replace(pico_cfg, new_primitives=n, name=f"{name}/new{n}"), dataset)
+            score = _scores(trained, val_eps, cfg.loss, cfg.score)
+            gaps = trained.model.gap_names
         row = {"new": n, **score, "run": summary.get("run"), "epochs_run": summary.get("epochs_run"),
                "gap_min_share": min((score["shares"][g] for g in gaps), default=None),
                "test": {k: summary["test"].get(k) for k in ("label_accuracy", "hungarian_accuracy", "action_mse") if k in summary["test"]}}
@@ -156,7 +185,8 @@ def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, p
         else:
             row["gain"], row["accepted"] = None, True
         candidates.append(row)
-        models[n] = (trained, summary)
+        if trained is not None:
+            models[n] = (trained, summary)
         gain = "" if row["gain"] is None else f", MSE change {-row['gain']:+.1%} -> {'accepted' if row['accepted'] else 'rejected'}"
         progress(f"discover: {n} new primitive(s): validation MSE {row['val_mse']:.5g}"
                  + ("" if row["gap_min_share"] is None else f", smallest gap share {row['gap_min_share']:.1%}") + gain)
@@ -169,12 +199,22 @@ def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, p
     if chosen is None:
         chosen = candidates[-1]["new"]
         reason = f"{chosen} new primitive(s): every count up to --max-new {cfg.max_new} paid off (raise --max-new to look further)"
+    if em is not None:  # the one PICO fit: the chosen count, from the gap primitives the search found
+        del em
+        trained, summary = fit_pico(dataclasses.replace(pico_cfg, new_primitives=chosen, name=f"{name}/new{chosen}"), dataset, gap_states[chosen])
+        row = next(c for c in candidates if c["new"] == chosen)
+        row.update(run=summary.get("run"), epochs_run=summary.get("epochs_run"),
+                   test={k: summary["test"].get(k) for k in ("label_accuracy", "hungarian_accuracy", "action_mse") if k in summary["test"]})
+        models[chosen] = (trained, summary)
     trained, summary = models[chosen]
+    settings = {"max_new": cfg.max_new, "margin": cfg.margin, "min_share": cfg.min_share, "score": cfg.score, "search": cfg.search}
+    if cfg.search == "em":
+        settings.update(em_rounds=cfg.em_rounds, em_epochs=cfg.em_epochs, em_seed_share=cfg.em_seed_share, em_window=cfg.em_window)
     result: dict[str, Any] = {
         "chosen": chosen,
         "reason": reason,
         "candidates": candidates,
-        "settings": {"max_new": cfg.max_new, "margin": cfg.margin, "min_share": cfg.min_share, "score": cfg.score},
+        "settings": settings,
         "data": str(cfg.data),
         "dataset_sha256": dataset.sha256,
         "library_in": None if cfg.library is None else str(cfg.library),
@@ -194,6 +234,107 @@ def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, p
     atomic_write_json(out / "discovery.json", result)
     result["run"] = str(out)
     return result
+
+
+#: steps per forward pass of ``--search em``'s error tables (bounds its memory: the dial's train split has ~560k steps)
+EM_CHUNK = 16384
+#: ``--search em``'s BC of the gap primitives: library pretraining's learning rate and steps per batch, a short patience
+EM_LR, EM_BATCH_STEPS, EM_PATIENCE = 1e-3, 256, 3
+
+
+def _window_mean(E: np.ndarray, lengths: np.ndarray, window: int) -> np.ndarray:
+    """``E`` ``(N, P)`` (demos of ``lengths`` steps end to end) averaged over a centred window of ``window`` steps that stops
+    at its demo's ends (shorter there); ``window`` 1 returns ``E``."""
+    if window == 1:
+        return E
+    out, start, half = np.empty_like(E), 0, window // 2
+    for n in lengths:
+        c = np.concatenate([np.zeros((1, E.shape[1]), E.dtype), np.cumsum(E[start: start + n], 0, dtype=np.float64)])
+        lo, hi = np.clip(np.arange(n) - half, 0, n), np.clip(np.arange(n) - half + window, 0, n)
+        out[start: start + n] = (c[hi] - c[lo]) / (hi - lo)[:, None]
+        start += n
+    return out
+
+
+class _EmSearch:
+    """``--search em``: hard EM of gap primitives with the library frozen (k-regressions), grown one primitive at a time.
+
+    One PICO model holds the library and ``max_new`` gap primitives; count ``k`` uses the first ``k``. Growing to ``k``:
+    the new primitive is first fit (BC) to the ``em_seed_share`` of the training steps that the library and the ``k - 1``
+    earlier gap primitives explain worst (with neither: to every step), the earlier ones to the steps they are closest
+    to; then ``em_rounds`` times every training step goes to its closest primitive and each gap primitive is refit to
+    its steps. A missing behaviour is where the library's error is largest, so the new primitive starts on (mostly) one
+    behaviour's steps and the reassignment gathers the rest of them; started from random weights inside a PICO fit, a
+    gap primitive instead averages several behaviours (docs/trainers.md).
+    """
+
+    def __init__(self, cfg: DiscoverConfig, pico_cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx, val_idx):
+        seed_everything(cfg.seed, cfg.threads)
+        self.cfg = cfg
+        self.trained = build_pico(dataclasses.replace(pico_cfg, new_primitives=cfg.max_new), dataset, make_splits(dataset, cfg.split_seed)["train"])
+        t = self.trained
+
+        def flat(idx):  # (states, actions, each demo's length)
+            d = sequence_data([dataset.episodes[i] for i in idx], t.features, t.state_norm, t.action_norm)
+            return (*(torch.from_numpy(np.concatenate(x).astype(np.float32)) for x in (d.states, d.actions)), np.array([len(x) for x in d.states]))
+
+        self.train, self.val = flat(train_idx), flat(val_idx)
+        self.L = t.model.library.num
+        self.bc = dataclasses.replace(pico_cfg, epochs=cfg.em_epochs, lr=EM_LR, patience=EM_PATIENCE, weight_decay=0.0)
+
+    def gap_names(self, k: int) -> list[str]:
+        return self.trained.model.gap_names[:k]
+
+    def errors(self, data, k: int) -> np.ndarray:
+        """``(N, L + k)``: each step's squared error (mean over action dims, normalized units) of the library and the first ``k`` gap primitives."""
+        S, A, _ = data
+        out = [np.zeros((0, self.L + k), dtype=np.float32)]
+        with torch.no_grad():
+            for s, a in zip(S.split(EM_CHUNK), A.split(EM_CHUNK)):
+                out.append(((self.trained.model.primitive_actions(s)[:, : self.L + k] - a[:, None]) ** 2).mean(-1).numpy())
+        return np.concatenate(out)
+
+    def assign(self, data, k: int, seed_new: bool) -> np.ndarray:
+        """Each step's gap primitive among the first ``k`` (-1 where a library primitive is closest); ``seed_new``: the ``k``-th
+        has no fit yet and takes the worst-explained ``em_seed_share`` of the steps."""
+        E = _window_mean(self.errors(data, k - 1 if seed_new else k), data[2], self.cfg.em_window)
+        y = E.argmin(1) - self.L if E.shape[1] else np.full(len(E), -1)
+        if seed_new:
+            worst = E.min(1) if E.shape[1] else None
+            y[slice(None) if worst is None else worst >= np.quantile(worst, 1.0 - self.cfg.em_seed_share)] = k - 1
+        return np.where(y >= 0, y, -1)
+
+    def refit(self, k: int, seed_new: bool) -> None:
+        (S, A, _), (Sv, Av, _) = self.train, self.val
+        y, yv = self.assign(self.train, k, seed_new), self.assign(self.val, k, seed_new)
+        sel, selv = y >= 0, yv >= 0
+        train = (S[sel], A[sel], torch.from_numpy(y[sel]))
+        val = (Sv[selv], Av[selv], torch.from_numpy(yv[selv])) if selv.any() else train
+        train_primitives(self.trained, self.trained.model.gap, self.bc, train, val, None, EM_BATCH_STEPS, desc=f"em {k} new s{self.cfg.seed}")
+
+    def _fresh(self, j: int) -> None:
+        """Random weights for gap primitive ``j`` from a generator seeded by (seed, j): count ``k``'s figures do not depend on --max-new."""
+        gap = self.trained.model.gap
+        with torch.random.fork_rng():
+            torch.manual_seed(self.cfg.seed * 1_000_003 + j)
+            new = StackedMLP(1, gap.in_size, gap.hidden, gap.out_size)
+        with torch.no_grad():
+            for dst, src in zip(list(gap.weights) + list(gap.biases), list(new.weights) + list(new.biases)):
+                dst[j].copy_(src[0])
+
+    def grow(self, k: int) -> tuple[dict[str, Any], dict | None]:
+        """Fit the ``k``-th gap primitive (call with k = 0 or 1, 2, ... in order); returns the validation figures of
+        :func:`_scores` with ``score="best"`` and the first ``k`` gap primitives' state dict (None for 0)."""
+        if k > 0:
+            self._fresh(k - 1)
+            self.refit(k, True)
+            for _ in range(self.cfg.em_rounds):
+                self.refit(k, False)
+        E = self.errors(self.val, k)
+        names = self.trained.model.primitive_names[: self.L + k]
+        shares = np.bincount(E.argmin(1), minlength=len(names)) / max(len(E), 1)
+        state = {n: v.clone() for n, v in self.trained.model.gap.select(range(k)).state_dict().items()} if k else None
+        return {"val_mse": float(E.min(1).mean()), "shares": {n: float(x) for n, x in zip(names, shares)}}, state
 
 
 def format_discovery(r: dict[str, Any]) -> str:

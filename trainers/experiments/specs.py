@@ -141,14 +141,17 @@ class Context:
                         {"env_id": env_id, "episodes": self.profile.rollouts, "env_seed": ENV_SEED_BASE + seed, **_disturbance(disturbance)})
 
     def discover(self, env_id: str, seed: int, preset: str, label: str, missing: tuple[str, ...] = (), library: "Job | bool" = True,
-                 score: str | None = None) -> Job:
+                 search: str | None = None, em_window: int = 1) -> Job:
         """Discovery of the number of new primitives (``library``: True = the preset's pretrained library, a discover job = the
-        library it grew, False = none) with ``missing`` primitives removed from the library; ``score``: the search's
-        ``--score`` when not its default (the jobs that use the default keep the ids they were measured under)."""
+        library it grew, False = none) with ``missing`` primitives removed from the library; ``search``: the search's
+        ``--search`` (with its EM settings; ``em_window`` only when not 1) when not its default (the jobs that use the default keep the
+        ids they were measured under)."""
         lib = self.library(env_id, seed, preset) if library is True else (library or None)
         d = DiscoverConfig()  # the search's settings are part of the job's id: a changed default is a new run
+        em = ({"em_rounds": d.em_rounds, "em_epochs": d.em_epochs, "em_seed_share": d.em_seed_share, **({"em_window": em_window} if em_window != 1 else {})}
+              if search == "em" else {})
         config = {"max_new": d.max_new, "margin": d.margin, "min_share": d.min_share, **get_preset(preset).fit,
-                  **({"missing": list(missing)} if missing else {}), **({"score": score} if score is not None else {})}
+                  **({"missing": list(missing)} if missing else {}), **({"search": search} if search is not None else {}), **em}
         return Job.make("discover", f"{_short(env_id)}__{label}__s{seed}", {**self._base(env_id, seed), "config": self._scaled(DiscoverConfig, config)},
                         library=lib)
 
@@ -526,9 +529,13 @@ def _closed_loop_report(c: Context, results, out: Path, disturbed: bool = False)
 #: (case, missing primitives, start from the pretrained library?) -> the true number of new primitives
 HUSKY_COUNT_CASES = (("nothing missing", (), True), ("reach missing", ("reach",), True), ("grasp missing", ("grasp",), True),
                      ("lift missing", ("lift",), True), ("grasp and lift missing", ("grasp", "lift"), True), ("no library", (), False))
-#: the dial's search compares each step's closest primitive ("best"): its flat metacontroller labels only 60-75% of the steps,
-#: and with the chosen primitive's error a missing digit and a duplicate moved the MSE by about as much (docs/results.md)
-DIAL_COUNT_SCORE = "best"
+#: the dial's search grows its gap primitives by hard EM with the library frozen (``--search em``, scored by each step's closest
+#: primitive): started from random weights inside a PICO fit, one gap primitive averaged several digits and the next one starved
+#: (docs/results.md); the Husky keeps the PICO search its recorded results were measured with
+DIAL_COUNT_SEARCH = "em"
+#: ``--em-window`` of the dial's search: each step on its own (25, averaging the errors over 25 steps, was tried on seed 0 with
+#: two digits missing and changed nothing; docs/results.md says how to rerun it)
+DIAL_COUNT_EM_WINDOW = 1
 DIAL_COUNT_CASES = tuple((f"{n} digit{'s' if n != 1 else ''} missing", tuple(f"press_{d}" for d in range(1, n + 1)), True) for n in range(4))
 
 
@@ -549,14 +556,19 @@ def _count_jobs(c: Context, env: str) -> dict[str, Job]:
     jobs = {}
     for case, missing, library in cases:
         for s in c.profile.seeds:
-            jobs[f"{case}/s{s}"] = (_husky_count_job(c, s, case, missing, library) if env == HUSKY
-                                    else c.discover(DIAL, s, "dial-gap", _count_label(case), missing, score=DIAL_COUNT_SCORE))
+            if env == HUSKY:
+                jobs[f"{case}/s{s}"] = _husky_count_job(c, s, case, missing, library)
+            else:  # the EM search fits PICO for the count it chose only: the run told the count is a fit of its own
+                jobs[f"{case}/s{s}"] = c.discover(DIAL, s, "dial-gap", _count_label(case), missing, search=DIAL_COUNT_SEARCH,
+                                                        em_window=DIAL_COUNT_EM_WINDOW)
+                jobs[f"{case}/told/s{s}"] = c.pico(DIAL, s, "dial-gap", f"told_{_count_label(case)[6:]}", **({"missing": list(missing)} if missing else {}))
     return jobs
 
 
 def _told(r: dict | None, n: int) -> dict | None:
     """The search's candidate with the true count ``n`` (the run that was told the count), when the search fitted it."""
-    return None if r is None else next((x for x in r.get("candidates", []) if x["new"] == n), None)
+    x = None if r is None else next((x for x in r.get("candidates", []) if x["new"] == n), None)
+    return x if x is not None and x.get("test") else None
 
 
 def _count_report(c: Context, results, out: Path, env: str):
@@ -570,7 +582,8 @@ def _count_report(c: Context, results, out: Path, env: str):
         right = [x == true for x in chosen if x is not None]
         right_all += right
         h_found = [_test(r, "hungarian_accuracy") for r in runs]
-        h_told = [None if _told(r, true) is None else _told(r, true)["test"].get("hungarian_accuracy") for r in runs]
+        told = _runs(results, f"{case}/told", seeds) if env == DIAL else [_told(r, true) for r in runs]
+        h_told = [_test(r, "hungarian_accuracy") for r in told]
         diffs = [a - b for a, b in zip(h_found, h_told) if a is not None and b is not None]
         rows.append({"case": case, "true count": true, "found (per seed)": " / ".join("-" if x is None else str(x) for x in chosen),
                      "right count": f"{sum(right)} of {len(right)}" if right else "-",
@@ -583,11 +596,13 @@ def _count_report(c: Context, results, out: Path, env: str):
                   ["case", "true count", "found (per seed)", "right count", "hungarian accuracy (found count)", "hungarian accuracy (told the count)",
                    "found - told (points)"], rows,
                   [f"Grow one gap primitive at a time: accept one more if the validation reconstruction MSE "
-                   + ("(the chosen primitive's action at each step, `--score chosen`)" if env == HUSKY
-                      else f"(the closest primitive's action at each step, `--score {DIAL_COUNT_SCORE}`)")
+                   + ("(the chosen primitive's action at each step, `--score chosen`; each candidate a PICO fit, `--search pico`)" if env == HUSKY
+                      else f"(the closest primitive's action at each step; the gap primitives grown by hard EM with the library frozen, "
+                           f"`--search {DIAL_COUNT_SEARCH}`, then one PICO fit for the chosen count)")
                    + f" falls by {settings.margin:.0%} or more and "
-                   f"every gap primitive wins {settings.min_share:.0%} of the validation steps (trainers/discovery.py). 'Told the count' is the "
-                   "search's own candidate with the true count (the same fit as `fit --new-primitives N`), '-' where the search stopped before it.",
+                   f"every gap primitive wins {settings.min_share:.0%} of the validation steps (trainers/discovery.py). 'Told the count' is "
+                   + ("the search's own candidate with the true count (the same fit as `fit --new-primitives N`), '-' where the search stopped before it."
+                      if env == HUSKY else "`fit --preset dial-gap --missing ...` (random gap primitives, the paper's gap fit), a job of its own."),
                    "Targets: the right count in 90% of the pairs; Hungarian accuracy within 2 points of the told run."])
     curves = {case: (len(missing) if library else len(HUSKY_PRIMITIVES), _runs(results, case, seeds)) for case, missing, library in cases}
     figs = [figures.count_curves(curves, out / "counts.png", f"{'Husky' if env == HUSKY else 'Dial'}: validation MSE per candidate count")]

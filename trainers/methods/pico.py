@@ -494,12 +494,22 @@ def refit_gap_primitives(trained: TrainedModel, cfg: PicoConfig, train, val) -> 
     return {"assigned_steps": counts, **summary}
 
 
-def fit_pico(cfg: PicoConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
-    """Train PICO per ``cfg`` (then the gap-primitive refit if ``cfg.refit_epochs``); returns the best model and a summary with the test-split metrics."""
+def fit_pico(cfg: PicoConfig, dataset: datasets.DemoDataset | None = None,
+             gap_init: dict[str, torch.Tensor] | None = None) -> tuple[TrainedModel, dict[str, Any]]:
+    """Train PICO per ``cfg`` (then the gap-primitive refit if ``cfg.refit_epochs``); returns the best model and a summary with the test-split metrics.
+
+    ``gap_init``: a state dict for the gap primitives (:class:`~trainers.core.nets.StackedMLP` of ``cfg``'s gap count) to
+    start from instead of random weights: ``discover --search em`` hands over the gap primitives its search fitted.
+    """
     dataset = dataset if dataset is not None else datasets.load_any(cfg.data, cfg.minari_root)
     seed_everything(cfg.seed, cfg.threads)
     splits = make_splits(dataset, cfg.split_seed)
     trained = build_pico(cfg, dataset, splits["train"])
+    if gap_init is not None:
+        try:
+            trained.model.gap.load_state_dict(gap_init)
+        except RuntimeError as err:
+            raise ValueError(f"gap_init does not fit the {trained.model.gap.num} gap primitive(s) of this fit: {err}") from err
     refit = None
     if cfg.refit_epochs > 0 and trained.model.gap.num > 0:
         refit = lambda train, val: refit_gap_primitives(trained, cfg, train, val)  # noqa: E731
