@@ -177,7 +177,7 @@ def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, p
             gaps = trained.model.gap_names
         row = {"new": n, **score, "run": summary.get("run"), "epochs_run": summary.get("epochs_run"),
                "gap_min_share": min((score["shares"][g] for g in gaps), default=None),
-               "test": {k: summary["test"].get(k) for k in ("label_accuracy", "hungarian_accuracy", "action_mse") if k in summary["test"]}}
+               "test": _test_figures(summary)}
         if candidates:
             prev = candidates[-1]
             row["gain"] = 1.0 - row["val_mse"] / prev["val_mse"] if prev["val_mse"] > 0 else 0.0
@@ -204,7 +204,7 @@ def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, p
         trained, summary = fit_pico(dataclasses.replace(pico_cfg, new_primitives=chosen, name=f"{name}/new{chosen}"), dataset, gap_states[chosen])
         row = next(c for c in candidates if c["new"] == chosen)
         row.update(run=summary.get("run"), epochs_run=summary.get("epochs_run"),
-                   test={k: summary["test"].get(k) for k in ("label_accuracy", "hungarian_accuracy", "action_mse") if k in summary["test"]})
+                   test=_test_figures(summary))
         models[chosen] = (trained, summary)
     trained, summary = models[chosen]
     settings = {"max_new": cfg.max_new, "margin": cfg.margin, "min_share": cfg.min_share, "score": cfg.score, "search": cfg.search}
@@ -234,6 +234,11 @@ def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, p
     atomic_write_json(out / "discovery.json", result)
     result["run"] = str(out)
     return result
+
+
+def _test_figures(summary: dict[str, Any]) -> dict[str, Any]:
+    """A candidate's test-split figures, from a fit's summary (empty for a candidate without a PICO fit)."""
+    return {k: summary["test"][k] for k in ("label_accuracy", "hungarian_accuracy", "action_mse") if k in summary["test"]}
 
 
 #: steps per forward pass of ``--search em``'s error tables (bounds its memory: the dial's train split has ~560k steps)
