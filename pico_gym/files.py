@@ -8,7 +8,8 @@
   that was killed (its pid is gone, or the file has not changed for :data:`STALE_AFTER_S`) are removed
   by the next write of the same target. ``overwrite=False`` never replaces a file that appeared meanwhile.
 * :class:`OutputLock`: one writer per target (``flock`` on ``.<name>.lock`` beside it, released by the
-  kernel if the holder dies; the next writer removes the leftover file).
+  kernel if the holder dies; the next writer removes the leftover file; a lock of an orphaned worker whose
+  sweep has ended is waited for, not refused).
 * :func:`fallback_path`: where work whose final write failed is kept instead (the system temp folder).
 * :func:`sha256_file`: the content hash a run records of its dataset.
 """
@@ -27,6 +28,7 @@ from pathlib import Path
 from typing import Any, BinaryIO, Callable, Sequence
 
 __all__ = [
+    "ORPHAN_WAIT_S",
     "STALE_AFTER_S",
     "OutputError",
     "OutputLock",
@@ -41,6 +43,8 @@ __all__ = [
 
 #: a temporary file untouched for this long is stale whatever its writer's pid says (pid reuse, other hosts)
 STALE_AFTER_S = 3600.0
+#: how long a lock held by an orphaned worker (its owner, a sweep, has ended) is waited for before it is an error
+ORPHAN_WAIT_S = 15.0
 
 
 class OutputError(OSError):
@@ -221,14 +225,42 @@ class OutputLock:
     """Exclusive right to write ``target`` while held: ``with OutputLock(path): ...work...; write``.
 
     An ``flock`` on ``.<name>.lock`` beside the target (the folder is created). A second holder fails at
-    once with :class:`OutputError` naming the holder's pid. If the holder is killed the kernel drops the
+    once with :class:`OutputError` naming the holder's pid and ``advice``. If the holder is killed the kernel drops the
     lock; the next holder reuses the leftover file and removes it on release.
+
+    ``owner``: the process whose end frees the lock too (default: the holder itself). A worker of a sweep
+    names the sweep: its lock file then says ``<holder pid> <owner pid>``, and a lock whose owner has ended
+    while its holder still runs (an orphaned worker, which dies with its sweep) is waited for up to
+    :data:`ORPHAN_WAIT_S` seconds instead of being refused at once; past that the error names the orphan to kill.
     """
 
-    def __init__(self, target: str | os.PathLike):
+    def __init__(self, target: str | os.PathLike, advice: str = "wait for it to finish or pick another --out", owner: int | None = None):
         self.target = Path(target)
         self.path = self.target.parent / f".{self.target.name}.lock"
+        self.advice = advice
+        self.owner = owner
         self._fd: int | None = None
+
+    def _holder(self, fd: int) -> tuple[str, int | None]:
+        """(the holder's pid as written, its owner's pid or None) from a busy lock file."""
+        text = os.pread(fd, 64, 0).decode(errors="replace").split()
+        owner = int(text[1]) if len(text) > 1 and text[1].isdigit() else None
+        return (text[0] if text else "?"), owner
+
+    def _wait_for_orphan(self, fd: int) -> bool:
+        """The lock is busy: if its owner has ended, wait (up to ORPHAN_WAIT_S) for the orphaned holder to die; True once locked."""
+        holder, owner = self._holder(fd)
+        if owner is None or str(owner) == holder or _pid_alive(owner):
+            return False
+        deadline = time.monotonic() + ORPHAN_WAIT_S
+        while time.monotonic() < deadline:
+            time.sleep(0.1)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                return True
+            except BlockingIOError:
+                continue
+        return False
 
     def acquire(self) -> "OutputLock":
         self.target.parent.mkdir(parents=True, exist_ok=True)
@@ -237,19 +269,21 @@ class OutputLock:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
-                holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
-                os.close(fd)
-                raise OutputError(
-                    f"{str(self.target)!r} is being written by another process (pid {holder}, lock {str(self.path)!r}); "
-                    "wait for it to finish or pick another --out"
-                ) from None
+                if not self._wait_for_orphan(fd):
+                    holder, owner = self._holder(fd)
+                    os.close(fd)
+                    orphan = (f", a worker of process {owner}, which has ended: it should have ended with it; kill {holder}"
+                              if owner is not None and str(owner) != holder and not _pid_alive(owner) else "")
+                    raise OutputError(
+                        f"{str(self.target)!r} is being written by another process (pid {holder}{orphan}, lock {str(self.path)!r}); {self.advice}"
+                    ) from None
             try:
                 same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
             except FileNotFoundError:
                 same = False
             if same:  # not a file its previous holder removed while we opened it
                 os.ftruncate(fd, 0)
-                os.write(fd, f"{os.getpid()}\n".encode())
+                os.pwrite(fd, f"{os.getpid()} {self.owner if self.owner is not None else os.getpid()}\n".encode(), 0)
                 self._fd = fd
                 return self
             os.close(fd)

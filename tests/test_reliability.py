@@ -47,6 +47,7 @@ torch.set_num_threads(1)
 
 REPO = Path(__file__).resolve().parents[1]
 DIAL = "pico_gym/JacoDial-v0"
+HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
 SYN_ENV = "synthetic/TwoPrimitive-v0"
 TINY = ["--epochs", "1", "--no-progress", "--hidden", "8", "--encoder", "8"]
 TINY_PICO = [*TINY, "--primitive-hidden", "16", "--features", "observation"]
@@ -92,7 +93,9 @@ class Ctx:
     nan_obs: Path
     nan_act: Path
     wrong_width: Path
-    minari_root: Path  # holds an existing Minari id "pico_gym/dial/taken-v0"
+    minari_root: Path  # holds an existing Minari id "pico_gym/dial/taken-v0" and the crafted datasets of _crafted_minari
+    evil_pt: Path  # a checkpoint holding a pickled object
+    recorded_bad: Path  # a results folder whose husky-table/runs.json has a metric that is not a number
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +124,59 @@ def ctx(tmp_path_factory) -> Ctx:
     (root / "folder.npz").mkdir()
     minari_root = root / "minari"
     (minari_root / "pico_gym" / "dial" / "taken-v0").mkdir(parents=True)
-    return Ctx(root, syn, dial, runs / "syn", no_best, runs / "dial_lib", runs / "dial_bc", nan_obs, nan_act, wrong_width, minari_root)
+    _crafted_minari(dial_ds, minari_root, root)
+    evil_pt = root / "evil.pt"
+    torch.save({"format": "pico_gym.trainers.core.checkpoint", "version": 1, "object": _Pickled()}, evil_pt)
+    recorded_bad = root / "recorded"
+    (recorded_bad / "husky-table").mkdir(parents=True)
+    job = "husky__pico__s0__0123456789"
+    row = {"name": "pico/s0", "job": job, "config": None,
+           "result": {"job": job, "kind": "fit", "wall_s": 1.0, "run": None, "env_id": HUSKY, "test": {"label_accuracy": "high"}}}
+    (recorded_bad / "husky-table" / "runs.json").write_text(json.dumps([row]))
+    yield Ctx(root, syn, dial, runs / "syn", no_best, runs / "dial_lib", runs / "dial_bc", nan_obs, nan_act, wrong_width, minari_root,
+              evil_pt, recorded_bad)
+    sys.path.remove(str(root / "probe"))
+
+
+class _Pickled:
+    """An object torch can only store by pickling it (a safe loader refuses it)."""
+
+
+#: a module a crafted Minari env spec names: importing it leaves a file, so a test sees that it was imported
+PROBE_MODULE = "pico_probe_module"
+
+
+def _crafted_minari(dial_ds, minari_root: Path, root: Path) -> None:
+    """Minari datasets crafted to run code when Minari rebuilds a missing space from their env spec (evil/...),
+    one whose spec names a module but which records both spaces (evil/spec-v0), and one whose metadata.json is a folder."""
+    from gymnasium.envs.registration import EnvSpec
+
+    from pico_gym.datasets.minari_export import export_minari, minari_dataset_path
+
+    probe = root / "probe"
+    probe.mkdir()
+    (probe / f"{PROBE_MODULE}.py").write_text(f"open({str(root / 'probe_imported')!r}, 'w').write('imported')\nmake = None\n")
+    sys.path.insert(0, str(probe))  # the module is importable: only reading it would import it
+    export_minari(dial_ds, "pico_gym/dial/ok-v0", root=minari_root)
+    source = minari_dataset_path("pico_gym/dial/ok-v0", minari_root)
+    specs = {
+        "shell": ("subprocess:getoutput", {"cmd": "touch pwned"}, "observation_space", None),
+        "module": (f"{PROBE_MODULE}:make", {}, "observation_space", None),
+        "space": ("pico_gym.envs.jaco_dial:JacoDialEnv", {}, None, '{"type": "Evil"}'),
+        "spec": (f"{PROBE_MODULE}:make", {}, None, None),
+    }
+    for name, (entry_point, kwargs, drop, observation_space) in specs.items():
+        folder = minari_dataset_path(f"evil/{name}-v0", minari_root)
+        shutil.copytree(source, folder)
+        meta = json.loads((folder / "data" / "metadata.json").read_text())
+        meta.pop(drop or "", None)
+        meta.pop("pico_gym")  # a foreign dataset
+        if observation_space is not None:
+            meta["observation_space"] = observation_space
+        meta["dataset_id"] = f"evil/{name}-v0"
+        meta["env_spec"] = EnvSpec(id="Evil-v0", entry_point=entry_point, kwargs=kwargs).to_json()
+        (folder / "data" / "metadata.json").write_text(json.dumps(meta))
+    (minari_dataset_path("evil/folder-v0", minari_root) / "data" / "metadata.json").mkdir(parents=True)
 
 
 def _forbid_work(monkeypatch) -> None:
@@ -274,6 +329,32 @@ BAD_INPUTS: list[Bad] = [
         lambda c: ["collect", DIAL, "--episodes", "1", "--format", "minari", "--out", "x.npz", "--minari-root", str(c.minari_root)]),
     Bad("collect-minari-exists", "collect --format minari to an existing id without --overwrite", OutputError, "Minari dataset 'pico_gym/dial/taken-v0' exists",
         lambda c: ["collect", DIAL, "--episodes", "1", "--format", "minari", "--out", "pico_gym/dial/taken-v0", "--minari-root", str(c.minari_root)]),
+    # Minari datasets: reading one never runs what its files name
+    Bad("minari-missing-space-runs-no-command", "dataset-info of a Minari dataset without observation_space whose env spec's entry point is "
+        "subprocess:getoutput('touch pwned')", DatasetError, "records no observation_space",
+        lambda c: ["dataset-info", "minari:evil/shell-v0", "--minari-root", str(c.minari_root)], left="no pwned file (the command never ran)"),
+    Bad("minari-missing-space-imports-nothing", "dataset-info of a Minari dataset without observation_space whose env spec names a module",
+        DatasetError, "Minari would rebuild a missing one by making the recorded env",
+        lambda c: ["dataset-info", "minari:evil/module-v0", "--minari-root", str(c.minari_root)], left="no probe_imported file (the module was never imported)"),
+    Bad("minari-unknown-space", "a Minari dataset whose observation_space is of an unknown type", DatasetError,
+        "observation_space is not a space pico_gym reads: unknown space type 'Evil'",
+        lambda c: ["dataset-info", "minari:evil/space-v0", "--minari-root", str(c.minari_root)]),
+    Bad("minari-id-without-version", "dataset-info minari:nope (no -vN)", DatasetError, "'nope': not a Minari dataset id",
+        lambda c: ["dataset-info", "minari:nope", "--minari-root", str(c.minari_root)]),
+    Bad("minari-metadata-is-a-folder", "a Minari dataset whose data/metadata.json is a folder", DatasetError, "metadata.json' is not a file (a folder?)",
+        lambda c: ["dataset-info", "minari:evil/folder-v0", "--minari-root", str(c.minari_root)]),
+    # checkpoints and libraries
+    Bad("checkpoint-with-pickled-object", "eval of a .pt file holding a pickled object", CheckpointError,
+        "refused: it holds pickled Python objects (test_reliability._Pickled), and loading them could run code", lambda c: ["eval", str(c.evil_pt)]),
+    Bad("library-rename-to-empty", "library rename press_0 ''", ValueError, "a primitive's new name must be a non-empty name",
+        lambda c: ["library", "rename", str(c.dial_lib / "library.pt"), "press_0", ""], left="no new library version"),
+    # the experiment runner
+    Bad("experiment-ray-unreachable", "experiment --backend ray --address 127.0.0.1:1 (nothing listens)", RuntimeError,
+        "--address 127.0.0.1:1: no Ray cluster answers there", lambda c: ["experiment", "husky-table", "--backend", "ray", "--address", "127.0.0.1:1",
+                                                                        "--out", "res"], left="no res/ or data/ folder"),
+    Bad("experiment-recorded-non-numeric-metric", "experiment --recorded with a runs.json row whose label_accuracy is 'high'", ValueError,
+        "husky-table/runs.json: not a runs.json the runner wrote (row 'pico/s0': its test metrics ['label_accuracy'] are not numbers)",
+        lambda c: ["experiment", "husky-table", "--recorded", "--report-only", "--out", str(c.recorded_bad)]),
     # the env API
     Bad("reset-unknown-option", "env.reset(options={'difficulty': 3})", ValueError, "unknown option(s) ['difficulty']; this env takes no reset options",
         call=_reset_with_unknown_option),
@@ -617,6 +698,205 @@ def fault_nonfinite_model_never_saved(ctx, tmp_path, monkeypatch, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
+def fault_minari_spec_is_never_made(ctx, tmp_path, monkeypatch, capsys):
+    """A Minari dataset with both spaces whose env spec names a module reads without importing it (the spec is text)."""
+    assert main(["dataset-info", "minari:evil/spec-v0", "--minari-root", str(ctx.minari_root)]) == 0
+    assert "Evil-v0" in capsys.readouterr().out
+    assert PROBE_MODULE not in sys.modules and not (ctx.root / "probe_imported").exists()
+
+
+def _probe_sweep(folder: Path, jobs: int, n: int = 2) -> subprocess.Popen:
+    """``pico-train experiment waits`` (tests/sweep_probe.py) in its own process group, as a terminal runs it. Its output goes to
+    ``folder/sweep.out`` / ``sweep.err`` (files, not pipes: a worker that outlived its sweep would hold a pipe open)."""
+    folder.mkdir(exist_ok=True)
+    with open(folder / "sweep.out", "w") as out, open(folder / "sweep.err", "w") as err:
+        return subprocess.Popen([sys.executable, str(REPO / "tests" / "sweep_probe.py"), str(folder), str(jobs), str(n)], cwd=folder,
+                                env=_subprocess_env(), stdout=out, stderr=err, text=True, start_new_session=True)
+
+
+def _sweep_err(folder: Path) -> str:
+    return (folder / "sweep.err").read_text()
+
+
+def _started(folder: Path, n: int, proc: subprocess.Popen, timeout: float = 120) -> list[int]:
+    """Wait until the probe's ``n`` jobs have started (or ``proc`` ended); their pids."""
+    deadline = time.monotonic() + timeout
+    files = [folder / f"started_{i}" for i in range(n)]
+    while not all(f.exists() and f.read_text() for f in files) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert all(f.exists() for f in files), _sweep_err(folder)
+    return [int(f.read_text()) for f in files]
+
+
+def _gone(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return True
+    return state == "Z"
+
+
+def _probe_table(folder: Path) -> str:
+    return (folder / "out" / "waits" / "table.csv").read_text()
+
+
+def fault_killed_sweep_workers(ctx, tmp_path, monkeypatch, capsys):
+    """kill -9 of a --jobs 2 sweep: its workers die with it, and a rerun started at once runs both jobs (no lock is left held)."""
+    first = _probe_sweep(tmp_path, 2)
+    workers = _started(tmp_path, 2, first)
+    first.send_signal(signal.SIGKILL)
+    first.wait(timeout=30)
+    for f in tmp_path.glob("started_*"):
+        f.unlink()
+    again = _probe_sweep(tmp_path, 2)  # at once: the old workers may still be dying
+    try:
+        deadline = time.monotonic() + 10
+        while not all(_gone(w) for w in workers):
+            assert time.monotonic() < deadline, "the killed sweep's workers outlived it"
+            time.sleep(0.05)
+        _started(tmp_path, 2, again)  # the rerun's own jobs run (an orphan's lock would fail them)
+    finally:
+        (tmp_path / "gate").touch()  # also lets any orphan finish, so nothing is left running
+    assert again.wait(timeout=120) == 0, _sweep_err(tmp_path)
+    assert "FAILED" not in _sweep_err(tmp_path) and _probe_table(tmp_path) == "table,run,value\nwaits,w0,0\nwaits,w1,10\n"
+
+
+def fault_interrupted_sweep(ctx, tmp_path, monkeypatch, capsys):
+    """Ctrl-C (SIGINT to the process group) of a --jobs 2 sweep: one line and exit 130, no traceback; the rerun completes it."""
+    proc = _probe_sweep(tmp_path, 2)
+    _started(tmp_path, 2, proc)
+    os.killpg(proc.pid, signal.SIGINT)
+    proc.wait(timeout=60)
+    err = _sweep_err(tmp_path)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert lines[-1] == "pico-train experiment: interrupted; the runs that finished are kept in the store: run the same command again to go on"
+    (tmp_path / "gate").touch()
+    again = _probe_sweep(tmp_path, 2)
+    assert again.wait(timeout=120) == 0 and _probe_table(tmp_path) == "table,run,value\nwaits,w0,0\nwaits,w1,10\n"
+
+
+def _in_process_sweep(folder: Path, monkeypatch, **kw) -> dict:
+    """The probe's sweep in this process (its jobs finish at once: the gate is there)."""
+    import sweep_probe
+
+    from trainers.experiments.runner import run_experiments
+
+    sweep_probe.register(folder, 2, monkeypatch.setitem)
+    (folder / "gate").touch()
+    return run_experiments(["waits"], profile="quick", out=folder / "out", jobs=1, progress=False, **kw)
+
+
+def fault_truncated_runs_json(ctx, tmp_path, monkeypatch, capsys):
+    """A truncated OUT/<name>/runs.json: the sweep's reports name it, keep it aside and write it again; the sweep finishes."""
+    import trainers.experiments.runner as runner
+
+    _in_process_sweep(tmp_path, monkeypatch)
+    before = _probe_table(tmp_path)
+    runs = tmp_path / "out" / "waits" / "runs.json"
+    broken = runs.read_text()[:40]
+    runs.write_text(broken)
+    jobs = sorted(p.name for p in (tmp_path / "out" / "runs").iterdir() if p.name.startswith("w1__"))
+    (tmp_path / "out" / "runs" / jobs[0] / "result.json").unlink()  # one job runs again, so a report runs mid-sweep
+    monkeypatch.setattr(runner, "REPORT_INTERVAL_S", -1.0)
+    capsys.readouterr()
+    r = _in_process_sweep(tmp_path, monkeypatch)
+    err = capsys.readouterr().err
+    assert not r["failed"] and f"warning: {runs} is broken" in err and "written again from the store" in err
+    kept = list(runs.parent.glob("runs.json.broken-*"))
+    assert len(kept) == 1 and kept[0].read_text() == broken
+    assert _probe_table(tmp_path) == before and [x["name"] for x in json.loads(runs.read_text())] == ["w0", "w1"]
+
+
+def fault_broken_store_records(ctx, tmp_path, monkeypatch, capsys):
+    """A truncated result.json and a {} one: neither counts as complete (named, set aside); the rerun runs exactly those two."""
+    _in_process_sweep(tmp_path, monkeypatch)
+    before = _probe_table(tmp_path)
+    store = tmp_path / "out" / "runs"
+    w0, w1 = (next(store.glob(f"w{i}__*")) / "result.json" for i in range(2))
+    w0.write_text(w0.read_text()[:25])
+    w1.write_text("{}")
+    capsys.readouterr()
+    plan = _in_process_sweep(tmp_path, monkeypatch, plan_only=True)["plan"]
+    err = capsys.readouterr().err
+    assert "| waits | 2 | 0 | 0.0 | 2 |" in plan
+    assert f"the store record {w0} is broken: it does not parse" in err and f"the store record {w1} is broken: its 'job' is None" in err
+    assert sorted(p.name.split(".")[0] for p in (store / ".set-aside").iterdir()) == [w0.parent.name, w1.parent.name]
+    r = _in_process_sweep(tmp_path, monkeypatch)
+    printed = capsys.readouterr().out
+    assert not r["failed"] and "0 already complete; 2 to run" in printed and printed.count("done ") == 2
+    assert _probe_table(tmp_path) == before
+
+
+def fault_interrupted_rollout(ctx, tmp_path, monkeypatch, capsys):
+    """Ctrl-C during rollout: the finished episodes are reported and written (--json), with their count; exit 130."""
+    import trainers.core.policy as policy
+
+    real, calls = policy.episode_outcome, []
+
+    def interrupted_in_the_third(info):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(info)
+
+    monkeypatch.setattr(policy, "episode_outcome", interrupted_in_the_third)
+    capsys.readouterr()
+    assert main(["rollout", str(ctx.dial_bc), "--episodes", "5", "--json", str(tmp_path / "r.json")]) == 130
+    out, err = capsys.readouterr()
+    saved = json.loads((tmp_path / "r.json").read_text())
+    assert saved["episodes"] == 2 and saved["requested_episodes"] == 5 and saved["interrupted"] is True
+    assert sum(saved["outcomes"].values()) == 2 and "pico_gym/JacoDial-v0: 2 episodes" in out
+    assert err.strip() == f"pico-train rollout: interrupted after 2 of 5 episodes; the figures above are those of the finished episodes (written to {tmp_path / 'r.json'})"
+
+
+def _syn_library(tmp_path: Path, ctx) -> Path:
+    assert main(["pretrain", str(ctx.syn), "--run-dir", str(tmp_path / "runs"), "--name", "lib", "--epochs", "1", "--no-progress",
+                 "--primitive-hidden", "8"]) == 0
+    return tmp_path / "runs" / "lib" / "library.pt"
+
+
+#: a tiny discovery: one candidate epoch each, at most one new primitive
+TINY_ADD = ["--epochs", "1", "--max-new", "1", "--no-progress", "--hidden", "8", "--encoder", "8", "--primitive-hidden", "8", "--threads", "1"]
+
+
+def fault_concurrent_library_adds(ctx, tmp_path, monkeypatch, capsys):
+    """Two `library add` at once on the same library and data: one writes the next version, the other is refused at once;
+    then a `library add` to another --out and a `discover` with the same settings at once: one search runs, the other is refused."""
+    lib = _syn_library(tmp_path, ctx)
+    pairs = ([["library", "add", str(lib), str(ctx.syn)]] * 2,
+             [["library", "add", str(lib), str(ctx.syn), "--out", str(tmp_path / "other.pt")], ["discover", str(ctx.syn), "--library", str(lib)]])
+    for i, pair in enumerate(pairs):
+        runs = tmp_path / f"runs{i}"
+        procs = [_python("-m", "trainers.cli", *argv, "--run-dir", str(runs), *TINY_ADD, cwd=tmp_path) for argv in pair]
+        results = []  # (exit code, stdout, stderr) of each
+        for p in procs:
+            out, err = p.communicate(timeout=300)
+            results.append((p.returncode, out, err))
+        ok = [r for r in results if r[0] == 0]
+        refused = [r for r in results if r[0] == 2]
+        assert len(ok) == 1 and len(refused) == 1, results
+        msg = refused[0][2].strip().splitlines()[-1]
+        assert "is being written by another process" in msg or ("run folder" in msg and "exists" in msg), msg
+        searches = [p for p in runs.iterdir() if "__discover__" in p.name]
+        assert len(searches) == 1, searches  # the same settings: one folder, trained once
+        for metrics in searches[0].rglob("metrics.jsonl"):
+            assert [json.loads(ln)["epoch"] for ln in metrics.read_text().splitlines()] == [1], metrics
+        if i == 0:  # the winner wrote version 2, or found nothing to add and wrote none
+            versions = sorted(p.name for p in lib.parent.glob("library.v*.pt"))
+            assert versions == ([] if "nothing added" in ok[0][1] else ["library.v2.pt"]), (versions, ok[0][1])
+
+
+def fault_sequential_adds_with_other_settings(ctx, tmp_path, monkeypatch, capsys):
+    """Two `library add` runs one after the other with different settings get their own default run folders."""
+    lib = _syn_library(tmp_path, ctx)
+    runs = ["--run-dir", str(tmp_path / "runs")]
+    for margin, out in (("0.3", "a.pt"), ("0.2", "b.pt")):
+        assert main(["library", "add", str(lib), str(ctx.syn), "--margin", margin, "--out", str(tmp_path / out), *runs, *TINY_ADD]) == 0
+    searches = sorted(p.name for p in (tmp_path / "runs").iterdir() if "__discover__" in p.name)
+    assert len(searches) == 2 and all(re.fullmatch(r"syn__discover__s0__[0-9a-f]{8}", n) for n in searches), searches
+
+
 @dataclasses.dataclass(frozen=True)
 class Fault:
     id: str
@@ -653,6 +933,22 @@ FAULTS: list[Fault] = [
           fault_nonfinite_training_loss),
     Fault("nan-first-epoch", "a NaN in an in-memory dataset", "FloatingPointError: the training loss is nan", "no run folder", fault_nonfinite_first_epoch),
     Fault("nan-model-save", "saving a model with a NaN weight", "FloatingPointError: non-finite weights", "nothing", fault_nonfinite_model_never_saved),
+    Fault("minari-spec-never-made", "a Minari dataset with both spaces whose env spec names a module", "none", "the module never imported",
+          fault_minari_spec_is_never_made),
+    Fault("killed-sweep-workers", "kill -9 of a --jobs 2 sweep, then a rerun at once", "none", "no worker left; the rerun runs both jobs",
+          fault_killed_sweep_workers),
+    Fault("interrupted-sweep", "Ctrl-C (SIGINT to the group) of a --jobs 2 sweep", "one line: interrupted ... run the same command again",
+          "the store; the rerun's table equals an undisturbed one", fault_interrupted_sweep),
+    Fault("truncated-runs-json", "a truncated runs.json, then a sweep that reports mid-way", "none (a warning naming the file)",
+          "runs.json.broken-<time> kept; runs.json written again; the same table", fault_truncated_runs_json),
+    Fault("broken-store-records", "a truncated and a {} result.json", "none (a warning naming each)", "both in .set-aside/; rerun; the same table",
+          fault_broken_store_records),
+    Fault("interrupted-rollout", "Ctrl-C in the third episode of rollout --json", "exit 130: interrupted after 2 of 5 episodes",
+          "r.json with the 2 finished episodes", fault_interrupted_rollout),
+    Fault("concurrent-library-adds", "two library add at once; library add and discover at once", "OutputError: being written by another process",
+          "one version, one search folder trained once", fault_concurrent_library_adds),
+    Fault("sequential-adds-other-settings", "library add twice with different --margin", "none", "two default run folders (settings hash)",
+          fault_sequential_adds_with_other_settings),
 ]
 
 

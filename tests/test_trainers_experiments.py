@@ -252,7 +252,8 @@ def test_a_fit_result_without_val_gets_its_kept_epochs_validation_from_its_run_f
     (run / "metrics.jsonl").write_text("".join(json.dumps(e) + "\n" for e in epochs))
     job = Job.make("fit", "old", {"x": 1})
     (tmp_path / "store" / job.id).mkdir(parents=True)
-    (tmp_path / "store" / job.id / "result.json").write_text(json.dumps({"job": job.id, "kind": "fit", "run": str(run)}))
+    old = {"job": job.id, "kind": "fit", "run": str(run), "env_id": "x", "test": {}, "wall_s": 1.0}
+    (tmp_path / "store" / job.id / "result.json").write_text(json.dumps(old))
     assert job_result(tmp_path / "store", job)["val"] == {"epoch": 2, "monitor": "val_loss", "val_loss": 2.0, "val_label_acc": 0.7}
     (run / "metrics.jsonl").unlink()  # the run folder is gone (a fresh clone): the result stays as it was written
     assert "val" not in job_result(tmp_path / "store", job)

@@ -390,7 +390,7 @@ def _check_video_output(path: str) -> None:
 
 
 def cmd_rollout(args: argparse.Namespace) -> int:
-    from trainers.core.policy import PicoPolicy, evaluate_closed_loop, record_video
+    from trainers.core.policy import PicoPolicy, RolloutInterrupted, evaluate_closed_loop, record_video
 
     _at_least(args, 1, "episodes", "n_envs", "video_steps")
     _at_least(args, 0, "seed")
@@ -402,8 +402,23 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     _require_policy(tm, args)
     env_kwargs = _disturbance_kwargs(tm.env_id, args.disturbance)
     policy = PicoPolicy(tm, mode=args.mode)
-    r = evaluate_closed_loop(policy, episodes=args.episodes, n_envs=args.n_envs, seed=args.seed, stop_on_success=args.stop_on_success,
-                             env_kwargs=env_kwargs)
+    try:
+        r = evaluate_closed_loop(policy, episodes=args.episodes, n_envs=args.n_envs, seed=args.seed, stop_on_success=args.stop_on_success,
+                                 env_kwargs=env_kwargs)
+    except RolloutInterrupted as stop:  # Ctrl-C: what finished is reported (and written with --json), then exit 130
+        _rollout_report(policy, tm, env_kwargs, {**stop.partial, "interrupted": True}, args)
+        print(f"pico-train rollout: interrupted after {stop.partial['episodes']} of {args.episodes} episodes; the figures above are "
+              "those of the finished episodes" + (f" (written to {args.json})" if args.json else ""), file=sys.stderr)
+        return 130
+    _rollout_report(policy, tm, env_kwargs, r, args)
+    if args.video:
+        path = record_video(policy, args.video, seed=args.seed, max_steps=args.video_steps)
+        print(f"video: {path}")
+    return 0
+
+
+def _rollout_report(policy, tm, env_kwargs: dict, r: dict[str, Any], args: argparse.Namespace) -> None:
+    """Print a rollout's figures (and write them with ``--json``)."""
     setting = {**(tm.env_kwargs or {}), **env_kwargs}
     print(f"{policy.trained.env_id}: {r['episodes']} episodes ({policy.mode}" + (f", {setting}" if setting else "") + ")")
     print(f"mean return:    {r['mean_return']:.3f} +- {r['std_return']:.3f}")
@@ -412,10 +427,6 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     print("outcomes:       " + ", ".join(f"{k} {v}" for k, v in r["outcomes"].items()))
     if args.json:
         _write_json(args.json, r)
-    if args.video:
-        path = record_video(policy, args.video, seed=args.seed, max_steps=args.video_steps)
-        print(f"video: {path}")
-    return 0
 
 
 def cmd_dart(args: argparse.Namespace) -> int:
@@ -492,6 +503,7 @@ def cmd_discover(args: argparse.Namespace) -> int:
 
 
 def cmd_library(args: argparse.Namespace) -> int:
+    from pico_gym.files import OutputLock
     from trainers.discovery import discover, format_discovery, library_lines
     from trainers.methods.library import library_record, load_library, next_library_path, remove_primitives, rename_primitive, save_library
 
@@ -500,21 +512,22 @@ def cmd_library(args: argparse.Namespace) -> int:
         print("\n".join(library_lines(lib, args.lib)))
         return 0
     out = Path(args.out) if args.out else next_library_path(args.lib, library_record(lib, args.lib)["version"] + 1)
-    if out.exists():  # checked before any work: a version is written once
-        raise OSError(f"{str(out)!r} exists: a library version is never overwritten; give another --out")
-    if args.library_command == "rename":
-        new = rename_primitive(lib, args.old, args.new, args.lib)
-    elif args.library_command == "remove":
-        new = remove_primitives(lib, args.names, args.lib)
-    else:  # add
-        cfg, dataset = _discover_config(args, args.data, args.lib)
-        r = discover(cfg, dataset)
-        print(format_discovery(r))
-        if not r["library"]:
-            print(f"nothing added: {args.data} needs no primitive beyond {args.lib}; no new version written")
-            return 0
-        new = load_library(r["library"])
-    save_library(new, out)
+    with OutputLock(out, advice="wait for it to finish (another change of this library writes that version), or give another --out"):
+        if out.exists():  # checked before any work, under the lock: a version is written once
+            raise OSError(f"{str(out)!r} exists: a library version is never overwritten; give another --out")
+        if args.library_command == "rename":
+            new = rename_primitive(lib, args.old, args.new, args.lib)
+        elif args.library_command == "remove":
+            new = remove_primitives(lib, args.names, args.lib)
+        else:  # add
+            cfg, dataset = _discover_config(args, args.data, args.lib)
+            r = discover(cfg, dataset)
+            print(format_discovery(r))
+            if not r["library"]:
+                print(f"nothing added: {args.data} needs no primitive beyond {args.lib}; no new version written")
+                return 0
+            new = load_library(r["library"])
+        save_library(new, out)
     print("\n".join(library_lines(new, out)))
     return 0
 
@@ -732,6 +745,17 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     return p
 
 
+#: what Ctrl-C leaves behind, per command (collect and the writers keep no partial file: the atomic writes)
+INTERRUPTED = {
+    "experiment": "; the runs that finished are kept in the store: run the same command again to go on",
+    "fit": "; last.pt keeps the last finished epoch: rerun with --name and --resume to go on",
+    "pretrain": "; last.pt keeps the last finished epoch: rerun with --name and --resume to go on",
+    "collect": "; nothing was written",
+    "dart": "; nothing was written",
+    "dagger": "; nothing was written",
+}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from trainers.core.checkpoint import CheckpointError
     from trainers.core.config import ConfigError
@@ -740,6 +764,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print(f"pico-train {args.command}: interrupted{INTERRUPTED.get(args.command, '')}", file=sys.stderr)
+        return 130
     except (ConfigError, CheckpointError, OSError, KeyError, ValueError, RuntimeError, FloatingPointError) as exc:
         # DatasetError and ConfigError are ValueErrors; CheckpointError, NoDisplayError and the video errors RuntimeErrors;
         # OutputError (an output that cannot be written), FileNotFoundError and FileExistsError OSErrors

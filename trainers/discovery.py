@@ -33,6 +33,8 @@ them as the library's next version; when the count is 0, nothing is written.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -40,8 +42,9 @@ import numpy as np
 import torch
 
 from pico_gym import datasets
-from pico_gym.files import atomic_write_json
+from pico_gym.files import OutputLock, atomic_write_json
 from trainers.core.checkpoint import TrainedModel
+from trainers.core.config import config_to_dict
 from trainers.core.data import Normalizer, default_feature_set, fit_state_normalizer, make_splits, require_labels, resolve_features, sequence_data
 from trainers.core.evaluation import predict_episodes
 from trainers.core.loop import filter_by_noise, seed_everything, split_train_val
@@ -155,8 +158,26 @@ def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, p
     train_steps = sum(dataset.episodes[i].length for i in train_idx)
     if cfg.max_new >= train_steps:
         raise ValueError(f"--max-new {cfg.max_new} asks for more primitives than the {train_steps} training steps of {cfg.data} could hold")
-    name = cfg.name or f"{Path(str(cfg.data)).stem}__{cfg.exp_name}__s{cfg.seed}"
+    name = cfg.name or default_run_name(cfg, dataset.sha256)
     out = Path(cfg.run_dir) / name
+    with OutputLock(out, advice="wait for it to finish, or pick another --name"):  # one search per folder at a time
+        return _discover_in(cfg, dataset, base, splits, train_idx, val_idx, name, out, progress)
+
+
+#: settings that do not change what a search finds (left out of its default run name)
+_NAME_FREE = ("progress", "threads", "run_dir", "name", "resume", "data", "minari_root")
+
+
+def default_run_name(cfg: DiscoverConfig, dataset_sha256: str | None) -> str:
+    """``<data stem>__<exp>__s<seed>__<hash>``: the hash (8 hex digits) covers every setting that changes the search and the
+    dataset's content, so two searches with other settings never share a folder (and the same search finds its own)."""
+    settings = {k: v for k, v in config_to_dict(cfg).items() if k not in _NAME_FREE}
+    digest = hashlib.sha1(json.dumps({"settings": settings, "data": dataset_sha256}, sort_keys=True, default=str).encode()).hexdigest()[:8]
+    return f"{Path(str(cfg.data)).stem}__{cfg.exp_name}__s{cfg.seed}__{digest}"
+
+
+def _discover_in(cfg: DiscoverConfig, dataset, base, splits, train_idx, val_idx, name: str, out: Path, progress: Any) -> dict[str, Any]:
+    """:func:`discover` in its locked run folder ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     val_eps = [dataset.episodes[i] for i in val_idx]
     test_eps = [dataset.episodes[i] for i in splits["test"]]

@@ -84,7 +84,7 @@ def check_minari_output(dataset_id: str, root: str | os.PathLike | None = None, 
 
     try:
         parse_dataset_id(dataset_id)
-    except ValueError:
+    except (ValueError, TypeError):  # 'nope' (no -vN) is a TypeError inside Minari
         raise OutputError(f"--out {dataset_id!r} is not a Minari dataset id: with --format minari give one like 'pico_gym/dial/expert-v0' "
                           "((namespace/)name-vN); for a .npz file use --format npz") from None
     folder = minari_dataset_path(dataset_id, root)

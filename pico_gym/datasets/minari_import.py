@@ -41,8 +41,16 @@ refuse it, PICO trains on reconstruction alone.
 Digest (``DemoDataset.sha256``, recorded by training runs and checked by ``eval``):
 :func:`minari_digest`, the sha256 over the files of ``<root>/<id>/data/`` in sorted order
 of their relative paths, each as its relative path, a NUL byte, its size in bytes, a NUL
-byte and its bytes (hidden files skipped). Minari reads its files with h5py / JSON, no
-pickle.
+byte and its bytes (hidden files skipped).
+
+Safety: reading a dataset never imports or calls anything the dataset's files name. Minari
+rebuilds a space the metadata lacks by making the recorded env (``gym.make`` of the file's own
+``entry_point`` and ``kwargs``: any code). So before Minari reads it, ``metadata.json`` must hold
+both ``observation_space`` and ``action_space``, and both are parsed by :func:`parse_space` (this
+module's own reader of Minari's space JSON: Box, Discrete, MultiDiscrete, MultiBinary, Dict,
+Tuple and Text, numeric dtypes only); the storage format must be one of Minari's
+(``hdf5``, ``arrow``, ``parquet``). The recorded env spec is read as text (its id and kwargs go
+into the metadata); no env is made from it. The episodes are read with h5py / pyarrow, no pickle.
 """
 
 from __future__ import annotations
@@ -60,11 +68,15 @@ import pico_gym
 from pico_gym.datasets.format import OBS_KEYS, UNLABELED, DatasetError, DemoDataset, from_arrays, split_indices
 from pico_gym.datasets.minari_export import MINARI_METADATA_FORMAT, MINARI_METADATA_KEY, minari_dataset_path, require_minari
 
-__all__ = ["FOREIGN_SPLIT", "flatten_observation", "load_minari", "minari_digest"]
+__all__ = ["FOREIGN_SPLIT", "flatten_observation", "load_minari", "minari_digest", "parse_space"]
 
 #: the split fractions and seed of a Minari dataset that stores none
 FOREIGN_SPLIT = ({"train": 0.8, "test": 0.2}, 0)
 _DIGEST_TAG = b"pico_gym minari digest v1\0"
+#: Minari's storage formats (``metadata["data_format"]``)
+STORAGE_FORMATS = ("hdf5", "arrow", "parquet")
+#: how deep Dict / Tuple spaces may nest in a dataset's metadata
+MAX_SPACE_DEPTH = 16
 
 
 def minari_digest(data_folder: str | os.PathLike) -> str:
@@ -116,18 +128,21 @@ def load_minari(dataset_id: str, root: str | os.PathLike | None = None) -> DemoD
     name = f"Minari dataset {dataset_id!r}"
     try:
         parse_dataset_id(dataset_id)
-    except ValueError:
+    except (ValueError, TypeError):  # 'nope' (no -vN) is a TypeError inside Minari
         raise DatasetError(f"{name}: not a Minari dataset id; give one like 'pico_gym/dial/expert-v0' ((namespace/)name-vN)") from None
     base = minari_dataset_path("", root)
     if not base.is_dir():
         src = "--minari-root" if root is not None else ("$MINARI_DATASETS_PATH" if os.environ.get("MINARI_DATASETS_PATH") else "the default Minari root")
         raise FileNotFoundError(f"{name}: the Minari root {str(base)!r} ({src}) does not exist; pass --minari-root DIR or set MINARI_DATASETS_PATH")
     data = (minari_dataset_path(dataset_id, root) / "data").absolute()
+    if (data / "metadata.json").exists() and not (data / "metadata.json").is_file():
+        raise DatasetError(f"{name}: {str(data / 'metadata.json')!r} is not a file (a folder?); a Minari dataset's metadata is a JSON file")
     if not (data / "metadata.json").is_file():
         local = _local_ids(base)
         raise FileNotFoundError(f"{name} not found in the Minari root {str(base)!r}; local datasets there: {local or 'none'}")
     digest = minari_digest(data)
     raw = _read_json(name, data / "metadata.json")
+    _check_metadata(name, raw)  # before Minari reads it: nothing the file names is ever made or imported
     _check_stored_fields(name, data, raw)
     try:
         md = MinariDataset(data)
@@ -166,10 +181,127 @@ def _read_json(name: str, path: Path) -> dict:
     return out
 
 
+def _check_metadata(name: str, raw: dict) -> None:
+    """Both spaces recorded and parsed by :func:`parse_space`, a known storage format, env specs as JSON text: then
+    Minari reads the spaces from the file and never makes the recorded env (which would run the code it names)."""
+    for key in ("action_space", "observation_space"):
+        if key not in raw:
+            what = " (no actions); pico_gym trains on observations and actions" if key == "action_space" else ""
+            raise DatasetError(f"{name}: its metadata.json records no {key}{what}; pico_gym reads only datasets that record both spaces "
+                               "(Minari would rebuild a missing one by making the recorded env, which runs code the file names)")
+        if not isinstance(raw[key], str):
+            raise DatasetError(f"{name}: its metadata.json's {key} is not a serialized space (a JSON string), got {type(raw[key]).__name__}")
+        try:
+            parse_space(raw[key])
+        except ValueError as exc:
+            raise DatasetError(f"{name}: its metadata.json's {key} is not a space pico_gym reads: {exc}") from None
+    if raw.get("data_format") not in STORAGE_FORMATS:
+        raise DatasetError(f"{name}: its metadata.json's data_format {raw.get('data_format')!r} is not one of Minari's {list(STORAGE_FORMATS)}")
+    for key in ("env_spec", "eval_env_spec"):
+        spec = raw.get(key)
+        if spec is None:
+            continue
+        try:
+            ok = isinstance(spec, str) and isinstance(json.loads(spec), dict)
+        except ValueError:
+            ok = False
+        if not ok:
+            raise DatasetError(f"{name}: its metadata.json's {key} is not an env spec in JSON")
+
+
+def parse_space(text: "str | dict", depth: int = 0):
+    """A Gymnasium space from Minari's space JSON; see :func:`_parse_space`."""
+    try:
+        return _parse_space(text, depth)
+    except (TypeError, AssertionError, OverflowError) as exc:  # what Gymnasium's constructors raise for values that do not fit
+        raise ValueError(f"{type(exc).__name__}: {exc}") from None
+
+
+def _parse_space(text: "str | dict", depth: int = 0):
+    """A Gymnasium space from Minari's space JSON (``minari.serialization``), parsed without Minari and checked field by field.
+
+    Box, Discrete, MultiDiscrete, MultiBinary, Dict, Tuple and Text; numeric dtypes only; nesting at most
+    :data:`MAX_SPACE_DEPTH`. Raises ``ValueError`` naming what is wrong; never imports or calls anything the text names.
+    """
+    from gymnasium import spaces
+
+    d = text
+    if isinstance(text, str):
+        try:
+            d = json.loads(text)
+        except ValueError as exc:
+            raise ValueError(f"not JSON ({exc})") from None
+    if depth > MAX_SPACE_DEPTH:
+        raise ValueError(f"spaces nested deeper than {MAX_SPACE_DEPTH}")
+    if not isinstance(d, dict) or not isinstance(d.get("type"), str):
+        raise ValueError("a space must be a JSON object with a 'type'")
+    kind = d["type"]
+
+    def field(key: str, types: tuple, default: Any = ...) -> Any:
+        if key not in d:
+            if default is ...:
+                raise ValueError(f"a {kind} space needs {key!r}")
+            return default
+        v = d[key]
+        if not isinstance(v, types) or isinstance(v, bool) and bool not in types:
+            raise ValueError(f"{kind} {key!r} must be {' or '.join(t.__name__ for t in types)}, got {type(v).__name__}")
+        return v
+
+    def dtype(default: str) -> np.dtype:
+        text = field("dtype", (str,), default)
+        try:
+            dt = np.dtype(text)
+        except TypeError:
+            raise ValueError(f"{kind} dtype {text!r} is not a numpy dtype") from None
+        if dt.kind not in "biuf":
+            raise ValueError(f"{kind} dtype {text!r} is not numeric")
+        return dt
+
+    def ints(key: str, default: Any = ...) -> np.ndarray:
+        v = np.asarray(field(key, (int, list), default))
+        if v.dtype == object or (v.size and not np.issubdtype(v.dtype, np.integer)):
+            raise ValueError(f"{kind} {key!r} must hold integers")
+        return v.astype(np.int64)
+
+    if kind == "Box":
+        dt = dtype("float32")
+        shape = ints("shape")
+        if shape.ndim != 1 or (shape < 0).any():
+            raise ValueError(f"Box 'shape' must be a list of integers >= 0, got {shape.tolist()}")
+        bounds = []
+        for key in ("low", "high"):
+            try:
+                b = np.asarray(field(key, (int, float, list)), dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"Box {key!r} must hold numbers") from None
+            try:
+                bounds.append(np.broadcast_to(b, tuple(shape)))
+            except ValueError:
+                raise ValueError(f"Box {key!r} of shape {b.shape} does not fit the shape {tuple(shape.tolist())}") from None
+        return spaces.Box(low=bounds[0].astype(dt), high=bounds[1].astype(dt), shape=tuple(int(x) for x in shape), dtype=dt)
+    if kind == "Discrete":
+        dtype("int64")
+        return spaces.Discrete(n=int(field("n", (int,))), start=int(field("start", (int,), 0)))
+    if kind == "MultiDiscrete":
+        dt = dtype("int64")
+        nvec = ints("nvec")
+        return spaces.MultiDiscrete(nvec, dtype=dt, start=ints("start", [0] * nvec.size).reshape(nvec.shape) if "start" in d else None)
+    if kind == "MultiBinary":
+        n = ints("n")
+        return spaces.MultiBinary(int(n) if n.ndim == 0 else [int(x) for x in n])
+    if kind == "Dict":
+        sub = field("subspaces", (dict,))
+        return spaces.Dict({str(k): _parse_space(v, depth + 1) for k, v in sub.items()})
+    if kind == "Tuple":
+        return spaces.Tuple([_parse_space(v, depth + 1) for v in field("subspaces", (list,))])
+    if kind == "Text":
+        return spaces.Text(max_length=int(field("max_length", (int,))), min_length=int(field("min_length", (int,), 1)),
+                           charset=field("charset", (str,)))
+    raise ValueError(f"unknown space type {kind!r} (pico_gym reads Box, Discrete, MultiDiscrete, MultiBinary, Dict, Tuple, Text)")
+
+
 def _check_stored_fields(name: str, data: Path, raw: dict) -> None:
-    """Before Minari reads it: an action space is recorded and (HDF5) every episode stores actions and observations."""
-    if "action_space" not in raw and "env_spec" not in raw:
-        raise DatasetError(f"{name}: records no action space (no actions); pico_gym trains on observations and actions")
+    """Before Minari reads it: (HDF5) every episode stores actions and observations."""
     main = data / "main_data.hdf5"
     if raw.get("data_format") != "hdf5" or not main.is_file():
         return  # another storage: Minari's own errors are wrapped when it reads

@@ -22,6 +22,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import pickle
+import re
 from pathlib import Path
 from typing import Any
 
@@ -52,8 +54,11 @@ def build_model(kind: str, kwargs: dict[str, Any]) -> nn.Module:
     return cls(**kwargs)
 
 
-def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
+def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any], overwrite: bool = True) -> Path:
     """Atomically write ``payload`` (tensors, numbers, strings, dicts/lists of those) to ``path``.
+
+    ``overwrite=False``: an existing ``path`` is never replaced, even one that appears while this writes
+    (``FileExistsError``; :func:`pico_gym.files.atomic_write`).
 
     Raises ``FloatingPointError`` (and writes nothing) when a floating tensor of ``payload["state_dict"]``
     holds a NaN or an infinity: a diverged model is never saved.
@@ -62,7 +67,7 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
     bad = [k for k, v in payload.get("state_dict", {}).items() if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
     if bad:
         raise FloatingPointError(f"refusing to write {path}: the model has non-finite weights in {bad[:5]}{' ...' if len(bad) > 5 else ''}")
-    atomic_write(path, lambda fh: torch.save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **payload}, fh), mode=0o600)
+    atomic_write(path, lambda fh: torch.save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **payload}, fh), overwrite=overwrite, mode=0o600)
     return path
 
 
@@ -96,8 +101,15 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     path = checkpoint_file(path)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises RuntimeError, UnpicklingError, EOFError, zip errors...
-        raise CheckpointError(f"{path}: truncated or corrupted checkpoint ({type(exc).__name__}: {exc})") from exc
+    except pickle.UnpicklingError as exc:
+        if "Weights only load failed" in str(exc):  # torch's several-line advice: one line, and no advice to load it unsafely
+            found = re.search(r"Unsupported global: GLOBAL (\S+)", str(exc))
+            what = f" ({found.group(1)})" if found else ""
+            raise CheckpointError(f"{path}: refused: it holds pickled Python objects{what}, and loading them could run code; "
+                                  "a pico_gym checkpoint holds only tensors, numbers and strings") from None
+        raise CheckpointError(f"{path}: truncated or corrupted checkpoint (UnpicklingError: {_first_line(exc)})") from exc
+    except Exception as exc:  # torch raises RuntimeError, EOFError, zip errors...
+        raise CheckpointError(f"{path}: truncated or corrupted checkpoint ({type(exc).__name__}: {_first_line(exc)})") from exc
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: not a pico_gym trainers checkpoint")
     if payload.get("version") != CHECKPOINT_VERSION:
@@ -107,6 +119,11 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         raise CheckpointError(f"{path}: checkpoint is missing entries {missing}")
     payload["path"] = str(path)
     return payload
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = str(exc).strip().splitlines()
+    return lines[0] if lines else ""
 
 
 @dataclasses.dataclass
@@ -186,8 +203,8 @@ class TrainedModel:
             p["train_state"] = train_state
         return p
 
-    def save(self, path: str | os.PathLike, train_state: dict[str, Any] | None = None) -> Path:
-        return save_checkpoint(path, self.payload(train_state))
+    def save(self, path: str | os.PathLike, train_state: dict[str, Any] | None = None, overwrite: bool = True) -> Path:
+        return save_checkpoint(path, self.payload(train_state), overwrite=overwrite)
 
     @classmethod
     def from_payload(cls, payload: dict[str, Any]) -> "TrainedModel":

@@ -33,6 +33,7 @@ the last finite epoch's checkpoints (no checkpoint of a non-finite model is ever
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -45,13 +46,13 @@ import torch
 from torch import nn
 
 from pico_gym import datasets
-from pico_gym.files import atomic_write, atomic_write_json
+from pico_gym.files import OutputLock, atomic_write, atomic_write_json
 from pico_gym.progress import progress_bar
 from trainers.core.checkpoint import CheckpointError, TrainedModel, load_checkpoint
 from trainers.core.config import ConfigError, config_to_dict
 from trainers.core.data import default_feature_set, make_splits, resolve_features
 
-__all__ = ["RESUME_MAY_CHANGE", "TrainConfig", "Run", "filter_by_noise", "masked_mse", "run_name", "seeded_setup", "window_defaults", "seed_everything", "train_loop", "split_train_val"]
+__all__ = ["RESUME_MAY_CHANGE", "TrainConfig", "Run", "filter_by_noise", "holding", "masked_mse", "run_name", "seeded_setup", "window_defaults", "seed_everything", "train_loop", "split_train_val"]
 
 #: config keys a resumed run may change (``epochs`` only upwards, ``data`` only to a file of the same content)
 RESUME_MAY_CHANGE = ("resume", "progress", "threads", "run_dir", "data", "minari_root", "epochs")
@@ -163,6 +164,16 @@ def seeded_setup(cfg: TrainConfig, dataset: datasets.DemoDataset):
     return splits, features, [dataset.episodes[i] for i in splits["train"]]
 
 
+@contextlib.contextmanager
+def holding(run: "Run | None"):
+    """``with holding(run):`` the run folder stays locked for the block (nothing for ``None``: no run folder)."""
+    try:
+        yield run
+    finally:
+        if run is not None:
+            run.close()
+
+
 def run_name(env_id: str, exp_name: str, seed: int) -> str:
     """``<env short name>__<exp>__s<seed>__<YYYYmmdd-HHMMSS>`` (CleanRL style)."""
     short = env_id.split("/")[-1].replace("-", "_")
@@ -223,6 +234,10 @@ class Run:
     ``dataset_sha256`` (:class:`~trainers.core.config.ConfigError` naming every difference). A finished run
     with nothing left to do sets ``finished`` (its ``eval.json``) and must not be trained again.
     :meth:`start` creates the folder and records the config once training is under way.
+
+    From construction to :meth:`close` (:func:`holding`) the folder is locked (:class:`~pico_gym.files.OutputLock`,
+    ``.<name>.lock`` beside it): a second process training into the same folder fails at once, before it reads or
+    writes anything there.
     """
 
     def __init__(self, run_dir: str | Path, name: str, config: Any, resume: bool = False, dataset_sha256: str | None = None):
@@ -232,6 +247,31 @@ class Run:
         self.resumed: dict[str, Any] | None = None
         self.finished: dict[str, Any] | None = None
         self.started = False
+        if self.path.exists() and not self.path.is_dir():
+            raise FileExistsError(f"run folder {str(self.path)!r} is a file; pick another --name or --run-dir")
+        self._made = []  # the folders above the run that the lock creates: removed again if the run never starts
+        parent = self.path.parent.absolute()
+        while not parent.exists():
+            self._made.append(parent)
+            parent = parent.parent
+        self._lock = OutputLock(self.path, advice="wait for it to finish or pick another --name").acquire()
+        try:
+            self._check_folder(resume, dataset_sha256)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Release the folder's lock (the folder and its files stay; folders made only for the lock go if nothing was written)."""
+        self._lock.release()
+        if not self.started:
+            for folder in self._made:  # deepest first
+                try:
+                    folder.rmdir()
+                except OSError:  # not empty (another run's), or gone
+                    break
+
+    def _check_folder(self, resume: bool, dataset_sha256: str | None) -> None:
         if self.path.exists() and not self.path.is_dir():
             raise FileExistsError(f"run folder {str(self.path)!r} is a file; pick another --name or --run-dir")
         if self.path.exists() and any(self.path.iterdir()) and not resume:

@@ -23,7 +23,7 @@ import pico_gym  # registers the envs
 from pico_gym.files import check_output_path
 from trainers.core.checkpoint import TrainedModel
 
-__all__ = ["PicoPolicy", "StopOnSuccess", "episode_outcome", "evaluate_closed_loop", "evaluate_expert", "format_failures", "make_env", "record_video", "trace_episode"]
+__all__ = ["PicoPolicy", "RolloutInterrupted", "StopOnSuccess", "episode_outcome", "evaluate_closed_loop", "evaluate_expert", "format_failures", "make_env", "record_video", "trace_episode"]
 
 
 class PicoPolicy:
@@ -163,33 +163,49 @@ def evaluate_closed_loop(
     kwargs = {**(tm.env_kwargs or {}), **(env_kwargs or {})}
     venv = DummyVecEnv([lambda: Monitor(make_env(tm.env_id, kwargs, stop_on_success)) for _ in range(n_envs)])
     venv.seed(seed)
+    finished: tuple[list, list] = ([], [])  # the returns and lengths of the episodes finished so far (for an interrupted run)
     successes: list[bool] = []
     outcomes = {"success": 0, "wrong_press": 0, "time_limit": 0, "other": 0}
 
     def on_step(locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
         if locals_["done"]:
             i, info = locals_["i"], locals_["info"]
-            if locals_["episode_counts"][i] < locals_["episode_count_targets"][i]:
+            if locals_["episode_counts"][i] < locals_["episode_count_targets"][i] and "episode" in info:
+                outcome = episode_outcome(info)
+                finished[0].append(float(info["episode"]["r"]))
+                finished[1].append(int(info["episode"]["l"]))
                 successes.append(bool(info.get("is_success", False)))
-                outcomes[episode_outcome(info)] += 1
+                outcomes[outcome] += 1
 
     try:
         rewards, lengths = evaluate_policy(
             policy, venv, n_eval_episodes=episodes, deterministic=True, return_episode_rewards=True, callback=on_step, warn=False
         )
+    except KeyboardInterrupt:
+        raise RolloutInterrupted({**_episode_summary(*finished, successes, outcomes), "requested_episodes": episodes}) from None
     finally:
         venv.close()
     return _episode_summary(rewards, lengths, successes, outcomes)
 
 
+class RolloutInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`evaluate_closed_loop`: ``partial`` is the summary of the episodes that had finished
+    (``episodes`` of them, out of ``requested_episodes``)."""
+
+    def __init__(self, partial: dict[str, Any]):
+        super().__init__(f"interrupted after {partial['episodes']} of {partial['requested_episodes']} episodes")
+        self.partial = partial
+
+
 def _episode_summary(rewards, lengths, successes: list[bool], outcomes: dict[str, int]) -> dict[str, Any]:
-    """What :func:`evaluate_closed_loop` and :func:`evaluate_expert` return."""
+    """What :func:`evaluate_closed_loop` and :func:`evaluate_expert` return (NaN figures for no episode)."""
+    nan = float("nan")
     return {
         "episodes": len(rewards),
-        "mean_return": float(np.mean(rewards)),
-        "std_return": float(np.std(rewards)),
-        "success_rate": float(np.mean(successes)) if successes else float("nan"),
-        "mean_length": float(np.mean(lengths)),
+        "mean_return": float(np.mean(rewards)) if len(rewards) else nan,
+        "std_return": float(np.std(rewards)) if len(rewards) else nan,
+        "success_rate": float(np.mean(successes)) if successes else nan,
+        "mean_length": float(np.mean(lengths)) if len(lengths) else nan,
         "outcomes": outcomes,
     }
 

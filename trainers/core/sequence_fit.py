@@ -14,7 +14,7 @@ import torch
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import Batch, sequence_data, training_batches
 from trainers.core.evaluation import evaluate, label_mapping, label_scores, predict_sequences
-from trainers.core.loop import Run, TrainConfig, filter_by_noise, run_name, split_train_val, train_loop
+from trainers.core.loop import Run, TrainConfig, holding, filter_by_noise, run_name, split_train_val, train_loop
 
 __all__ = ["BatchLoss", "fit_sequence_model"]
 
@@ -49,53 +49,54 @@ def fit_sequence_model(
         raise ValueError("a bidirectional model needs full sequences: leave --window unset")
     name = cfg.name or run_name(dataset.env_id, cfg.exp_name, cfg.seed)
     run = Run(cfg.run_dir, name, cfg, resume=cfg.resume, dataset_sha256=trained.dataset_sha256) if cfg.run_dir else None
-    if run is not None and run.finished is not None:
-        return TrainedModel.load(run.best), run.finished
-    train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
-    if len(val_idx) == 0:
-        val_idx = train_idx  # a single training demo: validate on it (tiny smoke runs only)
-    feats, sn, an = trained.features, trained.state_norm, trained.action_norm
-    train = sequence_data([dataset.episodes[i] for i in train_idx], feats, sn, an)
-    val = sequence_data([dataset.episodes[i] for i in val_idx], feats, sn, an)
-    model = trained.model
-    fixed = label_mapping(trained)
-    n_pred, n_true = len(trained.primitive_names), len(trained.dataset_primitive_names)
-    eval_batch = getattr(cfg, "eval_batch_size", 32)
+    with holding(run):
+        if run is not None and run.finished is not None:
+            return TrainedModel.load(run.best), run.finished
+        train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
+        if len(val_idx) == 0:
+            val_idx = train_idx  # a single training demo: validate on it (tiny smoke runs only)
+        feats, sn, an = trained.features, trained.state_norm, trained.action_norm
+        train = sequence_data([dataset.episodes[i] for i in train_idx], feats, sn, an)
+        val = sequence_data([dataset.episodes[i] for i in val_idx], feats, sn, an)
+        model = trained.model
+        fixed = label_mapping(trained)
+        n_pred, n_true = len(trained.primitive_names), len(trained.dataset_primitive_names)
+        eval_batch = getattr(cfg, "eval_batch_size", 32)
 
-    def validate() -> dict[str, float]:
-        preds = predict_sequences(model, val, eval_batch)
-        se = sum(float(((p["action"] - a) ** 2).sum()) for p, a in zip(preds, val.actions))
-        res = {"val_mse": se / (val.num_steps * val.actions[0].shape[1])}
-        if "lam" in preds[0] and n_true:
-            res["val_label_acc"] = label_scores([p["lam"].argmax(-1) for p in preds], val.labels, n_pred, n_true, fixed)["label_accuracy"]
-        if monitor == "val_loss":
-            total = steps = 0.0
-            for b in training_batches(val, eval_batch, np.random.default_rng(0)):
-                loss, _ = batch_loss(model, b, None)
-                n = float(b.mask.sum())
-                total, steps = total + float(loss) * n, steps + n
-            res["val_loss"] = total / max(steps, 1.0)
-        return res
+        def validate() -> dict[str, float]:
+            preds = predict_sequences(model, val, eval_batch)
+            se = sum(float(((p["action"] - a) ** 2).sum()) for p, a in zip(preds, val.actions))
+            res = {"val_mse": se / (val.num_steps * val.actions[0].shape[1])}
+            if "lam" in preds[0] and n_true:
+                res["val_label_acc"] = label_scores([p["lam"].argmax(-1) for p in preds], val.labels, n_pred, n_true, fixed)["label_accuracy"]
+            if monitor == "val_loss":
+                total = steps = 0.0
+                for b in training_batches(val, eval_batch, np.random.default_rng(0)):
+                    loss, _ = batch_loss(model, b, None)
+                    n = float(b.mask.sum())
+                    total, steps = total + float(loss) * n, steps + n
+                res["val_loss"] = total / max(steps, 1.0)
+            return res
 
-    summary = train_loop(
-        trained,
-        cfg,
-        run,
-        lambda rng: training_batches(train, cfg.batch_size, rng, cfg.window),
-        lambda batch, state: batch_loss(model, batch, state if batch.carry else None),
-        validate,
-        desc=desc,
-        monitor=monitor,
-    )
-    if after_training is not None:
-        summary["after"] = after_training(train, val)
-    test_eps = [dataset.episodes[i] for i in splits["test"]]
-    summary["test"] = evaluate(trained, test_eps, eval_batch) if test_eps else {}
-    summary["run"] = str(run.path) if run is not None else None
-    summary["train_episodes"], summary["val_episodes"] = len(train_idx), len(val_idx)
-    summary["dataset_sha256"] = trained.dataset_sha256
-    if run is not None:
-        run.start()
-        trained.save(run.best)
-        run.write_json("eval.json", {k: v for k, v in summary.items() if k != "history"})
-    return trained, summary
+        summary = train_loop(
+            trained,
+            cfg,
+            run,
+            lambda rng: training_batches(train, cfg.batch_size, rng, cfg.window),
+            lambda batch, state: batch_loss(model, batch, state if batch.carry else None),
+            validate,
+            desc=desc,
+            monitor=monitor,
+        )
+        if after_training is not None:
+            summary["after"] = after_training(train, val)
+        test_eps = [dataset.episodes[i] for i in splits["test"]]
+        summary["test"] = evaluate(trained, test_eps, eval_batch) if test_eps else {}
+        summary["run"] = str(run.path) if run is not None else None
+        summary["train_episodes"], summary["val_episodes"] = len(train_idx), len(val_idx)
+        summary["dataset_sha256"] = trained.dataset_sha256
+        if run is not None:
+            run.start()
+            trained.save(run.best)
+            run.write_json("eval.json", {k: v for k, v in summary.items() if k != "history"})
+        return trained, summary

@@ -30,6 +30,7 @@ import json
 import os
 import platform
 import shutil
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -48,7 +49,7 @@ from trainers.core.registry import get_method
 from trainers.discovery import DiscoverConfig, discover
 from trainers.methods.library import PretrainConfig, pretrain_library
 
-__all__ = ["Job", "JobError", "job_result", "machine", "run_job"]
+__all__ = ["Job", "JobError", "job_result", "machine", "result_problem", "run_job"]
 
 #: the env seeds of closed-loop episodes: never used to collect a demo (those start at 0)
 ENV_SEED_BASE = 10_000
@@ -101,18 +102,97 @@ def _jsonable(x: Any) -> Any:
 def job_result(store: Path, job: Job) -> dict[str, Any] | None:
     """The job's saved result, or None when it has not completed.
 
+    A record that does not parse or lacks what its kind's reports read (:func:`result_problem`) is not a
+    result: it is set aside (:func:`set_aside`, named on stderr) and the job counts as not run.
     A fit result written before results kept their ``val`` figures gets them from its run folder
     (:func:`kept_validation`) when that is still there.
     """
     f = Path(store) / job.id / "result.json"
     if not f.is_file():
         return None
-    result = json.loads(f.read_text())
+    try:
+        result = json.loads(f.read_text())
+    except (OSError, ValueError) as exc:
+        problem = f"it does not parse ({type(exc).__name__}: {exc})"
+    else:
+        problem = result_problem(result, job.id, job.kind)
+    if problem is not None:
+        set_aside(f, problem)
+        return None
     if result.get("kind") == "fit" and "val" not in result and result.get("run"):
         val = kept_validation(result["run"])
         if val is not None:
             result["val"] = val
     return result
+
+
+def set_aside(record: Path, problem: str) -> Path | None:
+    """Move a broken store record to ``<store>/.set-aside/<job id>.<time>.result.json`` (kept for a look, never deleted)
+    and say so on stderr; returns where it went (None if another process moved it first)."""
+    record = Path(record)
+    aside = record.parent.parent / ".set-aside" / f"{record.parent.name}.{time.strftime('%Y%m%d-%H%M%S')}.{os.getpid()}.result.json"
+    aside.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.replace(record, aside)
+    except FileNotFoundError:
+        return None
+    print(f"warning: the store record {record} is broken: {problem}; it is moved to {aside} and its job will run again",
+          file=sys.stderr, flush=True)
+    return aside
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+#: per kind, the fields its reports read: name -> what it must be ("number", "int", "str", "dict", "list", "str?": str or null)
+RESULT_FIELDS: dict[str, dict[str, str]] = {
+    "pretrain": {"library": "str?", "test": "dict"},
+    "fit": {"run": "str?", "env_id": "str", "test": "dict"},
+    "rollout": {"episodes": "int", "success_rate": "number", "mean_return": "number", "mean_length": "number", "outcomes": "dict"},
+    "expert": {"episodes": "int", "success_rate": "number", "mean_return": "number", "mean_length": "number", "outcomes": "dict"},
+    "latent": {"pca": "list", "labels": "list"},
+    "discover": {"chosen": "int?", "candidates": "list?"},
+}
+#: metrics of a result's ``test`` figures that the tables average: numbers when present
+TEST_NUMBERS = ("label_accuracy", "hungarian_accuracy", "action_mse")
+_CHECKS = {"number": _is_number, "int": lambda x: isinstance(x, int) and not isinstance(x, bool), "str": lambda x: isinstance(x, str),
+           "dict": lambda x: isinstance(x, dict), "list": lambda x: isinstance(x, list)}
+
+
+def result_problem(result: Any, job_id: str | None = None, kind: str | None = None) -> str | None:
+    """What makes ``result`` no complete record of job ``job_id`` (of ``kind``), or None when it is one.
+
+    Every result names its job and kind and has a numeric ``wall_s``; each kind has the fields of
+    :data:`RESULT_FIELDS`; the ``test`` metrics the tables average (:data:`TEST_NUMBERS`, ``primitive_mse``'s
+    values) are numbers. A discover result without a count (``chosen`` null) says why (``skipped``).
+    """
+    if not isinstance(result, dict):
+        return f"it holds a JSON {type(result).__name__}, not an object"
+    if job_id is not None and result.get("job") != job_id:
+        return f"its 'job' is {result.get('job')!r}, not {job_id!r}"
+    if kind is not None and result.get("kind") != kind:
+        return f"its 'kind' is {result.get('kind')!r}, not {kind!r}"
+    if not _is_number(result.get("wall_s")):
+        return f"its 'wall_s' is {result.get('wall_s')!r}, not a number of seconds"
+    for key, want in RESULT_FIELDS.get(result.get("kind"), {}).items():
+        value = result.get(key, ...)
+        optional = want.endswith("?")
+        if value is ... or (value is None and not optional) or (value is not None and not _CHECKS[want.rstrip("?")](value)):
+            return f"its {key!r} is {'missing' if value is ... else repr(value)[:80]}, not {'a' if want[0] != 'i' else 'an'} {want.rstrip('?')}"
+    test = result.get("test")
+    if isinstance(test, dict):
+        bad = [k for k in TEST_NUMBERS if k in test and not (test[k] is None or _is_number(test[k]))]
+        prim = test.get("primitive_mse")
+        if isinstance(prim, dict):
+            bad += [f"primitive_mse[{k}]" for k, v in prim.items() if not _is_number(v)]
+        elif prim is not None:
+            bad.append("primitive_mse")
+        if bad:
+            return f"its test metrics {bad} are not numbers"
+    if result.get("kind") == "discover" and result.get("chosen") is None and not isinstance(result.get("skipped"), str):
+        return "it found no count ('chosen' null) and says no reason ('skipped')"
+    return None
 
 
 def _kept_record(history: list[dict[str, Any]], monitor: str) -> dict[str, Any] | None:
@@ -138,6 +218,8 @@ def kept_validation(run: str | Path) -> dict[str, Any] | None:
 
 #: torch threads of every job (rollouts and experts included; the training configs say the same)
 JOB_THREADS = 1
+#: the sweep a pool worker runs for (set by the runner's pool initializer); its job locks name it as their owner
+SWEEP_PID: int | None = None
 
 
 def _cpu_model() -> str:
@@ -170,7 +252,9 @@ def run_job(job: Job, store: str | Path, progress: bool = False) -> dict[str, An
     done = job_result(store, job)
     if done is not None:
         return done
-    with OutputLock(store / job.id):  # a second sweep on the same store fails this job at once instead of clearing its folder
+    # a second sweep on the same store fails this job at once instead of clearing its folder; the lock names the sweep,
+    # so one held by a worker whose sweep was killed (and which dies with it) is waited for, not refused
+    with OutputLock(store / job.id, advice="wait for the other sweep on this store to finish", owner=SWEEP_PID):
         return _run_locked(job, store, progress)
 
 

@@ -32,8 +32,10 @@ import queue
 import os
 import re
 import signal
+import socket
 import statistics
 import sys
+import threading
 import time
 import traceback
 from pathlib import Path
@@ -42,7 +44,8 @@ from typing import Any, Iterable
 from pico_gym import datasets
 from pico_gym.files import atomic_write, sha256_file
 from pico_gym.progress import progress_bar
-from trainers.experiments.jobs import Job, job_result, machine, run_job
+from trainers.experiments import jobs as jobs_module
+from trainers.experiments.jobs import Job, job_result, machine, result_problem, run_job
 from trainers.experiments.specs import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table, options_tag, split_data_key
 
 __all__ = ["add_arguments", "run_experiments", "main"]
@@ -72,16 +75,46 @@ def _exit_on_sigterm(signum, frame) -> None:
     raise SystemExit(128 + signum)
 
 
+#: PR_SET_PDEATHSIG of Linux's prctl(2): the signal a process gets when its parent ends
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with(sweep: int) -> None:
+    """Pool worker initializer: end this worker when the sweep ``sweep`` (its parent) ends, even by ``kill -9``.
+
+    Linux: the kernel sends SIGKILL at the parent's death (``prctl(PR_SET_PDEATHSIG)``); elsewhere a daemon
+    thread checks once a second that the parent is still there. Either way the worker's job lock is freed
+    with it, and the lock names the sweep (:data:`~trainers.experiments.jobs.SWEEP_PID`), so a rerun started at once
+    waits the moment it takes instead of failing the job.
+    """
+    jobs_module.SWEEP_PID = sweep
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the sweep ends its workers itself
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    else:
+        def watch() -> None:
+            while os.getppid() == sweep:
+                time.sleep(1.0)
+            os.kill(os.getpid(), signal.SIGKILL)
+
+        threading.Thread(target=watch, daemon=True, name="die-with-sweep").start()
+    if os.getppid() != sweep:  # the sweep ended before the line above took effect
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
 class LocalBackend:
     """This process (``workers`` = 1) or a pool of ``workers`` spawned processes.
 
-    A SIGTERM to the sweep ends the pool's workers too (by default they would run on, orphaned).
+    A SIGTERM to the sweep ends the pool's workers too (by default they would run on, orphaned), and so does a
+    ``kill -9`` of the sweep (:func:`_die_with`).
     """
 
     def __init__(self, store: str, workers: int):
         self.store, self.workers = store, workers
         self.finished: queue.Queue = queue.Queue()
-        self.pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
+        self.pool = mp.get_context("spawn").Pool(workers, initializer=_die_with, initargs=(os.getpid(),)) if workers > 1 else None
         self._previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if self.pool else None
 
     def submit(self, job: Job) -> None:
@@ -100,10 +133,31 @@ class LocalBackend:
             signal.signal(signal.SIGTERM, self._previous)
 
 
+#: seconds a Ray cluster address given with --address has to accept a connection
+RAY_CONNECT_TIMEOUT_S = 10.0
+
+
+def check_ray_address(address: str | None, timeout: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """Fail within ``timeout`` seconds, naming ``address``, when nothing listens at a ``host:port`` (or ``ray://host:port``)
+    Ray address; ``None``, ``auto`` and ``local`` are Ray's to resolve. Without it ``ray.init`` retries for minutes."""
+    if address is None or address in ("auto", "local"):
+        return
+    hostport = address.split("://", 1)[1] if "://" in address else address
+    host, sep, port = hostport.rstrip("/").rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        raise ValueError(f"--address {address!r}: give a Ray cluster address as HOST:PORT (or ray://HOST:PORT, or auto)")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise RuntimeError(f"--address {address}: no Ray cluster answers there ({exc.strerror or exc} within {timeout:.0f} s); "
+                           "start one with `ray start --head`, or pass --address auto for the running one") from None
+
+
 class RayBackend:
     """Ray tasks of one CPU each: on the cluster at ``address`` (``auto`` = the running one), else a local Ray with ``workers`` CPUs.
 
-    The store must be a folder every Ray node sees (a shared file system on a real cluster).
+    The store must be a folder every Ray node sees (a shared file system on a real cluster). An address where
+    nothing listens is an error within :data:`RAY_CONNECT_TIMEOUT_S` (:func:`check_ray_address`).
     """
 
     def __init__(self, store: str, workers: int, address: str | None = None):
@@ -111,6 +165,7 @@ class RayBackend:
             import ray
         except ImportError:
             raise RuntimeError("--backend ray needs Ray: pip install 'pico_gym[ray]'") from None
+        check_ray_address(address)
         self.ray, self.store = ray, str(Path(store).resolve())
         self.started_here = not ray.is_initialized()
         if self.started_here:
@@ -177,16 +232,20 @@ def recorded_results(out: Path) -> dict[str, dict[str, Any]]:
     """Job id -> result of every complete row in ``out/*/runs.json`` (what earlier sweeps wrote, committed with the docs).
 
     A job id hashes the run's settings and the ids of its inputs (datasets by sha256), so a recorded result stands
-    for exactly the run the sweep would do. A malformed file is an error naming it, not an empty record.
+    for exactly the run the sweep would do. A malformed file, or a row whose result is not a complete record of its
+    job (:func:`~trainers.experiments.jobs.result_problem`, e.g. a metric that is not a number), is an error naming
+    the file and the row, not an empty record.
     """
     record: dict[str, dict[str, Any]] = {}
     for f in sorted(Path(out).glob("*/runs.json")):
         try:
-            for row in _read_runs(f):
+            rows = json.loads(f.read_text())
+            for row in rows:
                 name, job, result = row["name"], row["job"], row["result"]
                 if result is not None:
-                    if result["job"] != job:
-                        raise ValueError(f"row {name!r}: result of job {result['job']!r} under job {job!r}")
+                    problem = result_problem(result, job)
+                    if problem is not None:
+                        raise ValueError(f"row {name!r}: {problem}")
                     record[job] = result
         except (ValueError, KeyError, TypeError, AttributeError) as e:
             raise ValueError(f"{f}: not a runs.json the runner wrote ({e}); move it away or restore it from git") from None
@@ -206,12 +265,15 @@ def _timing(store: Path, jobs: list[Job], record: dict[str, dict[str, Any]] | No
     """
     total, starts, ends = 0.0, [], []
     for j in jobs:
-        f = store / j.id / "result.json"
-        if not f.is_file() and j.id in (record or {}):
+        r = job_result(store, j)
+        if r is None and j.id in (record or {}):
             total += float(record[j.id].get("wall_s", 0.0))
-        elif f.is_file():
-            wall = float(json.loads(f.read_text()).get("wall_s", 0.0))
-            end = f.stat().st_mtime
+        elif r is not None:
+            try:
+                end = (store / j.id / "result.json").stat().st_mtime
+            except OSError:  # set aside or removed meanwhile
+                continue
+            wall = float(r["wall_s"])
             total += wall
             starts.append(end - wall)
             ends.append(end)
@@ -233,9 +295,12 @@ def measured_run_times(store: Path) -> dict[str, list[float]]:
     times: dict[str, list[float]] = {}
     for f in sorted(Path(store).glob("*/result.json")):
         label = _label(f.parent.name)
-        wall = json.loads(f.read_text()).get("wall_s")
-        if wall is not None:
-            times.setdefault(_run_type(label), []).append(float(wall))
+        try:
+            r = json.loads(f.read_text())
+        except (OSError, ValueError):  # broken: set aside when its job is looked at; no time to learn from
+            continue
+        if result_problem(r, f.parent.name) is None:
+            times.setdefault(_run_type(label), []).append(float(r["wall_s"]))
     return times
 
 
@@ -342,7 +407,21 @@ def _machines(results: Iterable[dict[str, Any] | None]) -> str:
 
 
 def _read_runs(f: Path) -> list[dict[str, Any]]:
-    return json.loads(f.read_text()) if f.is_file() else []
+    """The rows of a ``runs.json`` this runner wrote ([] when there is none). One that does not parse or is not a list of
+    rows (truncated by a crash, edited by hand) is renamed ``runs.json.broken-<time>`` beside it (kept for a look) and
+    named on stderr; the report then rewrites ``runs.json`` from the store."""
+    if not f.is_file():
+        return []
+    try:
+        rows = json.loads(f.read_text())
+        if not isinstance(rows, list) or not all(isinstance(r, dict) and "job" in r for r in rows):
+            raise ValueError("not a list of rows with a 'job'")
+    except ValueError as exc:
+        aside = f.with_name(f"{f.name}.broken-{time.strftime('%Y%m%d-%H%M%S')}")
+        os.replace(f, aside)
+        print(f"warning: {f} is broken ({exc}); it is moved to {aside} and written again from the store", file=sys.stderr, flush=True)
+        return []
+    return rows
 
 
 def _run_config(result: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -415,6 +494,8 @@ def run_experiments(
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     if jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {jobs}")
+    if backend == "ray" and not (report_only or plan_only):
+        check_ray_address(address)  # before any dataset is collected
     if isinstance(profile, str):
         if profile not in PROFILES:
             raise KeyError(f"unknown profile {profile!r}; profiles are {sorted(PROFILES)}")
@@ -425,13 +506,13 @@ def run_experiments(
     data_dir = Path(data_dir if data_dir is not None else ("data" if profile.name == "full" else out / "data"))
     store = out / "runs"
     t0 = time.perf_counter()
+    record = recorded_results(out) if recorded else {}  # a broken record is an error before any dataset is collected
     envs = sorted({e for n in names for e in EXPERIMENTS[n].envs})
     ctx = Context(profile, ensure_datasets(profile, envs, data_dir, jobs, progress, collect=not (report_only or plan_only)))
     named = {n: EXPERIMENTS[n].jobs(ctx) for n in names}
     chosen = [j for js in named.values() for k, j in js.items() if not only or any(fnmatch.fnmatchcase(k, pat) for pat in only)]
     if only and not chosen:
         raise ValueError(f"--only {' '.join(only)} matches no run of {', '.join(names)}; their runs are named like {', '.join(list(k for js in named.values() for k in js)[:3])}")
-    record = recorded_results(out) if recorded else {}
     everything = _dependencies(chosen)
     if plan_only:
         ids = {j.id for j in chosen}
@@ -496,7 +577,12 @@ def run_experiments(
             running.discard(job.id)
             done(job, result, error)
             if time.perf_counter() - last_report[0] > REPORT_INTERVAL_S:
-                report()
+                try:
+                    report()
+                except Exception as exc:  # noqa: BLE001 - a table that cannot be written now must not end the running jobs
+                    last_report[0] = time.perf_counter()
+                    print(f"warning: the tables could not be written ({type(exc).__name__}: {exc}); the sweep goes on and "
+                          "writes them again later", file=sys.stderr, flush=True)
     finally:
         if be is not None:
             be.close()

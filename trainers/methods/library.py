@@ -29,7 +29,7 @@ from pico_gym import datasets
 from pico_gym.files import OutputError, check_output_path
 from trainers.core.checkpoint import CheckpointError, TrainedModel
 from trainers.core.data import Normalizer, fit_state_normalizer, require_labels, sequence_data, step_batches
-from trainers.core.loop import Run, TrainConfig, filter_by_noise, run_name, seeded_setup, split_train_val, train_loop
+from trainers.core.loop import Run, TrainConfig, holding, filter_by_noise, run_name, seeded_setup, split_train_val, train_loop
 from trainers.core.nets import StackedMLP
 
 __all__ = [
@@ -152,41 +152,42 @@ def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None =
     trained.extra["library"] = {"format": LIBRARY_FORMAT, "version": 1, "parent": None,
                                 "primitives": [{"name": n, "version": 1, **origin} for n in names]}
     run = Run(cfg.run_dir, name, cfg, resume=cfg.resume, dataset_sha256=trained.dataset_sha256) if cfg.run_dir else None
-    if run is not None and run.finished is not None:  # resumed after it finished: nothing to do
-        return TrainedModel.load(run.path / "library.pt"), run.finished
-    tr_idx, va_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
-    if len(va_idx) == 0:
-        va_idx = tr_idx
+    with holding(run):
+        if run is not None and run.finished is not None:  # resumed after it finished: nothing to do
+            return TrainedModel.load(run.path / "library.pt"), run.finished
+        tr_idx, va_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
+        if len(va_idx) == 0:
+            va_idx = tr_idx
 
-    def flat(idx):
-        d = sequence_data([dataset.episodes[i] for i in idx], features, state_norm, action_norm)
-        return (torch.from_numpy(np.concatenate(d.states)), torch.from_numpy(np.concatenate(d.actions)), torch.from_numpy(np.concatenate(d.labels)))
+        def flat(idx):
+            d = sequence_data([dataset.episodes[i] for i in idx], features, state_norm, action_norm)
+            return (torch.from_numpy(np.concatenate(d.states)), torch.from_numpy(np.concatenate(d.actions)), torch.from_numpy(np.concatenate(d.labels)))
 
-    S, Aa, Y = flat(tr_idx)
-    Sv, Av, Yv = flat(va_idx)
+        S, Aa, Y = flat(tr_idx)
+        Sv, Av, Yv = flat(va_idx)
 
-    summary = train_primitives(trained, net, cfg, (S, Aa, Y), (Sv, Av, Yv), run, cfg.batch_size, desc=f"pretrain s{cfg.seed}")
-    test = [dataset.episodes[i] for i in splits["test"]]
-    per_prim = {}
-    if test:
-        d = sequence_data(test, features, state_norm, action_norm)
-        s, a, y = (torch.from_numpy(np.concatenate(x)) for x in (d.states, d.actions, d.labels))
-        with torch.no_grad():
-            pred = action_norm.denormalize(own_primitive_actions(net, s, y).numpy())
-        raw = np.concatenate([e.actions for e in test])
-        for k, n in enumerate(names):
-            sel = y.numpy() == k
-            if sel.any():
-                per_prim[n] = float(np.mean((pred[sel] - raw[sel]) ** 2))
-    summary["test"] = {"primitive_mse": per_prim}
-    summary["dataset_sha256"] = trained.dataset_sha256
-    if run is not None:
-        run.start()
-        trained.save(run.path / "library.pt")
-        summary["library"] = str(run.path / "library.pt")
-        run.write_json("eval.json", {k: v for k, v in summary.items() if k != "history"})
-    summary["run"] = str(run.path) if run is not None else None
-    return trained, summary
+        summary = train_primitives(trained, net, cfg, (S, Aa, Y), (Sv, Av, Yv), run, cfg.batch_size, desc=f"pretrain s{cfg.seed}")
+        test = [dataset.episodes[i] for i in splits["test"]]
+        per_prim = {}
+        if test:
+            d = sequence_data(test, features, state_norm, action_norm)
+            s, a, y = (torch.from_numpy(np.concatenate(x)) for x in (d.states, d.actions, d.labels))
+            with torch.no_grad():
+                pred = action_norm.denormalize(own_primitive_actions(net, s, y).numpy())
+            raw = np.concatenate([e.actions for e in test])
+            for k, n in enumerate(names):
+                sel = y.numpy() == k
+                if sel.any():
+                    per_prim[n] = float(np.mean((pred[sel] - raw[sel]) ** 2))
+        summary["test"] = {"primitive_mse": per_prim}
+        summary["dataset_sha256"] = trained.dataset_sha256
+        if run is not None:
+            run.start()
+            trained.save(run.path / "library.pt")
+            summary["library"] = str(run.path / "library.pt")
+            run.write_json("eval.json", {k: v for k, v in summary.items() if k != "history"})
+        summary["run"] = str(run.path) if run is not None else None
+        return trained, summary
 
 
 # ---------------------------------------------------------------- library files: versions and provenance
@@ -259,7 +260,11 @@ def save_library(trained: TrainedModel, path: str | os.PathLike) -> Path:
         raise OutputError(f"{str(path)!r} exists: a library version is never overwritten; give another --out")
     path = check_output_path(path, (".pt",), overwrite=True, what="library", option="--out")
     library_record(trained, path)
-    return trained.save(path)
+    try:
+        return trained.save(path, overwrite=False)  # an exclusive create: a version another writer made meanwhile is kept
+    except FileExistsError:
+        raise OutputError(f"{str(path)!r} was written by another process meanwhile: a library version is never overwritten; "
+                          "give another --out") from None
 
 
 def _derived(trained: TrainedModel, net: StackedMLP, names: list[str], primitives: list[dict[str, Any]], parent, version: int | None = None) -> TrainedModel:
@@ -286,6 +291,9 @@ def fresh_names(taken: Sequence[str], n: int, names: Sequence[str] | None = None
         names = list(names)
         if len(names) != n:
             raise ValueError(f"{n} new primitive(s) but {len(names)} name(s) given: {names}")
+        blank = [x for x in names if not isinstance(x, str) or not x.strip() or x != x.strip()]
+        if blank:
+            raise ValueError(f"primitive names must be non-empty names without leading or trailing spaces, got {blank}")
         clash = [x for x in names if x in taken] + [x for i, x in enumerate(names) if x in names[:i]]
         if clash:
             raise ValueError(f"primitive name(s) {sorted(set(clash))} already taken (library: {list(taken)})")
@@ -329,6 +337,8 @@ def rename_primitive(trained: TrainedModel, old: str, new: str, parent: str | os
     names = list(trained.primitive_names)
     if old not in names:
         raise ValueError(f"{parent or 'the library'} has no primitive {old!r}; it has {names}")
+    if not isinstance(new, str) or not new.strip() or new != new.strip():
+        raise ValueError(f"a primitive's new name must be a non-empty name without leading or trailing spaces, got {new!r}")
     if new in names:
         raise ValueError(f"{parent or 'the library'} already has a primitive {new!r}")
     prims = library_record(trained, parent)["primitives"]
