@@ -842,7 +842,11 @@ def fault_interrupted_rollout(ctx, tmp_path, monkeypatch, capsys):
 
     monkeypatch.setattr(policy, "episode_outcome", interrupted_in_the_third)
     capsys.readouterr()
-    assert main(["rollout", str(ctx.dial_bc), "--episodes", "5", "--json", str(tmp_path / "r.json")]) == 130
+    try:
+        rc = main(["rollout", str(ctx.dial_bc), "--episodes", "5", "--json", str(tmp_path / "r.json")])
+    except KeyboardInterrupt:
+        pytest.fail("Ctrl-C escaped `pico-train rollout` (a traceback, nothing reported)")
+    assert rc == 130
     out, err = capsys.readouterr()
     saved = json.loads((tmp_path / "r.json").read_text())
     assert saved["episodes"] == 2 and saved["requested_episodes"] == 5 and saved["interrupted"] is True
@@ -861,30 +865,44 @@ TINY_ADD = ["--epochs", "1", "--max-new", "1", "--no-progress", "--hidden", "8",
 
 
 def fault_concurrent_library_adds(ctx, tmp_path, monkeypatch, capsys):
-    """Two `library add` at once on the same library and data: one writes the next version, the other is refused at once;
-    then a `library add` to another --out and a `discover` with the same settings at once: one search runs, the other is refused."""
+    """A second `library add` (or `discover`) while a first one trains with the same settings is refused at once, and the first
+    trains its folder alone: two adds to the same next version, then an add to another --out beside a discover. And a
+    version file that appears while a library is being saved is never replaced."""
+    from trainers.methods import library
+
     lib = _syn_library(tmp_path, ctx)
-    pairs = ([["library", "add", str(lib), str(ctx.syn)]] * 2,
-             [["library", "add", str(lib), str(ctx.syn), "--out", str(tmp_path / "other.pt")], ["discover", str(ctx.syn), "--library", str(lib)]])
-    for i, pair in enumerate(pairs):
+    long = [*TINY_ADD, "--epochs", "150", "--patience", "150"]  # a few seconds a candidate: the second starts while the first trains
+    pairs = ((["library", "add", str(lib), str(ctx.syn)], ["library", "add", str(lib), str(ctx.syn)]),
+             (["library", "add", str(lib), str(ctx.syn), "--out", str(tmp_path / "other.pt")], ["discover", str(ctx.syn), "--library", str(lib)]))
+    for i, (first, second) in enumerate(pairs):
         runs = tmp_path / f"runs{i}"
-        procs = [_python("-m", "trainers.cli", *argv, "--run-dir", str(runs), *TINY_ADD, cwd=tmp_path) for argv in pair]
-        results = []  # (exit code, stdout, stderr) of each
-        for p in procs:
-            out, err = p.communicate(timeout=300)
-            results.append((p.returncode, out, err))
-        ok = [r for r in results if r[0] == 0]
-        refused = [r for r in results if r[0] == 2]
-        assert len(ok) == 1 and len(refused) == 1, results
-        msg = refused[0][2].strip().splitlines()[-1]
-        assert "is being written by another process" in msg or ("run folder" in msg and "exists" in msg), msg
+        a = _python("-m", "trainers.cli", *first, "--run-dir", str(runs), *long, cwd=tmp_path)
+        deadline = time.monotonic() + 120
+        while not list(runs.glob("*/new0/metrics.jsonl")) and a.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        b = _python("-m", "trainers.cli", *second, "--run-dir", str(runs), *long, cwd=tmp_path)
+        out_b, err_b = b.communicate(timeout=300)
+        out_a, err_a = a.communicate(timeout=300)
+        assert a.returncode == 0, err_a
+        msg = err_b.strip().splitlines()[-1]
+        assert b.returncode == 2 and msg.startswith(f"pico-train {second[0]}: error: ") and "is being written by another process" in msg, err_b
         searches = [p for p in runs.iterdir() if "__discover__" in p.name]
-        assert len(searches) == 1, searches  # the same settings: one folder, trained once
-        for metrics in searches[0].rglob("metrics.jsonl"):
-            assert [json.loads(ln)["epoch"] for ln in metrics.read_text().splitlines()] == [1], metrics
-        if i == 0:  # the winner wrote version 2, or found nothing to add and wrote none
-            versions = sorted(p.name for p in lib.parent.glob("library.v*.pt"))
-            assert versions == ([] if "nothing added" in ok[0][1] else ["library.v2.pt"]), (versions, ok[0][1])
+        assert len(searches) == 1, searches
+        for metrics in searches[0].rglob("metrics.jsonl"):  # trained once: each epoch one line
+            assert [json.loads(ln)["epoch"] for ln in metrics.read_text().splitlines()] == list(range(1, 151)), metrics
+    other = tmp_path / "lib.v9.pt"
+    real = library.library_record
+
+    def another_writer_meanwhile(trained, path=None):  # save_library checks the version it writes: after its own exists() check
+        if path is not None and Path(path) == other:
+            other.write_bytes(b"another process's version")
+        return real(trained, path)
+
+    model = library.load_library(lib)
+    monkeypatch.setattr(library, "library_record", another_writer_meanwhile)
+    with pytest.raises(OutputError, match="was written by another process meanwhile: a library version is never overwritten"):
+        library.save_library(model, other)
+    assert other.read_bytes() == b"another process's version"
 
 
 def fault_sequential_adds_with_other_settings(ctx, tmp_path, monkeypatch, capsys):
@@ -945,8 +963,9 @@ FAULTS: list[Fault] = [
           fault_broken_store_records),
     Fault("interrupted-rollout", "Ctrl-C in the third episode of rollout --json", "exit 130: interrupted after 2 of 5 episodes",
           "r.json with the 2 finished episodes", fault_interrupted_rollout),
-    Fault("concurrent-library-adds", "two library add at once; library add and discover at once", "OutputError: being written by another process",
-          "one version, one search folder trained once", fault_concurrent_library_adds),
+    Fault("concurrent-library-adds", "library add while another runs (same version; or discover with the same settings); a version file "
+          "appearing during a save", "OutputError: being written by another process / written by another process meanwhile",
+          "one search folder trained once; the other file kept", fault_concurrent_library_adds),
     Fault("sequential-adds-other-settings", "library add twice with different --margin", "none", "two default run folders (settings hash)",
           fault_sequential_adds_with_other_settings),
 ]
