@@ -152,7 +152,7 @@ RESULT_FIELDS: dict[str, dict[str, str]] = {
     "rollout": {"episodes": "int", "success_rate": "number", "mean_return": "number", "mean_length": "number", "outcomes": "dict"},
     "expert": {"episodes": "int", "success_rate": "number", "mean_return": "number", "mean_length": "number", "outcomes": "dict"},
     "latent": {"pca": "list", "labels": "list"},
-    "discover": {"chosen": "int?", "candidates": "list?"},
+    "discover": {"chosen": "int", "candidates": "list"},  # unless it was skipped (below)
 }
 #: metrics of a result's ``test`` figures that the tables average: numbers when present
 TEST_NUMBERS = ("label_accuracy", "hungarian_accuracy", "action_mse")
@@ -165,7 +165,8 @@ def result_problem(result: Any, job_id: str | None = None, kind: str | None = No
 
     Every result names its job and kind and has a numeric ``wall_s``; each kind has the fields of
     :data:`RESULT_FIELDS`; the ``test`` metrics the tables average (:data:`TEST_NUMBERS`, ``primitive_mse``'s
-    values) are numbers. A discover result without a count (``chosen`` null) says why (``skipped``).
+    values) are numbers. A discover job skipped for want of an input library has ``chosen`` null and says why
+    (``skipped``) instead.
     """
     if not isinstance(result, dict):
         return f"it holds a JSON {type(result).__name__}, not an object"
@@ -175,6 +176,8 @@ def result_problem(result: Any, job_id: str | None = None, kind: str | None = No
         return f"its 'kind' is {result.get('kind')!r}, not {kind!r}"
     if not _is_number(result.get("wall_s")):
         return f"its 'wall_s' is {result.get('wall_s')!r}, not a number of seconds"
+    if result.get("kind") == "discover" and result.get("chosen") is None:  # a search that had nothing to start from says why
+        return None if isinstance(result.get("skipped"), str) else "it found no count ('chosen' null) and says no reason ('skipped')"
     for key, want in RESULT_FIELDS.get(result.get("kind"), {}).items():
         value = result.get(key, ...)
         optional = want.endswith("?")
@@ -190,8 +193,6 @@ def result_problem(result: Any, job_id: str | None = None, kind: str | None = No
             bad.append("primitive_mse")
         if bad:
             return f"its test metrics {bad} are not numbers"
-    if result.get("kind") == "discover" and result.get("chosen") is None and not isinstance(result.get("skipped"), str):
-        return "it found no count ('chosen' null) and says no reason ('skipped')"
     return None
 
 
