@@ -2,8 +2,8 @@
 the forward-backward gradients of ``trainers.core.alignment`` (``_MonotoneLogZ``), measured in the same run.
 
 Shapes default to a Husky batch as TACO trains on it: 8 whole episodes of up to 2,000 steps, a 3-step sketch, float32,
-one torch thread. Prints the median seconds of each over ``--repeats`` and the ratio (old / new), and the largest gradient
-difference between the two.
+one torch thread. Prints the median seconds of each over ``--repeats``, the ratio (old / new), and each one's largest
+gradient error against autograd through the recursion in float64.
 
     python benchmarks/alignment.py
     python benchmarks/alignment.py --episodes 8 --steps 300 --sketch 4   # dial-like
@@ -62,12 +62,16 @@ def main(argv: list[str] | None = None) -> None:
     _time(alignment.monotonic_log_likelihood, inputs, 1)  # warm-up
     old, g_old = _time(_autograd_through_recursion, inputs, args.repeats)
     new, g_new = _time(alignment.monotonic_log_likelihood, inputs, args.repeats)
-    diff = max(float((a - b).abs().max()) for a, b in zip(g_old, g_new))
+    emission, stop_logits, lengths, sketch_lengths = inputs
+    exact = (emission.detach().double().requires_grad_(True), stop_logits.detach().double().requires_grad_(True), lengths, sketch_lengths)
+    _, g_exact = _time(_autograd_through_recursion, exact, 1)
+    err_old, err_new = (max(float((a.double() - b).abs().max()) for a, b in zip(g, g_exact)) for g in (g_old, g_new))
     print(f"{args.episodes} episodes x {args.steps} steps x {args.sketch} sketch positions, float32, {args.threads} thread(s), "
           f"median of {args.repeats}")
     print(f"autograd through the recursion (before): {old:.3f} s forward + backward")
     print(f"forward-backward gradients (now):        {new:.3f} s forward + backward")
-    print(f"ratio before / now: {old / new:.2f}x; largest gradient difference {diff:.2e}")
+    print(f"ratio before / now: {old / new:.2f}x")
+    print(f"largest gradient error against float64: before {err_old:.2e}, now {err_new:.2e}")
 
 
 if __name__ == "__main__":
