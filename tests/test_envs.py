@@ -120,7 +120,8 @@ def test_compute_reward_on_batches(env_id):
     base = env.unwrapped
     achieved, desired, rewards = [], [], []
     obs, info = env.reset(seed=2)
-    for _ in range(8):
+    env.action_space.seed(2)
+    for _ in range(60):
         obs, reward, _, _, info = env.step(env.action_space.sample())
         achieved.append(obs["achieved_goal"])
         desired.append(obs["desired_goal"])
@@ -130,9 +131,9 @@ def test_compute_reward_on_batches(env_id):
     achieved = np.array(achieved + desired[:2])
     desired = np.array(desired + desired[:2])
     batch = base.compute_reward(achieved, desired, {})
-    assert np.shape(batch) == (10,)
-    np.testing.assert_allclose(batch[:8], rewards)
-    assert np.all(batch[8:] >= batch.max())
+    assert np.shape(batch) == (62,)
+    np.testing.assert_array_equal(batch[:60], rewards)  # bit for bit: SB3's goal-env check compares them exactly
+    assert np.all(batch[60:] >= batch.max())
     env.close()
 
 

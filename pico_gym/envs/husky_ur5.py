@@ -11,7 +11,17 @@ import numpy as np
 
 from pico_gym.envs.base import ObservationLayout, ObsField, PicoMujocoGoalEnv, joint_qpos_adr, joint_qvel_adr
 
-__all__ = ["HuskyUR5ReachGraspLiftEnv"]
+__all__ = ["HuskyUR5ReachGraspLiftEnv", "goal_distance"]
+
+
+def goal_distance(achieved_goal, desired_goal) -> np.ndarray:
+    """Euclidean distance (m) over the last axis: ``(..., 3), (..., 3) -> (...)``.
+
+    One computation for a single goal and a batch, so ``compute_reward`` on a batch equals the per-step calls bit for bit
+    (stable-baselines3's goal-env check requires it; ``math.dist`` and ``np.linalg.norm`` differ in the last bit).
+    """
+    d = np.asarray(achieved_goal, dtype=np.float64) - np.asarray(desired_goal, dtype=np.float64)
+    return np.sqrt((d * d).sum(axis=-1))
 
 
 def _contiguous(slices: list[slice]) -> slice:
@@ -388,19 +398,14 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         return {"observation": obs, "achieved_goal": cube.copy(), "desired_goal": self.goal.copy()}
 
     def _get_info(self) -> dict[str, Any]:
-        return {"is_success": float(math.dist(self._v_cube_pos.tolist(), self.goal.tolist()) < self.distance_threshold)}
+        return {"is_success": float(goal_distance(self._v_cube_pos, self.goal) < self.distance_threshold)}
 
     def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
-        """Sparse: -1 beyond ``distance_threshold`` of the goal, else 0; dense: minus the distance. Batches work."""
-        achieved_goal, desired_goal = np.asarray(achieved_goal), np.asarray(desired_goal)
-        if achieved_goal.ndim == 1 and desired_goal.shape == achieved_goal.shape:
-            # the per-step call: Python floats beat numpy's per-call overhead on 3-vectors
-            dist = math.dist(achieved_goal.tolist(), desired_goal.tolist())
-            return -float(dist > self.distance_threshold) if self.reward_type == "sparse" else -dist
-        dist = np.linalg.norm(achieved_goal - desired_goal, axis=-1)
-        if self.reward_type == "sparse":
-            return -(dist > self.distance_threshold).astype(np.float64)
-        return -dist
+        """Sparse: -1 beyond ``distance_threshold`` of the goal, else 0; dense: minus the distance (m). Batches over leading
+        axes give the per-step calls' values bit for bit (:func:`goal_distance`); one goal gives a float."""
+        dist = goal_distance(achieved_goal, desired_goal)
+        reward = -(dist > self.distance_threshold).astype(np.float64) if self.reward_type == "sparse" else -dist
+        return float(reward) if reward.ndim == 0 else reward
 
 
     @classmethod
