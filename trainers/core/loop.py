@@ -272,8 +272,7 @@ class Run:
                     break
 
     def _check_folder(self, resume: bool, dataset_sha256: str | None) -> None:
-        if self.path.exists() and not self.path.is_dir():
-            raise FileExistsError(f"run folder {str(self.path)!r} is a file; pick another --name or --run-dir")
+        """Under the lock: a folder with files needs ``resume``; a resumed one loads and checks its ``last.pt``."""
         if self.path.exists() and any(self.path.iterdir()) and not resume:
             raise FileExistsError(f"run folder {str(self.path)!r} exists; pass --resume to continue it or pick another --name")
         if resume and self.last.is_file():
