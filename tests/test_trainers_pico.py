@@ -8,7 +8,7 @@ import torch
 
 from trainers.methods.bc import GRUBCModel
 from trainers.methods.library import PretrainConfig, pretrain_library
-from trainers.core.data import Normalizer, ResolvedFeatures, pad_batch, sequence_data, training_batches
+from trainers.core.data import Normalizer, ResolvedFeatures, SequenceData, pad_batch, sequence_data, training_batches
 from trainers.core.nets import BidirectionalRNN, StackedMLP, reverse_within_lengths
 from trainers.methods.pico import PicoConfig, PicoModel, blend_actions, fit_pico
 from trainers.synthetic import two_primitive_dataset
@@ -162,7 +162,7 @@ def library(synthetic, tmp_path_factory):
 
 
 def pico_cfg(**kw):
-    base = dict(epochs=150, batch_size=4, run_dir="", progress=False, hidden=64, encoder=(64,), lr=3e-3, patience=30)
+    base = dict(epochs=150, batch_size=16, run_dir="", progress=False, hidden=64, encoder=(64,), lr=5e-3, patience=30)
     base.update(kw)
     return PicoConfig(**base)
 
@@ -175,7 +175,7 @@ def test_frozen_library_labels_recovered(synthetic, library):
 def test_gap_primitive_discovered_with_hungarian_matching(synthetic, library):
     """One primitive removed, one random gap primitive added: labels recovered above 93%.
 
-    (95.5% and 94.8% were measured with libraries that differ only in float rounding: the bar leaves room for that.)
+    (About 95% is measured; libraries that differ only in float rounding move it by about a point: the bar leaves room for that.)
     """
     _, s = fit_pico(pico_cfg(library=str(library), missing=("to_second",)), synthetic)
     t = s["test"]
@@ -539,3 +539,49 @@ def test_dial_closed_loop_metacontroller_reads_only_the_task_and_its_progress():
     arm = feature_field_indices(features, meta, ["joint_pos", "key_vectors"])
     assert len(keep) == 2 * 40 and len(arm) == 9 + 30 and sorted(keep + arm) == list(range(features.size))
     assert keep == list(range(39, 119))  # desired_goal and achieved_goal, after the 39-D state
+
+
+@pytest.mark.parametrize("evidence", [False, True], ids=["plain", "motion evidence"])
+def test_cached_frozen_library_actions_equal_the_live_ones_in_value_and_gradient(evidence):
+    """The frozen library's cached actions (step_cache, padded into Batch.cached) give the outputs and gradients of running it,
+    windows with carried previous steps included."""
+    m = small_model(evidence=evidence, freeze_library=True)
+    if evidence:
+        torch.manual_seed(3)
+        m.inverse_dynamics.normal_()
+    rng = np.random.default_rng(0)
+    states = [rng.normal(size=(n, 5)).astype(np.float32) for n in (9, 4, 7)]
+    seq = SequenceData(states, [rng.normal(size=(len(s), 3)).astype(np.float32) for s in states], [np.zeros(len(s), np.int64) for s in states])
+    cache = m.step_cache(seq.states)
+    assert [c.shape for c in cache["library_actions"]] == [(9, 2, 3), (4, 2, 3), (7, 2, 3)]
+    seq.cached.update(cache)
+    results = []
+    for use_cache in (True, False):
+        m.zero_grad()
+        total, state = 0.0, None
+        for start in (0, 3, 6):  # three windows, the state (and the previous steps) carried
+            b = pad_batch(seq, [0, 1, 2], start, start + 3)
+            assert b.cached["library_actions"].shape == (3, 3, 2, 3)
+            out = m(b.states, b.mask, state, library_actions=b.cached["library_actions"] if use_cache else None)
+            state = out.state
+            total = total + masked_mse(out.action, b.actions, b.mask)
+        total.backward()
+        results.append((float(total.detach()), [p.grad.clone() for p in m.parameters() if p.requires_grad]))
+    (cached_loss, cached_grads), (live_loss, live_grads) = results
+    assert cached_loss == pytest.approx(live_loss, rel=1e-6)
+    assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(cached_grads, live_grads))
+    # a library that trains (or none) is never cached
+    assert small_model(freeze_library=False).step_cache(seq.states) == {}
+    assert small_model(library_names=[]).step_cache(seq.states) == {}
+
+
+def test_fit_with_the_cached_library_equals_the_fit_without(synthetic, library, monkeypatch):
+    """The cache changes the cost, not the result: the same weights and test metrics to float rounding."""
+    cfg = pico_cfg(library=str(library), missing=("to_first",), epochs=3)
+    fast, s_fast = fit_pico(cfg, synthetic)
+    monkeypatch.setattr(PicoModel, "step_cache", lambda self, states: {})
+    slow, s_slow = fit_pico(cfg, synthetic)
+    a, b = fast.model.state_dict(), slow.model.state_dict()
+    assert all(torch.allclose(a[k], b[k], atol=1e-5) for k in a)
+    assert s_fast["test"]["action_mse"] == pytest.approx(s_slow["test"]["action_mse"], rel=1e-4)
+    assert s_fast["test"]["label_accuracy"] == pytest.approx(s_slow["test"]["label_accuracy"], abs=0.01)

@@ -22,7 +22,7 @@ from trainers.experiments.specs import PROFILES
 __all__ = ["run_demo"]
 
 
-def run_demo(episodes: int | None = None, epochs: int | None = None, rollouts: int | None = None, jobs: int = 2, out: str | None = None,
+def run_demo(episodes: int | None = None, epochs: int | None = None, rollouts: int | None = None, jobs: int | None = None, out: str | None = None,
              seed: int = 0, progress: bool = True) -> dict:
     """Run the ``demo`` experiment (defaults: the ``demo`` profile) and print its report; returns the runner's result."""
     base = PROFILES["demo"]
@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--episodes", type=int, default=None, help=f"Husky demos to collect (default {next(iter(PROFILES['demo'].episodes.values()))})")
     p.add_argument("--epochs", type=int, default=None, help="epochs of every training run (default: PICO 40, the husky-closed-loop preset; TACO and CTC 10)")
     p.add_argument("--rollouts", type=int, default=None, help=f"closed-loop episodes (default {PROFILES['demo'].rollouts})")
-    p.add_argument("--jobs", type=int, default=2, help="runs at once")
+    p.add_argument("--jobs", type=int, default=None, help="runs at once (default: the CPU cores)")
     p.add_argument("--out", default=None, help=f"folder for the dataset, runs and report (default {PROFILES['demo'].out})")
     p.add_argument("--seed", type=int, default=0, help="seed (and train/test split)")
     a = p.parse_args(argv)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing as mp
+import os
 import time
 from typing import Any
 
@@ -180,6 +181,16 @@ class EpisodeRecorder:
 
 # ---------------------------------------------------------------- worker processes
 
+
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity mask where the OS has one, else ``os.cpu_count()``): the
+    default number of collection workers and of ``pico-train experiment`` / ``demo`` jobs."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
 _WORKER_ENV: dict[str, Any] = {}
 
 
@@ -203,7 +214,7 @@ def collect(
     episodes: int | None = None,
     seed: int = 0,
     noise: DartNoise | None = None,
-    workers: int = 1,
+    workers: int | None = None,
     env_kwargs: dict | None = None,
     only_success: bool = True,
     splits: dict[str, float] | None = None,
@@ -218,7 +229,7 @@ def collect(
         episodes: number of demos to keep (default: the env's paper default, see ``DEFAULTS``).
         seed: collection seed; attempt ``i`` resets the env with ``episode_seed(seed, i)``.
         noise: DART noise (default: the env's default).
-        workers: worker processes (the result does not depend on it).
+        workers: worker processes (default :func:`available_cores`, at most ``episodes``; the result does not depend on it).
         env_kwargs: keyword arguments for ``gym.make``.
         only_success: keep only successful demos (failures are counted in the metadata).
         splits: named split fractions, seeded by ``seed`` (default 80/20 or the env's default).
@@ -237,8 +248,9 @@ def collect(
     env_kwargs = dict(env_kwargs or {})
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+    workers = min(available_cores(), episodes) if workers is None else workers
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     max_attempts = 2 * episodes + 20 if max_attempts is None else int(max_attempts)
 
     probe = gym.make(env_id, **env_kwargs)

@@ -375,11 +375,18 @@ def aggregated_train_indices(metadata: Mapping[str, Any], total: int) -> np.ndar
 
 @dataclasses.dataclass
 class SequenceData:
-    """Normalized per-episode arrays: ``states[i]`` ``(T_i, F)``, ``actions[i]`` ``(T_i, A)``, ``labels[i]`` ``(T_i,)``."""
+    """Normalized per-episode arrays: ``states[i]`` ``(T_i, F)``, ``actions[i]`` ``(T_i, A)``, ``labels[i]`` ``(T_i,)``.
+
+    ``cached`` holds further per-step arrays by name (``cached[name][i]`` ``(T_i, ...)``), padded into
+    :attr:`Batch.cached` alongside the states: what a model computes from the states alone with weights
+    that never change (PICO's frozen library actions, :meth:`~trainers.methods.pico.PicoModel.step_cache`),
+    computed once per split instead of on every step of every epoch.
+    """
 
     states: list[np.ndarray]
     actions: list[np.ndarray]
     labels: list[np.ndarray]
+    cached: dict[str, list[np.ndarray]] = dataclasses.field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.states)
@@ -389,7 +396,8 @@ class SequenceData:
         return int(sum(len(s) for s in self.states))
 
     def subset(self, idx: Sequence[int]) -> "SequenceData":
-        return SequenceData([self.states[i] for i in idx], [self.actions[i] for i in idx], [self.labels[i] for i in idx])
+        return SequenceData([self.states[i] for i in idx], [self.actions[i] for i in idx], [self.labels[i] for i in idx],
+                            {k: [v[i] for i in idx] for k, v in self.cached.items()})
 
 
 def sequence_data(
@@ -430,6 +438,8 @@ class Batch:
     carry: bool = False
     sketch: torch.Tensor | None = None
     sketch_lengths: torch.Tensor | None = None
+    cached: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)
+    """:attr:`SequenceData.cached` padded like the states: ``(B, T, ...)``, zero on padded steps"""
 
 
 def pad_batch(data: SequenceData, idx: Sequence[int], start: int = 0, stop: int | None = None) -> Batch:
@@ -448,13 +458,20 @@ def pad_batch(data: SequenceData, idx: Sequence[int], start: int = 0, stop: int 
         a[b, :n] = data.actions[i][start : start + n]
         y[b, :n] = data.labels[i][start : start + n]
         m[b, :n] = True
+    cached = {}
+    for name, arrays in data.cached.items():
+        c = np.zeros((B, T, *arrays[idx[0]].shape[1:]), arrays[idx[0]].dtype)
+        for b, i in enumerate(idx):
+            n = max(0, min(lengths[b], start + T) - start)
+            c[b, :n] = arrays[i][start : start + n]
+        cached[name] = torch.from_numpy(c)
     sketches = [label_sketch(data.labels[i]) for i in idx]
     sk = np.full((B, max(1, max(len(k) for k in sketches))), -1, np.int64)
     for b, k in enumerate(sketches):
         sk[b, : len(k)] = k
     return Batch(
         torch.from_numpy(s), torch.from_numpy(a), torch.from_numpy(y), torch.from_numpy(m), torch.from_numpy(m.sum(1)),
-        sketch=torch.from_numpy(sk), sketch_lengths=torch.tensor([len(k) for k in sketches], dtype=torch.long),
+        sketch=torch.from_numpy(sk), sketch_lengths=torch.tensor([len(k) for k in sketches], dtype=torch.long), cached=cached,
     )
 
 

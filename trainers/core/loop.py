@@ -3,7 +3,7 @@
 A run lives in ``<run_dir>/<name>/``:
 
 * ``config.json``: the resolved config;
-* ``metrics.jsonl``: one JSON line per epoch (train loss, val MSE, val label accuracy, time);
+* ``metrics.jsonl``: one JSON line per epoch (train loss, val MSE, val label accuracy, time, and where it went: :data:`PHASES`);
 * ``last.pt``: model + optimizer + early-stopping state, rewritten every epoch (resume point);
 * ``best.pt``: the model with the lowest validation MSE so far (what ``eval``/``rollout`` load);
 * ``eval.json``: the final test-split metrics (written last: a run with it has finished).
@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import itertools
 import json
 import math
 import time
@@ -52,7 +53,12 @@ from trainers.core.checkpoint import CheckpointError, TrainedModel, load_checkpo
 from trainers.core.config import ConfigError, config_to_dict
 from trainers.core.data import default_feature_set, make_splits, resolve_features
 
-__all__ = ["RESUME_MAY_CHANGE", "TrainConfig", "Run", "filter_by_noise", "holding", "masked_mse", "run_name", "seeded_setup", "window_defaults", "seed_everything", "train_loop", "split_train_val"]
+__all__ = ["PHASES", "RESUME_MAY_CHANGE", "TrainConfig", "Run", "filter_by_noise", "holding", "masked_mse", "run_name", "seeded_setup", "window_defaults", "seed_everything", "train_loop", "split_train_val"]
+
+#: where an epoch's time goes, in each metrics.jsonl record (seconds): getting the batches, the loss (the model's forward
+#: and the method's loss, alignment included), backward, gradient clipping + optimizer step, validation
+#: (``epoch_s`` is the first four: the training part)
+PHASES = ("batch_s", "loss_s", "backward_s", "step_s", "val_s")
 
 #: config keys a resumed run may change (``epochs`` only upwards, ``data`` only to a file of the same content)
 RESUME_MAY_CHANGE = ("resume", "progress", "threads", "run_dir", "data", "minari_root", "epochs")
@@ -346,6 +352,22 @@ class Run:
         return self.path / "best.pt"
 
 
+class _Laps:
+    """Seconds spent in each of :data:`PHASES`: ``start()``, then ``lap(phase)`` adds the time since the last mark."""
+
+    def __init__(self):
+        self.totals = dict.fromkeys(PHASES, 0.0)
+        self._mark = time.perf_counter()
+
+    def start(self) -> None:
+        self._mark = time.perf_counter()
+
+    def lap(self, phase: str) -> None:
+        now = time.perf_counter()
+        self.totals[phase] += now - self._mark
+        self._mark = now
+
+
 def train_loop(
     trained: TrainedModel,
     cfg: TrainConfig,
@@ -398,9 +420,17 @@ def train_loop(
             rng = np.random.default_rng([cfg.seed, epoch])
             t0 = time.perf_counter()
             total, count, state = 0.0, 0, None
-            for i, batch in enumerate(epoch_batches(rng)):
+            laps = _Laps()
+            batches = iter(epoch_batches(rng))
+            for i in itertools.count():
+                laps.start()
+                batch = next(batches, None)
+                laps.lap("batch_s")
+                if batch is None:
+                    break
                 loss, state = batch_loss(batch, state)
                 value = float(loss.detach())
+                laps.lap("loss_s")
                 if not math.isfinite(value):
                     raise diverged(f"batch {i + 1}: the training loss is {value} (before its optimizer step)", epoch)
                 if state is not None:
@@ -408,11 +438,13 @@ def train_loop(
                 if opt is not None and loss.requires_grad:
                     opt.zero_grad(set_to_none=True)
                     loss.backward()
+                    laps.lap("backward_s")
                     if cfg.grad_clip > 0:
                         norm = float(nn.utils.clip_grad_norm_(params, cfg.grad_clip))
                         if not math.isfinite(norm):
                             raise diverged(f"batch {i + 1}: the gradient norm is {norm} (before its optimizer step)", epoch)
                     opt.step()
+                    laps.lap("step_s")
                 n = int(batch.mask.sum()) if hasattr(batch, "mask") else len(batch[0])
                 total += value * n
                 count += n
@@ -420,9 +452,11 @@ def train_loop(
             t_train += dt
             steps_seen += count
             model.eval()
+            laps.start()
             with torch.no_grad():
                 val = validate()
-            record = {"epoch": epoch + 1, "train_loss": total / max(count, 1), **val, "epoch_s": dt, "steps_per_s": count / max(dt, 1e-9)}
+            laps.lap("val_s")
+            record = {"epoch": epoch + 1, "train_loss": total / max(count, 1), **val, "epoch_s": dt, "steps_per_s": count / max(dt, 1e-9), **laps.totals}
             history.append(record)
             if monitor not in val or not math.isfinite(val[monitor]):
                 raise diverged(f"validation {monitor} is {val.get(monitor)}", epoch)

@@ -23,7 +23,7 @@ import pico_gym  # registers the envs
 from pico_gym.files import check_output_path
 from trainers.core.checkpoint import TrainedModel
 
-__all__ = ["PicoPolicy", "RolloutInterrupted", "StopOnSuccess", "episode_outcome", "evaluate_closed_loop", "evaluate_expert", "format_failures", "make_env", "record_video", "trace_episode"]
+__all__ = ["DEFAULT_N_ENVS", "PicoPolicy", "RolloutInterrupted", "ScheduledEpisodes", "StopOnSuccess", "episode_outcome", "episode_starts", "evaluate_closed_loop", "evaluate_expert", "format_failures", "make_env", "record_video", "trace_episode"]
 
 
 class PicoPolicy:
@@ -137,15 +137,81 @@ def disturbance_setting(disturbance: str | None) -> dict[str, Any]:
     return {"disturbance": None} if disturbance is None else {"disturbance": disturbance, "disturbance_probability": 1.0}
 
 
+#: closed-loop episodes stepped at once when ``n_envs`` is not given: one batched policy forward serves them all
+#: (a Husky or dial step costs 0.2-0.3 ms, a policy forward 0.5-1 ms whatever the batch up to about 20), and 20
+#: divides the usual 100 episodes, so no env idles at the end (``benchmarks/rollout.py``)
+DEFAULT_N_ENVS = 20
+
+
+def episode_starts(env_id: str, episodes: int, seed: int, env_kwargs: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    """The random-generator states that start episodes ``0 .. episodes - 1`` of one env seeded once with ``seed``.
+
+    Episode 0 starts from ``seed``; each later one continues the env's random stream (what a seeded
+    one-env ``DummyVecEnv`` runs). Every pico_gym env draws all its randomness (initial state, goal,
+    dial layout, disturbance) in ``reset``, so resetting alone walks the stream: episode ``k`` is the
+    same whichever env slot runs it and however long the earlier episodes were.
+    """
+    from gymnasium.utils import seeding
+
+    env = make_env(env_id, env_kwargs)
+    try:
+        starts = [seeding.np_random(seed)[0].bit_generator.state]
+        env.reset(seed=seed)
+        for _ in range(1, episodes):
+            starts.append(env.unwrapped.np_random.bit_generator.state)
+            env.reset()
+    finally:
+        env.close()
+    return starts
+
+
+class ScheduledEpisodes(gym.Wrapper):
+    """Run exactly the given episodes, in order, then park.
+
+    ``starts`` are random-generator states (:func:`episode_starts`): each reset starts the next one
+    (a reset's ``seed`` is ignored). Once they are used up, the next reset parks the env: ``step``
+    returns the observation of that reset, zero reward and no end, without stepping the simulation.
+    ``evaluate_policy`` steps every env of a vector env until all have run their share of episodes;
+    a parked env then costs no simulation time.
+    """
+
+    def __init__(self, env: gym.Env, starts: list[dict[str, Any]]):
+        super().__init__(env)
+        self._starts = list(starts)
+        self._parked: tuple | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if not self._starts:
+            obs, info = self.env.reset(options=options)
+            self._parked = (obs, info)
+            return obs, info
+        rng = np.random.Generator(np.random.PCG64())
+        rng.bit_generator.state = self._starts.pop(0)
+        self.env.unwrapped.np_random = rng
+        self._parked = None
+        return self.env.reset(options=options)
+
+    def step(self, action):
+        if self._parked is not None:
+            return self._parked[0], 0.0, False, False, {}
+        return self.env.step(action)
+
+
 def evaluate_closed_loop(
     policy: PicoPolicy,
     episodes: int = 100,
-    n_envs: int = 1,
+    n_envs: int | None = None,
     seed: int = 0,
     stop_on_success: bool = True,
     env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, float]:
     """Run ``evaluate_policy`` on the checkpoint's env; returns mean return, success rate, episode length.
+
+    ``n_envs`` envs (default :data:`DEFAULT_N_ENVS`, at most ``episodes``) step together in one
+    ``DummyVecEnv`` with one batched policy forward per step. The episodes do not depend on ``n_envs``:
+    episode ``k`` starts from the ``k``-th start of the env seeded once with ``seed`` (:func:`episode_starts`),
+    env slot ``i`` runs its consecutive share of them (``evaluate_policy``'s per-env counts) and then parks
+    (:class:`ScheduledEpisodes`), so no simulation step is spent past the requested episodes.
 
     ``env_kwargs`` are added to the env settings the model was trained with (e.g. ``{"disturbance": "drop"}``).
 
@@ -156,13 +222,20 @@ def evaluate_closed_loop(
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
 
+    n_envs = min(DEFAULT_N_ENVS, episodes) if n_envs is None and isinstance(episodes, int) else n_envs
     for name, value, low in (("episodes", episodes, 1), ("n_envs", n_envs, 1), ("seed", seed, 0)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
     tm = policy.trained
     kwargs = {**(tm.env_kwargs or {}), **(env_kwargs or {})}
-    venv = DummyVecEnv([lambda: Monitor(make_env(tm.env_id, kwargs, stop_on_success)) for _ in range(n_envs)])
-    venv.seed(seed)
+    starts = episode_starts(tm.env_id, episodes, seed, kwargs)
+    counts = [(episodes + i) // n_envs for i in range(n_envs)]  # evaluate_policy's episodes per env
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
+
+    def env_fn(i: int):
+        return lambda: Monitor(ScheduledEpisodes(make_env(tm.env_id, kwargs, stop_on_success), starts[first[i] : first[i] + counts[i]]))
+
+    venv = DummyVecEnv([env_fn(i) for i in range(n_envs)])
     finished: tuple[list, list] = ([], [])  # the returns and lengths of the episodes finished so far (for an interrupted run)
     successes: list[bool] = []
     outcomes = {"success": 0, "wrong_press": 0, "time_limit": 0, "other": 0}

@@ -59,6 +59,10 @@ def fit_sequence_model(
         train = sequence_data([dataset.episodes[i] for i in train_idx], feats, sn, an)
         val = sequence_data([dataset.episodes[i] for i in val_idx], feats, sn, an)
         model = trained.model
+        step_cache = getattr(model, "step_cache", None)  # outputs of frozen parts, once per split (PICO's frozen library)
+        if step_cache is not None:
+            train.cached.update(step_cache(train.states))
+            val.cached.update(step_cache(val.states))
         fixed = label_mapping(trained)
         n_pred, n_true = len(trained.primitive_names), len(trained.dataset_primitive_names)
         eval_batch = getattr(cfg, "eval_batch_size", 32)

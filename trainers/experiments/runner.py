@@ -55,6 +55,15 @@ REPORT_INTERVAL_S = 120.0
 DATA_FILES = {"pico_gym/HuskyUR5ReachGraspLift-v0": "husky", "pico_gym/JacoDial-v0": "dial"}
 
 
+def _profile_words(profile: Profile) -> str:
+    """``6 Husky / 12 dial demos, seeds 0 1, 1 epoch, 1 episode``: a profile's size, for the help."""
+    demos = " / ".join(f"{n} {DATA_FILES.get(env, env)}" for env, n in profile.episodes.items())
+    epochs = profile.scale.get("epochs")
+    plural = lambda n, word: f"{n} {word}{'' if n == 1 else 's'}"  # noqa: E731
+    return (f"{demos} demos, seeds {' '.join(map(str, profile.seeds))}" + (f", {plural(epochs, 'epoch')}" if epochs else "")
+            + f", {plural(profile.rollouts, 'episode')}")
+
+
 # ---------------------------------------------------------------- backends
 #
 # A backend runs jobs handed to it one at a time (``submit``) and gives back finished ones (``next_done``):
@@ -466,7 +475,7 @@ def run_experiments(
     profile: "str | Profile" = "full",
     out: str | Path | None = None,
     data_dir: str | Path | None = None,
-    jobs: int = 1,
+    jobs: int | None = None,
     backend: str = "local",
     address: str | None = None,
     progress: bool = True,
@@ -481,7 +490,8 @@ def run_experiments(
     """Run experiments ``names`` (``all`` = every one); returns ``{"tables": {name: markdown}, "failed": {job id: traceback}}``.
 
     ``only``: shell patterns on the runs' names in the tables (``dial/pico/*``, ``taco-*/s0``); only the matching runs and
-    their inputs run, and the tables show every run complete so far. ``plan_only``: run nothing and write no
+    their inputs run, and the tables show every run complete so far. ``jobs``: runs at once, one torch thread each
+    (default: the CPU cores, :func:`pico_gym.datasets.available_cores`). ``plan_only``: run nothing and write no
     table; print (and return as ``"plan"``) what is left to run, with run times estimated from the store (:func:`plan`),
     and with ``docs`` write it there between ``<!-- experiment plan -->`` markers. ``recorded``: rows in the committed
     ``OUT/*/runs.json`` (:func:`recorded_results`) count as complete (reported from there, not run again).
@@ -492,8 +502,9 @@ def run_experiments(
             raise KeyError(f"unknown experiment {n!r}; experiments are {sorted(EXPERIMENTS)} and 'all'")
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
-    if jobs < 1:
-        raise ValueError(f"--jobs must be >= 1, got {jobs}")
+    jobs = datasets.available_cores() if jobs is None else jobs
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"--jobs must be an integer >= 1, got {jobs!r}")
     if backend == "ray" and not (report_only or plan_only):
         check_ray_address(address)  # before any dataset is collected
     if isinstance(profile, str):
@@ -595,9 +606,10 @@ def run_experiments(
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("names", nargs="+", metavar="NAME", help=f"experiments: {', '.join(EXPERIMENTS)}, or all; "
                    + "; ".join(f"{k}: {e.help}" for k, e in EXPERIMENTS.items()))
-    p.add_argument("--quick", action="store_true", help="the whole sweep on tiny data (6 Husky / 12 dial demos, 2 seeds, 1 epoch, 2 episodes) in a few minutes")
+    p.add_argument("--quick", action="store_true", help=f"the whole sweep on tiny data ({_profile_words(PROFILES['quick'])}) in a few minutes")
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="only these seeds (default: the profile's, 0-4 full, 0 1 quick); a later run with more adds to the same tables")
-    p.add_argument("--jobs", type=int, default=1, help="runs at once (local processes, or the CPUs of a local Ray); results do not depend on it")
+    p.add_argument("--jobs", type=int, default=None, help="runs at once, one core each (local processes, or the CPUs of a local Ray; default: "
+                   "the CPU cores); results do not depend on it")
     p.add_argument("--backend", choices=("local", "ray"), default="local", help="local process pool, or Ray tasks (extra pico_gym[ray])")
     p.add_argument("--address", default=None, help="with --backend ray: a Ray cluster address ('auto' = the running one); default a local Ray")
     p.add_argument("--out", default=None, help="results folder (default results/, results-quick/ with --quick)")

@@ -49,7 +49,7 @@ class Profile:
 
 PROFILES = {
     "full": Profile("full", {HUSKY: 100, DIAL: 1480}, (0, 1, 2, 3, 4), 100),
-    "quick": Profile("quick", {HUSKY: 6, DIAL: 12}, (0, 1), 2,
+    "quick": Profile("quick", {HUSKY: 6, DIAL: 12}, (0, 1), 1,
                      {"epochs": 1, "refit_epochs": 1, "bc_epochs": 1, "patience": 1, "threads": 1}, 1, "results-quick"),
     "demo": Profile("demo", {HUSKY: 100}, (0,), 20, {}, 0, "runs/demo"),
 }

@@ -240,8 +240,24 @@ class PicoModel(nn.Module):
         return self.library_names + self.gap_names
 
     def predict_batch(self, batch) -> PicoOutput:
-        """Outputs on a padded :class:`~trainers.core.data.Batch` (evaluation; PICO reads only the states)."""
-        return self(batch.states, batch.mask)
+        """Outputs on a padded :class:`~trainers.core.data.Batch` (evaluation; PICO reads only the states, and the frozen library's cached actions)."""
+        return self(batch.states, batch.mask, library_actions=batch.cached.get("library_actions"))
+
+    @torch.no_grad()
+    def step_cache(self, states: Sequence[np.ndarray], chunk: int = 65536) -> dict[str, list[np.ndarray]]:
+        """What depends only on the states and never changes in training, per episode: ``{"library_actions": [(T_i, K_lib, A)]}``.
+
+        A frozen library's actions; nothing (``{}``) when the library trains or is empty. Training hands them back
+        through :attr:`~trainers.core.data.Batch.cached` (:func:`~trainers.core.sequence_fit.fit_sequence_model`), so the
+        library runs once per split instead of on every step of every epoch; the numbers equal the live ones to float rounding.
+        """
+        if self.library.num == 0 or any(p.requires_grad for p in self.library.parameters()):
+            return {}
+        flat = np.concatenate([np.asarray(s, np.float32) for s in states]) if len(states) else np.zeros((0, self.state_size), np.float32)
+        x = torch.from_numpy(flat)
+        out = torch.cat([self.library(x[i : i + chunk]) for i in range(0, len(x), chunk)]) if len(x) else x.new_zeros(0, self.library.num, self.action_size)
+        ends = np.cumsum([len(s) for s in states])[:-1]
+        return {"library_actions": np.split(out.numpy(), ends)}
 
     def act(self, x: torch.Tensor, state: torch.Tensor, mode: str, sketch=None):
         """One control step ``(n, F) -> (n, A)``: ``(action, new state, lambda (n, K))``."""
@@ -259,9 +275,14 @@ class PicoModel(nn.Module):
             return h
         return torch.cat([h, h.new_zeros(*h.shape[:-1], self._lags * (self.state_size + 1))], -1)
 
-    def primitive_actions(self, states: torch.Tensor) -> torch.Tensor:
-        """``(..., F) -> (..., K, A)``: library primitives first, then gap primitives."""
-        parts = [m(states) for m in (self.library, self.gap) if m.num > 0]
+    def primitive_actions(self, states: torch.Tensor, library_actions: torch.Tensor | None = None) -> torch.Tensor:
+        """``(..., F) -> (..., K, A)``: library primitives first, then gap primitives.
+
+        ``library_actions`` ``(..., K_lib, A)``: the library's actions on ``states`` when they are known already
+        (:meth:`step_cache`); only the gap primitives then run.
+        """
+        lib = library_actions if library_actions is not None else (self.library(states) if self.library.num > 0 else None)
+        parts = [p for p in (lib, self.gap(states) if self.gap.num > 0 else None) if p is not None]
         return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-2)
 
     def _split_state(self, state: torch.Tensor | None, batch: int) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
@@ -280,7 +301,8 @@ class PicoModel(nn.Module):
         ok = torch.cat([valid.to(states), states.new_ones(states.shape[:2])], 1)
         return seq, ok
 
-    def motion_residuals(self, states: torch.Tensor, prev: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def motion_residuals(self, states: torch.Tensor, prev: torch.Tensor, valid: torch.Tensor,
+                         library_actions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """The metacontroller's evidence ``(B, T, K, E)`` and the primitives' actions ``(B, T, K, A)``.
 
         ``r_t[k] = a~_{t-1} - pi_k(s_{t-1})``: ``a~_{t-1}`` is the action the observed change
@@ -289,11 +311,14 @@ class PicoModel(nn.Module):
         evidence also holds ``r_t[k] - r_{t-1}[k]``: under held DART noise the true
         primitive's residual is the held noise, so its change is about zero. Zero where a
         needed previous step does not exist. ``prev`` ``(B, L, F)`` are the steps before
-        ``states`` (oldest first), ``valid`` ``(B, L)`` says which exist. Causal.
+        ``states`` (oldest first), ``valid`` ``(B, L)`` says which exist. Causal. ``library_actions``: the
+        library's cached actions on ``states`` (:meth:`step_cache`); it then runs only on the ``L`` previous steps.
         """
         L = self._lags
         seq, ok = self._with_previous(states, prev, valid)
-        prim_all = self.primitive_actions(seq)
+        if library_actions is not None:
+            library_actions = torch.cat([self.library(seq[:, :L]), library_actions], 1)
+        prim_all = self.primitive_actions(seq, library_actions)
         before, after = seq[:, :-1], seq[:, 1:]
         ones = before.new_ones(*before.shape[:-1], 1)
         implied = torch.cat([after - before, before, ones], -1) @ self.inverse_dynamics  # step j -> j+1
@@ -306,14 +331,17 @@ class PicoModel(nn.Module):
         change = (r[:, L - 1 :] - r[:, L - 2 : -1]) * both
         return torch.cat([now, change], -1), prim_all[:, L:]
 
-    def forward(self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None) -> PicoOutput:
+    def forward(self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None,
+                library_actions: torch.Tensor | None = None) -> PicoOutput:
+        """``states`` ``(B, T, F)``, ``mask`` ``(B, T)`` (None: all real), ``state`` the carried recurrent state (None: zero);
+        ``library_actions`` ``(B, T, K_lib, A)``: the frozen library's actions on ``states`` if known (:meth:`step_cache`)."""
         meta_states = states if self.meta_inputs is None else states.index_select(-1, self._meta_index)
         residuals = None
         if self.evidence:
             state, prev, valid = self._split_state(state, states.shape[0])
-            residuals, prim = self.motion_residuals(states, prev, valid)
+            residuals, prim = self.motion_residuals(states, prev, valid, library_actions)
         else:
-            prim = self.primitive_actions(states)
+            prim = self.primitive_actions(states, library_actions)
         if self.slots is None:
             meta_in = meta_states if residuals is None else torch.cat([meta_states, residuals.flatten(-2)], -1)
             h, new_state = self.metacontroller(meta_in, mask, state)
@@ -519,7 +547,7 @@ def fit_pico(cfg: PicoConfig, dataset: datasets.DemoDataset | None = None,
 
 def pico_loss(model: PicoModel, batch, state, kind: str = "blend", sigma: float = 0.5) -> tuple[torch.Tensor, torch.Tensor]:
     """PICO's reconstruction loss of one batch (``PicoConfig.loss``: blend, mixture or nll) and the new recurrent state."""
-    out = model(batch.states, batch.mask, state)
+    out = model(batch.states, batch.mask, state, library_actions=batch.cached.get("library_actions"))
     if kind == "mixture":
         return mixture_mse(out.lam, out.primitive_actions, batch.actions, batch.mask), out.state
     if kind == "nll":

@@ -1,0 +1,91 @@
+"""Closed-loop evaluation cost: one env at a time (the code before batching) against the batched rollout and the env's own cost.
+
+For each policy (a run folder or checkpoint of a method that acts) it runs ``--episodes`` episodes
+three ways, in one process, one torch thread:
+
+* ``one env``: ``evaluate_policy`` on a seeded one-env ``DummyVecEnv``, one policy forward per step
+  (how ``evaluate_closed_loop`` ran before it batched);
+* ``batched``: ``trainers.core.policy.evaluate_closed_loop`` with its default ``n_envs``;
+* ``env only``: the same number of ``env.step`` calls (through ``gym.make``'s wrappers and
+  ``StopOnSuccess``) with the scripted expert's actions, untimed expert: what stepping the env costs.
+
+It checks that both evaluations give the same episodes (mean return and length) and prints the
+times and the ratios ``one env / batched`` and ``batched / env only`` (target at most 1.5).
+
+    python benchmarks/rollout.py runs/demo/runs/husky__taco-mlp__s0__*/run runs/demo/runs/husky__husky-closed-loop__s0__*/run
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+import pico_gym
+from trainers.core.policy import PicoPolicy, evaluate_closed_loop, make_env
+
+
+def one_env(policy: PicoPolicy, episodes: int, seed: int) -> tuple[float, float]:
+    """Mean return and mean length of ``episodes`` on a seeded one-env DummyVecEnv (the unbatched evaluation)."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    tm = policy.trained
+    venv = DummyVecEnv([lambda: Monitor(make_env(tm.env_id, tm.env_kwargs))])
+    venv.seed(seed)
+    rewards, lengths = evaluate_policy(policy, venv, n_eval_episodes=episodes, deterministic=True, return_episode_rewards=True, warn=False)
+    venv.close()
+    return float(np.mean(rewards)), float(np.mean(lengths))
+
+
+def env_only(env_id: str, env_kwargs: dict | None, steps: int, seed: int) -> float:
+    """Seconds of ``steps`` env steps (expert actions, the expert's own time not counted)."""
+    env = make_env(env_id, env_kwargs)
+    obs, _ = env.reset(seed=seed)
+    expert = pico_gym.make_expert(env)
+    spent = 0.0
+    for _ in range(steps):
+        action, _ = expert.act(obs)
+        t = time.perf_counter()
+        obs, _, terminated, truncated, _ = env.step(action)
+        spent += time.perf_counter() - t
+        if terminated or truncated:
+            obs, _ = env.reset()
+    env.close()
+    return spent
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("policies", nargs="+", help="run folders or checkpoints of methods that act")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=10000)
+    p.add_argument("--skip-one-env", action="store_true", help="skip the unbatched baseline (its time is the slow part)")
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    print("| policy | success | steps | one env s | batched s | env only s | one env / batched | batched / env only |")
+    print("|---|---|---|---|---|---|---|---|")
+    for path in a.policies:
+        policy = PicoPolicy(path)
+        t = time.perf_counter()
+        r = evaluate_closed_loop(policy, episodes=a.episodes, seed=a.seed)
+        t_batched = time.perf_counter() - t
+        steps = int(round(r["mean_length"] * r["episodes"]))
+        t_env = env_only(policy.trained.env_id, policy.trained.env_kwargs, steps, a.seed)
+        t_one = float("nan")
+        if not a.skip_one_env:
+            t = time.perf_counter()
+            ret, length = one_env(policy, a.episodes, a.seed)
+            t_one = time.perf_counter() - t
+            if not (np.isclose(ret, r["mean_return"]) and np.isclose(length, r["mean_length"])):
+                raise SystemExit(f"{path}: the batched evaluation ran other episodes (return {r['mean_return']} vs {ret}, length {r['mean_length']} vs {length})")
+        name = f"{policy.trained.kind} {policy.trained.env_id.split('/')[-1]}"
+        print(f"| {name} ({path}) | {r['success_rate']:.0%} | {steps} | {t_one:.1f} | {t_batched:.1f} | {t_env:.1f} | {t_one / t_batched:.2f} | "
+              f"{t_batched / t_env:.2f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
