@@ -333,3 +333,27 @@ def test_cli_collect_under_a_disturbance_and_with_the_envs_default_episode_count
     monkeypatch.setattr(datasets, "defaults_for", lambda env_id: {**real(env_id), "episodes": 2})
     assert main(["collect", DIAL, "--out", str(tmp_path / "default.npz")]) == 0
     assert len(datasets.load(tmp_path / "default.npz")) == 2
+
+
+def test_collection_workers_and_sweep_jobs_default_to_the_cores_this_process_may_use(monkeypatch, tmp_path):
+    """available_cores reads the affinity mask; `pico-train collect` without --workers collects with that many workers."""
+    import os
+
+    from pico_gym.datasets import available_cores
+    from trainers import cli
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 2, 5}, raising=False)
+    assert available_cores() == 3
+    seen = {}
+
+    def fake_collect(env_id, **kw):
+        seen.update(kw)
+        raise SystemExit(0)
+
+    monkeypatch.setattr(datasets, "collect", fake_collect)
+    with pytest.raises(SystemExit):
+        cli.main(["collect", "pico_gym/JacoDial-v0", "--episodes", "2", "--out", str(tmp_path / "d.npz")])
+    assert seen["workers"] == 3
+    with pytest.raises(SystemExit):
+        cli.main(["collect", "pico_gym/JacoDial-v0", "--episodes", "2", "--out", str(tmp_path / "d.npz"), "--workers", "1"])
+    assert seen["workers"] == 1

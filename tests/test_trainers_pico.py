@@ -585,3 +585,19 @@ def test_fit_with_the_cached_library_equals_the_fit_without(synthetic, library, 
     assert all(torch.allclose(a[k], b[k], atol=1e-5) for k in a)
     assert s_fast["test"]["action_mse"] == pytest.approx(s_slow["test"]["action_mse"], rel=1e-4)
     assert s_fast["test"]["label_accuracy"] == pytest.approx(s_slow["test"]["label_accuracy"], abs=0.01)
+
+
+def test_every_epoch_records_where_its_time_went(synthetic, library, tmp_path):
+    """metrics.jsonl: each epoch's seconds in batching, loss, backward, optimizer step and validation (trainers.core.loop.PHASES)."""
+    import json
+
+    from trainers.core.loop import PHASES
+
+    fit_pico(pico_cfg(library=str(library), missing=("to_first",), epochs=2, run_dir=str(tmp_path), name="r"), synthetic)
+    records = [json.loads(line) for line in (tmp_path / "r" / "metrics.jsonl").read_text().splitlines()]
+    assert len(records) == 2
+    for rec in records:
+        assert all(isinstance(rec[k], float) and rec[k] >= 0.0 for k in PHASES)
+        assert rec["loss_s"] > 0 and rec["backward_s"] > 0 and rec["step_s"] > 0  # the gap primitive trains
+        training = rec["batch_s"] + rec["loss_s"] + rec["backward_s"] + rec["step_s"]
+        assert training <= rec["epoch_s"] + 1e-6 and training >= 0.5 * rec["epoch_s"]

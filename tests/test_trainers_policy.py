@@ -237,3 +237,69 @@ def test_trace_episode_records_the_policys_primitive_and_the_shadowing_experts_l
     assert set(t["policy"]) <= set(range(10)) and set(t["expert"]) <= set(range(10))
     assert t["disturbed_at"] is None or 0 <= t["disturbed_at"] < len(t["policy"])
     assert t == trace_episode(PicoPolicy(trained), seed=20_000, env_kwargs={"disturbance": "impulse"})  # deterministic
+
+
+def test_scheduled_episodes_start_like_one_seeded_env_and_park_after_their_share():
+    """episode_starts + ScheduledEpisodes: episodes 0-4 of one env seeded once, split over two envs, start from the same
+    states; after its share an env parks (its simulation no longer steps)."""
+    from trainers.core.policy import ScheduledEpisodes, episode_starts, make_env
+
+    env_id = "pico_gym/JacoDial-v0"
+    ref = make_env(env_id)
+    firsts = [ref.reset(seed=7 if i == 0 else None)[0]["observation"] for i in range(5)]
+    ref.close()
+    starts = episode_starts(env_id, 5, seed=7)
+    got = []
+    for share in (starts[:2], starts[2:]):
+        env = ScheduledEpisodes(make_env(env_id), share)
+        for _ in share:
+            got.append(env.reset(seed=123)[0]["observation"])  # the seed is ignored while starts are left
+            env.step(env.action_space.sample())
+        parked_obs, _ = env.reset()
+        t = env.unwrapped.data.time
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        assert env.unwrapped.data.time == t and reward == 0.0 and not (terminated or truncated) and np.array_equal(obs["observation"], parked_obs["observation"])
+        env.close()
+    assert all(np.array_equal(a, b) for a, b in zip(got, firsts))
+    assert not np.array_equal(firsts[0], firsts[1])
+
+
+class RecordingPolicy(PicoPolicy):
+    """Records the first observation of every episode it acts in (``episode_start``)."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.firsts: list[np.ndarray] = []
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        obs = np.atleast_2d(observation["observation"])
+        starts = np.ones(len(obs), bool) if episode_start is None else np.asarray(episode_start, bool)
+        self.firsts += [o.copy() for o, s in zip(obs, starts) if s]
+        return super().predict(observation, state, episode_start, deterministic)
+
+
+@pytest.mark.parametrize("n_envs", [1, 2, 5])
+def test_batched_closed_loop_evaluation_runs_the_episodes_of_one_seeded_env(real_policy, n_envs):
+    """Whatever n_envs, evaluate_closed_loop runs the episodes a seeded one-env DummyVecEnv runs (how it ran unbatched):
+    the same first observations, returns and lengths."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from trainers.core.policy import evaluate_closed_loop, make_env
+
+    tm = real_policy
+    short = {"max_episode_steps": 50}
+    venv = DummyVecEnv([lambda: Monitor(make_env(tm.env_id, {**(tm.env_kwargs or {}), **short}))])
+    venv.seed(3)
+    ref = RecordingPolicy(tm)
+    rewards, lengths = evaluate_policy(ref, venv, n_eval_episodes=5, return_episode_rewards=True, warn=False)
+    venv.close()
+    batched = RecordingPolicy(tm)
+    r = evaluate_closed_loop(batched, episodes=5, n_envs=n_envs, seed=3, env_kwargs=short)
+    assert r["episodes"] == 5 and r["mean_length"] == np.mean(lengths)
+    assert r["mean_return"] == pytest.approx(float(np.mean(rewards)), abs=1e-9)
+    # the reference's 5 episodes all ran (in another order); the only other first observations are those of the envs parked
+    # after their share (the reset after their last episode: evaluate_policy keeps their episode_start set), one per env at most
+    got = {tuple(o) for o in batched.firsts}
+    assert len(ref.firsts) == 5 and {tuple(o) for o in ref.firsts} <= got and len(got) <= 5 + n_envs - 1

@@ -124,7 +124,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
     )
     with _dataset_output(args, args.env_id):
         ds = datasets.collect(
-            args.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers, only_success=not args.keep_failures, progress=True,
+            args.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=_cores(args.workers), only_success=not args.keep_failures, progress=True,
             env_kwargs=env_kwargs,
         )
         return _write_dataset(ds, args)
@@ -161,6 +161,13 @@ def _write_dataset(ds, args: argparse.Namespace) -> int:
         raise OutputError(f"{failure}; keeping the data in {keep} failed too ({exc}): the {len(ds)} episodes are lost") from None
     move = f"move it into place with: mv {keep} {args.out}" if args.format == "npz" else "export it with pico_gym.datasets.minari_export.export_minari"
     raise OutputError(f"{failure}; the {len(ds)} episodes are kept in {keep} ({move})")
+
+
+def _cores(n: int | None) -> int:
+    """``--jobs`` / ``--workers``: the number given, or by default one per CPU core (:func:`pico_gym.datasets.available_cores`)."""
+    from pico_gym.datasets import available_cores
+
+    return available_cores() if n is None else n
 
 
 def _one_thread() -> None:
@@ -444,7 +451,7 @@ def cmd_dart(args: argparse.Namespace) -> int:
         print(f"DART covariance from {args.checkpoint} on {data_path} [{args.split}]: trace {np.trace(cov):.5g}, "
               f"per-dim std {np.sqrt(np.diag(cov)).round(4).tolist()}")
         noise = datasets.DartNoise(hold_steps=hold, covariance=tuple(tuple(float(v) for v in row) for row in cov))
-        ds = datasets.collect(dataset.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=args.workers,
+        ds = datasets.collect(dataset.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=_cores(args.workers),
                               env_kwargs=dataset.metadata.get("env_kwargs"), progress=True)
         return _write_dataset(ds, args)
 
@@ -546,7 +553,7 @@ def cmd_dagger_rounds(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from trainers.demo import run_demo
 
-    r = run_demo(episodes=args.episodes, epochs=args.epochs, rollouts=args.rollouts, jobs=args.jobs, out=args.out, seed=args.seed,
+    r = run_demo(episodes=args.episodes, epochs=args.epochs, rollouts=args.rollouts, jobs=_cores(args.jobs), out=args.out, seed=args.seed,
                  progress=not args.no_progress)
     return 1 if r["failed"] else 0
 

@@ -22,7 +22,7 @@ from trainers.experiments.specs import PROFILES
 __all__ = ["run_demo"]
 
 
-def run_demo(episodes: int | None = None, epochs: int | None = None, rollouts: int | None = None, jobs: int | None = None, out: str | None = None,
+def run_demo(episodes: int | None = None, epochs: int | None = None, rollouts: int | None = None, jobs: int = 1, out: str | None = None,
              seed: int = 0, progress: bool = True) -> dict:
     """Run the ``demo`` experiment (defaults: the ``demo`` profile) and print its report; returns the runner's result."""
     base = PROFILES["demo"]
@@ -53,7 +53,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", default=None, help=f"folder for the dataset, runs and report (default {PROFILES['demo'].out})")
     p.add_argument("--seed", type=int, default=0, help="seed (and train/test split)")
     a = p.parse_args(argv)
-    run_demo(a.episodes, a.epochs, a.rollouts, a.jobs, a.out, a.seed)
+    from pico_gym.datasets import available_cores
+
+    run_demo(a.episodes, a.epochs, a.rollouts, available_cores() if a.jobs is None else a.jobs, a.out, a.seed)
 
 
 if __name__ == "__main__":

@@ -214,7 +214,7 @@ def collect(
     episodes: int | None = None,
     seed: int = 0,
     noise: DartNoise | None = None,
-    workers: int | None = None,
+    workers: int = 1,
     env_kwargs: dict | None = None,
     only_success: bool = True,
     splits: dict[str, float] | None = None,
@@ -229,7 +229,8 @@ def collect(
         episodes: number of demos to keep (default: the env's paper default, see ``DEFAULTS``).
         seed: collection seed; attempt ``i`` resets the env with ``episode_seed(seed, i)``.
         noise: DART noise (default: the env's default).
-        workers: worker processes (default :func:`available_cores`, at most ``episodes``; the result does not depend on it).
+        workers: worker processes (the result does not depend on it; ``pico-train collect`` uses :func:`available_cores`).
+            More than one spawns processes, so a script that calls this needs an ``if __name__ == "__main__":`` guard.
         env_kwargs: keyword arguments for ``gym.make``.
         only_success: keep only successful demos (failures are counted in the metadata).
         splits: named split fractions, seeded by ``seed`` (default 80/20 or the env's default).
@@ -248,7 +249,6 @@ def collect(
     env_kwargs = dict(env_kwargs or {})
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    workers = min(available_cores(), episodes) if workers is None else workers
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     max_attempts = 2 * episodes + 20 if max_attempts is None else int(max_attempts)

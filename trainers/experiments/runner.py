@@ -475,7 +475,7 @@ def run_experiments(
     profile: "str | Profile" = "full",
     out: str | Path | None = None,
     data_dir: str | Path | None = None,
-    jobs: int | None = None,
+    jobs: int = 1,
     backend: str = "local",
     address: str | None = None,
     progress: bool = True,
@@ -491,7 +491,8 @@ def run_experiments(
 
     ``only``: shell patterns on the runs' names in the tables (``dial/pico/*``, ``taco-*/s0``); only the matching runs and
     their inputs run, and the tables show every run complete so far. ``jobs``: runs at once, one torch thread each
-    (default: the CPU cores, :func:`pico_gym.datasets.available_cores`). ``plan_only``: run nothing and write no
+    (more than one spawns processes: a script calling this needs an ``if __name__ == "__main__":`` guard; the CLI's
+    ``--jobs`` defaults to the CPU cores). ``plan_only``: run nothing and write no
     table; print (and return as ``"plan"``) what is left to run, with run times estimated from the store (:func:`plan`),
     and with ``docs`` write it there between ``<!-- experiment plan -->`` markers. ``recorded``: rows in the committed
     ``OUT/*/runs.json`` (:func:`recorded_results`) count as complete (reported from there, not run again).
@@ -502,7 +503,6 @@ def run_experiments(
             raise KeyError(f"unknown experiment {n!r}; experiments are {sorted(EXPERIMENTS)} and 'all'")
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
-    jobs = datasets.available_cores() if jobs is None else jobs
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"--jobs must be an integer >= 1, got {jobs!r}")
     if backend == "ray" and not (report_only or plan_only):
@@ -625,7 +625,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
-    r = run_experiments(args.names, "quick" if args.quick else "full", args.out, args.data_dir, args.jobs, args.backend, args.address, not args.no_progress, args.docs,
+    jobs = datasets.available_cores() if args.jobs is None else args.jobs
+    r = run_experiments(args.names, "quick" if args.quick else "full", args.out, args.data_dir, jobs, args.backend, args.address, not args.no_progress, args.docs,
                         seeds=args.seeds, report_only=args.report_only, only=args.only, plan_only=args.plan, recorded=args.recorded,
                         command="pico-train experiment " + " ".join(a for a in (sys.argv[2:] if sys.argv[1:2] == ["experiment"] else args.names) if a not in ("--report-only", "--plan", "--recorded")))
     for text in r["tables"].values():
