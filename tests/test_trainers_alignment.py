@@ -276,3 +276,39 @@ def test_infinite_and_nan_padding_is_ignored():
     assert torch.equal(ll, taco_log_likelihood(action_logp, stop_logits, LENGTHS, SKETCH))
     for g in torch.autograd.grad(ll.sum(), weird):
         assert torch.isfinite(g).all() and (g[pad] == 0).all()
+
+
+def test_forward_backward_gradients_equal_autograd_through_the_recursion():
+    """The custom backward (posteriors by forward-backward, in float64) against autograd through the forward recursion on
+    TACO-like scores of long episodes: in float64 the same value and gradients to 1e-9; a float32 input gets the
+    float32 value of today's recursion to 1e-6 and gradients within 1e-6 of the float64 ones."""
+    from trainers.core import alignment
+
+    g = torch.Generator().manual_seed(3)
+    B, T, L = 4, 300, 4
+    lengths, sketch = torch.tensor([300, 211, 97, 4]), torch.tensor([4, 3, 4, 2])
+    em64 = (-20 * torch.rand(B, T, L, generator=g, dtype=torch.float64))
+    stop64 = 3 * torch.randn(B, T, L, generator=g, dtype=torch.float64)
+    weights = torch.linspace(0.5, 2.0, B, dtype=torch.float64)
+
+    def value_and_grads(em, stop, custom: bool):
+        em, stop = em.clone().requires_grad_(True), stop.clone().requires_grad_(True)
+        stay, advance = torch.nn.functional.logsigmoid(-stop), torch.nn.functional.logsigmoid(stop)
+        if custom:
+            v = monotonic_log_likelihood(em, stay, advance, lengths, sketch)
+        else:
+            alpha, _ = alignment._forward(*alignment._masked_scores(em, stay, advance, lengths, sketch), lengths, sketch, viterbi=False)
+            v = alpha.gather(1, (sketch - 1)[:, None]).squeeze(1)
+        return v, torch.autograd.grad((v * weights.to(v.dtype)).sum(), (em, stop))
+
+    ref_v, ref_g = value_and_grads(em64, stop64, custom=False)
+    v, grads = value_and_grads(em64, stop64, custom=True)
+    torch.testing.assert_close(v, ref_v, rtol=1e-12, atol=0)
+    for a, b in zip(grads, ref_g):
+        torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-12)
+    v32, grads32 = value_and_grads(em64.float(), stop64.float(), custom=True)
+    old32, _ = value_and_grads(em64.float(), stop64.float(), custom=False)
+    assert v32.dtype == torch.float32 and all(x.dtype == torch.float32 for x in grads32)
+    torch.testing.assert_close(v32, old32, rtol=1e-6, atol=0)
+    for a, b in zip(grads32, ref_g):
+        torch.testing.assert_close(a.double(), b, rtol=1e-6, atol=1e-6)

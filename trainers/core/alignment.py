@@ -20,6 +20,11 @@ Conventions shared by every function here:
   (huge, infinite or NaN), never change a result and get exactly zero gradient.
 
 TACO (trainers.methods.taco) and no-blank CTC (trainers.methods.ctc) are thin wrappers.
+
+The log-likelihood's gradient is computed by forward-backward, not by autograd through the
+recursion (:class:`_MonotoneLogZ`): the forward pass runs without recording a graph, and the
+backward pass returns the posteriors (the gradient of log Z with respect to each emission is its
+posterior marginal; with respect to each stay / advance score, the posterior of that transition).
 """
 
 from __future__ import annotations
@@ -89,12 +94,13 @@ def _masked_scores(emission, stay, advance, lengths, sketch_lengths):
     return emission, stay, advance
 
 
-def _forward(emission, stay, advance, lengths, sketch_lengths, viterbi: bool):
+def _forward(emission, stay, advance, lengths, sketch_lengths, viterbi: bool, keep: bool = False):
     """Forward recursion over masked ``(B, T, L)`` scores.
 
     Returns ``alpha`` ``(B, L)`` at each element's last real step (log-sum or max of path
     scores ending in each position) and, for Viterbi, the per-step choices: a list over
-    ``t = 1 .. T-1`` of bool ``(B, L)``, True where the best way into ``(t, l)`` advanced.
+    ``t = 1 .. T-1`` of bool ``(B, L)``, True where the best way into ``(t, l)`` advanced;
+    with ``keep`` (log-sum only), instead the messages after every step, ``(T, B, L)``.
     """
     B, T, L = emission.shape
     neg = _neg(emission.dtype)
@@ -102,7 +108,7 @@ def _forward(emission, stay, advance, lengths, sketch_lengths, viterbi: bool):
     real_pos = pos[None, :] < sketch_lengths[:, None]
     alpha = torch.where(pos[None, :] == 0, emission[:, 0], neg)
     neg_column = emission.new_full((B, 1), neg)
-    choices = []
+    choices = [alpha] if keep else []
     for t in range(1, T):
         same = alpha + stay[:, t]
         moved = torch.cat([neg_column, (alpha + advance[:, t])[:, :-1]], dim=1)
@@ -114,7 +120,72 @@ def _forward(emission, stay, advance, lengths, sketch_lengths, viterbi: bool):
         # Positions beyond step t or the sketch are unreachable: pin them to exactly `neg`.
         new = torch.where(real_pos & (pos[None, :] <= t), emission[:, t] + into, neg)
         alpha = torch.where((t < lengths)[:, None], new, alpha)
-    return alpha, choices
+        if keep:
+            choices.append(alpha)
+    return alpha, (torch.stack(choices) if keep else choices)
+
+
+def _backward_messages(alphas, emission, stay, advance, lengths, sketch_lengths, logz):
+    """The gradients of ``logz`` (B,) with respect to the masked ``emission``, ``stay`` and ``advance`` (each ``(B, T, L)``).
+
+    ``alphas``: ``(T, B, L)``, the forward messages after each step (frozen past an element's last step).
+    Beta recursion from each element's last real step: ``beta_{t-1}[l] = logaddexp(stay[t, l] + e[t, l] + beta_t[l],
+    advance[t, l] + e[t, l + 1] + beta_t[l + 1])``; posteriors ``exp(alpha + beta - logz)``. Unreachable states hold
+    ``_neg`` (finite), so their posteriors are exactly 0; steps past an element's length are masked to 0.
+    """
+    B, T, L = emission.shape
+    neg = _neg(emission.dtype)
+    pos = torch.arange(L, device=emission.device)
+    terminal = torch.where(pos[None, :] == (sketch_lengths - 1)[:, None], emission.new_zeros(()), emission.new_full((), neg))
+    neg_column = emission.new_full((B, 1), neg)
+    step = torch.arange(T, device=emission.device)[:, None]
+    real = (step < lengths[None, :])[:, :, None]  # (T, B, 1)
+    at_end = (step >= (lengths - 1)[None, :])[:, :, None]  # at or past an element's last real step: beta is the end condition
+    em = emission.transpose(0, 1)  # (T, B, L), as the messages
+    stay_em = stay.transpose(0, 1) + em  # staying into (t, l) and emitting there
+    advance_em = advance.transpose(0, 1) + torch.cat([em[:, :, 1:], em.new_full((T, B, 1), neg)], dim=2)  # advancing from l into l + 1
+    betas = torch.empty_like(alphas)
+    beta = terminal
+    for t in range(T - 1, -1, -1):
+        beta = torch.where(at_end[t], terminal, beta)
+        betas[t] = beta
+        if t:
+            moved = torch.cat([beta[:, 1:], neg_column], dim=1)
+            beta = torch.where(real[t], torch.logaddexp(stay_em[t] + beta, advance_em[t] + moved), beta)
+    lz = logz[None, :, None]
+    g_em = torch.where(real, torch.exp(alphas + betas - lz), 0.0)
+    moved = torch.cat([betas[1:, :, 1:], betas.new_full((T - 1, B, 1), neg)], dim=2)
+    g_stay, g_adv = torch.zeros_like(g_em), torch.zeros_like(g_em)
+    g_stay[1:] = torch.where(real[1:], torch.exp(alphas[:-1] + stay_em[1:] + betas[1:] - lz), 0.0)
+    g_adv[1:] = torch.where(real[1:], torch.exp(alphas[:-1] + advance_em[1:] + moved - lz), 0.0)
+    return tuple(g.transpose(0, 1) for g in (g_em, g_stay, g_adv))
+
+
+class _MonotoneLogZ(torch.autograd.Function):
+    """log Z of masked scores: forward recursion without a graph, gradients by forward-backward (:func:`_backward_messages`).
+
+    Both passes run in float64 (the result is cast back to the input's dtype): a posterior ``exp(alpha + beta - log Z)``
+    subtracts messages of the size of the whole episode's log-likelihood, whose float32 rounding (thousands of nats on
+    a long Husky demo) would cost the gradient its leading digits; autograd through the recursion does not meet that
+    because it multiplies local softmax weights, and in float64 the posteriors match it to float32 precision.
+    """
+
+    @staticmethod
+    def forward(ctx, emission, stay, advance, lengths, sketch_lengths):
+        work = [x.double() for x in (emission, stay, advance)]
+        alpha, alphas = _forward(*work, lengths, sketch_lengths, viterbi=False, keep=True)
+        logz = alpha.gather(1, (sketch_lengths - 1)[:, None]).squeeze(1)
+        ctx.save_for_backward(*work, lengths, sketch_lengths, alphas, logz)
+        ctx.dtypes = (emission.dtype, stay.dtype, advance.dtype)
+        return logz.to(emission.dtype)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_logz):
+        emission, stay, advance, lengths, sketch_lengths, alphas, logz = ctx.saved_tensors
+        grads = _backward_messages(alphas, emission, stay, advance, lengths, sketch_lengths, logz)
+        scale = grad_logz.double()[:, None, None]
+        return (*((g * scale).to(dt) for g, dt in zip(grads, ctx.dtypes)), None, None)
 
 
 def monotonic_log_likelihood(
@@ -133,8 +204,10 @@ def monotonic_log_likelihood(
     """
     lengths, sketch_lengths = _validate(emission, stay, advance, lengths, sketch_lengths)
     scores = _masked_scores(emission, stay, advance, lengths, sketch_lengths)
-    alpha, _ = _forward(*scores, lengths, sketch_lengths, viterbi=False)
-    return alpha.gather(1, (sketch_lengths - 1)[:, None]).squeeze(1)
+    if not torch.is_grad_enabled() or not any(x.requires_grad for x in scores):
+        alpha, _ = _forward(*scores, lengths, sketch_lengths, viterbi=False)
+        return alpha.gather(1, (sketch_lengths - 1)[:, None]).squeeze(1)
+    return _MonotoneLogZ.apply(*scores, lengths, sketch_lengths)
 
 
 @torch.no_grad()
