@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import tempfile
 import time
 from pathlib import Path
@@ -33,12 +34,13 @@ from torch.utils.flop_counter import FlopCounterMode
 from pico_gym import datasets
 from pico_gym.datasets.collect import collect
 from trainers.core import alignment
-from trainers.core.loop import PHASES
 from trainers.core.registry import METHODS
 from trainers.methods import ctc, library, taco
 from trainers.core import sequence_fit
 
 HUSKY, DIAL = "pico_gym/HuskyUR5ReachGraspLift-v0", "pico_gym/JacoDial-v0"
+#: trainers.core.loop.PHASES (spelled out: benchmarks/old_vs_new.py runs this script on older code, whose epochs record only epoch_s)
+PHASES = ("batch_s", "loss_s", "backward_s", "step_s", "val_s")
 
 
 def matmul_flops_per_s(n: int = 1024, repeats: int = 20) -> float:
@@ -134,11 +136,12 @@ def profile(name: str, spec, cfg, dataset, rate: float) -> dict:
     finally:
         probe.remove()
     hist = summary["history"]
-    per_epoch = {k: float(np.mean([h[k] for h in hist])) for k in PHASES}
+    per_epoch = {k: float(np.mean([h.get(k, np.nan) for h in hist])) for k in PHASES}
+    per_epoch["epoch_s"] = float(np.mean([h["epoch_s"] for h in hist]))
     epoch_steps = float(np.mean([h["steps_per_s"] * h["epoch_s"] for h in hist]))
     align = align_forward * ratio / max(len(hist), 1)
     limit = flops / max(steps, 1) * epoch_steps / rate
-    compute = per_epoch["loss_s"] + per_epoch["backward_s"] + per_epoch["step_s"]
+    compute = per_epoch["epoch_s"] - (0.0 if np.isnan(per_epoch["batch_s"]) else per_epoch["batch_s"])
     return {"method": name, **per_epoch, "align_s": align, "limit_s": limit, "x_limit": compute / max(limit, 1e-12),
             "steps": epoch_steps, "flops_per_step": flops / max(steps, 1), "fit_s": wall, "epochs": len(hist), "trained": trained_out}
 
@@ -159,7 +162,9 @@ def main(argv=None) -> None:
     p.add_argument("--epochs", type=int, default=2, help="epochs per fit (phases are averaged over them)")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     p.add_argument("--envs", nargs="+", default=["husky", "dial"], choices=["husky", "dial"])
+    p.add_argument("--json", default=None, help="also write the rows to this JSON file")
     a = p.parse_args(argv)
+    rows = []
     torch.set_num_threads(1)
     rate = matmul_flops_per_s()
     print(f"1024x1024 float32 matmul, 1 thread: {rate / 1e9:.1f} GFLOP/s\n")
@@ -169,8 +174,8 @@ def main(argv=None) -> None:
             env_id, given, n = (HUSKY, a.husky, a.husky_episodes) if env == "husky" else (DIAL, a.dial, a.dial_episodes)
             ds = datasets.load_any(given) if given else default_data(env_id, n, tmp)
             print(f"## {env_id}: {len(ds.episodes)} demos, {sum(len(e.actions) for e in ds.episodes)} steps; {a.epochs} epochs a fit\n")
-            print("| method | batch s | loss s | backward s | step s | val s | align s | limit s | x limit | FLOP/step | fit s |")
-            print("|---|---|---|---|---|---|---|---|---|---|---|")
+            print("| method | epoch s | batch s | loss s | backward s | step s | val s | align s | limit s | x limit | FLOP/step | fit s |")
+            print("|---|---|---|---|---|---|---|---|---|---|---|---|")
             lib_path = tmp / f"{env}_library.pt"
             order = ["library"] + [m for m in a.methods if m != "library"]
             for name in order:
@@ -186,9 +191,12 @@ def main(argv=None) -> None:
                     r["trained"].save(lib_path)
                     if "library" not in a.methods:
                         continue
-                print(f"| {name} | {r['batch_s']:.2f} | {r['loss_s']:.2f} | {r['backward_s']:.2f} | {r['step_s']:.2f} | {r['val_s']:.2f} | "
+                rows.append({"env": env, **{k: v for k, v in r.items() if k != "trained"}})
+                print(f"| {name} | {r['epoch_s']:.2f} | {r['batch_s']:.2f} | {r['loss_s']:.2f} | {r['backward_s']:.2f} | {r['step_s']:.2f} | {r['val_s']:.2f} | "
                       f"{r['align_s']:.2f} | {r['limit_s']:.3f} | {r['x_limit']:.0f} | {r['flops_per_step'] / 1e6:.2f} M | {r['fit_s']:.1f} |", flush=True)
             print()
+    if a.json:
+        Path(a.json).write_text(json.dumps({"matmul_flops_per_s": rate, "rows": rows}, indent=1))
 
 
 if __name__ == "__main__":

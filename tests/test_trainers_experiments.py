@@ -460,3 +460,37 @@ def test_a_dataset_collected_under_other_env_options_is_refused(tmp_path):
 def test_the_closed_loop_figures_bar_labels_tell_every_policy_apart():
     labels = [label for _, _, label in POLICY_NAMES] + [_recovery_label(*x) for under in RECOVERY_DEMOS.values() for x in under]
     assert len(set(labels)) == len(labels) == 8 and "PICO grip, drop demos 50%" in labels
+
+
+def test_a_sweeps_device_reaches_its_training_jobs_and_is_recorded_not_hashed(tmp_path):
+    """run_job(device=...) trains there (the run's config says it; the result records the resolved device); the job id is the
+    same whatever the device, so a store filled on one device is complete on another."""
+    data = tmp_path / "syn.npz"
+    datasets.save(two_primitive_dataset(6), data)
+    job = _fit_job(data, epochs=1)
+    assert job.id == _fit_job(data, epochs=1).id
+    r = run_job(job, tmp_path / "store", device="auto")  # the CPU here: torch sees no GPU
+    assert r["device"] == "cpu"
+    config = json.loads((tmp_path / "store" / job.id / "run" / "config.json").read_text())
+    assert config["device"] == "auto"
+
+
+def test_device_names_resolve_or_fail_before_any_work(monkeypatch):
+    import torch
+
+    from trainers.core.config import ConfigError
+    from trainers.core.loop import RESUME_MAY_CHANGE, resolve_device
+
+    assert resolve_device("cpu") == torch.device("cpu") and "device" in RESUME_MAY_CHANGE
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert resolve_device("auto") == torch.device("cpu")
+    with pytest.raises(ConfigError, match="torch sees 0 CUDA GPU"):
+        resolve_device("cuda")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 2)
+    assert resolve_device("auto") == torch.device("cuda") and resolve_device("cuda:1") == torch.device("cuda:1")
+    with pytest.raises(ConfigError, match="--device cuda:2: torch sees 2 CUDA GPU"):
+        resolve_device("cuda:2")
+    for bad in ("mps", "gpu", "cuda:x", 0):
+        with pytest.raises(ConfigError, match="--device must be one of auto, cpu, cuda or cuda:N"):
+            resolve_device(bad)

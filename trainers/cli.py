@@ -363,9 +363,11 @@ def _write_json(path: str, data: Any) -> None:
 def cmd_eval(args: argparse.Namespace) -> int:
     from trainers.core.data import make_splits
     from trainers.core.evaluation import evaluate, format_report
+    from trainers.core.loop import resolve_device
 
     _at_least(args, 0, "split_seed", "tolerance")
     _check_json_output(args)
+    device = resolve_device(args.device)
     tm = _load_trained(args)
     if tm.kind == "library":
         raise ValueError(f"{args.checkpoint} is a primitive library (pretrain), it has no metacontroller; evaluate a `fit` checkpoint")
@@ -375,6 +377,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise ValueError(f"dataset has no split {args.split!r}; splits are {sorted(splits)}")
     if len(splits[args.split]) == 0:
         raise ValueError(f"split {args.split!r} of {data_path} is empty")
+    tm.model.to(device)
     m = evaluate(tm, [dataset.episodes[i] for i in splits[args.split]], tolerance=args.tolerance, label_names=dataset.primitive_names)
     print(f"checkpoint: {args.checkpoint} ({tm.kind}, {'causal' if getattr(tm.model, 'causal', False) else 'offline'}), data: {data_path} [{args.split}]")
     print(format_report(m))
@@ -408,7 +411,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     tm = _load_trained(args)
     _require_policy(tm, args)
     env_kwargs = _disturbance_kwargs(tm.env_id, args.disturbance)
-    policy = PicoPolicy(tm, mode=args.mode)
+    policy = PicoPolicy(tm, mode=args.mode, device=args.device)
     try:
         r = evaluate_closed_loop(policy, episodes=args.episodes, n_envs=args.n_envs, seed=args.seed, stop_on_success=args.stop_on_success,
                                  env_kwargs=env_kwargs)
@@ -682,12 +685,14 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     c.add_argument("--split", default="test", help="dataset split to evaluate")
     c.add_argument("--split-seed", type=int, default=None, help="with --data: re-split with this seed (default: the stored split)")
     c.add_argument("--tolerance", type=int, default=5, help="boundary F1 tolerance in steps")
+    c.add_argument("--device", default="auto", help="where the model runs over the demos: auto (a CUDA GPU when torch sees one), cpu, cuda or cuda:N")
     c.add_argument("--json", default=None, help="also write the metrics to this JSON file")
     c.set_defaults(func=cmd_eval)
 
     c = sub.add_parser("rollout", help="closed-loop evaluate_policy on the checkpoint's env", formatter_class=fmt)
     c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
     c.add_argument("--episodes", type=int, default=100, help="evaluation episodes")
+    c.add_argument("--device", default="cpu", help="where the policy runs: cpu (fastest for a few envs), auto, cuda or cuda:N")
     c.add_argument("--n-envs", type=int, default=None, help="envs stepped together, one batched policy forward per step "
                    "(default: 20, at most --episodes); the episodes do not depend on it")
     c.add_argument("--mode", default=None, help="the model's policy mode; PICO: blend primitives by lambda, or execute the argmax primitive (default: the model's for the env: PICO argmax on the dial, blend elsewhere)")

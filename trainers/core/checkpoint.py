@@ -197,7 +197,7 @@ class TrainedModel:
             "config": json.dumps(self.config, sort_keys=True),
             "model": json.dumps(self.model_kwargs, sort_keys=True),
             "meta": json.dumps(self.meta(), sort_keys=True),
-            "state_dict": {k: v.detach().clone() for k, v in self.model.state_dict().items()},
+            "state_dict": {k: v.detach().to("cpu", copy=True) for k, v in self.model.state_dict().items()},  # loads on any machine
         }
         if train_state is not None:
             p["train_state"] = train_state

@@ -441,6 +441,15 @@ class Batch:
     cached: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)
     """:attr:`SequenceData.cached` padded like the states: ``(B, T, ...)``, zero on padded steps"""
 
+    def to(self, device: torch.device | str) -> "Batch":
+        """This batch with every tensor on ``device`` (itself when they are there already)."""
+        if self.states.device == torch.device(device):
+            return self
+        move = lambda t: None if t is None else t.to(device, non_blocking=True)  # noqa: E731
+        return dataclasses.replace(self, states=move(self.states), actions=move(self.actions), labels=move(self.labels), mask=move(self.mask),
+                                   lengths=move(self.lengths), sketch=move(self.sketch), sketch_lengths=move(self.sketch_lengths),
+                                   cached={k: move(v) for k, v in self.cached.items()})
+
 
 def pad_batch(data: SequenceData, idx: Sequence[int], start: int = 0, stop: int | None = None) -> Batch:
     """Pad episodes ``idx`` (steps ``start:stop``) into one :class:`Batch`; padded steps have mask 0."""
@@ -480,8 +489,11 @@ class StepBatch:
 
     def __init__(self, s, a, y):
         self.states, self.actions, self.labels = s, a, y
-        self.mask = torch.ones(len(y), dtype=torch.bool)
+        self.mask = torch.ones(len(y), dtype=torch.bool, device=y.device)
         self.carry = False
+
+    def to(self, device: torch.device | str) -> "StepBatch":
+        return self if self.states.device == torch.device(device) else StepBatch(self.states.to(device), self.actions.to(device), self.labels.to(device))
 
 
 def step_batches(S: torch.Tensor, A: torch.Tensor, Y: torch.Tensor, batch_size: int, rng: np.random.Generator) -> Iterator[StepBatch]:

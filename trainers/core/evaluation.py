@@ -21,6 +21,7 @@ from pico_gym.datasets import Episode
 from trainers.core import metrics
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import SequenceData, pad_batch, sequence_data
+from trainers.core.loop import model_device
 
 __all__ = ["LABEL_METRICS", "evaluate", "label_mapping", "predict_episodes", "predict_sequences"]
 
@@ -38,18 +39,21 @@ def predict_sequences(model: torch.nn.Module, data: SequenceData, batch_size: in
     ``primitive_actions``.
     """
     model.eval()
+    device = model_device(model)  # the batches go where the model is (the CPU, or the GPU during training)
     order = np.argsort([len(s) for s in data.states], kind="stable")  # similar lengths together: less padding
     results: dict[int, dict[str, np.ndarray]] = {}
     for i in range(0, len(order), batch_size):
         idx = [int(j) for j in order[i : i + batch_size]]
         b = pad_batch(data, idx)
-        o = model.predict_batch(b)
+        o = model.predict_batch(b.to(device))
+        action = o.action.cpu().numpy()
+        lam, prim = (o.lam.cpu().numpy(), o.primitive_actions.cpu().numpy()) if hasattr(o, "lam") else (None, None)
         for r, j in enumerate(idx):
             n = int(b.lengths[r])
-            d = {"action": o.action[r, :n].numpy()}
-            if hasattr(o, "lam"):
-                d["lam"] = o.lam[r, :n].numpy()
-                d["primitive_actions"] = o.primitive_actions[r, :n].numpy()
+            d = {"action": action[r, :n]}
+            if lam is not None:
+                d["lam"] = lam[r, :n]
+                d["primitive_actions"] = prim[r, :n]
             results[j] = d
     return [results[j] for j in range(len(data))]
 

@@ -53,7 +53,7 @@ from trainers.core.checkpoint import CheckpointError, TrainedModel, load_checkpo
 from trainers.core.config import ConfigError, config_to_dict
 from trainers.core.data import default_feature_set, make_splits, resolve_features
 
-__all__ = ["PHASES", "RESUME_MAY_CHANGE", "TrainConfig", "Run", "filter_by_noise", "holding", "masked_mse", "run_name", "seeded_setup", "window_defaults", "seed_everything", "train_loop", "split_train_val"]
+__all__ = ["DEVICES", "PHASES", "RESUME_MAY_CHANGE", "model_device", "resolve_device", "TrainConfig", "Run", "filter_by_noise", "holding", "masked_mse", "run_name", "seeded_setup", "window_defaults", "seed_everything", "train_loop", "split_train_val"]
 
 #: where an epoch's time goes, in each metrics.jsonl record (seconds): getting the batches, the loss (the model's forward
 #: and the method's loss, alignment included), backward, gradient clipping + optimizer step, validation
@@ -61,7 +61,10 @@ __all__ = ["PHASES", "RESUME_MAY_CHANGE", "TrainConfig", "Run", "filter_by_noise
 PHASES = ("batch_s", "loss_s", "backward_s", "step_s", "val_s")
 
 #: config keys a resumed run may change (``epochs`` only upwards, ``data`` only to a file of the same content)
-RESUME_MAY_CHANGE = ("resume", "progress", "threads", "run_dir", "data", "minari_root", "epochs")
+RESUME_MAY_CHANGE = ("resume", "progress", "threads", "device", "run_dir", "data", "minari_root", "epochs")
+
+#: what ``--device`` accepts (``cuda:N`` too); ``auto`` = the first CUDA GPU torch sees, else the CPU
+DEVICES = ("auto", "cpu", "cuda")
 
 
 @dataclasses.dataclass
@@ -108,6 +111,8 @@ class TrainConfig:
     """show a progress bar"""
     threads: int = 1
     """torch CPU threads"""
+    device: str = "auto"
+    """where training runs: auto (a CUDA GPU when torch sees one, else the CPU), cpu, cuda or cuda:N; checkpoints are saved on the CPU and load anywhere"""
 
     def __post_init__(self):
         """Refuse values that would train garbage or fail late (the message names the option and the valid range)."""
@@ -144,6 +149,32 @@ class TrainConfig:
             raise bad("val_fraction", "in [0, 1) (the fraction of training demos held out for validation)")
         if self.resume and not self.name:
             raise ConfigError("--resume needs the --name of the run folder to continue")
+        resolve_device(self.device)  # an unknown name, or a GPU torch does not see, fails here, before any work
+
+
+def resolve_device(name: str) -> torch.device:
+    """The torch device of a ``--device`` value (:data:`DEVICES`, or ``cuda:N``); a GPU torch does not see is a ConfigError.
+
+    MPS is not offered: TACO's and CTC's alignment runs in float64, which MPS lacks.
+    """
+    if not isinstance(name, str) or not (name in DEVICES or (name.startswith("cuda:") and name[5:].isdigit())):
+        raise ConfigError(f"--device must be one of {', '.join(DEVICES)} or cuda:N, got {name!r}")
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda"):
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        index = int(name[5:]) if ":" in name else 0
+        if index >= count:
+            raise ConfigError(f"--device {name}: torch sees {count} CUDA GPU(s) (torch {torch.__version__}, "
+                              f"CUDA build {torch.version.cuda or 'none'}); use --device cpu or auto")
+    return torch.device(name)
+
+
+def model_device(model: nn.Module) -> torch.device:
+    """The device of ``model``'s first parameter or buffer (the CPU for a model with neither)."""
+    for t in itertools.chain(model.parameters(), model.buffers()):
+        return t.device
+    return torch.device("cpu")
 
 
 def seed_everything(seed: int, threads: int = 1) -> None:
@@ -378,7 +409,10 @@ def train_loop(
     desc: str = "train",
     monitor: str = "val_mse",
 ) -> dict[str, Any]:
-    """Train ``trained.model`` with Adam; early-stop on ``validate()[monitor]`` (lower is better); returns a summary.
+    """Train ``trained.model`` with Adam on ``cfg.device``; early-stop on ``validate()[monitor]`` (lower is better); returns a summary.
+
+    The model and each batch move to the device for training (``validate`` runs there too: it finds the model's device
+    with :func:`model_device`), and the model is back on the CPU when this returns, also after an error.
 
     ``batch_loss(batch, carried_state) -> (loss, new_state)`` is called for each
     minibatch; the state it returns is handed (detached) to the next batch,
@@ -386,6 +420,8 @@ def train_loop(
     back into ``trained.model`` at the end.
     """
     model = trained.model
+    device = resolve_device(getattr(cfg, "device", "cpu"))
+    model.to(device)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay) if params else None
     start_epoch, best_val, bad_epochs = 0, math.inf, 0
@@ -425,9 +461,11 @@ def train_loop(
             for i in itertools.count():
                 laps.start()
                 batch = next(batches, None)
-                laps.lap("batch_s")
                 if batch is None:
+                    laps.lap("batch_s")
                     break
+                batch = batch.to(device)
+                laps.lap("batch_s")
                 loss, state = batch_loss(batch, state)
                 value = float(loss.detach())
                 laps.lap("loss_s")
@@ -490,6 +528,7 @@ def train_loop(
     finally:
         if bar is not None:
             bar.close()
+        model.cpu()  # whatever the device, the model leaves training on the CPU (evaluation, policies and saving expect it there)
     model.load_state_dict(best_state)
     model.eval()
     return {

@@ -242,7 +242,7 @@ class RecurrentEncoder(nn.Module):
         """Zero recurrent state ``(layers*dirs, B, H)`` (GRU) or ``(2, layers*dirs, B, H)`` (LSTM: h and c stacked)."""
         d = self.layers * (2 if self.bidirectional else 1)
         shape = (d, batch, self.hidden) if self.cell == "gru" else (2, d, batch, self.hidden)
-        return torch.zeros(shape)
+        return torch.zeros(shape, device=next(self.parameters()).device)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None):
         z = self.encoder(x)

@@ -42,6 +42,8 @@ class PicoPolicy:
             ``sum_k lambda_k pi_k(s)``) or ``"argmax"`` (execute only the most likely primitive's action);
             default: the model's default for the env (PICO on the dial: argmax).
         action_low, action_high: clip bounds (default ``[-1, 1]``, the pico_gym action space).
+        device: where the model runs (``cpu``, default: one step of a few envs is far too small for a GPU to pay;
+            ``auto``, ``cuda`` or ``cuda:N`` as for training). Observations, state and actions stay numpy on the CPU.
     """
 
     def __init__(
@@ -50,7 +52,11 @@ class PicoPolicy:
         mode: str | None = None,
         action_low: float | np.ndarray = -1.0,
         action_high: float | np.ndarray = 1.0,
+        device: str = "cpu",
     ):
+        from trainers.core.loop import resolve_device
+
+        self.device = resolve_device(device)
         self.trained = trained if isinstance(trained, TrainedModel) else TrainedModel.load(trained)
         model = self.trained.model
         if not hasattr(model, "act"):
@@ -62,13 +68,12 @@ class PicoPolicy:
             mode = model.default_policy_mode(self.trained.env_id) if hasattr(model, "default_policy_mode") else modes[0]
         if mode not in modes:
             raise ValueError(f"mode {mode!r} is not one of this {self.trained.kind!r} model's policy modes {list(modes)}")
-        self.model, self.mode = model.eval(), mode
+        self.model, self.mode = model.to(self.device).eval(), mode
         self.low, self.high = action_low, action_high
         self.last_lambda: np.ndarray | None = None  # (n_envs, K) primitive distribution of the last call
-        self._s_mean = torch.as_tensor(self.trained.state_norm.mean, dtype=torch.float32)
-        self._s_std = torch.as_tensor(self.trained.state_norm.std, dtype=torch.float32)
-        self._a_mean = torch.as_tensor(self.trained.action_norm.mean, dtype=torch.float32)
-        self._a_std = torch.as_tensor(self.trained.action_norm.std, dtype=torch.float32)
+        vector = lambda v: torch.as_tensor(v, dtype=torch.float32, device=self.device)  # noqa: E731
+        self._s_mean, self._s_std = vector(self.trained.state_norm.mean), vector(self.trained.state_norm.std)
+        self._a_mean, self._a_std = vector(self.trained.action_norm.mean), vector(self.trained.action_norm.std)
 
     @property
     def primitive_names(self) -> list[str]:
@@ -76,7 +81,7 @@ class PicoPolicy:
 
     def initial_state(self, n_envs: int) -> np.ndarray:
         """Zero recurrent state for ``n_envs`` envs."""
-        return self.model.initial_state(n_envs).numpy()
+        return self.model.initial_state(n_envs).cpu().numpy()
 
     @torch.inference_mode()
     def predict(
@@ -95,21 +100,23 @@ class PicoPolicy:
         batched = {k: np.atleast_2d(np.asarray(v)) for k, v in observation.items()}
         feats = self.trained.features.extract(batched)
         n = feats.shape[0]
-        x = (torch.from_numpy(feats) - self._s_mean) / self._s_std
+        x = (torch.from_numpy(feats).to(self.device) - self._s_mean) / self._s_std
         if self.trained.state_norm.clip is not None:
             x = x.clamp(-self.trained.state_norm.clip, self.trained.state_norm.clip)
-        h = self.model.initial_state(n) if state is None else torch.as_tensor(np.array(state, dtype=np.float32, copy=True))
+        h = self.model.initial_state(n) if state is None else torch.as_tensor(np.array(state, dtype=np.float32, copy=True), device=self.device)
         if h.shape[-2] != n:
             raise ValueError(f"recurrent state is for {h.shape[-2]} envs, observation has {n}")
         if episode_start is not None:
-            start = torch.as_tensor(np.asarray(episode_start, dtype=bool).reshape(-1))
+            start = torch.as_tensor(np.asarray(episode_start, dtype=bool).reshape(-1), device=self.device)
             h[..., start, :] = 0.0
-        sketch = torch.from_numpy(pico_gym.task_sketch(self.trained.env_id, batched)) if getattr(self.model, "needs_sketch", False) else None
+        sketch = None
+        if getattr(self.model, "needs_sketch", False):
+            sketch = torch.from_numpy(pico_gym.task_sketch(self.trained.env_id, batched)).to(self.device)
         a, new_state, lam = self.model.act(x, h, self.mode, sketch)
         if lam is not None:
-            self.last_lambda = lam.numpy()
-        action = np.clip((a * self._a_std + self._a_mean).numpy(), self.low, self.high).astype(np.float32)
-        return (action[0] if single else action), new_state.numpy()
+            self.last_lambda = lam.cpu().numpy()
+        action = np.clip((a * self._a_std + self._a_mean).cpu().numpy(), self.low, self.high).astype(np.float32)
+        return (action[0] if single else action), new_state.cpu().numpy()
 
 
 class StopOnSuccess(gym.Wrapper):

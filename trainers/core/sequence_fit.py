@@ -14,7 +14,7 @@ import torch
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import Batch, sequence_data, training_batches
 from trainers.core.evaluation import evaluate, label_mapping, label_scores, predict_sequences
-from trainers.core.loop import Run, TrainConfig, holding, filter_by_noise, run_name, split_train_val, train_loop
+from trainers.core.loop import Run, TrainConfig, holding, filter_by_noise, model_device, run_name, split_train_val, train_loop
 
 __all__ = ["BatchLoss", "fit_sequence_model"]
 
@@ -76,7 +76,7 @@ def fit_sequence_model(
             if monitor == "val_loss":
                 total = steps = 0.0
                 for b in training_batches(val, eval_batch, np.random.default_rng(0)):
-                    loss, _ = batch_loss(model, b, None)
+                    loss, _ = batch_loss(model, b.to(model_device(model)), None)
                     n = float(b.mask.sum())
                     total, steps = total + float(loss) * n, steps + n
                 res["val_loss"] = total / max(steps, 1.0)

@@ -44,6 +44,7 @@ from trainers.core.checkpoint import TrainedModel
 from trainers.core.config import config_from_dict
 from trainers.core.data import make_splits, pad_batch, sequence_data
 from trainers.core.evaluation import predict_episodes
+from trainers.core.loop import resolve_device
 from trainers.core.policy import PicoPolicy, evaluate_closed_loop, evaluate_expert, trace_episode
 from trainers.core.registry import get_method
 from trainers.discovery import DiscoverConfig, discover
@@ -219,6 +220,8 @@ def kept_validation(run: str | Path) -> dict[str, Any] | None:
 
 #: torch threads of every job (rollouts and experts included; the training configs say the same)
 JOB_THREADS = 1
+#: where the training jobs of this process train (:func:`run_job`'s ``device``, from the sweep's ``--device``)
+JOB_DEVICE = "cpu"
 #: the sweep a pool worker runs for (set by the runner's pool initializer); its job locks name it as their owner
 SWEEP_PID: int | None = None
 
@@ -239,7 +242,7 @@ def machine() -> str:
     return f"{platform.machine()} ({_cpu_model()}), {os.cpu_count()} CPU cores, Python {platform.python_version()}, torch {torch.__version__}"
 
 
-def run_job(job: Job, store: str | Path, progress: bool = False) -> dict[str, Any]:
+def run_job(job: Job, store: str | Path, progress: bool = False, device: str = "cpu") -> dict[str, Any]:
     """Run ``job`` (unless complete) in ``store/<job.id>/`` and return its result.
 
     Its dependencies must be complete. A folder without ``result.json`` is the
@@ -247,8 +250,11 @@ def run_job(job: Job, store: str | Path, progress: bool = False) -> dict[str, An
     (:class:`~pico_gym.files.OutputLock`): another process running the same job (a second sweep on the same
     store) gets an error naming this one's pid, and the folder is left alone. Every job runs with 1 torch thread (training jobs set
     it from their config too): the runner runs ``--jobs`` of them at once, one per core, and a rollout's
-    per-step forward passes are far slower with threads that wait on each other.
+    per-step forward passes are far slower with threads that wait on each other. Training jobs train on ``device``
+    (``cpu``, ``auto``, ``cuda``); it is not part of the job's id, and the result records it.
     """
+    global JOB_DEVICE
+    JOB_DEVICE = device
     store = Path(store)
     done = job_result(store, job)
     if done is not None:
@@ -280,7 +286,8 @@ def _run_locked(job: Job, store: Path, progress: bool) -> dict[str, Any]:
     except Exception as exc:
         raise JobError(f"job {job.id} ({job.kind}) failed: {type(exc).__name__}: {exc}") from exc
     result = {"job": job.id, "kind": job.kind, "params": job.p, "inputs": {k: d.id for k, d in job.deps}, **out,
-              "wall_s": round(time.perf_counter() - t0, 1), "machine": machine()}
+              "wall_s": round(time.perf_counter() - t0, 1), "machine": machine(),
+              **({"device": str(resolve_device(JOB_DEVICE))} if job.kind in TRAINING_KINDS else {})}
     atomic_write_json(folder / "result.json", result, indent=1, sort_keys=False)
     return result
 
@@ -288,7 +295,7 @@ def _run_locked(job: Job, store: Path, progress: bool) -> dict[str, Any]:
 def _config(config_class: type, method_defaults: dict[str, Any], p: dict[str, Any], store: Path, name: str, progress: bool, **extra):
     cfg = config_from_dict(config_class, {**method_defaults, **p["config"], **extra})
     return dataclasses.replace(cfg, data=p["data"], seed=p["seed"], split_seed=p["seed"], run_dir=str(store), name=f"{name}/run",
-                               progress=progress)
+                               progress=progress, device=JOB_DEVICE)
 
 
 def _pretrain(p, inputs, store, name, progress):
@@ -395,3 +402,5 @@ def _discover(p, inputs, store, name, progress):
 
 
 _KINDS = {"pretrain": _pretrain, "fit": _fit, "rollout": _rollout, "expert": _expert, "latent": _latent, "discover": _discover}
+#: the job kinds that train (on :data:`JOB_DEVICE`)
+TRAINING_KINDS = ("pretrain", "fit", "discover")

@@ -44,6 +44,7 @@ from typing import Any, Iterable
 from pico_gym import datasets
 from pico_gym.files import atomic_write, sha256_file
 from pico_gym.progress import progress_bar
+from trainers.core.loop import resolve_device
 from trainers.experiments import jobs as jobs_module
 from trainers.experiments.jobs import Job, job_result, machine, result_problem, run_job
 from trainers.experiments.specs import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table, options_tag, split_data_key
@@ -72,10 +73,10 @@ def _profile_words(profile: Profile) -> str:
 Outcome = tuple[Job, "dict[str, Any] | None", "str | None"]
 
 
-def _call(job: Job, store: str) -> Outcome:
-    """Run one job; never raises (a failure comes back as its traceback, so the sweep goes on with the others)."""
+def _call(job: Job, store: str, device: str = "cpu") -> Outcome:
+    """Run one job (its training on ``device``); never raises (a failure comes back as its traceback, so the sweep goes on with the others)."""
     try:
-        return job, run_job(job, store), None
+        return job, run_job(job, store, device=device), None
     except Exception:  # noqa: BLE001 - reported to the user with the job's name
         return job, None, traceback.format_exc()
 
@@ -120,17 +121,17 @@ class LocalBackend:
     ``kill -9`` of the sweep (:func:`_die_with`).
     """
 
-    def __init__(self, store: str, workers: int):
-        self.store, self.workers = store, workers
+    def __init__(self, store: str, workers: int, device: str = "cpu"):
+        self.store, self.workers, self.device = store, workers, device
         self.finished: queue.Queue = queue.Queue()
         self.pool = mp.get_context("spawn").Pool(workers, initializer=_die_with, initargs=(os.getpid(),)) if workers > 1 else None
         self._previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if self.pool else None
 
     def submit(self, job: Job) -> None:
         if self.pool is None:
-            self.finished.put(_call(job, self.store))
+            self.finished.put(_call(job, self.store, self.device))
         else:
-            self.pool.apply_async(_call, (job, self.store), callback=self.finished.put)
+            self.pool.apply_async(_call, (job, self.store, self.device), callback=self.finished.put)
 
     def next_done(self) -> Outcome:
         return self.finished.get()
@@ -169,7 +170,8 @@ class RayBackend:
     nothing listens is an error within :data:`RAY_CONNECT_TIMEOUT_S` (:func:`check_ray_address`).
     """
 
-    def __init__(self, store: str, workers: int, address: str | None = None):
+    def __init__(self, store: str, workers: int, address: str | None = None, device: str = "cpu"):
+        self.device = device
         try:
             import ray
         except ImportError:
@@ -184,7 +186,7 @@ class RayBackend:
         self.pending: list = []
 
     def submit(self, job: Job) -> None:
-        self.pending.append(self.remote.remote(job, self.store))
+        self.pending.append(self.remote.remote(job, self.store, self.device))
 
     def next_done(self) -> Outcome:
         ready, self.pending = self.ray.wait(self.pending, num_returns=1)
@@ -486,13 +488,15 @@ def run_experiments(
     only: list[str] | None = None,
     plan_only: bool = False,
     recorded: bool = False,
+    device: str = "cpu",
 ) -> dict[str, Any]:
     """Run experiments ``names`` (``all`` = every one); returns ``{"tables": {name: markdown}, "failed": {job id: traceback}}``.
 
     ``only``: shell patterns on the runs' names in the tables (``dial/pico/*``, ``taco-*/s0``); only the matching runs and
     their inputs run, and the tables show every run complete so far. ``jobs``: runs at once, one torch thread each
     (more than one spawns processes: a script calling this needs an ``if __name__ == "__main__":`` guard; the CLI's
-    ``--jobs`` defaults to the CPU cores). ``plan_only``: run nothing and write no
+    ``--jobs`` defaults to the CPU cores). ``device``: where the training jobs train (``cpu``, ``auto``, ``cuda``, ``cuda:N``;
+    not part of a run's id: a run done on one device is not run again on another; its result records the device). ``plan_only``: run nothing and write no
     table; print (and return as ``"plan"``) what is left to run, with run times estimated from the store (:func:`plan`),
     and with ``docs`` write it there between ``<!-- experiment plan -->`` markers. ``recorded``: rows in the committed
     ``OUT/*/runs.json`` (:func:`recorded_results`) count as complete (reported from there, not run again).
@@ -505,6 +509,7 @@ def run_experiments(
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"--jobs must be an integer >= 1, got {jobs!r}")
+    resolve_device(device)  # before any dataset is collected
     if backend == "ray" and not (report_only or plan_only):
         check_ray_address(address)  # before any dataset is collected
     if isinstance(profile, str):
@@ -567,7 +572,7 @@ def run_experiments(
         return texts
 
     pending = [] if report_only else to_run
-    be = None if not pending else RayBackend(str(store), jobs, address) if backend == "ray" else LocalBackend(str(store), jobs)
+    be = None if not pending else RayBackend(str(store), jobs, address, device) if backend == "ray" else LocalBackend(str(store), jobs, device)
     running: set[str] = set()
     capacity = max(1, jobs)
     try:
@@ -608,6 +613,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    + "; ".join(f"{k}: {e.help}" for k, e in EXPERIMENTS.items()))
     p.add_argument("--quick", action="store_true", help=f"the whole sweep on tiny data ({_profile_words(PROFILES['quick'])}) in a few minutes")
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="only these seeds (default: the profile's, 0-4 full, 0 1 quick); a later run with more adds to the same tables")
+    p.add_argument("--device", default="cpu", help="where the training runs train: cpu (the recorded tables), auto (a CUDA GPU when torch sees "
+                   "one), cuda or cuda:N; rollouts stay on the CPU")
     p.add_argument("--jobs", type=int, default=None, help="runs at once, one core each (local processes, or the CPUs of a local Ray; default: "
                    "the CPU cores); results do not depend on it")
     p.add_argument("--backend", choices=("local", "ray"), default="local", help="local process pool, or Ray tasks (extra pico_gym[ray])")
@@ -627,7 +634,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def cmd_experiment(args: argparse.Namespace) -> int:
     jobs = datasets.available_cores() if args.jobs is None else args.jobs
     r = run_experiments(args.names, "quick" if args.quick else "full", args.out, args.data_dir, jobs, args.backend, args.address, not args.no_progress, args.docs,
-                        seeds=args.seeds, report_only=args.report_only, only=args.only, plan_only=args.plan, recorded=args.recorded,
+                        seeds=args.seeds, report_only=args.report_only, only=args.only, plan_only=args.plan, recorded=args.recorded, device=args.device,
                         command="pico-train experiment " + " ".join(a for a in (sys.argv[2:] if sys.argv[1:2] == ["experiment"] else args.names) if a not in ("--report-only", "--plan", "--recorded")))
     for text in r["tables"].values():
         print(text)

@@ -159,9 +159,9 @@ class CTCModel(nn.Module):
     def decode(self, batch) -> torch.Tensor:
         """The Viterbi labels under each demo's sketch ``(B, T)`` (primitive ids; 0 on padding)."""
         paths = monotonic_viterbi(self.sketch_logp(batch), None, None, batch.lengths, batch.sketch_lengths)
-        labels = torch.zeros(batch.states.shape[:2], dtype=torch.long)
+        labels = torch.zeros(batch.states.shape[:2], dtype=torch.long, device=batch.states.device)
         for b, z in enumerate(paths):
-            labels[b, : len(z)] = batch.sketch[b, torch.from_numpy(np.asarray(z, dtype=np.int64))]
+            labels[b, : len(z)] = batch.sketch[b, torch.from_numpy(np.asarray(z, dtype=np.int64)).to(batch.sketch.device)]
         return labels
 
     def predict_batch(self, batch) -> CTCOutput:

@@ -29,7 +29,7 @@ from pico_gym import datasets
 from pico_gym.files import OutputError, check_output_path
 from trainers.core.checkpoint import CheckpointError, TrainedModel
 from trainers.core.data import Normalizer, fit_state_normalizer, require_labels, sequence_data, step_batches
-from trainers.core.loop import Run, TrainConfig, holding, filter_by_noise, run_name, seeded_setup, split_train_val, train_loop
+from trainers.core.loop import Run, TrainConfig, holding, filter_by_noise, model_device, run_name, seeded_setup, split_train_val, train_loop
 from trainers.core.nets import StackedMLP
 
 __all__ = [
@@ -75,7 +75,7 @@ def balanced_primitive_mse(net: StackedMLP, s: torch.Tensor, a: torch.Tensor, y:
     """
     K = net.num
     err = ((own_primitive_actions(net, s, y) - a) ** 2).mean(-1)
-    sums = torch.zeros(K, dtype=err.dtype).index_add_(0, y, err)
+    sums = err.new_zeros(K).index_add_(0, y, err)
     counts = torch.bincount(y, minlength=K).to(err.dtype)
     present = counts > 0
     return (sums[present] / counts[present]).mean()
@@ -110,7 +110,7 @@ def train_primitives(
             run,
             lambda rng: step_batches(S, A, Y, batch_size, rng),
             lambda batch, state: (balanced_primitive_mse(net, batch.states, batch.actions, batch.labels), None),
-            lambda: {"val_mse": float(balanced_primitive_mse(net, Sv, Av, Yv))},
+            lambda: {"val_mse": float(balanced_primitive_mse(net, *(t.to(model_device(net)) for t in (Sv, Av, Yv))))},
             desc=desc,
         )
     finally:

@@ -254,16 +254,16 @@ class PicoModel(nn.Module):
         if self.library.num == 0 or any(p.requires_grad for p in self.library.parameters()):
             return {}
         flat = np.concatenate([np.asarray(s, np.float32) for s in states]) if len(states) else np.zeros((0, self.state_size), np.float32)
-        x = torch.from_numpy(flat)
+        x = torch.from_numpy(flat).to(self.inverse_dynamics.device if self.evidence else next(self.library.parameters()).device)
         out = torch.cat([self.library(x[i : i + chunk]) for i in range(0, len(x), chunk)]) if len(x) else x.new_zeros(0, self.library.num, self.action_size)
         ends = np.cumsum([len(s) for s in states])[:-1]
-        return {"library_actions": np.split(out.numpy(), ends)}
+        return {"library_actions": np.split(out.cpu().numpy(), ends)}
 
     def act(self, x: torch.Tensor, state: torch.Tensor, mode: str, sketch=None):
         """One control step ``(n, F) -> (n, A)``: ``(action, new state, lambda (n, K))``."""
         out = self(x[:, None, :], None, state)
         if mode == "argmax":
-            a = out.primitive_actions[torch.arange(x.shape[0]), 0, out.lam[:, 0].argmax(-1)]
+            a = out.primitive_actions[torch.arange(x.shape[0], device=x.device), 0, out.lam[:, 0].argmax(-1)]
         else:
             a = out.action[:, 0]
         return a, out.state, out.lam[:, 0]
@@ -289,7 +289,8 @@ class PicoModel(nn.Module):
         """(recurrent state, previous normalized states ``(B, L, F)`` oldest first, 1 where they exist ``(B, L)``)."""
         L, F = self._lags, self.state_size
         if state is None:
-            return None, torch.zeros(batch, L, F), torch.zeros(batch, L)
+            zeros = self.inverse_dynamics.new_zeros  # on the model's device
+            return None, zeros(batch, L, F), zeros(batch, L)
         n = state.shape[-1] - L * (F + 1)
         prev = state[(0,) * (state.dim() - 2)][:, n:].reshape(batch, L, F + 1)
         return state[..., :n], prev[..., :F], prev[..., F]
@@ -360,9 +361,10 @@ class PicoModel(nn.Module):
         B, T = states.shape[:2]
         L = self._lags
         seq, ok = self._with_previous(states, prev, valid)
-        n = mask.sum(1).long() if mask is not None else torch.full((B,), T, dtype=torch.long)
-        idx = n[:, None] + torch.arange(L)[None]  # positions L + n - L .. L + n - 1 of seq
-        rows = torch.arange(B)[:, None]
+        dev = states.device
+        n = mask.sum(1).long() if mask is not None else torch.full((B,), T, dtype=torch.long, device=dev)
+        idx = n[:, None] + torch.arange(L, device=dev)[None]  # positions L + n - L .. L + n - 1 of seq
+        rows = torch.arange(B, device=dev)[:, None]
         last = torch.cat([seq[rows, idx], ok[rows, idx][..., None]], -1).reshape(B, -1)
         return torch.cat([rnn_state, last.expand(*rnn_state.shape[:-1], last.shape[-1])], -1)
 

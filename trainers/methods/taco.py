@@ -72,7 +72,7 @@ def gather_positions(per_primitive: torch.Tensor, sketch: torch.Tensor) -> torch
 def positions_to_primitives(per_position: torch.Tensor, sketch: torch.Tensor, sketch_lengths: torch.Tensor, num: int) -> torch.Tensor:
     """``(B, T, L) -> (B, T, K)``: sum the entries of the sketch positions that hold each primitive."""
     B, T, L = per_position.shape
-    valid = (torch.arange(L)[None] < sketch_lengths[:, None]).to(per_position.dtype)
+    valid = (torch.arange(L, device=per_position.device)[None] < sketch_lengths[:, None]).to(per_position.dtype)
     out = per_position.new_zeros(B, T, num)
     return out.scatter_add_(2, sketch.clamp(min=0)[:, None, :].expand(B, T, L), per_position * valid[:, None, :])
 
@@ -212,7 +212,7 @@ class TacoModel(nn.Module):
     def initial_state(self, batch: int) -> torch.Tensor:
         """Zero state ``(1, batch, H + 2)``: the GRU's state (rnn), the sketch position (a float, 0 = first), and the
         log-probability that the current sub-policy has not stopped yet (0 = it just started)."""
-        h = self.recurrent.initial_state(batch) if self.recurrent is not None else torch.zeros(1, batch, 0)
+        h = self.recurrent.initial_state(batch) if self.recurrent is not None else torch.zeros(1, batch, 0, device=next(self.parameters()).device)
         return torch.cat([h, h.new_zeros(*h.shape[:-1], 2)], -1)
 
     def act(self, x: torch.Tensor, state: torch.Tensor, mode: str, sketch: torch.Tensor | None = None):
@@ -230,7 +230,7 @@ class TacoModel(nn.Module):
         if sketch is None:
             raise ValueError("a TACO policy needs the task sketch")
         n = x.shape[0]
-        rows = torch.arange(n)
+        rows = torch.arange(n, device=x.device)
         pos = state[0, :, -2].round().long().clamp(0, sketch.shape[1] - 1)
         log_survival = state[0, :, -1]
         mu, stop, new_rnn = self.heads(x[:, None, :], None, state[..., :-2] if self.recurrent is not None else None)
