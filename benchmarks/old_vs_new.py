@@ -4,7 +4,7 @@ It checks out ``--old`` (a commit) into a temporary git worktree, collects the t
 runs ``benchmarks/profile_fit.py`` on them with the old package first and this checkout's second (the
 same script, the package chosen by ``PYTHONPATH``). It prints each method's training seconds per epoch
 (all but validation) and validation seconds under both, the speed-up, and the new code's distance to
-its matmul limit (``x limit``, see ``profile_fit.py``).
+its matmul limit (``x limit``, see ``profile_fit.py``), after the new code's whole profile table.
 
     python benchmarks/old_vs_new.py --old 208c7ed
     python benchmarks/old_vs_new.py --old 208c7ed --husky data/husky.npz --dial data/dial.npz --epochs 3
@@ -23,10 +23,11 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run_profile(code: Path, args: list[str], out: Path) -> dict:
+def run_profile(code: Path, args: list[str], out: Path, show: bool = False) -> dict:
+    """``profile_fit.py`` with the package at ``code``; ``show`` passes its table through."""
     env = {**os.environ, "PYTHONPATH": str(code), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     subprocess.run([sys.executable, str(REPO / "benchmarks" / "profile_fit.py"), *args, "--json", str(out)], check=True, env=env, cwd=code,
-                   stdout=subprocess.DEVNULL)
+                   stdout=None if show else subprocess.DEVNULL)
     return json.loads(out.read_text())
 
 
@@ -57,7 +58,8 @@ def main(argv=None) -> None:
         try:
             common = ["--husky", files["husky"], "--dial", files["dial"], "--epochs", str(a.epochs)]
             before = run_profile(old, common, tmp / "old.json")
-            after = run_profile(REPO, common, tmp / "new.json")
+            print("this checkout's profile (benchmarks/profile_fit.py):\n", flush=True)
+            after = run_profile(REPO, common, tmp / "new.json", show=True)
         finally:
             subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(old)], check=True)
     sha = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
