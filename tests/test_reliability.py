@@ -872,8 +872,9 @@ TINY_ADD = ["--epochs", "1", "--max-new", "1", "--no-progress", "--hidden", "8",
 
 def fault_concurrent_library_adds(ctx, tmp_path, monkeypatch, capsys):
     """A second `library add` (or `discover`) while a first one trains with the same settings is refused at once, and the first
-    trains its folder alone: two adds to the same next version, then an add to another --out beside a discover. And a
-    version file that appears while a library is being saved is never replaced."""
+    trains its folder alone, on after the refusal: two adds to the same next version, then an add to another --out beside a
+    discover (the first is then stopped with Ctrl-C). And a version file that appears while a library is being saved is
+    never replaced."""
     from trainers.methods import library
 
     lib = _syn_library(tmp_path, ctx)
@@ -888,14 +889,22 @@ def fault_concurrent_library_adds(ctx, tmp_path, monkeypatch, capsys):
             time.sleep(0.05)
         b = _python("-m", "trainers.cli", *second, "--run-dir", str(runs), *long, cwd=tmp_path)
         out_b, err_b = b.communicate(timeout=300)
-        out_a, err_a = a.communicate(timeout=300)
-        assert a.returncode == 0, err_a
         msg = err_b.strip().splitlines()[-1]
         assert b.returncode == 2 and msg.startswith(f"pico-train {second[0]}: error: ") and "is being written by another process" in msg, err_b
+        metrics = next(runs.glob("*/new0/metrics.jsonl"))
+        seen = len(metrics.read_text().splitlines())
+        deadline = time.monotonic() + 60
+        while len(metrics.read_text().splitlines()) <= seen and a.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert a.poll() is None and len(metrics.read_text().splitlines()) > seen  # the first trains on after the refusal
+        a.send_signal(signal.SIGINT)
+        out_a, err_a = a.communicate(timeout=120)
+        assert a.returncode == 130 and "interrupted" in err_a, err_a
         searches = [p for p in runs.iterdir() if "__discover__" in p.name]
         assert len(searches) == 1, searches
-        for metrics in searches[0].rglob("metrics.jsonl"):  # trained once: each epoch one line
-            assert [json.loads(ln)["epoch"] for ln in metrics.read_text().splitlines()] == list(range(1, 151)), metrics
+        for m in searches[0].rglob("metrics.jsonl"):  # trained once: each epoch one line
+            epochs = [json.loads(ln)["epoch"] for ln in m.read_text().splitlines()]
+            assert epochs == list(range(1, len(epochs) + 1)), m
     other = tmp_path / "lib.v9.pt"
     real = library.library_record
 

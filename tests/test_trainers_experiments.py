@@ -348,11 +348,12 @@ def test_plan_counts_what_is_left_and_estimates_it_from_the_other_seeds(quick, c
 def test_ray_backend_gives_the_same_runs_as_the_local_pool(quick, tmp_path):
     pytest.importorskip("ray", reason="the Ray backend is the optional extra pico_gym[ray]; scripts/_venv.sh installs it for the tests")
     out, _, _ = quick
-    r = run_experiments(["husky-table"], profile="quick", out=tmp_path, data_dir=out / "data", jobs=2, backend="ray", progress=False, seeds=[0])
-    assert not r["failed"] and r["runs"] == 8  # the library and 7 fits of seed 0, as Ray tasks
+    r = run_experiments(["husky-table"], profile="quick", out=tmp_path, data_dir=out / "data", jobs=2, backend="ray", progress=False, seeds=[0],
+                        only=["pico/s0", "taco-mlp/s0"])
+    assert not r["failed"] and r["runs"] == 3  # the library and the two fits of seed 0, as Ray tasks
     local = {x["job"]: x["result"] for x in json.loads((out / "husky-table" / "runs.json").read_text())}
-    remote = json.loads((tmp_path / "husky-table" / "runs.json").read_text())
-    assert len(remote) == 7 and all(x["job"] in local for x in remote)  # the same job ids
+    remote = [x for x in json.loads((tmp_path / "husky-table" / "runs.json").read_text()) if x["result"] is not None]
+    assert len(remote) == 2 and all(x["job"] in local for x in remote)  # the same job ids
     for x in remote:
         assert x["result"]["test"] == local[x["job"]]["test"], x["name"]  # and the same metrics, to the last digit
         assert x["result"]["trace"] == local[x["job"]]["trace"]

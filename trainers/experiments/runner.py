@@ -508,7 +508,7 @@ def run_experiments(
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-        raise ValueError(f"--jobs must be an integer >= 1, got {jobs!r}")
+        raise ValueError(f"--jobs must be >= 1, got {jobs!r}")
     resolve_device(device)  # before any dataset is collected
     if backend == "ray" and not (report_only or plan_only):
         check_ray_address(address)  # before any dataset is collected
