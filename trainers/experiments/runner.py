@@ -52,7 +52,7 @@ from trainers.experiments.specs import EXPERIMENTS, PROFILES, Context, DataRef, 
 __all__ = ["add_arguments", "run_experiments", "main"]
 
 #: during a sweep the tables are rewritten at most this often (and at the end)
-REPORT_INTERVAL_S = 120.0
+REPORT_INTERVAL_S = 300.0
 DATA_FILES = {"pico_gym/HuskyUR5ReachGraspLift-v0": "husky", "pico_gym/JacoDial-v0": "dial"}
 
 
