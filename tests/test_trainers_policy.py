@@ -303,3 +303,10 @@ def test_batched_closed_loop_evaluation_runs_the_episodes_of_one_seeded_env(real
     # after their share (the reset after their last episode: evaluate_policy keeps their episode_start set), one per env at most
     got = {tuple(o) for o in batched.firsts}
     assert len(ref.firsts) == 5 and {tuple(o) for o in ref.firsts} <= got and len(got) <= 5 + n_envs - 1
+
+
+def test_rollouts_default_number_of_envs_is_the_one_the_cli_shows():
+    from trainers.cli import build_parser
+    from trainers.core.policy import DEFAULT_N_ENVS
+
+    assert build_parser(["rollout", "x"]).parse_args(["rollout", "x"]).n_envs == DEFAULT_N_ENVS

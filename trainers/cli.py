@@ -693,8 +693,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
     c.add_argument("--episodes", type=int, default=100, help="evaluation episodes")
     c.add_argument("--device", default="cpu", help="where the policy runs: cpu (fastest for a few envs), auto, cuda or cuda:N")
-    c.add_argument("--n-envs", type=int, default=None, help="envs stepped together, one batched policy forward per step "
-                   "(default: 20, at most --episodes); the episodes do not depend on it")
+    c.add_argument("--n-envs", type=int, default=20, help="envs stepped together (at most --episodes), one batched policy forward "
+                   "per step; the episodes do not depend on it (trainers.core.policy.DEFAULT_N_ENVS)")
     c.add_argument("--mode", default=None, help="the model's policy mode; PICO: blend primitives by lambda, or execute the argmax primitive (default: the model's for the env: PICO argmax on the dial, blend elsewhere)")
     c.add_argument("--seed", type=int, default=0, help="seed of the env resets")
     c.add_argument("--stop-on-success", action=argparse.BooleanOptionalAction, default=True, help="end an episode at its first success (as the demos were recorded)")

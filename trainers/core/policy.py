@@ -229,10 +229,11 @@ def evaluate_closed_loop(
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    n_envs = min(DEFAULT_N_ENVS, episodes) if n_envs is None and isinstance(episodes, int) else n_envs
+    n_envs = DEFAULT_N_ENVS if n_envs is None else n_envs
     for name, value, low in (("episodes", episodes, 1), ("n_envs", n_envs, 1), ("seed", seed, 0)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    n_envs = min(n_envs, episodes)  # an env without an episode would only idle
     tm = policy.trained
     kwargs = {**(tm.env_kwargs or {}), **(env_kwargs or {})}
     starts = episode_starts(tm.env_id, episodes, seed, kwargs)
