@@ -254,7 +254,7 @@ class PicoModel(nn.Module):
         if self.library.num == 0 or any(p.requires_grad for p in self.library.parameters()):
             return {}
         flat = np.concatenate([np.asarray(s, np.float32) for s in states]) if len(states) else np.zeros((0, self.state_size), np.float32)
-        x = torch.from_numpy(flat).to(self.inverse_dynamics.device if self.evidence else next(self.library.parameters()).device)
+        x = torch.from_numpy(flat).to(next(self.library.parameters()).device)
         out = torch.cat([self.library(x[i : i + chunk]) for i in range(0, len(x), chunk)]) if len(x) else x.new_zeros(0, self.library.num, self.action_size)
         ends = np.cumsum([len(s) for s in states])[:-1]
         return {"library_actions": np.split(out.cpu().numpy(), ends)}
