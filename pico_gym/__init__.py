@@ -50,7 +50,8 @@ def make_expert(env: gym.Env):
 
 
 def env_ids() -> list[str]:
-    """The registered pico_gym env ids (those of :data:`ENV_SPECS`)."""
+    """pico_gym's own env ids (those of :data:`ENV_SPECS`; :func:`is_pico_env` also accepts third-party envs built on
+    :class:`~pico_gym.envs.base.PicoMujocoGoalEnv`)."""
     return [s[0] for s in ENV_SPECS]
 
 
@@ -59,7 +60,8 @@ def _env_class_or_none(env_id: str):
 
     if env_id not in gym.registry:
         return None
-    cls = gym.envs.registration.load_env_creator(gym.registry[env_id].entry_point)
+    entry = gym.registry[env_id].entry_point
+    cls = gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
     return cls if isinstance(cls, type) and issubclass(cls, PicoMujocoGoalEnv) else None
 
 
@@ -76,6 +78,23 @@ def env_class(env_id: str) -> type:
     return cls
 
 
+def is_pico_env(env_id: str) -> bool:
+    """Whether ``env_id`` is registered with Gymnasium and its entry point is a pico_gym env class (a
+    :class:`~pico_gym.envs.base.PicoMujocoGoalEnv` subclass: one of ours, or a third party's built on it)."""
+    return _env_class_or_none(env_id) is not None
+
+
+def task_spec(env_id: str):
+    """The task facts of ``env_id`` for collection and training (:class:`~pico_gym.envs.task.TaskSpec`: feature sets,
+    DART defaults, default policy mode, per-method training defaults), the env class's ``task_spec``, found through
+    its registry entry without making an env. Any other id (a foreign Minari dataset's) gets
+    :data:`~pico_gym.envs.task.GENERIC_TASK`: the whole observation and goals as the state, no defaults."""
+    from pico_gym.envs.task import GENERIC_TASK
+
+    cls = _env_class_or_none(env_id)
+    return GENERIC_TASK if cls is None else cls.task_spec
+
+
 def task_sketch(env_id: str, observation: dict) -> "np.ndarray":
     """The task sketch (primitive labels in order, ``(..., L)`` int64) of a registered env's (batched) observation.
 
@@ -90,4 +109,4 @@ def task_sketch(env_id: str, observation: dict) -> "np.ndarray":
     return cls.task_sketch(observation)
 
 
-__all__ = ["ENV_SPECS", "env_class", "env_ids", "make_expert", "task_sketch", "__version__"]
+__all__ = ["ENV_SPECS", "env_class", "env_ids", "is_pico_env", "make_expert", "task_sketch", "task_spec", "__version__"]

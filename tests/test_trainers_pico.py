@@ -376,7 +376,8 @@ def test_husky_control_features_hide_the_command_traces_from_the_metacontroller_
     import dataclasses as dc
 
     from pico_gym.envs.husky_ur5 import HuskyUR5ReachGraspLiftEnv
-    from trainers.core.data import HUSKY_COMMAND_TRACES, feature_field_indices, feature_set
+    from pico_gym.envs.husky_ur5_task import COMMAND_TRACES as HUSKY_COMMAND_TRACES
+    from trainers.core.data import feature_field_indices, feature_set
     from trainers.methods.pico import _meta_inputs
 
     meta = {"obs_layout": [dc.asdict(f) for f in HuskyUR5ReachGraspLiftEnv.obs_layout.fields]}

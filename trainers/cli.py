@@ -44,6 +44,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+import pico_gym
 from trainers.experiments import runner
 from trainers.experiments.presets import PRESETS, get_preset
 
@@ -92,7 +93,6 @@ def _disturbance_kwargs(env_id: str, name: str | None, probability: float = 1.0)
     """The env keyword arguments of ``--disturbance``: none given: ``{}``; ``none``: ``{"disturbance": None}``
     (undisturbed, also for a model trained on disturbed demos); else one of the env's ``disturbances``, in
     ``probability`` of the episodes (1: every one, said explicitly, so a model's demos' lower share is overridden)."""
-    import pico_gym
     from trainers.core.policy import disturbance_setting
 
     offered = pico_gym.env_class(env_id).disturbances  # a clear error listing the pico_gym envs
@@ -309,14 +309,12 @@ def _load_trained(args: argparse.Namespace):
 def _require_policy(tm, args: argparse.Namespace) -> None:
     """A command that runs a policy in its env refuses a checkpoint that cannot act (a library, CTC, a bidirectional
     model) or whose env is not a pico_gym env (the synthetic dataset's)."""
-    import pico_gym
-
     if not hasattr(tm.model, "act") or not getattr(tm.model, "causal", False):
         what = "a primitive library (pretrain)" if tm.kind == "library" else f"a {tm.kind!r} model that cannot act as a policy"
         raise ValueError(f"{args.checkpoint} is {what}; {args.command} needs a causal policy from `pico-train fit` (pico, bc, taco)")
-    if tm.env_id not in pico_gym.env_ids():
+    if not pico_gym.is_pico_env(tm.env_id):
         raise ValueError(f"{args.checkpoint} was trained on {tm.env_id!r}, not a pico_gym env: {args.command} runs the policy in its env; "
-                         f"pico_gym envs are {pico_gym.env_ids()}")
+                         f"pico_gym envs are {pico_gym.env_ids()} and any registered env built on pico_gym.envs.PicoMujocoGoalEnv")
 
 
 def _minari_root(tm, args: argparse.Namespace) -> str | None:
@@ -581,10 +579,10 @@ def _add_training_parser(sub, name: str, spec, helptext: str, method_choices: li
 
     cls = spec.config_class
     desc = (cls.__doc__ or "").strip()
-    if spec.env_defaults:
-        desc += "\n\nPer-env defaults (applied under --config and the options) for this method: " + "; ".join(
-            f"{short}: " + (" ".join(f"{k}={v}" for k, v in spec.defaults_for(env).items()) or "none")
-            for short, env in (("Husky", "pico_gym/HuskyUR5ReachGraspLift-v0"), ("dial", "pico_gym/JacoDial-v0"))
+    per_env = {env: spec.defaults_for(env) for env in pico_gym.env_ids()}
+    if any(per_env.values()):
+        desc += "\n\nPer-env defaults (each env's task spec; applied under --preset, --config and the options): " + "; ".join(
+            f"{env}: " + (" ".join(f"{k}={v}" for k, v in d.items()) or "none") for env, d in per_env.items()
         ) + ". Pass 'none' to unset an optional value."
     c = sub.add_parser(name, help=helptext, description=desc, formatter_class=argparse.RawDescriptionHelpFormatter)
     c.add_argument("data", help="dataset file (.npz) written by `pico-train collect`, or minari:<dataset id> (a Minari dataset, see --minari-root)")

@@ -8,7 +8,6 @@
 """
 
 from pico_gym.datasets.collect import (
-    DEFAULTS,
     CollectionError,
     DartNoise,
     available_cores,
@@ -23,7 +22,6 @@ from pico_gym.datasets.format import FORMAT_VERSION, UNLABELED, DatasetError, De
 from pico_gym.datasets.sources import MINARI_PREFIX, load_any
 
 __all__ = [
-    "DEFAULTS",
     "FORMAT_VERSION",
     "MINARI_PREFIX",
     "UNLABELED",

@@ -25,10 +25,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+import pico_gym  # registers the envs (also in spawned workers)
 from pico_gym.datasets.format import OBS_KEYS, DemoDataset, Episode, split_indices
 from pico_gym.progress import progress_bar
 
-__all__ = ["DEFAULTS", "DartNoise", "CollectionError", "collect", "episode_seed", "run_episode", "replay_episode"]
+__all__ = ["DartNoise", "CollectionError", "collect", "episode_seed", "run_episode", "replay_episode"]
 
 
 class CollectionError(RuntimeError):
@@ -69,27 +70,12 @@ class DartNoise:
         return {"levels": list(self.levels), "hold_steps": list(self.hold_steps), "covariance": self.covariance}
 
 
-# Paper-matching defaults per env: number of demos, noise, splits.
-DEFAULTS: dict[str, dict[str, Any]] = {
-    "pico_gym/HuskyUR5ReachGraspLift-v0": {
-        "episodes": 100,
-        # DART proper (Laskey et al.): i.i.d. Gaussian noise on every executed action
-        "noise": DartNoise(levels=(0.0, 0.1, 0.2), hold_steps=(1, 1)),
-        "splits": {"train": 0.8, "test": 0.2},
-    },
-    "pico_gym/JacoDial-v0": {
-        "episodes": 1480,
-        # the original dial data (REFERENCE.md section 3): each noise sample held for 5-30 steps
-        "noise": DartNoise(levels=(0.0, 0.2, 0.3), hold_steps=(5, 30)),
-        "splits": {"train": 1200 / 1480, "test": 280 / 1480},
-    },
-}
-_FALLBACK = {"episodes": 100, "noise": DartNoise(), "splits": {"train": 0.8, "test": 0.2}}
-
-
 def defaults_for(env_id: str) -> dict[str, Any]:
-    """Default collection settings of an env id (a generic 100-demo, 80/20 setting if unknown)."""
-    return DEFAULTS.get(env_id, _FALLBACK)
+    """Default collection settings of an env id, from its task spec (:func:`pico_gym.task_spec`, ``demos``):
+    ``{"episodes": int, "noise": DartNoise, "splits": {name: fraction}}`` (a generic 100-demo, 80/20 setting for an
+    env that declares none)."""
+    d = pico_gym.task_spec(env_id).demos
+    return {"episodes": d.episodes, "noise": DartNoise(levels=d.noise_levels, hold_steps=d.hold_steps), "splits": dict(d.splits)}
 
 
 def episode_seed(seed: int, attempt: int) -> int:
@@ -108,8 +94,6 @@ def run_episode(env: gym.Env, ep_seed: int, noise: DartNoise, expert=None, stop_
     The episode ends when the env terminates or truncates, or (by default) at
     the first step with ``info["is_success"]``.
     """
-    import pico_gym
-
     rng = _noise_rng(ep_seed)
     action_dim = env.action_space.shape[0]
     if noise.covariance is not None:
@@ -195,8 +179,6 @@ _WORKER_ENV: dict[str, Any] = {}
 
 
 def _worker_env(env_id: str, env_kwargs: dict) -> gym.Env:
-    import pico_gym  # noqa: F401  (registers the envs in spawned workers)
-
     key = repr((env_id, sorted(env_kwargs.items())))
     if key not in _WORKER_ENV:
         _WORKER_ENV.clear()
@@ -226,7 +208,7 @@ def collect(
 
     Args:
         env_id: a registered pico_gym env id.
-        episodes: number of demos to keep (default: the env's paper default, see ``DEFAULTS``).
+        episodes: number of demos to keep (default: the env's, :func:`defaults_for`).
         seed: collection seed; attempt ``i`` resets the env with ``episode_seed(seed, i)``.
         noise: DART noise (default: the env's default).
         workers: worker processes (the result does not depend on it; ``pico-train collect`` uses :func:`available_cores`).
@@ -237,8 +219,6 @@ def collect(
         max_attempts: give up after this many attempts (default ``2 * episodes + 20``).
         progress: show a progress bar.
     """
-    import pico_gym
-
     pico_gym.env_class(env_id)  # ValueError listing the pico_gym envs (e.g. for CartPole-v1)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
@@ -339,8 +319,6 @@ def replay_episode(dataset: DemoDataset, index: int) -> Episode:
         hold_steps=tuple(n["hold_steps"]),
         covariance=None if n["covariance"] is None else tuple(tuple(r) for r in n["covariance"]),
     )
-    import pico_gym  # noqa: F401
-
     env = gym.make(meta["env_id"], **meta["env_kwargs"])
     try:
         return run_episode(env, ep.seed, noise, stop_on_success=c.get("stop_on_success", True))

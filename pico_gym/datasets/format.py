@@ -351,7 +351,7 @@ def _check_widths(path: Path, meta: dict, a: dict[str, np.ndarray]) -> None:
     if "obs_layout" in meta and sum(int(f["size"]) for f in meta["obs_layout"]) != obs_width:
         raise DatasetError(f"{path}: observations have {obs_width} values, the metadata's obs_layout {sum(int(f['size']) for f in meta['obs_layout'])}")
     env_id = meta.get("env_id")
-    if env_id in pico_gym.env_ids():
+    if env_id is not None and pico_gym.is_pico_env(env_id):
         cls = pico_gym.env_class(env_id)
         if width != cls.action_size:
             raise DatasetError(f"{path}: actions have {width} dims, but {env_id}'s action space has {cls.action_size}")

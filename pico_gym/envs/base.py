@@ -27,6 +27,8 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from pico_gym.envs.task import GENERIC_TASK, TaskSpec
+
 # gymnasium_robotics prints a notice about its Adroit envs to stderr on import; it does not concern us
 with contextlib.redirect_stderr(io.StringIO()):
     from gymnasium_robotics.core import GoalEnv
@@ -197,7 +199,12 @@ class PicoMujocoGoalEnv(GoalEnv):
     """the values the constructor's ``disturbance`` argument takes besides ``None`` (each env's docstring says
     what they do); any other value is a ``ValueError``"""
 
+    task_spec: ClassVar[TaskSpec] = GENERIC_TASK
+    """the task's facts for collection and training (feature sets, DART defaults, policy mode, training defaults),
+    read through :func:`pico_gym.task_spec`"""
+
     model_file: ClassVar[str]
+    """the MJCF: a file name in ``pico_gym/assets``, or an absolute path (an env defined outside the package)"""
     n_substeps: ClassVar[int]
     primitive_names: ClassVar[tuple[str, ...]]
     obs_layout: ClassVar[ObservationLayout]
@@ -226,7 +233,7 @@ class PicoMujocoGoalEnv(GoalEnv):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if render_mode == "human":
             _check_display()
-        self.model = mujoco.MjModel.from_xml_path(asset_path(self.model_file))
+        self.model = mujoco.MjModel.from_xml_path(self.model_file if os.path.isabs(self.model_file) else asset_path(self.model_file))
         self.data = mujoco.MjData(self.model)
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)

@@ -10,6 +10,8 @@ import mujoco
 import numpy as np
 
 from pico_gym.envs.base import ObservationLayout, ObsField, PicoMujocoGoalEnv, joint_qpos_adr, joint_qvel_adr
+from pico_gym.envs.husky_ur5_task import HUSKY_TASK
+from pico_gym.envs.task import TaskSpec
 
 __all__ = ["HuskyUR5ReachGraspLiftEnv", "goal_distance"]
 
@@ -163,6 +165,7 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
     * v0: initial version.
     """
 
+    task_spec: ClassVar[TaskSpec] = HUSKY_TASK
     model_file: ClassVar[str] = "husky_ur5.xml"
     n_substeps: ClassVar[int] = 5  # 5 x 2 ms = 10 ms control period
     expert_entry_point: ClassVar[str] = "pico_gym.envs.husky_ur5_expert:HuskyUR5Expert"
@@ -401,8 +404,13 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         return {"is_success": float(goal_distance(self._v_cube_pos, self.goal) < self.distance_threshold)}
 
     def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
-        """Sparse: -1 beyond ``distance_threshold`` of the goal, else 0; dense: minus the distance (m). Batches over leading
-        axes give the per-step calls' values bit for bit (:func:`goal_distance`); one goal gives a float."""
+        """Sparse: -1 beyond ``distance_threshold`` (0.05 m) of the goal, else 0; dense: minus the distance (m).
+
+        ``achieved_goal`` (the cube's centre) and ``desired_goal`` are world positions in metres, ``(3,)`` for one
+        step or ``(..., 3)`` for a batch (HER passes ``(N, 3)``); ``info`` is not read, so any form works (a dict, or
+        SB3's array or a list of per-step dicts). One goal gives a Python float, a batch a float64 array of the leading
+        shape ``(...)`` whose values equal the per-step calls' bit for bit (one computation, :func:`goal_distance`).
+        """
         dist = goal_distance(achieved_goal, desired_goal)
         reward = -(dist > self.distance_threshold).astype(np.float64) if self.reward_type == "sparse" else -dist
         return float(reward) if reward.ndim == 0 else reward

@@ -8,6 +8,8 @@ import mujoco
 import numpy as np
 
 from pico_gym.envs.base import ObservationLayout, ObsField, PicoMujocoGoalEnv, joint_qpos_adr, joint_qvel_adr
+from pico_gym.envs.jaco_dial_task import DIAL_TASK
+from pico_gym.envs.task import TaskSpec
 
 __all__ = ["JacoDialEnv", "ARM_JOINTS", "FINGER_JOINTS", "HOME_QPOS", "SEQUENCE_LENGTH", "N_KEYS"]
 
@@ -188,6 +190,7 @@ class JacoDialEnv(PicoMujocoGoalEnv):
       joint velocity targets during development, before any release).
     """
 
+    task_spec: ClassVar[TaskSpec] = DIAL_TASK
     model_file: ClassVar[str] = "jaco_dial.xml"
     n_substeps: ClassVar[int] = 20
     expert_entry_point: ClassVar[str] = "pico_gym.envs.jaco_dial_expert:JacoDialExpert"

@@ -1,7 +1,7 @@
 """Data pieces shared by every method: state feature sets, normalization, padded batches.
 
-* **Feature sets** name which observation fields form the model's state
-  ``s_t``. They are written down once per env in :data:`FEATURE_SETS` and
+* **Feature sets** (:class:`pico_gym.envs.task.FeatureSet`) name which observation fields form the model's state
+  ``s_t``. Each env declares its own in its task spec (:func:`pico_gym.task_spec`); they are
   resolved against the observation layout stored in the dataset (or env), so
   nothing downstream uses raw indices. The resolved form (key + slice) is
   stored in every checkpoint, which makes a checkpoint self-contained.
@@ -25,13 +25,13 @@ from typing import Any, Iterator, Mapping, Sequence
 import numpy as np
 import torch
 
+import pico_gym
 from pico_gym.datasets import DemoDataset, Episode, split_indices
+from pico_gym.envs.task import OBSERVATION, FeatureSet
 
 __all__ = [
-    "FEATURE_SETS",
     "Batch",
     "FeatureSet",
-    "HUSKY_COMMAND_TRACES",
     "Normalizer",
     "ResolvedFeatures",
     "SequenceData",
@@ -49,120 +49,19 @@ __all__ = [
     "training_batches",
 ]
 
-OBSERVATION = "observation"
 
-
-@dataclasses.dataclass(frozen=True)
-class FeatureSet:
-    """A named choice of state features: ``parts`` = ``((obs key, field names or None = all), ...)``.
-
-    Field names refer to the env's observation layout (only for the
-    ``"observation"`` key); goal vectors are always taken whole.
-
-    ``slots`` optionally names one observation field of the set that is made
-    of one equal chunk per primitive, chunk ``k`` belonging to primitive ``k``
-    (the dial's ``key_vectors``: chunk ``k`` is the vector to digit ``k``'s
-    key). The weight-shared ``slots`` metacontroller of :mod:`trainers.methods.pico`
-    uses it; everything else sees an ordinary feature vector.
-
-    ``meta_exclude`` names observation fields of the set that PICO's
-    metacontroller does not see (the primitives do): traces of the
-    demonstrator's own previous commands, which let a metacontroller copy the
-    expert's switches one step late instead of inferring them
-    (docs/trainers.md, "Hiding command traces").
-    """
-
-    name: str
-    description: str
-    parts: tuple[tuple[str, tuple[str, ...] | None], ...]
-    slots: str | None = None
-    meta_exclude: tuple[str, ...] = ()
-
-
-HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
-HUSKY_DENSE = "pico_gym/HuskyUR5ReachGraspLiftDense-v0"
-DIAL = "pico_gym/JacoDial-v0"
-
-#: Husky observation fields that trace the previous commands: the filtered gripper command, the fingers'
-#: answer to it, the integrated arm velocity commands and their lead over the joints.
-HUSKY_COMMAND_TRACES = ("gripper_target", "gripper_opening_vel", "arm_qpos_target", "arm_servo_error")
-
-_HUSKY_SETS = {
-    "paper": FeatureSet(
-        "paper",
-        "the whole proprioceptive+block observation vector and the lift target (desired_goal)",
-        ((OBSERVATION, None), ("desired_goal", None)),
-    ),
-    "control": FeatureSet(
-        "control",
-        "the 'paper' state; the metacontroller does not see the traces of the previous commands "
-        f"({', '.join(HUSKY_COMMAND_TRACES)}): what closed-loop control needs",
-        ((OBSERVATION, None), ("desired_goal", None)),
-        meta_exclude=HUSKY_COMMAND_TRACES,
-    ),
-    "control-grip": FeatureSet(
-        "control-grip",
-        "the 'control' set, except that the metacontroller also sees gripper_target: the expert lifts after 0.6 s of closing "
-        "(its grasp timer), and the filtered close command, still decaying after the fingers have stopped on the cube, is the one "
-        "observed quantity that tells how long the gripper has been closing",
-        ((OBSERVATION, None), ("desired_goal", None)),
-        meta_exclude=tuple(f for f in HUSKY_COMMAND_TRACES if f != "gripper_target"),
-    ),
-    "full": FeatureSet(
-        "full", "observation, achieved_goal and desired_goal", ((OBSERVATION, None), ("achieved_goal", None), ("desired_goal", None))
-    ),
-}
-
-#: Feature sets per env id. ``paper`` is the paper's protocol, ``control`` what closed-loop control needs.
-FEATURE_SETS: dict[str, dict[str, FeatureSet]] = {
-    HUSKY: _HUSKY_SETS,
-    HUSKY_DENSE: _HUSKY_SETS,
-    DIAL: {
-        "paper": FeatureSet(
-            "paper",
-            "the paper's 39-D state: 9 joint angles + 10 fingertip-to-key vectors (no task: the next key must be inferred)",
-            ((OBSERVATION, ("joint_pos", "key_vectors")),),
-            slots="key_vectors",
-        ),
-        "control": FeatureSet(
-            "control",
-            "the 39-D state + the task sequence (desired_goal) and progress (achieved_goal); no joint velocities: "
-            "with velocity servos they trace the previous command, and primitives that see them copy it",
-            ((OBSERVATION, ("joint_pos", "key_vectors")), ("desired_goal", None), ("achieved_goal", None)),
-        ),
-        "control-slots": FeatureSet(
-            "control-slots",
-            "the 'control' set with key_vectors as its slot field: slot-input primitives (`pretrain --primitive-inputs slot`) read "
-            "the joint angles, the task and its progress, and their own key's vector only",
-            ((OBSERVATION, ("joint_pos", "key_vectors")), ("desired_goal", None), ("achieved_goal", None)),
-            slots="key_vectors",
-        ),
-        "full": FeatureSet(
-            "full", "observation, achieved_goal and desired_goal", ((OBSERVATION, None), ("achieved_goal", None), ("desired_goal", None))
-        ),
-    },
-}
-_GENERIC_SETS = {
-    "full": FeatureSet(
-        "full", "observation, achieved_goal and desired_goal", ((OBSERVATION, None), ("achieved_goal", None), ("desired_goal", None))
-    ),
-    "observation": FeatureSet("observation", "the observation vector only", ((OBSERVATION, None),)),
-}
-_DEFAULT_SET = {HUSKY: "paper", HUSKY_DENSE: "paper", DIAL: "paper"}
+def feature_set(env_id: str, name: str) -> FeatureSet:
+    """The feature set ``name`` of ``env_id``'s task spec (:func:`pico_gym.task_spec`; ``KeyError`` lists the valid names)."""
+    try:
+        return pico_gym.task_spec(env_id).feature_set(name)
+    except KeyError as e:
+        raise KeyError(f"{e.args[0]} (env {env_id})") from None
 
 
 def default_feature_set(env_id: str) -> str:
-    """The default feature set name of an env (``"full"`` for other envs: the whole observation and both goals,
-    e.g. a foreign Minari dataset's whole flattened observation)."""
-    return _DEFAULT_SET.get(env_id, "full")
-
-
-def feature_set(env_id: str, name: str) -> FeatureSet:
-    """Look up a named feature set of ``env_id`` (error lists the valid names)."""
-    sets = FEATURE_SETS.get(env_id, _GENERIC_SETS)
-    if name not in sets:
-        raise KeyError(f"unknown feature set {name!r} for {env_id}; valid: {sorted(sets)}")
-    return sets[name]
+    """The default feature set name of an env's task spec (``"full"`` for an id that is not a pico_gym env: the whole
+    observation and both goals, e.g. a foreign Minari dataset's whole flattened observation)."""
+    return pico_gym.task_spec(env_id).default_features
 
 
 @dataclasses.dataclass(frozen=True)

@@ -53,7 +53,7 @@ from trainers.core.checkpoint import CheckpointError, TrainedModel, load_checkpo
 from trainers.core.config import ConfigError, config_to_dict
 from trainers.core.data import default_feature_set, make_splits, resolve_features
 
-__all__ = ["DEVICES", "PHASES", "RESUME_MAY_CHANGE", "model_device", "resolve_device", "TrainConfig", "Run", "filter_by_noise", "holding", "masked_mse", "run_name", "seeded_setup", "window_defaults", "seed_everything", "train_loop", "split_train_val"]
+__all__ = ["DEVICES", "PHASES", "RESUME_MAY_CHANGE", "model_device", "resolve_device", "TrainConfig", "Run", "filter_by_noise", "holding", "masked_mse", "run_name", "seeded_setup", "seed_everything", "train_loop", "split_train_val"]
 
 #: where an epoch's time goes, in each metrics.jsonl record (seconds): getting the batches, the loss (the model's forward
 #: and the method's loss, alignment included), backward, gradient clipping + optimizer step, validation
@@ -80,7 +80,7 @@ class TrainConfig:
     split_seed: int | None = None
     """re-split the dataset's demos into train/test with this seed (default: the split stored in the dataset)"""
     features: str | None = None
-    """named state feature set (see trainers.core.data.FEATURE_SETS; default: the env's 'paper' set)"""
+    """named state feature set (the env's task spec names them, pico_gym.task_spec; default: its default set, the paper's state)"""
     epochs: int = 100
     """maximum number of epochs"""
     batch_size: int = 16
@@ -183,14 +183,6 @@ def seed_everything(seed: int, threads: int = 1) -> None:
     torch.set_num_threads(max(1, int(threads)))
     torch.use_deterministic_algorithms(True, warn_only=True)
 
-
-def window_defaults(env_id: str) -> dict[str, Any]:
-    """Defaults of recurrent training on an env's demos: long Husky demos (1000-1800 steps) use 200-step truncated BPTT, 8 per batch; dial demos (about 200 steps) train as full sequences, 32 per batch."""
-    if "Husky" in env_id:
-        return {"window": 200, "batch_size": 8, "epochs": 60}
-    if "Dial" in env_id:
-        return {"window": None, "batch_size": 32, "epochs": 80}
-    return {}
 
 
 def seeded_setup(cfg: TrainConfig, dataset: datasets.DemoDataset):

@@ -18,6 +18,8 @@ import dataclasses
 import importlib
 from typing import Any, Callable
 
+import pico_gym
+
 __all__ = ["METHODS", "MODEL_KINDS", "MethodSpec", "get_method", "model_class", "resolve"]
 
 
@@ -32,9 +34,8 @@ class MethodSpec:
     """One trainable method.
 
     ``config`` and ``fit`` are entry points of the method's config dataclass and
-    ``fit(cfg, dataset) -> (TrainedModel, summary)``; ``env_defaults`` of a
-    function ``env_id -> {field: value}`` (per-env defaults under the CLI
-    options); ``preset`` fixes config fields that define this variant (TACO's
+    ``fit(cfg, dataset) -> (TrainedModel, summary)``; per-env defaults come from
+    the env's task spec (:meth:`pico_gym.envs.task.TaskSpec.training_defaults`); ``preset`` fixes config fields that define this variant (TACO's
     MLP vs RNN sub-policies). ``command`` is the ``pico-train`` subcommand that
     also trains it on its own (``pretrain``), if any.
     """
@@ -43,7 +44,6 @@ class MethodSpec:
     help: str
     config: str
     fit: str
-    env_defaults: str | None = None
     preset: tuple[tuple[str, Any], ...] = ()
     command: str | None = None
 
@@ -56,9 +56,8 @@ class MethodSpec:
         return resolve(self.fit)
 
     def defaults_for(self, env_id: str) -> dict[str, Any]:
-        """Per-env defaults, then the variant's preset (which wins)."""
-        base = dict(resolve(self.env_defaults)(env_id)) if self.env_defaults else {}
-        return {**base, **dict(self.preset)}
+        """The env's defaults for this method (its task spec's ``training``), then the variant's preset (which wins)."""
+        return {**pico_gym.task_spec(env_id).training_defaults(self.name), **dict(self.preset)}
 
 
 #: every method `pico-train fit --method NAME` trains (CLI order)
@@ -66,21 +65,21 @@ METHODS: dict[str, MethodSpec] = {
     m.name: m
     for m in (
         MethodSpec("pico", "PICO: recurrent metacontroller blending a primitive library, trained on action reconstruction only",
-                   "trainers.methods.pico:PicoConfig", "trainers.methods.pico:fit_pico", "trainers.methods.pico:env_defaults"),
+                   "trainers.methods.pico:PicoConfig", "trainers.methods.pico:fit_pico"),
         MethodSpec("taco-mlp", "TACO with MLP sub-policies (action likelihood + stop head), aligned to the task sketch",
-                   "trainers.methods.taco:TacoConfig", "trainers.methods.taco:fit_taco", "trainers.methods.taco:env_defaults",
+                   "trainers.methods.taco:TacoConfig", "trainers.methods.taco:fit_taco",
                    preset=(("network", "mlp"),)),
         MethodSpec("taco-rnn", "TACO with sub-policies fed by a GRU over the trajectory",
-                   "trainers.methods.taco:TacoConfig", "trainers.methods.taco:fit_taco", "trainers.methods.taco:env_defaults",
+                   "trainers.methods.taco:TacoConfig", "trainers.methods.taco:fit_taco",
                    preset=(("network", "rnn"),)),
         MethodSpec("ctc-mlp", "CTC for control: per-step MLP classifier on (state, action) aligned to the sketch, then BC per segment",
-                   "trainers.methods.ctc:CTCConfig", "trainers.methods.ctc:fit_ctc", "trainers.methods.ctc:env_defaults",
+                   "trainers.methods.ctc:CTCConfig", "trainers.methods.ctc:fit_ctc",
                    preset=(("network", "mlp"),)),
         MethodSpec("ctc-rnn", "CTC for control with a bidirectional GRU classifier over the trajectory",
-                   "trainers.methods.ctc:CTCConfig", "trainers.methods.ctc:fit_ctc", "trainers.methods.ctc:env_defaults",
+                   "trainers.methods.ctc:CTCConfig", "trainers.methods.ctc:fit_ctc",
                    preset=(("network", "rnn"),)),
         MethodSpec("bc", "plain recurrent behavior cloning (no primitives)",
-                   "trainers.methods.bc:BCConfig", "trainers.methods.bc:fit_bc", "trainers.methods.bc:env_defaults"),
+                   "trainers.methods.bc:BCConfig", "trainers.methods.bc:fit_bc"),
         MethodSpec("library", "the primitive library: one MLP per primitive, BC on its ground-truth-labeled steps",
                    "trainers.methods.library:PretrainConfig", "trainers.methods.library:pretrain_library", command="pretrain"),
     )

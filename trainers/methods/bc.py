@@ -15,16 +15,12 @@ from torch import nn
 from pico_gym import datasets
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import Normalizer, fit_state_normalizer
-from trainers.core.loop import TrainConfig, masked_mse, seeded_setup, window_defaults
+from trainers.core.loop import TrainConfig, masked_mse, seeded_setup
 from trainers.core.nets import RecurrentEncoder, mlp
 from trainers.core.sequence_fit import fit_sequence_model
 
-__all__ = ["BCConfig", "BCOutput", "GRUBCModel", "env_defaults", "fit_bc"]
+__all__ = ["BCConfig", "BCOutput", "GRUBCModel", "fit_bc"]
 
-
-def env_defaults(env_id: str) -> dict[str, Any]:
-    """Per-env defaults: :func:`~trainers.core.loop.window_defaults` (Husky: 200-step truncated BPTT; dial: full sequences)."""
-    return window_defaults(env_id)
 
 
 @dataclasses.dataclass

@@ -37,7 +37,7 @@ from trainers.core.nets import RecurrentEncoder, StackedMLP, mlp
 from trainers.core.sequence_fit import fit_sequence_model
 from trainers.methods.library import train_primitives
 
-__all__ = ["CTCConfig", "CTCModel", "CTCOutput", "ctc_log_likelihood", "ctc_loss", "env_defaults", "fit_ctc"]
+__all__ = ["CTCConfig", "CTCModel", "CTCOutput", "ctc_log_likelihood", "ctc_loss", "fit_ctc"]
 
 
 def ctc_log_likelihood(label_logp: torch.Tensor, lengths: torch.Tensor, sketch_lengths: torch.Tensor) -> torch.Tensor:
@@ -91,14 +91,6 @@ class CTCConfig(TrainConfig):
         if self.bc_epochs < 1:
             raise ValueError(f"bc_epochs must be >= 1, got {self.bc_epochs}")
 
-
-def env_defaults(env_id: str) -> dict[str, Any]:
-    """CTC's per-env epoch budgets (the reference trained 200 epochs; these fit 5 seeds on 2 CPU cores, docs/results.md)."""
-    if "Husky" in env_id:
-        return {"epochs": 30, "patience": 5}
-    if "Dial" in env_id:
-        return {"epochs": 10, "patience": 3, "bc_epochs": 10}
-    return {}
 
 
 @dataclasses.dataclass

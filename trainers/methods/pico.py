@@ -30,21 +30,17 @@ import numpy as np
 import torch
 from torch import nn
 
+import pico_gym
 from pico_gym import datasets
 from trainers.core.checkpoint import CheckpointError, TrainedModel
 from trainers.core.data import Normalizer, default_feature_set, feature_field_indices, fit_state_normalizer, make_splits, resolve_features
 from trainers.core.evaluation import predict_sequences
-from trainers.core.loop import TrainConfig, masked_mse, seed_everything, window_defaults
+from trainers.core.loop import TrainConfig, masked_mse, seed_everything
 from trainers.core.nets import RecurrentEncoder, SlotRecurrentEncoder, StackedMLP
 from trainers.core.sequence_fit import fit_sequence_model
 from trainers.methods.library import PretrainConfig, check_library_fits, fresh_names, load_library, train_primitives
 
-__all__ = ["DEFAULT_MODES", "PicoConfig", "PicoModel", "PicoOutput", "blend_actions", "build_pico", "env_defaults", "fit_inverse_dynamics", "fit_pico", "mixture_mse", "mixture_nll", "pico_loss", "refit_gap_primitives"]
-
-#: Policy mode per env when none is asked for (others: "blend"). On the dial the blend of the pressed
-#: key's and the next key's primitives points between the keys and the arm stalls (18% vs 72% success).
-DEFAULT_MODES: dict[str, str] = {"pico_gym/JacoDial-v0": "argmax"}
-
+__all__ = ["PicoConfig", "PicoModel", "PicoOutput", "blend_actions", "build_pico", "fit_inverse_dynamics", "fit_pico", "mixture_mse", "mixture_nll", "pico_loss", "refit_gap_primitives"]
 
 #: clip of the motion residuals fed to the metacontroller (normalized action units)
 RESIDUAL_CLIP = 5.0
@@ -136,10 +132,6 @@ def mixture_nll(logits: torch.Tensor, primitive_actions: torch.Tensor, target: t
     m = mask.to(per_step.dtype)
     return (per_step * m).sum() / m.sum().clamp(min=1.0)
 
-
-def env_defaults(env_id: str) -> dict[str, Any]:
-    """Per-env defaults: :func:`~trainers.core.loop.window_defaults` (Husky: 200-step truncated BPTT; dial: full sequences)."""
-    return window_defaults(env_id)
 
 
 def blend_actions(lam: torch.Tensor, primitive_actions: torch.Tensor) -> torch.Tensor:
@@ -233,7 +225,8 @@ class PicoModel(nn.Module):
 
     @staticmethod
     def default_policy_mode(env_id: str) -> str:
-        return DEFAULT_MODES.get(env_id, "blend")
+        """The env's default (its task spec's ``policy_mode``: argmax on the dial, blend elsewhere)."""
+        return pico_gym.task_spec(env_id).policy_mode
 
     @property
     def primitive_names(self) -> list[str]:

@@ -37,7 +37,7 @@ from trainers.core.loop import TrainConfig, seeded_setup
 from trainers.core.nets import RecurrentEncoder, StackedMLP
 from trainers.core.sequence_fit import fit_sequence_model
 
-__all__ = ["TacoConfig", "TacoModel", "TacoOutput", "env_defaults", "fit_taco", "gather_positions", "taco_log_likelihood", "taco_loss"]
+__all__ = ["TacoConfig", "TacoModel", "TacoOutput", "fit_taco", "gather_positions", "taco_log_likelihood", "taco_loss"]
 
 
 def taco_log_likelihood(
@@ -113,14 +113,6 @@ class TacoConfig(TrainConfig):
         if self.window is not None:
             raise ValueError("TACO aligns whole episodes to their sketch: leave --window unset")
 
-
-def env_defaults(env_id: str) -> dict[str, Any]:
-    """TACO's per-env epoch budgets (the reference trained 400 epochs; these fit 5 seeds on 2 CPU cores, docs/results.md)."""
-    if "Husky" in env_id:
-        return {"epochs": 30, "patience": 5}
-    if "Dial" in env_id:
-        return {"epochs": 8, "patience": 3}
-    return {}
 
 
 @dataclasses.dataclass
