@@ -14,6 +14,8 @@ differently from a one-row one, so an episode may end a few steps apart), the ti
 ``one env / batched`` and ``batched / env only`` (target at most 1.5).
 
     python benchmarks/rollout.py runs/demo/runs/husky__taco-mlp__s0__*/run runs/demo/runs/husky__husky-closed-loop__s0__*/run
+
+(those two run folders are the TACO and PICO fits that ``pico-train demo``, i.e. ``bash scripts/demo.sh``, makes)
 """
 
 from __future__ import annotations

@@ -131,6 +131,57 @@ def test_compute_reward_batches_sparse_and_dense():
         HuskyUR5ReachGraspLiftEnv(reward_type="shaped")
 
 
+@pytest.mark.parametrize("env_id", [ENV_ID, "pico_gym/HuskyUR5ReachGraspLiftDense-v0"])
+def test_compute_reward_on_a_rollout_batch_equals_the_step_rewards_exactly(env_id):
+    """stable-baselines3's goal-env check (HER) compares the batched ``compute_reward`` with the single call with ``==``.
+
+    The rollout must move the cube to and past the goal (so the distances take many values; a reach-only stretch keeps
+    the cube still): two expert episodes with some random actions, each to its success and on with random actions.
+    """
+    env = gym.make(env_id)
+    u = env.unwrapped
+    rng = np.random.default_rng(0)
+    env.action_space.seed(0)
+    achieved, desired, rewards, successes, infos = [], [], [], [], []
+    for seed in (3, 4):
+        obs, _ = env.reset(seed=seed)
+        expert = pico_gym.make_expert(env)
+        after_success = 0
+        while after_success < 150:
+            action, _ = expert.act(obs)
+            if after_success or rng.random() < 0.1:
+                action = env.action_space.sample()
+            obs, reward, terminated, truncated, info = env.step(action)
+            assert not truncated
+            achieved.append(obs["achieved_goal"])
+            desired.append(obs["desired_goal"])
+            rewards.append(reward)
+            successes.append(bool(info["is_success"]))
+            infos.append(info)
+            # the single call on the observation gives the step's reward, as a float
+            single = u.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+            assert type(single) is float and single == reward
+            after_success += bool(after_success or info["is_success"])
+    achieved, desired, rewards = np.array(achieved), np.array(desired), np.array(rewards)
+    n = len(rewards)
+    if u.reward_type == "sparse":  # both rewards occur
+        assert set(np.unique(rewards)) == {-1.0, 0.0}
+    else:  # the distances take many values
+        assert len(np.unique(rewards)) > n // 2
+    # the forms of info a batch comes with: SB3's HER (an array of dicts), a list of dicts, a dict, none
+    for batch_info in (np.array(infos), infos, {"is_success": np.array(successes, dtype=np.float64)}, {}):
+        batch = u.compute_reward(achieved, desired, batch_info)
+        assert isinstance(batch, np.ndarray) and batch.shape == (n,) and batch.dtype == np.float64
+        assert np.array_equal(batch, rewards), f"{np.sum(batch != rewards)} of {n} batched rewards differ from the step's"
+    # more leading axes, and one row of a batch, give the same values too
+    m = n - n % 4
+    assert np.array_equal(u.compute_reward(achieved[:m].reshape(-1, 4, 3), desired[:m].reshape(-1, 4, 3), {}), rewards[:m].reshape(-1, 4))
+    assert np.array_equal(u.compute_reward(achieved[:1], desired[:1], infos[:1]), rewards[:1])
+    if u.reward_type == "sparse":
+        np.testing.assert_array_equal(rewards == 0.0, successes)
+    env.close()
+
+
 def test_reward_and_success_match_the_cube_distance(env):
     obs, info = env.reset(seed=0)
     _, reward, terminated, _, info = env.step(np.zeros(7, np.float32))

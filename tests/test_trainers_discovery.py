@@ -211,7 +211,7 @@ def test_split_gain_refuses_a_bad_group_and_unlabeled_data(data):
 
 def test_count_probe_script_prints_one_row_per_group_and_size(data, capsys):
     _, path, _ = data
-    probe = runpy.run_path(str(Path(__file__).parents[1] / "scripts" / "count_probe.py"), run_name="count_probe")
+    probe = runpy.run_path(str(Path(__file__).parents[1] / "research" / "count_probe.py"), run_name="count_probe")
     assert probe["main"]([str(path), "--group", "to_first", "to_second", "--hidden", "--hidden", "8", "--epochs", "1"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| to_first + to_second")]
     assert [r.split(" | ")[1] for r in rows] == ["linear", "(8,)"]
@@ -287,7 +287,7 @@ def test_the_em_search_with_a_window_finds_the_missing_primitive(data):
 def test_primitive_errors_script_shows_which_behaviour_a_discovered_primitive_learned(data, capsys):
     folder, path, lib = data
     grown = _discover(folder, path, "em_errors", library=str(lib), missing=("to_second",), search="em", max_new=1)["library"]
-    script = runpy.run_path(str(Path(__file__).parents[1] / "scripts" / "primitive_errors.py"), run_name="primitive_errors")
+    script = runpy.run_path(str(Path(__file__).parents[1] / "research" / "primitive_errors.py"), run_name="primitive_errors")
     assert script["main"]([grown, str(path)]) == 0
     rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in capsys.readouterr().out.splitlines() if line.startswith("| to_")}
     assert rows["to_second"][2] == "-" and rows["to_first"][2] != "-"  # the grown library has no primitive named to_second

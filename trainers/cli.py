@@ -45,7 +45,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 import pico_gym
-from trainers.experiments import runner
+from trainers.core.registry import METHODS, get_method
 from trainers.experiments.presets import PRESETS, get_preset
 
 __all__ = ["main", "build_parser"]
@@ -93,7 +93,7 @@ def _disturbance_kwargs(env_id: str, name: str | None, probability: float = 1.0)
     """The env keyword arguments of ``--disturbance``: none given: ``{}``; ``none``: ``{"disturbance": None}``
     (undisturbed, also for a model trained on disturbed demos); else one of the env's ``disturbances``, in
     ``probability`` of the episodes (1: every one, said explicitly, so a model's demos' lower share is overridden)."""
-    from trainers.core.policy import disturbance_setting
+    from pico_gym.envs.base import disturbance_setting
 
     offered = pico_gym.env_class(env_id).disturbances  # a clear error listing the pico_gym envs
     if not 0.0 <= probability <= 1.0:
@@ -198,7 +198,6 @@ def cmd_dataset_info(args: argparse.Namespace) -> int:
 
 def _spec(args: argparse.Namespace):
     """The registered method a training command runs: ``fit --method NAME``, or the method owning the command (``pretrain``)."""
-    from trainers.core.registry import METHODS, get_method
 
     if args.command == "fit":
         return get_method(args.method)
@@ -392,7 +391,7 @@ def _check_video_output(path: str) -> None:
 
     check_output_path(path, (".mp4", ".gif"), overwrite=True, what="video", option="--video")
     if importlib.util.find_spec("imageio") is None:
-        raise RuntimeError("--video needs imageio: pip install 'imageio[ffmpeg]' (or pico_gym[video])")
+        raise RuntimeError("--video needs imageio: pip install 'pico_gym[video]' (imageio and imageio-ffmpeg)")
     if Path(path).suffix.lower() == ".mp4" and importlib.util.find_spec("imageio_ffmpeg") is None:
         raise RuntimeError("--video .mp4 needs imageio-ffmpeg: pip install imageio-ffmpeg, or give a .gif path")
 
@@ -598,85 +597,73 @@ def _add_training_parser(sub, name: str, spec, helptext: str, method_choices: li
     c.set_defaults(func=cmd_train)
 
 
-def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
-    """The ``pico-train`` parser; ``fit``'s options are those of the ``--method`` in ``argv`` (default pico)."""
-    from trainers.core.registry import METHODS, get_method
+_FMT = argparse.ArgumentDefaultsHelpFormatter
 
-    fmt = argparse.ArgumentDefaultsHelpFormatter
-    p = argparse.ArgumentParser(prog="pico-train", description=__doc__.split("\n\n")[0], epilog="Run `pico-train COMMAND --help` for the options of a command.")
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    c = sub.add_parser("collect", help="collect expert demos with DART noise into a .npz dataset", formatter_class=fmt)
+def _collect_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("env_id", help="a pico_gym env id, e.g. pico_gym/HuskyUR5ReachGraspLift-v0")
-    c.add_argument("--episodes", type=int, default=None, help="successful demos to keep (default: the env's paper default)")
+    c.add_argument("--episodes", type=int, default=None, help="successful demos to keep (default: the env's)")
     _add_output_options(c)
     c.add_argument("--seed", type=int, default=0, help="collection seed (episode seeds and the train/test split)")
     c.add_argument("--workers", type=int, default=None, help="worker processes (default: the CPU cores; does not change the data)")
     c.add_argument("--noise-levels", type=float, nargs="+", default=None, help="per-episode DART noise std levels, fraction of the action range (default: the env's)")
     c.add_argument("--hold-steps", type=int, nargs=2, default=None, metavar=("LO", "HI"), help="hold each noise sample for LO..HI steps (default: the env's)")
     c.add_argument("--keep-failures", action="store_true", help="keep unsuccessful demos too")
-    c.add_argument("--disturbance", default=None, help="demos under one of the env's disturbances (env option `disturbance`), "
-                   "e.g. drop on the Husky: the expert's recoveries (default: none)")
-    c.add_argument("--disturbance-probability", type=float, default=1.0, help="with --disturbance: the share of episodes disturbed "
-                   "(env option `disturbance_probability`, each episode's coin from its seed)")
+    c.add_argument("--disturbance", default=None, help="demos under one of the env's disturbances (env option `disturbance`; default: none)")
+    c.add_argument("--disturbance-probability", type=float, default=1.0, help="with --disturbance: the share of episodes disturbed")
     c.set_defaults(func=cmd_collect)
 
-    c = sub.add_parser("dataset-info", help="print a dataset summary", formatter_class=fmt)
+
+def _dataset_info_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("file", help="dataset file (.npz), or minari:<dataset id>")
     c.add_argument("--minari-root", default=None, help="Minari's datasets folder for a minari:<id> dataset (default $MINARI_DATASETS_PATH or ~/.minari/datasets)")
     c.set_defaults(func=cmd_dataset_info)
 
-    fit_methods = [m.name for m in METHODS.values() if m.command is None]
-    chosen = _method_in(argv)
-    fit_spec = get_method(chosen) if chosen in fit_methods else METHODS["pico"]  # argparse reports a bad choice
-    _add_training_parser(sub, "fit", fit_spec, "train a method on the demos: " + ", ".join(fit_methods) + " (--method, default pico)", fit_methods)
-    for spec in METHODS.values():
-        if spec.command is not None:
-            _add_training_parser(sub, spec.command, spec, spec.help)
 
-    from trainers import discovery
+def _discovery_options(c: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -> None:
     from trainers.core.config import add_dataclass_arguments
     from trainers.discovery import DiscoverConfig
 
-    def discovery_options(c, skip=()):
-        c.add_argument("--config", default=None, help="JSON file of options (keys as below with underscores); command-line options override it")
-        c.add_argument("--preset", choices=sorted(n for n, v in PRESETS.items() if v.method == "pico"), default=None,
-                       help="PICO's named settings (trainers/experiments/presets.py) for every candidate fit, e.g. husky-gap")
-        add_dataclass_arguments(c, DiscoverConfig, skip=("data", "new_primitives", *skip))
+    c.add_argument("--config", default=None, help="JSON file of options (keys as below with underscores); command-line options override it")
+    c.add_argument("--preset", choices=sorted(n for n, v in PRESETS.items() if v.method == "pico"), default=None,
+                   help="PICO's named settings (trainers/experiments/presets.py) for every candidate fit, e.g. husky-gap")
+    add_dataclass_arguments(c, DiscoverConfig, skip=("data", "new_primitives", *skip))
 
-    c = sub.add_parser("discover", help="find how many primitives the demos need beyond a library (none: all of them), and grow it",
-                       description=discovery.__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+
+def _discover_parser(c: argparse.ArgumentParser) -> None:
+    from trainers import discovery
+
+    c.description, c.formatter_class = discovery.__doc__, argparse.RawDescriptionHelpFormatter
     c.add_argument("data", help="dataset: a .npz file, or minari:<dataset id> (see --minari-root)")
-    discovery_options(c)
+    _discovery_options(c)
     c.set_defaults(func=cmd_discover)
 
-    c = sub.add_parser("library", help="a primitive library's versions: show it, add what new demos need, rename or remove primitives",
-                       description="Every change writes the library's next version (lib.pt -> lib.v2.pt -> lib.v3.pt, or --out); no version is ever overwritten.")
+
+def _library_parser(c: argparse.ArgumentParser) -> None:
+    c.description = "Every change writes the library's next version (lib.pt -> lib.v2.pt -> lib.v3.pt, or --out); no version is ever overwritten."
     lsub = c.add_subparsers(dest="library_command", required=True, metavar="ACTION")
+    out_help = "the new version's file (default: next to LIB, lib.v<N+1>.pt)"
     lc = lsub.add_parser("show", help="the version and each primitive's provenance")
     lc.add_argument("lib", help="library file (library.pt, lib.vN.pt) or pretrain run folder")
-    lc.set_defaults(func=cmd_library)
     lc = lsub.add_parser("add", help="run discovery on new demos; write the next version with the primitives they need (none: nothing written)",
-                         formatter_class=fmt)
+                         formatter_class=_FMT)
     lc.add_argument("lib", help="library file or pretrain run folder")
     lc.add_argument("data", help="dataset with the new demos: a .npz file, or minari:<dataset id>")
-    lc.add_argument("--out", default=None, help="the new version's file (default: next to LIB, lib.v<N+1>.pt)")
-    discovery_options(lc, skip=("library",))
-    lc.set_defaults(func=cmd_library)
-    lc = lsub.add_parser("rename", help="write the next version with a primitive renamed", formatter_class=fmt)
+    lc.add_argument("--out", default=None, help=out_help)
+    _discovery_options(lc, skip=("library",))
+    lc = lsub.add_parser("rename", help="write the next version with a primitive renamed", formatter_class=_FMT)
     lc.add_argument("lib")
     lc.add_argument("old", help="current name")
     lc.add_argument("new", help="new name")
-    lc.add_argument("--out", default=None, help="the new version's file (default: next to LIB, lib.v<N+1>.pt)")
-    lc.set_defaults(func=cmd_library)
-    lc = lsub.add_parser("remove", help="write the next version without some primitives", formatter_class=fmt)
+    lc.add_argument("--out", default=None, help=out_help)
+    lc = lsub.add_parser("remove", help="write the next version without some primitives", formatter_class=_FMT)
     lc.add_argument("lib")
     lc.add_argument("names", nargs="+", help="primitives to remove")
-    lc.add_argument("--out", default=None, help="the new version's file (default: next to LIB, lib.v<N+1>.pt)")
-    lc.set_defaults(func=cmd_library)
+    lc.add_argument("--out", default=None, help=out_help)
+    c.set_defaults(func=cmd_library)
 
-    c = sub.add_parser("eval", help="test-split metrics of a checkpoint (label accuracy, MSE, confusion, boundary F1)", formatter_class=fmt)
+
+def _eval_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
     c.add_argument("--data", default=None, help="dataset file or minari:<id> (default: the one the model was trained on)")
     c.add_argument("--minari-root", default=None, help="Minari's datasets folder for a minari:<id> dataset (default: the training run's, else $MINARI_DATASETS_PATH or ~/.minari/datasets)")
@@ -687,23 +674,24 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     c.add_argument("--json", default=None, help="also write the metrics to this JSON file")
     c.set_defaults(func=cmd_eval)
 
-    c = sub.add_parser("rollout", help="closed-loop evaluate_policy on the checkpoint's env", formatter_class=fmt)
+
+def _rollout_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
     c.add_argument("--episodes", type=int, default=100, help="evaluation episodes")
     c.add_argument("--device", default="cpu", help="where the policy runs: cpu (fastest for a few envs), auto, cuda or cuda:N")
-    c.add_argument("--n-envs", type=int, default=20, help="envs stepped together (at most --episodes), one batched policy forward "
-                   "per step; the episodes do not depend on it (trainers.core.policy.DEFAULT_N_ENVS)")
-    c.add_argument("--mode", default=None, help="the model's policy mode; PICO: blend primitives by lambda, or execute the argmax primitive (default: the model's for the env: PICO argmax on the dial, blend elsewhere)")
+    c.add_argument("--n-envs", type=int, default=20, help="envs stepped together (at most --episodes), one batched policy forward per step; "
+                   "the episodes do not depend on it")
+    c.add_argument("--mode", default=None, help="the policy mode, e.g. PICO's blend or argmax (default: the env's, its task spec's policy_mode)")
     c.add_argument("--seed", type=int, default=0, help="seed of the env resets")
     c.add_argument("--stop-on-success", action=argparse.BooleanOptionalAction, default=True, help="end an episode at its first success (as the demos were recorded)")
     c.add_argument("--video", default=None, help="also render one episode to this file (.mp4/.gif; needs imageio)")
     c.add_argument("--video-steps", type=int, default=1000, help="at most this many steps in the video")
     c.add_argument("--json", default=None, help="also write the results to this JSON file")
-    c.add_argument("--disturbance", default=None, help="roll out under one of the env's disturbances (env option `disturbance`), or `none` for "
-                   "the undisturbed env (default: the env settings of the model's demos)")
+    c.add_argument("--disturbance", default=None, help="one of the env's disturbances, or `none` for the undisturbed env (default: the env settings of the model's demos)")
     c.set_defaults(func=cmd_rollout)
 
-    c = sub.add_parser("dart", help="iterative DART: estimate the noise covariance from a policy's errors, collect again", formatter_class=fmt)
+
+def _dart_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("checkpoint", help="a trained policy checkpoint (`fit`, a method that acts)")
     c.add_argument("--data", default=None, help="dataset whose held-out demos measure the error (default: the training dataset)")
     c.add_argument("--split", default="test", help="held-out split used to estimate the covariance")
@@ -715,7 +703,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     c.add_argument("--hold-steps", type=int, nargs=2, default=None, metavar=("LO", "HI"), help="noise hold steps (default: the dataset's)")
     c.set_defaults(func=cmd_dart)
 
-    c = sub.add_parser("dagger", help="DAgger: the policy acts, the expert labels its states; aggregate them as training data", formatter_class=fmt)
+
+def _dagger_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("checkpoint", help="a trained causal policy checkpoint (`fit`, a method that acts)")
     c.add_argument("--data", default=None, help="dataset to aggregate into (default: the checkpoint's training dataset)")
     c.add_argument("--episodes", type=int, required=True, help="on-policy episodes to collect")
@@ -727,19 +716,21 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     c.add_argument("--takeover-threshold", type=float, default=0.5, help="'far': max |learner - expert| over action dims above this")
     c.set_defaults(func=cmd_dagger)
 
+
+def _dagger_rounds_parser(c: argparse.ArgumentParser) -> None:
+    from trainers.core.config import add_dataclass_arguments
     from trainers.dagger import DaggerRounds
 
-    c = sub.add_parser("dagger-rounds", help="DAgger rounds (collect, aggregate, retrain, evaluate) until closed-loop success stops rising",
-                       description=(DaggerRounds.__doc__ or "") + " Round 0 is the checkpoint itself; every round is evaluated on the same "
-                       "env seeds (10000 + the run's seed), never used for a demo or a DAgger episode. The report lists each round's success, "
-                       "failures, and the expert labels used so far.")
+    c.description = ((DaggerRounds.__doc__ or "") + " Round 0 is the checkpoint itself; every round is evaluated on the same env seeds "
+                     "(10000 + the run's seed), never used for a demo or a DAgger episode. The report lists each round's success, "
+                     "failures, and the expert labels used so far.")
     c.add_argument("checkpoint", help="a trained causal policy (`fit` run of pico, bc or taco)")
     c.add_argument("--out", required=True, help="new folder for the rounds' datasets, runs and rounds.json")
     add_dataclass_arguments(c, DaggerRounds)
     c.set_defaults(func=cmd_dagger_rounds)
 
-    c = sub.add_parser("demo", help="the README's main job: PICO, TACO and CTC side by side on a small Husky dataset, then closed loop",
-                       formatter_class=fmt)
+
+def _demo_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("--episodes", type=int, default=None, help="Husky demos to collect (default: the demo profile's, trainers/experiments/specs.py)")
     c.add_argument("--epochs", type=int, default=None, help="epochs of every training run (default: the demo profile's)")
     c.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes of PICO and TACO (default: the demo profile's)")
@@ -749,11 +740,67 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     c.add_argument("--no-progress", action="store_true", help="no progress bars")
     c.set_defaults(func=cmd_demo)
 
-    c = sub.add_parser("experiment", help="the paper's tables and figures (and ours beyond it) from one command: results/<name>/",
-                       description=runner.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+
+def _experiment_parser(c: argparse.ArgumentParser) -> None:
+    from trainers.experiments import runner
+
+    c.description, c.formatter_class = runner.__doc__, argparse.RawDescriptionHelpFormatter
     runner.add_arguments(c)
     c.set_defaults(func=runner.cmd_experiment)
+
+
+#: every command: name -> (its one-line help, the function that adds its options). Only the command being run
+#: has its options built (a training command's come from its method's config, which imports torch), so
+#: ``collect`` and ``dataset-info`` run on the core install.
+COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
+    "collect": ("collect expert demos with DART noise into a .npz dataset", _collect_parser),
+    "dataset-info": ("print a dataset summary", _dataset_info_parser),
+    "fit": ("train a method on the demos: " + ", ".join(m.name for m in METHODS.values() if m.command is None) + " (--method, default pico)", None),
+    **{m.command: (m.help, None) for m in METHODS.values() if m.command is not None},  # pretrain
+    "discover": ("find how many primitives the demos need beyond a library (none: all of them), and grow it", _discover_parser),
+    "library": ("a primitive library's versions: show it, add what new demos need, rename or remove primitives", _library_parser),
+    "eval": ("test-split metrics of a checkpoint (label accuracy, MSE, confusion, boundary F1)", _eval_parser),
+    "rollout": ("closed-loop evaluate_policy on the checkpoint's env", _rollout_parser),
+    "dart": ("iterative DART: estimate the noise covariance from a policy's errors, collect again", _dart_parser),
+    "dagger": ("DAgger: the policy acts, the expert labels its states; aggregate them as training data", _dagger_parser),
+    "dagger-rounds": ("DAgger rounds (collect, aggregate, retrain, evaluate) until closed-loop success stops rising", _dagger_rounds_parser),
+    "demo": ("the README's main job: PICO, TACO and CTC side by side on a small Husky dataset, then closed loop", _demo_parser),
+    "experiment": ("the paper's tables and figures (and ours beyond it) from one command: results/<name>/", _experiment_parser),
+}
+_PLAIN_FORMAT = ("discover", "library", "dagger-rounds", "experiment")  # their descriptions are paragraphs
+
+
+def _command_in(argv: Sequence[str] | None) -> str | None:
+    """The command named in ``argv`` (its first word that is not an option), if any."""
+    words = [a for a in (sys.argv[1:] if argv is None else argv) if not a.startswith("-")]
+    return words[0] if words and words[0] in COMMANDS else None
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The ``pico-train`` parser. Only the command in ``argv`` gets its options (``fit``'s are those of the
+    ``--method`` in ``argv``, default pico); the others are listed with their help."""
+    p = argparse.ArgumentParser(prog="pico-train", description=__doc__.split("\n\n")[0], epilog="Run `pico-train COMMAND --help` for the options of a command.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    chosen = _command_in(argv)
+    for name, (helptext, build) in COMMANDS.items():
+        if name != chosen:
+            sub.add_parser(name, help=helptext)
+        elif build is None:
+            _training_parser(sub, name, helptext, argv)
+        else:
+            build(sub.add_parser(name, help=helptext, **({} if name in _PLAIN_FORMAT else {"formatter_class": _FMT})))
     return p
+
+
+def _training_parser(sub, name: str, helptext: str, argv: Sequence[str] | None) -> None:
+    """``fit`` (the ``--method`` in ``argv``) or a method's own command (``pretrain``)."""
+    if name == "fit":
+        fit_methods = [m.name for m in METHODS.values() if m.command is None]
+        chosen = _method_in(argv)
+        spec = get_method(chosen) if chosen in fit_methods else METHODS["pico"]  # argparse reports a bad choice
+        _add_training_parser(sub, "fit", spec, helptext, fit_methods)
+    else:
+        _add_training_parser(sub, name, next(m for m in METHODS.values() if m.command == name), helptext)
 
 
 #: what Ctrl-C leaves behind, per command (collect and the writers keep no partial file: the atomic writes)
@@ -767,18 +814,39 @@ INTERRUPTED = {
 }
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    from trainers.core.checkpoint import CheckpointError
-    from trainers.core.config import ConfigError
+#: the extra that installs each package a command may miss on the core install
+_EXTRA_OF = {"torch": "train", "stable_baselines3": "train", "scipy": "train", "matplotlib": "experiments", "ray": "experiments",
+             "imageio": "video", "imageio_ffmpeg": "video", "minari": "minari", "h5py": "minari"}
 
-    parser = build_parser(argv)
+
+def _missing_extra(exc: ModuleNotFoundError) -> str | None:
+    """The message for a package of an extra that is not installed (None for any other missing module)."""
+    top = (exc.name or "").partition(".")[0]
+    if top not in _EXTRA_OF:
+        return None
+    return f"this command needs {top}, which the core install leaves out: pip install 'pico_gym[{_EXTRA_OF[top]}]'"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        parser = build_parser(argv)
+    except ModuleNotFoundError as exc:
+        if (msg := _missing_extra(exc)) is None:
+            raise
+        print(f"pico-train {_command_in(argv)}: error: {msg}", file=sys.stderr)
+        return 2
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print(f"pico-train {args.command}: interrupted{INTERRUPTED.get(args.command, '')}", file=sys.stderr)
         return 130
-    except (ConfigError, CheckpointError, OSError, KeyError, ValueError, RuntimeError, FloatingPointError) as exc:
+    except ModuleNotFoundError as exc:
+        if (msg := _missing_extra(exc)) is None:
+            raise
+        print(f"pico-train {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+    except (OSError, KeyError, ValueError, RuntimeError, FloatingPointError) as exc:
         # DatasetError and ConfigError are ValueErrors; CheckpointError, NoDisplayError and the video errors RuntimeErrors;
         # OutputError (an output that cannot be written), FileNotFoundError and FileExistsError OSErrors
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc

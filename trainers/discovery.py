@@ -403,7 +403,7 @@ def split_gain(
     batch_size: int = 256,
     features: str | None = None,
 ) -> dict[str, Any]:
-    """Would reconstruction ever ask for ``group``'s primitives as separate networks? (``scripts/count_probe.py``)
+    """Would reconstruction ever ask for ``group``'s primitives as separate networks? (``research/count_probe.py``)
 
     With the ground-truth labels, fits (a) one MLP of hidden sizes ``hidden`` to every step of the primitives in
     ``group`` and (b) one such MLP per primitive to its own steps; both by plain MSE regression (Adam, lr 1e-3,

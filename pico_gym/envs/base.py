@@ -41,6 +41,7 @@ __all__ = [
     "ScriptedExpert",
     "SimulationDivergedError",
     "asset_path",
+    "disturbance_setting",
     "joint_qpos_adr",
     "joint_qvel_adr",
 ]
@@ -179,6 +180,15 @@ class ObservationLayout:
 
 
 # --- the environment base ---
+
+
+def disturbance_setting(disturbance: str | None) -> dict[str, Any]:
+    """The env options of a closed-loop setting said in full: undisturbed, or ``disturbance`` in every episode.
+
+    Passed as ``env_kwargs`` they override whatever a model's demos were collected under (a disturbance, or a
+    share of disturbed episodes), so the same model can be measured in each setting.
+    """
+    return {"disturbance": None} if disturbance is None else {"disturbance": disturbance, "disturbance_probability": 1.0}
 
 
 class PicoMujocoGoalEnv(GoalEnv):

@@ -56,7 +56,7 @@ class JacoDialExpert(ScriptedExpert):
     itself: after an ``"impulse"`` the field brings the fingertip back from wherever it was
     thrown; after a ``"reshuffle"`` the target's key vector already points to its new key,
     and the field (up from the keys, over to the target, down) goes over the other keys (no wrong
-    press in ``benchmarks/disturbance_expert_success.py``).
+    press in ``benchmarks/expert_success.py --env pico_gym/JacoDial-v0 --disturbance reshuffle``).
 
     Cost: about 30 us per step (one FK + Jacobian on its own ``MjData``).
     """

@@ -21,6 +21,7 @@ import torch
 
 import pico_gym  # registers the envs
 from pico_gym.files import check_output_path
+from pico_gym.envs.base import disturbance_setting  # noqa: F401  (re-exported: its home is the env base)
 from trainers.core.checkpoint import TrainedModel
 
 __all__ = ["DEFAULT_N_ENVS", "PicoPolicy", "RolloutInterrupted", "ScheduledEpisodes", "StopOnSuccess", "episode_outcome", "episode_starts", "evaluate_closed_loop", "evaluate_expert", "format_failures", "make_env", "record_video", "trace_episode"]
@@ -133,15 +134,6 @@ def make_env(env_id: str, env_kwargs: dict[str, Any] | None = None, stop_on_succ
     """``gym.make`` a pico_gym env (registered by importing pico_gym), optionally stopping at success."""
     env = gym.make(env_id, **{**(env_kwargs or {}), **make_kwargs})
     return StopOnSuccess(env) if stop_on_success else env
-
-
-def disturbance_setting(disturbance: str | None) -> dict[str, Any]:
-    """The env options of a closed-loop setting said in full: undisturbed, or ``disturbance`` in every episode.
-
-    Passed as ``env_kwargs`` they override whatever a model's demos were collected under (a disturbance, or a
-    share of disturbed episodes), so the same model can be measured in each setting.
-    """
-    return {"disturbance": None} if disturbance is None else {"disturbance": disturbance, "disturbance_probability": 1.0}
 
 
 #: closed-loop episodes stepped at once when ``n_envs`` is not given: one batched policy forward serves them all
@@ -378,7 +370,7 @@ def record_video(policy: PicoPolicy, path: str | os.PathLike, seed: int = 0, max
     try:
         import imageio.v2 as imageio
     except ImportError:
-        raise RuntimeError("saving a video needs imageio: pip install 'imageio[ffmpeg]' (or pico_gym[video])") from None
+        raise RuntimeError("saving a video needs imageio: pip install 'pico_gym[video]' (imageio and imageio-ffmpeg)") from None
     path = check_output_path(path, (".mp4", ".gif"), overwrite=True, what="video", option="--video")
     os.environ.setdefault("MUJOCO_GL", "egl")
     tm = policy.trained

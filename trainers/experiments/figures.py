@@ -11,19 +11,26 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import matplotlib.ticker  # noqa: E402
-import numpy as np  # noqa: E402
-
-from pico_gym.files import atomic_write  # noqa: E402
+from pico_gym.files import atomic_write
 
 __all__ = ["bars", "count_curves", "label_traces", "latent", "recovery_traces", "success_bars"]
 
 
+def _plt():
+    """pyplot on the headless Agg backend, imported when a figure is drawn (not when the experiments are defined)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker  # noqa: F401  (count_curves' integer ticks)
+
+    return plt
+
+
 def _save(fig, path: Path) -> Path:
+    plt = _plt()
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(path, lambda f: fig.savefig(f, dpi=110, bbox_inches="tight", format="png"))
     plt.close(fig)
@@ -32,6 +39,7 @@ def _save(fig, path: Path) -> Path:
 
 def label_traces(runs: dict[str, dict[str, Any] | None], path: Path, title: str) -> Path | None:
     """The paper's Figure 3: ground truth and each model's predicted primitive over the steps of one test demo."""
+    plt = _plt()
     runs = {k: r for k, r in runs.items() if r is not None and "trace" in r}
     if not runs:
         return None
@@ -58,6 +66,7 @@ def _mean_std(v: list[float | None]) -> tuple[float, float]:
 
 def bars(settings: dict[str, tuple[list[float | None], list[float | None]]], path: Path, title: str) -> Path | None:
     """Figure 4: label accuracy and action MSE per setting, mean with std error bars over seeds."""
+    plt = _plt()
     if not any(x is not None for acc, _ in settings.values() for x in acc):
         return None
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
@@ -78,6 +87,7 @@ def bars(settings: dict[str, tuple[list[float | None], list[float | None]]], pat
 def success_bars(groups: dict[str, dict[str, list[float | None]]], path: Path, title: str) -> Path | None:
     """Closed-loop success per policy (``groups``: panel -> bar label -> success per seed), one panel per env, mean with
     std error bars over seeds; a policy with no complete seed gets no bar, and each label keeps its colour in every panel."""
+    plt = _plt()
     groups = {env: {n: v for n, v in g.items() if any(x is not None for x in v)} for env, g in groups.items()}
     if not any(groups.values()):
         return None
@@ -98,6 +108,7 @@ def success_bars(groups: dict[str, dict[str, list[float | None]]], path: Path, t
 
 def latent(result: dict[str, Any] | None, path: Path) -> Path | None:
     """Figure 5: the metacontroller's hidden states in 2-D (PCA, and t-SNE when computed), coloured by ground-truth primitive."""
+    plt = _plt()
     if result is None:
         return None
     panels = [("PCA", np.asarray(result["pca"]))] + ([("t-SNE", np.asarray(result["tsne"]))] if "tsne" in result else [])
@@ -117,6 +128,7 @@ def latent(result: dict[str, Any] | None, path: Path) -> Path | None:
 def recovery_traces(traces: dict[str, dict[str, Any] | None], path: Path, title: str) -> Path | None:
     """Per disturbance, one closed-loop episode: the primitive the expert needs (shadowing the policy) and the one PICO runs,
     with the disturbance's step marked: does PICO go back to an earlier primitive when the task needs it?"""
+    plt = _plt()
     traces = {k: t for k, t in traces.items() if t is not None}
     if not traces:
         return None
@@ -140,6 +152,7 @@ def recovery_traces(traces: dict[str, dict[str, Any] | None], path: Path, title:
 def count_curves(cases: dict[str, tuple[int, list[dict[str, Any] | None]]], path: Path, title: str) -> Path | None:
     """Discovery: each case's validation MSE against the number of new primitives tried (one line per seed, log scale),
     the chosen count circled and the true count shaded."""
+    plt = _plt()
     cases = {k: (true, [r for r in runs if r is not None]) for k, (true, runs) in cases.items()}
     cases = {k: v for k, v in cases.items() if v[1]}
     if not cases:
@@ -157,7 +170,7 @@ def count_curves(cases: dict[str, tuple[int, list[dict[str, Any] | None]]], path
         ax.set_yscale("log")
         ax.set_title(name, fontsize=8)
         ax.set_xlabel("new primitives", fontsize=8)
-        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))  # counts are whole numbers
+        ax.xaxis.set_major_locator(plt.matplotlib.ticker.MaxNLocator(integer=True))  # counts are whole numbers
         ax.tick_params(which="both", labelsize=7)  # a log axis within one decade labels its minor ticks
     axes[0, 0].set_ylabel("validation MSE (normalized)", fontsize=8)
     fig.suptitle(title + " (grey: true count; circled: chosen)", fontsize=9)

@@ -175,7 +175,7 @@ class RayBackend:
         try:
             import ray
         except ImportError:
-            raise RuntimeError("--backend ray needs Ray: pip install 'pico_gym[ray]'") from None
+            raise RuntimeError("--backend ray needs Ray: pip install 'pico_gym[experiments]'") from None
         check_ray_address(address)
         self.ray, self.store = ray, str(Path(store).resolve())
         self.started_here = not ray.is_initialized()
@@ -617,7 +617,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "one), cuda or cuda:N; rollouts stay on the CPU")
     p.add_argument("--jobs", type=int, default=None, help="runs at once, one core each (local processes, or the CPUs of a local Ray; default: "
                    "the CPU cores); results do not depend on it")
-    p.add_argument("--backend", choices=("local", "ray"), default="local", help="local process pool, or Ray tasks (extra pico_gym[ray])")
+    p.add_argument("--backend", choices=("local", "ray"), default="local", help="local process pool, or Ray tasks (extra pico_gym[experiments])")
     p.add_argument("--address", default=None, help="with --backend ray: a Ray cluster address ('auto' = the running one); default a local Ray")
     p.add_argument("--out", default=None, help="results folder (default results/, results-quick/ with --quick)")
     p.add_argument("--data-dir", default=None, help="where the datasets are (collected there when missing; default data/, OUT/data with --quick)")

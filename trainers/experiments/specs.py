@@ -16,7 +16,7 @@ from typing import Any, Callable
 import numpy as np
 
 from pico_gym import env_class
-from trainers.core.policy import disturbance_setting
+from pico_gym.envs.base import disturbance_setting
 from trainers.core.registry import get_method
 from trainers.discovery import DiscoverConfig
 from trainers.experiments import figures

@@ -1,6 +1,8 @@
 """Closed loop on the dial with a perfect metacontroller: do the library's primitives finish the task?
 
-    python benchmarks/dial_oracle_closed_loop.py RUN/library.pt --episodes 100
+    python research/dial_oracle_closed_loop.py RUN/library.pt --episodes 100
+
+(``pico-train pretrain data/dial.npz --preset dial-closed-loop --name NAME`` makes ``runs/NAME/library.pt``.)
 
 Each step the primitive of the task's current target digit acts (read from the env's own
 progress: the oracle switch PICO's metacontroller should learn), on the same env seeds as

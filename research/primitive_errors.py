@@ -8,7 +8,10 @@ discovered primitive is the closest. A discovered primitive that learned one mis
 ``own`` errors of the others on that behaviour's steps and a large one elsewhere; one that averages two behaviours
 is about equally poor on both.
 
-    python scripts/primitive_errors.py results/runs/dial__count_2_digits__s0__472018a949/search/library.pt data/dial.npz
+    python research/primitive_errors.py LIBRARY data/dial.npz
+
+LIBRARY: a grown library, e.g. ``results/runs/<a dial-count search job>/search/library.pt`` of
+``pico-train experiment dial-count``.
 """
 
 from __future__ import annotations

@@ -1,6 +1,9 @@
 """Per-episode diagnosis of a dial policy's closed loop: who failed, the metacontroller or the primitive?
 
-    python benchmarks/dial_closed_loop_diagnosis.py runs/cl_dial_novel/<stamp>__cl_pico__s2 --episodes 16
+    python research/dial_closed_loop_diagnosis.py RUN --episodes 16
+
+RUN: a dial PICO run folder or checkpoint (``pico-train fit data/dial.npz --preset dial-closed-loop ... --name NAME``
+makes ``runs/NAME``; ``pico-train experiment closed-loop`` makes ``results/runs/<dial fit job>/run``).
 
 For each episode (env seeds 10000 + i, the rollout's seeds) it prints how the
 episode ended, its length, the fraction of steps whose most likely primitive

@@ -1,6 +1,9 @@
 """How well a pretrained primitive library tells the dial's keys apart, given the action (an upper bound for PICO).
 
-    python benchmarks/dial_library_oracle.py DATA.npz RUN/library.pt
+    python research/dial_library_oracle.py DATA.npz RUN/library.pt
+
+(``pico-train collect pico_gym/JacoDial-v0 --out DATA.npz``; ``pico-train pretrain DATA.npz --name NAME`` makes
+``runs/NAME/library.pt``.)
 
 On the library's test split, every primitive predicts the action of every step;
 "oracle accuracy" is how often the step's own primitive (its ground-truth label)

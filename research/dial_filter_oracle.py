@@ -1,6 +1,9 @@
 """How much a causal filter can read from the dial's 39-D state history: an HMM over the digits.
 
-    python benchmarks/dial_filter_oracle.py data/dial.npz [--library RUN] [--episodes 60]
+    python research/dial_filter_oracle.py data/dial.npz [--library RUN] [--episodes 60]
+
+(``pico-train collect pico_gym/JacoDial-v0 --out data/dial.npz`` makes the data; ``pico-train pretrain data/dial.npz
+--name NAME`` a library ``runs/NAME``.)
 
 At each test step ``t`` and for each digit ``k`` it computes the residual
 ``r_t[k] = dq_t / c - pi_k(s_{t-1})``: the joint motion just seen (``c`` = a per-joint

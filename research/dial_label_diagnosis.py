@@ -1,6 +1,9 @@
 """Where a dial labeler loses: test label accuracy by DART noise level and by steps since the target changed.
 
-    python benchmarks/dial_label_diagnosis.py runs/dial_ev/slotlib_ev_s0 [runs/dial_slots/fit30_s0 ...]
+    python research/dial_label_diagnosis.py RUN [RUN ...]
+
+RUN: a dial PICO run folder or checkpoint (``pico-train fit data/dial.npz --library runs/LIB ... --name NAME`` makes
+``runs/NAME``).
 
 For each PICO checkpoint (its dataset and test split, as ``pico-train eval``
 uses them) it prints the label accuracy on all test steps, by the demo's DART

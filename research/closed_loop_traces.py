@@ -1,7 +1,10 @@
 """Where a PICO policy's failed episodes stall: its primitive against the one the shadowing expert needs.
 
-    python benchmarks/closed_loop_traces.py results/runs/<a Husky or dial PICO fit>/run --episodes 40
-    python benchmarks/closed_loop_traces.py RUN --episodes 40 --disturbance drop
+    python research/closed_loop_traces.py RUN --episodes 40
+    python research/closed_loop_traces.py RUN --episodes 40 --disturbance drop
+
+RUN: a Husky or dial PICO run folder or checkpoint (``pico-train fit ... --name NAME`` makes ``runs/NAME``;
+``pico-train experiment closed-loop`` makes ``results/runs/<fit job>/run``).
 
 Each episode is :func:`trainers.core.policy.trace_episode` with env seed ``--seed + i`` (the closed-loop
 table's seeds are 10000 + the training seed): at every step the policy's most likely primitive and the label

@@ -1,6 +1,9 @@
 """The Husky expert's grasp timer in its demos: how long each grasp lasts, and how much of it nothing visible changes.
 
-    python benchmarks/grasp_timer.py data/husky.npz data/husky_drop_p0.5.npz
+    python research/grasp_timer.py data/husky.npz data/husky_drop_p0.5.npz
+
+(``pico-train collect pico_gym/HuskyUR5ReachGraspLift-v0 --out data/husky.npz``, and with ``--disturbance drop
+--disturbance-probability 0.5 --out data/husky_drop_p0.5.npz``.)
 
 The scripted expert (:class:`pico_gym.envs.husky_ur5_expert.HuskyUR5Expert`) closes the gripper on the cube and
 lifts after ``min_grasp_steps`` (0.6 s of closing) once the fingers hold it. The fingers stop on the cube well

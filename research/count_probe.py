@@ -4,7 +4,9 @@ For each group of ground-truth primitives and each network size, fits one MLP to
 MLP per primitive to its own steps (``trainers.discovery.split_gain``), and prints the validation MSE of both and the
 gain of splitting: the most that any reconstruction criterion (``pico-train discover``'s included) could see.
 
-    python scripts/count_probe.py data/husky.npz --group grasp lift --group reach grasp lift --hidden 8 --hidden 32 --hidden 256 256
+    python research/count_probe.py data/husky.npz --group grasp lift --group reach grasp lift --hidden 8 --hidden 32 --hidden 256 256
+
+(``pico-train collect pico_gym/HuskyUR5ReachGraspLift-v0 --out data/husky.npz`` makes the data.)
 
 Deterministic for a seed on one machine (single-threaded torch).
 """
