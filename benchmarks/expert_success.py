@@ -13,7 +13,7 @@ experts and of the disturbances never used. (``pico-train experiment``'s expert 
 ``evaluate_expert(env_id, episodes, seed)`` in one go: one env seeded once, the closed-loop evaluation's
 episodes for that seed.)
 
-Without noise an episode is ``trainers.core.policy.evaluate_expert(env_id, episodes=1, seed=...)``: the
+Without noise an episode is ``trainers.core.closed_loop.evaluate_expert(env_id, episodes=1, seed=...)``: the
 scripted expert until the first success, a failing termination (the dial's wrong press) or the
 registered time limit. With noise, where ``evaluate_expert`` has none, it is the dataset collector's
 ``pico_gym.datasets.run_episode`` (the same end, the same episodes at noise 0): ``--noise LEVEL`` is
@@ -22,7 +22,7 @@ keeps each sample for ``U{LO..HI}`` steps); ``--dart`` is the env's default coll
 (``pico_gym.datasets.defaults_for(env_id)["noise"]``: one level drawn per episode), reported overall and per level.
 
 ``--disturbance``: ``none`` (the default), ``all``, or names of ``pico_gym.env_class(ENV).disturbances``,
-each in every episode (``trainers.core.policy.disturbance_setting``); each env runs the names it offers.
+each in every episode (``pico_gym.envs.base.disturbance_setting``); each env runs the names it offers.
 
 Per setting it prints the success rate with its 95% Wilson score interval, the episode lengths (all
 episodes; the successful ones' mean when some failed), how the failures ended, the failed seeds and the
@@ -42,7 +42,8 @@ import gymnasium as gym
 import numpy as np
 
 import pico_gym
-from trainers.core.policy import disturbance_setting, episode_outcome, evaluate_expert
+from trainers.core.closed_loop import episode_outcome, evaluate_expert
+from pico_gym.envs.base import disturbance_setting
 
 ENVS = ["pico_gym/HuskyUR5ReachGraspLift-v0", "pico_gym/JacoDial-v0"]
 

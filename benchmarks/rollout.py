@@ -5,7 +5,7 @@ three ways, in one process, one torch thread:
 
 * ``one env``: ``evaluate_closed_loop`` with ``n_envs=1``, one policy forward per step (how it ran before
   it batched: the same episodes as a seeded one-env ``DummyVecEnv``, ``tests/test_trainers_policy.py``);
-* ``batched``: ``trainers.core.policy.evaluate_closed_loop`` with its default ``n_envs``;
+* ``batched``: ``trainers.core.closed_loop.evaluate_closed_loop`` with its default ``n_envs``;
 * ``env only``: the same number of ``env.step`` calls (through ``gym.make``'s wrappers and
   ``StopOnSuccess``) with the scripted expert's actions, untimed expert: what stepping the env costs.
 
@@ -26,7 +26,8 @@ import time
 import torch
 
 import pico_gym
-from trainers.core.policy import PicoPolicy, evaluate_closed_loop, make_env
+from trainers.core.policy import TrainedPolicy
+from trainers.core.closed_loop import evaluate_closed_loop, make_env
 
 
 def env_only(env_id: str, env_kwargs: dict | None, steps: int, seed: int) -> float:
@@ -58,7 +59,7 @@ def main(argv=None) -> None:
           "one env / batched | batched / env only |")
     print("|---|---|---|---|---|---|---|---|---|")
     for path in a.policies:
-        policy = PicoPolicy(path)
+        policy = TrainedPolicy(path)
         t = time.perf_counter()
         r = evaluate_closed_loop(policy, episodes=a.episodes, seed=a.seed)
         t_batched = time.perf_counter() - t

@@ -1,9 +1,9 @@
-"""Training throughput of PICO vs. a plain GRU BC model of the same size and vs. every registered method, and PicoPolicy.predict latency.
+"""Training throughput of PICO vs. a plain GRU BC model of the same size and vs. every registered method, and TrainedPolicy.predict latency.
 
 Prints timesteps per second of one forward+backward+Adam step over truncated
 BPTT windows (Husky-like shapes by default: 52 state features, 7-D actions,
 3 primitives, 8 episodes x 200-step windows), the PICO/BC ratio (target <= 1.5),
-the per-step latency of ``PicoPolicy.predict`` for one env (target well under 1 ms), and the speed of the
+the per-step latency of ``TrainedPolicy.predict`` for one env (target well under 1 ms), and the speed of the
 bidirectional (offline) encoder, ``trainers.core.nets.BidirectionalRNN`` against torch's GRU on packed sequences, and
 one library-pretraining step (each step through its own primitive, ``StackedMLP.forward_own``) against computing every
 primitive on every step and keeping its own (the code before ``forward_own``), for the Husky's 3 and the dial's 10 primitives,
@@ -121,12 +121,12 @@ def registered_method_models(F: int, A: int, K: int, hidden: int, primitive_hidd
 def predict_latency(model: PicoModel, F: int, steps: int = 2000) -> float:
     from trainers.core.checkpoint import TrainedModel
     from trainers.core.data import Normalizer, ResolvedFeatures
-    from trainers.core.policy import PicoPolicy
+    from trainers.core.policy import TrainedPolicy
 
     tm = TrainedModel("pico", model, {}, {}, "bench", {}, ["a"], model.primitive_names,
                       ResolvedFeatures("bench", (("observation", 0, F, "observation"),)), Normalizer.identity(F),
                       Normalizer.identity(model.library.out_size), [])
-    policy = PicoPolicy(tm)
+    policy = TrainedPolicy(tm)
     obs = {"observation": np.random.default_rng(0).normal(size=(1, F))}
     state, start = None, np.ones(1, bool)
     for _ in range(50):
@@ -272,7 +272,7 @@ def main() -> None:
         print("train throughput by method (own loss, default sizes; whole episodes for TACO/CTC): " + ", ".join(
             f"{n} {r:,.0f} steps/s ({r / rates['pico']:.2f}x PICO)" for n, r in rates.items()))
     lat = predict_latency(pico.eval(), F)
-    print(f"PicoPolicy.predict latency (1 env): {lat * 1e3:.3f} ms/step (target well under 1 ms)")
+    print(f"TrainedPolicy.predict latency (1 env): {lat * 1e3:.3f} ms/step (target well under 1 ms)")
     ours, indexed = stacked_step_latency()
     print(f"closed-loop StackedMLP forward (3 MLPs 300-200-100, 1 row): {ours * 1e3:.3f} ms, "
           f"indexing the ParameterList {indexed * 1e3:.3f} ms, ratio {indexed / ours:.1f}x")

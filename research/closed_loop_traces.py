@@ -6,7 +6,7 @@
 RUN: a Husky or dial PICO run folder or checkpoint (``pico-train fit ... --name NAME`` makes ``runs/NAME``;
 ``pico-train experiment closed-loop`` makes ``results/runs/<fit job>/run``).
 
-Each episode is :func:`trainers.core.policy.trace_episode` with env seed ``--seed + i`` (the closed-loop
+Each episode is :func:`trainers.core.closed_loop.trace_episode` with env seed ``--seed + i`` (the closed-loop
 table's seeds are 10000 + the training seed): at every step the policy's most likely primitive and the label
 the scripted expert gives the same observation (what the task needs there). For each failed episode it prints
 its length, the share of steps where the two agree, and over its last ``--window`` steps the agreement and the
@@ -37,7 +37,9 @@ def summarize(trace: dict, window: int) -> dict:
 
 
 def main() -> None:
-    from trainers.core.policy import PicoPolicy, disturbance_setting, trace_episode
+    from trainers.core.policy import TrainedPolicy
+    from trainers.core.closed_loop import trace_episode
+    from pico_gym.envs.base import disturbance_setting
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("run", help="a PICO run folder or checkpoint")
@@ -50,7 +52,7 @@ def main() -> None:
     if a.episodes < 1 or a.window < 1:
         p.error("--episodes and --window must be >= 1")
     torch.set_num_threads(1)
-    policy = PicoPolicy(a.run)
+    policy = TrainedPolicy(a.run)
     rows = [summarize(trace_episode(policy, a.seed + i, disturbance_setting(a.disturbance)), a.window) for i in range(a.episodes)]
     for r in rows:
         if a.all or not r["success"]:

@@ -29,10 +29,11 @@ def diagnose(run: str, episodes: int, mode: str = "argmax", window: int = 200) -
     ``window`` steps (1 = the policy did what the expert would have done).
     """
     from pico_gym.envs.jaco_dial_expert import JacoDialExpert
-    from trainers.core.policy import PicoPolicy, episode_outcome, make_env
+    from trainers.core.policy import TrainedPolicy
+    from trainers.core.closed_loop import episode_outcome, make_env
 
     torch.set_num_threads(1)
-    policy = PicoPolicy(run, mode=mode)
+    policy = TrainedPolicy(run, mode=mode)
     tm = policy.trained
     rows = []
     for ep in range(episodes):

@@ -20,7 +20,7 @@ import collections
 import numpy as np
 import torch
 
-from trainers.core.policy import episode_outcome, make_env
+from trainers.core.closed_loop import episode_outcome, make_env
 from trainers.methods.library import load_library
 
 

@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from trainers.experiments import jobs, specs
+from trainers.experiments import catalog, jobs
 from trainers.experiments.jobs import Job
 
 #: the probe folder and the number of jobs (set by :func:`register`)
@@ -37,10 +37,10 @@ def _jobs(ctx) -> dict[str, Job]:
 
 def _report(ctx, results, folder):
     rows = [{"run": k, "value": "-" if r is None else r["value"]} for k, r in sorted(results.items())]
-    return [specs.Table("waits", ["run", "value"], rows)], []
+    return [catalog.Table("waits", ["run", "value"], rows)], []
 
 
-EXPERIMENT = specs.Experiment("waits", "jobs that wait for a gate file (tests only)", _jobs, _report, envs=(), in_all=False)
+EXPERIMENT = catalog.Experiment("waits", "jobs that wait for a gate file (tests only)", _jobs, _report, envs=(), in_all=False)
 
 
 def register(folder: str | os.PathLike, n: int = 2, setitem=None) -> None:
@@ -48,7 +48,7 @@ def register(folder: str | os.PathLike, n: int = 2, setitem=None) -> None:
     setitem = setitem or (lambda d, k, v: d.__setitem__(k, v))
     SETTINGS.update(folder=str(folder), n=n)
     setitem(jobs._KINDS, "wait", _wait)
-    setitem(specs.EXPERIMENTS, "waits", EXPERIMENT)
+    setitem(catalog.EXPERIMENTS, "waits", EXPERIMENT)
 
 
 if __name__ in ("__main__", "__mp_main__"):

@@ -182,7 +182,7 @@ def _crafted_minari(dial_ds, minari_root: Path, root: Path) -> None:
 def _forbid_work(monkeypatch) -> None:
     """Collecting, training, evaluating and rolling out fail the test: a bad input must be refused before them."""
     import trainers.core.evaluation
-    import trainers.core.policy
+    import trainers.core.closed_loop
     import trainers.core.sequence_fit
     import trainers.dagger
     import trainers.methods.library
@@ -195,7 +195,7 @@ def _forbid_work(monkeypatch) -> None:
         (trainers.core.sequence_fit, "train_loop"),
         (trainers.methods.library, "train_loop"),
         (trainers.core.evaluation, "evaluate"),
-        (trainers.core.policy, "evaluate_closed_loop"),
+        (trainers.core.closed_loop, "evaluate_closed_loop"),
         (trainers.dagger, "collect_dagger"),
     ):
         monkeypatch.setattr(module, name, started)
@@ -836,7 +836,7 @@ def fault_broken_store_records(ctx, tmp_path, monkeypatch, capsys):
 
 def fault_interrupted_rollout(ctx, tmp_path, monkeypatch, capsys):
     """Ctrl-C during rollout: the finished episodes are reported and written (--json), with their count; exit 130."""
-    import trainers.core.policy as policy
+    import trainers.core.closed_loop as policy
 
     real, calls = policy.episode_outcome, []
 

@@ -12,7 +12,8 @@ from trainers.dagger import aggregate, base_episode_count, run_dagger_episode
 from trainers.core.data import make_splits
 from trainers.core.loop import split_train_val
 from trainers.methods.pico import PicoConfig, fit_pico
-from trainers.core.policy import PicoPolicy, make_env
+from trainers.core.policy import TrainedPolicy
+from trainers.core.closed_loop import make_env
 from trainers.synthetic import two_primitive_dataset
 
 torch.set_num_threads(1)
@@ -58,7 +59,7 @@ def husky_policy():
 
 def test_dagger_episode_records_the_experts_labels_and_hands_over(husky_policy):
     """A barely trained policy soon acts far from the expert: the expert takes over and finishes the task."""
-    policy = PicoPolicy(husky_policy)
+    policy = TrainedPolicy(husky_policy)
     env = make_env(HUSKY, stop_on_success=False)
     expert = pico_gym.make_expert(env)
     ep, info = run_dagger_episode(policy, env, expert, ep_seed=123, takeover_steps=10)

@@ -10,7 +10,8 @@ import pytest
 
 from pico_gym import datasets
 from trainers.experiments.runner import run_experiments, runs_json_text
-from trainers.experiments.specs import EXPERIMENTS, TACO_METHODS, TACO_STDS, TACO_TUNED_STD
+from trainers.experiments.catalog import EXPERIMENTS
+from trainers.experiments.catalog.taco_tuning import TACO_METHODS, TACO_STDS, TACO_TUNED_STD
 
 IN_ALL = {n for n, e in EXPERIMENTS.items() if e.in_all}
 

@@ -18,7 +18,7 @@ from trainers.cli import main as cli_main
 from trainers.experiments import jobs as jobs_mod
 from trainers.experiments.jobs import Job, job_result, run_job
 from trainers.experiments.runner import run_experiments
-from trainers.experiments.specs import POLICY_NAMES, RECOVERY_DEMOS, _recovery_label
+from trainers.experiments.catalog.closed_loop import POLICY_NAMES, RECOVERY_DEMOS, _recovery_label
 from trainers.synthetic import two_primitive_dataset
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -183,7 +183,7 @@ def test_the_main_job_prints_pico_taco_and_ctc_side_by_side_with_closed_loop(tmp
 def test_a_dataset_collected_under_other_env_options_is_refused(tmp_path):
     """The file of a data key with a disturbance must hold demos collected under it (and the plain one, undisturbed demos)."""
     from trainers.experiments.runner import ensure_datasets
-    from trainers.experiments.specs import DIAL, PROFILES, data_key
+    from trainers.experiments.catalog import DIAL, PROFILES, data_key
 
     datasets.save(datasets.collect(DIAL, episodes=1, seed=0), tmp_path / "dial_impulse_quick.npz")
     with pytest.raises(ValueError, match=r"dial_impulse_quick.npz: demos of 'pico_gym/JacoDial-v0' \{\}, the experiment needs .* \{'disturbance': 'impulse'\}"):

@@ -16,7 +16,8 @@ from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import label_sketch
 from trainers.core.evaluation import predict_episodes
 from trainers.core.loop import TrainConfig
-from trainers.core.policy import PicoPolicy, evaluate_closed_loop
+from trainers.core.policy import TrainedPolicy
+from trainers.core.closed_loop import evaluate_closed_loop
 from trainers.core.registry import METHODS, MODEL_KINDS, get_method, model_class
 from trainers.methods.ctc import CTCConfig, fit_ctc
 from trainers.methods.taco import TacoConfig, TacoModel, fit_taco
@@ -186,7 +187,7 @@ def test_taco_median_mode_stops_where_the_hazard_adds_up_to_one_half():
 
 def test_taco_closed_loop_on_the_dial_reads_the_sketch_from_the_env(dial_data, tmp_path, capsys):
     trained, _ = fit_taco(TacoConfig(epochs=1, run_dir="", progress=False, hidden=(32,)), dial_data)
-    policy = PicoPolicy(trained)
+    policy = TrainedPolicy(trained)
     assert policy.mode == "median"
     env = gym.make(DIAL)
     obs, _ = env.reset(seed=7)
@@ -222,7 +223,7 @@ def test_taco_rnn_trains_without_nan_on_the_dial(dial_data):
 def test_ctc_is_not_a_policy(synthetic):
     trained, _ = _fit("ctc", "mlp", synthetic, epochs=1)
     with pytest.raises(ValueError, match="not a policy|bidirectional"):
-        PicoPolicy(trained)
+        TrainedPolicy(trained)
 
 
 def test_forward_selected_equals_the_gathered_full_forward():

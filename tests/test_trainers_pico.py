@@ -323,7 +323,7 @@ def test_refit_retrains_only_the_gap_primitive_on_its_assigned_steps(synthetic, 
     assert s1["after"]["assigned_steps"]["new_0"] > 0 and "after" not in s0
     assert s1["test"]["primitive_mse"]["to_second"] < s0["test"]["primitive_mse"]["to_second"]
     assert s1["test"]["label_accuracy"] == s0["test"]["label_accuracy"]  # labels come from the fixed metacontroller
-    with pytest.raises(ValueError, match="refit_epochs"):
+    with pytest.raises(ValueError, match="--refit-epochs"):
         PicoConfig(refit_epochs=-1)
 
 
@@ -503,7 +503,7 @@ def test_stacked_mlp_with_per_network_inputs_reads_only_its_inputs():
 def test_slot_primitive_inputs_need_a_slot_field():
     from trainers.methods.library import slot_inputs
 
-    with pytest.raises(ValueError, match="primitive_inputs"):
+    with pytest.raises(ValueError, match="--primitive-inputs"):
         PretrainConfig(primitive_inputs="digits")
     with pytest.raises(ValueError, match="slot field"):
         slot_inputs(ResolvedFeatures("paper", (("observation", 0, 5, "observation"),)), 2)

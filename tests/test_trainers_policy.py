@@ -1,4 +1,4 @@
-"""Checkpoints (round trip, corruption, resume) and PicoPolicy (predict semantics, evaluate_policy on the real envs)."""
+"""Checkpoints (round trip, corruption, resume) and TrainedPolicy (predict semantics, evaluate_policy on the real envs)."""
 
 import dataclasses
 
@@ -9,7 +9,7 @@ import torch
 from trainers.core.checkpoint import CheckpointError, TrainedModel
 from trainers.core.evaluation import predict_episodes
 from trainers.methods.pico import PicoConfig, fit_pico
-from trainers.core.policy import PicoPolicy
+from trainers.core.policy import TrainedPolicy
 from trainers.synthetic import two_primitive_dataset
 
 torch.set_num_threads(1)
@@ -67,7 +67,7 @@ def test_killed_run_resumes_to_the_same_weights(synthetic, tmp_path):
 
 def check_step_by_step_matches_whole_sequence(trained, eps, mode):
     """Two "envs" run two demos side by side (the shorter restarts at its first step): predict == offline pass."""
-    policy = PicoPolicy(trained, mode=mode)
+    policy = TrainedPolicy(trained, mode=mode)
     offline = predict_episodes(trained, eps)
     T = max(e.length for e in eps)
     state, start = None, np.ones(2, bool)
@@ -95,13 +95,13 @@ def test_predict_step_by_step_matches_whole_sequence(trained, synthetic, mode):
 
 
 def test_default_mode_is_blend_off_the_dial(trained):
-    assert PicoPolicy(trained).mode == "blend"
+    assert TrainedPolicy(trained).mode == "blend"
 
 
 def test_bidirectional_model_is_not_a_policy(synthetic):
     tm, _ = fit_pico(tiny_cfg(epochs=1, bidirectional=True), synthetic)
     with pytest.raises(ValueError, match="bidirectional"):
-        PicoPolicy(tm)
+        TrainedPolicy(tm)
 
 
 # ---------------------------------------------------------------- real envs (need pico_gym's envs)
@@ -125,19 +125,19 @@ def test_policy_runs_under_evaluate_policy(real_policy, n_envs):
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from trainers.core.policy import make_env
+    from trainers.core.closed_loop import make_env
 
     tm = real_policy
     # short episodes keep the test fast: TimeLimit via max_episode_steps
     venv = DummyVecEnv([lambda: make_env(tm.env_id, tm.env_kwargs, max_episode_steps=60) for _ in range(n_envs)])
     venv.seed(0)
-    rewards, lengths = evaluate_policy(PicoPolicy(tm), venv, n_eval_episodes=2, return_episode_rewards=True, warn=False)
+    rewards, lengths = evaluate_policy(TrainedPolicy(tm), venv, n_eval_episodes=2, return_episode_rewards=True, warn=False)
     venv.close()
     assert len(rewards) == 2 and all(0 < n <= 60 for n in lengths) and np.all(np.isfinite(rewards))
 
 
 def test_episode_outcome_names_how_an_episode_ended():
-    from trainers.core.policy import episode_outcome
+    from trainers.core.closed_loop import episode_outcome
 
     assert episode_outcome({"is_success": True, "TimeLimit.truncated": True}) == "success"
     assert episode_outcome({"is_success": False, "wrong_press": True}) == "wrong_press"
@@ -203,11 +203,11 @@ def test_dial_slot_metacontroller_round_trips_and_acts_as_a_policy(dial_slot_mod
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from trainers.core.policy import make_env
+    from trainers.core.closed_loop import make_env
 
     tm, ds = dial_slot_model
     assert tm.model.slots == (9, 39) and tm.features.slots == "key_vectors"
-    assert PicoPolicy(tm).mode == "argmax" and PicoPolicy(tm, mode="blend").mode == "blend"  # the dial's default mode
+    assert TrainedPolicy(tm).mode == "argmax" and TrainedPolicy(tm, mode="blend").mode == "blend"  # the dial's default mode
     loaded = TrainedModel.load(tm.save(tmp_path / "slots.pt"))
     a, b = predict_episodes(tm, ds.episodes[2:]), predict_episodes(loaded, ds.episodes[2:])
     np.testing.assert_array_equal(a[0]["lam"], b[0]["lam"])
@@ -215,7 +215,7 @@ def test_dial_slot_metacontroller_round_trips_and_acts_as_a_policy(dial_slot_mod
         check_step_by_step_matches_whole_sequence(loaded, [ds.episodes[2], ds.episodes[0]], mode)
     venv = DummyVecEnv([lambda: make_env(tm.env_id, tm.env_kwargs, max_episode_steps=40) for _ in range(2)])
     venv.seed(0)
-    rewards, lengths = evaluate_policy(PicoPolicy(loaded), venv, n_eval_episodes=2, return_episode_rewards=True, warn=False)
+    rewards, lengths = evaluate_policy(TrainedPolicy(loaded), venv, n_eval_episodes=2, return_episode_rewards=True, warn=False)
     venv.close()
     assert len(rewards) == 2 and all(0 < n <= 40 for n in lengths)
 
@@ -223,7 +223,8 @@ def test_dial_slot_metacontroller_round_trips_and_acts_as_a_policy(dial_slot_mod
 def test_trace_episode_records_the_policys_primitive_and_the_shadowing_experts_label(tmp_path):
     """A disturbed dial episode, traced: per step the policy's most likely primitive and the expert's label; the disturbance's step."""
     from pico_gym import datasets
-    from trainers.core.policy import PicoPolicy, trace_episode
+    from trainers.core.policy import TrainedPolicy
+    from trainers.core.closed_loop import trace_episode
     from trainers.methods.library import PretrainConfig, pretrain_library
     from trainers.methods.pico import PicoConfig, fit_pico
 
@@ -232,17 +233,17 @@ def test_trace_episode_records_the_policys_primitive_and_the_shadowing_experts_l
     datasets.save(ds, data)
     _, lib = pretrain_library(PretrainConfig(data=str(data), epochs=1, run_dir=str(tmp_path), name="lib", progress=False), ds)
     trained, _ = fit_pico(PicoConfig(data=str(data), library=lib["library"], epochs=1, hidden=16, run_dir=str(tmp_path), name="p", progress=False), ds)
-    t = trace_episode(PicoPolicy(trained), seed=20_000, env_kwargs={"disturbance": "impulse"})
+    t = trace_episode(TrainedPolicy(trained), seed=20_000, env_kwargs={"disturbance": "impulse"})
     assert len(t["policy"]) == len(t["expert"]) > 0 and t["primitive_names"] == list(ds.primitive_names)
     assert set(t["policy"]) <= set(range(10)) and set(t["expert"]) <= set(range(10))
     assert t["disturbed_at"] is None or 0 <= t["disturbed_at"] < len(t["policy"])
-    assert t == trace_episode(PicoPolicy(trained), seed=20_000, env_kwargs={"disturbance": "impulse"})  # deterministic
+    assert t == trace_episode(TrainedPolicy(trained), seed=20_000, env_kwargs={"disturbance": "impulse"})  # deterministic
 
 
 def test_scheduled_episodes_start_like_one_seeded_env_and_park_after_their_share():
     """episode_starts + ScheduledEpisodes: episodes 0-4 of one env seeded once, split over two envs, start from the same
     states; after its share an env parks (its simulation no longer steps)."""
-    from trainers.core.policy import ScheduledEpisodes, episode_starts, make_env
+    from trainers.core.closed_loop import ScheduledEpisodes, episode_starts, make_env
 
     env_id = "pico_gym/JacoDial-v0"
     ref = make_env(env_id)
@@ -264,7 +265,7 @@ def test_scheduled_episodes_start_like_one_seeded_env_and_park_after_their_share
     assert not np.array_equal(firsts[0], firsts[1])
 
 
-class RecordingPolicy(PicoPolicy):
+class RecordingPolicy(TrainedPolicy):
     """Records the first observation of every episode it acts in (``episode_start``)."""
 
     def __init__(self, *a, **kw):
@@ -286,7 +287,7 @@ def test_batched_closed_loop_evaluation_runs_the_episodes_of_one_seeded_env(real
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from trainers.core.policy import evaluate_closed_loop, make_env
+    from trainers.core.closed_loop import evaluate_closed_loop, make_env
 
     tm = real_policy
     short = {"max_episode_steps": 50}
@@ -307,6 +308,13 @@ def test_batched_closed_loop_evaluation_runs_the_episodes_of_one_seeded_env(real
 
 def test_rollouts_default_number_of_envs_is_the_one_the_cli_shows():
     from trainers.cli import build_parser
-    from trainers.core.policy import DEFAULT_N_ENVS
+    from trainers.core.closed_loop import DEFAULT_N_ENVS
 
     assert build_parser(["rollout", "x"]).parse_args(["rollout", "x"]).n_envs == DEFAULT_N_ENVS
+
+
+def test_the_policy_adapter_keeps_its_old_name():
+    """``PicoPolicy`` (the name from when PICO was the only model it wrapped) is the same class as ``TrainedPolicy``."""
+    from trainers.core.policy import PicoPolicy, TrainedPolicy
+
+    assert PicoPolicy is TrainedPolicy and TrainedPolicy.__name__ == "TrainedPolicy"

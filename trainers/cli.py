@@ -397,7 +397,9 @@ def _check_video_output(path: str) -> None:
 
 
 def cmd_rollout(args: argparse.Namespace) -> int:
-    from trainers.core.policy import PicoPolicy, RolloutInterrupted, evaluate_closed_loop, record_video
+    from trainers.core.policy import TrainedPolicy
+    from trainers.core.closed_loop import RolloutInterrupted, evaluate_closed_loop
+    from trainers.core.video import record_video
 
     _at_least(args, 1, "episodes", "n_envs", "video_steps")
     _at_least(args, 0, "seed")
@@ -408,7 +410,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     tm = _load_trained(args)
     _require_policy(tm, args)
     env_kwargs = _disturbance_kwargs(tm.env_id, args.disturbance)
-    policy = PicoPolicy(tm, mode=args.mode, device=args.device)
+    policy = TrainedPolicy(tm, mode=args.mode, device=args.device)
     try:
         r = evaluate_closed_loop(policy, episodes=args.episodes, n_envs=args.n_envs, seed=args.seed, stop_on_success=args.stop_on_success,
                                  env_kwargs=env_kwargs)
@@ -731,7 +733,7 @@ def _dagger_rounds_parser(c: argparse.ArgumentParser) -> None:
 
 
 def _demo_parser(c: argparse.ArgumentParser) -> None:
-    c.add_argument("--episodes", type=int, default=None, help="Husky demos to collect (default: the demo profile's, trainers/experiments/specs.py)")
+    c.add_argument("--episodes", type=int, default=None, help="Husky demos to collect (default: the demo profile's, trainers/experiments/catalog/)")
     c.add_argument("--epochs", type=int, default=None, help="epochs of every training run (default: the demo profile's)")
     c.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes of PICO and TACO (default: the demo profile's)")
     c.add_argument("--jobs", type=int, default=None, help="runs at once, one core each (also the collection workers; default: the CPU cores)")

@@ -46,8 +46,9 @@ from pico_gym.datasets.format import OBS_KEYS
 from pico_gym.files import atomic_write_json
 from pico_gym.progress import progress_bar
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.config import config_from_dict
-from trainers.core.policy import PicoPolicy, evaluate_closed_loop, make_env
+from trainers.core.config import ConfigError, config_from_dict
+from trainers.core.policy import TrainedPolicy
+from trainers.core.closed_loop import evaluate_closed_loop, make_env
 from trainers.core.registry import get_method
 from trainers.methods.library import PretrainConfig, load_library, pretrain_library
 
@@ -55,7 +56,7 @@ __all__ = ["DaggerRounds", "aggregate", "base_episode_count", "collect_dagger", 
 
 
 def run_dagger_episode(
-    policy: PicoPolicy,
+    policy: TrainedPolicy,
     env,
     expert,
     ep_seed: int,
@@ -118,7 +119,7 @@ def collect_dagger(
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed}")
-    policy = PicoPolicy(trained, mode=mode)
+    policy = TrainedPolicy(trained, mode=mode)
     env = make_env(trained.env_id, trained.env_kwargs, stop_on_success=False)
     expert = pico_gym.make_expert(env)
     out: list[Episode] = []
@@ -224,11 +225,11 @@ class DaggerRounds:
         for name in ("max_rounds", "episodes", "eval_episodes", "weight", "takeover_steps", "patience"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be an integer >= 1, got {v!r}")
+                raise ConfigError(f"--{name.replace('_', '-')} must be an integer >= 1, got {v!r}")
         if not 0.0 <= self.beta <= 1.0:
-            raise ValueError(f"--beta must be in [0, 1], got {self.beta}")
+            raise ConfigError(f"--beta must be in [0, 1], got {self.beta}")
         if not (math.isfinite(self.takeover_threshold) and self.takeover_threshold >= 0):
-            raise ValueError(f"--takeover-threshold must be a finite number >= 0, got {self.takeover_threshold}")
+            raise ConfigError(f"--takeover-threshold must be a finite number >= 0, got {self.takeover_threshold}")
 
 
 def _retrain(trained: TrainedModel, dataset: DemoDataset, data_path: Path, folder: Path) -> tuple[TrainedModel, dict[str, Any]]:
@@ -248,7 +249,7 @@ def _retrain(trained: TrainedModel, dataset: DemoDataset, data_path: Path, folde
 
 
 def _evaluate(trained: TrainedModel, settings: DaggerRounds, seed: int) -> dict[str, Any]:
-    r = evaluate_closed_loop(PicoPolicy(trained, mode=settings.mode), episodes=settings.eval_episodes, seed=ENV_SEED_BASE + seed)
+    r = evaluate_closed_loop(TrainedPolicy(trained, mode=settings.mode), episodes=settings.eval_episodes, seed=ENV_SEED_BASE + seed)
     return {k: r[k] for k in ("success_rate", "outcomes", "mean_length")}
 
 

@@ -17,7 +17,7 @@ import dataclasses
 import time
 
 from trainers.experiments.runner import run_experiments
-from trainers.experiments.specs import PROFILES
+from trainers.experiments.catalog import PROFILES
 
 __all__ = ["run_demo"]
 

@@ -44,7 +44,7 @@ import torch
 from pico_gym import datasets
 from pico_gym.files import OutputLock, atomic_write_json
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.config import config_to_dict
+from trainers.core.config import ConfigError, config_to_dict
 from trainers.core.data import Normalizer, default_feature_set, fit_state_normalizer, make_splits, require_labels, resolve_features, sequence_data
 from trainers.core.evaluation import predict_episodes
 from trainers.core.loop import filter_by_noise, seed_everything, split_train_val
@@ -64,19 +64,19 @@ class DiscoverConfig(PicoConfig):
     margin: float = 0.3
     """accept one more gap primitive only if it lowers the validation reconstruction MSE by at least this fraction"""
     min_share: float = 0.02
-    """... and every gap primitive then wins at least this fraction of the validation steps"""
+    """... and only if every gap primitive then wins at least this fraction of the validation steps"""
     search: str = "pico"
-    """how each candidate count is fitted: 'pico' (a full PICO fit per count) or 'em' (hard EM of the gap primitives alone, library frozen: each new one first fit to the worst-explained steps, then every step goes to its closest primitive; one PICO fit, for the chosen count, starts from the gap primitives found)"""
+    """how each candidate count is fitted: pico (a full PICO fit each) or em (hard EM of the gap primitives alone)"""
     score: str | None = None
-    """the validation MSE the margin compares: 'chosen' (the action of each step's most likely primitive; with --loss blend the blended action) or 'best' (each step's closest primitive: the library's coverage, blind to labeling errors); default 'chosen' for --search pico, and 'best' (the only score it has) for --search em"""
+    """MSE --margin compares: chosen or best (each step's closest primitive); default chosen (best with --search em)"""
     em_rounds: int = 4
     """--search em: reassign-and-refit rounds after each new gap primitive's first fit"""
     em_epochs: int = 5
-    """--search em: most BC epochs of each fit of the gap primitives (early-stopped on the validation steps they are closest to)"""
+    """--search em: max BC epochs of each gap-primitive fit (early-stopped on the validation steps closest to it)"""
     em_seed_share: float = 0.05
-    """--search em: the share of the training steps, the worst explained by the primitives so far, that a new gap primitive is first fit to"""
+    """--search em: share of the worst-explained training steps that a new gap primitive is first fit to"""
     em_window: int = 1
-    """--search em: steps of the moving window (within each demo) over which each primitive's error is averaged before a step goes to its closest primitive (1: each step on its own)"""
+    """--search em: in-demo window (steps) averaging each primitive's error before a step is assigned (1: off)"""
     names: tuple[str, ...] = ()
     """names of the discovered primitives, in order (default new_0, new_1, ...; unused names are ignored)"""
     exp_name: str = "discover"
@@ -85,31 +85,31 @@ class DiscoverConfig(PicoConfig):
     def __post_init__(self):
         super().__post_init__()
         if self.new_primitives is not None:
-            raise ValueError("discover finds the number of new primitives itself: drop --new-primitives (use `fit` to give it)")
+            raise ConfigError(f"--new-primitives must be unset: discover finds the number of new primitives itself (use `fit` to give it), got {self.new_primitives}")
         if isinstance(self.max_new, bool) or not isinstance(self.max_new, int) or self.max_new < 0:
-            raise ValueError(f"--max-new must be an integer >= 0, got {self.max_new!r}")
+            raise ConfigError(f"--max-new must be an integer >= 0, got {self.max_new!r}")
         if not 0.0 <= self.margin < 1.0:
-            raise ValueError(f"--margin must be in [0, 1), got {self.margin!r}")
+            raise ConfigError(f"--margin must be in [0, 1), got {self.margin!r}")
         if not 0.0 <= self.min_share < 1.0:
-            raise ValueError(f"--min-share must be in [0, 1), got {self.min_share!r}")
+            raise ConfigError(f"--min-share must be in [0, 1), got {self.min_share!r}")
         if self.search not in ("pico", "em"):
-            raise ValueError(f"--search must be 'pico' or 'em', got {self.search!r}")
+            raise ConfigError(f"--search must be 'pico' or 'em', got {self.search!r}")
         if self.score is None:
             self.score = "best" if self.search == "em" else "chosen"
         if self.score not in ("chosen", "best"):
-            raise ValueError(f"--score must be 'chosen' or 'best', got {self.score!r}")
+            raise ConfigError(f"--score must be 'chosen' or 'best', got {self.score!r}")
         if self.search == "em" and self.score != "best":
-            raise ValueError("--search em fits no metacontroller per candidate, so it can only score each step's closest primitive: use --score best")
+            raise ConfigError("--search em fits no metacontroller per candidate, so it can only score each step's closest primitive: use --score best")
         for name in ("em_rounds", "em_epochs", "em_window"):
             v, low = getattr(self, name), 0 if name == "em_rounds" else 1
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise ValueError(f"--{name.replace('_', '-')} must be an integer >= {low}, got {v!r}")
+                raise ConfigError(f"--{name.replace('_', '-')} must be an integer >= {low}, got {v!r}")
         if not 0.0 < self.em_seed_share < 1.0:
-            raise ValueError(f"--em-seed-share must be in (0, 1), got {self.em_seed_share!r}")
+            raise ConfigError(f"--em-seed-share must be in (0, 1), got {self.em_seed_share!r}")
         if self.library is None and self.max_new < 1:
-            raise ValueError("without a --library, discover needs --max-new >= 1 (there is nothing to start from)")
+            raise ConfigError(f"--max-new must be >= 1 without a --library (there is nothing to start from), got {self.max_new}")
         if not self.run_dir:
-            raise ValueError("discover writes its candidates' runs: give a --run-dir")
+            raise ConfigError(f"--run-dir must be given: discover writes its candidates' runs there, got {self.run_dir!r}")
 
 
 def _scores(trained: TrainedModel, episodes, loss: str, score: str = "chosen") -> dict[str, Any]:

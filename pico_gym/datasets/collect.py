@@ -17,10 +17,11 @@ the same whatever the number of worker processes.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import multiprocessing as mp
 import os
 import time
-from typing import Any
+from typing import Any, Iterator
 
 import gymnasium as gym
 import numpy as np
@@ -191,6 +192,57 @@ def _attempt(job: tuple[str, dict, int, DartNoise, bool]) -> Episode:
     return run_episode(_worker_env(env_id, env_kwargs), ep_seed, noise, stop_on_success=stop_on_success)
 
 
+def _env_metadata(env_id: str, env_kwargs: dict) -> dict[str, Any]:
+    """The dataset metadata read off one env: its id and options, primitives, observation layout, action size, control period."""
+    probe = gym.make(env_id, **env_kwargs)
+    base = probe.unwrapped
+    try:
+        return {
+            "env_id": env_id,
+            "env_kwargs": env_kwargs,
+            "pico_gym_version": pico_gym.__version__,
+            "primitive_names": list(base.primitive_names),
+            "obs_layout": [dataclasses.asdict(f) for f in base.obs_layout.fields],
+            "action_size": int(probe.action_space.shape[0]),
+            "control_dt": float(base.dt),
+            "max_episode_steps": probe.spec.max_episode_steps if probe.spec else None,
+        }
+    finally:
+        probe.close()
+
+
+def _keep_demos(jobs: Iterator[tuple], episodes: int, workers: int, only_success: bool, bar) -> tuple[list[Episode], int, int]:
+    """Run the attempts ``jobs`` (in order, on ``workers`` processes) until ``episodes`` demos are kept or the attempts
+    run out: ``(kept demos, attempts, failures)``. The demos kept do not depend on ``workers``: results come back
+    in attempt order, and each attempt's episode depends only on its own seed."""
+    kept: list[Episode] = []
+    attempts = failures = steps = 0
+    t0 = time.perf_counter()
+    pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
+    try:
+        while len(kept) < episodes:
+            # a batch sized for the demos still missing, in attempt order
+            batch = list(itertools.islice(jobs, max(episodes - len(kept), workers * 2)))
+            if not batch:
+                break
+            for ep in pool.imap(_attempt, batch) if pool is not None else map(_attempt, batch):
+                attempts, steps, failures = attempts + 1, steps + ep.length, failures + (not ep.success)
+                if (ep.success or not only_success) and len(kept) < episodes:
+                    kept.append(ep)
+                    if bar is not None:
+                        bar.update(1)
+                if bar is not None:
+                    rate = steps / max(time.perf_counter() - t0, 1e-9)
+                    bar.set_postfix(success=f"{(attempts - failures) / attempts:.1%}", steps_per_s=f"{rate:.0f}", refresh=False)
+                if len(kept) >= episodes:
+                    break
+    finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
+    return kept, attempts, failures
+
+
 def collect(
     env_id: str,
     episodes: int | None = None,
@@ -232,69 +284,17 @@ def collect(
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     max_attempts = 2 * episodes + 20 if max_attempts is None else int(max_attempts)
-
-    probe = gym.make(env_id, **env_kwargs)
-    base = probe.unwrapped
-    layout = [dataclasses.asdict(f) for f in base.obs_layout.fields]
-    meta: dict[str, Any] = {
-        "env_id": env_id,
-        "env_kwargs": env_kwargs,
-        "pico_gym_version": pico_gym.__version__,
-        "primitive_names": list(base.primitive_names),
-        "obs_layout": layout,
-        "action_size": int(probe.action_space.shape[0]),
-        "control_dt": float(base.dt),
-        "max_episode_steps": probe.spec.max_episode_steps if probe.spec else None,
-    }
-    probe.close()
-
-    kept: list[Episode] = []
-    failures = 0
-    attempts = 0
-    steps = 0
-    t0 = time.perf_counter()
-    bar = None
-    if progress:
-        bar = progress_bar(total=episodes, desc=f"collect {env_id}", unit="demo")
-
-    def consume(ep: Episode) -> None:
-        nonlocal failures, steps
-        steps += ep.length
-        if ep.success or not only_success:
-            if len(kept) < episodes:
-                kept.append(ep)
-                if bar is not None:
-                    bar.update(1)
-        if not ep.success:
-            failures += 1
-        if bar is not None:
-            dt = max(time.perf_counter() - t0, 1e-9)
-            bar.set_postfix(success=f"{(attempts - failures) / max(attempts, 1):.1%}", steps_per_s=f"{steps / dt:.0f}", refresh=False)
-
-    pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
+    meta = _env_metadata(env_id, env_kwargs)
+    jobs = ((env_id, env_kwargs, episode_seed(seed, i), noise, stop_on_success) for i in range(max_attempts))
+    bar = progress_bar(total=episodes, desc=f"collect {env_id}", unit="demo") if progress else None
     try:
-        while len(kept) < episodes:
-            if attempts >= max_attempts:
-                raise CollectionError(
-                    f"{env_id}: only {len(kept)} successful demos after {attempts} attempts "
-                    f"({failures} failures); raise max_attempts or lower the noise"
-                )
-            # a batch sized for the demos still missing, in attempt order
-            batch = min(max(episodes - len(kept), workers * 2), max_attempts - attempts)
-            jobs = [(env_id, env_kwargs, episode_seed(seed, attempts + j), noise, stop_on_success) for j in range(batch)]
-            results = pool.imap(_attempt, jobs) if pool is not None else map(_attempt, jobs)
-            for ep in results:
-                attempts += 1
-                consume(ep)
-                if len(kept) >= episodes:
-                    break
+        kept, attempts, failures = _keep_demos(jobs, episodes, workers, only_success, bar)
     finally:
-        if pool is not None:
-            pool.terminate()
-            pool.join()
         if bar is not None:
             bar.close()
-
+    if len(kept) < episodes:
+        raise CollectionError(f"{env_id}: only {len(kept)} successful demos after {attempts} attempts ({failures} failures); "
+                              "raise max_attempts or lower the noise")
     meta["collection"] = {
         "seed": int(seed),
         "episodes": episodes,

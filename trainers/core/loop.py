@@ -80,7 +80,7 @@ class TrainConfig:
     split_seed: int | None = None
     """re-split the dataset's demos into train/test with this seed (default: the split stored in the dataset)"""
     features: str | None = None
-    """named state feature set (the env's task spec names them, pico_gym.task_spec; default: its default set, the paper's state)"""
+    """named state feature set from the env's task spec (pico_gym.task_spec; default: the env's default set)"""
     epochs: int = 100
     """maximum number of epochs"""
     batch_size: int = 16
@@ -112,7 +112,7 @@ class TrainConfig:
     threads: int = 1
     """torch CPU threads"""
     device: str = "auto"
-    """where training runs: auto (a CUDA GPU when torch sees one, else the CPU), cpu, cuda or cuda:N; checkpoints are saved on the CPU and load anywhere"""
+    """training device: auto (a CUDA GPU if torch sees one, else the CPU), cpu, cuda or cuda:N"""
 
     def __post_init__(self):
         """Refuse values that would train garbage or fail late (the message names the option and the valid range)."""

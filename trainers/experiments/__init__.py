@@ -2,7 +2,7 @@
 
 - :mod:`~trainers.experiments.presets`: the named settings behind every headline number (also ``fit``/``pretrain --preset``).
 - :mod:`~trainers.experiments.jobs`: one run (pretrain, fit, rollout, expert, latent), content-addressed and resumable.
-- :mod:`~trainers.experiments.specs`: each experiment as jobs + how its table is read off them; the profiles (full, quick).
+- :mod:`~trainers.experiments.catalog`: each experiment as jobs + how its table is read off them; the profiles (full, quick).
 - :mod:`~trainers.experiments.figures`: the PNG figures.
 - :mod:`~trainers.experiments.runner`: the sweep (local pool or Ray), reports, the CLI.
 """

@@ -45,7 +45,8 @@ from trainers.core.config import config_from_dict
 from trainers.core.data import make_splits, pad_batch, sequence_data
 from trainers.core.evaluation import predict_episodes
 from trainers.core.loop import resolve_device
-from trainers.core.policy import PicoPolicy, evaluate_closed_loop, evaluate_expert, trace_episode
+from trainers.core.policy import TrainedPolicy
+from trainers.core.closed_loop import evaluate_closed_loop, evaluate_expert, trace_episode
 from trainers.core.registry import get_method
 from trainers.discovery import DiscoverConfig, discover
 from trainers.methods.library import PretrainConfig, pretrain_library
@@ -334,7 +335,7 @@ def _label_trace(trained: TrainedModel, ds, seed: int, mapping: dict[str, str]) 
 
 def _rollout(p, inputs, store, name, progress):
     fit = inputs["fit"]
-    policy = PicoPolicy(fit["run"])
+    policy = TrainedPolicy(fit["run"])
     r = evaluate_closed_loop(policy, episodes=p["episodes"], seed=p["env_seed"], env_kwargs=p.get("env_kwargs"))
     out = {**r, "mode": policy.mode, "env_id": fit["env_id"]}
     if p.get("trace_tries"):
@@ -342,7 +343,7 @@ def _rollout(p, inputs, store, name, progress):
     return out
 
 
-def _recovery_trace(policy: PicoPolicy, p: dict[str, Any]) -> dict[str, Any]:
+def _recovery_trace(policy: TrainedPolicy, p: dict[str, Any]) -> dict[str, Any]:
     """The first of ``trace_tries`` traced episodes (env seeds TRACE_SEED_BASE + 100 x seed + i) that was disturbed and succeeded
     (else the first disturbed one, else the first): the policy's primitive and the shadowing expert's label per step."""
     traces = []

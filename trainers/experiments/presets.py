@@ -39,24 +39,21 @@ PRESETS: dict[str, Preset] = {
     for p in (
         Preset("husky-frozen", "husky", "Table I: frozen pretrained library, Gaussian-mixture NLL loss, 20 epochs",
                fit={"loss": "nll", "epochs": 20}),
-        Preset("husky-gap", "husky", "Figure 4: one primitive replaced by a gap primitive (set `missing`), NLL loss, 20 epochs, then a 40-epoch refit of the gap primitive on the steps it won",
+        Preset("husky-gap", "husky", "Figure 4: a gap primitive replaces the `missing` one, NLL loss, 20 epochs, then a 40-epoch refit of it",
                fit={"loss": "nll", "epochs": 20, "refit_epochs": 40}),
-        Preset("husky-gap-long", "husky", "Figure 4, missing lift: as husky-gap with 40 epochs (lift is found late: at 20 epochs 2 of 5 seeds stay at 83%)",
+        Preset("husky-gap-long", "husky", "Figure 4, missing lift: as husky-gap with 40 epochs (lift is found late)",
                fit={"loss": "nll", "epochs": 40, "refit_epochs": 40}),
-        Preset("husky-closed-loop", "husky", "closed loop: the metacontroller and library read the `control` feature set (no traces of the expert's previous commands), 40 epochs",
+        Preset("husky-closed-loop", "husky", "closed loop: library and fit on the `control` feature set (command traces hidden), 40 epochs",
                pretrain={"features": "control"}, fit={"features": "control", "epochs": 40}),
-        Preset("husky-closed-loop-grip", "husky", "closed loop with the grasp timer in view: as husky-closed-loop on the `control-grip` feature set "
-               "(the metacontroller also sees the filtered gripper command, which tells how long the gripper has been closing)",
+        Preset("husky-closed-loop-grip", "husky", "closed loop with the grasp timer in view: as husky-closed-loop on the `control-grip` feature set",
                pretrain={"features": "control-grip"}, fit={"features": "control-grip", "epochs": 40}),
-        Preset("dial-causal", "dial", "Table II, causal PICO: slot-input library (primitive k reads the joint angles + key k), slot metacontroller with motion evidence and its change, 30 epochs",
+        Preset("dial-causal", "dial", "Table II, causal PICO: slot-input library, slot metacontroller with motion evidence and its change, 30 epochs",
                pretrain={"primitive_inputs": "slot"}, fit={**_DIAL_META, "epochs": 30, "motion_evidence": True, "evidence_change": True}),
         Preset("dial-bidirectional", "dial", "Table II, offline segmentation: bidirectional slot metacontroller (sees the whole demo), 10 epochs",
                fit={**_DIAL_META, "epochs": 10, "bidirectional": True}),
-        Preset("dial-gap", "dial", "discovery on the dial (digits missing): state-input library, flat bidirectional metacontroller (sees the whole demo), NLL loss, "
-               "8 demos a batch (4x the updates of the default 32: at 32 and 10 epochs it labels 51% of the steps, still rising), 15 epochs, then a 20-epoch refit of the gap primitives",
+        Preset("dial-gap", "dial", "dial discovery: flat bidirectional metacontroller, NLL loss, 8 demos a batch, 15 epochs, 20-epoch refit",
                fit={**_DIAL_META, "epochs": 15, "batch_size": 8, "bidirectional": True, "metacontroller": "flat", "loss": "nll", "refit_epochs": 20}),
-        Preset("dial-closed-loop", "dial", "closed loop: slot-input library on the `control-slots` feature set (no joint velocities; primitive k reads the joint angles, the task and key k), "
-               "flat metacontroller that reads the task and its progress only (meta_exclude joint_pos key_vectors: where the arm is must not pick the key), 15 epochs; the dial's policy mode is argmax",
+        Preset("dial-closed-loop", "dial", "closed loop: slot-input library on `control-slots`, flat metacontroller on task and progress only, 15 epochs",
                pretrain={"features": "control-slots", "primitive_inputs": "slot"},
                fit={"features": "control-slots", "metacontroller": "flat", "meta_exclude": ("joint_pos", "key_vectors"), "epochs": 15}),
     )

@@ -47,7 +47,7 @@ from pico_gym.progress import progress_bar
 from trainers.core.loop import resolve_device
 from trainers.experiments import jobs as jobs_module
 from trainers.experiments.jobs import Job, job_result, machine, result_problem, run_job
-from trainers.experiments.specs import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table, options_tag, split_data_key
+from trainers.experiments.catalog import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table, options_tag, split_data_key
 
 __all__ = ["add_arguments", "run_experiments", "main"]
 
@@ -203,7 +203,7 @@ class RayBackend:
 
 
 def ensure_datasets(profile: Profile, keys: Iterable[str], data_dir: Path, workers: int, progress: bool, collect: bool = True) -> dict[str, DataRef]:
-    """The profile's dataset of each data key (:func:`~trainers.experiments.specs.data_key`), collected (seed 0) when missing.
+    """The profile's dataset of each data key (:func:`~trainers.experiments.catalog.base.data_key`), collected (seed 0) when missing.
 
     ``DATA_DIR/<env>.npz`` (``<env>_quick.npz`` for quick); a key with a disturbance: ``DATA_DIR/<env>_<disturbance>[_p<P>].npz``,
     the same number of demos collected under those env options (every episode disturbed, or a share ``P`` of them).

@@ -30,6 +30,7 @@ from torch import nn
 from pico_gym import datasets
 from trainers.core.alignment import monotonic_log_likelihood, monotonic_viterbi
 from trainers.core.checkpoint import TrainedModel
+from trainers.core.config import ConfigError
 from trainers.core.data import Normalizer, fit_state_normalizer, require_labels
 from trainers.core.evaluation import predict_sequences
 from trainers.core.loop import TrainConfig, seeded_setup
@@ -76,7 +77,7 @@ class CTCConfig(TrainConfig):
     primitive_hidden: tuple[int, ...] = (256, 256)
     """hidden layer sizes of each sub-policy (as the primitive library's)"""
     bc_epochs: int = 40
-    """maximum epochs of the sub-policies' BC on their segments (256 steps per batch, patience 8, the library's settings)"""
+    """maximum epochs of the sub-policies' BC on their segments (the library's batch size and patience)"""
     eval_batch_size: int = 32
     """episodes per batch when evaluating whole test episodes"""
     exp_name: str = "ctc"
@@ -85,11 +86,11 @@ class CTCConfig(TrainConfig):
     def __post_init__(self):
         super().__post_init__()
         if self.network not in ("mlp", "rnn"):
-            raise ValueError(f"network must be 'mlp' or 'rnn', got {self.network!r}")
+            raise ConfigError(f"--network must be 'mlp' or 'rnn', got {self.network!r}")
         if self.window is not None:
-            raise ValueError("CTC aligns whole episodes to their sketch: leave --window unset")
+            raise ConfigError(f"--window must be unset: CTC aligns whole episodes to their sketch, got {self.window}")
         if self.bc_epochs < 1:
-            raise ValueError(f"bc_epochs must be >= 1, got {self.bc_epochs}")
+            raise ConfigError(f"--bc-epochs must be >= 1, got {self.bc_epochs}")
 
 
 

@@ -28,6 +28,7 @@ from torch import nn
 from pico_gym import datasets
 from pico_gym.files import OutputError, check_output_path
 from trainers.core.checkpoint import CheckpointError, TrainedModel
+from trainers.core.config import ConfigError
 from trainers.core.data import Normalizer, fit_state_normalizer, require_labels, sequence_data, step_batches
 from trainers.core.loop import Run, TrainConfig, holding, filter_by_noise, model_device, run_name, seeded_setup, split_train_val, train_loop
 from trainers.core.nets import StackedMLP
@@ -45,7 +46,7 @@ class PretrainConfig(TrainConfig):
     primitive_hidden: tuple[int, ...] = (256, 256)
     """hidden layer sizes of each primitive network"""
     primitive_inputs: str = "state"
-    """what each primitive network reads: 'state' (the whole state, the paper) or 'slot' (the feature set's shared features + primitive k's own chunk of its slot field, e.g. the dial's joint angles + digit k's key vector: all the dial expert's action depends on; still K separate networks)"""
+    """each primitive network reads: state (the whole state, the paper's) or slot (shared features + its slot chunk)"""
     batch_size: int = 256
     """steps per minibatch"""
     epochs: int = 40
@@ -58,7 +59,7 @@ class PretrainConfig(TrainConfig):
     def __post_init__(self):
         super().__post_init__()
         if self.primitive_inputs not in ("state", "slot"):
-            raise ValueError(f"primitive_inputs must be 'state' or 'slot', got {self.primitive_inputs!r}")
+            raise ConfigError(f"--primitive-inputs must be 'state' or 'slot', got {self.primitive_inputs!r}")
 
 
 def own_primitive_actions(net: StackedMLP, s: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

@@ -33,6 +33,7 @@ from torch import nn
 import pico_gym
 from pico_gym import datasets
 from trainers.core.checkpoint import CheckpointError, TrainedModel
+from trainers.core.config import ConfigError
 from trainers.core.data import Normalizer, default_feature_set, feature_field_indices, fit_state_normalizer, make_splits, resolve_features
 from trainers.core.evaluation import predict_sequences
 from trainers.core.loop import TrainConfig, masked_mse, seed_everything
@@ -51,11 +52,11 @@ class PicoConfig(TrainConfig):
     """PICO: recurrent metacontroller + primitive library, trained on reconstruction MSE only."""
 
     library: str | None = None
-    """pretrained primitive library (library.pt or its run folder from `pico-train pretrain`); none = all primitives new"""
+    """pretrained primitive library: library.pt or its `pico-train pretrain` run folder (none: all primitives new)"""
     missing: tuple[str, ...] = ()
     """primitive names to remove from the library (gap discovery), e.g. --missing grasp"""
     new_primitives: int | None = None
-    """randomly initialized gap primitives to add (default: number of --missing, or all the dataset's primitives without a library; a dataset without labels needs it)"""
+    """random-init gap primitives to add (default: one per --missing; no library: one per dataset primitive)"""
     freeze_library: bool = True
     """keep the pretrained library's weights fixed (else fine-tune them)"""
     encoder: tuple[int, ...] = (128,)
@@ -67,42 +68,42 @@ class PicoConfig(TrainConfig):
     bidirectional: bool = False
     """bidirectional metacontroller (offline segmentation only: sees the future, cannot be a policy)"""
     metacontroller: str | None = None
-    """metacontroller architecture: 'flat' (one encoder over the whole state, the paper) or 'slots' (one encoder and recurrent cell shared by the primitives, primitive k reading the shared features + its own chunk of the feature set's slot field, e.g. digit k's key vector: equivariant to the dial's key shuffling); default: 'slots' when the feature set declares a slot field and the primitives are the dataset's, in order (a full library), else 'flat'"""
+    """metacontroller: flat (the paper's) or slots; default slots for a full library on a slot feature set, else flat"""
     meta_exclude: tuple[str, ...] = ()
-    """observation fields the metacontroller does not see (the primitives still do), e.g. --meta-exclude gripper_target arm_servo_error: hides traces of the expert's own previous commands, the 'copycat' cue of causal confusion (docs/trainers.md); added to the feature set's own list (the Husky 'control' set hides its command traces); flat metacontroller only"""
+    """observation fields hidden from the metacontroller (not the primitives), on top of the feature set's; flat only"""
     motion_evidence: bool = False
-    """the metacontroller also reads, for each primitive k, the residual between the action implied by the observed change s_{t-1} -> s_t (a linear inverse-dynamics fit on the training split's executed actions) and pi_k(s_{t-1}): which primitive explains the motion just seen (causal; docs/trainers.md)"""
+    """the metacontroller also reads each primitive's inverse-dynamics residual of the motion just seen (causal)"""
     evidence_change: bool = False
-    """with --motion-evidence: also the change of each primitive's residual since the previous step (under held DART noise the true primitive's residual is the held noise, so its change is about zero)"""
+    """with --motion-evidence: also read each primitive's residual change since the previous step"""
     primitive_hidden: tuple[int, ...] = (256, 256)
     """hidden layer sizes of new primitives when there is no library (with a library its sizes are used)"""
     loss: str = "blend"
-    """reconstruction loss: 'blend' = squared error of the blended action (the paper); 'mixture' = lambda-weighted squared error of each primitive's action; 'nll' = mixture-of-Gaussians negative log-likelihood, a soft minimum of the primitives' errors (best for gap discovery, docs/trainers.md)"""
+    """reconstruction loss: blend (squared error of the blended action, the paper's), mixture, or nll (gap discovery)"""
     sigma: float = 0.5
     """with --loss nll: std of each primitive's Gaussian action likelihood, in normalized action units"""
     refit_epochs: int = 0
-    """after fitting, retrain the gap primitives by BC on the training steps the metacontroller labels as theirs (an EM M-step: no ground-truth labels; pretraining's per-step loss, 256 steps per batch, early-stopped on the same loss over the validation demos' steps) for at most this many epochs; 0 = off"""
+    """after the fit: max epochs of BC refitting the gap primitives on the steps they won (0 = off)"""
     eval_batch_size: int = 32
     """episodes per batch when evaluating whole test episodes"""
 
     def __post_init__(self):
         super().__post_init__()
         if self.loss not in ("blend", "mixture", "nll"):
-            raise ValueError(f"loss must be 'blend', 'mixture' or 'nll', got {self.loss!r}")
+            raise ConfigError(f"--loss must be 'blend', 'mixture' or 'nll', got {self.loss!r}")
         if self.cell not in ("gru", "lstm"):
-            raise ValueError(f"cell must be 'gru' or 'lstm', got {self.cell!r}")
+            raise ConfigError(f"--cell must be 'gru' or 'lstm', got {self.cell!r}")
         if self.refit_epochs < 0:
-            raise ValueError(f"refit_epochs must be >= 0, got {self.refit_epochs}")
+            raise ConfigError(f"--refit-epochs must be >= 0, got {self.refit_epochs}")
         if not (isinstance(self.sigma, (int, float)) and math.isfinite(self.sigma) and self.sigma > 0):
-            raise ValueError(f"--sigma must be a finite number > 0, got {self.sigma!r}")
+            raise ConfigError(f"--sigma must be a finite number > 0, got {self.sigma!r}")
         if self.new_primitives is not None and self.new_primitives < 0:
-            raise ValueError(f"--new-primitives must be >= 0, got {self.new_primitives}")
+            raise ConfigError(f"--new-primitives must be >= 0, got {self.new_primitives}")
         if self.eval_batch_size < 1:
-            raise ValueError(f"--eval-batch-size must be >= 1, got {self.eval_batch_size}")
+            raise ConfigError(f"--eval-batch-size must be >= 1, got {self.eval_batch_size}")
         if self.evidence_change and not self.motion_evidence:
-            raise ValueError("--evidence-change needs --motion-evidence")
+            raise ConfigError("--evidence-change needs --motion-evidence")
         if self.metacontroller not in (None, "flat", "slots"):
-            raise ValueError(f"metacontroller must be 'flat' or 'slots', got {self.metacontroller!r}")
+            raise ConfigError(f"--metacontroller must be 'flat' or 'slots', got {self.metacontroller!r}")
 
 
 def mixture_mse(lam: torch.Tensor, primitive_actions: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

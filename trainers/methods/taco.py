@@ -32,6 +32,7 @@ from torch import nn
 from pico_gym import datasets
 from trainers.core.alignment import monotonic_log_likelihood, monotonic_posteriors
 from trainers.core.checkpoint import TrainedModel
+from trainers.core.config import ConfigError
 from trainers.core.data import Normalizer, fit_state_normalizer, require_labels
 from trainers.core.loop import TrainConfig, seeded_setup
 from trainers.core.nets import RecurrentEncoder, StackedMLP
@@ -107,11 +108,11 @@ class TacoConfig(TrainConfig):
     def __post_init__(self):
         super().__post_init__()
         if self.network not in ("mlp", "rnn"):
-            raise ValueError(f"network must be 'mlp' or 'rnn', got {self.network!r}")
+            raise ConfigError(f"--network must be 'mlp' or 'rnn', got {self.network!r}")
         if not self.action_std > 0:
-            raise ValueError(f"action_std must be > 0, got {self.action_std}")
+            raise ConfigError(f"--action-std must be > 0, got {self.action_std}")
         if self.window is not None:
-            raise ValueError("TACO aligns whole episodes to their sketch: leave --window unset")
+            raise ConfigError(f"--window must be unset: TACO aligns whole episodes to their sketch, got {self.window}")
 
 
 
