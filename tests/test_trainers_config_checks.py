@@ -101,7 +101,7 @@ BAD_VALUES: list[Bad] = [
     Bad(PicoConfig, {"sigma": 0.0}, "--sigma must be a finite number > 0"),
     Bad(PicoConfig, {"sigma": math.inf}, "--sigma must be a finite number > 0, got inf"),
     Bad(PicoConfig, {"new_primitives": -1}, "--new-primitives must be >= 0, got -1"),
-    Bad(PicoConfig, {"eval_batch_size": 0}, "--eval-batch-size must be >= 1, got 0"),
+    Bad(PicoConfig, {"eval_batch_size": 0}, "--eval-batch-size must be an integer >= 1, got 0"),
     Bad(PicoConfig, {"evidence_change": True}, "--evidence-change needs --motion-evidence"),
     Bad(PicoConfig, {"metacontroller": "deep"}, "--metacontroller must be 'flat' or 'slots', got 'deep'"),
     Bad(PicoConfig, {"epochs": 0}, "--epochs must be an integer >= 1"),  # TrainConfig's checks first
@@ -215,3 +215,49 @@ def test_the_cli_names_the_option_before_reading_any_file(argv, option, tmp_path
     assert err.strip() and len(err.strip().splitlines()) == 1, err
     assert re.match(rf"pico-train {re.escape(argv[0])}: error: {re.escape(option)} ", err), err
     assert list(tmp_path.iterdir()) == [], "nothing written"
+
+
+# ---------------------------------------------------------------- three layers, grouped help
+
+
+def test_the_three_layers_override_in_order():
+    """defaults (the env's over the dataclass's) < a preset or config file < the command line; a variant's fixed field holds."""
+    from trainers.core.config import layered_config
+    from trainers.methods.taco import TacoConfig
+
+    cfg = layered_config(TacoConfig, {"epochs": 30, "patience": 5}, {"epochs": 5, "lr": 0.1}, {"epochs": 7}, {"network": "mlp"})
+    assert (cfg.epochs, cfg.lr, cfg.patience, cfg.network, cfg.batch_size) == (7, 0.1, 5, "mlp", TacoConfig().batch_size)
+    with pytest.raises(ConfigError, match=re.escape("--network: this method fixes network='mlp'")):
+        layered_config(TacoConfig, {}, {"network": "rnn"}, {}, {"network": "mlp"})
+
+
+def test_preset_and_config_file_are_one_layer(tmp_path, capsys):
+    """``--preset`` and ``--config`` are the same layer: giving both is a usage error, before any work."""
+    from trainers.cli import main
+
+    f = tmp_path / "c.json"
+    f.write_text("{}")
+    with pytest.raises(SystemExit) as exc:
+        main(["fit", str(tmp_path / "none.npz"), "--preset", "husky-frozen", "--config", str(f)])
+    assert exc.value.code == 2 and "not allowed with argument" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("cls", CONFIGS, ids=lambda c: c.__name__)
+def test_every_option_is_in_exactly_one_help_group(cls):
+    from trainers.core.config import option_groups
+
+    groups = option_groups(cls)
+    listed = [n for names in groups.values() for n in names]
+    assert sorted(listed) == sorted(f.name for f in dataclasses.fields(cls)) and len(listed) == len(set(listed))
+
+
+def test_fit_help_shows_the_main_options_first(capsys):
+    from trainers.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["fit", "--help"])
+    out = capsys.readouterr().out
+    groups = re.findall(r"^(\S[^\n]*):$", out, flags=re.M)
+    assert groups[:4] == ["positional arguments", "options", "main options", "library and primitives"], groups
+    main_block = out.split("\nmain options:\n")[1].split("\n\n")[0]
+    assert "--library" in main_block and "--missing" in main_block and "--lr" not in main_block

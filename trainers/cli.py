@@ -244,26 +244,29 @@ def _preset_overrides(spec, name: str | None) -> dict[str, Any]:
     return dict(preset.fit)
 
 
-def cmd_train(args: argparse.Namespace) -> int:
+def _layered(cls: type, spec, args: argparse.Namespace, data: str, **given: Any):
+    """``(config, dataset)`` of a training command from its three layers: the defaults (the dataset's env's, under
+    the dataclass's), ``--preset`` or ``--config``, the options given (and ``given``). The dataset is loaded in
+    between: its env picks the defaults, and where it is (``--minari-root``) may come from the upper layers."""
     from pico_gym import datasets
-    from trainers.core.config import resolve_config
+    from trainers.core.config import given_options, layered_config, read_config_file
+
+    settings = _preset_overrides(spec, args.preset) if args.preset else read_config_file(cls, args.config) if args.config else {}
+    options = {**given_options(cls, args), "data": data, **given}
+    fixed = dict(spec.preset)
+    early = layered_config(cls, {}, settings, options, fixed)  # a bad value fails here, before the data is read
+    dataset = datasets.load_any(data, early.minari_root)
+    defaults = {k: v for k, v in spec.defaults_for(dataset.env_id).items() if k not in fixed}
+    return layered_config(cls, defaults, settings, options, fixed), dataset
+
+
+def cmd_train(args: argparse.Namespace) -> int:
     from trainers.core.evaluation import format_report
 
     spec = _spec(args)
     fit = spec.fit_function
-    args_ns = argparse.Namespace(**{k: v for k, v in vars(args).items() if k not in ("seeds", "method", "preset")})
-    args_ns.data = args.data
-    # where the data is (--minari-root may come from --config): resolved once before the per-env defaults are known
-    where = resolve_config(spec.config_class, args_ns, _preset_overrides(spec, args.preset), args.config)
-    dataset = datasets.load_any(args.data, where.minari_root)
+    base, dataset = _layered(spec.config_class, spec, args, args.data)
     seeds = getattr(args, "seeds", None)
-    preset = dict(spec.preset)
-    clash = sorted(k for k in preset if hasattr(args_ns, k) and getattr(args_ns, k) != preset[k])
-    if clash:
-        raise ValueError(f"--method {spec.name} fixes {', '.join(f'{k}={preset[k]!r}' for k in clash)}; drop those options or pick another method")
-    base = resolve_config(spec.config_class, args_ns, {**spec.defaults_for(dataset.env_id), **_preset_overrides(spec, args.preset)}, args.config)
-    if preset:  # the variant's defining settings win over a config file too
-        base = dataclasses.replace(base, **preset)
     configs = []  # every seed's config is checked before the first one trains
     for seed in seeds if seeds else [base.seed]:
         cfg = dataclasses.replace(base, seed=seed)
@@ -484,21 +487,10 @@ def cmd_dagger(args: argparse.Namespace) -> int:
 
 
 def _discover_config(args: argparse.Namespace, data: str, library: str | None):
-    """The :class:`~trainers.discovery.DiscoverConfig` of ``discover`` / ``library add``: PICO's per-env defaults < --preset < --config < options."""
-    from pico_gym import datasets
-    from trainers.core.config import resolve_config
-    from trainers.core.registry import get_method
+    """``(DiscoverConfig, dataset)`` of ``discover`` / ``library add``: the same three layers as ``fit --method pico``."""
     from trainers.discovery import DiscoverConfig
 
-    spec = get_method("pico")
-    skip = {"command", "func", "library_command", "preset", "config", "lib", "out", "data", "library"}
-    ns = argparse.Namespace(**{k: v for k, v in vars(args).items() if k not in skip}, data=data)
-    if library is not None:
-        ns.library = library
-    where = resolve_config(DiscoverConfig, ns, _preset_overrides(spec, args.preset), args.config)  # --minari-root may come from --config
-    dataset = datasets.load_any(data, where.minari_root)
-    cfg = resolve_config(DiscoverConfig, ns, {**spec.defaults_for(dataset.env_id), **_preset_overrides(spec, args.preset)}, args.config)
-    return cfg, dataset
+    return _layered(DiscoverConfig, get_method("pico"), args, data, **({} if library is None else {"library": library}))
 
 
 def cmd_discover(args: argparse.Namespace) -> int:
@@ -574,6 +566,14 @@ def _method_in(argv: Sequence[str] | None) -> str:
     return "pico"
 
 
+def _settings_options(c: argparse.ArgumentParser, presets: list[str]) -> None:
+    """``--preset`` or ``--config``: the middle layer of a config (one of them), between the defaults and the options."""
+    g = c.add_mutually_exclusive_group()
+    g.add_argument("--preset", choices=presets, default=None, metavar="NAME",
+                   help=f"named settings behind a docs/results.md number: {', '.join(presets)} (trainers/experiments/presets.py)")
+    g.add_argument("--config", default=None, metavar="FILE.json", help="JSON file of settings (keys: the option names with underscores)")
+
+
 def _add_training_parser(sub, name: str, spec, helptext: str, method_choices: list[str] | None = None) -> None:
     """One training command: the dataset, --config, --seeds and one option per field of the method's config."""
     from trainers.core.config import add_dataclass_arguments
@@ -582,17 +582,15 @@ def _add_training_parser(sub, name: str, spec, helptext: str, method_choices: li
     desc = (cls.__doc__ or "").strip()
     per_env = {env: spec.defaults_for(env) for env in pico_gym.env_ids()}
     if any(per_env.values()):
-        desc += "\n\nPer-env defaults (each env's task spec; applied under --preset, --config and the options): " + "; ".join(
+        desc += "\n\nSettings come in three layers, each overriding the one before: the defaults (the env's, from its task spec, " \
+                "over the method's), then --preset or --config, then the options given here. Per-env defaults: " + "; ".join(
             f"{env}: " + (" ".join(f"{k}={v}" for k, v in d.items()) or "none") for env, d in per_env.items()
         ) + ". Pass 'none' to unset an optional value."
     c = sub.add_parser(name, help=helptext, description=desc, formatter_class=argparse.RawDescriptionHelpFormatter)
     c.add_argument("data", help="dataset file (.npz) written by `pico-train collect`, or minari:<dataset id> (a Minari dataset, see --minari-root)")
     if method_choices is not None:
         c.add_argument("--method", choices=method_choices, default="pico", help="training method (options below are this method's; see `--method NAME --help`)")
-    c.add_argument("--config", default=None, help="JSON file of options (keys as below with underscores); command-line options override it")
-    c.add_argument("--preset", choices=sorted(PRESETS), default=None,
-                   help="named settings behind a docs/results.md number (trainers/experiments/presets.py), between the per-env defaults and --config/options: "
-                   + "; ".join(f"{k}: {v.help}" for k, v in PRESETS.items()).replace("%", "%%"))
+    _settings_options(c, sorted(PRESETS))
     if spec.command is None:
         c.add_argument("--seeds", type=int, nargs="+", default=None, help="train one run per seed and print a mean/std table; '{seed}' in --library is replaced")
     add_dataclass_arguments(c, cls, skip=("data", *dict(spec.preset)))
@@ -626,9 +624,7 @@ def _discovery_options(c: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -
     from trainers.core.config import add_dataclass_arguments
     from trainers.discovery import DiscoverConfig
 
-    c.add_argument("--config", default=None, help="JSON file of options (keys as below with underscores); command-line options override it")
-    c.add_argument("--preset", choices=sorted(n for n, v in PRESETS.items() if v.method == "pico"), default=None,
-                   help="PICO's named settings (trainers/experiments/presets.py) for every candidate fit, e.g. husky-gap")
+    _settings_options(c, sorted(n for n, v in PRESETS.items() if v.method == "pico"))
     add_dataclass_arguments(c, DiscoverConfig, skip=("data", "new_primitives", *skip))
 
 

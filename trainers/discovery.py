@@ -36,7 +36,7 @@ import dataclasses
 import hashlib
 import json
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 import torch
@@ -58,6 +58,12 @@ __all__ = ["DiscoverConfig", "discover", "format_discovery", "library_lines", "s
 @dataclasses.dataclass
 class DiscoverConfig(PicoConfig):
     """Gap discovery without a given count: PICO fits with 0, 1, 2, ... gap primitives until one more stops paying off."""
+
+    #: ``--help`` groups: the search first, then PICO's settings for every candidate fit
+    option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
+        "search": ("library", "missing", "max_new", "margin", "min_share", "search", "score", "names"),
+        "hard EM (--search em)": ("em_rounds", "em_epochs", "em_seed_share", "em_window"),
+    }
 
     max_new: int = 4
     """most gap primitives to try"""

@@ -3,10 +3,11 @@
 Every method has one dataclass config whose fields carry a one-line docstring
 (the string literal right after the field, CleanRL style). :func:`add_dataclass_arguments`
 turns the fields into typed ``--kebab-case`` options whose ``--help`` text is
-that docstring; :func:`resolve_config` merges, in increasing priority, the
-dataclass defaults, per-env defaults, a JSON config file and the options given
-on the command line. Unknown keys anywhere are an error (robomimic-style
-locked config), never a silently ignored default.
+that docstring, grouped as the config's ``option_groups`` say; :func:`layered_config`
+builds a config from three layers, each overriding the one before: the defaults (the
+dataclass's, under the env's), a preset or a JSON config file, and the options given on
+the command line. Unknown keys anywhere are an error (robomimic-style locked config),
+never a silently ignored default.
 """
 
 from __future__ import annotations
@@ -21,9 +22,9 @@ import textwrap
 import types
 import typing
 from pathlib import Path
-from typing import Any, Literal, get_args, get_origin
+from typing import Any, Literal, Mapping, get_args, get_origin
 
-__all__ = ["ConfigError", "add_dataclass_arguments", "config_from_dict", "config_to_dict", "field_docs", "resolve_config"]
+__all__ = ["ConfigError", "add_dataclass_arguments", "config_from_dict", "config_to_dict", "field_docs", "given_options", "option_groups", "layered_config", "read_config_file"]
 
 
 class ConfigError(ValueError):
@@ -143,63 +144,107 @@ def _parse_none(conv):
     return parse
 
 
+def option_groups(cls: type) -> dict[str, tuple[str, ...]]:
+    """``{group title: field names}`` for ``--help``: the config's ``option_groups`` (merged along its bases, the
+    class's own first), fields in no group last, under the class's name."""
+    groups: dict[str, list[str]] = {}
+    for klass in cls.__mro__:
+        for title, names in vars(klass).get("option_groups", {}).items():
+            groups.setdefault(title, [])
+            groups[title] += [n for n in names if all(n not in g for g in groups.values())]
+    fields = [f.name for f in dataclasses.fields(cls)]
+    rest = [n for n in fields if all(n not in g for g in groups.values())]
+    out = {title: tuple(n for n in names if n in fields) for title, names in groups.items()}
+    if rest:
+        out[f"other {cls.__name__} options"] = tuple(rest)
+    return {t: n for t, n in out.items() if n}
+
+
 def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = ()) -> None:
-    """Add one ``--field-name`` option per field of ``cls`` (defaults are resolved later, see :func:`resolve_config`)."""
+    """Add one ``--field-name`` option per field of ``cls``, grouped by :func:`option_groups` (defaults are resolved
+    later, see :func:`layered_config`)."""
     docs = field_docs(cls)
     hints = _hints(cls)
-    group = parser.add_argument_group(f"{cls.__name__} options", (cls.__doc__ or "").strip().splitlines()[0])
-    for f in dataclasses.fields(cls):
-        if f.name in skip:
-            continue
-        tp, optional = _strip_optional(hints[f.name])
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-        flag = "--" + f.name.replace("_", "-")
-        help_text = f"{docs.get(f.name, '')} (default: {default!r})".replace("%", "%%")
-        kw: dict[str, Any] = {"dest": f.name, "default": _NOT_GIVEN, "help": help_text}
-        origin = get_origin(tp)
-        if tp is bool:
-            group.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
-            continue
-        if origin is Literal:
-            kw["choices"] = list(get_args(tp))
-            kw["type"] = type(get_args(tp)[0])
-        elif origin is tuple:
-            args = get_args(tp)
-            elem = args[0] if args else str
-            kw["nargs"] = "*" if (len(args) == 2 and args[1] is Ellipsis) else len(args)
-            kw["type"] = elem
-            kw["metavar"] = elem.__name__.upper()
-        else:
-            kw["type"] = _parse_none(tp) if optional else tp
-            kw["metavar"] = getattr(tp, "__name__", "VALUE").upper()
-        group.add_argument(flag, **kw)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for title, names in option_groups(cls).items():
+        group = parser.add_argument_group(title)
+        for name in names:
+            if name not in skip:
+                _add_field(group, fields[name], hints[name], docs.get(name, ""))
 
 
-def resolve_config(
-    cls: type,
-    args: argparse.Namespace,
-    env_defaults: dict[str, Any] | None = None,
-    config_file: str | Path | None = None,
-) -> Any:
-    """Defaults < ``env_defaults`` < JSON ``config_file`` < options given on the command line."""
-    values: dict[str, Any] = dict(env_defaults or {})
-    if config_file is not None:
-        path = Path(config_file)
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"config file not found: {str(path)!r}") from None
-        except json.JSONDecodeError as exc:
-            raise ConfigError(f"{path}: not valid JSON ({exc})") from None
-        if not isinstance(data, dict):
-            raise ConfigError(f"{path}: a config file must hold a JSON object of {cls.__name__} keys")
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ConfigError(f"{path}: unknown {cls.__name__} key(s) {unknown}; valid keys are {sorted(names)}")
-        values.update(data)
+def _add_field(group, f: dataclasses.Field, hint: Any, doc: str) -> None:
+    tp, optional = _strip_optional(hint)
+    default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+    flag = "--" + f.name.replace("_", "-")
+    kw: dict[str, Any] = {"dest": f.name, "default": _NOT_GIVEN, "help": f"{doc} (default: {default!r})".replace("%", "%%")}
+    origin = get_origin(tp)
+    if tp is bool:
+        group.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
+        return
+    if origin is Literal:
+        kw["choices"] = list(get_args(tp))
+        kw["type"] = type(get_args(tp)[0])
+    elif origin is tuple:
+        args = get_args(tp)
+        elem = args[0] if args else str
+        kw["nargs"] = "*" if (len(args) == 2 and args[1] is Ellipsis) else len(args)
+        kw["type"] = elem
+        kw["metavar"] = elem.__name__.upper()
+    else:
+        kw["type"] = _parse_none(tp) if optional else tp
+        kw["metavar"] = getattr(tp, "__name__", "VALUE").upper()
+    group.add_argument(flag, **kw)
+
+
+def read_config_file(cls: type, path: str | Path) -> dict[str, Any]:
+    """The settings of a JSON config file (an object of ``cls`` field names); a missing file, bad JSON or an unknown key is a
+    :class:`ConfigError` naming the file."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"--config: config file not found: {str(path)!r}") from None
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"--config: {path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"--config: {path}: a config file must hold a JSON object of {cls.__name__} keys")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"--config: {path}: unknown {cls.__name__} key(s) {unknown}; valid keys are {sorted(names)}")
+    return data
+
+
+def given_options(cls: type, args: argparse.Namespace) -> dict[str, Any]:
+    """The ``cls`` fields set on the command line (:func:`add_dataclass_arguments` leaves the others out of ``args``)."""
+    out = {}
     for f in dataclasses.fields(cls):
         if hasattr(args, f.name):
             v = getattr(args, f.name)
-            values[f.name] = list(v) if isinstance(v, tuple) else v
-    return config_from_dict(cls, values)
+            out[f.name] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
+def layered_config(cls: type, defaults: Mapping[str, Any], settings: Mapping[str, Any], options: Mapping[str, Any],
+                   fixed: Mapping[str, Any] | None = None) -> Any:
+    """A config from its three layers, each overriding the one before:
+
+    1. ``defaults``: the dataclass's own, under the env's (its task spec's training defaults);
+    2. ``settings``: a preset's or a JSON file's (``--preset`` or ``--config``: one of them);
+    3. ``options``: those given on the command line.
+
+    ``fixed`` are the fields a method variant is defined by (``taco-mlp``: ``network="mlp"``): they hold whatever
+    the layers say, and a layer that sets one otherwise is a :class:`ConfigError`.
+    """
+    fixed = dict(fixed or {})
+    for layer, what in ((settings, "the preset or config file"), (options, "the command line")):
+        clash = sorted(k for k in fixed if k in layer and _plain(layer[k]) != _plain(fixed[k]))
+        if clash:
+            raise ConfigError(f"--{clash[0].replace('_', '-')}: this method fixes " + ", ".join(f"{k}={fixed[k]!r}" for k in clash)
+                              + f" ({what} sets it otherwise); drop it or pick another method")
+    return config_from_dict(cls, {**defaults, **settings, **options, **fixed})
+
+
+def _plain(v: Any) -> Any:
+    return list(v) if isinstance(v, tuple) else v

@@ -40,7 +40,7 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, ClassVar, Iterable
 
 import numpy as np
 import torch
@@ -113,6 +113,15 @@ class TrainConfig:
     """torch CPU threads"""
     device: str = "auto"
     """training device: auto (a CUDA GPU if torch sees one, else the CPU), cpu, cuda or cuda:N"""
+    eval_batch_size: int = 32
+    """episodes per batch when evaluating whole test episodes"""
+
+    #: ``--help`` groups (:func:`trainers.core.config.option_groups`; a method's config puts its own first)
+    option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
+        "data": ("data", "minari_root", "features", "split_seed", "val_fraction", "max_train_noise"),
+        "optimization": ("epochs", "batch_size", "lr", "weight_decay", "grad_clip", "window", "patience"),
+        "run": ("seed", "run_dir", "name", "exp_name", "resume", "progress", "threads", "device", "eval_batch_size"),
+    }
 
     def __post_init__(self):
         """Refuse values that would train garbage or fail late (the message names the option and the valid range)."""
@@ -140,6 +149,7 @@ class TrainConfig:
         integer("window", 1, optional=True)
         integer("patience", 1)
         integer("threads", 1)
+        integer("eval_batch_size", 1)
         number("lr", 0.0, strict=True)
         number("weight_decay", 0.0)
         number("grad_clip", 0.0)

@@ -65,7 +65,7 @@ def fit_sequence_model(
             val.cached.update(step_cache(val.states))
         fixed = label_mapping(trained)
         n_pred, n_true = len(trained.primitive_names), len(trained.dataset_primitive_names)
-        eval_batch = getattr(cfg, "eval_batch_size", 32)
+        eval_batch = cfg.eval_batch_size
 
         def validate() -> dict[str, float]:
             preds = predict_sequences(model, val, eval_batch)

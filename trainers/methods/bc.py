@@ -7,7 +7,7 @@ trained on the squared error of its action by the shared sequence loop.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Sequence
+from typing import Any, ClassVar, Sequence
 
 import torch
 from torch import nn
@@ -27,6 +27,12 @@ __all__ = ["BCConfig", "BCOutput", "GRUBCModel", "fit_bc"]
 class BCConfig(TrainConfig):
     """Plain recurrent behavior cloning (no primitives): encoder -> GRU -> MLP -> action."""
 
+    #: ``--help`` groups: what users change first (the shared training settings follow)
+    option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
+        "main options": ("features", "epochs", "seed", "name", "device"),
+        "network": ("encoder", "hidden", "cell", "head"),
+    }
+
     encoder: tuple[int, ...] = (128,)
     """FC(ReLU) encoder layer sizes"""
     hidden: int = 128
@@ -35,8 +41,6 @@ class BCConfig(TrainConfig):
     """recurrent cell: gru or lstm"""
     head: tuple[int, ...] = (256, 256)
     """hidden layer sizes of the action head (after the recurrent layer)"""
-    eval_batch_size: int = 32
-    """episodes per batch when evaluating whole test episodes"""
     exp_name: str = "bc"
     """experiment name used in the run name"""
 

@@ -21,7 +21,7 @@ segments demonstrations offline; it is not a policy.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Sequence
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 import torch
@@ -56,6 +56,12 @@ def ctc_log_likelihood(label_logp: torch.Tensor, lengths: torch.Tensor, sketch_l
 class CTCConfig(TrainConfig):
     """CTC for control: a per-step primitive classifier trained on sketch alignments, then BC of one sub-policy per segment."""
 
+    #: ``--help`` groups: what users change first (the shared training settings follow)
+    option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
+        "main options": ("features", "epochs", "bc_epochs", "seed", "name", "device"),
+        "classifier and sub-policies": ("network", "hidden", "rnn_encoder", "rnn_hidden", "rnn_head", "primitive_hidden"),
+    }
+
     network: str = "mlp"
     """classifier: 'mlp' (per step on state and action) or 'rnn' (a bidirectional GRU over the trajectory)"""
     hidden: tuple[int, ...] = (300, 200, 100)
@@ -78,8 +84,6 @@ class CTCConfig(TrainConfig):
     """hidden layer sizes of each sub-policy (as the primitive library's)"""
     bc_epochs: int = 40
     """maximum epochs of the sub-policies' BC on their segments (the library's batch size and patience)"""
-    eval_batch_size: int = 32
-    """episodes per batch when evaluating whole test episodes"""
     exp_name: str = "ctc"
     """experiment name used in the run name"""
 

@@ -19,11 +19,10 @@ import dataclasses
 import os
 import re
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 import torch
-from torch import nn
 
 from pico_gym import datasets
 from pico_gym.files import OutputError, check_output_path
@@ -42,6 +41,11 @@ __all__ = [
 @dataclasses.dataclass
 class PretrainConfig(TrainConfig):
     """Primitive library pretraining: one MLP per primitive, BC on its ground-truth-labeled steps."""
+
+    #: ``--help`` groups: what users change first (the shared training settings follow)
+    option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
+        "main options": ("features", "primitive_inputs", "primitive_hidden", "epochs", "seed", "name", "device"),
+    }
 
     primitive_hidden: tuple[int, ...] = (256, 256)
     """hidden layer sizes of each primitive network"""

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Sequence
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 import torch
@@ -32,7 +32,7 @@ from torch import nn
 
 import pico_gym
 from pico_gym import datasets
-from trainers.core.checkpoint import CheckpointError, TrainedModel
+from trainers.core.checkpoint import TrainedModel
 from trainers.core.config import ConfigError
 from trainers.core.data import Normalizer, default_feature_set, feature_field_indices, fit_state_normalizer, make_splits, resolve_features
 from trainers.core.evaluation import predict_sequences
@@ -50,6 +50,15 @@ RESIDUAL_CLIP = 5.0
 @dataclasses.dataclass
 class PicoConfig(TrainConfig):
     """PICO: recurrent metacontroller + primitive library, trained on reconstruction MSE only."""
+
+    #: ``--help`` groups: what users change first, then PICO's settings by part
+    option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
+        "main options": ("library", "missing", "new_primitives", "features", "loss", "bidirectional", "epochs", "seed", "name", "device"),
+        "library and primitives": ("freeze_library", "primitive_hidden", "refit_epochs"),
+        "metacontroller": ("metacontroller", "encoder", "hidden", "cell", "meta_exclude"),
+        "loss": ("sigma",),
+        "motion evidence": ("motion_evidence", "evidence_change"),
+    }
 
     library: str | None = None
     """pretrained primitive library: library.pt or its `pico-train pretrain` run folder (none: all primitives new)"""
@@ -83,8 +92,6 @@ class PicoConfig(TrainConfig):
     """with --loss nll: std of each primitive's Gaussian action likelihood, in normalized action units"""
     refit_epochs: int = 0
     """after the fit: max epochs of BC refitting the gap primitives on the steps they won (0 = off)"""
-    eval_batch_size: int = 32
-    """episodes per batch when evaluating whole test episodes"""
 
     def __post_init__(self):
         super().__post_init__()
@@ -98,8 +105,6 @@ class PicoConfig(TrainConfig):
             raise ConfigError(f"--sigma must be a finite number > 0, got {self.sigma!r}")
         if self.new_primitives is not None and self.new_primitives < 0:
             raise ConfigError(f"--new-primitives must be >= 0, got {self.new_primitives}")
-        if self.eval_batch_size < 1:
-            raise ConfigError(f"--eval-batch-size must be >= 1, got {self.eval_batch_size}")
         if self.evidence_change and not self.motion_evidence:
             raise ConfigError("--evidence-change needs --motion-evidence")
         if self.metacontroller not in (None, "flat", "slots"):

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Sequence
+from typing import Any, ClassVar, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -82,6 +82,12 @@ def positions_to_primitives(per_position: torch.Tensor, sketch: torch.Tensor, sk
 class TacoConfig(TrainConfig):
     """TACO: one sub-policy (Gaussian action likelihood + stop head) per primitive, aligned to each demo's task sketch."""
 
+    #: ``--help`` groups: what users change first (the shared training settings follow)
+    option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
+        "main options": ("action_std", "features", "epochs", "seed", "name", "device"),
+        "sub-policies": ("network", "hidden", "rnn_encoder", "rnn_hidden"),
+    }
+
     network: str = "mlp"
     """sub-policy inputs: 'mlp' (the state) or 'rnn' (the state and a causal GRU's output over the trajectory)"""
     hidden: tuple[int, ...] = (300, 200, 100)
@@ -100,8 +106,6 @@ class TacoConfig(TrainConfig):
     """maximum number of epochs (early stopping on the validation negative log-likelihood)"""
     patience: int = 10
     """early stopping: stop after this many epochs without a lower validation negative log-likelihood"""
-    eval_batch_size: int = 32
-    """episodes per batch when evaluating whole test episodes"""
     exp_name: str = "taco"
     """experiment name used in the run name"""
 
