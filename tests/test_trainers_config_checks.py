@@ -19,7 +19,7 @@ import textwrap
 
 import pytest
 
-from trainers.core.config import ConfigError, field_docs
+from trainers.core.config import ConfigError, field_docs, flat_fields
 from trainers.core.loop import TrainConfig
 from trainers.dagger import DaggerRounds
 from trainers.discovery import DiscoverConfig
@@ -38,7 +38,7 @@ CONFIGS = [TrainConfig, PicoConfig, PretrainConfig, BCConfig, TacoConfig, CTCCon
 @pytest.mark.parametrize("cls", CONFIGS, ids=[c.__name__ for c in CONFIGS])
 def test_every_option_has_a_one_line_help(cls):
     docs = field_docs(cls)
-    missing = [f.name for f in dataclasses.fields(cls) if not docs.get(f.name)]
+    missing = [f.name for f in flat_fields(cls) if not docs.get(f.name)]
     too_long = {name: f"{len(text)}: {text}" for name, text in docs.items() if len(text) > MAX_HELP}
     assert not missing, f"{cls.__name__} fields without a help: {missing}"
     assert not too_long, f"{cls.__name__} helps over {MAX_HELP} characters (move the rest to docs/trainers.md): {too_long}"
@@ -54,6 +54,15 @@ def test_every_preset_has_a_one_line_help():
 # ---------------------------------------------------------------- bad values
 
 #: keyword arguments every row of a class starts from (valid on their own: test_the_base_configs_are_valid)
+def _make(cls: type, values: dict):
+    """A config from flat settings, as the command line gives them (DiscoverConfig's PICO part included)."""
+    if cls is not DiscoverConfig:
+        return cls(**values)
+    pico = {f.name for f in flat_fields(PicoConfig)}  # built directly (no coercion), so each check of __post_init__ is what fails
+    return DiscoverConfig(pico=PicoConfig(**{"exp_name": "discover", **{k: v for k, v in values.items() if k in pico}}),
+                          **{k: v for k, v in values.items() if k not in pico})
+
+
 BASE: dict[type, dict] = {
     TrainConfig: {"data": "", "run_dir": ""},
     PicoConfig: {"data": "", "run_dir": ""},
@@ -158,7 +167,7 @@ def _id(b: Bad) -> str:
 
 @pytest.mark.parametrize("cls", CONFIGS, ids=[c.__name__ for c in CONFIGS])
 def test_the_base_configs_are_valid(cls):
-    cls(**BASE[cls])  # so a row's error comes from its bad value
+    _make(cls, BASE[cls])  # so a row's error comes from its bad value
 
 
 @pytest.mark.parametrize("case", BAD_VALUES, ids=[_id(b) for b in BAD_VALUES])
@@ -166,10 +175,10 @@ def test_a_bad_value_is_a_config_error_naming_the_option(case: Bad):
     assert case.message.startswith("--")
     option = case.message.split()[0]
     for name in case.values:  # the row names (one of) the options it sets
-        assert name in case.cls.__dataclass_fields__, name
+        assert name in {f.name for f in flat_fields(case.cls)}, name
     assert any(option == "--" + name.replace("_", "-") for name in case.values), (option, case.values)
     with pytest.raises(ConfigError, match="^" + re.escape(case.message)):
-        case.cls(**{**BASE[case.cls], **case.values})
+        _make(case.cls, {**BASE[case.cls], **case.values})
 
 
 def _post_init_raises(cls: type) -> list[ast.Raise]:
@@ -248,7 +257,7 @@ def test_every_option_is_in_exactly_one_help_group(cls):
 
     groups = option_groups(cls)
     listed = [n for names in groups.values() for n in names]
-    assert sorted(listed) == sorted(f.name for f in dataclasses.fields(cls)) and len(listed) == len(set(listed))
+    assert sorted(listed) == sorted(f.name for f in flat_fields(cls)) and len(listed) == len(set(listed))
 
 
 def test_fit_help_shows_the_main_options_first(capsys):

@@ -37,7 +37,7 @@ def data(tmp_path_factory):
 
 
 def _discover(folder, path, name, **kw):
-    return discover(DiscoverConfig(data=str(path), run_dir=str(folder), name=name, **{**FIT, **kw}), progress=lambda line: None)
+    return discover(DiscoverConfig.of(data=str(path), run_dir=str(folder), name=name, **{**FIT, **kw}), progress=lambda line: None)
 
 
 def test_a_library_that_explains_the_data_gets_nothing_new(data):
@@ -137,11 +137,11 @@ def test_bad_discovery_input_is_a_clear_error(data, tmp_path):
     with pytest.raises(ValueError, match="more primitives than the .* training steps"):
         _discover(folder, path, "huge", library=str(lib), max_new=10**7)
     with pytest.raises(ValueError, match="--new-primitives must be unset"):
-        DiscoverConfig(data=str(path), new_primitives=1)
+        DiscoverConfig.of(data=str(path), new_primitives=1)
     with pytest.raises(ValueError, match="--margin"):
-        DiscoverConfig(data=str(path), margin=1.5)
+        DiscoverConfig.of(data=str(path), margin=1.5)
     with pytest.raises(ValueError, match="--score must be 'chosen' or 'best'"):
-        DiscoverConfig(data=str(path), score="min")
+        DiscoverConfig.of(data=str(path), score="min")
     other = tmp_path / "other.npz"  # same env id, 3-D actions instead of 2-D
     ds = two_primitive_dataset(8, seed=1)
     wide = [dataclasses.replace(e, actions=np.zeros((e.length, 3), np.float32), executed_actions=np.zeros((e.length, 3), np.float32)) for e in ds.episodes]
@@ -248,18 +248,18 @@ def test_the_em_search_adds_nothing_to_a_library_that_explains_the_data_and_find
 def test_bad_em_search_settings_are_clear_errors(data):
     folder, path, lib = data
     with pytest.raises(ValueError, match="--search must be 'pico' or 'em'"):
-        DiscoverConfig(data=str(path), search="grid")
+        DiscoverConfig.of(data=str(path), search="grid")
     with pytest.raises(ValueError, match="--search em .* use --score best"):
-        DiscoverConfig(data=str(path), search="em", score="chosen")
+        DiscoverConfig.of(data=str(path), search="em", score="chosen")
     with pytest.raises(ValueError, match="--em-rounds must be an integer >= 0"):
-        DiscoverConfig(data=str(path), search="em", em_rounds=-1)
+        DiscoverConfig.of(data=str(path), search="em", em_rounds=-1)
     with pytest.raises(ValueError, match="--em-epochs must be an integer >= 1"):
-        DiscoverConfig(data=str(path), search="em", em_epochs=0)
+        DiscoverConfig.of(data=str(path), search="em", em_epochs=0)
     with pytest.raises(ValueError, match="--em-seed-share must be in"):
-        DiscoverConfig(data=str(path), search="em", em_seed_share=1.0)
+        DiscoverConfig.of(data=str(path), search="em", em_seed_share=1.0)
     with pytest.raises(ValueError, match="--em-window must be an integer >= 1"):
-        DiscoverConfig(data=str(path), search="em", em_window=0)
-    assert DiscoverConfig(data=str(path)).score == "chosen" and DiscoverConfig(data=str(path), search="em").score == "best"
+        DiscoverConfig.of(data=str(path), search="em", em_window=0)
+    assert DiscoverConfig.of(data=str(path)).score == "chosen" and DiscoverConfig.of(data=str(path), search="em").score == "best"
     with pytest.raises(ValueError, match="gap_init does not fit the 1 gap primitive"):
         fit_pico(PicoConfig(data=str(path), library=str(lib), missing=("to_second",), epochs=1, run_dir="", progress=False), datasets.load(path),
                  gap_init=StackedMLP(2, 4, (8,), 2).state_dict())

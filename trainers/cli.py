@@ -249,13 +249,13 @@ def _layered(cls: type, spec, args: argparse.Namespace, data: str, **given: Any)
     the dataclass's), ``--preset`` or ``--config``, the options given (and ``given``). The dataset is loaded in
     between: its env picks the defaults, and where it is (``--minari-root``) may come from the upper layers."""
     from pico_gym import datasets
-    from trainers.core.config import given_options, layered_config, read_config_file
+    from trainers.core.config import flat_value, given_options, layered_config, read_config_file
 
     settings = _preset_overrides(spec, args.preset) if args.preset else read_config_file(cls, args.config) if args.config else {}
     options = {**given_options(cls, args), "data": data, **given}
     fixed = dict(spec.preset)
     early = layered_config(cls, {}, settings, options, fixed)  # a bad value fails here, before the data is read
-    dataset = datasets.load_any(data, early.minari_root)
+    dataset = datasets.load_any(data, flat_value(early, "minari_root"))
     defaults = {k: v for k, v in spec.defaults_for(dataset.env_id).items() if k not in fixed}
     return layered_config(cls, defaults, settings, options, fixed), dataset
 

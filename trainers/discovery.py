@@ -44,7 +44,7 @@ import torch
 from pico_gym import datasets
 from pico_gym.files import OutputLock, atomic_write_json
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.config import ConfigError, config_to_dict
+from trainers.core.config import ConfigError, config_from_dict, config_to_dict
 from trainers.core.data import Normalizer, default_feature_set, fit_state_normalizer, make_splits, require_labels, resolve_features, sequence_data
 from trainers.core.evaluation import predict_episodes
 from trainers.core.loop import filter_by_noise, seed_everything, split_train_val
@@ -55,16 +55,29 @@ from trainers.methods.pico import PicoConfig, build_pico, fit_pico
 __all__ = ["DiscoverConfig", "discover", "format_discovery", "library_lines", "split_gain"]
 
 
-@dataclasses.dataclass
-class DiscoverConfig(PicoConfig):
-    """Gap discovery without a given count: PICO fits with 0, 1, 2, ... gap primitives until one more stops paying off."""
+#: PICO settings that discovery's candidate fits change from PICO's own defaults
+_PICO_DEFAULTS = {"exp_name": "discover"}
 
+
+@dataclasses.dataclass
+class DiscoverConfig:
+    """Gap discovery without a given count: PICO fits with 0, 1, 2, ... gap primitives until one more stops paying off.
+
+    ``pico`` holds the settings of every candidate fit (data, library, ``missing``, training); the other fields are
+    the search's. On the command line and in JSON both are one flat namespace (``flat_parts``): ``--epochs`` is
+    ``pico.epochs``, ``--max-new`` the search's own.
+    """
+
+    flat_parts: ClassVar[dict[str, type]] = {"pico": PicoConfig}
+    part_defaults: ClassVar[dict[str, dict[str, Any]]] = {"pico": _PICO_DEFAULTS}
     #: ``--help`` groups: the search first, then PICO's settings for every candidate fit
     option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
         "search": ("library", "missing", "max_new", "margin", "min_share", "search", "score", "names"),
         "hard EM (--search em)": ("em_rounds", "em_epochs", "em_seed_share", "em_window"),
     }
 
+    pico: PicoConfig = dataclasses.field(default_factory=lambda: PicoConfig(**_PICO_DEFAULTS))
+    """the candidate fits' PICO settings (data, library, missing, training)"""
     max_new: int = 4
     """most gap primitives to try"""
     margin: float = 0.3
@@ -85,13 +98,17 @@ class DiscoverConfig(PicoConfig):
     """--search em: in-demo window (steps) averaging each primitive's error before a step is assigned (1: off)"""
     names: tuple[str, ...] = ()
     """names of the discovered primitives, in order (default new_0, new_1, ...; unused names are ignored)"""
-    exp_name: str = "discover"
-    """experiment name used in the run name"""
+
+    @classmethod
+    def of(cls, **flat: Any) -> "DiscoverConfig":
+        """The config from flat keyword arguments, as the command line gives them: ``DiscoverConfig.of(data=..., epochs=2, max_new=1)``."""
+        return config_from_dict(cls, flat)
 
     def __post_init__(self):
-        super().__post_init__()
-        if self.new_primitives is not None:
-            raise ConfigError(f"--new-primitives must be unset: discover finds the number of new primitives itself (use `fit` to give it), got {self.new_primitives}")
+        if not isinstance(self.pico, PicoConfig):
+            raise ConfigError(f"DiscoverConfig.pico must be a PicoConfig, got {type(self.pico).__name__} (flat settings: DiscoverConfig.of(...))")
+        if self.pico.new_primitives is not None:
+            raise ConfigError(f"--new-primitives must be unset: discover finds the number of new primitives itself (use `fit` to give it), got {self.pico.new_primitives}")
         if isinstance(self.max_new, bool) or not isinstance(self.max_new, int) or self.max_new < 0:
             raise ConfigError(f"--max-new must be an integer >= 0, got {self.max_new!r}")
         if not 0.0 <= self.margin < 1.0:
@@ -112,10 +129,10 @@ class DiscoverConfig(PicoConfig):
                 raise ConfigError(f"--{name.replace('_', '-')} must be an integer >= {low}, got {v!r}")
         if not 0.0 < self.em_seed_share < 1.0:
             raise ConfigError(f"--em-seed-share must be in (0, 1), got {self.em_seed_share!r}")
-        if self.library is None and self.max_new < 1:
+        if self.pico.library is None and self.max_new < 1:
             raise ConfigError(f"--max-new must be >= 1 without a --library (there is nothing to start from), got {self.max_new}")
-        if not self.run_dir:
-            raise ConfigError(f"--run-dir must be given: discover writes its candidates' runs there, got {self.run_dir!r}")
+        if not self.pico.run_dir:
+            raise ConfigError(f"--run-dir must be given: discover writes its candidates' runs there, got {self.pico.run_dir!r}")
 
 
 def _scores(trained: TrainedModel, episodes, loss: str, score: str = "chosen") -> dict[str, Any]:
@@ -152,20 +169,20 @@ def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, p
     its test metrics, to compare with a run that was told the count), ``library`` (the grown library's file, or None
     when nothing was found), ``model`` (the chosen candidate's run folder). ``progress`` gets one line per candidate.
     """
-    dataset = dataset if dataset is not None else datasets.load_any(cfg.data, cfg.minari_root)
-    base = load_library(cfg.library) if cfg.library is not None else None
-    if base is not None and cfg.missing:  # the library the search grows: without the --missing primitives (as every fit uses it)
-        base = remove_primitives(base, cfg.missing, cfg.library)
-    splits = make_splits(dataset, cfg.split_seed)
-    train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
+    dataset = dataset if dataset is not None else datasets.load_any(cfg.pico.data, cfg.pico.minari_root)
+    base = load_library(cfg.pico.library) if cfg.pico.library is not None else None
+    if base is not None and cfg.pico.missing:  # the library the search grows: without the --missing primitives (as every fit uses it)
+        base = remove_primitives(base, cfg.pico.missing, cfg.pico.library)
+    splits = make_splits(dataset, cfg.pico.split_seed)
+    train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.pico.max_train_noise), cfg.pico.val_fraction, cfg.pico.seed)
     if len(val_idx) == 0:
         raise ValueError(f"discover scores candidates on validation demos, but the {len(train_idx)} training demo(s) leave none: "
                          "use more demos or a larger --val-fraction")
     train_steps = sum(dataset.episodes[i].length for i in train_idx)
     if cfg.max_new >= train_steps:
-        raise ValueError(f"--max-new {cfg.max_new} asks for more primitives than the {train_steps} training steps of {cfg.data} could hold")
-    name = cfg.name or default_run_name(cfg, dataset.sha256)
-    out = Path(cfg.run_dir) / name
+        raise ValueError(f"--max-new {cfg.max_new} asks for more primitives than the {train_steps} training steps of {cfg.pico.data} could hold")
+    name = cfg.pico.name or default_run_name(cfg, dataset.sha256)
+    out = Path(cfg.pico.run_dir) / name
     with OutputLock(out, advice="wait for it to finish, or pick another --name"):  # one search per folder at a time
         return _discover_in(cfg, dataset, base, splits, train_idx, val_idx, name, out, progress)
 
@@ -179,7 +196,7 @@ def default_run_name(cfg: DiscoverConfig, dataset_sha256: str | None) -> str:
     dataset's content, so two searches with other settings never share a folder (and the same search finds its own)."""
     settings = {k: v for k, v in config_to_dict(cfg).items() if k not in _NAME_FREE}
     digest = hashlib.sha1(json.dumps({"settings": settings, "data": dataset_sha256}, sort_keys=True, default=str).encode()).hexdigest()[:8]
-    return f"{Path(str(cfg.data)).stem}__{cfg.exp_name}__s{cfg.seed}__{digest}"
+    return f"{Path(str(cfg.pico.data)).stem}__{cfg.pico.exp_name}__s{cfg.pico.seed}__{digest}"
 
 
 def _discover_in(cfg: DiscoverConfig, dataset, base, splits, train_idx, val_idx, name: str, out: Path, progress: Any) -> dict[str, Any]:
@@ -187,8 +204,7 @@ def _discover_in(cfg: DiscoverConfig, dataset, base, splits, train_idx, val_idx,
     out.mkdir(parents=True, exist_ok=True)
     val_eps = [dataset.episodes[i] for i in val_idx]
     test_eps = [dataset.episodes[i] for i in splits["test"]]
-    fit_fields = {f.name for f in dataclasses.fields(PicoConfig)}
-    pico_cfg = PicoConfig(**{k: v for k, v in dataclasses.asdict(cfg).items() if k in fit_fields})
+    pico_cfg = cfg.pico
     candidates, models, chosen, reason = [], {}, None, ""
     start = 0 if base is not None and base.model.num > 0 else 1
     em = _EmSearch(cfg, pico_cfg, dataset, train_idx, val_idx) if cfg.search == "em" else None
@@ -200,7 +216,7 @@ def _discover_in(cfg: DiscoverConfig, dataset, base, splits, train_idx, val_idx,
             trained, summary = None, {"test": {}}
         else:
             trained, summary = fit_pico(dataclasses.replace(pico_cfg, new_primitives=n, name=f"{name}/new{n}"), dataset)
-            score = _scores(trained, val_eps, cfg.loss, cfg.score)
+            score = _scores(trained, val_eps, cfg.pico.loss, cfg.score)
             gaps = trained.model.gap_names
         row = {"new": n, **score, "run": summary.get("run"), "epochs_run": summary.get("epochs_run"),
                "gap_min_share": min((score["shares"][g] for g in gaps), default=None),
@@ -242,9 +258,9 @@ def _discover_in(cfg: DiscoverConfig, dataset, base, splits, train_idx, val_idx,
         "reason": reason,
         "candidates": candidates,
         "settings": settings,
-        "data": str(cfg.data),
+        "data": str(cfg.pico.data),
         "dataset_sha256": dataset.sha256,
-        "library_in": None if cfg.library is None else str(cfg.library),
+        "library_in": None if cfg.pico.library is None else str(cfg.pico.library),
         "model": summary.get("run"),
         "test": summary["test"] if test_eps else {},
         "library": None,
@@ -254,7 +270,7 @@ def _discover_in(cfg: DiscoverConfig, dataset, base, splits, train_idx, val_idx,
         taken = base.primitive_names if base is not None else []
         names = fresh_names(taken, chosen, list(cfg.names[:chosen]) if cfg.names else None)
         grown = grow_library(base, trained.model.gap, trained, names,
-                             {"dataset": str(cfg.data), "dataset_sha256": dataset.sha256, "run": summary.get("run")}, cfg.library)
+                             {"dataset": str(cfg.pico.data), "dataset_sha256": dataset.sha256, "run": summary.get("run")}, cfg.pico.library)
         path = out / "library.pt"
         grown.save(path)
         result.update(library=str(path), new_names=names)
@@ -301,9 +317,9 @@ class _EmSearch:
     """
 
     def __init__(self, cfg: DiscoverConfig, pico_cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx, val_idx):
-        seed_everything(cfg.seed, cfg.threads)
+        seed_everything(cfg.pico.seed, cfg.pico.threads)
         self.cfg = cfg
-        self.trained = build_pico(dataclasses.replace(pico_cfg, new_primitives=cfg.max_new), dataset, make_splits(dataset, cfg.split_seed)["train"])
+        self.trained = build_pico(dataclasses.replace(pico_cfg, new_primitives=cfg.max_new), dataset, make_splits(dataset, cfg.pico.split_seed)["train"])
         t = self.trained
 
         def flat(idx):  # (states, actions, each demo's length)
@@ -342,13 +358,13 @@ class _EmSearch:
         sel, selv = y >= 0, yv >= 0
         train = (S[sel], A[sel], torch.from_numpy(y[sel]))
         val = (Sv[selv], Av[selv], torch.from_numpy(yv[selv])) if selv.any() else train
-        train_primitives(self.trained, self.trained.model.gap, self.bc, train, val, None, EM_BATCH_STEPS, desc=f"em {k} new s{self.cfg.seed}")
+        train_primitives(self.trained, self.trained.model.gap, self.bc, train, val, None, EM_BATCH_STEPS, desc=f"em {k} new s{self.cfg.pico.seed}")
 
     def _fresh(self, j: int) -> None:
         """Random weights for gap primitive ``j`` from a generator seeded by (seed, j): count ``k``'s figures do not depend on --max-new."""
         gap = self.trained.model.gap
         with torch.random.fork_rng():
-            torch.manual_seed(self.cfg.seed * 1_000_003 + j)
+            torch.manual_seed(self.cfg.pico.seed * 1_000_003 + j)
             new = StackedMLP(1, gap.in_size, gap.hidden, gap.out_size)
         with torch.no_grad():
             for dst, src in zip(list(gap.weights) + list(gap.biases), list(new.weights) + list(new.biases)):

@@ -24,7 +24,7 @@ import typing
 from pathlib import Path
 from typing import Any, Literal, Mapping, get_args, get_origin
 
-__all__ = ["ConfigError", "add_dataclass_arguments", "config_from_dict", "config_to_dict", "field_docs", "given_options", "option_groups", "layered_config", "read_config_file"]
+__all__ = ["ConfigError", "add_dataclass_arguments", "config_from_dict", "config_to_dict", "field_docs", "flat_fields", "flat_value", "given_options", "option_groups", "layered_config", "read_config_file"]
 
 
 class ConfigError(ValueError):
@@ -35,6 +35,8 @@ class ConfigError(ValueError):
 def field_docs(cls: type) -> dict[str, str]:
     """``{field name: docstring}`` read from the string literal after each field in ``cls``'s source."""
     docs: dict[str, str] = {}
+    for part in _parts(cls).values():
+        docs.update(field_docs(part))
     for klass in reversed(cls.__mro__):
         if not dataclasses.is_dataclass(klass):
             continue
@@ -52,14 +54,30 @@ def field_docs(cls: type) -> dict[str, str]:
                 and isinstance(nxt.value.value, str)
             ):
                 docs[node.target.id] = " ".join(nxt.value.value.split())
-    for f in dataclasses.fields(cls):
+    for f in flat_fields(cls):
         if "help" in f.metadata:
             docs[f.name] = f.metadata["help"]
     return docs
 
 
+def _parts(cls: type) -> dict[str, type]:
+    """A composed config's nested configs, ``{field: config class}`` (its ``flat_parts``): their fields are the
+    composed config's own on the command line and in JSON (one flat namespace)."""
+    return dict(vars(cls).get("flat_parts", {})) if isinstance(cls, type) else _parts(type(cls))
+
+
+def flat_fields(cls: type) -> list[dataclasses.Field]:
+    """The fields a config shows on the command line and in JSON: a nested part's fields, then its own."""
+    parts = _parts(cls)
+    out = [f for part in parts.values() for f in flat_fields(part)]
+    return out + [f for f in dataclasses.fields(cls) if f.name not in parts]
+
+
 def _hints(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
+    hints = {}
+    for part in _parts(cls).values():
+        hints.update(_hints(part))
+    return {**hints, **typing.get_type_hints(cls)}
 
 
 def _strip_optional(tp: Any) -> tuple[Any, bool]:
@@ -74,60 +92,73 @@ def _strip_optional(tp: Any) -> tuple[Any, bool]:
 def _coerce(name: str, tp: Any, value: Any) -> Any:
     """Check/convert a JSON-ish ``value`` to the field type ``tp`` (tuples from lists, ints to floats)."""
     base, optional = _strip_optional(tp)
+    option = "--" + name.replace("_", "-")
     if value is None:
         if optional:
             return None
-        raise ConfigError(f"config key {name!r} must not be null")
+        raise ConfigError(f"{option} must not be null")
     origin = get_origin(base)
     if origin is Literal:
         if value not in get_args(base):
-            raise ConfigError(f"config key {name!r} must be one of {list(get_args(base))}, got {value!r}")
+            raise ConfigError(f"{option} must be one of {list(get_args(base))}, got {value!r}")
         return value
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"config key {name!r} must be a list, got {value!r}")
+            raise ConfigError(f"{option} must be a list, got {value!r}")
         args = get_args(base)
         elem = args[0] if args and (len(args) == 2 and args[1] is Ellipsis) else None
         if elem is None and args and len(args) != len(value):
-            raise ConfigError(f"config key {name!r} must have {len(args)} entries, got {value!r}")
+            raise ConfigError(f"{option} must have {len(args)} entries, got {value!r}")
         return tuple(_coerce(name, elem if elem is not None else args[i], v) for i, v in enumerate(value))
     if base is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"config key {name!r} must be true or false, got {value!r}")
+            raise ConfigError(f"{option} must be true or false, got {value!r}")
         return value
     if base is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"config key {name!r} must be an integer, got {value!r}")
+            raise ConfigError(f"{option} must be an integer, got {value!r}")
         return value
     if base is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"config key {name!r} must be a number, got {value!r}")
+            raise ConfigError(f"{option} must be a number, got {value!r}")
         return float(value)
     if base is str:
         if not isinstance(value, str):
-            raise ConfigError(f"config key {name!r} must be a string, got {value!r}")
+            raise ConfigError(f"{option} must be a string, got {value!r}")
         return value
     return value
 
 
 def config_from_dict(cls: type, data: dict[str, Any], base: Any | None = None) -> Any:
-    """Build ``cls`` from ``data`` (over ``base`` or the defaults); unknown keys raise :class:`ConfigError`."""
-    names = {f.name for f in dataclasses.fields(cls)}
+    """Build ``cls`` from ``data`` (over ``base`` or the defaults); unknown keys raise :class:`ConfigError`. A composed
+    config (``flat_parts``) takes its parts' keys flat, beside its own."""
+    names = {f.name for f in flat_fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
         raise ConfigError(f"unknown {cls.__name__} key(s) {unknown}; valid keys are {sorted(names)}")
     hints = _hints(cls)
     values = config_to_dict(base) if base is not None else {}
     values.update({k: _coerce(k, hints[k], v) for k, v in data.items()})
-    return cls(**{k: _coerce(k, hints[k], v) for k, v in values.items()})
+    parts = _parts(cls)
+    nested = {}
+    for field, part in parts.items():
+        own = {f.name for f in flat_fields(part)}
+        part_defaults = dict(vars(cls).get("part_defaults", {}).get(field, {}))
+        nested[field] = config_from_dict(part, {**part_defaults, **{k: v for k, v in values.items() if k in own}})
+    rest = {k: _coerce(k, hints[k], v) for k, v in values.items() if all(k not in {f.name for f in flat_fields(p)} for p in parts.values())}
+    return cls(**nested, **rest)
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:
-    """The config as a JSON-serializable dict (tuples become lists)."""
+    """The config as a flat JSON-serializable dict (tuples become lists; a composed config's parts flattened)."""
     out = {}
+    parts = _parts(config)
     for f in dataclasses.fields(config):
         v = getattr(config, f.name)
-        out[f.name] = list(v) if isinstance(v, tuple) else v
+        if f.name in parts:
+            out.update(config_to_dict(v))
+        else:
+            out[f.name] = list(v) if isinstance(v, tuple) else v
     return out
 
 
@@ -148,11 +179,11 @@ def option_groups(cls: type) -> dict[str, tuple[str, ...]]:
     """``{group title: field names}`` for ``--help``: the config's ``option_groups`` (merged along its bases, the
     class's own first), fields in no group last, under the class's name."""
     groups: dict[str, list[str]] = {}
-    for klass in cls.__mro__:
+    for klass in [*cls.__mro__, *(k for part in _parts(cls).values() for k in part.__mro__)]:
         for title, names in vars(klass).get("option_groups", {}).items():
             groups.setdefault(title, [])
             groups[title] += [n for n in names if all(n not in g for g in groups.values())]
-    fields = [f.name for f in dataclasses.fields(cls)]
+    fields = [f.name for f in flat_fields(cls)]
     rest = [n for n in fields if all(n not in g for g in groups.values())]
     out = {title: tuple(n for n in names if n in fields) for title, names in groups.items()}
     if rest:
@@ -165,7 +196,7 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, skip: tu
     later, see :func:`layered_config`)."""
     docs = field_docs(cls)
     hints = _hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in flat_fields(cls)}
     for title, names in option_groups(cls).items():
         group = parser.add_argument_group(title)
         for name in names:
@@ -209,7 +240,7 @@ def read_config_file(cls: type, path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"--config: {path}: not valid JSON ({exc})") from None
     if not isinstance(data, dict):
         raise ConfigError(f"--config: {path}: a config file must hold a JSON object of {cls.__name__} keys")
-    names = {f.name for f in dataclasses.fields(cls)}
+    names = {f.name for f in flat_fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
         raise ConfigError(f"--config: {path}: unknown {cls.__name__} key(s) {unknown}; valid keys are {sorted(names)}")
@@ -219,7 +250,7 @@ def read_config_file(cls: type, path: str | Path) -> dict[str, Any]:
 def given_options(cls: type, args: argparse.Namespace) -> dict[str, Any]:
     """The ``cls`` fields set on the command line (:func:`add_dataclass_arguments` leaves the others out of ``args``)."""
     out = {}
-    for f in dataclasses.fields(cls):
+    for f in flat_fields(cls):
         if hasattr(args, f.name):
             v = getattr(args, f.name)
             out[f.name] = list(v) if isinstance(v, tuple) else v
@@ -244,6 +275,14 @@ def layered_config(cls: type, defaults: Mapping[str, Any], settings: Mapping[str
             raise ConfigError(f"--{clash[0].replace('_', '-')}: this method fixes " + ", ".join(f"{k}={fixed[k]!r}" for k in clash)
                               + f" ({what} sets it otherwise); drop it or pick another method")
     return config_from_dict(cls, {**defaults, **settings, **options, **fixed})
+
+
+def flat_value(config: Any, name: str) -> Any:
+    """Field ``name`` of ``config`` by its flat name (in a composed config, the part that holds it)."""
+    for field, part in _parts(config).items():
+        if name in {f.name for f in flat_fields(part)}:
+            return flat_value(getattr(config, field), name)
+    return getattr(config, name)
 
 
 def _plain(v: Any) -> Any:

@@ -294,9 +294,10 @@ def _run_locked(job: Job, store: Path, progress: bool) -> dict[str, Any]:
 
 
 def _config(config_class: type, method_defaults: dict[str, Any], p: dict[str, Any], store: Path, name: str, progress: bool, **extra):
-    cfg = config_from_dict(config_class, {**method_defaults, **p["config"], **extra})
-    return dataclasses.replace(cfg, data=p["data"], seed=p["seed"], split_seed=p["seed"], run_dir=str(store), name=f"{name}/run",
-                               progress=progress, device=JOB_DEVICE)
+    """A job's config: the method's defaults for the env < the job's settings < ``extra`` < where and how the runner runs it."""
+    run = {"data": p["data"], "seed": p["seed"], "split_seed": p["seed"], "run_dir": str(store), "name": f"{name}/run", "progress": progress,
+           "device": JOB_DEVICE}
+    return config_from_dict(config_class, {**method_defaults, **p["config"], **extra, **run})
 
 
 def _pretrain(p, inputs, store, name, progress):
@@ -398,7 +399,7 @@ def _discover(p, inputs, store, name, progress):
         if extra["library"] is None:  # e.g. adding again what a first `library add` should have added: nothing to start from
             return {"chosen": None, "skipped": f"its input {inputs['library']['job']} found no new primitive, so it grew no library to start from"}
     cfg = _config(DiscoverConfig, get_method("pico").defaults_for(ds.env_id), p, store, name, progress, **extra)
-    r = discover(dataclasses.replace(cfg, name=f"{name}/search"), ds, progress=lambda line: None)
+    r = discover(dataclasses.replace(cfg, pico=dataclasses.replace(cfg.pico, name=f"{name}/search")), ds, progress=lambda line: None)
     return {k: r[k] for k in ("chosen", "reason", "candidates", "settings", "library", "library_in", "new_names", "model", "test", "run")}
 
 

@@ -16,6 +16,7 @@ from typing import Any, Callable
 import numpy as np
 
 from pico_gym.envs.base import disturbance_setting
+from trainers.core.config import flat_fields
 from trainers.core.registry import get_method
 from trainers.discovery import DiscoverConfig
 from trainers.experiments.jobs import ENV_SEED_BASE, Job
@@ -97,7 +98,7 @@ class Context:
     # -- job builders (the same arguments give the same job, hence one run) --
 
     def _scaled(self, config_class: type, config: dict[str, Any]) -> dict[str, Any]:
-        fields = {f.name for f in dataclasses.fields(config_class)}
+        fields = {f.name for f in flat_fields(config_class)}
         return {**config, **{k: v for k, v in self.profile.scale.items() if k in fields}}
 
     def _base(self, env_id: str, seed: int) -> dict[str, Any]:
@@ -113,7 +114,7 @@ class Context:
     def fit(self, env_id: str, method: str, seed: int, preset: str | None = None, library: Job | None = None, label: str | None = None,
             **config: Any) -> Job:
         cls = get_method(method).config_class
-        fields = {f.name for f in dataclasses.fields(cls)}
+        fields = {f.name for f in flat_fields(cls)}
         # a PICO preset given to another method (plain BC under the closed-loop presets): the settings it has (features, epochs)
         cfg = {**{k: v for k, v in (get_preset(preset).fit if preset else {}).items() if k in fields}, **config}
         label = label or (preset or method)
