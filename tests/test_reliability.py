@@ -40,7 +40,7 @@ from pico_gym.envs.base import NoDisplayError
 from pico_gym.files import STALE_AFTER_S, OutputError, atomic_write
 from trainers.cli import build_parser, main
 from trainers.core.checkpoint import CheckpointError, TrainedModel, load_checkpoint, save_checkpoint
-from trainers.core.config import ConfigError
+from trainers.core.options import ConfigError
 from trainers.synthetic import two_primitive_dataset
 
 torch.set_num_threads(1)

@@ -6,7 +6,7 @@ import json
 import pytest
 
 from trainers.cli import build_parser, main
-from trainers.core.config import ConfigError, config_from_dict, field_docs
+from trainers.core.options import ConfigError, config_from_dict, field_docs
 from trainers.core.registry import METHODS
 from trainers.methods.pico import PicoConfig
 

@@ -1,8 +1,8 @@
 """The training configs' option help and validation (issue 33, item 2).
 
 * every field of every training config has a one-line ``--help`` (at most :data:`MAX_HELP` characters, as
-  :func:`~trainers.core.config.field_docs` reads it); so has every ``--preset``;
-* every check of their ``__post_init__`` raises :class:`~trainers.core.config.ConfigError` with a message that
+  :func:`~trainers.core.options.field_docs` reads it); so has every ``--preset``;
+* every check of their ``__post_init__`` raises :class:`~trainers.core.options.ConfigError` with a message that
   starts with the option's ``--kebab-case`` name (:data:`BAD_VALUES`: one row or more per check);
 * through ``pico-train``, such an error is exit code 2 and one line naming the option, before any dataset or
   checkpoint is read.
@@ -19,8 +19,8 @@ import textwrap
 
 import pytest
 
-from trainers.core.config import ConfigError, field_docs, flat_fields
-from trainers.core.loop import TrainConfig
+from trainers.core.options import ConfigError, field_docs, flat_fields
+from trainers.core.config import TrainConfig
 from trainers.dagger import DaggerRounds
 from trainers.discovery import DiscoverConfig
 from trainers.methods.bc import BCConfig
@@ -231,7 +231,7 @@ def test_the_cli_names_the_option_before_reading_any_file(argv, option, tmp_path
 
 def test_the_three_layers_override_in_order():
     """defaults (the env's over the dataclass's) < a preset or config file < the command line; a variant's fixed field holds."""
-    from trainers.core.config import layered_config
+    from trainers.core.options import layered_config
     from trainers.methods.taco import TacoConfig
 
     cfg = layered_config(TacoConfig, {"epochs": 30, "patience": 5}, {"epochs": 5, "lr": 0.1}, {"epochs": 7}, {"network": "mlp"})
@@ -253,7 +253,7 @@ def test_preset_and_config_file_are_one_layer(tmp_path, capsys):
 
 @pytest.mark.parametrize("cls", CONFIGS, ids=lambda c: c.__name__)
 def test_every_option_is_in_exactly_one_help_group(cls):
-    from trainers.core.config import option_groups
+    from trainers.core.options import option_groups
 
     groups = option_groups(cls)
     listed = [n for names in groups.values() for n in names]

@@ -213,8 +213,9 @@ def test_a_sweeps_device_reaches_its_training_jobs_and_is_recorded_not_hashed(tm
 def test_device_names_resolve_or_fail_before_any_work(monkeypatch):
     import torch
 
-    from trainers.core.config import ConfigError
-    from trainers.core.loop import RESUME_MAY_CHANGE, resolve_device
+    from trainers.core.options import ConfigError
+    from trainers.core.loop import RESUME_MAY_CHANGE
+    from trainers.core.devices import resolve_device
 
     assert resolve_device("cpu") == torch.device("cpu") and "device" in RESUME_MAY_CHANGE
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)

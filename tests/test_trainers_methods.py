@@ -15,7 +15,7 @@ from trainers.cli import main
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import label_sketch
 from trainers.core.evaluation import predict_episodes
-from trainers.core.loop import TrainConfig
+from trainers.core.config import TrainConfig
 from trainers.core.policy import TrainedPolicy
 from trainers.core.closed_loop import evaluate_closed_loop
 from trainers.core.registry import METHODS, MODEL_KINDS, get_method, model_class
@@ -77,7 +77,10 @@ def test_a_variant_preset_cannot_be_overridden(synthetic, tmp_path, capsys):
     datasets.save(synthetic, data)
     cfg = tmp_path / "c.json"
     cfg.write_text(json.dumps({"network": "rnn", "epochs": 1}))
-    # the config file's network=rnn loses to taco-mlp's preset
+    # a config file that sets taco-mlp's defining network otherwise is refused, naming the option, before any work
+    assert main(["fit", str(data), "--method", "taco-mlp", "--config", str(cfg), "--name", "t", "--run-dir", str(tmp_path / "r"), "--no-progress"]) == 2
+    assert "--network: this method fixes network='mlp'" in capsys.readouterr().err and not (tmp_path / "r").exists()
+    cfg.write_text(json.dumps({"network": "mlp", "epochs": 1}))  # saying the same is fine
     assert main(["fit", str(data), "--method", "taco-mlp", "--config", str(cfg), "--name", "t", "--run-dir", str(tmp_path / "r"), "--no-progress"]) == 0
     assert json.loads((tmp_path / "r" / "t" / "config.json").read_text())["network"] == "mlp"
     with pytest.raises(SystemExit):  # not an option of the variant

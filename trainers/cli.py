@@ -249,7 +249,7 @@ def _layered(cls: type, spec, args: argparse.Namespace, data: str, **given: Any)
     the dataclass's), ``--preset`` or ``--config``, the options given (and ``given``). The dataset is loaded in
     between: its env picks the defaults, and where it is (``--minari-root``) may come from the upper layers."""
     from pico_gym import datasets
-    from trainers.core.config import flat_value, given_options, layered_config, read_config_file
+    from trainers.core.options import flat_value, given_options, layered_config, read_config_file
 
     settings = _preset_overrides(spec, args.preset) if args.preset else read_config_file(cls, args.config) if args.config else {}
     options = {**given_options(cls, args), "data": data, **given}
@@ -363,7 +363,7 @@ def _write_json(path: str, data: Any) -> None:
 def cmd_eval(args: argparse.Namespace) -> int:
     from trainers.core.data import make_splits
     from trainers.core.evaluation import evaluate, format_report
-    from trainers.core.loop import resolve_device
+    from trainers.core.devices import resolve_device
 
     _at_least(args, 0, "split_seed", "tolerance")
     _check_json_output(args)
@@ -576,7 +576,7 @@ def _settings_options(c: argparse.ArgumentParser, presets: list[str]) -> None:
 
 def _add_training_parser(sub, name: str, spec, helptext: str, method_choices: list[str] | None = None) -> None:
     """One training command: the dataset, --config, --seeds and one option per field of the method's config."""
-    from trainers.core.config import add_dataclass_arguments
+    from trainers.core.options import add_dataclass_arguments
 
     cls = spec.config_class
     desc = (cls.__doc__ or "").strip()
@@ -621,7 +621,7 @@ def _dataset_info_parser(c: argparse.ArgumentParser) -> None:
 
 
 def _discovery_options(c: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -> None:
-    from trainers.core.config import add_dataclass_arguments
+    from trainers.core.options import add_dataclass_arguments
     from trainers.discovery import DiscoverConfig
 
     _settings_options(c, sorted(n for n, v in PRESETS.items() if v.method == "pico"))
@@ -716,7 +716,7 @@ def _dagger_parser(c: argparse.ArgumentParser) -> None:
 
 
 def _dagger_rounds_parser(c: argparse.ArgumentParser) -> None:
-    from trainers.core.config import add_dataclass_arguments
+    from trainers.core.options import add_dataclass_arguments
     from trainers.dagger import DaggerRounds
 
     c.description = ((DaggerRounds.__doc__ or "") + " Round 0 is the checkpoint itself; every round is evaluated on the same env seeds "

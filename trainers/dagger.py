@@ -46,7 +46,7 @@ from pico_gym.datasets.format import OBS_KEYS
 from pico_gym.files import atomic_write_json
 from pico_gym.progress import progress_bar
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.config import ConfigError, config_from_dict
+from trainers.core.options import ConfigError, config_from_dict
 from trainers.core.policy import TrainedPolicy
 from trainers.core.closed_loop import evaluate_closed_loop, make_env
 from trainers.core.registry import get_method

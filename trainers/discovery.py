@@ -44,7 +44,7 @@ import torch
 from pico_gym import datasets
 from pico_gym.files import OutputLock, atomic_write_json
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.config import ConfigError, config_from_dict, config_to_dict
+from trainers.core.options import ConfigError, config_from_dict, config_to_dict
 from trainers.core.data import Normalizer, default_feature_set, fit_state_normalizer, make_splits, require_labels, resolve_features, sequence_data
 from trainers.core.evaluation import predict_episodes
 from trainers.core.loop import filter_by_noise, seed_everything, split_train_val

@@ -31,7 +31,7 @@ import torch
 from torch import nn
 
 from pico_gym.files import atomic_write
-from trainers.core.config import config_to_dict
+from trainers.core.options import config_to_dict
 from trainers.core.data import Normalizer, ResolvedFeatures
 from trainers.core.registry import model_class
 

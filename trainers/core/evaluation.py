@@ -21,7 +21,7 @@ from pico_gym.datasets import Episode
 from trainers.core import metrics
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import SequenceData, pad_batch, sequence_data
-from trainers.core.loop import model_device
+from trainers.core.devices import model_device
 
 __all__ = ["LABEL_METRICS", "evaluate", "label_mapping", "predict_episodes", "predict_sequences"]
 

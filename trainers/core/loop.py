@@ -34,13 +34,12 @@ the last finite epoch's checkpoints (no checkpoint of a non-finite model is ever
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import itertools
 import json
 import math
 import time
 from pathlib import Path
-from typing import Any, Callable, ClassVar, Iterable
+from typing import Any, Callable, Iterable
 
 import numpy as np
 import torch
@@ -50,10 +49,12 @@ from pico_gym import datasets
 from pico_gym.files import OutputLock, atomic_write, atomic_write_json
 from pico_gym.progress import progress_bar
 from trainers.core.checkpoint import CheckpointError, TrainedModel, load_checkpoint
-from trainers.core.config import ConfigError, config_to_dict
+from trainers.core.config import TrainConfig
+from trainers.core.devices import resolve_device
+from trainers.core.options import ConfigError, config_to_dict
 from trainers.core.data import default_feature_set, make_splits, resolve_features
 
-__all__ = ["DEVICES", "PHASES", "RESUME_MAY_CHANGE", "model_device", "resolve_device", "TrainConfig", "Run", "filter_by_noise", "holding", "masked_mse", "run_name", "seeded_setup", "seed_everything", "train_loop", "split_train_val"]
+__all__ = ["PHASES", "RESUME_MAY_CHANGE", "Run", "filter_by_noise", "holding", "masked_mse", "run_name", "seeded_setup", "seed_everything", "train_loop", "split_train_val"]
 
 #: where an epoch's time goes, in each metrics.jsonl record (seconds): getting the batches, the loss (the model's forward
 #: and the method's loss, alignment included), backward, gradient clipping + optimizer step, validation
@@ -62,129 +63,6 @@ PHASES = ("batch_s", "loss_s", "backward_s", "step_s", "val_s")
 
 #: config keys a resumed run may change (``epochs`` only upwards, ``data`` only to a file of the same content)
 RESUME_MAY_CHANGE = ("resume", "progress", "threads", "device", "run_dir", "data", "minari_root", "epochs")
-
-#: what ``--device`` accepts (``cuda:N`` too); ``auto`` = the first CUDA GPU torch sees, else the CPU
-DEVICES = ("auto", "cpu", "cuda")
-
-
-@dataclasses.dataclass
-class TrainConfig:
-    """Settings shared by every trainer."""
-
-    data: str = ""
-    """dataset file (.npz) written by `pico-train collect`, or minari:<dataset id> for a Minari dataset"""
-    minari_root: str | None = None
-    """with a minari:<id> dataset: Minari's datasets folder (default $MINARI_DATASETS_PATH or ~/.minari/datasets)"""
-    seed: int = 0
-    """seed of weight init, minibatch order and the train/validation carve-out"""
-    split_seed: int | None = None
-    """re-split the dataset's demos into train/test with this seed (default: the split stored in the dataset)"""
-    features: str | None = None
-    """named state feature set from the env's task spec (pico_gym.task_spec; default: the env's default set)"""
-    epochs: int = 100
-    """maximum number of epochs"""
-    batch_size: int = 16
-    """episodes per minibatch (steps per minibatch for per-step trainers)"""
-    lr: float = 1e-3
-    """Adam learning rate"""
-    weight_decay: float = 0.0
-    """Adam weight decay"""
-    grad_clip: float = 1.0
-    """clip the global gradient norm to this value (0 = off)"""
-    window: int | None = None
-    """truncated-BPTT window in steps, recurrent state carried between windows (default: full sequences)"""
-    patience: int = 15
-    """early stopping: stop after this many epochs without a better validation MSE"""
-    val_fraction: float = 0.1
-    """fraction of the training demos held out for validation / early stopping"""
-    max_train_noise: float | None = None
-    """train and validate only on demos whose DART noise level is <= this (the test split is never filtered)"""
-    run_dir: str = "runs"
-    """parent folder of the run folders"""
-    name: str | None = None
-    """run name (default: <env>__<exp>__s<seed>__<time>)"""
-    exp_name: str = "pico"
-    """experiment name used in the run name"""
-    resume: bool = False
-    """continue the run folder `name` from its last.pt if it exists"""
-    progress: bool = True
-    """show a progress bar"""
-    threads: int = 1
-    """torch CPU threads"""
-    device: str = "auto"
-    """training device: auto (a CUDA GPU if torch sees one, else the CPU), cpu, cuda or cuda:N"""
-    eval_batch_size: int = 32
-    """episodes per batch when evaluating whole test episodes"""
-
-    #: ``--help`` groups (:func:`trainers.core.config.option_groups`; a method's config puts its own first)
-    option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
-        "data": ("data", "minari_root", "features", "split_seed", "val_fraction", "max_train_noise"),
-        "optimization": ("epochs", "batch_size", "lr", "weight_decay", "grad_clip", "window", "patience"),
-        "run": ("seed", "run_dir", "name", "exp_name", "resume", "progress", "threads", "device", "eval_batch_size"),
-    }
-
-    def __post_init__(self):
-        """Refuse values that would train garbage or fail late (the message names the option and the valid range)."""
-        def bad(name: str, valid: str) -> ConfigError:
-            return ConfigError(f"--{name.replace('_', '-')} must be {valid}, got {getattr(self, name)!r}")
-
-        def number(name: str, low: float, strict: bool = False, optional: bool = False) -> None:
-            v = getattr(self, name)
-            if v is None and optional:
-                return
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (v <= low if strict else v < low):
-                raise bad(name, f"a finite number {'>' if strict else '>='} {low:g}")
-
-        def integer(name: str, low: int, optional: bool = False) -> None:
-            v = getattr(self, name)
-            if v is None and optional:
-                return
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise bad(name, f"an integer >= {low}" + (" (or none)" if optional else ""))
-
-        integer("seed", 0)
-        integer("split_seed", 0, optional=True)
-        integer("epochs", 1)
-        integer("batch_size", 1)
-        integer("window", 1, optional=True)
-        integer("patience", 1)
-        integer("threads", 1)
-        integer("eval_batch_size", 1)
-        number("lr", 0.0, strict=True)
-        number("weight_decay", 0.0)
-        number("grad_clip", 0.0)
-        number("max_train_noise", 0.0, optional=True)
-        f = self.val_fraction
-        if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0.0 <= f < 1.0:
-            raise bad("val_fraction", "in [0, 1) (the fraction of training demos held out for validation)")
-        if self.resume and not self.name:
-            raise ConfigError("--resume needs the --name of the run folder to continue")
-        resolve_device(self.device)  # an unknown name, or a GPU torch does not see, fails here, before any work
-
-
-def resolve_device(name: str) -> torch.device:
-    """The torch device of a ``--device`` value (:data:`DEVICES`, or ``cuda:N``); a GPU torch does not see is a ConfigError.
-
-    MPS is not offered: TACO's and CTC's alignment runs in float64, which MPS lacks.
-    """
-    if not isinstance(name, str) or not (name in DEVICES or (name.startswith("cuda:") and name[5:].isdigit())):
-        raise ConfigError(f"--device must be one of {', '.join(DEVICES)} or cuda:N, got {name!r}")
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda"):
-        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
-        index = int(name[5:]) if ":" in name else 0
-        if index >= count:
-            raise ConfigError(f"--device {name}: torch sees {count} CUDA GPU(s) (torch {torch.__version__}, "
-                              f"CUDA build {torch.version.cuda or 'none'}); use --device cpu or auto")
-    return torch.device(name)
-
-
-def model_device(model: nn.Module) -> torch.device:
-    """The device of ``model``'s first parameter or buffer (the CPU for a model with neither)."""
-    for t in itertools.chain(model.parameters(), model.buffers()):
-        return t.device
-    return torch.device("cpu")
 
 
 def seed_everything(seed: int, threads: int = 1) -> None:
@@ -270,7 +148,7 @@ class Run:
 
     Constructing it writes nothing. With ``resume`` and a ``last.pt`` in the folder, that checkpoint
     is loaded (``resumed``) and its settings and dataset hash are compared with ``config`` and
-    ``dataset_sha256`` (:class:`~trainers.core.config.ConfigError` naming every difference). A finished run
+    ``dataset_sha256`` (:class:`~trainers.core.options.ConfigError` naming every difference). A finished run
     with nothing left to do sets ``finished`` (its ``eval.json``) and must not be trained again.
     :meth:`start` creates the folder and records the config once training is under way.
 

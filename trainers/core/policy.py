@@ -51,7 +51,7 @@ class TrainedPolicy:
         action_high: float | np.ndarray = 1.0,
         device: str = "cpu",
     ):
-        from trainers.core.loop import resolve_device
+        from trainers.core.devices import resolve_device
 
         self.device = resolve_device(device)
         self.trained = trained if isinstance(trained, TrainedModel) else TrainedModel.load(trained)

@@ -14,7 +14,9 @@ import torch
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import Batch, sequence_data, training_batches
 from trainers.core.evaluation import evaluate, label_mapping, label_scores, predict_sequences
-from trainers.core.loop import Run, TrainConfig, holding, filter_by_noise, model_device, run_name, split_train_val, train_loop
+from trainers.core.loop import Run, holding, filter_by_noise, run_name, split_train_val, train_loop
+from trainers.core.config import TrainConfig
+from trainers.core.devices import model_device
 
 __all__ = ["BatchLoss", "fit_sequence_model"]
 

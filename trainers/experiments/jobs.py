@@ -41,10 +41,10 @@ import torch
 from pico_gym import datasets
 from pico_gym.files import OutputLock, atomic_write_json
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.config import config_from_dict
+from trainers.core.options import config_from_dict
 from trainers.core.data import make_splits, pad_batch, sequence_data
 from trainers.core.evaluation import predict_episodes
-from trainers.core.loop import resolve_device
+from trainers.core.devices import resolve_device
 from trainers.core.policy import TrainedPolicy
 from trainers.core.closed_loop import evaluate_closed_loop, evaluate_expert, trace_episode
 from trainers.core.registry import get_method

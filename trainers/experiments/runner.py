@@ -44,7 +44,7 @@ from typing import Any, Iterable
 from pico_gym import datasets
 from pico_gym.files import atomic_write, sha256_file
 from pico_gym.progress import progress_bar
-from trainers.core.loop import resolve_device
+from trainers.core.devices import resolve_device
 from trainers.experiments import jobs as jobs_module
 from trainers.experiments.jobs import Job, job_result, machine, result_problem, run_job
 from trainers.experiments.catalog import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table, options_tag, split_data_key

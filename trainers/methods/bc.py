@@ -15,7 +15,8 @@ from torch import nn
 from pico_gym import datasets
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import Normalizer, fit_state_normalizer
-from trainers.core.loop import TrainConfig, masked_mse, seeded_setup
+from trainers.core.config import TrainConfig
+from trainers.core.loop import masked_mse, seeded_setup
 from trainers.core.nets import RecurrentEncoder, mlp
 from trainers.core.sequence_fit import fit_sequence_model
 

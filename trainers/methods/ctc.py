@@ -30,10 +30,11 @@ from torch import nn
 from pico_gym import datasets
 from trainers.core.alignment import monotonic_log_likelihood, monotonic_viterbi
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.config import ConfigError
+from trainers.core.options import ConfigError
 from trainers.core.data import Normalizer, fit_state_normalizer, require_labels
 from trainers.core.evaluation import predict_sequences
-from trainers.core.loop import TrainConfig, seeded_setup
+from trainers.core.config import TrainConfig
+from trainers.core.loop import seeded_setup
 from trainers.core.nets import RecurrentEncoder, StackedMLP, mlp
 from trainers.core.sequence_fit import fit_sequence_model
 from trainers.methods.library import train_primitives

@@ -27,9 +27,11 @@ import torch
 from pico_gym import datasets
 from pico_gym.files import OutputError, check_output_path
 from trainers.core.checkpoint import CheckpointError, TrainedModel
-from trainers.core.config import ConfigError
+from trainers.core.options import ConfigError
 from trainers.core.data import Normalizer, fit_state_normalizer, require_labels, sequence_data, step_batches
-from trainers.core.loop import Run, TrainConfig, holding, filter_by_noise, model_device, run_name, seeded_setup, split_train_val, train_loop
+from trainers.core.loop import Run, holding, filter_by_noise, run_name, seeded_setup, split_train_val, train_loop
+from trainers.core.config import TrainConfig
+from trainers.core.devices import model_device
 from trainers.core.nets import StackedMLP
 
 __all__ = [

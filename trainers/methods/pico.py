@@ -33,10 +33,11 @@ from torch import nn
 import pico_gym
 from pico_gym import datasets
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.config import ConfigError
+from trainers.core.options import ConfigError
 from trainers.core.data import Normalizer, default_feature_set, feature_field_indices, fit_state_normalizer, make_splits, resolve_features
 from trainers.core.evaluation import predict_sequences
-from trainers.core.loop import TrainConfig, masked_mse, seed_everything
+from trainers.core.config import TrainConfig
+from trainers.core.loop import masked_mse, seed_everything
 from trainers.core.nets import RecurrentEncoder, SlotRecurrentEncoder, StackedMLP
 from trainers.core.sequence_fit import fit_sequence_model
 from trainers.methods.library import PretrainConfig, check_library_fits, fresh_names, load_library, train_primitives

@@ -16,7 +16,7 @@ from typing import Any, Callable
 import numpy as np
 
 from pico_gym.envs.base import disturbance_setting
-from trainers.core.config import flat_fields
+from trainers.core.options import flat_fields
 from trainers.core.registry import get_method
 from trainers.discovery import DiscoverConfig
 from trainers.experiments.jobs import ENV_SEED_BASE, Job
