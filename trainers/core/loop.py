@@ -279,6 +279,68 @@ class _Laps:
         self._mark = now
 
 
+def _resume(trained: TrainedModel, run: "Run | None", cfg: TrainConfig, opt) -> tuple[int, float, int, dict]:
+    """``(start epoch, best validation value, epochs without improvement, best weights)``: a fresh start, or where
+    ``run``'s last.pt left off (``--resume``), its optimizer state loaded into ``opt``."""
+    model = trained.model
+    best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    payload = run.resumed if run is not None and cfg.resume else None
+    if payload is None:
+        return 0, math.inf, 0, best_state
+    model.load_state_dict(payload["state_dict"])
+    ts = payload["train_state"]
+    if opt is not None and ts.get("optimizer"):
+        opt.load_state_dict(ts["optimizer"])
+    if run.best.is_file():
+        best_state = load_checkpoint(run.best)["state_dict"]
+    return int(ts["epoch"]), float(ts["best_val"]), int(ts["bad_epochs"]), best_state
+
+
+def _train_epoch(batches: Iterable[Any], batch_loss, opt, params, cfg: TrainConfig, device, laps: "_Laps", diverged) -> tuple[float, int]:
+    """One pass over an epoch's minibatches (forward, backward, clip, step); ``(summed loss x steps, steps)``.
+    ``diverged(what)`` makes the error for a non-finite loss or gradient."""
+    total, count, state = 0.0, 0, None
+    batches = iter(batches)
+    for i in itertools.count():
+        laps.start()
+        batch = next(batches, None)
+        if batch is None:
+            laps.lap("batch_s")
+            break
+        batch = batch.to(device)
+        laps.lap("batch_s")
+        loss, state = batch_loss(batch, state)
+        value = float(loss.detach())
+        laps.lap("loss_s")
+        if not math.isfinite(value):
+            raise diverged(f"batch {i + 1}: the training loss is {value} (before its optimizer step)")
+        if state is not None:
+            state = state.detach()
+        if opt is not None and loss.requires_grad:
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            laps.lap("backward_s")
+            if cfg.grad_clip > 0:
+                norm = float(nn.utils.clip_grad_norm_(params, cfg.grad_clip))
+                if not math.isfinite(norm):
+                    raise diverged(f"batch {i + 1}: the gradient norm is {norm} (before its optimizer step)")
+            opt.step()
+            laps.lap("step_s")
+        n = int(batch.mask.sum()) if hasattr(batch, "mask") else len(batch[0])
+        total += value * n
+        count += n
+    return total, count
+
+
+def _show(bar, record: dict[str, Any], val: dict[str, float], monitor: str) -> None:
+    if bar is not None:
+        post = {"train": f"{record['train_loss']:.4g}", "val": f"{val[monitor]:.4g}"}
+        if "val_label_acc" in val:
+            post["val_acc"] = f"{val['val_label_acc']:.3f}"
+        bar.set_postfix(post, refresh=False)
+        bar.update(1)
+
+
 def train_loop(
     trained: TrainedModel,
     cfg: TrainConfig,
@@ -292,7 +354,7 @@ def train_loop(
     """Train ``trained.model`` with Adam on ``cfg.device``; early-stop on ``validate()[monitor]`` (lower is better); returns a summary.
 
     The model and each batch move to the device for training (``validate`` runs there too: it finds the model's device
-    with :func:`model_device`), and the model is back on the CPU when this returns, also after an error.
+    with :func:`~trainers.core.devices.model_device`), and the model is back on the CPU when this returns, also after an error.
 
     ``batch_loss(batch, carried_state) -> (loss, new_state)`` is called for each
     minibatch; the state it returns is handed (detached) to the next batch,
@@ -304,26 +366,15 @@ def train_loop(
     model.to(device)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay) if params else None
-    start_epoch, best_val, bad_epochs = 0, math.inf, 0
-    best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-    payload = run.resumed if run is not None and cfg.resume else None
-    if payload is not None:
-        model.load_state_dict(payload["state_dict"])
-        ts = payload["train_state"]
-        if opt is not None and ts.get("optimizer"):
-            opt.load_state_dict(ts["optimizer"])
-        start_epoch, best_val, bad_epochs = int(ts["epoch"]), float(ts["best_val"]), int(ts["bad_epochs"])
-        if run.best.is_file():
-            best_state = load_checkpoint(run.best)["state_dict"]
-    saved = f"{run.path} keeps epoch {start_epoch}'s checkpoints" if payload is not None else "no checkpoint was written"
+    start_epoch, best_val, bad_epochs, best_state = _resume(trained, run, cfg, opt)
+    resumed = run is not None and cfg.resume and run.resumed is not None
+    saved = f"{run.path} keeps epoch {start_epoch}'s checkpoints" if resumed else "no checkpoint was written"
 
     def diverged(what: str, epoch: int) -> FloatingPointError:
         return FloatingPointError(f"{desc}: epoch {epoch + 1}: {what} (diverged); training stopped and {saved}; "
                                   "lower --lr or check the data")
 
-    bar = None
-    if cfg.progress:
-        bar = progress_bar(total=cfg.epochs, initial=start_epoch, desc=desc, unit="epoch", dynamic_ncols=True)
+    bar = progress_bar(total=cfg.epochs, initial=start_epoch, desc=desc, unit="epoch", dynamic_ncols=True) if cfg.progress else None
     history: list[dict[str, Any]] = []
     steps_seen, t_train = 0, 0.0
     stopped_early = False
@@ -333,42 +384,11 @@ def train_loop(
                 stopped_early = True
                 break
             model.train()
-            rng = np.random.default_rng([cfg.seed, epoch])
-            t0 = time.perf_counter()
-            total, count, state = 0.0, 0, None
-            laps = _Laps()
-            batches = iter(epoch_batches(rng))
-            for i in itertools.count():
-                laps.start()
-                batch = next(batches, None)
-                if batch is None:
-                    laps.lap("batch_s")
-                    break
-                batch = batch.to(device)
-                laps.lap("batch_s")
-                loss, state = batch_loss(batch, state)
-                value = float(loss.detach())
-                laps.lap("loss_s")
-                if not math.isfinite(value):
-                    raise diverged(f"batch {i + 1}: the training loss is {value} (before its optimizer step)", epoch)
-                if state is not None:
-                    state = state.detach()
-                if opt is not None and loss.requires_grad:
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    laps.lap("backward_s")
-                    if cfg.grad_clip > 0:
-                        norm = float(nn.utils.clip_grad_norm_(params, cfg.grad_clip))
-                        if not math.isfinite(norm):
-                            raise diverged(f"batch {i + 1}: the gradient norm is {norm} (before its optimizer step)", epoch)
-                    opt.step()
-                    laps.lap("step_s")
-                n = int(batch.mask.sum()) if hasattr(batch, "mask") else len(batch[0])
-                total += value * n
-                count += n
+            t0, laps = time.perf_counter(), _Laps()
+            total, count = _train_epoch(epoch_batches(np.random.default_rng([cfg.seed, epoch])), batch_loss, opt, params, cfg, device, laps,
+                                        lambda what: diverged(what, epoch))
             dt = time.perf_counter() - t0
-            t_train += dt
-            steps_seen += count
+            t_train, steps_seen = t_train + dt, steps_seen + count
             model.eval()
             laps.start()
             with torch.no_grad():
@@ -391,20 +411,10 @@ def train_loop(
                 run.log(record)
                 if improved:
                     trained.save(run.best)
-                train_state = {
-                    "optimizer": opt.state_dict() if opt is not None else {},
-                    "epoch": epoch + 1,
-                    "best_val": best_val,
-                    "bad_epochs": bad_epochs,
-                }
-                trained.save(run.last, train_state=train_state)
+                trained.save(run.last, train_state={"optimizer": opt.state_dict() if opt is not None else {}, "epoch": epoch + 1,
+                                                    "best_val": best_val, "bad_epochs": bad_epochs})
                 saved = f"{run.path} keeps epoch {epoch + 1}'s checkpoints"
-            if bar is not None:
-                post = {"train": f"{record['train_loss']:.4g}", "val": f"{val[monitor]:.4g}"}
-                if "val_label_acc" in val:
-                    post["val_acc"] = f"{val['val_label_acc']:.3f}"
-                bar.set_postfix(post, refresh=False)
-                bar.update(1)
+            _show(bar, record, val, monitor)
     finally:
         if bar is not None:
             bar.close()

@@ -48,17 +48,17 @@ from trainers.core.devices import resolve_device
 from trainers.experiments import jobs as jobs_module
 from trainers.experiments.jobs import Job, job_result, machine, result_problem, run_job
 from trainers.experiments.catalog import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table, options_tag, split_data_key
+from trainers.experiments.catalog.base import SHORT_NAMES
 
 __all__ = ["add_arguments", "run_experiments", "main"]
 
 #: during a sweep the tables are rewritten at most this often (and at the end)
 REPORT_INTERVAL_S = 300.0
-DATA_FILES = {"pico_gym/HuskyUR5ReachGraspLift-v0": "husky", "pico_gym/JacoDial-v0": "dial"}
 
 
 def _profile_words(profile: Profile) -> str:
     """``6 Husky / 12 dial demos, seeds 0 1, 1 epoch, 1 episode``: a profile's size, for the help."""
-    demos = " / ".join(f"{n} {DATA_FILES.get(env, env)}" for env, n in profile.episodes.items())
+    demos = " / ".join(f"{n} {SHORT_NAMES.get(env, env)}" for env, n in profile.episodes.items())
     epochs = profile.scale.get("epochs")
     plural = lambda n, word: f"{n} {word}{'' if n == 1 else 's'}"  # noqa: E731
     return (f"{demos} demos, seeds {' '.join(map(str, profile.seeds))}" + (f", {plural(epochs, 'epoch')}" if epochs else "")
@@ -212,7 +212,7 @@ def ensure_datasets(profile: Profile, keys: Iterable[str], data_dir: Path, worke
     for key in keys:
         env, env_kwargs = split_data_key(key)
         suffix = options_tag(env_kwargs, "_") + ("" if profile.name == "full" else f"_{profile.name}")
-        path = data_dir / f"{DATA_FILES[env]}{suffix}.npz"
+        path = data_dir / f"{SHORT_NAMES[env]}{suffix}.npz"
         if path.is_file():
             ds = datasets.load(path)
             if ds.env_id != env or (ds.metadata.get("env_kwargs") or {}) != env_kwargs:
@@ -472,6 +472,91 @@ def _dependencies(jobs: Iterable[Job]) -> list[Job]:
     return list(seen.values())
 
 
+def _resolve_profile(names: list[str], profile: "str | Profile", seeds: list[int] | None) -> tuple[list[str], Profile]:
+    """The experiments (``all`` = every one in it) and the profile (by name; ``seeds`` replace its seeds), checked."""
+    names = [n for n, e in EXPERIMENTS.items() if e.in_all] if "all" in names else names
+    for n in names:
+        if n not in EXPERIMENTS:
+            raise KeyError(f"unknown experiment {n!r}; experiments are {sorted(EXPERIMENTS)} and 'all'")
+    if isinstance(profile, str):
+        if profile not in PROFILES:
+            raise KeyError(f"unknown profile {profile!r}; profiles are {sorted(PROFILES)}")
+        profile = PROFILES[profile]
+    return names, dataclasses.replace(profile, seeds=tuple(seeds)) if seeds else profile
+
+
+def _brief(result: dict[str, Any]) -> str:
+    """A finished run's figures in a few words (its progress line)."""
+    m = result.get("test", {})
+    brief = ", ".join(f"{k} {m[k]:.4g}" for k in ("label_accuracy", "action_mse") if k in m)
+    if "success_rate" in result:
+        brief = f"success {result['success_rate']:.0%} of {result['episodes']}"
+    if "chosen" in result:
+        brief = result.get("skipped") or f"{result['chosen']} new primitive(s) found; " + brief
+    return brief
+
+
+class _Sweep:
+    """The runs of one ``run_experiments`` call in flight: which are complete or failed, the progress bar, and the
+    tables, rewritten every :data:`REPORT_INTERVAL_S` seconds and at the end."""
+
+    def __init__(self, names: list[str], ctx: Context, named: dict[str, dict[str, Job]], store: Path, out: Path, command: str,
+                 record: dict[str, dict[str, Any]], docs: str | Path | None, complete_ids: set[str], bar):
+        self.names, self.ctx, self.named, self.store, self.out, self.command = names, ctx, named, store, out, command
+        self.record, self.docs, self.complete_ids, self.bar = record, docs, complete_ids, bar
+        self.failed: dict[str, str] = {}
+        self.last_report = time.perf_counter()
+
+    def done(self, job: Job, result: dict[str, Any] | None, error: str | None) -> None:
+        self.bar.update(1)
+        if error is not None:
+            self.failed[job.id] = error
+            print(f"FAILED {job.id}:\n{error}", file=sys.stderr, flush=True)
+            return
+        self.complete_ids.add(job.id)
+        brief = _brief(result)
+        self.bar.write(f"done {job.id} in {result['wall_s']:.0f} s" + (f": {brief}" if brief else ""))
+
+    def report(self) -> dict[str, str]:
+        self.last_report = time.perf_counter()
+        texts = {n: write_report(n, self.ctx, self.named[n], self.store, self.out, self.command, self.record) for n in self.names}
+        if self.docs is not None:
+            for n, text in texts.items():
+                update_docs(Path(self.docs), n, text, self.out / n)
+        return texts
+
+    def report_now_and_then(self) -> None:
+        if time.perf_counter() - self.last_report <= REPORT_INTERVAL_S:
+            return
+        try:
+            self.report()
+        except Exception as exc:  # noqa: BLE001 - a table that cannot be written now must not end the running jobs
+            self.last_report = time.perf_counter()
+            print(f"warning: the tables could not be written ({type(exc).__name__}: {exc}); the sweep goes on and "
+                  "writes them again later", file=sys.stderr, flush=True)
+
+    def run(self, pending: list[Job], be, capacity: int) -> None:
+        """Submit ``pending`` jobs in sweep order, each as soon as its inputs are complete, at most ``capacity`` at once."""
+        running: set[str] = set()
+        while pending or running:
+            for j in list(pending):
+                if any(d.id in self.failed for _, d in j.deps):
+                    pending.remove(j)
+                    self.done(j, None, "not run: an input failed")
+                elif len(running) < capacity and all(d.id in self.complete_ids for _, d in j.deps):
+                    pending.remove(j)
+                    running.add(j.id)
+                    be.submit(j)
+            if not running:
+                if pending:  # nothing runs and nothing can start: an input vanished from the store under the sweep
+                    raise RuntimeError(f"cannot start {', '.join(j.id for j in pending)}: their inputs are not complete")
+                continue
+            job, result, error = be.next_done()
+            running.discard(job.id)
+            self.done(job, result, error)
+            self.report_now_and_then()
+
+
 def run_experiments(
     names: list[str],
     profile: "str | Profile" = "full",
@@ -501,10 +586,7 @@ def run_experiments(
     and with ``docs`` write it there between ``<!-- experiment plan -->`` markers. ``recorded``: rows in the committed
     ``OUT/*/runs.json`` (:func:`recorded_results`) count as complete (reported from there, not run again).
     """
-    names = [n for n, e in EXPERIMENTS.items() if e.in_all] if "all" in names else names
-    for n in names:
-        if n not in EXPERIMENTS:
-            raise KeyError(f"unknown experiment {n!r}; experiments are {sorted(EXPERIMENTS)} and 'all'")
+    names, profile = _resolve_profile(names, profile, seeds)
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
@@ -512,12 +594,6 @@ def run_experiments(
     resolve_device(device)  # before any dataset is collected
     if backend == "ray" and not (report_only or plan_only):
         check_ray_address(address)  # before any dataset is collected
-    if isinstance(profile, str):
-        if profile not in PROFILES:
-            raise KeyError(f"unknown profile {profile!r}; profiles are {sorted(PROFILES)}")
-        profile = PROFILES[profile]
-    if seeds:
-        profile = dataclasses.replace(profile, seeds=tuple(seeds))
     out = Path(out if out is not None else profile.out)
     data_dir = Path(data_dir if data_dir is not None else ("data" if profile.name == "full" else out / "data"))
     store = out / "runs"
@@ -542,70 +618,19 @@ def run_experiments(
     from_record = sum(j.id in record and j.id not in complete_ids for j in chosen)
     print(f"{', '.join(names)}: {len(everything)} runs, {len(complete_ids)} already complete"
           + (f", {from_record} more rows from the record (runs.json)" if recorded else "") + f"; {len(to_run)} to run; store {store}", flush=True)
-    failed: dict[str, str] = {}
-    bar = progress_bar(total=len(to_run), desc="runs", unit="run", disable=not progress)
-
-    def done(job: Job, result: dict[str, Any] | None, error: str | None) -> None:
-        bar.update(1)
-        if error is None:
-            complete_ids.add(job.id)
-        else:
-            failed[job.id] = error
-            print(f"FAILED {job.id}:\n{error}", file=sys.stderr, flush=True)
-            return
-        m = result.get("test", {})
-        brief = ", ".join(f"{k} {m[k]:.4g}" for k in ("label_accuracy", "action_mse") if k in m)
-        if "success_rate" in result:
-            brief = f"success {result['success_rate']:.0%} of {result['episodes']}"
-        if "chosen" in result:
-            brief = result.get("skipped") or f"{result['chosen']} new primitive(s) found; " + brief
-        bar.write(f"done {job.id} in {result['wall_s']:.0f} s" + (f": {brief}" if brief else ""))
-
-    last_report = [time.perf_counter()]
-
-    def report() -> dict[str, str]:
-        last_report[0] = time.perf_counter()
-        texts = {n: write_report(n, ctx, named[n], store, out, command, record) for n in names}
-        if docs is not None:
-            for n, text in texts.items():
-                update_docs(Path(docs), n, text, out / n)
-        return texts
-
+    sweep = _Sweep(names, ctx, named, store, out, command, record, docs, complete_ids,
+                   progress_bar(total=len(to_run), desc="runs", unit="run", disable=not progress))
     pending = [] if report_only else to_run
     be = None if not pending else RayBackend(str(store), jobs, address, device) if backend == "ray" else LocalBackend(str(store), jobs, device)
-    running: set[str] = set()
-    capacity = max(1, jobs)
     try:
-        while pending or running:
-            for j in list(pending):  # jobs in sweep order, each as soon as its inputs are complete
-                if any(d.id in failed for _, d in j.deps):
-                    pending.remove(j)
-                    done(j, None, "not run: an input failed")
-                elif len(running) < capacity and all(d.id in complete_ids for _, d in j.deps):
-                    pending.remove(j)
-                    running.add(j.id)
-                    be.submit(j)
-            if not running:
-                if pending:  # nothing runs and nothing can start: an input vanished from the store under the sweep
-                    raise RuntimeError(f"cannot start {', '.join(j.id for j in pending)}: their inputs are not complete")
-                continue
-            job, result, error = be.next_done()
-            running.discard(job.id)
-            done(job, result, error)
-            if time.perf_counter() - last_report[0] > REPORT_INTERVAL_S:
-                try:
-                    report()
-                except Exception as exc:  # noqa: BLE001 - a table that cannot be written now must not end the running jobs
-                    last_report[0] = time.perf_counter()
-                    print(f"warning: the tables could not be written ({type(exc).__name__}: {exc}); the sweep goes on and "
-                          "writes them again later", file=sys.stderr, flush=True)
+        sweep.run(pending, be, max(1, jobs))
     finally:
         if be is not None:
             be.close()
-        bar.close()
-        texts = report()
+        sweep.bar.close()
+        texts = sweep.report()
     print(f"wrote {', '.join(str(out / n / 'table.md') for n in names)} in {(time.perf_counter() - t0) / 60:.1f} min", flush=True)
-    return {"tables": texts, "failed": failed, "runs": len(everything)}
+    return {"tables": texts, "failed": sweep.failed, "runs": len(everything)}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
