@@ -146,7 +146,17 @@ def test_collect_pretrain_fit_eval_rollout_through_the_cli(tmp_path, capsys):
 
 
 def test_no_trainers_module_tests_an_env_id_string():
-    pattern = re.compile(r"""["'][^"']*["']\s+(not\s+)?in\s+[\w.]*env_id|env_id\s*==\s*["']|["'](pico_gym/)?(Husky|Jaco)\w*-v\d["']""")
-    offenders = [f"{p.relative_to(REPO)}:{i}" for p in sorted((REPO / "trainers").rglob("*.py")) if "experiments" not in p.parts
-                 for i, line in enumerate(p.read_text().splitlines(), 1) if pattern.search(line) and not line.lstrip().startswith("#")]
-    assert offenders == []
+    """No substring or equality test of an env id anywhere in trainers/, and the two paper envs' ids are written once
+    (trainers/experiments/catalog/base.py, which names the envs of the paper's tables)."""
+    test = re.compile(r"""["'][^"']*["']\s+(not\s+)?in\s+[\w.]*env_id|env_id\s*==\s*["']""")
+    env_id = re.compile(r"""["']pico_gym/(HuskyUR5|JacoDial)[\w-]*["']""")
+    tests, ids = [], []
+    for p in sorted((REPO / "trainers").rglob("*.py")):
+        for i, line in enumerate(p.read_text().splitlines(), 1):
+            code = line.split("#")[0]
+            if test.search(code):
+                tests.append(f"{p.relative_to(REPO)}:{i}")
+            if env_id.search(code) and "help=" not in code and not code.lstrip().startswith(("pico-train", '"""')):
+                ids.append(f"{p.relative_to(REPO)}:{i}")
+    assert tests == []
+    assert len(ids) == 2 and {x.rsplit(":", 1)[0] for x in ids} == {"trainers/experiments/catalog/base.py"}, ids

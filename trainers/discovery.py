@@ -199,34 +199,38 @@ def default_run_name(cfg: DiscoverConfig, dataset_sha256: str | None) -> str:
     return f"{Path(str(cfg.pico.data)).stem}__{cfg.pico.exp_name}__s{cfg.pico.seed}__{digest}"
 
 
-def _discover_in(cfg: DiscoverConfig, dataset, base, splits, train_idx, val_idx, name: str, out: Path, progress: Any) -> dict[str, Any]:
-    """:func:`discover` in its locked run folder ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
+def _candidate(cfg: DiscoverConfig, n: int, em: "_EmSearch | None", dataset, val_eps, name: str, previous: dict | None):
+    """Fit (or grow, with ``--search em``) the candidate with ``n`` gap primitives and score it against ``previous``:
+    ``(row, trained or None, summary, gap state or None)``."""
+    state = None
+    if em is not None:
+        score, state = em.grow(n)
+        gaps = em.gap_names(n)
+        trained, summary = None, {"test": {}}
+    else:
+        trained, summary = fit_pico(dataclasses.replace(cfg.pico, new_primitives=n, name=f"{name}/new{n}"), dataset)
+        score = _scores(trained, val_eps, cfg.pico.loss, cfg.score)
+        gaps = trained.model.gap_names
+    row = {"new": n, **score, "run": summary.get("run"), "epochs_run": summary.get("epochs_run"),
+           "gap_min_share": min((score["shares"][g] for g in gaps), default=None), "test": _test_figures(summary)}
+    if previous is not None:
+        row["gain"] = 1.0 - row["val_mse"] / previous["val_mse"] if previous["val_mse"] > 0 else 0.0
+        row["accepted"] = row["gain"] >= cfg.margin and row["gap_min_share"] >= cfg.min_share
+    else:
+        row["gain"], row["accepted"] = None, True
+    return row, trained, summary, state
+
+
+def _search(cfg: DiscoverConfig, dataset, base, train_idx, val_idx, name: str, progress: Any):
+    """Grow one gap primitive at a time until one more stops paying off: ``(chosen count, reason, candidates, the chosen
+    fit's (trained, summary))``."""
     val_eps = [dataset.episodes[i] for i in val_idx]
-    test_eps = [dataset.episodes[i] for i in splits["test"]]
-    pico_cfg = cfg.pico
     candidates, models, chosen, reason = [], {}, None, ""
     start = 0 if base is not None and base.model.num > 0 else 1
-    em = _EmSearch(cfg, pico_cfg, dataset, train_idx, val_idx) if cfg.search == "em" else None
+    em = _EmSearch(cfg, cfg.pico, dataset, train_idx, val_idx) if cfg.search == "em" else None
     gap_states: dict[int, dict | None] = {}
     for n in range(start, cfg.max_new + 1):
-        if em is not None:
-            score, gap_states[n] = em.grow(n)
-            gaps = em.gap_names(n)
-            trained, summary = None, {"test": {}}
-        else:
-            trained, summary = fit_pico(dataclasses.replace(pico_cfg, new_primitives=n, name=f"{name}/new{n}"), dataset)
-            score = _scores(trained, val_eps, cfg.pico.loss, cfg.score)
-            gaps = trained.model.gap_names
-        row = {"new": n, **score, "run": summary.get("run"), "epochs_run": summary.get("epochs_run"),
-               "gap_min_share": min((score["shares"][g] for g in gaps), default=None),
-               "test": _test_figures(summary)}
-        if candidates:
-            prev = candidates[-1]
-            row["gain"] = 1.0 - row["val_mse"] / prev["val_mse"] if prev["val_mse"] > 0 else 0.0
-            row["accepted"] = row["gain"] >= cfg.margin and row["gap_min_share"] >= cfg.min_share
-        else:
-            row["gain"], row["accepted"] = None, True
+        row, trained, summary, gap_states[n] = _candidate(cfg, n, em, dataset, val_eps, name, candidates[-1] if candidates else None)
         candidates.append(row)
         if trained is not None:
             models[n] = (trained, summary)
@@ -244,12 +248,17 @@ def _discover_in(cfg: DiscoverConfig, dataset, base, splits, train_idx, val_idx,
         reason = f"{chosen} new primitive(s): every count up to --max-new {cfg.max_new} paid off (raise --max-new to look further)"
     if em is not None:  # the one PICO fit: the chosen count, from the gap primitives the search found
         del em
-        trained, summary = fit_pico(dataclasses.replace(pico_cfg, new_primitives=chosen, name=f"{name}/new{chosen}"), dataset, gap_states[chosen])
-        row = next(c for c in candidates if c["new"] == chosen)
-        row.update(run=summary.get("run"), epochs_run=summary.get("epochs_run"),
-                   test=_test_figures(summary))
+        trained, summary = fit_pico(dataclasses.replace(cfg.pico, new_primitives=chosen, name=f"{name}/new{chosen}"), dataset, gap_states[chosen])
+        next(c for c in candidates if c["new"] == chosen).update(run=summary.get("run"), epochs_run=summary.get("epochs_run"),
+                                                                test=_test_figures(summary))
         models[chosen] = (trained, summary)
-    trained, summary = models[chosen]
+    return chosen, reason, candidates, models[chosen]
+
+
+def _discover_in(cfg: DiscoverConfig, dataset, base, splits, train_idx, val_idx, name: str, out: Path, progress: Any) -> dict[str, Any]:
+    """:func:`discover` in its locked run folder ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    chosen, reason, candidates, (trained, summary) = _search(cfg, dataset, base, train_idx, val_idx, name, progress)
     settings = {"max_new": cfg.max_new, "margin": cfg.margin, "min_share": cfg.min_share, "score": cfg.score, "search": cfg.search}
     if cfg.search == "em":
         settings.update(em_rounds=cfg.em_rounds, em_epochs=cfg.em_epochs, em_seed_share=cfg.em_seed_share, em_window=cfg.em_window)
@@ -262,7 +271,7 @@ def _discover_in(cfg: DiscoverConfig, dataset, base, splits, train_idx, val_idx,
         "dataset_sha256": dataset.sha256,
         "library_in": None if cfg.pico.library is None else str(cfg.pico.library),
         "model": summary.get("run"),
-        "test": summary["test"] if test_eps else {},
+        "test": summary["test"] if len(splits["test"]) else {},
         "library": None,
         "new_names": [],
     }

@@ -16,6 +16,7 @@ not know (the synthetic test data) is written with its spaces instead of its env
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -94,6 +95,67 @@ def check_minari_output(dataset_id: str, root: str | os.PathLike | None = None, 
     return folder
 
 
+@contextlib.contextmanager
+def _datasets_root(root: str | os.PathLike | None):
+    """Point Minari at ``root`` (made absolute: Minari joins a relative root onto the dataset's own folder when it sizes
+    it) for the block, and restore ``MINARI_DATASETS_PATH`` after it, also after an error; ``None``: leave it as it is."""
+    if root is None:
+        yield None
+        return
+    old = os.environ.get("MINARI_DATASETS_PATH")
+    root = Path(root).absolute()
+    root.mkdir(parents=True, exist_ok=True)
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    try:
+        yield root
+    finally:
+        if old is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = old
+
+
+@contextlib.contextmanager
+def _replacing(folder: Path, dataset_id: str, overwrite: bool):
+    """The block writes the dataset ``folder``: an existing one (only with ``overwrite``) is set aside, not deleted, and
+    comes back if the block fails; a partly written one is removed."""
+    if folder.exists() and not overwrite:
+        raise FileExistsError(f"Minari dataset {dataset_id!r} exists ({str(folder)!r}); pass overwrite=True to replace it")
+    backup = None
+    if folder.exists():
+        backup = folder.with_name(f".{folder.name}.{os.getpid()}.replaced")
+        os.replace(folder, backup)
+    written = False
+    try:
+        yield
+        written = True
+    finally:
+        if not written and folder.exists():  # a partly written dataset is garbage
+            shutil.rmtree(folder, ignore_errors=True)
+        if backup is not None:
+            if written:
+                shutil.rmtree(backup, ignore_errors=True)
+            else:
+                os.replace(backup, folder)
+
+
+def _episode_buffer(EpisodeBuffer, i: int, ep, labeled: bool):
+    """One demo as a Minari ``EpisodeBuffer``: T + 1 observations, the clean actions, termination at a success (else
+    truncation), and per-observation infos (the executed action, the noise level, the primitive label if any)."""
+    obs = {k: np.concatenate([ep.observations[k], ep.final_observation[k][None]]) for k in OBS_KEYS}
+    T = ep.length
+    terminations = np.zeros(T, dtype=bool)
+    terminations[-1] = ep.success
+    truncations = np.zeros(T, dtype=bool)
+    truncations[-1] = not ep.success
+    # Minari infos hold one entry per observation (T + 1); the reset entry repeats step 0
+    infos = {"executed_action": np.concatenate([ep.executed_actions[:1], ep.executed_actions]), "noise_level": np.full(T + 1, ep.noise_level)}
+    if labeled:  # an unlabeled dataset has no labels to write
+        infos["primitive"] = np.concatenate([ep.primitives[:1], ep.primitives])
+    return EpisodeBuffer(id=i, seed=ep.seed, observations=obs, actions=ep.actions, rewards=ep.rewards.astype(np.float64),
+                         terminations=terminations, truncations=truncations, infos=infos)
+
+
 def export_minari(dataset: DemoDataset, dataset_id: str, root: str | os.PathLike | None = None, overwrite: bool = False):
     """Write ``dataset`` as the Minari dataset ``dataset_id`` (e.g. ``"pico_gym/dial/expert-v0"``).
 
@@ -113,47 +175,8 @@ def export_minari(dataset: DemoDataset, dataset_id: str, root: str | os.PathLike
 
     import pico_gym  # noqa: F401
 
-    buffers = []
-    for i, ep in enumerate(dataset.episodes):
-        obs = {k: np.concatenate([ep.observations[k], ep.final_observation[k][None]]) for k in OBS_KEYS}
-        T = ep.length
-        terminations = np.zeros(T, dtype=bool)
-        terminations[-1] = ep.success
-        truncations = np.zeros(T, dtype=bool)
-        truncations[-1] = not ep.success
-        # Minari infos hold one entry per observation (T + 1); the reset entry repeats step 0
-        infos = {
-            "executed_action": np.concatenate([ep.executed_actions[:1], ep.executed_actions]),
-            "noise_level": np.full(T + 1, ep.noise_level),
-        }
-        if dataset.labeled:  # an unlabeled dataset has no labels to write
-            infos["primitive"] = np.concatenate([ep.primitives[:1], ep.primitives])
-        buffers.append(
-            EpisodeBuffer(
-                id=i,
-                seed=ep.seed,
-                observations=obs,
-                actions=ep.actions,
-                rewards=ep.rewards.astype(np.float64),
-                terminations=terminations,
-                truncations=truncations,
-                infos=infos,
-            )
-        )
-    old = os.environ.get("MINARI_DATASETS_PATH")
-    if root is not None:
-        root = Path(root).absolute()  # Minari joins a relative root onto the dataset's own folder when it sizes it
-        root.mkdir(parents=True, exist_ok=True)
-        os.environ["MINARI_DATASETS_PATH"] = str(root)
-    folder = minari_dataset_path(dataset_id, root)
-    backup = None
-    if not overwrite and folder.exists():
-        raise FileExistsError(f"Minari dataset {dataset_id!r} exists ({str(folder)!r}); pass overwrite=True to replace it")
-    if folder.exists():  # set aside, not deleted, until the new dataset is written
-        backup = folder.with_name(f".{folder.name}.{os.getpid()}.replaced")
-        os.replace(folder, backup)
-    written = False
-    try:
+    buffers = [_episode_buffer(EpisodeBuffer, i, ep, dataset.labeled) for i, ep in enumerate(dataset.episodes)]
+    with _datasets_root(root) as root, _replacing(minari_dataset_path(dataset_id, root), dataset_id, overwrite):
         if dataset.env_id in gym.registry:
             where = {"env": gym.make(dataset.env_id, **dataset.metadata.get("env_kwargs", {}))}
         else:  # not an env Gymnasium can make (the synthetic data): the spaces say what the data is
@@ -178,18 +201,4 @@ def export_minari(dataset: DemoDataset, dataset_id: str, root: str | os.PathLike
                 data_format="hdf5",
             )
             result.storage.update_metadata({MINARI_METADATA_KEY: _pico_metadata(dataset)})
-            written = True
-            return result
-    finally:
-        if not written and folder.exists():  # a partly written dataset is garbage
-            shutil.rmtree(folder, ignore_errors=True)
-        if backup is not None:
-            if written:
-                shutil.rmtree(backup, ignore_errors=True)
-            else:
-                os.replace(backup, folder)
-        if root is not None:
-            if old is None:
-                os.environ.pop("MINARI_DATASETS_PATH", None)
-            else:
-                os.environ["MINARI_DATASETS_PATH"] = old
+    return result

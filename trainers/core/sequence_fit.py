@@ -24,6 +24,45 @@ __all__ = ["BatchLoss", "fit_sequence_model"]
 BatchLoss = Callable[[torch.nn.Module, Batch, Any], tuple[torch.Tensor, Any]]
 
 
+def _train_val_data(cfg: TrainConfig, dataset, trained: TrainedModel, splits: dict[str, np.ndarray]):
+    """``(train indices, validation indices, train data, validation data)``: the validation demos carved out of the
+    training split, both normalized, with the model's frozen parts' outputs cached once (PICO's frozen library)."""
+    train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
+    if len(val_idx) == 0:
+        val_idx = train_idx  # a single training demo: validate on it (tiny smoke runs only)
+    feats, sn, an = trained.features, trained.state_norm, trained.action_norm
+    train = sequence_data([dataset.episodes[i] for i in train_idx], feats, sn, an)
+    val = sequence_data([dataset.episodes[i] for i in val_idx], feats, sn, an)
+    step_cache = getattr(trained.model, "step_cache", None)
+    if step_cache is not None:
+        train.cached.update(step_cache(train.states))
+        val.cached.update(step_cache(val.states))
+    return train_idx, val_idx, train, val
+
+
+def _validator(model, trained: TrainedModel, val, batch_loss: BatchLoss, eval_batch: int, monitor: str) -> Callable[[], dict[str, float]]:
+    """The epoch's validation: ``val_mse``, ``val_label_acc`` when the model predicts primitives, ``val_loss`` when monitored."""
+    fixed = label_mapping(trained)
+    n_pred, n_true = len(trained.primitive_names), len(trained.dataset_primitive_names)
+
+    def validate() -> dict[str, float]:
+        preds = predict_sequences(model, val, eval_batch)
+        se = sum(float(((p["action"] - a) ** 2).sum()) for p, a in zip(preds, val.actions))
+        res = {"val_mse": se / (val.num_steps * val.actions[0].shape[1])}
+        if "lam" in preds[0] and n_true:
+            res["val_label_acc"] = label_scores([p["lam"].argmax(-1) for p in preds], val.labels, n_pred, n_true, fixed)["label_accuracy"]
+        if monitor == "val_loss":
+            total = steps = 0.0
+            for b in training_batches(val, eval_batch, np.random.default_rng(0)):
+                loss, _ = batch_loss(model, b.to(model_device(model)), None)
+                n = float(b.mask.sum())
+                total, steps = total + float(loss) * n, steps + n
+            res["val_loss"] = total / max(steps, 1.0)
+        return res
+
+    return validate
+
+
 def fit_sequence_model(
     cfg: TrainConfig,
     dataset,
@@ -54,36 +93,10 @@ def fit_sequence_model(
     with holding(run):
         if run is not None and run.finished is not None:
             return TrainedModel.load(run.best), run.finished
-        train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
-        if len(val_idx) == 0:
-            val_idx = train_idx  # a single training demo: validate on it (tiny smoke runs only)
-        feats, sn, an = trained.features, trained.state_norm, trained.action_norm
-        train = sequence_data([dataset.episodes[i] for i in train_idx], feats, sn, an)
-        val = sequence_data([dataset.episodes[i] for i in val_idx], feats, sn, an)
+        train_idx, val_idx, train, val = _train_val_data(cfg, dataset, trained, splits)
         model = trained.model
-        step_cache = getattr(model, "step_cache", None)  # outputs of frozen parts, once per split (PICO's frozen library)
-        if step_cache is not None:
-            train.cached.update(step_cache(train.states))
-            val.cached.update(step_cache(val.states))
-        fixed = label_mapping(trained)
-        n_pred, n_true = len(trained.primitive_names), len(trained.dataset_primitive_names)
+        validate = _validator(model, trained, val, batch_loss, cfg.eval_batch_size, monitor)
         eval_batch = cfg.eval_batch_size
-
-        def validate() -> dict[str, float]:
-            preds = predict_sequences(model, val, eval_batch)
-            se = sum(float(((p["action"] - a) ** 2).sum()) for p, a in zip(preds, val.actions))
-            res = {"val_mse": se / (val.num_steps * val.actions[0].shape[1])}
-            if "lam" in preds[0] and n_true:
-                res["val_label_acc"] = label_scores([p["lam"].argmax(-1) for p in preds], val.labels, n_pred, n_true, fixed)["label_accuracy"]
-            if monitor == "val_loss":
-                total = steps = 0.0
-                for b in training_batches(val, eval_batch, np.random.default_rng(0)):
-                    loss, _ = batch_loss(model, b.to(model_device(model)), None)
-                    n = float(b.mask.sum())
-                    total, steps = total + float(loss) * n, steps + n
-                res["val_loss"] = total / max(steps, 1.0)
-            return res
-
         summary = train_loop(
             trained,
             cfg,
