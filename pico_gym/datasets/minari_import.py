@@ -217,6 +217,62 @@ def parse_space(text: "str | dict", depth: int = 0):
         raise ValueError(f"{type(exc).__name__}: {exc}") from None
 
 
+class _SpaceFields:
+    """The fields of one space's JSON object (``kind`` = its type), each read with a check of its JSON type."""
+
+    def __init__(self, d: dict):
+        self.d, self.kind = d, d["type"]
+
+    def __contains__(self, key: str) -> bool:
+        return key in self.d
+
+    def field(self, key: str, types: tuple, default: Any = ...) -> Any:
+        if key not in self.d:
+            if default is ...:
+                raise ValueError(f"a {self.kind} space needs {key!r}")
+            return default
+        v = self.d[key]
+        if not isinstance(v, types) or isinstance(v, bool) and bool not in types:
+            raise ValueError(f"{self.kind} {key!r} must be {' or '.join(t.__name__ for t in types)}, got {type(v).__name__}")
+        return v
+
+    def dtype(self, default: str) -> np.dtype:
+        text = self.field("dtype", (str,), default)
+        try:
+            dt = np.dtype(text)
+        except TypeError:
+            raise ValueError(f"{self.kind} dtype {text!r} is not a numpy dtype") from None
+        if dt.kind not in "biuf":
+            raise ValueError(f"{self.kind} dtype {text!r} is not numeric")
+        return dt
+
+    def ints(self, key: str, default: Any = ...) -> np.ndarray:
+        v = np.asarray(self.field(key, (int, list), default))
+        if v.dtype == object or (v.size and not np.issubdtype(v.dtype, np.integer)):
+            raise ValueError(f"{self.kind} {key!r} must hold integers")
+        return v.astype(np.int64)
+
+
+def _parse_box(f: _SpaceFields):
+    from gymnasium import spaces
+
+    dt = f.dtype("float32")
+    shape = f.ints("shape")
+    if shape.ndim != 1 or (shape < 0).any():
+        raise ValueError(f"Box 'shape' must be a list of integers >= 0, got {shape.tolist()}")
+    bounds = []
+    for key in ("low", "high"):
+        try:
+            b = np.asarray(f.field(key, (int, float, list)), dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"Box {key!r} must hold numbers") from None
+        try:
+            bounds.append(np.broadcast_to(b, tuple(shape)))
+        except ValueError:
+            raise ValueError(f"Box {key!r} of shape {b.shape} does not fit the shape {tuple(shape.tolist())}") from None
+    return spaces.Box(low=bounds[0].astype(dt), high=bounds[1].astype(dt), shape=tuple(int(x) for x in shape), dtype=dt)
+
+
 def _parse_space(text: "str | dict", depth: int = 0):
     """A Gymnasium space from Minari's space JSON (``minari.serialization``), parsed without Minari and checked field by field.
 
@@ -235,68 +291,27 @@ def _parse_space(text: "str | dict", depth: int = 0):
         raise ValueError(f"spaces nested deeper than {MAX_SPACE_DEPTH}")
     if not isinstance(d, dict) or not isinstance(d.get("type"), str):
         raise ValueError("a space must be a JSON object with a 'type'")
-    kind = d["type"]
-
-    def field(key: str, types: tuple, default: Any = ...) -> Any:
-        if key not in d:
-            if default is ...:
-                raise ValueError(f"a {kind} space needs {key!r}")
-            return default
-        v = d[key]
-        if not isinstance(v, types) or isinstance(v, bool) and bool not in types:
-            raise ValueError(f"{kind} {key!r} must be {' or '.join(t.__name__ for t in types)}, got {type(v).__name__}")
-        return v
-
-    def dtype(default: str) -> np.dtype:
-        text = field("dtype", (str,), default)
-        try:
-            dt = np.dtype(text)
-        except TypeError:
-            raise ValueError(f"{kind} dtype {text!r} is not a numpy dtype") from None
-        if dt.kind not in "biuf":
-            raise ValueError(f"{kind} dtype {text!r} is not numeric")
-        return dt
-
-    def ints(key: str, default: Any = ...) -> np.ndarray:
-        v = np.asarray(field(key, (int, list), default))
-        if v.dtype == object or (v.size and not np.issubdtype(v.dtype, np.integer)):
-            raise ValueError(f"{kind} {key!r} must hold integers")
-        return v.astype(np.int64)
-
+    f = _SpaceFields(d)
+    kind = f.kind
     if kind == "Box":
-        dt = dtype("float32")
-        shape = ints("shape")
-        if shape.ndim != 1 or (shape < 0).any():
-            raise ValueError(f"Box 'shape' must be a list of integers >= 0, got {shape.tolist()}")
-        bounds = []
-        for key in ("low", "high"):
-            try:
-                b = np.asarray(field(key, (int, float, list)), dtype=np.float64)
-            except (TypeError, ValueError):
-                raise ValueError(f"Box {key!r} must hold numbers") from None
-            try:
-                bounds.append(np.broadcast_to(b, tuple(shape)))
-            except ValueError:
-                raise ValueError(f"Box {key!r} of shape {b.shape} does not fit the shape {tuple(shape.tolist())}") from None
-        return spaces.Box(low=bounds[0].astype(dt), high=bounds[1].astype(dt), shape=tuple(int(x) for x in shape), dtype=dt)
+        return _parse_box(f)
     if kind == "Discrete":
-        dtype("int64")
-        return spaces.Discrete(n=int(field("n", (int,))), start=int(field("start", (int,), 0)))
+        f.dtype("int64")
+        return spaces.Discrete(n=int(f.field("n", (int,))), start=int(f.field("start", (int,), 0)))
     if kind == "MultiDiscrete":
-        dt = dtype("int64")
-        nvec = ints("nvec")
-        return spaces.MultiDiscrete(nvec, dtype=dt, start=ints("start", [0] * nvec.size).reshape(nvec.shape) if "start" in d else None)
+        dt = f.dtype("int64")
+        nvec = f.ints("nvec")
+        return spaces.MultiDiscrete(nvec, dtype=dt, start=f.ints("start", [0] * nvec.size).reshape(nvec.shape) if "start" in f else None)
     if kind == "MultiBinary":
-        n = ints("n")
+        n = f.ints("n")
         return spaces.MultiBinary(int(n) if n.ndim == 0 else [int(x) for x in n])
     if kind == "Dict":
-        sub = field("subspaces", (dict,))
-        return spaces.Dict({str(k): _parse_space(v, depth + 1) for k, v in sub.items()})
+        return spaces.Dict({str(k): _parse_space(v, depth + 1) for k, v in f.field("subspaces", (dict,)).items()})
     if kind == "Tuple":
-        return spaces.Tuple([_parse_space(v, depth + 1) for v in field("subspaces", (list,))])
+        return spaces.Tuple([_parse_space(v, depth + 1) for v in f.field("subspaces", (list,))])
     if kind == "Text":
-        return spaces.Text(max_length=int(field("max_length", (int,))), min_length=int(field("min_length", (int,), 1)),
-                           charset=field("charset", (str,)))
+        return spaces.Text(max_length=int(f.field("max_length", (int,))), min_length=int(f.field("min_length", (int,), 1)),
+                           charset=f.field("charset", (str,)))
     raise ValueError(f"unknown space type {kind!r} (pico_gym reads Box, Discrete, MultiDiscrete, MultiBinary, Dict, Tuple, Text)")
 
 

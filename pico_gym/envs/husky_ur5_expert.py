@@ -149,10 +149,8 @@ class HuskyUR5Expert(ScriptedExpert):
         o = obs["observation"]
         q = o[L["arm_qpos"]]
         opening = float(o[L["gripper_opening"]][0])
-        opening_vel = float(o[L["gripper_opening_vel"]][0])
         cube = o[L["cube_pos"]]
         rel = o[L["cube_rel_pos"]]
-        goal = obs["desired_goal"]
         grip, rot, jac = self._kinematics(q)
 
         grip_yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
@@ -162,8 +160,12 @@ class HuskyUR5Expert(ScriptedExpert):
 
         grasp_point = cube + np.array([0.0, 0.0, self.grasp_height])
         xy_err = float(np.linalg.norm(grasp_point[:2] - grip[:2]))
+        self._update_phase(opening, float(o[L["gripper_opening_vel"]][0]), cube, rel, grip, grasp_point, xy_err)
+        gripper, waypoint, speed = self._phase_target(opening, cube, rel, grip, grip_yaw, grasp_point, xy_err, obs["desired_goal"])
+        return np.append(self._arm_command(o, grip, rot, jac, grip_yaw, waypoint, speed), gripper), self.phase
 
-        # ---- phase transitions (from observed conditions) ----
+    def _update_phase(self, opening: float, opening_vel: float, cube, rel, grip, grasp_point, xy_err: float) -> None:
+        """Phase transitions, from observed conditions only."""
         around_cube = np.linalg.norm(rel) < 0.02 and self.cube_width - 0.015 <= opening < self.cube_width + 0.01
         if self.phase == REACH:
             if self.descending and xy_err < 0.01 and abs(grasp_point[2] - grip[2]) < 0.008:
@@ -183,30 +185,30 @@ class HuskyUR5Expert(ScriptedExpert):
             if opening < self.cube_width - 0.015 or np.linalg.norm(rel) > 0.035:
                 self._back_to_reach()  # the cube slipped out
 
-        # ---- waypoint, speed and gripper command of the phase ----
-        if self.phase == REACH:
-            gripper = -1.0
-            yaw_ok = abs(np.angle(np.exp(1j * (grip_yaw - self.yaw_target)))) < 0.05
-            if self.descending and (xy_err > 0.02 or opening < self.cube_width + 0.005):
-                self.descending = False  # hover where we are (clear of the cube) and re-align
-                self.hover_z = max(grip[2], cube[2] + self.hover_clearance)
-            elif not self.descending and xy_err < 0.01 and yaw_ok and opening > self.cube_width + 0.015:
-                self.descending = True
-            if self.descending:
-                waypoint, speed = grasp_point, self.descend_speed
-            else:
-                hover_z = self.hover_z if self.hover_z is not None else grasp_point[2] + self.pregrasp_height
-                waypoint = np.array([grasp_point[0], grasp_point[1], hover_z])
-                if grip[2] < cube[2] + 0.045 and xy_err > 0.02:
-                    # the pads are beside the cube: rise straight up first
-                    waypoint = np.array([grip[0], grip[1], cube[2] + self.hover_clearance + 0.01])
-                speed = self.reach_speed
-        elif self.phase == GRASP:
-            gripper, waypoint, speed = 1.0, grasp_point, self.descend_speed
-        else:
-            gripper, waypoint, speed = 1.0, goal - rel, self.lift_speed
+    def _phase_target(self, opening: float, cube, rel, grip, grip_yaw: float, grasp_point, xy_err: float, goal):
+        """``(gripper command, waypoint of the grasp site, speed)`` of the current phase."""
+        if self.phase == GRASP:
+            return 1.0, grasp_point, self.descend_speed
+        if self.phase != REACH:  # LIFT
+            return 1.0, goal - rel, self.lift_speed
+        yaw_ok = abs(np.angle(np.exp(1j * (grip_yaw - self.yaw_target)))) < 0.05
+        if self.descending and (xy_err > 0.02 or opening < self.cube_width + 0.005):
+            self.descending = False  # hover where we are (clear of the cube) and re-align
+            self.hover_z = max(grip[2], cube[2] + self.hover_clearance)
+        elif not self.descending and xy_err < 0.01 and yaw_ok and opening > self.cube_width + 0.015:
+            self.descending = True
+        if self.descending:
+            return -1.0, grasp_point, self.descend_speed
+        hover_z = self.hover_z if self.hover_z is not None else grasp_point[2] + self.pregrasp_height
+        waypoint = np.array([grasp_point[0], grasp_point[1], hover_z])
+        if grip[2] < cube[2] + 0.045 and xy_err > 0.02:
+            # the pads are beside the cube: rise straight up first
+            waypoint = np.array([grip[0], grip[1], cube[2] + self.hover_clearance + 0.01])
+        return -1.0, waypoint, self.reach_speed
 
-        # ---- Cartesian velocity: saturated proportional law on the observed pose (no internal reference) ----
+    def _arm_command(self, o, grip, rot, jac, grip_yaw: float, waypoint, speed: float) -> np.ndarray:
+        """The arm's action toward ``waypoint`` at most at ``speed``: a Cartesian velocity (saturated proportional law on the
+        observed pose, no internal reference), to joint velocities (damped least squares), to the servo targets' step."""
         v = _clip_norm(self.position_gain * (waypoint - grip), speed)
         r_des = _rot_z(self.yaw_target) @ _R_DOWN
         rot_err = _rotation_error(rot, r_des)
@@ -217,17 +219,17 @@ class HuskyUR5Expert(ScriptedExpert):
         w = _clip_norm(self.rotation_gain * rot_err, self.max_rotation_speed)
         jjt_inv = np.linalg.inv(jac @ jac.T + self.damping**2 * np.eye(6))
         qdot = jac.T @ jjt_inv @ np.concatenate((v, w))
-
-        # ---- joint-space target: the servo lead for qdot, one step ahead (deadbeat on the servo error) ----
+        # joint-space target: the servo lead for qdot, one step ahead (deadbeat on the servo error).
         # target - q should be (servo lag + dt) * qdot; the command moves the observed target there in one step:
         # arm = ((lag + dt) qdot - (arm_qpos_target - arm_qpos)) / (dt max_joint_speed)
+        L = self.layout
         servo_error = o[L["arm_servo_error"]]  # arm_qpos_target - arm_qpos
         qdot = qdot + self.velocity_gain * (qdot - o[L["arm_qvel"]])  # velocity feedback: rejects held disturbances
         arm = ((self._servo_lag + self.dt) * qdot - servo_error) / (self.dt * self.env.max_joint_speed)
         peak = np.abs(arm).max()
         if peak > 1.0:
             arm /= peak  # keep the direction, respect the speed limit
-        return np.append(arm, gripper), self.phase
+        return arm
 
     def _back_to_reach(self) -> None:
         self.phase = REACH
