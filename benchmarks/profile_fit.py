@@ -36,7 +36,7 @@ from pico_gym.datasets.collect import collect
 from trainers.core import alignment
 from trainers.core.registry import METHODS
 from trainers.methods import ctc, library, taco
-from trainers.core import sequence_fit
+from trainers.core import fit as sequence_fit
 
 HUSKY, DIAL = "pico_gym/HuskyUR5ReachGraspLift-v0", "pico_gym/JacoDial-v0"
 #: trainers.core.loop.PHASES (spelled out: benchmarks/old_vs_new.py runs this script on older code, whose epochs record only epoch_s)

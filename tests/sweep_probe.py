@@ -16,8 +16,8 @@ import sys
 import time
 from pathlib import Path
 
-from trainers.experiments import catalog, jobs
-from trainers.experiments.jobs import Job
+from trainers.experiments import catalog, store as jobs
+from trainers.experiments.store import Job
 
 #: the probe folder and the number of jobs (set by :func:`register`)
 SETTINGS = {"folder": None, "n": 2}

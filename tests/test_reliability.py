@@ -183,7 +183,7 @@ def _forbid_work(monkeypatch) -> None:
     """Collecting, training, evaluating and rolling out fail the test: a bad input must be refused before them."""
     import trainers.core.evaluation
     import trainers.core.closed_loop
-    import trainers.core.sequence_fit
+    import trainers.core.fit
     import trainers.dagger
     import trainers.methods.library
 
@@ -192,7 +192,7 @@ def _forbid_work(monkeypatch) -> None:
 
     for module, name in (
         (datasets, "collect"),
-        (trainers.core.sequence_fit, "train_loop"),
+        (trainers.core.fit, "train_loop"),
         (trainers.methods.library, "train_loop"),
         (trainers.core.evaluation, "evaluate"),
         (trainers.core.closed_loop, "evaluate_closed_loop"),

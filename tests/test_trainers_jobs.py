@@ -15,8 +15,8 @@ import torch
 
 from pico_gym import datasets
 from trainers.cli import main as cli_main
-from trainers.experiments import jobs as jobs_mod
-from trainers.experiments.jobs import Job, job_result, run_job
+from trainers.experiments import store as jobs_mod
+from trainers.experiments.store import Job, job_result, run_job
 from trainers.experiments.runner import run_experiments
 from trainers.experiments.catalog.closed_loop import POLICY_NAMES, RECOVERY_DEMOS, _recovery_label
 from trainers.synthetic import two_primitive_dataset
@@ -139,7 +139,7 @@ def test_sigterm_to_a_sweep_ends_its_worker_processes(tmp_path):
     datasets.save(two_primitive_dataset(10), data)
     script = (
         "import sys\n"
-        "from trainers.experiments.jobs import Job\n"
+        "from trainers.experiments.store import Job\n"
         "from trainers.experiments.runner import LocalBackend\n"
         "be = LocalBackend(sys.argv[2], 2)\n"
         "try:\n"

@@ -1,6 +1,6 @@
 """``pico-train experiment NAME``: run an experiment's jobs (resumable, in parallel) and write its tables and figures.
 
-Every run is an independent job (:mod:`trainers.experiments.jobs`) stored by
+Every run is an independent job (:mod:`trainers.experiments.store`) stored by
 content under ``OUT/runs/``; the runner collects the datasets it needs, runs
 the jobs that have not completed, wave by wave (libraries, then fits, then
 rollouts), in a local process pool (``--jobs N``) or as Ray tasks
@@ -45,8 +45,8 @@ from pico_gym import datasets
 from pico_gym.files import atomic_write, sha256_file
 from pico_gym.progress import progress_bar
 from trainers.core.devices import resolve_device
-from trainers.experiments import jobs as jobs_module
-from trainers.experiments.jobs import Job, job_result, machine, result_problem, run_job
+from trainers.experiments import store as store_module
+from trainers.experiments.store import Job, job_result, machine, result_problem, run_job
 from trainers.experiments.catalog import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table, options_tag, split_data_key
 from trainers.experiments.catalog.base import SHORT_NAMES
 
@@ -94,10 +94,10 @@ def _die_with(sweep: int) -> None:
 
     Linux: the kernel sends SIGKILL at the parent's death (``prctl(PR_SET_PDEATHSIG)``); elsewhere a daemon
     thread checks once a second that the parent is still there. Either way the worker's job lock is freed
-    with it, and the lock names the sweep (:data:`~trainers.experiments.jobs.SWEEP_PID`), so a rerun started at once
+    with it, and the lock names the sweep (:data:`~trainers.experiments.store.SWEEP_PID`), so a rerun started at once
     waits the moment it takes instead of failing the job.
     """
-    jobs_module.SWEEP_PID = sweep
+    store_module.SWEEP_PID = sweep
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the sweep ends its workers itself
     if sys.platform.startswith("linux"):
         import ctypes
@@ -244,7 +244,7 @@ def recorded_results(out: Path) -> dict[str, dict[str, Any]]:
 
     A job id hashes the run's settings and the ids of its inputs (datasets by sha256), so a recorded result stands
     for exactly the run the sweep would do. A malformed file, or a row whose result is not a complete record of its
-    job (:func:`~trainers.experiments.jobs.result_problem`, e.g. a metric that is not a number), is an error naming
+    job (:func:`~trainers.experiments.store.result_problem`, e.g. a metric that is not a number), is an error naming
     the file and the row, not an empty record.
     """
     record: dict[str, dict[str, Any]] = {}

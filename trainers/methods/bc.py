@@ -18,7 +18,7 @@ from trainers.core.data import Normalizer, fit_state_normalizer
 from trainers.core.config import TrainConfig
 from trainers.core.loop import masked_mse, seeded_setup
 from trainers.core.nets import RecurrentEncoder, mlp
-from trainers.core.sequence_fit import fit_sequence_model
+from trainers.core.fit import fit_sequence_model
 
 __all__ = ["BCConfig", "BCOutput", "GRUBCModel", "fit_bc"]
 

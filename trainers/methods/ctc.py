@@ -36,7 +36,7 @@ from trainers.core.evaluation import predict_sequences
 from trainers.core.config import TrainConfig
 from trainers.core.loop import seeded_setup
 from trainers.core.nets import RecurrentEncoder, StackedMLP, mlp
-from trainers.core.sequence_fit import fit_sequence_model
+from trainers.core.fit import fit_sequence_model
 from trainers.methods.library import train_primitives
 
 __all__ = ["CTCConfig", "CTCModel", "CTCOutput", "ctc_log_likelihood", "ctc_loss", "fit_ctc"]

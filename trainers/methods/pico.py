@@ -39,7 +39,7 @@ from trainers.core.evaluation import predict_sequences
 from trainers.core.config import TrainConfig
 from trainers.core.loop import masked_mse, seed_everything
 from trainers.core.nets import RecurrentEncoder, SlotRecurrentEncoder, StackedMLP
-from trainers.core.sequence_fit import fit_sequence_model
+from trainers.core.fit import fit_sequence_model
 from trainers.methods.library import PretrainConfig, check_library_fits, fresh_names, load_library, train_primitives
 
 __all__ = ["PicoConfig", "PicoModel", "PicoOutput", "blend_actions", "build_pico", "fit_inverse_dynamics", "fit_pico", "mixture_mse", "mixture_nll", "pico_loss", "refit_gap_primitives"]
@@ -248,7 +248,7 @@ class PicoModel(nn.Module):
         """What depends only on the states and never changes in training, per episode: ``{"library_actions": [(T_i, K_lib, A)]}``.
 
         A frozen library's actions; nothing (``{}``) when the library trains or is empty. Training hands them back
-        through :attr:`~trainers.core.data.Batch.cached` (:func:`~trainers.core.sequence_fit.fit_sequence_model`), so the
+        through :attr:`~trainers.core.data.Batch.cached` (:func:`~trainers.core.fit.fit_sequence_model`), so the
         library runs once per split instead of on every step of every epoch; the numbers equal the live ones to float rounding.
         """
         if self.library.num == 0 or any(p.requires_grad for p in self.library.parameters()):

@@ -37,7 +37,7 @@ from trainers.core.data import Normalizer, fit_state_normalizer, require_labels
 from trainers.core.config import TrainConfig
 from trainers.core.loop import seeded_setup
 from trainers.core.nets import RecurrentEncoder, StackedMLP
-from trainers.core.sequence_fit import fit_sequence_model
+from trainers.core.fit import fit_sequence_model
 
 __all__ = ["TacoConfig", "TacoModel", "TacoOutput", "fit_taco", "gather_positions", "taco_log_likelihood", "taco_loss"]
 

@@ -1,7 +1,7 @@
 """What every experiment is made of: the profiles, the datasets, the :class:`Context` that makes jobs, tables, statistics.
 
 An :class:`Experiment` turns a :class:`Context` (the profile: datasets, seeds,
-episodes, scale) into :class:`~trainers.experiments.jobs.Job` s and the finished
+episodes, scale) into :class:`~trainers.experiments.store.Job` s and the finished
 results into a :class:`Table` and figures. Jobs that two experiments share (the
 Husky frozen-library PICO of Table I is Figure 4's full library and Figure 5's
 model) have the same id and run once.
@@ -19,7 +19,7 @@ from pico_gym.envs.base import disturbance_setting
 from trainers.core.options import flat_fields
 from trainers.core.registry import get_method
 from trainers.discovery import DiscoverConfig
-from trainers.experiments.jobs import ENV_SEED_BASE, Job
+from trainers.experiments.store import ENV_SEED_BASE, Job
 from trainers.experiments.presets import get_preset
 from trainers.methods.library import PretrainConfig
 

@@ -7,7 +7,7 @@ from pico_gym import env_class
 from trainers.experiments import figures
 from trainers.experiments.catalog.base import Context, DIAL, Experiment, HUSKY, Table, data_key, per_seed_text, seed_runs, short_name, stat_text
 from trainers.experiments.catalog.taco_tuning import TACO_TUNED_STD, taco_job
-from trainers.experiments.jobs import ENV_SEED_BASE, Job
+from trainers.experiments.store import ENV_SEED_BASE, Job
 
 CLOSED_LOOP_PRESETS = {HUSKY: "husky-closed-loop", DIAL: "dial-closed-loop"}
 

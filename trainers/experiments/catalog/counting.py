@@ -7,7 +7,7 @@ from trainers.discovery import DiscoverConfig
 from trainers.experiments import figures
 from trainers.experiments.catalog.base import Context, DIAL, Experiment, HUSKY, Table, seed_runs, stat_text, test_metric
 from trainers.experiments.catalog.husky_discovery import HUSKY_PRIMITIVES
-from trainers.experiments.jobs import Job
+from trainers.experiments.store import Job
 
 #: (case, missing primitives, start from the pretrained library?) -> the true number of new primitives
 HUSKY_COUNT_CASES = (("nothing missing", (), True), ("reach missing", ("reach",), True), ("grasp missing", ("grasp",), True),

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from trainers.experiments import figures
 from trainers.experiments.catalog.base import Context, Experiment, HUSKY, Table, stat_text, test_metric
-from trainers.experiments.jobs import Job
+from trainers.experiments.store import Job
 
 #: the demo's runs train for fewer epochs than the tables' (PICO's preset: 40, the baselines' per-env defaults: 30), to fit in a few minutes
 DEMO_PICO_EPOCHS = {"epochs": 20}

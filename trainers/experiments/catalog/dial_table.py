@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 from trainers.experiments.catalog.base import BASELINES, Context, DIAL, Experiment, TABLE_COLUMNS, Table, display_name, method_row, seed_runs
-from trainers.experiments.jobs import Job
+from trainers.experiments.store import Job
 
 DIAL_PAPER = {"taco-mlp": ("47%", "0.55"), "taco-rnn": ("NaN", "NaN"), "ctc-mlp": ("31%", "0.57"), "ctc-rnn": ("29%", "0.58")}
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from trainers.experiments import figures
 from trainers.experiments.catalog.base import Context, Experiment, HUSKY, TABLE_COLUMNS, Table, method_row, seed_runs, stat_text, test_metric
-from trainers.experiments.jobs import Job
+from trainers.experiments.store import Job
 
 def _discovery_preset(primitive: str) -> str:
     return "husky-gap-long" if primitive == "lift" else "husky-gap"

@@ -6,7 +6,7 @@ from pathlib import Path
 from trainers.experiments import figures
 from trainers.experiments.catalog.base import BASELINES, Context, Experiment, HUSKY, TABLE_COLUMNS, Table, display_name, method_row, seed_runs
 from trainers.experiments.catalog.taco_tuning import TACO_STDS, TACO_TUNED_STD, taco_job
-from trainers.experiments.jobs import Job
+from trainers.experiments.store import Job
 
 HUSKY_PAPER = {"pico": ("96%", "0.053"), "taco-mlp": ("74%", "3.59"), "taco-rnn": ("73%", "3.75"), "ctc-mlp": ("25%", "4.20"), "ctc-rnn": ("33%", "2.68")}
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from trainers.experiments import figures
 from trainers.experiments.catalog.base import Context, Experiment, HUSKY, Table
-from trainers.experiments.jobs import Job
+from trainers.experiments.store import Job
 
 def _latent_jobs(c: Context) -> dict[str, Job]:
     s = c.profile.seeds[0]

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 from trainers.core.registry import get_method
 from trainers.experiments.catalog.base import Context, Experiment, HUSKY, Table, display_name, per_seed_text, seed_runs, stat_text, test_metric
-from trainers.experiments.jobs import Job
+from trainers.experiments.store import Job
 
 #: the TACO variants ``taco-tuning`` tunes (Table I's two TACO rows)
 TACO_METHODS = ("taco-mlp", "taco-rnn")

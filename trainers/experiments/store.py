@@ -1,4 +1,4 @@
-"""One run of a sweep: a :class:`Job`, its content-addressed folder in the store, and :func:`run_job`.
+"""The content-addressed store of a sweep's runs: a :class:`Job`, its folder in the store, and :func:`run_job`.
 
 A job is a kind and JSON parameters (the dataset by path and content hash, the
 seed, the config overrides, the jobs it reads from). Its id is a readable label
