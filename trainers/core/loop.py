@@ -332,6 +332,16 @@ def _train_epoch(batches: Iterable[Any], batch_loss, opt, params, cfg: TrainConf
     return total, count
 
 
+def _save_epoch(run: "Run", trained: TrainedModel, record: dict[str, Any], improved: bool, opt, best_val: float, bad_epochs: int) -> None:
+    """The epoch's line in metrics.jsonl, best.pt when it improved, and last.pt with what a resume needs."""
+    run.start()
+    run.log(record)
+    if improved:
+        trained.save(run.best)
+    trained.save(run.last, train_state={"optimizer": opt.state_dict() if opt is not None else {}, "epoch": record["epoch"],
+                                        "best_val": best_val, "bad_epochs": bad_epochs})
+
+
 def _show(bar, record: dict[str, Any], val: dict[str, float], monitor: str) -> None:
     if bar is not None:
         post = {"train": f"{record['train_loss']:.4g}", "val": f"{val[monitor]:.4g}"}
@@ -407,12 +417,7 @@ def train_loop(
             else:
                 bad_epochs += 1
             if run is not None:
-                run.start()
-                run.log(record)
-                if improved:
-                    trained.save(run.best)
-                trained.save(run.last, train_state={"optimizer": opt.state_dict() if opt is not None else {}, "epoch": epoch + 1,
-                                                    "best_val": best_val, "bad_epochs": bad_epochs})
+                _save_epoch(run, trained, record, improved, opt, best_val, bad_epochs)
                 saved = f"{run.path} keeps epoch {epoch + 1}'s checkpoints"
             _show(bar, record, val, monitor)
     finally:
