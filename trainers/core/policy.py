@@ -38,7 +38,8 @@ class TrainedPolicy:
         mode: one of the model's ``policy_modes``; for PICO ``"blend"`` (the paper's
             ``sum_k lambda_k pi_k(s)``) or ``"argmax"`` (execute only the most likely primitive's action);
             default: the model's default for the env (PICO on the dial: argmax).
-        action_low, action_high: clip bounds (default ``[-1, 1]``, the pico_gym action space).
+        action_low: lower clip bound of the action (default -1, the pico_gym action space).
+        action_high: upper clip bound of the action (default 1).
         device: where the model runs (``cpu``, default: one step of a few envs is far too small for a GPU to pay;
             ``auto``, ``cuda`` or ``cuda:N`` as for training). Observations, state and actions stay numpy on the CPU.
     """
