@@ -281,3 +281,15 @@ def test_ray_backend_gives_the_same_runs_as_the_local_pool(quick, tmp_path):
 # ---------------------------------------------------------------- SIGTERM
 
 
+
+
+def test_the_demo_report_says_why_a_row_looks_broken():
+    """CTC's collapse and TACO's weak closed loop get a few words and a pointer; healthy rows get none."""
+    from trainers.experiments.catalog.demo import _why_notes
+
+    broken = {"ctc-mlp/s0": {"test": {"label_accuracy": 0.041}}, "taco-mlp rollout/s0": {"success_rate": 0.3}}
+    notes = _why_notes(broken, 0)
+    assert len(notes) == 2 and "CTC (MLP) 4.1%: the degenerate alignment" in notes[0] and "TACO (MLP) closed loop 30%" in notes[1]
+    assert all("docs/results.md" in n for n in notes)
+    healthy = {"ctc-mlp/s0": {"test": {"label_accuracy": 0.65}}, "taco-mlp rollout/s0": {"success_rate": 0.9}}
+    assert _why_notes(healthy, 0) == [] and _why_notes({}, 0) == []

@@ -20,6 +20,26 @@ def _demo_jobs(c: Context) -> dict[str, Job]:
             f"pico rollout/s{s}": c.rollout(pico, s), f"taco-mlp rollout/s{s}": c.rollout(taco, s)}
 
 
+#: below these, a row looks broken; the report says why it is expected
+CTC_COLLAPSE_ACCURACY = 0.10
+TACO_WEAK_SUCCESS = 0.5
+
+
+def _why_notes(results, s: int) -> list[str]:
+    """A few words for each row that looks broken but is expected, with where docs/results.md explains it."""
+    notes = []
+    ctc = test_metric(results.get(f"ctc-mlp/s{s}"), "label_accuracy")
+    if ctc is not None and ctc < CTC_COLLAPSE_ACCURACY:
+        notes.append(f"CTC (MLP) {100 * ctc:.1f}%: the degenerate alignment its objective allows (reach on the first step, lift on the "
+                     "last, grasp on the rest; other seeds reach 32-69%): docs/results.md, \"Baselines: TACO and CTC\".")
+    roll = results.get(f"taco-mlp rollout/s{s}")
+    if roll is not None and roll["success_rate"] < TACO_WEAK_SUCCESS:
+        notes.append(f"TACO (MLP) closed loop {100 * roll['success_rate']:.0f}%: its stop heads learn a per-step hazard spread thin "
+                     "around the switches, so the policy leaves a sub-policy too early or too late: "
+                     "docs/results.md, \"Baselines: TACO and CTC\".")
+    return notes
+
+
 def _demo_report(c: Context, results, out: Path):
     s = c.profile.seeds[0]
     rows = []
@@ -30,7 +50,8 @@ def _demo_report(c: Context, results, out: Path):
                      "closed-loop success": "- (not a policy)" if key == "ctc-mlp" else stat_text([None if roll is None else roll["success_rate"]], True)})
     table = Table(f"Husky, {c.data[HUSKY].demos} demos, seed {s}: test-split labels and actions, then {c.profile.rollouts} closed-loop episodes",
                   ["method", "paper label accuracy", "label accuracy", "action MSE", "closed-loop success"], rows,
-                  ["A small, fast version of `pico-train experiment husky-table` and `closed-loop` (docs/results.md has the full runs)."])
+                  ["A small, fast version of `pico-train experiment husky-table` and `closed-loop` (docs/results.md has the full runs).",
+                   *_why_notes(results, s)])
     traces = {name: results.get(f"{key}/s{s}") for name, key in (("PICO", "pico"), ("TACO (MLP)", "taco-mlp"), ("CTC (MLP)", "ctc-mlp"))}
     return [table], [f for f in [figures.label_traces(traces, out / "label_traces.png", f"Husky test demo, seed {s}: predicted vs ground truth")] if f]
 
