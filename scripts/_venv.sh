@@ -10,7 +10,7 @@ fi
 stamp="$VENV/.pico_gym_installed"
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ constraints.txt -nt "$stamp" ]; then
   "$VENV/bin/python" -m pip install --quiet --upgrade pip
-  "$VENV/bin/python" -m pip install --quiet -c constraints.txt -e ".[train,experiments,video,minari,docs,test]"
+  "$VENV/bin/python" -m pip install --quiet -c constraints.txt -e ".[train,experiments,video,tensorboard,minari,docs,test]"
   touch "$stamp"
 fi
 export MUJOCO_GL="${MUJOCO_GL:-egl}"

@@ -739,6 +739,34 @@ def _demo_parser(c: argparse.ArgumentParser) -> None:
     c.set_defaults(func=cmd_demo)
 
 
+def _plot_parser(c: argparse.ArgumentParser) -> None:
+    c.add_argument("runs", nargs="+", help="run folders (each with its metrics.jsonl)")
+    c.add_argument("--out", required=True, help="the figure (.png)")
+    c.add_argument("--metrics", nargs="+", default=None, help="the curves to draw (default: train_loss and every val_* figure; the timings *_s not)")
+    c.set_defaults(func=cmd_plot)
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from pico_gym.files import check_output_path
+    from trainers.experiments.figures import learning_curves
+
+    out = check_output_path(args.out, (".png",), overwrite=True, what="figure", option="--out")
+    runs = {}
+    for folder in args.runs:
+        metrics = Path(folder) / "metrics.jsonl"
+        if not metrics.is_file():
+            raise FileNotFoundError(f"{folder}: no metrics.jsonl (a run folder of pico-train fit or pretrain)")
+        runs[Path(folder).name] = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
+    known = {k for recs in runs.values() for r in recs for k in r}
+    unknown = sorted(set(args.metrics or ()) - known)
+    if unknown:
+        raise ValueError(f"--metrics: {unknown} are in no run's metrics.jsonl; they hold {sorted(known)}")
+    if learning_curves(runs, out, args.metrics) is None:
+        raise ValueError(f"the runs {args.runs} have no epochs recorded yet")
+    print(f"wrote {out} ({len(runs)} run(s))")
+    return 0
+
+
 def _experiment_parser(c: argparse.ArgumentParser) -> None:
     from trainers.experiments import runner
 
@@ -763,6 +791,7 @@ COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "dagger": ("DAgger: the policy acts, the expert labels its states; aggregate them as training data", _dagger_parser),
     "dagger-rounds": ("DAgger rounds (collect, aggregate, retrain, evaluate) until closed-loop success stops rising", _dagger_rounds_parser),
     "demo": ("the README's main job: PICO, TACO and CTC side by side on a small Husky dataset, then closed loop", _demo_parser),
+    "plot": ("the learning curves of one or more runs (their metrics.jsonl) to a PNG", _plot_parser),
     "experiment": ("the paper's tables and figures (and ours beyond it) from one command: results/<name>/", _experiment_parser),
 }
 _PLAIN_FORMAT = ("discover", "library", "dagger-rounds", "experiment")  # their descriptions are paragraphs

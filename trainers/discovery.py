@@ -188,7 +188,7 @@ def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, p
 
 
 #: settings that do not change what a search finds (left out of its default run name)
-_NAME_FREE = ("progress", "threads", "run_dir", "name", "resume", "data", "minari_root")
+_NAME_FREE = ("progress", "threads", "run_dir", "name", "resume", "data", "minari_root", "tensorboard")
 
 
 def default_run_name(cfg: DiscoverConfig, dataset_sha256: str | None) -> str:

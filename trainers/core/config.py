@@ -65,12 +65,14 @@ class TrainConfig:
     """training device: auto (a CUDA GPU if torch sees one, else the CPU), cpu, cuda or cuda:N"""
     eval_batch_size: int = 32
     """episodes per batch when evaluating whole test episodes"""
+    tensorboard: str | None = None
+    """also write the training curves to this TensorBoard log folder, one sub-folder per run (extra tensorboard)"""
 
     #: ``--help`` groups (:func:`trainers.core.config.option_groups`; a method's config puts its own first)
     option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
         "data": ("data", "minari_root", "features", "split_seed", "val_fraction", "max_train_noise"),
         "optimization": ("epochs", "batch_size", "lr", "weight_decay", "grad_clip", "window", "patience"),
-        "run": ("seed", "run_dir", "name", "exp_name", "resume", "progress", "threads", "device", "eval_batch_size"),
+        "run": ("seed", "run_dir", "name", "exp_name", "resume", "progress", "threads", "device", "eval_batch_size", "tensorboard"),
     }
 
     def __post_init__(self):

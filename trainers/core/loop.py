@@ -62,7 +62,7 @@ __all__ = ["PHASES", "RESUME_MAY_CHANGE", "Run", "filter_by_noise", "holding", "
 PHASES = ("batch_s", "loss_s", "backward_s", "step_s", "val_s")
 
 #: config keys a resumed run may change (``epochs`` only upwards, ``data`` only to a file of the same content)
-RESUME_MAY_CHANGE = ("resume", "progress", "threads", "device", "run_dir", "data", "minari_root", "epochs")
+RESUME_MAY_CHANGE = ("resume", "progress", "threads", "device", "tensorboard", "run_dir", "data", "minari_root", "epochs")
 
 
 def seed_everything(seed: int, threads: int = 1) -> None:
@@ -180,6 +180,9 @@ class Run:
 
     def close(self) -> None:
         """Release the folder's lock (the folder and its files stay; folders made only for the lock go if nothing was written)."""
+        if getattr(self, "_tb", None) is not None:
+            self._tb.close()
+            self._tb = None
         self._lock.release()
         if not self.started:
             for folder in self._made:  # deepest first
@@ -246,9 +249,17 @@ class Run:
             atomic_write(metrics, lambda fh: fh.write("".join(ln + "\n" for ln in lines).encode()))
 
     def log(self, record: dict[str, Any]) -> None:
+        """Append the epoch's record to metrics.jsonl (and, with ``--tensorboard DIR``, its numbers to TensorBoard)."""
         self.start()
         with open(self.path / "metrics.jsonl", "a") as fh:
             fh.write(json.dumps(record, sort_keys=True) + "\n")
+        if getattr(self.config, "tensorboard", None):
+            self._tensorboard_writer().add_scalars_of(record)
+
+    def _tensorboard_writer(self) -> "_Curves":
+        if getattr(self, "_tb", None) is None:
+            self._tb = _Curves(Path(self.config.tensorboard) / self.name)
+        return self._tb
 
     def write_json(self, filename: str, data: Any) -> Path:
         self.start()
@@ -261,6 +272,26 @@ class Run:
     @property
     def best(self) -> Path:
         return self.path / "best.pt"
+
+
+class _Curves:
+    """A run's training curves in a TensorBoard log folder: every number of each metrics.jsonl record, at its epoch."""
+
+    def __init__(self, folder: Path):
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:
+            raise RuntimeError("--tensorboard needs TensorBoard: pip install 'pico_gym[tensorboard]'") from None
+        self.writer = SummaryWriter(log_dir=str(folder))
+
+    def add_scalars_of(self, record: dict[str, Any]) -> None:
+        for key, value in record.items():
+            if key != "epoch" and isinstance(value, (int, float)) and not isinstance(value, bool):
+                self.writer.add_scalar(key, value, global_step=int(record["epoch"]))
+        self.writer.flush()
+
+    def close(self) -> None:
+        self.writer.close()
 
 
 class _Laps:

@@ -176,3 +176,27 @@ def count_curves(cases: dict[str, tuple[int, list[dict[str, Any] | None]]], path
     fig.suptitle(title + " (grey: true count; circled: chosen)", fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def learning_curves(runs: dict[str, list[dict[str, Any]]], path: Path, metrics: list[str] | None = None) -> Path | None:
+    """The training curves of one or more runs (``runs``: label -> its metrics.jsonl records), one panel per metric
+    (default: the training loss and every validation figure, not the timings), one line per run, against the epoch."""
+    plt = _plt()
+    if not any(runs.values()):
+        return None
+    if metrics is None:
+        keys = dict.fromkeys(k for recs in runs.values() for r in recs for k in r if k == "train_loss" or (k.startswith("val_") and not k.endswith("_s")))
+        metrics = list(keys)
+    fig, axes = plt.subplots(1, len(metrics), figsize=(3.6 * len(metrics), 3.0), squeeze=False)
+    for ax, metric in zip(axes[0], metrics):
+        for label, recs in runs.items():
+            pts = [(r["epoch"], r[metric]) for r in recs if isinstance(r.get(metric), (int, float))]
+            if pts:
+                ax.plot(*zip(*pts), marker="o", ms=2.5, lw=1.2, label=label)
+        ax.set_title(metric, fontsize=9)
+        ax.set_xlabel("epoch")
+        if metric.endswith(("mse", "loss")) and all(v > 0 for recs in runs.values() for r in recs for v in [r.get(metric, 1)] if isinstance(v, (int, float))):
+            ax.set_yscale("log")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    return _save(fig, path)
