@@ -139,13 +139,13 @@ def config_from_dict(cls: type, data: dict[str, Any], base: Any | None = None) -
     hints = _hints(cls)
     values = config_to_dict(base) if base is not None else {}
     values.update({k: _coerce(k, hints[k], v) for k, v in data.items()})
-    parts = _parts(cls)
-    nested = {}
-    for field, part in parts.items():
+    nested, taken = {}, set()
+    for field, part in _parts(cls).items():
         own = {f.name for f in flat_fields(part)}
         part_defaults = dict(vars(cls).get("part_defaults", {}).get(field, {}))
         nested[field] = config_from_dict(part, {**part_defaults, **{k: v for k, v in values.items() if k in own}})
-    rest = {k: _coerce(k, hints[k], v) for k, v in values.items() if all(k not in {f.name for f in flat_fields(p)} for p in parts.values())}
+        taken |= own
+    rest = {k: _coerce(k, hints[k], v) for k, v in values.items() if k not in taken}
     return cls(**nested, **rest)
 
 
