@@ -18,7 +18,9 @@ nav:
       - Husky + UR5 reach, grasp, lift: envs/husky_ur5.md
       - Jaco dial pad: envs/jaco_dial.md
   - Datasets: dataset.md
-  - Trainers and methods: trainers.md
+  - Methods: methods.md
+  - Experiments: experiments.md
+  - Command line: cli.md
   - Results: results.md
   - Performance: performance.md
   - API reference:

@@ -1,7 +1,7 @@
 """Reliability: every bad input is a clear error before anything is written; no fault loses work or leaves garbage.
 
 Two tables, each row one parametrized case (so ``len(BAD_INPUTS)`` bad inputs and ``len(FAULTS)``
-faults are tested; docs/trainers.md states the figures):
+faults are tested; docs/cli.md states the figures):
 
 * :data:`BAD_INPUTS`: what is tried, the error type and a part of its message, what must be left on
   disk. A ``pico-train`` row is run twice: its command function must raise that error (type and
@@ -999,8 +999,8 @@ def test_synthetic_datasets_still_load(ctx):
 
 
 def test_tables_are_what_the_docs_state():
-    """docs/trainers.md states the figures; keep them in step with the tables."""
-    for doc in ("docs/trainers.md", "README.md"):
+    """docs/cli.md and the README state the figures; keep them in step with the tables."""
+    for doc in ("docs/cli.md", "README.md"):
         text = " ".join((REPO / doc).read_text().split())  # the README wraps the sentence
         assert f"{len(BAD_INPUTS)} bad inputs and {len(FAULTS)} faults" in text, doc
 

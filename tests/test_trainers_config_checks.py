@@ -41,14 +41,14 @@ def test_every_option_has_a_one_line_help(cls):
     missing = [f.name for f in flat_fields(cls) if not docs.get(f.name)]
     too_long = {name: f"{len(text)}: {text}" for name, text in docs.items() if len(text) > MAX_HELP}
     assert not missing, f"{cls.__name__} fields without a help: {missing}"
-    assert not too_long, f"{cls.__name__} helps over {MAX_HELP} characters (move the rest to docs/trainers.md): {too_long}"
+    assert not too_long, f"{cls.__name__} helps over {MAX_HELP} characters (move the rest to docs/methods.md): {too_long}"
 
 
 def test_every_preset_has_a_one_line_help():
     from trainers.experiments.presets import PRESETS
 
     too_long = {name: f"{len(p.help)}: {p.help}" for name, p in PRESETS.items() if len(p.help) > MAX_HELP or "\n" in p.help}
-    assert not too_long, f"preset helps over {MAX_HELP} characters (move the rest to docs/trainers.md): {too_long}"
+    assert not too_long, f"preset helps over {MAX_HELP} characters (move the rest to docs/methods.md): {too_long}"
 
 
 # ---------------------------------------------------------------- bad values

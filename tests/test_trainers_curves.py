@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from pico_gym import datasets
@@ -50,3 +51,19 @@ def test_plot_draws_the_curves_of_several_runs(data, tmp_path, capsys):
     assert "no_such_metric" in capsys.readouterr().err
     assert main(["plot", str(tmp_path), "--out", str(png)]) == 2
     assert "no metrics.jsonl" in capsys.readouterr().err
+
+
+def test_the_video_panel_shows_the_weights_the_running_primitive_and_the_expert():
+    from trainers.core import video
+
+    frame = np.zeros((120, 160, 3), np.uint8)
+    out = video.overlay(frame, ["reach", "grasp", "lift"], np.array([0.1, 0.7, 0.2]), "lift", 12, "PICO (blend)")
+    assert out.shape == (120, 160 + video.PANEL_WIDTH, 3) and np.array_equal(out[:, :160], frame)
+    panel = out[:, 160:]
+    running = np.all(panel == video._RUN, axis=-1)
+    bars = np.all(panel == video._BAR, axis=-1)
+    # the running primitive's bar (grasp, 70%) is the widest in its colour; the others are drawn in the bar colour
+    assert running.sum(1).max() > 0.6 * (video.PANEL_WIDTH - 82) and bars.any()
+    assert np.all(panel == video._EXPERT, axis=-1).any()  # the expert's marker
+    none = video.overlay(frame, ["reach"], None, None, 0, "BC")
+    assert np.all(none[:, 160:] == video._RUN, axis=-1).sum(1).max() < 20  # no bars without weights (only text)

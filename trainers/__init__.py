@@ -6,5 +6,5 @@
 * ``trainers.cli`` (``pico-train``), ``experiments``, ``demo``, ``dagger``,
   ``dart``, ``synthetic``: commands that loop over the registry.
 
-See docs/trainers.md.
+See docs/methods.md and docs/experiments.md.
 """

@@ -322,7 +322,7 @@ class _EmSearch:
     to; then ``em_rounds`` times every training step goes to its closest primitive and each gap primitive is refit to
     its steps. A missing behaviour is where the library's error is largest, so the new primitive starts on (mostly) one
     behaviour's steps and the reassignment gathers the rest of them; started from random weights inside a PICO fit, a
-    gap primitive instead averages several behaviours (docs/trainers.md).
+    gap primitive instead averages several behaviours (docs/results.md, "How many primitives are missing?").
     """
 
     def __init__(self, cfg: DiscoverConfig, pico_cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx, val_idx):

@@ -535,7 +535,7 @@ def _foreign(name: str, dataset_id: str, episodes, seeds, env_spec) -> tuple[dic
         "action_size": int(acts[0].shape[1]),
         "max_episode_steps": env_spec.max_episode_steps if env_spec is not None else None,
         "minari": {"dataset_id": dataset_id, "split_seed": split_seed, "split_fractions": fractions,
-                   "observation": "as recorded (pico_gym env)" if keep_keys else "flattened (docs/trainers.md, 'Minari datasets')"},
+                   "observation": "as recorded (pico_gym env)" if keep_keys else "flattened (docs/cli.md, 'Minari datasets')"},
     }
     seeds = [-1 if s is None else int(s) for s in seeds]
     return meta, _arrays(lengths, acts, execs, labels, rewards, success, seeds, noise, obs, final, split_indices(len(episodes), fractions, split_seed))

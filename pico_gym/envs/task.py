@@ -40,7 +40,7 @@ class FeatureSet:
     metacontroller does not see (the primitives do): traces of the
     demonstrator's own previous commands, which let a metacontroller copy the
     expert's switches one step late instead of inferring them
-    (docs/trainers.md, "Hiding command traces").
+    (docs/methods.md, "Hiding command traces").
     """
 
     name: str
