@@ -87,6 +87,14 @@ def test_end_to_end_husky(tmp_path, capsys):
     assert "success rate" in out
     ends = out.split("outcomes:")[1].splitlines()[0].split(",")
     assert sum(int(e.split()[-1]) for e in ends) == 1  # one episode, one way it ended
+    gif = tmp_path / "gap.gif"
+    assert main(["rollout", f"{runs}/gap", "--episodes", "1", "--video", str(gif), "--video-steps", "3"]) == 0
+    from PIL import Image
+    from trainers.core.video import PANEL_WIDTH
+
+    with Image.open(gif) as im:  # the robot, then the panel: step, primitive run, expert label, one bar per primitive
+        assert im.n_frames == 4 and im.size == (480 + PANEL_WIDTH, 360)
+    capsys.readouterr()
     assert main(["rollout", f"{runs}/gap", "--episodes", "1", "--disturbance", "cube_shift"]) == 0
     assert "(blend, {'disturbance': 'cube_shift', 'disturbance_probability': 1.0})" in capsys.readouterr().out  # every episode
     assert main(["dart", f"{runs}/gap", "--episodes", "1", "--out", str(tmp_path / "dart.npz")]) == 0

@@ -61,9 +61,17 @@ def test_quick_all_writes_every_experiments_tables_and_figures(quick):
     assert set(by_method) == {"PICO (frozen library)", "TACO (MLP)", "TACO (RNN)", "CTC (MLP)", "CTC (RNN)"} | tuned
     names = [row[1] for row in rows[1:]]
     assert all(names.index(t) == names.index(t.split(",")[0]) + 1 for t in tuned)  # a tuned row right below its reference row
-    assert by_method["TACO (MLP)"][2] == "74%" and all(row[6] == "2" for row in rows[1:])  # the paper beside ours; 2 seeds each
-    dial = {row[1]: row for row in _csv(out / "dial-table" / "table.csv")[1:]}
-    assert dial["TACO (RNN)"][2] == "NaN" and dial["PICO causal (the policy)"][6] == "2"
+    col = {name: i for i, name in enumerate(rows[0])}
+    assert by_method["TACO (MLP)"][2] == "74%" and all(row[col["seeds"]] == "2" for row in rows[1:])  # the paper beside ours; 2 seeds each
+    # every method labels steps: its raw and decoded boundary F1 (switch cost chosen on validation demos) are numbers
+    for row in rows[1:]:
+        for c in ("boundary F1", "decoded boundary F1"):
+            assert 0.0 <= float(row[col[c]].split(" +- ")[0]) <= 1.0, (row[1], c)
+        assert len(row[col["per seed (decoded boundary F1)"]].split(" / ")) == 2 and "/" in row[col["decoded P / R"]]
+    dial_rows = _csv(out / "dial-table" / "table.csv")
+    dial = {row[1]: row for row in dial_rows[1:]}
+    assert dial["TACO (RNN)"][2] == "NaN" and dial["PICO causal (the policy)"][dial_rows[0].index("seeds")] == "2"
+    assert "decoded boundary F1 (found count)" in _csv(out / "husky-count" / "table.csv")[0]
 
 
 def test_quick_closed_loop_runs_the_expert_on_the_same_episodes_and_it_succeeds(quick):

@@ -22,7 +22,7 @@ Examples::
 
 Wherever a command takes a dataset file it also takes a Minari dataset, as
 ``minari:<dataset id>`` (read from ``--minari-root``, else ``$MINARI_DATASETS_PATH``,
-else ``~/.minari/datasets``; docs/trainers.md, "Minari datasets").
+else ``~/.minari/datasets``; docs/cli.md, "Minari datasets").
 
 Every training option can also come from ``--config FILE.json`` (keys = option
 names with underscores; unknown keys are an error); options given on the
@@ -360,29 +360,70 @@ def _write_json(path: str, data: Any) -> None:
     atomic_write_json(path, data)
 
 
-def cmd_eval(args: argparse.Namespace) -> int:
+def _split_to_evaluate(args: argparse.Namespace, what: str):
+    """``(checkpoint, data path, dataset, episode indices)`` of ``--split`` (``all``: every demo) for eval and segment."""
     from trainers.core.data import make_splits
-    from trainers.core.evaluation import evaluate, format_report
     from trainers.core.devices import resolve_device
 
-    _at_least(args, 0, "split_seed", "tolerance")
-    _check_json_output(args)
+    _at_least(args, 0, "split_seed")
+    if getattr(args, "switch_cost", None) is not None and not (args.switch_cost >= 0 and math.isfinite(args.switch_cost)):
+        raise ValueError(f"--switch-cost must be a finite number >= 0 (nats per switch), got {args.switch_cost}")
     device = resolve_device(args.device)
     tm = _load_trained(args)
     if tm.kind == "library":
-        raise ValueError(f"{args.checkpoint} is a primitive library (pretrain), it has no metacontroller; evaluate a `fit` checkpoint")
+        raise ValueError(f"{args.checkpoint} is a primitive library (pretrain), it has no metacontroller; {what} a `fit` checkpoint")
     data_path, dataset = _evaluation_dataset(tm, args)
     splits = make_splits(dataset, tm.config.get("split_seed") if args.data is None else args.split_seed)
+    splits["all"] = np.arange(len(dataset.episodes))
     if args.split not in splits:
         raise ValueError(f"dataset has no split {args.split!r}; splits are {sorted(splits)}")
     if len(splits[args.split]) == 0:
         raise ValueError(f"split {args.split!r} of {data_path} is empty")
     tm.model.to(device)
-    m = evaluate(tm, [dataset.episodes[i] for i in splits[args.split]], tolerance=args.tolerance, label_names=dataset.primitive_names)
+    return tm, data_path, dataset, [int(i) for i in splits[args.split]]
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from trainers.core.evaluation import evaluate, format_report
+
+    _at_least(args, 0, "tolerance")
+    _check_json_output(args)
+    tm, data_path, dataset, idx = _split_to_evaluate(args, "evaluate")
+    m = evaluate(tm, [dataset.episodes[i] for i in idx], tolerance=args.tolerance, label_names=dataset.primitive_names, switch_cost=args.switch_cost)
     print(f"checkpoint: {args.checkpoint} ({tm.kind}, {'causal' if getattr(tm.model, 'causal', False) else 'offline'}), data: {data_path} [{args.split}]")
     print(format_report(m))
     if args.json:
         _write_json(args.json, m)
+    return 0
+
+
+def cmd_segment(args: argparse.Namespace) -> int:
+    from pico_gym.files import atomic_write_json, check_output_path
+    from trainers.core import segmentation
+    from trainers.core.evaluation import predict_episodes, switch_cost_of
+
+    check_output_path(args.out, (".json",), overwrite=True, what="segments file", option="--out")
+    tm, data_path, dataset, idx = _split_to_evaluate(args, "segment with")
+    cost = switch_cost_of(tm) if args.switch_cost is None else float(args.switch_cost)
+    if cost is None:
+        raise ValueError(f"{args.checkpoint} records no switch cost (fitted before the decoder existed); pass --switch-cost C (nats per switch)")
+    preds = predict_episodes(tm, [dataset.episodes[i] for i in idx])
+    if "lam" not in preds[0]:
+        raise ValueError(f"a {tm.kind!r} model does not label steps; segment with a PICO, TACO or CTC checkpoint")
+    lam = [p["lam"] for p in preds]
+    decoded = segmentation.decode(lam, cost)
+    names = list(tm.primitive_names)
+    episodes = [
+        {"episode": i, "steps": int(len(z)), "raw_switches": int(np.count_nonzero(np.diff(l.argmax(-1)))), "segments": segmentation.segments(z, names)}
+        for i, z, l in zip(idx, decoded, lam)
+    ]
+    doc = {"format": segmentation.SEGMENTS_FORMAT, "checkpoint": str(args.checkpoint), "data": str(data_path), "data_sha256": dataset.sha256,
+           "split": args.split, "switch_cost": cost, "primitive_names": names, "episodes": episodes}
+    atomic_write_json(args.out, doc)
+    n_seg = sum(len(e["segments"]) for e in episodes)
+    raw = sum(e["raw_switches"] for e in episodes)
+    print(f"{len(episodes)} demos of {data_path} [{args.split}]: {n_seg} segments ({n_seg - len(episodes)} switches; the raw labels switch {raw} times), "
+          f"switch cost {cost:g} nats -> {args.out}")
     return 0
 
 
@@ -399,13 +440,27 @@ def _check_video_output(path: str) -> None:
         raise RuntimeError("--video .mp4 needs imageio-ffmpeg: pip install imageio-ffmpeg, or give a .gif path")
 
 
+def _video_size(text: str | None) -> tuple[int, int] | None:
+    """``--video-size WxH`` -> ``(W, H)`` (16 to 2048 pixels each)."""
+    if text is None:
+        return None
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--video-size must be WIDTHxHEIGHT in pixels, e.g. 320x240, got {text!r}") from None
+    if not (16 <= w <= 2048 and 16 <= h <= 2048):
+        raise ValueError(f"--video-size must be 16 to 2048 pixels each way, got {text!r}")
+    return w, h
+
+
 def cmd_rollout(args: argparse.Namespace) -> int:
     from trainers.core.policy import TrainedPolicy
     from trainers.core.closed_loop import RolloutInterrupted, evaluate_closed_loop
     from trainers.core.video import record_video
 
-    _at_least(args, 1, "episodes", "n_envs", "video_steps")
+    _at_least(args, 1, "episodes", "n_envs", "video_steps", "video_every")
     _at_least(args, 0, "seed")
+    size = _video_size(args.video_size)
     if args.video:
         _check_video_output(args.video)
     _check_json_output(args)
@@ -413,7 +468,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     tm = _load_trained(args)
     _require_policy(tm, args)
     env_kwargs = _disturbance_kwargs(tm.env_id, args.disturbance)
-    policy = TrainedPolicy(tm, mode=args.mode, device=args.device)
+    policy = TrainedPolicy(tm, mode=args.mode, device=args.device, switch_cost=args.switch_cost)
     try:
         r = evaluate_closed_loop(policy, episodes=args.episodes, n_envs=args.n_envs, seed=args.seed, stop_on_success=args.stop_on_success,
                                  env_kwargs=env_kwargs)
@@ -424,7 +479,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         return 130
     _rollout_report(policy, tm, env_kwargs, r, args)
     if args.video:
-        path = record_video(policy, args.video, seed=args.seed, max_steps=args.video_steps)
+        path = record_video(policy, args.video, seed=args.seed, max_steps=args.video_steps, every=args.video_every, size=size)
         print(f"video: {path}")
     return 0
 
@@ -432,7 +487,8 @@ def cmd_rollout(args: argparse.Namespace) -> int:
 def _rollout_report(policy, tm, env_kwargs: dict, r: dict[str, Any], args: argparse.Namespace) -> None:
     """Print a rollout's figures (and write them with ``--json``)."""
     setting = {**(tm.env_kwargs or {}), **env_kwargs}
-    print(f"{policy.trained.env_id}: {r['episodes']} episodes ({policy.mode}" + (f", {setting}" if setting else "") + ")")
+    mode = policy.mode + (f", switch cost {policy.switch_cost:g}" if policy.switch_cost is not None else "")
+    print(f"{policy.trained.env_id}: {r['episodes']} episodes ({mode}" + (f", {setting}" if setting else "") + ")")
     print(f"mean return:    {r['mean_return']:.3f} +- {r['std_return']:.3f}")
     print(f"success rate:   {r['success_rate']:.1%}")
     print(f"episode length: {r['mean_length']:.1f}")
@@ -668,9 +724,25 @@ def _eval_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("--split", default="test", help="dataset split to evaluate")
     c.add_argument("--split-seed", type=int, default=None, help="with --data: re-split with this seed (default: the stored split)")
     c.add_argument("--tolerance", type=int, default=5, help="boundary F1 tolerance in steps")
-    c.add_argument("--device", default="auto", help="where the model runs over the demos: auto (a CUDA GPU when torch sees one), cpu, cuda or cuda:N")
+    _decoding_options(c)
     c.add_argument("--json", default=None, help="also write the metrics to this JSON file")
     c.set_defaults(func=cmd_eval)
+
+
+def _decoding_options(c: argparse.ArgumentParser) -> None:
+    c.add_argument("--switch-cost", type=float, default=None, help="the decoder's cost per switch, nats (default: the one chosen on the validation demos at fit time)")
+    c.add_argument("--device", default="auto", help="where the model runs over the demos: auto (a CUDA GPU when torch sees one), cpu, cuda or cuda:N")
+
+
+def _segment_parser(c: argparse.ArgumentParser) -> None:
+    c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
+    c.add_argument("--out", required=True, help="the segments file to write (.json)")
+    c.add_argument("--data", default=None, help="dataset file or minari:<id> (default: the one the model was trained on)")
+    c.add_argument("--minari-root", default=None, help="Minari's datasets folder for a minari:<id> dataset (default: the training run's)")
+    c.add_argument("--split", default="all", help="the demos to segment: a dataset split, or all")
+    c.add_argument("--split-seed", type=int, default=None, help="with --data: re-split with this seed (default: the stored split)")
+    _decoding_options(c)
+    c.set_defaults(func=cmd_segment)
 
 
 def _rollout_parser(c: argparse.ArgumentParser) -> None:
@@ -680,10 +752,13 @@ def _rollout_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("--n-envs", type=int, default=20, help="envs stepped together (at most --episodes), one batched policy forward per step; "
                    "the episodes do not depend on it")
     c.add_argument("--mode", default=None, help="the policy mode, e.g. PICO's blend or argmax (default: the env's, its task spec's policy_mode)")
+    c.add_argument("--switch-cost", type=float, default=None, help="argmax mode: keep the running primitive until another is likelier by more than this (nats)")
     c.add_argument("--seed", type=int, default=0, help="seed of the env resets")
     c.add_argument("--stop-on-success", action=argparse.BooleanOptionalAction, default=True, help="end an episode at its first success (as the demos were recorded)")
-    c.add_argument("--video", default=None, help="also render one episode to this file (.mp4/.gif; needs imageio)")
+    c.add_argument("--video", default=None, help="also render one episode to this file (.mp4/.gif; the video extra), with the primitives drawn beside it")
     c.add_argument("--video-steps", type=int, default=1000, help="at most this many steps in the video")
+    c.add_argument("--video-every", type=int, default=1, help="keep one control step in this many (smaller GIFs)")
+    c.add_argument("--video-size", default=None, help="the robot's image in the video, WIDTHxHEIGHT pixels (default: the env's, 480x360)")
     c.add_argument("--json", default=None, help="also write the results to this JSON file")
     c.add_argument("--disturbance", default=None, help="one of the env's disturbances, or `none` for the undisturbed env (default: the env settings of the model's demos)")
     c.set_defaults(func=cmd_rollout)
@@ -786,6 +861,7 @@ COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "discover": ("find how many primitives the demos need beyond a library (none: all of them), and grow it", _discover_parser),
     "library": ("a primitive library's versions: show it, add what new demos need, rename or remove primitives", _library_parser),
     "eval": ("test-split metrics of a checkpoint (label accuracy, MSE, confusion, boundary F1)", _eval_parser),
+    "segment": ("cut demos into primitive segments (the decoded labels) and write them to a JSON file", _segment_parser),
     "rollout": ("closed-loop evaluate_policy on the checkpoint's env", _rollout_parser),
     "dart": ("iterative DART: estimate the noise covariance from a policy's errors, collect again", _dart_parser),
     "dagger": ("DAgger: the policy acts, the expert labels its states; aggregate them as training data", _dagger_parser),

@@ -18,15 +18,22 @@ import numpy as np
 import torch
 
 from pico_gym.datasets import Episode
-from trainers.core import metrics
+from trainers.core import metrics, segmentation
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import SequenceData, pad_batch, sequence_data
 from trainers.core.devices import model_device
 
-__all__ = ["LABEL_METRICS", "evaluate", "label_mapping", "predict_episodes", "predict_sequences"]
+__all__ = ["LABEL_METRICS", "evaluate", "label_mapping", "predict_episodes", "predict_sequences", "switch_cost_of"]
 
 #: the :func:`evaluate` results that compare with ground-truth labels (absent for episodes without labels)
-LABEL_METRICS = ("label_accuracy", "hungarian_accuracy", "boundary_f1", "mapping", "confusion", "switch_lag", "blend_mse_by_primitive", "primitive_mse")
+LABEL_METRICS = ("label_accuracy", "hungarian_accuracy", "boundary_f1", "mapping", "confusion", "switch_lag", "blend_mse_by_primitive", "primitive_mse",
+                 "decoded")
+
+
+def switch_cost_of(trained: TrainedModel) -> float | None:
+    """The decoder's switch cost chosen when ``trained`` was fitted (:mod:`trainers.core.segmentation`), or None."""
+    seg = trained.extra.get("segmentation") or {}
+    return None if seg.get("switch_cost") is None else float(seg["switch_cost"])
 
 
 @torch.no_grad()
@@ -86,7 +93,12 @@ def label_scores(
 
 
 def evaluate(
-    trained: TrainedModel, episodes: Sequence[Episode], batch_size: int = 32, tolerance: int = 5, label_names: Sequence[str] | None = None
+    trained: TrainedModel,
+    episodes: Sequence[Episode],
+    batch_size: int = 32,
+    tolerance: int = 5,
+    label_names: Sequence[str] | None = None,
+    switch_cost: float | None = None,
 ) -> dict[str, Any]:
     """Test metrics of ``trained`` on ``episodes`` (whose labels are named ``label_names``, default: the training dataset's).
 
@@ -154,6 +166,16 @@ def evaluate(
             "primitive_mse": prim_by,
         }
     )
+    cost = switch_cost_of(trained) if switch_cost is None else float(switch_cost)
+    if cost is not None:
+        decoded = segmentation.decode([p["lam"] for p in preds], cost)
+        d_scores = label_scores(decoded, truth, len(model_names), len(names), label_mapping(trained, names))
+        out["decoded"] = {
+            "switch_cost": cost,
+            "label_accuracy": d_scores["label_accuracy"],
+            "hungarian_accuracy": d_scores["hungarian_accuracy"],
+            "boundary_f1": metrics.boundary_f1(decoded, truth, tolerance=tolerance),
+        }
     return out
 
 
@@ -194,10 +216,15 @@ def format_report(m: dict[str, Any]) -> str:
                      "switch lag and per-primitive MSE) need ground-truth primitive labels; these episodes have none")
     if "label_accuracy" in m:
         bf = m["boundary_f1"]
+        d = m.get("decoded")
+        dbf = d["boundary_f1"] if d else None
+        side = (lambda text: f"{text:<48}") if d else (lambda text: text)  # noqa: E731
         lines += [
-            f"label accuracy:      {m['label_accuracy']:.4f}",
-            f"hungarian accuracy:  {m['hungarian_accuracy']:.4f}",
-            f"boundary F1:         {bf['f1']:.3f} (precision {bf['precision']:.3f}, recall {bf['recall']:.3f})",
+            side("") + f"decoded (switch cost {d['switch_cost']:g} nats)" if d else None,
+            side(f"label accuracy:      {m['label_accuracy']:.4f}") + (f"{d['label_accuracy']:.4f}" if d else ""),
+            side(f"hungarian accuracy:  {m['hungarian_accuracy']:.4f}") + (f"{d['hungarian_accuracy']:.4f}" if d else ""),
+            side(f"boundary F1:         {bf['f1']:.3f} (precision {bf['precision']:.3f}, recall {bf['recall']:.3f})")
+            + (f"{dbf['f1']:.3f} (precision {dbf['precision']:.3f}, recall {dbf['recall']:.3f})" if d else ""),
             "mapping:             " + ", ".join(f"{k}->{v}" for k, v in m["mapping"].items()),
             "switch lag (steps):  " + (", ".join(
                 f"{k} {v['mean']:+.1f} ({v['found']} found, {v['missed']} missed)" for k, v in _lag_lines(m.get("switch_lag", {}))
@@ -208,4 +235,4 @@ def format_report(m: dict[str, Any]) -> str:
             "confusion (rows model " + str(m["confusion_rows"]) + ", cols true " + str(m["confusion_cols"]) + "):",
         ]
         lines += ["  " + " ".join(f"{v:7d}" for v in row) for row in m["confusion"]]
-    return "\n".join(lines)
+    return "\n".join(line for line in lines if line is not None)

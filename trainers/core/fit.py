@@ -15,6 +15,7 @@ from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import Batch, sequence_data, training_batches
 from trainers.core.evaluation import evaluate, label_mapping, label_scores, predict_sequences
 from trainers.core.loop import Run, holding, filter_by_noise, run_name, split_train_val, train_loop
+from trainers.core.segmentation import choose_switch_cost
 from trainers.core.config import TrainConfig
 from trainers.core.devices import model_device
 
@@ -63,6 +64,14 @@ def _validator(model, trained: TrainedModel, val, batch_loss: BatchLoss, eval_ba
     return validate
 
 
+def _choose_switch_cost(model, val, eval_batch: int) -> dict[str, Any] | None:
+    """The segmentation decoder's switch cost, chosen on the validation demos without their labels (None: the model labels no steps)."""
+    preds = predict_sequences(model, val, eval_batch)
+    if "lam" not in preds[0]:
+        return None
+    return choose_switch_cost([p["lam"] for p in preds], [p["primitive_actions"] for p in preds], val.actions)
+
+
 def fit_sequence_model(
     cfg: TrainConfig,
     dataset,
@@ -109,6 +118,11 @@ def fit_sequence_model(
         )
         if after_training is not None:
             summary["after"] = after_training(train, val)
+        if len(val):
+            choice = _choose_switch_cost(model, val, eval_batch)
+            if choice is not None:
+                trained.extra["segmentation"] = {"switch_cost": choice["switch_cost"], "rule": choice["rule"]}
+                summary["segmentation"] = choice
         test_eps = [dataset.episodes[i] for i in splits["test"]]
         summary["test"] = evaluate(trained, test_eps, eval_batch) if test_eps else {}
         summary["run"] = str(run.path) if run is not None else None

@@ -312,7 +312,7 @@ def _fit(p, inputs, store, name, progress):
     extra = {"library": inputs["library"]["library"]} if "library" in inputs else {}
     cfg = _config(spec.config_class, spec.defaults_for(ds.env_id), p, store, name, progress, **extra)
     trained, s = spec.fit_function(cfg, ds)
-    keep = ("label_accuracy", "hungarian_accuracy", "action_mse", "primitive_mse", "mapping", "boundary_f1")
+    keep = ("label_accuracy", "hungarian_accuracy", "action_mse", "primitive_mse", "mapping", "boundary_f1", "decoded")
     out = {"run": s["run"], "env_id": ds.env_id, "epochs_run": s.get("epochs_run"), "test": {k: s["test"][k] for k in keep if k in s["test"]},
            "primitive_names": list(ds.primitive_names), "acts": hasattr(trained.model, "act")}
     val = _kept_record(s.get("history") or [], s.get("monitor", "val_mse"))

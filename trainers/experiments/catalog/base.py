@@ -23,7 +23,7 @@ from trainers.experiments.store import ENV_SEED_BASE, Job
 from trainers.experiments.presets import get_preset
 from trainers.methods.library import PretrainConfig
 
-__all__ = ["BASELINES", "DIAL", "HUSKY", "PROFILES", "TABLE_COLUMNS", "Context", "DataRef", "Experiment", "Profile", "Table", "data_key", "disturbance_params", "display_name", "method_row", "options_tag", "per_seed_text", "seed_runs", "short_name", "split_data_key", "stat_text", "test_metric"]
+__all__ = ["BASELINES", "DIAL", "HUSKY", "PROFILES", "TABLE_COLUMNS", "Context", "DataRef", "Experiment", "Profile", "Table", "data_key", "disturbance_params", "display_name", "method_row", "options_tag", "per_seed_text", "score_text", "seed_runs", "short_name", "split_data_key", "stat_text", "test_metric"]
 
 #: the two envs of the paper's experiments, and their names in job labels
 HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
@@ -208,12 +208,29 @@ def stat_text(values: list[float], pct: bool) -> str:
     return f"{v.mean():.3g}" if len(v) == 1 else f"{v.mean():.3g} +- {v.std():.2g}"
 
 
+def score_text(values: list[float | None]) -> str:
+    """Mean +- std of scores in [0, 1] (boundary F1) with two decimals; ``-`` without any."""
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=np.float64)
+    if not len(v):
+        return "-"
+    return f"{v.mean():.2f}" if len(v) == 1 else f"{v.mean():.2f} +- {v.std():.2f}"
+
+
 def per_seed_text(values: list[float | None], pct: bool) -> str:
     return " / ".join("-" if v is None else (f"{100 * v:.1f}" if pct else f"{v:.4f}") for v in values)
 
 
 def test_metric(r: dict | None, key: str) -> float | None:
-    return None if r is None else r.get("test", {}).get(key)
+    """A test metric of a run's result; ``"boundary_f1"`` is its F1, ``"decoded.KEY"`` the decoded labels' (None where absent)."""
+    if r is None:
+        return None
+    test = r.get("test", {})
+    if key.startswith("decoded."):
+        test, key = test.get("decoded") or {}, key.split(".", 1)[1]
+    value = test.get(key.split(".", 1)[0])
+    if isinstance(value, dict):  # boundary_f1 = {"precision", "recall", "f1"}
+        value = value.get(key.split(".", 1)[1] if "." in key else "f1")
+    return value
 
 
 def seed_runs(results: dict[str, dict | None], prefix: str, seeds) -> list[dict | None]:
@@ -228,8 +245,19 @@ def display_name(method: str) -> str:
 def method_row(name: str, runs: list[dict | None], paper_acc: str, paper_mse: str) -> dict[str, Any]:
     acc = [test_metric(r, "label_accuracy") for r in runs]
     mse = [test_metric(r, "action_mse") for r in runs]
-    return {"method": name, "paper label accuracy": paper_acc, "label accuracy": stat_text(acc, True), "paper action MSE": paper_mse,
-            "action MSE": stat_text(mse, False), "seeds": sum(a is not None for a in acc), "per seed (label accuracy, %)": per_seed_text(acc, True)}
+    f1 = [test_metric(r, "decoded.boundary_f1") for r in runs]
+    pr = [(test_metric(r, "decoded.boundary_f1.precision"), test_metric(r, "decoded.boundary_f1.recall")) for r in runs]
+    pr = [p for p in pr if None not in p]
+    return {"method": name, "paper label accuracy": paper_acc, "label accuracy": stat_text(acc, True),
+            "decoded label accuracy": stat_text([test_metric(r, "decoded.label_accuracy") for r in runs], True), "paper action MSE": paper_mse,
+            "action MSE": stat_text(mse, False), "boundary F1": score_text([test_metric(r, "boundary_f1") for r in runs]),
+            "decoded boundary F1": score_text(f1),
+            "decoded P / R": (f"{np.mean([p for p, _ in pr]):.2f} / {np.mean([q for _, q in pr]):.2f}" if pr else "-"),
+            "seeds": sum(a is not None for a in acc), "per seed (label accuracy, %)": per_seed_text(acc, True),
+            "per seed (decoded boundary F1)": " / ".join("-" if v is None else f"{v:.2f}" for v in f1)}
 
 
-TABLE_COLUMNS = ["method", "paper label accuracy", "label accuracy", "paper action MSE", "action MSE", "seeds", "per seed (label accuracy, %)"]
+TABLE_COLUMNS = ["method", "paper label accuracy", "label accuracy", "decoded label accuracy", "paper action MSE", "action MSE", "boundary F1",
+                 "decoded boundary F1", "decoded P / R", "seeds", "per seed (label accuracy, %)", "per seed (decoded boundary F1)"]
+"""Tables I and II (and the discovery table): boundary F1 within 5 steps of the raw (argmax) labels and of the decoded ones
+(:mod:`trainers.core.segmentation`, switch cost chosen on the validation demos); P / R = the decoded boundaries' precision / recall."""

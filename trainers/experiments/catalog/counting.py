@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from trainers.discovery import DiscoverConfig
 from trainers.experiments import figures
-from trainers.experiments.catalog.base import Context, DIAL, Experiment, HUSKY, Table, seed_runs, stat_text, test_metric
+from trainers.experiments.catalog.base import Context, DIAL, Experiment, HUSKY, Table, seed_runs, score_text, stat_text, test_metric
 from trainers.experiments.catalog.husky_discovery import HUSKY_PRIMITIVES
 from trainers.experiments.store import Job
 
@@ -17,7 +17,7 @@ HUSKY_COUNT_CASES = (("nothing missing", (), True), ("reach missing", ("reach",)
 #: (docs/results.md); the Husky keeps the PICO search its recorded results were measured with
 DIAL_COUNT_SEARCH = "em"
 #: ``--em-window`` of the dial's search: each step on its own (25, averaging the errors over 25 steps, was tried on seed 0 with
-#: two digits missing and changed nothing; docs/results.md says how to rerun it)
+#: two digits missing and changed nothing: set it here and rerun that case)
 DIAL_COUNT_EM_WINDOW = 1
 DIAL_COUNT_CASES = tuple((f"{n} digit{'s' if n != 1 else ''} missing", tuple(f"press_{d}" for d in range(1, n + 1)), True) for n in range(4))
 
@@ -71,13 +71,14 @@ def _count_report(c: Context, results, out: Path, env: str):
         rows.append({"case": case, "true count": true, "found (per seed)": " / ".join("-" if x is None else str(x) for x in chosen),
                      "right count": f"{sum(right)} of {len(right)}" if right else "-",
                      "hungarian accuracy (found count)": stat_text(h_found, True), "hungarian accuracy (told the count)": stat_text(h_told, True),
-                     "found - told (points)": stat_text([100 * d for d in diffs], False) if diffs else "-"})
+                     "found - told (points)": stat_text([100 * d for d in diffs], False) if diffs else "-",
+                     "decoded boundary F1 (found count)": score_text([test_metric(r, "decoded.boundary_f1") for r in runs])})
     preset = "husky-gap / husky-gap-long" if env == HUSKY else "dial-gap"
     settings = DiscoverConfig()
     table = Table(f"{'Husky' if env == HUSKY else 'Dial'}: how many primitives are missing? (`pico-train discover`, {preset}; right count in "
                   f"{sum(right_all)} of {len(right_all)} (case, seed) pairs)",
                   ["case", "true count", "found (per seed)", "right count", "hungarian accuracy (found count)", "hungarian accuracy (told the count)",
-                   "found - told (points)"], rows,
+                   "found - told (points)", "decoded boundary F1 (found count)"], rows,
                   [f"Grow one gap primitive at a time: accept one more if the validation reconstruction MSE "
                    + ("(the chosen primitive's action at each step, `--score chosen`; each candidate a PICO fit, `--search pico`)" if env == HUSKY
                       else f"(the closest primitive's action at each step; the gap primitives grown by hard EM with the library frozen, "

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 from trainers.experiments import figures
-from trainers.experiments.catalog.base import Context, Experiment, HUSKY, Table, stat_text, test_metric
+from trainers.experiments.catalog.base import Context, Experiment, HUSKY, Table, score_text, stat_text, test_metric
 from trainers.experiments.store import Job
 
 #: the demo's runs train for fewer epochs than the tables' (PICO's preset: 40, the baselines' per-env defaults: 30), to fit in a few minutes
@@ -31,12 +31,12 @@ def _why_notes(results, s: int) -> list[str]:
     ctc = test_metric(results.get(f"ctc-mlp/s{s}"), "label_accuracy")
     if ctc is not None and ctc < CTC_COLLAPSE_ACCURACY:
         notes.append(f"CTC (MLP) {100 * ctc:.1f}%: the degenerate alignment its objective allows (reach on the first step, lift on the "
-                     "last, grasp on the rest; other seeds reach 32-69%): docs/results.md, \"Baselines: TACO and CTC\".")
+                     "last, grasp on the rest; other seeds reach 32-69%): docs/results.md, \"Table I\".")
     roll = results.get(f"taco-mlp rollout/s{s}")
     if roll is not None and roll["success_rate"] < TACO_WEAK_SUCCESS:
         notes.append(f"TACO (MLP) closed loop {100 * roll['success_rate']:.0f}%: its stop heads learn a per-step hazard spread thin "
                      "around the switches, so the policy leaves a sub-policy too early or too late: "
-                     "docs/results.md, \"Baselines: TACO and CTC\".")
+                     "docs/results.md, \"Closed loop, undisturbed\".")
     return notes
 
 
@@ -47,9 +47,10 @@ def _demo_report(c: Context, results, out: Path):
         fit, roll = results.get(f"{key}/s{s}"), results.get(f"{key} rollout/s{s}")
         rows.append({"method": name, "paper label accuracy": paper, "label accuracy": stat_text([test_metric(fit, "label_accuracy")], True),
                      "action MSE": stat_text([test_metric(fit, "action_mse")], False),
+                     "boundary F1 (decoded)": score_text([test_metric(fit, "decoded.boundary_f1")]),
                      "closed-loop success": "- (not a policy)" if key == "ctc-mlp" else stat_text([None if roll is None else roll["success_rate"]], True)})
     table = Table(f"Husky, {c.data[HUSKY].demos} demos, seed {s}: test-split labels and actions, then {c.profile.rollouts} closed-loop episodes",
-                  ["method", "paper label accuracy", "label accuracy", "action MSE", "closed-loop success"], rows,
+                  ["method", "paper label accuracy", "label accuracy", "action MSE", "boundary F1 (decoded)", "closed-loop success"], rows,
                   ["A small, fast version of `pico-train experiment husky-table` and `closed-loop` (docs/results.md has the full runs).",
                    *_why_notes(results, s)])
     traces = {name: results.get(f"{key}/s{s}") for name, key in (("PICO", "pico"), ("TACO (MLP)", "taco-mlp"), ("CTC (MLP)", "ctc-mlp"))}

@@ -1,0 +1,139 @@
+"""The segmentation decoder (trainers.core.segmentation), its switch cost chosen without labels, and `pico-train segment`."""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+
+from pico_gym import datasets
+from trainers.cli import main
+from trainers.core import metrics, segmentation as seg
+from trainers.synthetic import two_primitive_dataset
+
+
+def _brute_force(lam: np.ndarray, cost: float) -> float:
+    best = -np.inf
+    for z in itertools.product(range(lam.shape[1]), repeat=len(lam)):
+        s = np.log(np.maximum(lam[np.arange(len(lam)), z], 1e-12)).sum() - cost * np.count_nonzero(np.diff(z))
+        best = max(best, s)
+    return float(best)
+
+
+def _score(lam: np.ndarray, z: np.ndarray, cost: float) -> float:
+    return float(np.log(np.maximum(lam[np.arange(len(lam)), z], 1e-12)).sum() - cost * np.count_nonzero(np.diff(z)))
+
+
+def test_viterbi_finds_the_best_labeling_of_episodes_of_any_length():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        eps = [rng.dirichlet(np.full(3, 0.5), size=int(rng.integers(1, 7))) for _ in range(3)]
+        for cost in (0.0, 0.3, 1.0, 3.0):
+            for lam, z in zip(eps, seg.viterbi(eps, cost)):
+                assert len(z) == len(lam)
+                assert _score(lam, z, cost) == pytest.approx(_brute_force(lam, cost), abs=1e-9)
+
+
+def test_zero_cost_gives_the_raw_labels_and_many_costs_equal_one_at_a_time():
+    rng = np.random.default_rng(1)
+    eps = [rng.dirichlet(np.ones(4), size=n) for n in (5, 40, 17)]
+    many = seg.viterbi(eps, [0.0, 2.0, 50.0])
+    assert all(np.array_equal(z, l.argmax(-1)) for z, l in zip(many[0], eps))
+    for cost, paths in zip((0.0, 2.0, 50.0), many):
+        assert all(np.array_equal(a, b) for a, b in zip(paths, seg.viterbi(eps, cost)))
+    assert sum(np.count_nonzero(np.diff(z)) for z in many[2]) <= sum(np.count_nonzero(np.diff(z)) for z in many[1])
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf")])
+def test_a_bad_switch_cost_is_an_error(bad):
+    with pytest.raises(ValueError, match="switch_cost"):
+        seg.viterbi([np.full((3, 2), 0.5)], bad)
+
+
+def test_lambda_of_the_wrong_shape_is_an_error():
+    with pytest.raises(ValueError, match="episode 1"):
+        seg.viterbi([np.full((3, 2), 0.5), np.full((3, 3), 1 / 3)], 1.0)
+
+
+def _flickering(seed: int, n: int = 6, length: int = 120, flips: int = 4):
+    """Two primitives with distinct actions; the truth switches once; lambda is right except for short flips near it."""
+    rng = np.random.default_rng(seed)
+    lam, prim, acts, truth = [], [], [], []
+    for _ in range(n):
+        b = int(rng.integers(40, 80))
+        z = (np.arange(length) >= b).astype(int)
+        own = np.stack([np.full((length, 2), -1.0), np.full((length, 2), 1.0)], 1) + 0.05 * rng.standard_normal((length, 2, 2))
+        a = own[np.arange(length), z] + 0.05 * rng.standard_normal((length, 2))
+        p = np.where(z[:, None] == np.arange(2), 0.9, 0.1)
+        for t in rng.choice(np.arange(b - 8, b + 8), size=flips, replace=False):  # wrong, less sure flips around the boundary
+            p[t] = [0.35, 0.65] if z[t] == 0 else [0.65, 0.35]
+        lam.append(p)
+        prim.append(own)
+        acts.append(a)
+        truth.append(z)
+    return lam, prim, acts, truth
+
+
+def test_the_switch_cost_chosen_without_labels_removes_the_flicker():
+    lam, prim, acts, truth = _flickering(0)
+    raw = [p.argmax(-1) for p in lam]
+    assert metrics.boundary_f1(raw, truth)["precision"] < 0.5  # the raw labels switch back and forth
+    choice = seg.choose_switch_cost(lam, prim, acts)
+    assert choice["rule"] == "mdl" and choice["switch_cost"] > 0
+    assert [s["cost"] for s in choice["scores"]] == sorted(seg.SWITCH_COSTS)
+    decoded = seg.decode(lam, choice["switch_cost"])
+    assert metrics.boundary_f1(decoded, truth)["f1"] == 1.0
+    assert metrics.label_accuracy(decoded, truth) >= metrics.label_accuracy(raw, truth)
+    # a cost so large that nothing switches describes the actions worse: the rule does not pick it
+    assert choice["switch_cost"] < max(seg.SWITCH_COSTS)
+
+
+def test_description_length_counts_segments_and_penalizes_wrong_primitives():
+    lam, prim, acts, truth = _flickering(1, n=2)
+    right = seg.description_length(truth, prim, acts, 2)
+    wrong = seg.description_length([1 - z for z in truth], prim, acts, 2)
+    assert right["n_segments"] == 4 and right["actions"] < wrong["actions"]
+    assert right["segments"] == pytest.approx(sum(2 * (np.log(2) + np.log(len(z))) for z in truth))
+
+
+def test_segments_cover_every_step_once():
+    z = np.array([2, 2, 0, 0, 0, 1])
+    s = seg.segments(z, ["a", "b", "c"])
+    assert [(x["start"], x["end"], x["name"]) for x in s] == [(0, 2, "c"), (2, 5, "a"), (5, 6, "b")]
+    assert seg.segments(np.array([], dtype=int)) == []
+
+
+def test_fit_chooses_a_cost_and_eval_and_segment_report_the_decoded_labels(tmp_path, capsys):
+    data = tmp_path / "syn.npz"
+    datasets.save(two_primitive_dataset(24, seed=0), data)
+    runs = str(tmp_path / "runs")
+    common = ["--run-dir", runs, "--no-progress", "--features", "observation"]
+    assert main(["pretrain", str(data), "--name", "lib", "--epochs", "5", *common]) == 0
+    assert main(["fit", str(data), "--library", f"{runs}/lib", "--name", "pico", "--epochs", "3", *common]) == 0
+    out = capsys.readouterr().out
+    assert "decoded (switch cost" in out
+    eval_json = json.loads((tmp_path / "runs" / "pico" / "eval.json").read_text())
+    chosen = eval_json["segmentation"]["switch_cost"]
+    assert chosen in seg.SWITCH_COSTS and eval_json["test"]["decoded"]["switch_cost"] == chosen
+    assert main(["eval", f"{runs}/pico", "--json", str(tmp_path / "m.json"), "--switch-cost", "0"]) == 0
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert m["decoded"]["switch_cost"] == 0.0
+    assert m["decoded"]["boundary_f1"] == m["boundary_f1"] and m["decoded"]["label_accuracy"] == m["label_accuracy"]
+    out_file = tmp_path / "segments.json"
+    assert main(["segment", f"{runs}/pico", "--out", str(out_file)]) == 0
+    doc = json.loads(out_file.read_text())
+    assert doc["format"] == seg.SEGMENTS_FORMAT and doc["switch_cost"] == chosen and doc["split"] == "all"
+    ds = datasets.load(data)
+    assert [e["episode"] for e in doc["episodes"]] == list(range(len(ds.episodes)))
+    for e, ep in zip(doc["episodes"], ds.episodes):
+        s = e["segments"]
+        assert s[0]["start"] == 0 and s[-1]["end"] == e["steps"] == len(ep.actions)
+        assert all(a["end"] == b["start"] and a["primitive"] != b["primitive"] for a, b in zip(s, s[1:]))
+        assert all(x["name"] == doc["primitive_names"][x["primitive"]] for x in s)
+    assert main(["segment", f"{runs}/pico", "--out", str(tmp_path / "bad.json"), "--switch-cost", "-1"]) == 2
+    assert "--switch-cost" in capsys.readouterr().err and not (tmp_path / "bad.json").exists()
+    assert main(["segment", f"{runs}/pico", "--out", str(tmp_path / "bad.txt")]) == 2
+    assert main(["segment", f"{runs}/pico", "--out", str(tmp_path / "s.json"), "--split", "nope"]) == 2
+    assert "nope" in capsys.readouterr().err
