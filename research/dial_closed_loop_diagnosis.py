@@ -10,7 +10,7 @@ episode ended, its length, the fraction of steps whose most likely primitive
 is the task's current target key, and for a wrong press the key pressed and
 whether the task had already pressed it. A failed episode whose labels are
 the target on every step is the primitive's failure, not the
-metacontroller's (docs/results.md, "Dial closed loop").
+metacontroller's (earlier versions of docs/results.md, in git history).
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ digit's residual is the held noise, so the emission is a two-way mixture: the re
 unchanged since the previous step (std ``eps``) or a fresh noise draw (std 0.5, hazard 0.06).
 The digit switches with probability 0.02 per step. The printed figure is the forward
 filter's label accuracy (causal: it reads ``s_{<=t}`` only), by DART noise level and overall
-(mean of the levels). docs/results.md, "Dial causal label accuracy".
+(mean of the levels). Its figures were in earlier versions of docs/results.md (git history).
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ uses them) it prints the label accuracy on all test steps, by the demo's DART
 noise level, and by 5-step bins after each new target digit (the first bin
 holds the step on which the previous key press registered). A causal model
 cannot know the next digit before the arm shows it (the paper state has no
-task), so the first bins are where it loses (docs/results.md).
+task), so the first bins are where it loses. The figures it printed were in earlier versions of docs/results.md (git history).
 """
 
 from __future__ import annotations

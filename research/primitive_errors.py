@@ -1,4 +1,4 @@
-"""Which labeled behaviour does each primitive of a library reproduce? (docs/results.md, "The dial, seed 0")
+"""Which labeled behaviour does each primitive of a library reproduce? (docs/results.md, under the dial-count block)
 
 For every ground-truth primitive of a labeled dataset, prints its share of the steps of a split, the mean squared
 action error (normalized action units, as ``discover`` scores them) over those steps of the library's primitive with

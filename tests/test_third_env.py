@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
+from types import SimpleNamespace
 
 import gymnasium as gym
 import numpy as np
@@ -160,3 +161,44 @@ def test_no_trainers_module_tests_an_env_id_string():
                 ids.append(f"{p.relative_to(REPO)}:{i}")
     assert tests == []
     assert len(ids) == 2 and {x.rsplit(":", 1)[0] for x in ids} == {"trainers/experiments/catalog/base.py"}, ids
+
+
+class _ExpertAsPolicy:
+    """A stand-in policy that runs the env's expert and reports its label as a one-hot lambda (the video's input)."""
+
+    def __init__(self):
+        self.trained = SimpleNamespace(env_id=ENV_ID, env_kwargs={}, kind="pico")
+        self.model = SimpleNamespace(policy_modes=("blend",))
+        self.mode, self.primitive_names, self.last_lambda, self.labels = "blend", ["to_a", "to_b"], None, []
+        self._expert = pico_gym.make_expert(gym.make(ENV_ID))
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        action, label = self._expert.act(obs)
+        self.labels.append(label)
+        self.last_lambda = np.eye(2)[label][None]
+        return action, state
+
+
+def test_the_video_panel_changes_where_the_primitive_changes(tmp_path, monkeypatch):
+    """Decode the GIF: the highlighted bar moves from the first primitive's row to the second's at the step it switches."""
+    from PIL import Image
+
+    from trainers.core import video
+
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    policy = _ExpertAsPolicy()
+    path = video.record_video(policy, tmp_path / "two.gif", seed=3, max_steps=80, size=(96, 72))
+    labels = policy.labels
+    assert 0 in labels and 1 in labels, "the expert visits A, then B"
+    switch = labels.index(1)
+    rows = []
+    with Image.open(path) as im:
+        assert im.n_frames == len(labels) + 1  # one frame per step, and the last state
+        for i in range(len(labels)):
+            im.seek(i)
+            panel = np.asarray(im.convert("RGB"), dtype=np.int32)[:, 96 + 80 : 96 + 150]
+            near_run = (np.abs(panel - np.array(video._RUN)).sum(-1) < 60).mean(1) > 0.9  # rows of the full highlighted bar
+            rows.append(int(np.flatnonzero(near_run).mean()))
+    before, after = set(rows[:switch]), set(rows[switch:])
+    assert len(before) == 1 and len(after) == 1 and before != after  # one bar before the switch, another after it
+    assert after.pop() > before.pop()  # the second primitive's bar is below the first's

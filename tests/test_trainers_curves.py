@@ -56,14 +56,17 @@ def test_plot_draws_the_curves_of_several_runs(data, tmp_path, capsys):
 def test_the_video_panel_shows_the_weights_the_running_primitive_and_the_expert():
     from trainers.core import video
 
-    frame = np.zeros((120, 160, 3), np.uint8)
+    frame = np.zeros((160, 160, 3), np.uint8)
     out = video.overlay(frame, ["reach", "grasp", "lift"], np.array([0.1, 0.7, 0.2]), "lift", 12, "PICO (blend)")
-    assert out.shape == (120, 160 + video.PANEL_WIDTH, 3) and np.array_equal(out[:, :160], frame)
+    assert out.shape == (160, 160 + video.PANEL_WIDTH, 3) and np.array_equal(out[:, :160], frame)
+    tall = video.overlay(np.zeros((60, 80, 3), np.uint8), [f"p{k}" for k in range(10)], np.full(10, 0.1), None, 0)
+    assert tall.shape[0] >= 94 + 10 * 12  # a short frame is padded so that every primitive gets its bar
     panel = out[:, 160:]
     running = np.all(panel == video._RUN, axis=-1)
     bars = np.all(panel == video._BAR, axis=-1)
     # the running primitive's bar (grasp, 70%) is the widest in its colour; the others are drawn in the bar colour
     assert running.sum(1).max() > 0.6 * (video.PANEL_WIDTH - 82) and bars.any()
     assert np.all(panel == video._EXPERT, axis=-1).any()  # the expert's marker
-    none = video.overlay(frame, ["reach"], None, None, 0, "BC")
+    none = video.overlay(frame[:120], ["reach"], None, None, 0, "BC")
+    assert none.shape[0] == 120
     assert np.all(none[:, 160:] == video._RUN, axis=-1).sum(1).max() < 20  # no bars without weights (only text)

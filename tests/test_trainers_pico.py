@@ -524,7 +524,7 @@ def test_dial_control_slots_set_gives_each_slot_primitive_its_own_key_and_the_ta
 
 def test_dial_closed_loop_metacontroller_reads_only_the_task_and_its_progress():
     """The dial-closed-loop preset hides where the arm is (joint angles, key vectors) from the metacontroller: in closed
-    loop a label that follows the fingertip picks the key the arm drifts to (docs/results.md, "Dial closed loop")."""
+    loop a label that follows the fingertip picks the key the arm drifts to (the reason for the dial-closed-loop preset, docs/methods.md)."""
     import dataclasses as dc
 
     from pico_gym.envs.jaco_dial import JacoDialEnv

@@ -27,6 +27,7 @@ __all__ = ["PANEL_WIDTH", "overlay", "record_video"]
 #: width (pixels) of the panel drawn to the right of each frame
 PANEL_WIDTH = 220
 
+_HEADER = 94  # pixels above the first bar
 _BG, _TEXT, _DIM = (24, 26, 32), (235, 235, 235), (150, 150, 160)
 _BAR, _RUN, _EXPERT = (80, 130, 200), (245, 160, 40), (90, 200, 120)
 
@@ -50,6 +51,8 @@ def overlay(
 ) -> np.ndarray:
     """``frame`` (H, W, 3 uint8) with a panel of width :data:`PANEL_WIDTH` appended on the right.
 
+    A frame too short for one 12-pixel bar per primitive is padded below.
+
     Args:
         names: the policy's primitive names (one bar each; none without ``weights``).
         weights: ``(K,)`` the primitives' weights this step (sum 1), or None (a model that labels no steps).
@@ -60,7 +63,10 @@ def overlay(
     from PIL import Image, ImageDraw
 
     frame = np.asarray(frame, dtype=np.uint8)
-    h = frame.shape[0]
+    rows = len(names) if weights is not None else 0
+    h = max(frame.shape[0], _HEADER + 12 * rows + 4)  # a frame too short for the bars is padded below
+    if h > frame.shape[0]:
+        frame = np.concatenate([frame, np.full((h - frame.shape[0], *frame.shape[1:]), _BG, np.uint8)], axis=0)
     panel = Image.new("RGB", (PANEL_WIDTH, h), _BG)
     draw = ImageDraw.Draw(panel)
     small, big = _font(11), _font(13)
@@ -76,7 +82,7 @@ def overlay(
     y += 22
     if weights is not None and len(names):
         draw.text((8, y), "weights (lambda)", fill=_DIM, font=small)
-        y += 15
+        y = _HEADER
         row = max(8, min(20, (h - y - 4) // len(names)))
         bar_x = 72
         bar_w = PANEL_WIDTH - bar_x - 10
