@@ -82,12 +82,28 @@ def test_the_switch_cost_chosen_without_labels_removes_the_flicker():
     assert metrics.boundary_f1(raw, truth)["precision"] < 0.5  # the raw labels switch back and forth
     choice = seg.choose_switch_cost(lam, prim, acts)
     assert choice["rule"] == "mdl" and choice["switch_cost"] > 0
-    assert [s["cost"] for s in choice["scores"]] == sorted(seg.SWITCH_COSTS)
+    floor = seg.switch_cost_floor(2, [len(x) for x in lam])
+    assert floor == pytest.approx(np.log(2) + np.log(120)) and choice["floor"] == floor
+    assert [s["cost"] for s in choice["scores"]] == [floor] + [c for c in sorted(seg.SWITCH_COSTS) if c > floor]
     decoded = seg.decode(lam, choice["switch_cost"])
     assert metrics.boundary_f1(decoded, truth)["f1"] == 1.0
     assert metrics.label_accuracy(decoded, truth) >= metrics.label_accuracy(raw, truth)
     # a cost so large that nothing switches describes the actions worse: the rule does not pick it
     assert choice["switch_cost"] < max(seg.SWITCH_COSTS)
+
+
+def test_a_switch_pays_at_least_for_its_segment_even_where_the_actions_follow_the_flicker():
+    """Flips whose actions match the flipped primitive shorten the action code; a switch still costs ln K + ln T."""
+    lam, prim, acts, truth = _flickering(2)
+    for p, own, a, z in zip(lam, prim, acts, truth):
+        flipped = np.flatnonzero(p.argmax(-1) != z)
+        a[flipped] = own[flipped, 1 - z[flipped]]  # the recorded action is the other primitive's there
+    choice = seg.choose_switch_cost(lam, prim, acts)
+    assert choice["switch_cost"] >= choice["floor"]
+    assert metrics.boundary_f1(seg.decode(lam, choice["switch_cost"]), truth)["f1"] == 1.0
+    # by the actions alone the flicker would stay: the raw labels describe these demos' actions best
+    raw = seg.description_length([p.argmax(-1) for p in lam], prim, acts, 2)["actions"]
+    assert raw < seg.description_length(truth, prim, acts, 2)["actions"]
 
 
 def test_description_length_counts_segments_and_penalizes_wrong_primitives():
@@ -116,7 +132,7 @@ def test_fit_chooses_a_cost_and_eval_and_segment_report_the_decoded_labels(tmp_p
     assert "decoded (switch cost" in out
     eval_json = json.loads((tmp_path / "runs" / "pico" / "eval.json").read_text())
     chosen = eval_json["segmentation"]["switch_cost"]
-    assert chosen in seg.SWITCH_COSTS and eval_json["test"]["decoded"]["switch_cost"] == chosen
+    assert chosen >= eval_json["segmentation"]["floor"] > 0 and eval_json["test"]["decoded"]["switch_cost"] == chosen
     assert main(["eval", f"{runs}/pico", "--json", str(tmp_path / "m.json"), "--switch-cost", "0"]) == 0
     m = json.loads((tmp_path / "m.json").read_text())
     assert m["decoded"]["switch_cost"] == 0.0

@@ -319,29 +319,3 @@ def test_the_policy_adapter_keeps_its_old_name():
 
     assert PicoPolicy is TrainedPolicy and TrainedPolicy.__name__ == "TrainedPolicy"
 
-
-def test_a_switch_cost_keeps_the_running_primitive_until_another_is_clearly_likelier():
-    """Hysteresis in argmax mode: lambda that drifts from primitive 0 to 1 switches once, later by the cost."""
-    policy = TrainedPolicy.__new__(TrainedPolicy)  # only the rule: no checkpoint needed
-    policy.switch_cost = float(np.log(4.0))
-    policy._running = np.array([-1, -1])
-    steps = [torch.tensor([[p, 1 - p], [0.5, 0.5]]) for p in (0.9, 0.45, 0.3, 0.21, 0.19, 0.5)]
-    runs = [policy._hysteresis(lam).tolist() for lam in steps]
-    # env 0: runs 0 until lambda_1 / lambda_0 > 4 (0.19 -> 0.81), then keeps 1 at 0.5; env 1: its first argmax, kept
-    assert [r[0] for r in runs] == [0, 0, 0, 0, 1, 1]
-    assert [r[1] for r in runs] == [0] * 6
-
-
-def test_a_zero_switch_cost_acts_like_argmax_and_bad_ones_are_errors(trained, synthetic):
-    eps = synthetic.split("test")[:2]
-    obs = {k: np.stack([e.observations[k][0] for e in eps]) for k in eps[0].observations}
-    plain, held = TrainedPolicy(trained, mode="argmax"), TrainedPolicy(trained, mode="argmax", switch_cost=0.0)
-    start = np.ones(2, bool)
-    a, _ = plain.predict(obs, None, start)
-    b, _ = held.predict(obs, None, start)
-    np.testing.assert_array_equal(a, b)
-    assert held._running.tolist() == plain.last_lambda.argmax(-1).tolist()
-    with pytest.raises(ValueError, match="argmax"):
-        TrainedPolicy(trained, mode="blend", switch_cost=1.0)
-    with pytest.raises(ValueError, match="switch_cost"):
-        TrainedPolicy(trained, mode="argmax", switch_cost=-1.0)

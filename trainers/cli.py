@@ -468,7 +468,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     tm = _load_trained(args)
     _require_policy(tm, args)
     env_kwargs = _disturbance_kwargs(tm.env_id, args.disturbance)
-    policy = TrainedPolicy(tm, mode=args.mode, device=args.device, switch_cost=args.switch_cost)
+    policy = TrainedPolicy(tm, mode=args.mode, device=args.device)
     try:
         r = evaluate_closed_loop(policy, episodes=args.episodes, n_envs=args.n_envs, seed=args.seed, stop_on_success=args.stop_on_success,
                                  env_kwargs=env_kwargs)
@@ -487,8 +487,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
 def _rollout_report(policy, tm, env_kwargs: dict, r: dict[str, Any], args: argparse.Namespace) -> None:
     """Print a rollout's figures (and write them with ``--json``)."""
     setting = {**(tm.env_kwargs or {}), **env_kwargs}
-    mode = policy.mode + (f", switch cost {policy.switch_cost:g}" if policy.switch_cost is not None else "")
-    print(f"{policy.trained.env_id}: {r['episodes']} episodes ({mode}" + (f", {setting}" if setting else "") + ")")
+    print(f"{policy.trained.env_id}: {r['episodes']} episodes ({policy.mode}" + (f", {setting}" if setting else "") + ")")
     print(f"mean return:    {r['mean_return']:.3f} +- {r['std_return']:.3f}")
     print(f"success rate:   {r['success_rate']:.1%}")
     print(f"episode length: {r['mean_length']:.1f}")
@@ -752,7 +751,6 @@ def _rollout_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("--n-envs", type=int, default=20, help="envs stepped together (at most --episodes), one batched policy forward per step; "
                    "the episodes do not depend on it")
     c.add_argument("--mode", default=None, help="the policy mode, e.g. PICO's blend or argmax (default: the env's, its task spec's policy_mode)")
-    c.add_argument("--switch-cost", type=float, default=None, help="argmax mode: keep the running primitive until another is likelier by more than this (nats)")
     c.add_argument("--seed", type=int, default=0, help="seed of the env resets")
     c.add_argument("--stop-on-success", action=argparse.BooleanOptionalAction, default=True, help="end an episode at its first success (as the demos were recorded)")
     c.add_argument("--video", default=None, help="also render one episode to this file (.mp4/.gif; the video extra), with the primitives drawn beside it")

@@ -218,9 +218,9 @@ def format_report(m: dict[str, Any]) -> str:
         bf = m["boundary_f1"]
         d = m.get("decoded")
         dbf = d["boundary_f1"] if d else None
-        side = (lambda text: f"{text:<48}") if d else (lambda text: text)  # noqa: E731
+        side = (lambda text: f"{text:<62}") if d else (lambda text: text)  # noqa: E731
         lines += [
-            side("") + f"decoded (switch cost {d['switch_cost']:g} nats)" if d else None,
+            side(f"{'':21}raw labels") + f"decoded (switch cost {d['switch_cost']:g} nats)" if d else None,
             side(f"label accuracy:      {m['label_accuracy']:.4f}") + (f"{d['label_accuracy']:.4f}" if d else ""),
             side(f"hungarian accuracy:  {m['hungarian_accuracy']:.4f}") + (f"{d['hungarian_accuracy']:.4f}" if d else ""),
             side(f"boundary F1:         {bf['f1']:.3f} (precision {bf['precision']:.3f}, recall {bf['recall']:.3f})")

@@ -42,10 +42,6 @@ class TrainedPolicy:
         action_high: upper clip bound of the action (default 1).
         device: where the model runs (``cpu``, default: one step of a few envs is far too small for a GPU to pay;
             ``auto``, ``cuda`` or ``cuda:N`` as for training). Observations, state and actions stay numpy on the CPU.
-        switch_cost: a hysteresis on the switch, in ``argmax`` mode only (nats, >= 0; None: none): the primitive
-            run keeps running until another one is more likely by more than this, ``log lambda(new) -
-            log lambda(running) > switch_cost`` (the online form of :mod:`trainers.core.segmentation`'s
-            decoder). The running primitive of each env is kept here and forgotten at its ``episode_start``.
     """
 
     def __init__(
@@ -55,7 +51,6 @@ class TrainedPolicy:
         action_low: float | np.ndarray = -1.0,
         action_high: float | np.ndarray = 1.0,
         device: str = "cpu",
-        switch_cost: float | None = None,
     ):
         from trainers.core.devices import resolve_device
 
@@ -71,13 +66,6 @@ class TrainedPolicy:
             mode = model.default_policy_mode(self.trained.env_id) if hasattr(model, "default_policy_mode") else modes[0]
         if mode not in modes:
             raise ValueError(f"mode {mode!r} is not one of this {self.trained.kind!r} model's policy modes {list(modes)}")
-        if switch_cost is not None:
-            if mode != "argmax" or not hasattr(model, "policy_modes") or "argmax" not in model.policy_modes:
-                raise ValueError(f"a switch cost (hysteresis) needs the argmax policy mode of a PICO model, not {self.trained.kind!r} in {mode!r} mode")
-            if not (float(switch_cost) >= 0 and np.isfinite(switch_cost)):
-                raise ValueError(f"switch_cost must be a finite number >= 0 (nats), got {switch_cost!r}")
-        self.switch_cost = None if switch_cost is None else float(switch_cost)
-        self._running: np.ndarray | None = None  # (n_envs,) the primitive each env runs (-1: none yet), with a switch cost
         self.model, self.mode = model.to(self.device).eval(), mode
         self.low, self.high = action_low, action_high
         self.last_lambda: np.ndarray | None = None  # (n_envs, K) primitive distribution of the last call
@@ -92,17 +80,6 @@ class TrainedPolicy:
     def initial_state(self, n_envs: int) -> np.ndarray:
         """Zero recurrent state for ``n_envs`` envs."""
         return self.model.initial_state(n_envs).cpu().numpy()
-
-    def _hysteresis(self, lam: torch.Tensor) -> torch.Tensor:
-        """The primitive each env runs this step: its running one unless another is likelier by more than the switch cost."""
-        log_lam = torch.log(lam.clamp_min(1e-12))
-        best = log_lam.argmax(-1)
-        running = torch.as_tensor(self._running, device=lam.device)
-        rows = torch.arange(lam.shape[0], device=lam.device)
-        keep = (running >= 0) & (log_lam[rows, best] - log_lam[rows, running.clamp_min(0)] <= self.switch_cost)
-        run = torch.where(keep, running, best)
-        self._running = run.cpu().numpy()
-        return run
 
     @torch.inference_mode()
     def predict(
@@ -133,14 +110,7 @@ class TrainedPolicy:
         sketch = None
         if getattr(self.model, "needs_sketch", False):
             sketch = torch.from_numpy(pico_gym.task_sketch(self.trained.env_id, batched)).to(self.device)
-        choose = None
-        if self.switch_cost is not None:
-            if self._running is None or len(self._running) != n or state is None:
-                self._running = np.full(n, -1, dtype=np.int64)
-            if episode_start is not None:
-                self._running[np.asarray(episode_start, dtype=bool).reshape(-1)] = -1
-            choose = self._hysteresis
-        a, new_state, lam = self.model.act(x, h, self.mode, sketch, **({"choose": choose} if choose is not None else {}))
+        a, new_state, lam = self.model.act(x, h, self.mode, sketch)
         if lam is not None:
             self.last_lambda = lam.cpu().numpy()
         action = np.clip((a * self._a_std + self._a_mean).cpu().numpy(), self.low, self.high).astype(np.float32)

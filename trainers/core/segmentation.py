@@ -11,11 +11,13 @@ labels are the path ``z_1..z_T`` that maximizes
 nats). ``switch_cost = 0`` gives the raw labels back.
 
 The cost is chosen without labels (:func:`choose_switch_cost`), by minimum
-description length on the validation demos: the code length of the recorded
-actions given the hard segmentation (each step's action from its decoded
-primitive's own policy, Gaussian with one variance per action dimension fitted
-to the residuals) plus the code length of the segmentation itself (per segment
-its label, ``ln K`` nats, and its start step, ``ln T`` nats). Labels only measure.
+description length on the validation demos. A switch must at least pay for
+describing its segment (its label, ``ln K`` nats, and its start step, ``ln T``
+nats): that is the smallest cost tried. Above it, the cost is the one whose
+decoded segmentation gives the shortest code of the recorded actions given the
+hard segmentation (each step's action from its decoded primitive's own policy,
+Gaussian with one variance per action dimension fitted to the residuals) plus
+the code of the segments. Labels only measure.
 
 Segments are written by ``pico-train segment`` as JSON (:func:`segments`).
 """
@@ -27,7 +29,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["SEGMENTS_FORMAT", "SWITCH_COSTS", "choose_switch_cost", "decode", "description_length", "segments", "viterbi"]
+__all__ = ["SEGMENTS_FORMAT", "SWITCH_COSTS", "choose_switch_cost", "decode", "description_length", "segments", "switch_cost_floor", "viterbi"]
 
 #: the ``format`` field of a ``pico-train segment`` file. The file is JSON: ``checkpoint``, ``data``, ``data_sha256``,
 #: ``split``, ``switch_cost`` (nats), ``primitive_names`` (the model's), and ``episodes``: per demo ``episode`` (its index
@@ -35,7 +37,7 @@ __all__ = ["SEGMENTS_FORMAT", "SWITCH_COSTS", "choose_switch_cost", "decode", "d
 #: (:func:`segments`: ``start``, ``end`` exclusive, ``primitive`` index, ``name``), covering every step once, in order.
 SEGMENTS_FORMAT = "pico_gym.segments/1"
 
-#: the switch costs (nats) :func:`choose_switch_cost` tries: 0 (the raw labels) and 2^-2 .. 2^10
+#: the switch costs (nats) :func:`choose_switch_cost` tries (those above its floor, ``ln K + ln T``): 0 and 2^-2 .. 2^10
 SWITCH_COSTS: tuple[float, ...] = (0.0,) + tuple(2.0**k for k in range(-2, 11))
 
 _FLOOR = 1e-12  # lambda below this counts as this (log 0 would forbid a label outright)
@@ -117,19 +119,30 @@ def description_length(labels: Sequence[np.ndarray], primitive_actions: Sequence
     return {"total": action_nats + seg_nats, "actions": action_nats, "segments": seg_nats, "n_segments": int(sum(n_seg)), "mse": float(mse.mean())}
 
 
+def switch_cost_floor(k: int, lengths: Sequence[int]) -> float:
+    """``ln K + ln T``: the nats one more segment takes to describe (its primitive, its start), ``T`` the mean demo length."""
+    return float(math.log(k) + math.log(float(np.mean(lengths))))
+
+
 def choose_switch_cost(
     lam: Sequence[np.ndarray], primitive_actions: Sequence[np.ndarray], actions: Sequence[np.ndarray], costs: Sequence[float] = SWITCH_COSTS
 ) -> dict[str, Any]:
-    """The switch cost of ``costs`` whose decoded segmentation of these (validation) demos has the shortest description.
+    """The switch cost for these (validation) demos, from their description length; no labels.
 
-    Uses no labels. Neighbouring costs often decode the same segmentation (the same shortest length): then
-    the middle one of that run of costs is taken, away from both edges of the plateau. Returns
-    ``{"switch_cost", "rule": "mdl", "scores": [{cost, total, actions, segments, n_segments, mse}, ...]}``.
+    The decoder's objective, ``sum_t log lambda_t(z_t) - cost * switches``, is minus the code length of
+    the labels under the model plus one cost per switch; a switch must at least pay for describing its
+    segment, so the cost is at least :func:`switch_cost_floor` (``ln K + ln T``). Of that floor and the
+    larger ``costs``, the one whose decoded segmentation gives the shortest :func:`description_length`
+    of the demos (actions given the hard segmentation, plus the segments) is taken. Neighbouring costs
+    often decode the same segmentation: then the middle one of that run of costs is taken, away from both
+    edges of the plateau. Returns ``{"switch_cost", "rule": "mdl", "floor", "scores": [{cost, total,
+    actions, segments, n_segments, mse}, ...]}``.
     """
     if not len(lam):
         raise ValueError("choose_switch_cost needs at least one demo")
-    costs = sorted(float(c) for c in costs)
     k = int(np.asarray(lam[0]).shape[-1])
+    floor = switch_cost_floor(k, [len(x) for x in lam])
+    costs = [floor] + sorted(float(c) for c in costs if c > floor)
     paths = viterbi(lam, costs)
     scores = [{"cost": c, **description_length(z, primitive_actions, actions, k)} for c, z in zip(costs, paths)]
     best = min(range(len(scores)), key=lambda i: scores[i]["total"])
@@ -139,7 +152,7 @@ def choose_switch_cost(
         lo -= 1
     while hi < len(costs) - 1 and same(hi + 1):
         hi += 1
-    return {"switch_cost": scores[(lo + hi) // 2]["cost"], "rule": "mdl", "scores": scores}
+    return {"switch_cost": scores[(lo + hi) // 2]["cost"], "rule": "mdl", "floor": floor, "scores": scores}
 
 
 def decode(lam: Sequence[np.ndarray], switch_cost: float) -> list[np.ndarray]:

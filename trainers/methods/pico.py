@@ -259,15 +259,11 @@ class PicoModel(nn.Module):
         ends = np.cumsum([len(s) for s in states])[:-1]
         return {"library_actions": np.split(out.cpu().numpy(), ends)}
 
-    def act(self, x: torch.Tensor, state: torch.Tensor, mode: str, sketch=None, choose=None):
-        """One control step ``(n, F) -> (n, A)``: ``(action, new state, lambda (n, K))``.
-
-        In ``argmax`` mode the primitive run is ``choose(lambda)`` (``(n,)`` indices; default: the argmax).
-        """
+    def act(self, x: torch.Tensor, state: torch.Tensor, mode: str, sketch=None):
+        """One control step ``(n, F) -> (n, A)``: ``(action, new state, lambda (n, K))``."""
         out = self(x[:, None, :], None, state)
         if mode == "argmax":
-            run = out.lam[:, 0].argmax(-1) if choose is None else choose(out.lam[:, 0])
-            a = out.primitive_actions[torch.arange(x.shape[0], device=x.device), 0, run]
+            a = out.primitive_actions[torch.arange(x.shape[0], device=x.device), 0, out.lam[:, 0].argmax(-1)]
         else:
             a = out.action[:, 0]
         return a, out.state, out.lam[:, 0]
