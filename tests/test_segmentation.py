@@ -137,6 +137,11 @@ def test_fit_chooses_a_cost_and_eval_and_segment_report_the_decoded_labels(tmp_p
     m = json.loads((tmp_path / "m.json").read_text())
     assert m["decoded"]["switch_cost"] == 0.0
     assert m["decoded"]["boundary_f1"] == m["boundary_f1"] and m["decoded"]["label_accuracy"] == m["label_accuracy"]
+    assert main(["eval", f"{runs}/pico", "--json", str(tmp_path / "auto.json"), "--switch-cost", "auto"]) == 0
+    assert json.loads((tmp_path / "auto.json").read_text())["decoded"]["switch_cost"] == chosen  # the same demos and rule as the fit
+    assert main(["eval", f"{runs}/pico", "--switch-cost", "auto", "--data", str(data)]) == 2
+    assert main(["eval", f"{runs}/pico", "--switch-cost", "cheap"]) == 2
+    assert "--switch-cost" in capsys.readouterr().err
     out_file = tmp_path / "segments.json"
     assert main(["segment", f"{runs}/pico", "--out", str(out_file)]) == 0
     doc = json.loads(out_file.read_text())

@@ -366,8 +366,7 @@ def _split_to_evaluate(args: argparse.Namespace, what: str):
     from trainers.core.devices import resolve_device
 
     _at_least(args, 0, "split_seed")
-    if getattr(args, "switch_cost", None) is not None and not (args.switch_cost >= 0 and math.isfinite(args.switch_cost)):
-        raise ValueError(f"--switch-cost must be a finite number >= 0 (nats per switch), got {args.switch_cost}")
+    _switch_cost_option(args)
     device = resolve_device(args.device)
     tm = _load_trained(args)
     if tm.kind == "library":
@@ -380,7 +379,29 @@ def _split_to_evaluate(args: argparse.Namespace, what: str):
     if len(splits[args.split]) == 0:
         raise ValueError(f"split {args.split!r} of {data_path} is empty")
     tm.model.to(device)
+    if args.switch_cost == "auto":
+        from trainers.core.fit import choose_switch_cost_again
+
+        if args.data is not None or not tm.config.get("data"):
+            raise ValueError("--switch-cost auto chooses on the run's validation demos: leave --data out (the training dataset)")
+        choice = choose_switch_cost_again(tm, dataset)
+        args.switch_cost = choice["switch_cost"]
+        print(f"switch cost chosen again on {args.checkpoint}'s validation demos: {args.switch_cost:g} nats (floor {choice['floor']:.3g})")
     return tm, data_path, dataset, [int(i) for i in splits[args.split]]
+
+
+def _switch_cost_option(args: argparse.Namespace) -> None:
+    """``--switch-cost``: None (the checkpoint's), ``auto`` (chosen again), or a number of nats >= 0 (made a float here)."""
+    value = getattr(args, "switch_cost", None)
+    if value is None or value == "auto":
+        return
+    try:
+        cost = float(value)
+    except ValueError:
+        cost = float("nan")
+    if not (cost >= 0 and math.isfinite(cost)):
+        raise ValueError(f"--switch-cost must be a finite number >= 0 (nats per switch) or auto, got {value!r}")
+    args.switch_cost = cost
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -729,7 +750,8 @@ def _eval_parser(c: argparse.ArgumentParser) -> None:
 
 
 def _decoding_options(c: argparse.ArgumentParser) -> None:
-    c.add_argument("--switch-cost", type=float, default=None, help="the decoder's cost per switch, nats (default: the one chosen on the validation demos at fit time)")
+    c.add_argument("--switch-cost", default=None, help="the decoder's cost per switch, nats, or auto: chosen again on the run's validation demos "
+                   "(default: the one chosen at fit time)")
     c.add_argument("--device", default="auto", help="where the model runs over the demos: auto (a CUDA GPU when torch sees one), cpu, cuda or cuda:N")
 
 

@@ -12,14 +12,14 @@ import numpy as np
 import torch
 
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.data import Batch, sequence_data, training_batches
+from trainers.core.data import Batch, make_splits, sequence_data, training_batches
 from trainers.core.evaluation import evaluate, label_mapping, label_scores, predict_sequences
 from trainers.core.loop import Run, holding, filter_by_noise, run_name, split_train_val, train_loop
 from trainers.core.segmentation import choose_switch_cost
 from trainers.core.config import TrainConfig
 from trainers.core.devices import model_device
 
-__all__ = ["BatchLoss", "fit_sequence_model"]
+__all__ = ["BatchLoss", "choose_switch_cost_again", "fit_sequence_model"]
 
 #: ``(model, batch, carried recurrent state or None) -> (scalar loss, new state or None)``
 BatchLoss = Callable[[torch.nn.Module, Batch, Any], tuple[torch.Tensor, Any]]
@@ -70,6 +70,21 @@ def _choose_switch_cost(model, val, eval_batch: int) -> dict[str, Any] | None:
     if "lam" not in preds[0]:
         return None
     return choose_switch_cost([p["lam"] for p in preds], [p["primitive_actions"] for p in preds], val.actions)
+
+
+def choose_switch_cost_again(trained: TrainedModel, dataset, eval_batch: int = 32) -> dict[str, Any]:
+    """The decoder's switch cost chosen now on the validation demos ``trained`` was fitted with (``dataset`` must be its
+    training dataset): the same demos and rule as at the end of the fit, for a checkpoint fitted before the rule."""
+    cfg = trained.config
+    splits = make_splits(dataset, cfg.get("split_seed"))
+    train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.get("max_train_noise")), cfg.get("val_fraction", 0.1),
+                                         cfg.get("seed", 0))
+    val = sequence_data([dataset.episodes[i] for i in (val_idx if len(val_idx) else train_idx)], trained.features, trained.state_norm,
+                        trained.action_norm)
+    choice = _choose_switch_cost(trained.model, val, eval_batch)
+    if choice is None:
+        raise ValueError(f"a {trained.kind!r} model does not label steps: it has no segmentation to decode")
+    return choice
 
 
 def fit_sequence_model(
