@@ -878,7 +878,7 @@ def fault_concurrent_library_adds(ctx, tmp_path, monkeypatch, capsys):
     from trainers.methods import library
 
     lib = _syn_library(tmp_path, ctx)
-    long = [*TINY_ADD, "--epochs", "150", "--patience", "150"]  # a few seconds a candidate: the second starts while the first trains
+    long = [*TINY_ADD, "--epochs", "1000", "--patience", "1000"]  # long enough a candidate (stopped by Ctrl-C) that a loaded machine still starts the second while the first trains
     pairs = ((["library", "add", str(lib), str(ctx.syn)], ["library", "add", str(lib), str(ctx.syn)]),
              (["library", "add", str(lib), str(ctx.syn), "--out", str(tmp_path / "other.pt")], ["discover", str(ctx.syn), "--library", str(lib)]))
     for i, (first, second) in enumerate(pairs):
