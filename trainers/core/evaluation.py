@@ -136,7 +136,8 @@ def evaluate(
     if not names or any(np.any(t < 0) for t in truth):
         out["needs_labels"] = list(LABEL_METRICS)
         return out
-    scores = label_scores(labels, truth, len(model_names), len(names), label_mapping(trained, names))
+    fixed = label_mapping(trained, names)
+    scores = label_scores(labels, truth, len(model_names), len(names), fixed)
     mapping = scores["mapping"]
     conf = metrics.confusion_matrix(labels, truth, len(model_names), len(names))
     all_truth = np.concatenate(truth)
@@ -169,7 +170,7 @@ def evaluate(
     cost = switch_cost_of(trained) if switch_cost is None else float(switch_cost)
     if cost is not None:
         decoded = segmentation.decode([p["lam"] for p in preds], cost)
-        d_scores = label_scores(decoded, truth, len(model_names), len(names), label_mapping(trained, names))
+        d_scores = label_scores(decoded, truth, len(model_names), len(names), fixed)
         out["decoded"] = {
             "switch_cost": cost,
             "label_accuracy": d_scores["label_accuracy"],

@@ -25,12 +25,16 @@ __all__ = ["BatchLoss", "choose_switch_cost_again", "fit_sequence_model"]
 BatchLoss = Callable[[torch.nn.Module, Batch, Any], tuple[torch.Tensor, Any]]
 
 
+def _train_val_indices(dataset, splits: dict[str, np.ndarray], max_train_noise, val_fraction: float, seed: int):
+    """The training demos and the validation demos carved out of them (a single training demo: validate on it, tiny smoke runs only)."""
+    train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], max_train_noise), val_fraction, seed)
+    return train_idx, (val_idx if len(val_idx) else train_idx)
+
+
 def _train_val_data(cfg: TrainConfig, dataset, trained: TrainedModel, splits: dict[str, np.ndarray]):
     """``(train indices, validation indices, train data, validation data)``: the validation demos carved out of the
     training split, both normalized, with the model's frozen parts' outputs cached once (PICO's frozen library)."""
-    train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
-    if len(val_idx) == 0:
-        val_idx = train_idx  # a single training demo: validate on it (tiny smoke runs only)
+    train_idx, val_idx = _train_val_indices(dataset, splits, cfg.max_train_noise, cfg.val_fraction, cfg.seed)
     feats, sn, an = trained.features, trained.state_norm, trained.action_norm
     train = sequence_data([dataset.episodes[i] for i in train_idx], feats, sn, an)
     val = sequence_data([dataset.episodes[i] for i in val_idx], feats, sn, an)
@@ -77,10 +81,8 @@ def choose_switch_cost_again(trained: TrainedModel, dataset, eval_batch: int = 3
     training dataset): the same demos and rule as at the end of the fit, for a checkpoint fitted before the rule."""
     cfg = trained.config
     splits = make_splits(dataset, cfg.get("split_seed"))
-    train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.get("max_train_noise")), cfg.get("val_fraction", 0.1),
-                                         cfg.get("seed", 0))
-    val = sequence_data([dataset.episodes[i] for i in (val_idx if len(val_idx) else train_idx)], trained.features, trained.state_norm,
-                        trained.action_norm)
+    _, val_idx = _train_val_indices(dataset, splits, cfg.get("max_train_noise"), cfg.get("val_fraction", 0.1), cfg.get("seed", 0))
+    val = sequence_data([dataset.episodes[i] for i in val_idx], trained.features, trained.state_norm, trained.action_norm)
     choice = _choose_switch_cost(trained.model, val, eval_batch)
     if choice is None:
         raise ValueError(f"a {trained.kind!r} model does not label steps: it has no segmentation to decode")
