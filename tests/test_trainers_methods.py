@@ -241,3 +241,25 @@ def test_forward_selected_equals_the_gathered_full_forward():
     for b in range(2):
         for l in range(3):
             assert torch.allclose(sel[b, :, l], full[b, :, which[b, l]], atol=1e-6)
+
+
+@pytest.mark.parametrize("kind,network", [("taco", "mlp"), ("ctc", "rnn")])
+def test_validation_loss_from_the_prediction_pass_equals_the_training_loss_on_the_validation_demos(kind, network, synthetic):
+    """TACO and CTC validate with one pass: the prediction's per-demo log-likelihood gives ``val_loss``."""
+    from trainers.core.data import sequence_data, training_batches
+    from trainers.core.evaluation import predict_sequences
+    from trainers.methods.ctc import ctc_loss
+    from trainers.methods.taco import taco_loss
+
+    trained, s = _fit(kind, network, synthetic, seed=1)
+    eps = synthetic.split("test")
+    data = sequence_data(eps, trained.features, trained.state_norm, trained.action_norm)
+    preds = predict_sequences(trained.model, data, batch_size=3)
+    one_pass = -sum(p["log_likelihood"] for p in preds) / data.num_steps
+    total = steps = 0.0
+    with torch.no_grad():
+        for b in training_batches(data, 3, np.random.default_rng(0)):
+            loss, _ = (taco_loss if kind == "taco" else ctc_loss)(trained.model, b, None)
+            total, steps = total + float(loss) * float(b.mask.sum()), steps + float(b.mask.sum())
+    assert math.isfinite(one_pass) and one_pass == pytest.approx(total / steps, rel=1e-5)
+    assert all(math.isfinite(r["val_loss"]) for r in s["history"])

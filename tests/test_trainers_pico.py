@@ -9,7 +9,8 @@ import torch
 from trainers.methods.bc import GRUBCModel
 from trainers.methods.library import PretrainConfig, pretrain_library
 from trainers.core.data import Normalizer, ResolvedFeatures, SequenceData, pad_batch, sequence_data, training_batches
-from trainers.core.nets import BidirectionalRNN, StackedMLP, reverse_within_lengths
+from trainers.core.gru import MAX_FAST_ROWS, gru, use_fast_gru
+from trainers.core.nets import BidirectionalRNN, RecurrentEncoder, StackedMLP, reverse_within_lengths
 from trainers.methods.pico import PicoConfig, PicoModel, blend_actions, fit_pico
 from trainers.synthetic import two_primitive_dataset
 from trainers.core.loop import masked_mse
@@ -126,6 +127,45 @@ def test_unpacked_bidirectional_rnn_equals_torch_on_packed_sequences(cell, layer
     torch.testing.assert_close(got[real], want[real])
     np.testing.assert_array_equal(reverse_within_lengths(reverse_within_lengths(x, lengths), lengths).numpy(), x.numpy())
     np.testing.assert_array_equal(reverse_within_lengths(x, lengths)[1, :3].numpy(), x[1, :3].flip(0).numpy())
+
+
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-12), (torch.float32, 2e-6)])
+@pytest.mark.parametrize("start", ["zero", "given"])
+def test_fast_gru_equals_torch_gru_in_value_and_gradient(dtype, tol, start):
+    torch.manual_seed(0)
+    rnn = torch.nn.GRU(5, 7, batch_first=True).to(dtype)
+    x = torch.randn(3, 11, 5, dtype=dtype, requires_grad=True)
+    h0 = torch.randn(1, 3, 7, dtype=dtype, requires_grad=True) if start == "given" else None
+    w_out, w_final = torch.randn(3, 11, 7, dtype=dtype), torch.randn(1, 3, 7, dtype=dtype)
+    leaves = [x, *rnn.parameters()] + ([h0] if h0 is not None else [])
+
+    def run(f):
+        out, hn = f(x, h0)
+        return [out, hn, *torch.autograd.grad((out * w_out).sum() + (hn * w_final).sum(), leaves)]
+
+    assert use_fast_gru(rnn, x)
+    for want, got in zip(run(rnn), run(lambda x, h: gru(rnn, x, h))):
+        torch.testing.assert_close(got, want, atol=tol, rtol=tol)
+
+
+def test_fast_gru_runs_only_where_it_pays_and_the_encoder_trains_through_it(monkeypatch):
+    rnn = torch.nn.GRU(4, 6, batch_first=True)
+    x = torch.randn(2, 9, 4)
+    assert use_fast_gru(rnn, x)
+    with torch.no_grad():
+        assert not use_fast_gru(rnn, x)  # inference: nn.GRU's C++ loop
+    assert not use_fast_gru(rnn, torch.randn(MAX_FAST_ROWS + 1, 9, 4))
+    assert not use_fast_gru(rnn, x[:, :1])
+    assert not use_fast_gru(torch.nn.GRU(4, 6, num_layers=2, batch_first=True), x)
+    assert not use_fast_gru(torch.nn.LSTM(4, 6, batch_first=True), x)
+    calls = []
+    monkeypatch.setattr(torch.nn.GRU, "forward", lambda self, *a: calls.append(a) or (_ for _ in ()).throw(AssertionError("nn.GRU ran")))
+    torch.manual_seed(0)
+    enc = RecurrentEncoder(4, [5], 6)
+    out, hn = enc(x)
+    out.sum().backward()
+    assert out.shape == (2, 9, 6) and hn.shape == (1, 2, 6) and not calls
+    assert enc.rnn.weight_hh_l0.grad is not None and bool(enc.rnn.weight_hh_l0.grad.abs().sum() > 0)
 
 
 def test_frozen_library_gets_no_gradient():

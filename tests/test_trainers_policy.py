@@ -77,8 +77,14 @@ def check_step_by_step_matches_whole_sequence(trained, eps, mode):
         action, state = policy.predict(obs, state, start)
         for i, e in enumerate(eps):
             p = offline[i]
-            ref = p["action"][t_env[i]] if mode == "blend" else p["primitive_actions"][t_env[i], p["lam"][t_env[i]].argmax()]
-            np.testing.assert_allclose(action[i], np.clip(ref, policy.low, policy.high), atol=1e-5)
+            if mode == "blend":
+                np.testing.assert_allclose(action[i], np.clip(p["action"][t_env[i]], policy.low, policy.high), atol=1e-5)
+                continue
+            # argmax: the most likely primitive's action; where two are within rounding of the top (a model trained for one
+            # epoch is nearly uniform), stepping may pick either
+            lam = p["lam"][t_env[i]]
+            refs = [np.clip(p["primitive_actions"][t_env[i], k], policy.low, policy.high) for k in np.flatnonzero(lam >= lam.max() - 1e-4)]
+            assert any(np.allclose(action[i], r, atol=1e-5) for r in refs), (action[i], refs)
         start = np.zeros(2, bool)
         for i, e in enumerate(eps):
             t_env[i] += 1

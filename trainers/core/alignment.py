@@ -249,15 +249,17 @@ def monotonic_posteriors(
     advance: torch.Tensor | None,
     lengths: torch.Tensor,
     sketch_lengths: torch.Tensor,
-) -> torch.Tensor:
+    with_log_likelihood: bool = False,
+) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """Posterior marginals ``p(z_t = l | scores)``: ``(B, T, L)``, detached.
 
     Each real step's row sums to 1; padded steps and positions are 0. Computed as the
     gradient of :func:`monotonic_log_likelihood` with respect to ``emission`` (which is
-    exactly forward-backward), on detached copies of the inputs.
+    exactly forward-backward), on detached copies of the inputs. ``with_log_likelihood``:
+    also return that log-likelihood ``(B,)`` (detached), which the forward pass computes anyway.
     """
     with torch.enable_grad():
         em = emission.detach().requires_grad_(True)
         ll = monotonic_log_likelihood(em, _detached(stay), _detached(advance), lengths, sketch_lengths)
         (posterior,) = torch.autograd.grad(ll.sum(), em)
-    return posterior
+    return (posterior, ll.detach()) if with_log_likelihood else posterior

@@ -38,7 +38,8 @@ def switch_cost_of(trained: TrainedModel) -> float | None:
 
 @torch.no_grad()
 def predict_sequences(model: torch.nn.Module, data: SequenceData, batch_size: int = 32) -> list[dict[str, np.ndarray]]:
-    """Per-episode model outputs in normalized units: ``action (T, A)`` and, for models that label primitives, ``lam (T, K)``, ``primitive_actions (T, K, A)``.
+    """Per-episode model outputs in normalized units: ``action (T, A)`` and, for models that label primitives, ``lam (T, K)``, ``primitive_actions (T, K, A)``;
+    ``log_likelihood`` (a float) for the models whose training loss is a demo's negative log-likelihood (TACO, CTC).
 
     Every model kind implements ``predict_batch(batch)`` on a padded :class:`~trainers.core.data.Batch`
     (PICO and BC read the states; TACO and CTC also the actions and the task sketch); its output has
@@ -55,12 +56,15 @@ def predict_sequences(model: torch.nn.Module, data: SequenceData, batch_size: in
         o = model.predict_batch(b.to(device))
         action = o.action.cpu().numpy()
         lam, prim = (o.lam.cpu().numpy(), o.primitive_actions.cpu().numpy()) if hasattr(o, "lam") else (None, None)
+        ll = o.log_likelihood.cpu().numpy() if getattr(o, "log_likelihood", None) is not None else None
         for r, j in enumerate(idx):
             n = int(b.lengths[r])
             d = {"action": action[r, :n]}
             if lam is not None:
                 d["lam"] = lam[r, :n]
                 d["primitive_actions"] = prim[r, :n]
+            if ll is not None:
+                d["log_likelihood"] = float(ll[r])
             results[j] = d
     return [results[j] for j in range(len(data))]
 

@@ -56,7 +56,10 @@ def _validator(model, trained: TrainedModel, val, batch_loss: BatchLoss, eval_ba
         res = {"val_mse": se / (val.num_steps * val.actions[0].shape[1])}
         if "lam" in preds[0] and n_true:
             res["val_label_acc"] = label_scores([p["lam"].argmax(-1) for p in preds], val.labels, n_pred, n_true, fixed)["label_accuracy"]
-        if monitor == "val_loss":
+        if monitor == "val_loss" and all("log_likelihood" in p for p in preds):
+            # the loss is minus the demos' log-likelihood per step, which the prediction pass has computed
+            res["val_loss"] = -sum(p["log_likelihood"] for p in preds) / max(val.num_steps, 1)
+        elif monitor == "val_loss":
             total = steps = 0.0
             for b in training_batches(val, eval_batch, np.random.default_rng(0)):
                 loss, _ = batch_loss(model, b.to(model_device(model)), None)

@@ -352,7 +352,7 @@ def _train_epoch(batches: Iterable[Any], batch_loss, opt, params, cfg: TrainConf
             loss.backward()
             laps.lap("backward_s")
             if cfg.grad_clip > 0:
-                norm = float(nn.utils.clip_grad_norm_(params, cfg.grad_clip))
+                norm = float(nn.utils.clip_grad_norm_(params, cfg.grad_clip, foreach=True))
                 if not math.isfinite(norm):
                     raise diverged(f"batch {i + 1}: the gradient norm is {norm} (before its optimizer step)")
             opt.step()
@@ -406,7 +406,8 @@ def train_loop(
     device = resolve_device(getattr(cfg, "device", "cpu"))
     model.to(device)
     params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay) if params else None
+    # foreach: one call per update for all parameters (torch picks it on GPUs only); the same numbers as the per-tensor loop
+    opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True) if params else None
     start_epoch, best_val, bad_epochs, best_state = _resume(trained, run, cfg, opt)
     resumed = run is not None and cfg.resume and run.resumed is not None
     saved = f"{run.path} keeps epoch {start_epoch}'s checkpoints" if resumed else "no checkpoint was written"

@@ -8,6 +8,8 @@ from typing import Sequence
 import torch
 from torch import nn
 
+from trainers.core.gru import gru
+
 __all__ = ["MLP", "BidirectionalRNN", "RecurrentEncoder", "SlotRecurrentEncoder", "StackedMLP", "mlp", "reverse_within_lengths"]
 
 
@@ -204,8 +206,9 @@ class BidirectionalRNN(nn.Module):
             else:
                 hf = (hx[0][2 * layer : 2 * layer + 1], hx[1][2 * layer : 2 * layer + 1])
                 hb = (hx[0][2 * layer + 1 : 2 * layer + 2], hx[1][2 * layer + 1 : 2 * layer + 2])
-            out_f, nf = f(z, hf)
-            out_b, nb = b(reverse_within_lengths(z, lengths), hb)
+            run = gru if self.cell == "gru" else (lambda rnn, x, h: rnn(x, h))
+            out_f, nf = run(f, z, hf)
+            out_b, nb = run(b, reverse_within_lengths(z, lengths), hb)
             z = torch.cat([out_f, reverse_within_lengths(out_b, lengths)], -1)
             finals += [nf, nb]
         if self.cell == "gru":
@@ -256,6 +259,8 @@ class RecurrentEncoder(nn.Module):
             r = self.rnn
             h1 = torch.gru_cell(z[:, 0], hx[0], r.weight_ih_l0, r.weight_hh_l0, r.bias_ih_l0, r.bias_hh_l0)
             out, hn = h1[:, None], h1[None]
+        elif self.cell == "gru":
+            out, hn = gru(self.rnn, z, hx)  # nn.GRU's function, faster to train on the CPU (trainers.core.gru)
         else:
             out, hn = self.rnn(z, hx)
         if self.cell == "lstm":

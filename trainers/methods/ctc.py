@@ -109,6 +109,8 @@ class CTCOutput:
     """one-hot of the Viterbi label ``(B, T, K)``"""
     primitive_actions: torch.Tensor
     """each sub-policy's action ``(B, T, K, A)``"""
+    log_likelihood: torch.Tensor | None = None
+    """the classifier's CTC log-likelihood of each demo's sketch ``(B,)`` (:func:`ctc_log_likelihood`; validation reads it)"""
 
 
 class CTCModel(nn.Module):
@@ -154,19 +156,23 @@ class CTCModel(nn.Module):
         return logp.gather(2, batch.sketch.clamp(min=0)[:, None, :].expand(B, T, batch.sketch.shape[1]))
 
     @torch.no_grad()
-    def decode(self, batch) -> torch.Tensor:
-        """The Viterbi labels under each demo's sketch ``(B, T)`` (primitive ids; 0 on padding)."""
-        paths = monotonic_viterbi(self.sketch_logp(batch), None, None, batch.lengths, batch.sketch_lengths)
+    def decode(self, batch, sketch_logp: torch.Tensor | None = None) -> torch.Tensor:
+        """The Viterbi labels under each demo's sketch ``(B, T)`` (primitive ids; 0 on padding); ``sketch_logp``:
+        :meth:`sketch_logp` of ``batch`` if already computed."""
+        logp = self.sketch_logp(batch) if sketch_logp is None else sketch_logp
+        paths = monotonic_viterbi(logp, None, None, batch.lengths, batch.sketch_lengths)
         labels = torch.zeros(batch.states.shape[:2], dtype=torch.long, device=batch.states.device)
         for b, z in enumerate(paths):
             labels[b, : len(z)] = batch.sketch[b, torch.from_numpy(np.asarray(z, dtype=np.int64)).to(batch.sketch.device)]
         return labels
 
     def predict_batch(self, batch) -> CTCOutput:
-        labels = self.decode(batch)
+        logp = self.sketch_logp(batch)
+        labels = self.decode(batch, logp)
         prim = self.policies(batch.states)
         action = prim.gather(2, labels[..., None, None].expand(*labels.shape, 1, self.action_size)).squeeze(2)
-        return CTCOutput(action, torch.nn.functional.one_hot(labels, self.num).to(prim.dtype), prim)
+        ll = ctc_log_likelihood(logp, batch.lengths, batch.sketch_lengths)
+        return CTCOutput(action, torch.nn.functional.one_hot(labels, self.num).to(prim.dtype), prim, ll)
 
 
 def ctc_loss(model: CTCModel, batch, state=None) -> tuple[torch.Tensor, None]:

@@ -131,6 +131,8 @@ class TacoOutput:
     """posterior probability of each primitive ``(B, T, K)`` given the whole demo and its sketch"""
     primitive_actions: torch.Tensor
     """each sub-policy's mean action ``(B, T, K, A)``"""
+    log_likelihood: torch.Tensor | None = None
+    """``log p(a_1..T | s_1..T, sketch)`` of each demo ``(B,)``: minus the training loss's numerator (validation reads it)"""
 
 
 class TacoModel(nn.Module):
@@ -200,11 +202,12 @@ class TacoModel(nn.Module):
         """Posterior labels over the sketch and the labeled sub-policy's action, for each step of a padded batch."""
         mu, stop, _ = self.heads(batch.states, batch.mask)
         action_logp, stop_logits = gather_positions(self._action_logp(batch.actions, mu), batch.sketch), gather_positions(stop, batch.sketch)
-        post = monotonic_posteriors(action_logp, F.logsigmoid(-stop_logits), F.logsigmoid(stop_logits), batch.lengths, batch.sketch_lengths)
+        post, ll = monotonic_posteriors(action_logp, F.logsigmoid(-stop_logits), F.logsigmoid(stop_logits), batch.lengths,
+                                        batch.sketch_lengths, with_log_likelihood=True)
         lam = positions_to_primitives(post, batch.sketch, batch.sketch_lengths, self.num)
         label = lam.argmax(-1)
         action = mu.gather(2, label[..., None, None].expand(*label.shape, 1, self.action_size)).squeeze(2)
-        return TacoOutput(action, lam, mu)
+        return TacoOutput(action, lam, mu, ll)
 
     # ---- closed loop ----
     def initial_state(self, batch: int) -> torch.Tensor:
