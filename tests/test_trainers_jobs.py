@@ -44,6 +44,7 @@ def test_run_job_saves_its_result_once_and_reruns_an_interrupted_folder(tmp_path
     r = run_job(job, tmp_path / "store")
     assert job_result(tmp_path / "store", job) == r
     assert 0.0 <= r["test"]["label_accuracy"] <= 1.0 and r["wall_s"] >= 0.0 and Path(r["run"]).is_dir()
+    assert r["code"] == jobs_mod.code_version() and r["code"]["tree"]  # the code it measured (git trees, or the version)
     calls = []
     monkeypatch.setitem(jobs_mod._KINDS, "fit", lambda *a: calls.append(a) or {"test": {}})
     assert run_job(job, tmp_path / "store") == r and not calls  # complete: not run again
@@ -230,3 +231,57 @@ def test_device_names_resolve_or_fail_before_any_work(monkeypatch):
     for bad in ("mps", "gpu", "cuda:x", 0):
         with pytest.raises(ConfigError, match="--device must be one of auto, cpu, cuda or cuda:N"):
             resolve_device(bad)
+
+
+def test_a_report_marks_rows_measured_on_another_data_file_or_by_other_code(tmp_path, monkeypatch):
+    """A block never silently mixes rows: one from another data file, one by other code, and a rollout of the former."""
+    from pico_gym.files import sha256_file
+    from trainers.experiments import catalog
+    from trainers.experiments.catalog import PROFILES, Context, DataRef
+    from trainers.experiments.runner import rows_apart, write_report
+
+    first, second = tmp_path / "a.npz", tmp_path / "b.npz"
+    datasets.save(two_primitive_dataset(4, seed=0), first)
+    datasets.save(two_primitive_dataset(4, seed=1), second)
+    sha1, sha2 = sha256_file(first), sha256_file(second)
+    assert sha1 != sha2
+    ctx = Context(PROFILES["quick"], {"syn": DataRef("syn-env", str(first), sha1, 4, 100)})
+    named = {f"fit/s{s}": Job.make("value", f"syn__fit__s{s}", {"data": str(first), "data_sha256": sha1, "seed": s}) for s in range(4)}
+    named["rollout/s2"] = Job.make("value", "syn__fit__rollout__s2", {"episodes": 2}, fit=named["fit/s2"])
+    store = tmp_path / "runs"
+    ours, other = {"commit": "aaaaaaaaaaaa", "tree": "111111111111"}, {"commit": "bbbbbbbbbbbb", "tree": "222222222222"}
+
+    def put(name, code=ours, **params):
+        job = named[name]
+        (store / job.id).mkdir(parents=True)
+        (store / job.id / "result.json").write_text(json.dumps({
+            "job": job.id, "kind": job.kind, "params": {**job.p, **params}, "inputs": {k: d.id for k, d in job.deps},
+            "value": len(name), "wall_s": 1.0, "machine": "m", "code": code}))
+
+    put("fit/s0")
+    put("fit/s1", code=other)
+    put("fit/s2", data_sha256=sha2)  # a row written from the other file (copied in from another store)
+    put("fit/s3")
+    put("rollout/s2")
+    results = {k: job_result(store, j) for k, j in named.items()}
+    words, apart = rows_apart(ctx, named, results, store, {})
+    assert set(apart) == {"fit/s1", "fit/s2", "rollout/s2"}
+    assert "code 222222222222 (commit bbbbbbbbbbbb)" in apart["fit/s1"]
+    assert f"sha256 {sha2[:12]}, not {sha1[:12]}" in apart["fit/s2"] and f"sha256 {sha2[:12]}" in apart["rollout/s2"]
+    assert words == "code 111111111111 (commit aaaaaaaaaaaa) (2 of 5 rows)"
+
+    def report(c, res, folder):
+        return [catalog.Table("values", ["run", "value"], [{"run": k, "value": r["value"]} for k, r in sorted(res.items()) if r])], []
+
+    monkeypatch.setitem(catalog.EXPERIMENTS, "values", catalog.Experiment("values", "values (tests only)", lambda c: named, report, envs=()))
+    text = write_report("values", ctx, named, store, tmp_path / "out", "pico-train experiment values")
+    assert "Measured by code 111111111111 (commit aaaaaaaaaaaa) (2 of 5 rows)." in text
+    marked = text.split("**Rows measured apart from the rest of this block**", 1)[1].split("\n", 1)[0]
+    assert "`fit/s1`" in marked and "`fit/s2`" in marked and "`rollout/s2`" in marked and "`fit/s0`" not in marked
+    for name in ("fit/s1", "fit/s2", "rollout/s2"):  # rewritten by one code, the rows agree again
+        put_again = store / named[name].id / "result.json"
+        r = json.loads(put_again.read_text())
+        r.update(code=ours, params=named[name].p)
+        put_again.write_text(json.dumps(r))
+    clean = write_report("values", ctx, named, store, tmp_path / "out", "pico-train experiment values")
+    assert "apart" not in clean and "Measured by code 111111111111 (commit aaaaaaaaaaaa)." in clean

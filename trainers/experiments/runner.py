@@ -372,13 +372,18 @@ def write_report(name: str, ctx: Context, jobs: dict[str, Job], store: Path, out
     complete = sum(r is not None for r in results.values())
     from_record = sum(r is None and results[k] is not None for k, r in stored.items())
     compute_s, span = _timing(store, _dependencies(jobs.values()), record)
+    code_words, apart = rows_apart(ctx, jobs, results, store, record)
     data = "; ".join(f"`{d.path}` ({d.demos} demos, {d.steps:,} steps, sha256 {d.sha256[:12]})" for e, d in ctx.data.items() if e in exp.envs)
     md = [f"## {exp.help}", "",
           f"`{command}` (profile {ctx.profile.name}: seeds {list(ctx.profile.seeds)}, closed loop {ctx.profile.rollouts} episodes per seed). "
           f"{complete} of {len(results)} runs complete"
           + (f" ({from_record} of them from the committed `runs.json` of earlier sweeps, their inputs' run time not counted)" if from_record else "")
           + f". Data: {data}. Compute: {compute_s / 60:.1f} min of run time; "
-          f"{span / 60:.1f} min from the first run's start to the last one's end in this store. {_machines(results.values())}", ""]
+          f"{span / 60:.1f} min from the first run's start to the last one's end in this store. {_machines(results.values())} "
+          f"Measured by {code_words}.", ""]
+    if apart:
+        md += ["**Rows measured apart from the rest of this block** (on another data file or by other code; compare them with care): "
+               + "; ".join(f"`{k}` ({why})" for k, why in apart.items()), ""]
     for t in tables:
         md += [_markdown(t), ""]
     md += [f"![{f.stem}]({f.name})" for f in figs]
@@ -415,6 +420,49 @@ def _machines(results: Iterable[dict[str, Any] | None]) -> str:
     if len(seen) <= 1:
         return f"Run on {next(iter(seen), machine())}."
     return "Rows run on: " + "; ".join(f"{m} ({n})" for m, n in seen.most_common()) + "."
+
+
+def _code_words(code: dict[str, Any] | None) -> str:
+    if not code:
+        return "code not recorded (written before results named their code)"
+    return f"code {code.get('tree')}" + (f" (commit {code['commit']})" if code.get("commit") else "")
+
+
+def rows_apart(ctx: Context, jobs: dict[str, Job], results: dict[str, dict[str, Any] | None], store: Path,
+               record: dict[str, dict[str, Any]]) -> tuple[str, dict[str, str]]:
+    """``(the block's code in words, {run name: why it stands apart})`` for a report's complete rows.
+
+    A row stands apart when its result (or the result of a run it reads, such as a rollout's fit) records a dataset
+    other than the file the block reads at that path (its sha256 differs from the context's), or when it was measured
+    by other code than most rows (:func:`~trainers.experiments.store.code_version`'s ``tree``; a row that records no
+    code, among rows that do, stands apart too).
+    """
+    expected = {d.path: d.sha256 for d in ctx.data.values()}
+
+    def data_of(job: Job, result: dict[str, Any] | None, depth: int = 0) -> list[tuple[str, str]]:
+        found = []
+        p = (result or {}).get("params", {})
+        if p.get("data") is not None and p.get("data_sha256") is not None:
+            found.append((str(p["data"]), str(p["data_sha256"])))
+        if depth < 3:
+            for _, d in job.deps:
+                found += data_of(d, job_result(store, d) or record.get(d.id), depth + 1)
+        return found
+
+    complete = {k: r for k, r in results.items() if r is not None}
+    trees = collections.Counter(json.dumps(r.get("code"), sort_keys=True) for r in complete.values())
+    usual = json.loads(trees.most_common(1)[0][0]) if trees else None
+    apart: dict[str, str] = {}
+    for k, r in complete.items():
+        why = [f"data {path} sha256 {sha[:12]}, not {expected[path][:12]}"
+               for path, sha in dict.fromkeys(data_of(jobs[k], r)) if path in expected and sha != expected[path]]
+        code = r.get("code")
+        if len(trees) > 1 and (code or {}).get("tree") != (usual or {}).get("tree"):
+            why.append(_code_words(code))
+        if why:
+            apart[k] = "; ".join(why)
+    words = "no complete row" if not complete else _code_words(usual) + (f" ({len(complete) - len(apart)} of {len(complete)} rows)" if apart else "")
+    return words, apart
 
 
 def _read_runs(f: Path) -> list[dict[str, Any]]:

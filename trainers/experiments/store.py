@@ -25,11 +25,13 @@ Every run uses ``seed`` as its split seed too: seed ``s`` is one random 80/20 sp
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
 import platform
 import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -238,6 +240,35 @@ def _cpu_model() -> str:
     return platform.processor() or "unknown CPU"
 
 
+#: the folders whose content is the code a result measures (their git trees identify it)
+CODE_FOLDERS = ("pico_gym", "trainers")
+
+
+@functools.cache
+def code_version() -> dict[str, str | None]:
+    """The code a result comes from: ``{"commit": HEAD, "tree": ...}`` of the git checkout this package runs from.
+
+    ``tree`` identifies the content of :data:`CODE_FOLDERS` (their git tree ids; a commit that changes only docs keeps
+    it), with ``+changes`` when tracked files there differ from HEAD. Outside a git checkout: ``commit`` None and
+    ``tree`` the package version. Computed once per process.
+    """
+    from pico_gym import __version__
+
+    root = Path(__file__).resolve().parents[2]
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=20, check=True).stdout.strip()
+
+    try:
+        commit = git("rev-parse", "--short=12", "HEAD")
+        trees = git("rev-parse", *(f"HEAD:{f}" for f in CODE_FOLDERS)).split()
+        changed = git("status", "--porcelain", "--untracked-files=no", "--", *CODE_FOLDERS)
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "tree": f"pico_gym {__version__}"}
+    tree = hashlib.sha1(" ".join(trees).encode()).hexdigest()[:12]
+    return {"commit": commit, "tree": tree + ("+changes" if changed else "")}
+
+
 def machine() -> str:
     """What a result ran on: architecture (CPU model), cores, Python and torch versions (float results differ across CPUs)."""
     return f"{platform.machine()} ({_cpu_model()}), {os.cpu_count()} CPU cores, Python {platform.python_version()}, torch {torch.__version__}"
@@ -287,7 +318,7 @@ def _run_locked(job: Job, store: Path, progress: bool) -> dict[str, Any]:
     except Exception as exc:
         raise JobError(f"job {job.id} ({job.kind}) failed: {type(exc).__name__}: {exc}") from exc
     result = {"job": job.id, "kind": job.kind, "params": job.p, "inputs": {k: d.id for k, d in job.deps}, **out,
-              "wall_s": round(time.perf_counter() - t0, 1), "machine": machine(),
+              "wall_s": round(time.perf_counter() - t0, 1), "machine": machine(), "code": code_version(),
               **({"device": str(resolve_device(JOB_DEVICE))} if job.kind in TRAINING_KINDS else {})}
     atomic_write_json(folder / "result.json", result, indent=1, sort_keys=False)
     return result
