@@ -20,17 +20,10 @@ import time
 import torch
 from torch import nn
 
-from trainers.core.gru import MAX_FAST_ROWS, _GRURecurrence
+from trainers.core.gru import MAX_FAST_ROWS, fast_gru
 
 SHAPES = [(8, 200, 128, 128), (16, 200, 128, 128), (32, 200, 128, 128), (6, 1500, 128, 128), (8, 300, 64, 64), (80, 300, 64, 64),
           (320, 300, 64, 64)]
-
-
-def _fast(rnn: nn.GRU, x: torch.Tensor):
-    """``trainers.core.gru.gru``'s fast path whatever the batch size (to time it beyond MAX_FAST_ROWS too)."""
-    gi = torch.addmm(rnn.bias_ih_l0, x.transpose(0, 1).reshape(-1, x.shape[-1]), rnn.weight_ih_l0.t()).view(x.shape[1], x.shape[0], -1)
-    out = _GRURecurrence.apply(gi, x.new_zeros(x.shape[0], rnn.hidden_size), rnn.weight_hh_l0, rnn.bias_hh_l0)
-    return out.transpose(0, 1)
 
 
 def _step(f, rnn: nn.GRU, x: torch.Tensor, w: torch.Tensor) -> tuple[float, list[torch.Tensor]]:
@@ -47,7 +40,7 @@ def bench(rows: int, steps: int, inputs: int, hidden: int, repeats: int) -> dict
     rnn = nn.GRU(inputs, hidden, batch_first=True)
     x = torch.randn(rows, steps, inputs, requires_grad=True)
     w = torch.randn(rows, steps, hidden)
-    runs = {"nn.GRU": lambda: rnn(x)[0], "gru": lambda: _fast(rnn, x)}
+    runs = {"nn.GRU": lambda: rnn(x)[0], "gru": lambda: fast_gru(rnn, x)[0]}
     times = {k: [] for k in runs}
     last = {}
     for i in range(repeats + 1):

@@ -31,7 +31,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["MAX_FAST_ROWS", "gru", "use_fast_gru"]
+__all__ = ["MAX_FAST_ROWS", "fast_gru", "gru", "use_fast_gru"]
 
 
 class _GRURecurrence(torch.autograd.Function):
@@ -105,8 +105,13 @@ def gru(rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor | None = None) -> tuple[t
     """
     if not use_fast_gru(rnn, x):
         return rnn(x, h0)
-    B = x.shape[0]
+    return fast_gru(rnn, x, h0)
+
+
+def fast_gru(rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`gru` through :class:`_GRURecurrence` whatever :func:`use_fast_gru` says (``benchmarks/gru.py`` times it everywhere)."""
+    B, T = x.shape[:2]
     h = x.new_zeros(B, rnn.hidden_size) if h0 is None else h0[0]
-    gi = torch.addmm(rnn.bias_ih_l0, x.transpose(0, 1).reshape(-1, x.shape[-1]), rnn.weight_ih_l0.t()).view(x.shape[1], B, -1)
+    gi = torch.addmm(rnn.bias_ih_l0, x.transpose(0, 1).reshape(-1, x.shape[-1]), rnn.weight_ih_l0.t()).view(T, B, -1)
     out = _GRURecurrence.apply(gi, h, rnn.weight_hh_l0, rnn.bias_hh_l0)
     return out.transpose(0, 1), out[-1:]

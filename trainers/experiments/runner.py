@@ -438,6 +438,7 @@ def rows_apart(ctx: Context, jobs: dict[str, Job], results: dict[str, dict[str, 
     code, among rows that do, stands apart too).
     """
     expected = {d.path: d.sha256 for d in ctx.data.values()}
+    loaded = {jobs[k].id: r for k, r in results.items() if r is not None}
 
     def data_of(job: Job, result: dict[str, Any] | None, depth: int = 0) -> list[tuple[str, str]]:
         found = []
@@ -446,7 +447,7 @@ def rows_apart(ctx: Context, jobs: dict[str, Job], results: dict[str, dict[str, 
             found.append((str(p["data"]), str(p["data_sha256"])))
         if depth < 3:
             for _, d in job.deps:
-                found += data_of(d, job_result(store, d) or record.get(d.id), depth + 1)
+                found += data_of(d, loaded.get(d.id) or job_result(store, d) or record.get(d.id), depth + 1)
         return found
 
     complete = {k: r for k, r in results.items() if r is not None}
