@@ -114,6 +114,66 @@ def test_description_length_counts_segments_and_penalizes_wrong_primitives():
     assert right["segments"] == pytest.approx(sum(2 * (np.log(2) + np.log(len(z))) for z in truth))
 
 
+def _refine_objective(z, lam, prim, act, var) -> float:
+    t = np.arange(len(z))
+    return float(np.log(np.maximum(lam[t, z], 1e-12)).sum() - 0.5 * (((prim[t, z] - act) ** 2) / var).sum())
+
+
+def test_refine_keeps_the_segments_and_finds_the_best_boundaries():
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        eps = []
+        for _ in range(3):
+            T = int(rng.integers(3, 9))
+            z = np.sort(rng.integers(0, 3, size=T))  # 1-3 segments in increasing order
+            z[rng.integers(0, T)] = rng.integers(0, 3)  # and sometimes one more, out of order
+            eps.append((z, rng.dirichlet(np.ones(3), size=T), rng.normal(size=(T, 3, 2)), rng.normal(size=(T, 2))))
+        labels, lam, prim, act = (list(x) for x in zip(*eps))
+        out = seg.refine(labels, lam, prim, act)
+        res = np.concatenate([p[np.arange(len(z)), z] - a for z, p, a in zip(labels, prim, act)])
+        var = (res**2).mean(0)
+        for z, l, p, a, r in zip(labels, lam, prim, act, out):
+            sketch = z[np.r_[True, np.diff(z) != 0]]
+            assert np.array_equal(r[np.r_[True, np.diff(r) != 0]], sketch)  # same segments, same order
+            best = -np.inf  # every placement of the len(sketch) - 1 boundaries
+            for cuts in itertools.combinations(range(1, len(z)), len(sketch) - 1):
+                cand = np.repeat(sketch, np.diff([0, *cuts, len(z)]))
+                best = max(best, _refine_objective(cand, l, p, a, var))
+            assert _refine_objective(r, l, p, a, var) == pytest.approx(best, abs=1e-9)
+
+
+def test_refine_moves_a_boundary_to_where_the_actions_change():
+    T, true_switch, lam_switch = 40, 25, 15
+    act = np.where(np.arange(T)[:, None] < true_switch, 1.0, -1.0) + 0.01 * np.random.default_rng(0).normal(size=(T, 1))
+    prim = np.broadcast_to(np.array([[1.0], [-1.0]]), (T, 2, 1)).copy()  # primitive 0 acts +1, primitive 1 acts -1
+    lam = np.full((T, 2), 0.5)
+    lam[:lam_switch] = [0.7, 0.3]  # the metacontroller switches 10 steps early, mildly
+    lam[lam_switch:] = [0.3, 0.7]
+    (z,) = seg.decode([lam], 5.0)
+    assert np.flatnonzero(np.diff(z)).tolist() == [lam_switch - 1]
+    (r,) = seg.decode([lam], 5.0, [prim], [act])
+    assert np.flatnonzero(np.diff(r)).tolist() == [true_switch - 1]
+
+
+def test_only_models_whose_lambda_reads_the_states_alone_are_refined():
+    from types import SimpleNamespace
+
+    from trainers.core.evaluation import decode_labels
+    from trainers.methods.pico import PicoModel
+    from trainers.methods.taco import TacoModel
+
+    T = 12
+    lam = np.tile([[0.9, 0.1]], (T, 1))
+    lam[6:] = [0.1, 0.9]
+    preds = [{"lam": lam, "primitive_actions": np.zeros((T, 2, 1))}]
+    demos = [SimpleNamespace(actions=np.zeros((T, 1)))]
+    assert PicoModel.lam_reads_actions is False and getattr(TacoModel, "lam_reads_actions", True) is True
+    _, refined = decode_labels(SimpleNamespace(model=SimpleNamespace(lam_reads_actions=False)), preds, demos, 2.0)
+    assert refined is True
+    z, refined = decode_labels(SimpleNamespace(model=SimpleNamespace()), preds, demos, 2.0)
+    assert refined is False and np.array_equal(z[0], seg.viterbi([lam], 2.0)[0])
+
+
 def test_segments_cover_every_step_once():
     z = np.array([2, 2, 0, 0, 0, 1])
     s = seg.segments(z, ["a", "b", "c"])
@@ -135,8 +195,8 @@ def test_fit_chooses_a_cost_and_eval_and_segment_report_the_decoded_labels(tmp_p
     assert chosen >= eval_json["segmentation"]["floor"] > 0 and eval_json["test"]["decoded"]["switch_cost"] == chosen
     assert main(["eval", f"{runs}/pico", "--json", str(tmp_path / "m.json"), "--switch-cost", "0"]) == 0
     m = json.loads((tmp_path / "m.json").read_text())
-    assert m["decoded"]["switch_cost"] == 0.0
-    assert m["decoded"]["boundary_f1"] == m["boundary_f1"] and m["decoded"]["label_accuracy"] == m["label_accuracy"]
+    assert m["decoded"]["switch_cost"] == 0.0 and m["decoded"]["refined"] is True  # PICO: boundaries placed by the actions
+    assert m["decoded"]["boundary_f1"]["recall"] <= 1.0 and 0.0 <= m["decoded"]["label_accuracy"] <= 1.0
     assert main(["eval", f"{runs}/pico", "--json", str(tmp_path / "auto.json"), "--switch-cost", "auto"]) == 0
     assert json.loads((tmp_path / "auto.json").read_text())["decoded"]["switch_cost"] == chosen  # the same demos and rule as the fit
     assert main(["eval", f"{runs}/pico", "--switch-cost", "auto", "--data", str(data)]) == 2
@@ -145,7 +205,7 @@ def test_fit_chooses_a_cost_and_eval_and_segment_report_the_decoded_labels(tmp_p
     out_file = tmp_path / "segments.json"
     assert main(["segment", f"{runs}/pico", "--out", str(out_file)]) == 0
     doc = json.loads(out_file.read_text())
-    assert doc["format"] == seg.SEGMENTS_FORMAT and doc["switch_cost"] == chosen and doc["split"] == "all"
+    assert doc["format"] == seg.SEGMENTS_FORMAT and doc["switch_cost"] == chosen and doc["split"] == "all" and doc["refined"] is True
     ds = datasets.load(data)
     assert [e["episode"] for e in doc["episodes"]] == list(range(len(ds.episodes)))
     for e, ep in zip(doc["episodes"], ds.episodes):

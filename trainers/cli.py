@@ -421,25 +421,26 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_segment(args: argparse.Namespace) -> int:
     from pico_gym.files import atomic_write_json, check_output_path
     from trainers.core import segmentation
-    from trainers.core.evaluation import predict_episodes, switch_cost_of
+    from trainers.core.evaluation import decode_labels, predict_episodes, switch_cost_of
 
     check_output_path(args.out, (".json",), overwrite=True, what="segments file", option="--out")
     tm, data_path, dataset, idx = _split_to_evaluate(args, "segment with")
     cost = switch_cost_of(tm) if args.switch_cost is None else float(args.switch_cost)
     if cost is None:
         raise ValueError(f"{args.checkpoint} records no switch cost (fitted before the decoder existed); pass --switch-cost C (nats per switch)")
-    preds = predict_episodes(tm, [dataset.episodes[i] for i in idx])
+    demos = [dataset.episodes[i] for i in idx]
+    preds = predict_episodes(tm, demos)
     if "lam" not in preds[0]:
         raise ValueError(f"a {tm.kind!r} model does not label steps; segment with a PICO, TACO or CTC checkpoint")
     lam = [p["lam"] for p in preds]
-    decoded = segmentation.decode(lam, cost)
+    decoded, refined = decode_labels(tm, preds, demos, cost)
     names = list(tm.primitive_names)
     episodes = [
         {"episode": i, "steps": int(len(z)), "raw_switches": int(np.count_nonzero(np.diff(l.argmax(-1)))), "segments": segmentation.segments(z, names)}
         for i, z, l in zip(idx, decoded, lam)
     ]
     doc = {"format": segmentation.SEGMENTS_FORMAT, "checkpoint": str(args.checkpoint), "data": str(data_path), "data_sha256": dataset.sha256,
-           "split": args.split, "switch_cost": cost, "primitive_names": names, "episodes": episodes}
+           "split": args.split, "switch_cost": cost, "refined": refined, "primitive_names": names, "episodes": episodes}
     atomic_write_json(args.out, doc)
     n_seg = sum(len(e["segments"]) for e in episodes)
     raw = sum(e["raw_switches"] for e in episodes)

@@ -23,11 +23,21 @@ from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import SequenceData, pad_batch, sequence_data
 from trainers.core.devices import model_device
 
-__all__ = ["LABEL_METRICS", "evaluate", "label_mapping", "predict_episodes", "predict_sequences", "switch_cost_of"]
+__all__ = ["LABEL_METRICS", "decode_labels", "evaluate", "label_mapping", "predict_episodes", "predict_sequences", "switch_cost_of"]
 
 #: the :func:`evaluate` results that compare with ground-truth labels (absent for episodes without labels)
 LABEL_METRICS = ("label_accuracy", "hungarian_accuracy", "boundary_f1", "mapping", "confusion", "switch_lag", "blend_mse_by_primitive", "primitive_mse",
                  "decoded")
+
+
+def decode_labels(trained: TrainedModel, preds: Sequence[dict[str, np.ndarray]], episodes: Sequence[Episode], cost: float) -> tuple[list[np.ndarray], bool]:
+    """The decoded labels of ``episodes`` from their :func:`predict_episodes` outputs ``preds``, and whether their boundaries
+    were placed by the recorded actions (:func:`~trainers.core.segmentation.refine`: models whose lambda reads the states
+    only, i.e. PICO)."""
+    lam = [p["lam"] for p in preds]
+    if getattr(trained.model, "lam_reads_actions", True):
+        return segmentation.decode(lam, cost), False
+    return segmentation.decode(lam, cost, [p["primitive_actions"] for p in preds], [e.actions for e in episodes]), True
 
 
 def switch_cost_of(trained: TrainedModel) -> float | None:
@@ -173,10 +183,11 @@ def evaluate(
     )
     cost = switch_cost_of(trained) if switch_cost is None else float(switch_cost)
     if cost is not None:
-        decoded = segmentation.decode([p["lam"] for p in preds], cost)
+        decoded, refined = decode_labels(trained, preds, episodes, cost)
         d_scores = label_scores(decoded, truth, len(model_names), len(names), fixed)
         out["decoded"] = {
             "switch_cost": cost,
+            "refined": refined,
             "label_accuracy": d_scores["label_accuracy"],
             "hungarian_accuracy": d_scores["hungarian_accuracy"],
             "boundary_f1": metrics.boundary_f1(decoded, truth, tolerance=tolerance),
@@ -225,7 +236,8 @@ def format_report(m: dict[str, Any]) -> str:
         dbf = d["boundary_f1"] if d else None
         side = (lambda text: f"{text:<62}") if d else (lambda text: text)  # noqa: E731
         lines += [
-            side(f"{'':21}raw labels") + f"decoded (switch cost {d['switch_cost']:g} nats)" if d else None,
+            side(f"{'':21}raw labels") + f"decoded (switch cost {d['switch_cost']:g} nats{', boundaries by the actions' if d.get('refined') else ''})"
+            if d else None,
             side(f"label accuracy:      {m['label_accuracy']:.4f}") + (f"{d['label_accuracy']:.4f}" if d else ""),
             side(f"hungarian accuracy:  {m['hungarian_accuracy']:.4f}") + (f"{d['hungarian_accuracy']:.4f}" if d else ""),
             side(f"boundary F1:         {bf['f1']:.3f} (precision {bf['precision']:.3f}, recall {bf['recall']:.3f})")

@@ -19,6 +19,13 @@ hard segmentation (each step's action from its decoded primitive's own policy,
 Gaussian with one variance per action dimension fitted to the residuals) plus
 the code of the segments. Labels only measure.
 
+For a model whose ``lambda`` reads the states only (PICO), :func:`refine` then keeps each decoded demo's
+primitives in their order and moves the boundaries between them to where the recorded actions put them:
+the best monotone path under ``log lambda_t(z_t)`` plus the Gaussian log-likelihood of the action ``a_t``
+under primitive ``z_t``'s own action (one variance per action dimension, fitted to the decoded labels'
+residuals). The metacontroller decides what happens and in which order, the actions decide when. TACO's
+and CTC's ``lambda`` already read the actions, so they are not refined.
+
 Segments are written by ``pico-train segment`` as JSON (:func:`segments`).
 """
 
@@ -28,13 +35,18 @@ import math
 from typing import Any, Sequence
 
 import numpy as np
+import torch
 
-__all__ = ["SEGMENTS_FORMAT", "SWITCH_COSTS", "choose_switch_cost", "decode", "description_length", "segments", "switch_cost_floor", "viterbi"]
+from trainers.core.alignment import monotonic_viterbi
+
+__all__ = ["SEGMENTS_FORMAT", "SWITCH_COSTS", "choose_switch_cost", "decode", "description_length", "refine", "segments", "switch_cost_floor",
+           "viterbi"]
 
 #: the ``format`` field of a ``pico-train segment`` file. The file is JSON: ``checkpoint``, ``data``, ``data_sha256``,
 #: ``split``, ``switch_cost`` (nats), ``primitive_names`` (the model's), and ``episodes``: per demo ``episode`` (its index
 #: in the dataset), ``steps``, ``raw_switches`` (switches of the step-by-step argmax labels) and ``segments``
-#: (:func:`segments`: ``start``, ``end`` exclusive, ``primitive`` index, ``name``), covering every step once, in order.
+#: (:func:`segments`: ``start``, ``end`` exclusive, ``primitive`` index, ``name``), covering every step once, in order;
+#: ``refined`` says whether the boundaries were placed by the actions (:func:`refine`).
 SEGMENTS_FORMAT = "pico_gym.segments/1"
 
 #: the switch costs (nats) :func:`choose_switch_cost` tries (those above its floor, ``ln K + ln T``): 0 and 2^-2 .. 2^10
@@ -107,10 +119,7 @@ def description_length(labels: Sequence[np.ndarray], primitive_actions: Sequence
     labeled primitive's action, its variance fitted to the residuals (maximum likelihood), so the term is
     ``sum_d (N / 2) ln(mse_d)`` up to a constant. Segmentation: per segment ``ln K + ln T`` (label, start).
     """
-    resid = np.concatenate(
-        [np.take_along_axis(np.asarray(p, np.float64), np.asarray(z)[:, None, None], 1)[:, 0] - np.asarray(a, np.float64)
-         for z, p, a in zip(labels, primitive_actions, actions)]
-    )
+    resid = _own_residuals(labels, primitive_actions, actions)
     n = resid.shape[0]
     mse = np.maximum((resid**2).mean(0), 1e-12)
     action_nats = float(0.5 * n * np.log(mse).sum())
@@ -155,9 +164,49 @@ def choose_switch_cost(
     return {"switch_cost": scores[(lo + hi) // 2]["cost"], "rule": "mdl", "floor": floor, "scores": scores}
 
 
-def decode(lam: Sequence[np.ndarray], switch_cost: float) -> list[np.ndarray]:
-    """The decoded labels of each episode (:func:`viterbi` at one cost)."""
-    return viterbi(lam, float(switch_cost))  # type: ignore[return-value]
+def _own_residuals(labels: Sequence[np.ndarray], primitive_actions: Sequence[np.ndarray], actions: Sequence[np.ndarray]) -> np.ndarray:
+    """``(N, A)``: every step's action minus its labeled primitive's own action, all episodes stacked."""
+    return np.concatenate(
+        [np.take_along_axis(np.asarray(p, np.float64), np.asarray(z)[:, None, None], 1)[:, 0] - np.asarray(a, np.float64)
+         for z, p, a in zip(labels, primitive_actions, actions)]
+    )
+
+
+def refine(labels: Sequence[np.ndarray], lam: Sequence[np.ndarray], primitive_actions: Sequence[np.ndarray], actions: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """Each episode's ``labels`` with the same primitives in the same order, the boundaries moved to fit the actions.
+
+    Args:
+        labels: per episode ``(T,)`` decoded labels (:func:`decode`); their runs give the order of segments kept.
+        lam: per episode ``(T, K)`` primitive probabilities, read from the states only (PICO's metacontroller).
+        primitive_actions: per episode ``(T, K, A)`` each primitive's own action; ``actions``: ``(T, A)`` the
+            recorded ones, in the same units (any per-dimension scale: the variances are fitted).
+
+    The path maximizes ``sum_t log lambda_t(z_t) + log N(a_t; pi_{z_t}(s_t), diag(v))`` over monotone
+    alignments of the episode to its segments (every segment keeps at least one step), ``v`` the mean
+    squared residual of ``labels`` per action dimension over all the episodes given. No labels are read.
+    """
+    if not len(labels):
+        return []
+    var = np.maximum((_own_residuals(labels, primitive_actions, actions) ** 2).mean(0), 1e-12)
+    sketches = [np.asarray(z)[np.r_[True, np.diff(z) != 0]] for z in labels]
+    lengths = [len(z) for z in labels]
+    B, T, L = len(labels), max(lengths), max(len(k) for k in sketches)
+    emission = np.zeros((B, T, L))
+    for b, (sk, l, p, a) in enumerate(zip(sketches, lam, primitive_actions, actions)):
+        p, a = np.asarray(p, np.float64)[:, sk], np.asarray(a, np.float64)
+        emission[b, : len(a), : len(sk)] = np.log(np.maximum(np.asarray(l, np.float64)[:, sk], _FLOOR)) - 0.5 * (((p - a[:, None]) ** 2) / var).sum(-1)
+    paths = monotonic_viterbi(torch.from_numpy(emission), None, None, torch.tensor(lengths), torch.tensor([len(k) for k in sketches]))
+    return [sk[pos] for sk, pos in zip(sketches, paths)]
+
+
+def decode(lam: Sequence[np.ndarray], switch_cost: float, primitive_actions: Sequence[np.ndarray] | None = None,
+           actions: Sequence[np.ndarray] | None = None) -> list[np.ndarray]:
+    """The decoded labels of each episode: :func:`viterbi` at one cost, then, given the primitives' and the recorded
+    actions, :func:`refine` (for models whose ``lam`` reads the states only)."""
+    labels = viterbi(lam, float(switch_cost))
+    if primitive_actions is None or actions is None:
+        return labels  # type: ignore[return-value]
+    return refine(labels, lam, primitive_actions, actions)  # type: ignore[arg-type]
 
 
 def segments(labels: np.ndarray, names: Sequence[str] | None = None) -> list[dict[str, Any]]:

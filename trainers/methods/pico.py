@@ -230,6 +230,10 @@ class PicoModel(nn.Module):
     policy_modes = ("blend", "argmax")
     """closed-loop modes: the blended action, or the most likely primitive's own action"""
 
+    lam_reads_actions = False
+    """lambda is computed from the states alone, so a decoded segmentation's boundaries can be placed by the recorded
+    actions (:func:`trainers.core.segmentation.refine`); TACO's and CTC's lambda already read them"""
+
     @staticmethod
     def default_policy_mode(env_id: str) -> str:
         """The env's default (its task spec's ``policy_mode``: argmax on the dial, blend elsewhere)."""
