@@ -70,24 +70,22 @@ def _provenance(runs: list[dict]) -> str:
     return f"data {', '.join(data) or '-'}; code {', '.join(code)}"
 
 
-def compare(exp: str, old_rev: str, new: Path) -> int:
-    """Print the comparison of ``exp``; returns how many rows moved beyond their recorded spread."""
-    old_runs, new_runs = _load(exp, None, old_rev), _load(exp, new, None)
-    print(f"\n## {exp}\nrecorded ({old_rev}): {len(old_runs)} runs, {_provenance(old_runs)}\nnew ({new}): {len(new_runs)} runs, {_provenance(new_runs)}")
+def compare(old_runs: list[dict], new_runs: list[dict]) -> tuple[list[str], int]:
+    """One line per (row, figure): the recorded and the new per-seed values; and how many moved beyond their spread."""
     old, now = _rows(old_runs), _rows(new_runs)
-    moved = 0
+    lines, moved = [], 0
+    show = lambda d: " / ".join(f"{d[s]:.4g}" for s in sorted(d)) or "-"  # noqa: E731
     for name in sorted(set(old) | set(now)):
         for fig in sorted(set(old.get(name, {})) | set(now.get(name, {}))):
             a, b = old.get(name, {}).get(fig, {}), now.get(name, {}).get(fig, {})
-            show = lambda d: " / ".join(f"{d[s]:.4g}" for s in sorted(d)) or "-"  # noqa: E731
             flag = ""
             if a and b:
                 mean = sum(b.values()) / len(b)
                 lo, hi = min(a.values()), max(a.values())
                 if not lo - 1e-9 <= mean <= hi + 1e-9:
                     flag, moved = f"  MOVED (new mean {mean:.4g} outside {lo:.4g}..{hi:.4g})", moved + 1
-            print(f"- {name} [{fig}]: recorded {show(a)} | new {show(b)}{flag}")
-    return moved
+            lines.append(f"- {name} [{fig}]: recorded {show(a)} | new {show(b)}{flag}")
+    return lines, moved
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,7 +98,14 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [n for n in names if n not in EXPERIMENTS]
     if unknown:
         p.error(f"unknown experiment(s) {unknown}; known: {', '.join(EXPERIMENTS)}")
-    moved = sum(compare(n, args.old, args.new) for n in names)
+    moved = 0
+    for exp in names:
+        old_runs, new_runs = _load(exp, None, args.old), _load(exp, args.new, None)
+        print(f"\n## {exp}\nrecorded ({args.old}): {len(old_runs)} runs, {_provenance(old_runs)}\n"
+              f"new ({args.new}): {len(new_runs)} runs, {_provenance(new_runs)}")
+        lines, n = compare(old_runs, new_runs)
+        print("\n".join(lines))
+        moved += n
     print(f"\n{moved} row figure(s) moved beyond their recorded seed spread")
     return 0
 
