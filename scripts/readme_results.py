@@ -95,6 +95,8 @@ def summary(results: Path) -> str:
         ("Dial, arm pushed / keys re-shuffled: PICO", "-", "{} / {}",
          [s("disturbances", "dial/impulse", "PICO", prefix=True), s("disturbances", "dial/reshuffle", "PICO", prefix=True)]),
         ("**Discovery**", "", "", None),
+        ("Husky, reach / grasp / lift replaced by a gap primitive (Figure 4), label accuracy", "~96%", "{} / {} / {}",
+         [t.mean("husky-discovery", "method", f"{p} missing", acc, prefix=True) for p in ("reach", "grasp", "lift")]),
         ("right count of missing primitives", "- (given)", "Husky {}, dial {}", [t.right_counts("husky-count"), t.right_counts("dial-count")]),
     ]
     out = ["| | paper | pico_gym |", "|---|---|---|"]
