@@ -3,13 +3,14 @@ shared runs, resumed sweeps, recorded rows, plans, the Ray backend. (The runner'
 
 import csv
 import json
+import re
 import time
 from pathlib import Path
 
 import pytest
 
 from pico_gym import datasets
-from trainers.experiments.runner import run_experiments, runs_json_text
+from trainers.experiments.runner import _busy_time, run_experiments, runs_json_text
 from trainers.experiments.catalog import EXPERIMENTS
 from trainers.experiments.catalog.taco_tuning import TACO_METHODS, TACO_STDS, TACO_TUNED_STD
 
@@ -267,6 +268,16 @@ def test_plan_counts_what_is_left_and_estimates_it_from_the_other_seeds(quick, c
     assert f"estimated wall time with --jobs 2: {est / 2:.1f} min" in r["plan"] and r["plan"] in capsys.readouterr().out
     assert (out / "husky-table" / "table.md").read_text() == table  # nothing ran, no table was rewritten
     assert r["plan"] in (out / "plan.md").read_text() and "<!-- experiment plan -->" in (out / "plan.md").read_text()
+    busy, span = map(float, re.search(r"complete runs: ([\d.]+) min with at least one of them running \(([\d.]+) min from",
+                                      r["plan"]).groups())
+    longest = max(x["result"]["wall_s"] for x in runs.values() if x["name"] != "taco-mlp/s1") / 60
+    assert round(longest, 1) - 0.05 <= busy <= span and busy <= float(rows["all of them"][2]) + 0.05  # union: <= the sum
+
+
+def test_busy_time_is_the_union_of_the_runs_intervals():
+    assert _busy_time([(5.0, 6.0), (0.0, 2.0), (1.0, 3.0)]) == 4.0  # overlap counted once, the gap not at all
+    assert _busy_time([(0.0, 10.0), (2.0, 3.0), (9.0, 12.0)]) == 12.0  # nested, then one sticking out
+    assert _busy_time([]) == 0.0
 
 
 def test_ray_backend_gives_the_same_runs_as_the_local_pool(quick, tmp_path):

@@ -269,12 +269,16 @@ def _to_run(chosen: Iterable[Job], store: Path, record: dict[str, dict[str, Any]
     return [j for j in _dependencies(missing) if job_result(store, j) is None]
 
 
-def _timing(store: Path, jobs: list[Job], record: dict[str, dict[str, Any]] | None = None) -> tuple[float, float]:
-    """(sum of the complete runs' run times, wall time from the first one's start to the last one's end), seconds.
+def _timing(store: Path, jobs: list[Job], record: dict[str, dict[str, Any]] | None = None) -> tuple[float, float, float]:
+    """(sum of the complete runs' run times, wall time from the first one's start to the last one's end, busy wall
+    time), seconds.
 
-    A run only in ``record`` adds its run time to the sum, not to the span (its end time is not known).
+    A run's end is its ``result.json``'s modification time and its start that less its run time. The busy wall time
+    is how long at least one of the runs was running (the union of their intervals): the sweep's wall time without
+    its interruptions. A run only in ``record`` adds its run time to the sum, not to either wall time (its end time
+    is not known).
     """
-    total, starts, ends = 0.0, [], []
+    total, spans = 0.0, []
     for j in jobs:
         r = job_result(store, j)
         if r is None and j.id in (record or {}):
@@ -286,9 +290,20 @@ def _timing(store: Path, jobs: list[Job], record: dict[str, dict[str, Any]] | No
                 continue
             wall = float(r["wall_s"])
             total += wall
-            starts.append(end - wall)
-            ends.append(end)
-    return total, (max(ends) - min(starts)) if ends else 0.0
+            spans.append((end - wall, end))
+    if not spans:
+        return total, 0.0, 0.0
+    return total, max(e for _, e in spans) - min(s for s, _ in spans), _busy_time(spans)
+
+
+def _busy_time(spans: Iterable[tuple[float, float]]) -> float:
+    """Length of the union of intervals ``(start, end)``: the time at least one of them covers."""
+    busy, reach = 0.0, float("-inf")
+    for start, end in sorted(spans):
+        if end > reach:
+            busy += end - max(start, reach)
+            reach = end
+    return busy
 
 
 def _label(job_id: str) -> str:
@@ -345,7 +360,8 @@ def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int, record: dict[
              "|---|---|---|---|---|---|---|"]
     for name, group in groups.items():
         todo = [pending[j.id] for j in group if j.id in pending]
-        spent = _timing(store, [j for j in group if j.id not in pending], record)[0] / 60
+        spent, span, busy = _timing(store, [j for j in group if j.id not in pending], record)
+        spent /= 60
         est = sum(time_of(t) or 0.0 for t in todo) / 60
         lines.append(f"| {name} | {len(group)} | {len(group) - len(todo)} | {spent:.1f} | {len(todo)} | {est:.1f} | "
                      f"{sum(time_of(t) is None for t in todo)} |")
@@ -354,6 +370,10 @@ def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int, record: dict[
               f"(the whole sweep from nothing: {(spent + est) / jobs:.1f} min plus those)"]
     if unmeasured:
         lines.append("unmeasured run types (no complete run yet): " + ", ".join(unmeasured))
+    if busy:  # the group of the last row: all of them
+        lines.append(f"measured wall time of the complete runs: {busy / 60:.1f} min with at least one of them running "
+                     f"({span / 60:.1f} min from the first one's start to the last one's end, interruptions included; "
+                     "collecting the datasets is not a run)")
     return "\n".join(lines)
 
 
@@ -371,7 +391,7 @@ def write_report(name: str, ctx: Context, jobs: dict[str, Job], store: Path, out
     tables, figs = exp.report(ctx, results, folder)
     complete = sum(r is not None for r in results.values())
     from_record = sum(r is None and results[k] is not None for k, r in stored.items())
-    compute_s, span = _timing(store, _dependencies(jobs.values()), record)
+    compute_s, span, _ = _timing(store, _dependencies(jobs.values()), record)
     code_words, apart = rows_apart(ctx, jobs, results, store, record)
     data = "; ".join(f"`{d.path}` ({d.demos} demos, {d.steps:,} steps, sha256 {d.sha256[:12]})" for e, d in ctx.data.items() if e in exp.envs)
     md = [f"## {exp.help}", "",
