@@ -11,6 +11,7 @@ import pytest
 from pico_gym import datasets
 from trainers.cli import main
 from trainers.core import metrics, segmentation as seg
+from trainers.core.data import make_splits
 from trainers.synthetic import two_primitive_dataset
 
 
@@ -186,8 +187,8 @@ def test_fit_chooses_a_cost_and_eval_and_segment_report_the_decoded_labels(tmp_p
     datasets.save(two_primitive_dataset(24, seed=0), data)
     runs = str(tmp_path / "runs")
     common = ["--run-dir", runs, "--no-progress", "--features", "observation"]
-    assert main(["pretrain", str(data), "--name", "lib", "--epochs", "5", *common]) == 0
-    assert main(["fit", str(data), "--library", f"{runs}/lib", "--name", "pico", "--epochs", "3", *common]) == 0
+    assert main(["pretrain", str(data), "--name", "lib", "--epochs", "5", "--split-seed", "3", *common]) == 0
+    assert main(["fit", str(data), "--library", f"{runs}/lib", "--name", "pico", "--epochs", "3", "--split-seed", "3", *common]) == 0
     out = capsys.readouterr().out
     assert "decoded (switch cost" in out
     eval_json = json.loads((tmp_path / "runs" / "pico" / "eval.json").read_text())
@@ -213,6 +214,15 @@ def test_fit_chooses_a_cost_and_eval_and_segment_report_the_decoded_labels(tmp_p
         assert s[0]["start"] == 0 and s[-1]["end"] == e["steps"] == len(ep.actions)
         assert all(a["end"] == b["start"] and a["primitive"] != b["primitive"] for a, b in zip(s, s[1:]))
         assert all(x["name"] == doc["primitive_names"][x["primitive"]] for x in s)
+    # the fit's own split (seed 3) whenever the file is its training data, named by --data or not; another seed on request
+    fit_test = [int(i) for i in make_splits(ds, 3)["test"]]
+    assert fit_test != [int(i) for i in ds.splits["test"]]  # the stored split differs, so using it would be caught
+    for extra, expected in [([], fit_test), (["--data", str(data)], fit_test), (["--data", str(data), "--split-seed", "5"],
+                                                                                 [int(i) for i in make_splits(ds, 5)["test"]])]:
+        assert main(["segment", f"{runs}/pico", "--out", str(tmp_path / "t.json"), "--split", "test", *extra]) == 0
+        assert [e["episode"] for e in json.loads((tmp_path / "t.json").read_text())["episodes"]] == expected, extra
+    assert main(["eval", f"{runs}/pico", "--split-seed", "5"]) == 2
+    assert "--split-seed re-splits a --data file" in capsys.readouterr().err
     assert main(["segment", f"{runs}/pico", "--out", str(tmp_path / "bad.json"), "--switch-cost", "-1"]) == 2
     assert "--switch-cost" in capsys.readouterr().err and not (tmp_path / "bad.json").exists()
     assert main(["segment", f"{runs}/pico", "--out", str(tmp_path / "bad.txt")]) == 2

@@ -372,7 +372,7 @@ def _split_to_evaluate(args: argparse.Namespace, what: str):
     if tm.kind == "library":
         raise ValueError(f"{args.checkpoint} is a primitive library (pretrain), it has no metacontroller; {what} a `fit` checkpoint")
     data_path, dataset = _evaluation_dataset(tm, args)
-    splits = make_splits(dataset, tm.config.get("split_seed") if args.data is None else args.split_seed)
+    splits = make_splits(dataset, _evaluation_split_seed(tm, args, dataset))
     splits["all"] = np.arange(len(dataset.episodes))
     if args.split not in splits:
         raise ValueError(f"dataset has no split {args.split!r}; splits are {sorted(splits)}")
@@ -388,6 +388,19 @@ def _split_to_evaluate(args: argparse.Namespace, what: str):
         args.switch_cost = choice["switch_cost"]
         print(f"switch cost chosen again on {args.checkpoint}'s validation demos: {args.switch_cost:g} nats (floor {choice['floor']:.3g})")
     return tm, data_path, dataset, [int(i) for i in splits[args.split]]
+
+
+def _evaluation_split_seed(tm, args: argparse.Namespace, dataset) -> int | None:
+    """The split seed eval and segment re-split with: ``--split-seed`` when given; else the fit's own ``split_seed`` when the
+    dataset is the one the checkpoint was trained on (no ``--data``, or ``--data`` naming a file with the same sha256), so
+    that its "test" split holds no training demo; else None (the file's stored split)."""
+    if args.split_seed is not None:
+        if args.data is None:
+            raise ValueError("--split-seed re-splits a --data file; without --data the run's own split is used (leave --split-seed out)")
+        return args.split_seed
+    if args.data is None or (tm.dataset_sha256 and dataset.sha256 == tm.dataset_sha256):
+        return tm.config.get("split_seed")
+    return None
 
 
 def _switch_cost_option(args: argparse.Namespace) -> None:
@@ -743,7 +756,7 @@ def _eval_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("--data", default=None, help="dataset file or minari:<id> (default: the one the model was trained on)")
     c.add_argument("--minari-root", default=None, help="Minari's datasets folder for a minari:<id> dataset (default: the training run's, else $MINARI_DATASETS_PATH or ~/.minari/datasets)")
     c.add_argument("--split", default="test", help="dataset split to evaluate")
-    c.add_argument("--split-seed", type=int, default=None, help="with --data: re-split with this seed (default: the stored split)")
+    c.add_argument("--split-seed", type=int, default=None, help="with --data: re-split with this seed (default: the run's own split when the file is its training data, else the file's stored split)")
     c.add_argument("--tolerance", type=int, default=5, help="boundary F1 tolerance in steps")
     _decoding_options(c)
     c.add_argument("--json", default=None, help="also write the metrics to this JSON file")
@@ -762,7 +775,7 @@ def _segment_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("--data", default=None, help="dataset file or minari:<id> (default: the one the model was trained on)")
     c.add_argument("--minari-root", default=None, help="Minari's datasets folder for a minari:<id> dataset (default: the training run's)")
     c.add_argument("--split", default="all", help="the demos to segment: a dataset split, or all")
-    c.add_argument("--split-seed", type=int, default=None, help="with --data: re-split with this seed (default: the stored split)")
+    c.add_argument("--split-seed", type=int, default=None, help="with --data: re-split with this seed (default: the run's own split when the file is its training data, else the file's stored split)")
     _decoding_options(c)
     c.set_defaults(func=cmd_segment)
 
