@@ -366,8 +366,9 @@ def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int, record: dict[
         lines.append(f"| {name} | {len(group)} | {len(group) - len(todo)} | {spent:.1f} | {len(todo)} | {est:.1f} | "
                      f"{sum(time_of(t) is None for t in todo)} |")
     unmeasured = sorted({t for t in pending.values() if time_of(t) is None})
-    lines += ["", f"estimated wall time with --jobs {jobs}: {est / jobs:.1f} min, plus the unmeasured runs "
-              f"(the whole sweep from nothing: {(spent + est) / jobs:.1f} min plus those)"]
+    plus = ", plus the unmeasured runs" if unmeasured else ""
+    lines += ["", f"estimated wall time with --jobs {jobs}: {est / jobs:.1f} min{plus} "
+              f"(the whole sweep from nothing: {(spent + est) / jobs:.1f} min{' plus those' if unmeasured else ''})"]
     if unmeasured:
         lines.append("unmeasured run types (no complete run yet): " + ", ".join(unmeasured))
     if busy:  # the group of the last row: all of them
