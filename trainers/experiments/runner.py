@@ -358,7 +358,7 @@ def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int, record: dict[
              "nearest measured type it extends)", "",
              "| experiment | runs | complete | their run time (min) | to run | estimated run time (min) | of them unmeasured |",
              "|---|---|---|---|---|---|---|"]
-    for name, group in groups.items():
+    for name, group in groups.items():  # the last group is "all of them": the totals below are its figures
         todo = [pending[j.id] for j in group if j.id in pending]
         spent, span, busy = _timing(store, [j for j in group if j.id not in pending], record)
         spent /= 60
@@ -366,12 +366,12 @@ def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int, record: dict[
         lines.append(f"| {name} | {len(group)} | {len(group) - len(todo)} | {spent:.1f} | {len(todo)} | {est:.1f} | "
                      f"{sum(time_of(t) is None for t in todo)} |")
     unmeasured = sorted({t for t in pending.values() if time_of(t) is None})
-    plus = ", plus the unmeasured runs" if unmeasured else ""
+    plus, those = (", plus the unmeasured runs", " plus those") if unmeasured else ("", "")
     lines += ["", f"estimated wall time with --jobs {jobs}: {est / jobs:.1f} min{plus} "
-              f"(the whole sweep from nothing: {(spent + est) / jobs:.1f} min{' plus those' if unmeasured else ''})"]
+              f"(the whole sweep from nothing: {(spent + est) / jobs:.1f} min{those})"]
     if unmeasured:
         lines.append("unmeasured run types (no complete run yet): " + ", ".join(unmeasured))
-    if busy:  # the group of the last row: all of them
+    if busy:
         lines.append(f"measured wall time of the complete runs: {busy / 60:.1f} min with at least one of them running "
                      f"({span / 60:.1f} min from the first one's start to the last one's end, interruptions included; "
                      "collecting the datasets is not a run)")
