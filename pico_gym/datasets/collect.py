@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import multiprocessing as mp
 import os
 import time
 from typing import Any, Iterator
@@ -28,6 +27,7 @@ import numpy as np
 
 import pico_gym  # registers the envs (also in spawned workers)
 from pico_gym.datasets.format import OBS_KEYS, DemoDataset, Episode, split_indices
+from pico_gym.pools import spawn_pool
 from pico_gym.progress import progress_bar
 
 __all__ = ["DartNoise", "CollectionError", "collect", "episode_seed", "run_episode", "replay_episode"]
@@ -72,7 +72,7 @@ class DartNoise:
 
 
 def defaults_for(env_id: str) -> dict[str, Any]:
-    """Default collection settings of an env id, from its task spec (:func:`pico_gym.task_spec`, ``demos``):
+    """Default collection settings of an env id, from its task spec ([`pico_gym.task_spec`][pico_gym.task_spec], ``demos``):
     ``{"episodes": int, "noise": DartNoise, "splits": {name: fraction}}`` (a generic 100-demo, 80/20 setting for an
     env that declares none)."""
     d = pico_gym.task_spec(env_id).demos
@@ -128,7 +128,7 @@ def run_episode(env: gym.Env, ep_seed: int, noise: DartNoise, expert=None, stop_
 
 class EpisodeRecorder:
     """Accumulates one episode's steps: the observation before each action, the recorded (clean) and the
-    executed action, the primitive label and the reward; ``episode`` packs them into an :class:`Episode`."""
+    executed action, the primitive label and the reward; ``episode`` packs them into an [`Episode`][pico_gym.datasets.format.Episode]."""
 
     def __init__(self) -> None:
         self.obs: dict[str, list] = {k: [] for k in OBS_KEYS}
@@ -218,7 +218,7 @@ def _keep_demos(jobs: Iterator[tuple], episodes: int, workers: int, only_success
     kept: list[Episode] = []
     attempts = failures = steps = 0
     t0 = time.perf_counter()
-    pool = mp.get_context("spawn").Pool(workers) if workers > 1 else None
+    pool = spawn_pool(workers) if workers > 1 else None  # a Ctrl-C is this process's alone
     try:
         while len(kept) < episodes:
             # a batch sized for the demos still missing, in attempt order
@@ -260,10 +260,10 @@ def collect(
 
     Args:
         env_id: a registered pico_gym env id.
-        episodes: number of demos to keep (default: the env's, :func:`defaults_for`).
+        episodes: number of demos to keep (default: the env's, [`defaults_for`][pico_gym.datasets.collect.defaults_for]).
         seed: collection seed; attempt ``i`` resets the env with ``episode_seed(seed, i)``.
         noise: DART noise (default: the env's default).
-        workers: worker processes (the result does not depend on it; ``pico-train collect`` uses :func:`available_cores`).
+        workers: worker processes (the result does not depend on it; ``pico-train collect`` uses [`available_cores`][pico_gym.datasets.collect.available_cores]).
             More than one spawns processes, so a script that calls this needs an ``if __name__ == "__main__":`` guard.
         env_kwargs: keyword arguments for ``gym.make``.
         only_success: keep only successful demos (failures are counted in the metadata).

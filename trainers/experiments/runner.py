@@ -1,6 +1,6 @@
 """``pico-train experiment NAME``: run an experiment's jobs (resumable, in parallel) and write its tables and figures.
 
-Every run is an independent job (:mod:`trainers.experiments.store`) stored by
+Every run is an independent job ([`trainers.experiments.store`][trainers.experiments.store]) stored by
 content under ``OUT/runs/``; the runner collects the datasets it needs, runs
 the jobs that have not completed, wave by wave (libraries, then fits, then
 rollouts), in a local process pool (``--jobs N``) or as Ray tasks
@@ -9,7 +9,7 @@ rollouts), in a local process pool (``--jobs N``) or as Ray tasks
 metrics). An interrupted sweep started again skips what is complete and gives
 the same tables. The store is not committed, ``runs.json`` is: with ``--recorded`` a row
 whose run is not in the store is reported from the ``runs.json`` of ``OUT``
-(:func:`recorded_results`, the committed record of earlier sweeps) and not run again,
+([`recorded_results`][trainers.experiments.runner.recorded_results], the committed record of earlier sweeps) and not run again,
 while the inputs a new row needs are (so a fresh clone can add seeds to the tables
 without re-running the recorded ones). ``--quick`` runs the whole sweep on tiny data in a few minutes::
 
@@ -27,7 +27,6 @@ import dataclasses
 import fnmatch
 import io
 import json
-import multiprocessing as mp
 import queue
 import os
 import re
@@ -43,6 +42,7 @@ from typing import Any, Iterable
 
 from pico_gym import datasets
 from pico_gym.files import atomic_write, sha256_file
+from pico_gym.pools import ignore_ctrl_c, spawn_pool
 from pico_gym.progress import progress_bar
 from trainers.core.devices import resolve_device
 from trainers.experiments import store as store_module
@@ -94,11 +94,11 @@ def _die_with(sweep: int) -> None:
 
     Linux: the kernel sends SIGKILL at the parent's death (``prctl(PR_SET_PDEATHSIG)``); elsewhere a daemon
     thread checks once a second that the parent is still there. Either way the worker's job lock is freed
-    with it, and the lock names the sweep (:data:`~trainers.experiments.store.SWEEP_PID`), so a rerun started at once
+    with it, and the lock names the sweep ([`SWEEP_PID`][trainers.experiments.store.SWEEP_PID]), so a rerun started at once
     waits the moment it takes instead of failing the job.
     """
+    ignore_ctrl_c()  # Ctrl-C reaches the whole process group: the sweep ends its workers itself
     store_module.SWEEP_PID = sweep
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the sweep ends its workers itself
     if sys.platform.startswith("linux"):
         import ctypes
 
@@ -118,13 +118,14 @@ class LocalBackend:
     """This process (``workers`` = 1) or a pool of ``workers`` spawned processes.
 
     A SIGTERM to the sweep ends the pool's workers too (by default they would run on, orphaned), and so does a
-    ``kill -9`` of the sweep (:func:`_die_with`).
+    ``kill -9`` of the sweep ([`_die_with`][trainers.experiments.runner._die_with]). A Ctrl-C is the sweep's alone ([`pico_gym.pools.spawn_pool`][pico_gym.pools.spawn_pool]): it
+    ends its workers itself.
     """
 
     def __init__(self, store: str, workers: int, device: str = "cpu"):
         self.store, self.workers, self.device = store, workers, device
         self.finished: queue.Queue = queue.Queue()
-        self.pool = mp.get_context("spawn").Pool(workers, initializer=_die_with, initargs=(os.getpid(),)) if workers > 1 else None
+        self.pool = spawn_pool(workers, initializer=_die_with, initargs=(os.getpid(),)) if workers > 1 else None
         self._previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if self.pool else None
 
     def submit(self, job: Job) -> None:
@@ -167,7 +168,7 @@ class RayBackend:
     """Ray tasks of one CPU each: on the cluster at ``address`` (``auto`` = the running one), else a local Ray with ``workers`` CPUs.
 
     The store must be a folder every Ray node sees (a shared file system on a real cluster). An address where
-    nothing listens is an error within :data:`RAY_CONNECT_TIMEOUT_S` (:func:`check_ray_address`).
+    nothing listens is an error within [`RAY_CONNECT_TIMEOUT_S`][trainers.experiments.runner.RAY_CONNECT_TIMEOUT_S] ([`check_ray_address`][trainers.experiments.runner.check_ray_address]).
     """
 
     def __init__(self, store: str, workers: int, address: str | None = None, device: str = "cpu"):
@@ -203,7 +204,7 @@ class RayBackend:
 
 
 def ensure_datasets(profile: Profile, keys: Iterable[str], data_dir: Path, workers: int, progress: bool, collect: bool = True) -> dict[str, DataRef]:
-    """The profile's dataset of each data key (:func:`~trainers.experiments.catalog.base.data_key`), collected (seed 0) when missing.
+    """The profile's dataset of each data key ([`data_key`][trainers.experiments.catalog.base.data_key]), collected (seed 0) when missing.
 
     ``DATA_DIR/<env>.npz`` (``<env>_quick.npz`` for quick); a key with a disturbance: ``DATA_DIR/<env>_<disturbance>[_p<P>].npz``,
     the same number of demos collected under those env options (every episode disturbed, or a share ``P`` of them).
@@ -244,7 +245,7 @@ def recorded_results(out: Path) -> dict[str, dict[str, Any]]:
 
     A job id hashes the run's settings and the ids of its inputs (datasets by sha256), so a recorded result stands
     for exactly the run the sweep would do. A malformed file, or a row whose result is not a complete record of its
-    job (:func:`~trainers.experiments.store.result_problem`, e.g. a metric that is not a number), is an error naming
+    job ([`result_problem`][trainers.experiments.store.result_problem], e.g. a metric that is not a number), is an error naming
     the file and the row, not an empty record.
     """
     record: dict[str, dict[str, Any]] = {}
@@ -317,7 +318,7 @@ def _run_type(label: str) -> str:
 
 
 def measured_run_times(store: Path) -> dict[str, list[float]]:
-    """Run time (s) of every complete run in ``store``, by run type (:func:`_run_type`)."""
+    """Run time (s) of every complete run in ``store``, by run type ([`_run_type`][trainers.experiments.runner._run_type])."""
     times: dict[str, list[float]] = {}
     for f in sorted(Path(store).glob("*/result.json")):
         label = _label(f.parent.name)
@@ -337,7 +338,7 @@ def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int, record: dict[
     other seeds), else of the nearest measured type it extends (``husky__expert_drop`` -> ``husky__expert``, a
     disturbed rollout -> the undisturbed one); types with neither are listed as unmeasured. Runs shared by experiments count
     once in the total. The wall-time estimate is run time / ``jobs`` (runs at once, one CPU core each). Rows in
-    ``record`` (:func:`recorded_results`) are complete, and their run times count as measured.
+    ``record`` ([`recorded_results`][trainers.experiments.runner.recorded_results]) are complete, and their run times count as measured.
     """
     record = record or {}
     measured = measured_run_times(store)
@@ -382,7 +383,7 @@ def write_report(name: str, ctx: Context, jobs: dict[str, Job], store: Path, out
                  record: dict[str, dict[str, Any]] | None = None) -> str:
     """``out/<name>/``: table.md, table.csv, figures, runs.json; returns the markdown.
 
-    A row not in the store comes from ``record`` (:func:`recorded_results`) when it is there.
+    A row not in the store comes from ``record`` ([`recorded_results`][trainers.experiments.runner.recorded_results]) when it is there.
     """
     exp = EXPERIMENTS[name]
     record = record or {}
@@ -455,7 +456,7 @@ def rows_apart(ctx: Context, jobs: dict[str, Job], results: dict[str, dict[str, 
 
     A row stands apart when its result (or the result of a run it reads, such as a rollout's fit) records a dataset
     other than the file the block reads at that path (its sha256 differs from the context's), or when it was measured
-    by other code than most rows (:func:`~trainers.experiments.store.code_version`'s ``tree``; a row that records no
+    by other code than most rows ([`code_version`][trainers.experiments.store.code_version]'s ``tree``; a row that records no
     code, among rows that do, stands apart too).
     """
     expected = {d.path: d.sha256 for d in ctx.data.values()}
@@ -568,7 +569,7 @@ def _brief(result: dict[str, Any]) -> str:
 
 class _Sweep:
     """The runs of one ``run_experiments`` call in flight: which are complete or failed, the progress bar, and the
-    tables, rewritten every :data:`REPORT_INTERVAL_S` seconds and at the end."""
+    tables, rewritten every [`REPORT_INTERVAL_S`][trainers.experiments.runner.REPORT_INTERVAL_S] seconds and at the end."""
 
     def __init__(self, names: list[str], ctx: Context, named: dict[str, dict[str, Job]], store: Path, out: Path, command: str,
                  record: dict[str, dict[str, Any]], docs: str | Path | None, complete_ids: set[str], bar):
@@ -652,9 +653,9 @@ def run_experiments(
     (more than one spawns processes: a script calling this needs an ``if __name__ == "__main__":`` guard; the CLI's
     ``--jobs`` defaults to the CPU cores). ``device``: where the training jobs train (``cpu``, ``auto``, ``cuda``, ``cuda:N``;
     not part of a run's id: a run done on one device is not run again on another; its result records the device). ``plan_only``: run nothing and write no
-    table; print (and return as ``"plan"``) what is left to run, with run times estimated from the store (:func:`plan`),
+    table; print (and return as ``"plan"``) what is left to run, with run times estimated from the store ([`plan`][trainers.experiments.runner.plan]),
     and with ``docs`` write it there between ``<!-- experiment plan -->`` markers. ``recorded``: rows in the committed
-    ``OUT/*/runs.json`` (:func:`recorded_results`) count as complete (reported from there, not run again).
+    ``OUT/*/runs.json`` ([`recorded_results`][trainers.experiments.runner.recorded_results]) count as complete (reported from there, not run again).
     """
     names, profile = _resolve_profile(names, profile, seeds)
     if backend not in ("local", "ray"):
@@ -691,8 +692,10 @@ def run_experiments(
     sweep = _Sweep(names, ctx, named, store, out, command, record, docs, complete_ids,
                    progress_bar(total=len(to_run), desc="runs", unit="run", disable=not progress))
     pending = [] if report_only else to_run
-    be = None if not pending else RayBackend(str(store), jobs, address, device) if backend == "ray" else LocalBackend(str(store), jobs, device)
+    be = None
     try:
+        if pending:
+            be = RayBackend(str(store), jobs, address, device) if backend == "ray" else LocalBackend(str(store), jobs, device)
         sweep.run(pending, be, max(1, jobs))
     finally:
         if be is not None:

@@ -1,0 +1,43 @@
+"""pico_gym.pools: the workers of a spawned pool never take a Ctrl-C; the process that starts the pool always does."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+
+import pytest
+
+from pico_gym.pools import spawn_pool
+
+
+def _sigint_of_worker(_) -> tuple[str, bool]:
+    blocked = signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, set())
+    return str(signal.getsignal(signal.SIGINT)), blocked
+
+
+def test_the_workers_ignore_sigint_and_leave_it_unblocked():
+    pool = spawn_pool(2)
+    try:
+        assert pool.map(_sigint_of_worker, range(4)) == [(str(signal.SIG_IGN), False)] * 4
+    finally:
+        pool.terminate()
+        pool.join()
+    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, set())  # this process's mask is as it was
+
+
+def test_a_ctrl_c_while_the_pool_starts_reaches_the_starting_process(monkeypatch):
+    real = mp.context.SpawnContext.Pool
+    made = []
+
+    def ctrl_c_meanwhile(self, *args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)  # arrives while the workers are being started
+        made.append(real(self, *args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(mp.context.SpawnContext, "Pool", ctrl_c_meanwhile)
+    with pytest.raises(KeyboardInterrupt):
+        spawn_pool(2)  # the Ctrl-C was held while the workers started, and is raised once the pool stands
+    for pool in made:
+        pool.terminate()
+        pool.join()
