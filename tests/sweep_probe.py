@@ -1,12 +1,15 @@
 """A tiny experiment for the runner's fault tests: ``waits``, whose jobs wait for a gate file.
 
-Each job ``w<n>`` writes ``started_<n>`` (holding its pid) into the probe folder, waits until ``gate`` exists
-there, and returns ``{"value": 10 n}``; the table lists the values. In-process tests register it with
-:func:`register` (under ``monkeypatch``); run as a script it is a real sweep on the command line::
+Each job ``w<n>`` writes ``started_<n>`` (holding its pid) into the probe folder, waits until ``gate`` (all jobs)
+or ``gate_<n>`` (that job) exists there, and returns ``{"value": 10 n}``; the table lists the values. In-process
+tests register it with `register` (under ``monkeypatch``); run as a script it is a real sweep on the command
+line::
 
     python tests/sweep_probe.py FOLDER JOBS [N]   # = pico-train experiment waits --quick --out FOLDER/out --jobs JOBS
 
-Spawned pool workers import this file again (as ``__mp_main__``), so the job kind is registered in them too.
+Spawned pool workers import this file again (as ``__mp_main__``), so the job kind is registered in them too. With
+the environment variable ``SWEEP_PROBE_HOLD_IMPORT=FOLDER``, each worker writes ``importing_<pid>`` there while it
+imports this file and waits for ``import_gate``: the pool is held while its workers start.
 """
 
 from __future__ import annotations
@@ -19,14 +22,14 @@ from pathlib import Path
 from trainers.experiments import catalog, store as jobs
 from trainers.experiments.store import Job
 
-#: the probe folder and the number of jobs (set by :func:`register`)
+#: the probe folder and the number of jobs (set by `register`)
 SETTINGS = {"folder": None, "n": 2}
 
 
 def _wait(p, inputs, store, name, progress):
     folder = Path(p["folder"])
     (folder / f"started_{p['n']}").write_text(str(os.getpid()))
-    while not (folder / "gate").exists():
+    while not ((folder / "gate").exists() or (folder / f"gate_{p['n']}").exists()):
         time.sleep(0.05)
     return {"value": 10 * p["n"]}
 
@@ -51,6 +54,11 @@ def register(folder: str | os.PathLike, n: int = 2, setitem=None) -> None:
     setitem(catalog.EXPERIMENTS, "waits", EXPERIMENT)
 
 
+if __name__ == "__mp_main__" and os.environ.get("SWEEP_PROBE_HOLD_IMPORT"):
+    _held = Path(os.environ["SWEEP_PROBE_HOLD_IMPORT"])
+    (_held / f"importing_{os.getpid()}").write_text(str(os.getpid()))
+    while not (_held / "import_gate").exists():
+        time.sleep(0.05)
 if __name__ in ("__main__", "__mp_main__"):
     jobs._KINDS["wait"] = _wait  # a spawned worker needs the job kind only
 if __name__ == "__main__":

@@ -3,12 +3,12 @@
 Two tables, each row one parametrized case (so ``len(BAD_INPUTS)`` bad inputs and ``len(FAULTS)``
 faults are tested; docs/cli.md states the figures):
 
-* :data:`BAD_INPUTS`: what is tried, the error type and a part of its message, what must be left on
+* `BAD_INPUTS`: what is tried, the error type and a part of its message, what must be left on
   disk. A ``pico-train`` row is run twice: its command function must raise that error (type and
   message), and ``main`` must turn it into exit code 2 and one line ``pico-train CMD: error: ...`` on
   stderr, no traceback. No row may start the work (collecting, training, evaluating, rolling out:
   those functions are replaced by ones that fail the test) nor change anything on disk.
-* :data:`FAULTS`: a failing write, killed processes (subprocess + SIGKILL), resumes with changed
+* `FAULTS`: a failing write, killed processes (subprocess + SIGKILL), resumes with changed
   settings, a dataset overwritten under a run, concurrent writers; each with what must be left on disk.
 """
 
@@ -34,6 +34,7 @@ import pytest
 import torch
 
 import pico_gym  # noqa: F401  (registers the envs for gym.make)
+import procs
 from pico_gym import datasets
 from pico_gym.datasets import DatasetError
 from pico_gym.envs.base import NoDisplayError
@@ -53,13 +54,7 @@ TINY = ["--epochs", "1", "--no-progress", "--hidden", "8", "--encoder", "8"]
 TINY_PICO = [*TINY, "--primitive-hidden", "16", "--features", "observation"]
 
 
-def _subprocess_env() -> dict[str, str]:
-    """A child runs this checkout's packages (not an installed copy) headless."""
-    return {**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": "egl"}
-
-
-def _python(*args: str, cwd: Path, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, *args], cwd=cwd, env=_subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+_python = procs.start  # python ARGS as a terminal starts it (SIGINT at its default), killed at the test's end if left running
 
 
 def _snapshot(*roots: Path) -> dict[str, str]:
@@ -454,14 +449,10 @@ def fault_final_write_fails(ctx, tmp_path, monkeypatch, capsys):
 
 def fault_killed_collection(ctx, tmp_path, monkeypatch, capsys):
     """SIGKILL during a collection: no dataset, no temporary; the rerun removes the lock and writes the same bytes."""
-    target = tmp_path / "x.npz"
-    p = _python("-m", "trainers.cli", "collect", DIAL, "--episodes", "200", "--out", str(target), cwd=tmp_path)
-    lock = tmp_path / ".x.npz.lock"
-    deadline = time.monotonic() + 120
-    while not lock.exists() and p.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert lock.exists(), p.communicate()
-    time.sleep(0.5)  # well into the episodes
+    target, gate = tmp_path / "x.npz", tmp_path.parent / f"{tmp_path.name}-gate"
+    p = procs.gated(gate, "collect", DIAL, "--episodes", "3", "--workers", "1", "--out", str(target), cwd=tmp_path, allow={"attempt": 1})
+    procs.wait_for(lambda: procs.held(gate, "attempt") == 2, p, "the second attempt")  # one episode done, the lock held
+    assert (tmp_path / ".x.npz.lock").exists()
     p.send_signal(signal.SIGKILL)
     p.communicate()
     assert not target.exists() and _temporaries(tmp_path) == []
@@ -597,15 +588,15 @@ def fault_killed_training(ctx, tmp_path, monkeypatch, capsys):
     """SIGKILL during fit: last.pt stays loadable, --resume finishes it as if it had never stopped."""
     runs = tmp_path / "runs"
     long = ["--patience", "100000", "--threads", "1"]
-    p = _python("-m", "trainers.cli", "fit", str(ctx.syn), "--run-dir", str(runs), "--name", "k", *TINY_PICO, "--epochs", "100000", *long, cwd=tmp_path)
+    gate = tmp_path / "gate"
+    p = procs.gated(gate, "fit", str(ctx.syn), "--run-dir", str(runs), "--name", "k", *TINY_PICO, "--epochs", "6", *long, cwd=tmp_path,
+                    allow={"epoch": 2})
     metrics = runs / "k" / "metrics.jsonl"
-    deadline = time.monotonic() + 180
-    while p.poll() is None and time.monotonic() < deadline and (not metrics.exists() or len(metrics.read_text().splitlines()) < 2):
-        time.sleep(0.01)
+    procs.wait_for(lambda: procs.held(gate, "epoch") == 3, p, "the third epoch's save")  # two epochs saved, the third trained
     p.send_signal(signal.SIGKILL)
     p.communicate()
     ran = int(load_checkpoint(runs / "k" / "last.pt")["train_state"]["epoch"])
-    assert ran >= 1
+    assert ran == 2
     TrainedModel.load(runs / "k" / "last.pt")
     assert _fit_syn(ctx.syn, runs, "k", "--resume", "--epochs", str(ran + 1), *long) == 0
     assert _fit_syn(ctx.syn, runs, "full", "--epochs", str(ran + 1), *long) == 0
@@ -711,13 +702,13 @@ def fault_minari_spec_is_never_made(ctx, tmp_path, monkeypatch, capsys):
     assert PROBE_MODULE not in sys.modules and not (ctx.root / "probe_imported").exists()
 
 
-def _probe_sweep(folder: Path, jobs: int, n: int = 2) -> subprocess.Popen:
+def _probe_sweep(folder: Path, jobs: int, n: int = 2, **env: str) -> subprocess.Popen:
     """``pico-train experiment waits`` (tests/sweep_probe.py) in its own process group, as a terminal runs it. Its output goes to
     ``folder/sweep.out`` / ``sweep.err`` (files, not pipes: a worker that outlived its sweep would hold a pipe open)."""
     folder.mkdir(exist_ok=True)
     with open(folder / "sweep.out", "w") as out, open(folder / "sweep.err", "w") as err:
-        return subprocess.Popen([sys.executable, str(REPO / "tests" / "sweep_probe.py"), str(folder), str(jobs), str(n)], cwd=folder,
-                                env=_subprocess_env(), stdout=out, stderr=err, text=True, start_new_session=True)
+        return procs.start(str(procs.SWEEP_PROBE), str(folder), str(jobs), str(n), cwd=folder, env=procs.subprocess_env(**env),
+                           stdout=out, stderr=err, start_new_session=True)
 
 
 def _sweep_err(folder: Path) -> str:
@@ -756,7 +747,7 @@ def fault_killed_sweep_workers(ctx, tmp_path, monkeypatch, capsys):
         f.unlink()
     again = _probe_sweep(tmp_path, 2)  # at once: the old workers may still be dying
     try:
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 60  # bounds a hang: the kernel ends them at once
         while not all(_gone(w) for w in workers):
             assert time.monotonic() < deadline, "the killed sweep's workers outlived it"
             time.sleep(0.05)
@@ -767,19 +758,67 @@ def fault_killed_sweep_workers(ctx, tmp_path, monkeypatch, capsys):
     assert "FAILED" not in _sweep_err(tmp_path) and _probe_table(tmp_path) == "table,run,value\nwaits,w0,0\nwaits,w1,10\n"
 
 
-def fault_interrupted_sweep(ctx, tmp_path, monkeypatch, capsys):
-    """Ctrl-C (SIGINT to the process group) of a --jobs 2 sweep: one line and exit 130, no traceback; the rerun completes it."""
-    proc = _probe_sweep(tmp_path, 2)
-    _started(tmp_path, 2, proc)
+INTERRUPTED = "pico-train experiment: interrupted; the runs that finished are kept in the store: run the same command again to go on"
+
+
+def _interrupt(folder: Path, proc: subprocess.Popen, workers: list[int]) -> None:
+    """Ctrl-C (SIGINT to the process group): exit 130 with one line on stderr, no traceback (the sweep's nor a worker's),
+    and no worker left."""
     os.killpg(proc.pid, signal.SIGINT)
-    proc.wait(timeout=60)
-    err = _sweep_err(tmp_path)
+    proc.wait(timeout=120)  # bounds a hang: it takes about a second
+    err = _sweep_err(folder)
     lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert proc.returncode == 130 and "Traceback" not in err, err
-    assert lines[-1] == "pico-train experiment: interrupted; the runs that finished are kept in the store: run the same command again to go on"
-    (tmp_path / "gate").touch()
-    again = _probe_sweep(tmp_path, 2)
-    assert again.wait(timeout=120) == 0 and _probe_table(tmp_path) == "table,run,value\nwaits,w0,0\nwaits,w1,10\n"
+    assert proc.returncode == 130 and "Traceback" not in err and lines[-1] == INTERRUPTED, err
+    deadline = time.monotonic() + 60
+    while not all(_gone(w) for w in workers):
+        assert time.monotonic() < deadline, "a worker outlived the interrupted sweep"
+        time.sleep(0.05)
+
+
+def _rerun_completes(folder: Path, to_run: int) -> None:
+    """The same command again runs the ``to_run`` runs that did not finish and writes the undisturbed table."""
+    (folder / "gate").touch()
+    again = _probe_sweep(folder, 2)
+    assert again.wait(timeout=300) == 0 and _probe_table(folder) == "table,run,value\nwaits,w0,0\nwaits,w1,10\n", _sweep_err(folder)
+    assert f"; {to_run} to run;" in (folder / "sweep.out").read_text()
+
+
+def fault_interrupted_sweep(ctx, tmp_path, monkeypatch, capsys):
+    """Ctrl-C (SIGINT to the process group) of a --jobs 2 sweep while both jobs run: one line and exit 130; the rerun completes it."""
+    proc = _probe_sweep(tmp_path, 2)
+    _interrupt(tmp_path, proc, _started(tmp_path, 2, proc))
+    _rerun_completes(tmp_path, 2)
+
+
+def fault_interrupted_sweep_while_workers_start(ctx, tmp_path, monkeypatch, capsys):
+    """Ctrl-C while the pool's workers import (held there by the probe): the same one line, and no traceback from a worker."""
+    proc = _probe_sweep(tmp_path, 2, SWEEP_PROBE_HOLD_IMPORT=str(tmp_path))
+    procs.wait_for(lambda: len([f for f in tmp_path.glob("importing_*") if f.read_text()]) == 2, proc, "both workers importing")
+    _interrupt(tmp_path, proc, [int(f.read_text()) for f in tmp_path.glob("importing_*")])
+    assert not list(tmp_path.glob("started_*"))  # no job had started
+    _rerun_completes(tmp_path, 2)
+
+
+def fault_interrupted_sweep_while_one_finished(ctx, tmp_path, monkeypatch, capsys):
+    """Ctrl-C once one job has finished (its worker idle, the other job running): the finished run is kept, the rerun runs one."""
+    proc = _probe_sweep(tmp_path, 2)
+    workers = _started(tmp_path, 2, proc)
+    (tmp_path / "gate_0").touch()
+    procs.wait_for(lambda: any((tmp_path / "out" / "runs").glob("w0__*/result.json")), proc, "w0's result in the store")
+    _interrupt(tmp_path, proc, workers)
+    _rerun_completes(tmp_path, 1)
+
+
+def fault_interrupted_sweep_started_with_sigint_ignored(ctx, tmp_path, monkeypatch, capsys):
+    """The suite itself started with SIGINT ignored (``bash scripts/test.sh &`` in a script: a non-interactive shell starts its
+    background jobs so, and every child inherits it): the probe still gets the Ctrl-C, as from a terminal (tests/procs.py)."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        proc = _probe_sweep(tmp_path, 2)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    _interrupt(tmp_path, proc, _started(tmp_path, 2, proc))
+    _rerun_completes(tmp_path, 2)
 
 
 def _in_process_sweep(folder: Path, monkeypatch, **kw) -> dict:
@@ -878,25 +917,25 @@ def fault_concurrent_library_adds(ctx, tmp_path, monkeypatch, capsys):
     from trainers.methods import library
 
     lib = _syn_library(tmp_path, ctx)
-    long = [*TINY_ADD, "--epochs", "1000", "--patience", "1000"]  # long enough a candidate (stopped by Ctrl-C) that a loaded machine still starts the second while the first trains
+    long = [*TINY_ADD, "--epochs", "1000", "--patience", "1000"]  # never reached: the first is held (tests/gated_cli.py), then stopped
     pairs = ((["library", "add", str(lib), str(ctx.syn)], ["library", "add", str(lib), str(ctx.syn)]),
              (["library", "add", str(lib), str(ctx.syn), "--out", str(tmp_path / "other.pt")], ["discover", str(ctx.syn), "--library", str(lib)]))
     for i, (first, second) in enumerate(pairs):
-        runs = tmp_path / f"runs{i}"
-        a = _python("-m", "trainers.cli", *first, "--run-dir", str(runs), *long, cwd=tmp_path)
-        deadline = time.monotonic() + 120
-        while not list(runs.glob("*/new0/metrics.jsonl")) and a.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
+        runs, gate = tmp_path / f"runs{i}", tmp_path / f"gate{i}"
+
+        def lines() -> int:
+            return sum(len(m.read_text().splitlines()) for m in runs.rglob("metrics.jsonl"))
+
+        a = procs.gated(gate, *first, "--run-dir", str(runs), *long, cwd=tmp_path, allow={"epoch": 1})
+        procs.wait_for(lambda: procs.held(gate, "epoch") == 2, a, "the first add's second epoch")  # one epoch written, the next held
         b = _python("-m", "trainers.cli", *second, "--run-dir", str(runs), *long, cwd=tmp_path)
         out_b, err_b = b.communicate(timeout=300)
         msg = err_b.strip().splitlines()[-1]
         assert b.returncode == 2 and msg.startswith(f"pico-train {second[0]}: error: ") and "is being written by another process" in msg, err_b
-        metrics = next(runs.glob("*/new0/metrics.jsonl"))
-        seen = len(metrics.read_text().splitlines())
-        deadline = time.monotonic() + 60
-        while len(metrics.read_text().splitlines()) <= seen and a.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert a.poll() is None and len(metrics.read_text().splitlines()) > seen  # the first trains on after the refusal
+        seen = lines()
+        procs.allow(gate, "epoch", 2)  # the first trains on after the refusal: one more epoch, then held again
+        procs.wait_for(lambda: procs.held(gate, "epoch") == 3, a, "the first add's third epoch")
+        assert a.poll() is None and lines() == seen + 1
         a.send_signal(signal.SIGINT)
         out_a, err_a = a.communicate(timeout=120)
         assert a.returncode == 130 and "interrupted" in err_a, err_a
@@ -972,6 +1011,12 @@ FAULTS: list[Fault] = [
           fault_killed_sweep_workers),
     Fault("interrupted-sweep", "Ctrl-C (SIGINT to the group) of a --jobs 2 sweep", "one line: interrupted ... run the same command again",
           "the store; the rerun's table equals an undisturbed one", fault_interrupted_sweep),
+    Fault("interrupted-sweep-workers-starting", "Ctrl-C while the pool's workers import", "the same one line; no worker traceback",
+          "no worker; the rerun runs both jobs", fault_interrupted_sweep_while_workers_start),
+    Fault("interrupted-sweep-one-finished", "Ctrl-C once one job finished (its worker idle)", "the same one line",
+          "the finished run in the store; the rerun runs the other", fault_interrupted_sweep_while_one_finished),
+    Fault("interrupted-sweep-sigint-ignored", "Ctrl-C of a sweep started by a suite that ignores SIGINT (a background job)",
+          "the same one line", "the store; the rerun's table equals an undisturbed one", fault_interrupted_sweep_started_with_sigint_ignored),
     Fault("truncated-runs-json", "a truncated runs.json, then a sweep that reports mid-way", "none (a warning naming the file)",
           "runs.json.broken-<time> kept; runs.json written again; the same table", fault_truncated_runs_json),
     Fault("broken-store-records", "a truncated and a {} result.json", "none (a warning naming each)", "both in .set-aside/; rerun; the same table",

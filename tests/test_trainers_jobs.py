@@ -5,14 +5,13 @@ import json
 import os
 import platform
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import torch
 
+import procs
 from pico_gym import datasets
 from trainers.cli import main as cli_main
 from trainers.experiments import store as jobs_mod
@@ -136,38 +135,19 @@ def _children(pid: int) -> list[int]:
 
 
 def test_sigterm_to_a_sweep_ends_its_worker_processes(tmp_path):
-    data = tmp_path / "syn.npz"
-    datasets.save(two_primitive_dataset(10), data)
-    script = (
-        "import sys\n"
-        "from trainers.experiments.store import Job\n"
-        "from trainers.experiments.runner import LocalBackend\n"
-        "be = LocalBackend(sys.argv[2], 2)\n"
-        "try:\n"
-        "    for s in (0, 1):\n"
-        "        be.submit(Job.make('fit', f'slow{s}', {'data': sys.argv[1], 'data_sha256': 'x', 'seed': s, 'method': 'taco-mlp',"
-        " 'config': {'epochs': 500, 'patience': 500}}))\n"
-        "    be.next_done()\n"
-        "finally:\n"
-        "    be.close()\n"
-    )
-    proc = subprocess.Popen([sys.executable, "-c", script, str(data), str(tmp_path / "store")], cwd=str(tmp_path),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, "PYTHONPATH": os.getcwd()})
-    try:
-        deadline = time.time() + 60
-        while len(_children(proc.pid)) < 2 and time.time() < deadline:
-            time.sleep(0.2)
-        workers = _children(proc.pid)
-        assert len(workers) == 2, "the pool's workers did not start"
-        time.sleep(1.0)
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=30) != 0
-        deadline = time.time() + 15
-        while any(os.path.exists(f"/proc/{w}") and open(f"/proc/{w}/stat").read().rsplit(")", 1)[1].split()[0] != "Z" for w in workers):
-            assert time.time() < deadline, "pool workers outlived the sweep"
-            time.sleep(0.2)
-    finally:
-        proc.kill()
+    """SIGTERM to a --jobs 2 sweep whose two jobs run (held by the probe's gate): it exits non-zero and its workers end with it."""
+    with open(tmp_path / "sweep.out", "w") as out, open(tmp_path / "sweep.err", "w") as err:
+        proc = procs.start(str(procs.SWEEP_PROBE), str(tmp_path), "2", "2", cwd=tmp_path, stdout=out, stderr=err, start_new_session=True)
+    started = [tmp_path / f"started_{i}" for i in range(2)]
+    procs.wait_for(lambda: all(f.exists() and f.read_text() for f in started), proc, "both jobs started")
+    workers = [int(f.read_text()) for f in started]
+    assert sorted(workers) == sorted(_children(proc.pid))
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=120) != 0
+    deadline = time.monotonic() + 60  # bounds a hang
+    while any(os.path.exists(f"/proc/{w}") and open(f"/proc/{w}/stat").read().rsplit(")", 1)[1].split()[0] != "Z" for w in workers):
+        assert time.monotonic() < deadline, "pool workers outlived the sweep"
+        time.sleep(0.2)
 
 
 def test_the_main_job_prints_pico_taco_and_ctc_side_by_side_with_closed_loop(tmp_path, capsys):
