@@ -6,7 +6,7 @@ dataset's action units (de-normalized), the paper's MSE.
 
 Episodes without ground-truth labels (an unlabeled Minari dataset) get the
 metrics that need none: the action MSE and each primitive's share of the steps;
-the result names the metrics that need labels (:data:`LABEL_METRICS`) under
+the result names the metrics that need labels (`LABEL_METRICS`) under
 ``needs_labels`` instead of reporting them.
 """
 
@@ -25,14 +25,14 @@ from trainers.core.devices import model_device
 
 __all__ = ["LABEL_METRICS", "decode_labels", "evaluate", "label_mapping", "predict_episodes", "predict_sequences", "switch_cost_of"]
 
-#: the :func:`evaluate` results that compare with ground-truth labels (absent for episodes without labels)
+#: the [`evaluate`][trainers.core.evaluation.evaluate] results that compare with ground-truth labels (absent for episodes without labels)
 LABEL_METRICS = ("label_accuracy", "hungarian_accuracy", "boundary_f1", "mapping", "confusion", "switch_lag", "blend_mse_by_primitive", "primitive_mse",
                  "decoded")
 
 
 def decode_labels(trained: TrainedModel, preds: Sequence[dict[str, np.ndarray]], episodes: Sequence[Episode], cost: float) -> tuple[list[np.ndarray], bool]:
-    """The decoded labels of ``episodes`` from their :func:`predict_episodes` outputs ``preds``, and whether their boundaries
-    were placed by the recorded actions (:func:`~trainers.core.segmentation.refine`: models whose lambda reads the states
+    """The decoded labels of ``episodes`` from their [`predict_episodes`][trainers.core.evaluation.predict_episodes] outputs ``preds``, and whether their boundaries
+    were placed by the recorded actions ([`refine`][trainers.core.segmentation.refine]: models whose lambda reads the states
     only, i.e. PICO)."""
     lam = [p["lam"] for p in preds]
     if getattr(trained.model, "lam_reads_actions", True):
@@ -41,7 +41,7 @@ def decode_labels(trained: TrainedModel, preds: Sequence[dict[str, np.ndarray]],
 
 
 def switch_cost_of(trained: TrainedModel) -> float | None:
-    """The decoder's switch cost chosen when ``trained`` was fitted (:mod:`trainers.core.segmentation`), or None."""
+    """The decoder's switch cost chosen when ``trained`` was fitted ([`trainers.core.segmentation`][trainers.core.segmentation]), or None."""
     seg = trained.extra.get("segmentation") or {}
     return None if seg.get("switch_cost") is None else float(seg["switch_cost"])
 
@@ -51,7 +51,7 @@ def predict_sequences(model: torch.nn.Module, data: SequenceData, batch_size: in
     """Per-episode model outputs in normalized units: ``action (T, A)`` and, for models that label primitives, ``lam (T, K)``, ``primitive_actions (T, K, A)``;
     ``log_likelihood`` (a float) for the models whose training loss is a demo's negative log-likelihood (TACO, CTC).
 
-    Every model kind implements ``predict_batch(batch)`` on a padded :class:`~trainers.core.data.Batch`
+    Every model kind implements ``predict_batch(batch)`` on a padded [`Batch`][trainers.core.data.Batch]
     (PICO and BC read the states; TACO and CTC also the actions and the task sketch); its output has
     ``action`` and, when it labels steps, ``lam`` (a distribution over the model's primitives) and
     ``primitive_actions``.
@@ -80,7 +80,7 @@ def predict_sequences(model: torch.nn.Module, data: SequenceData, batch_size: in
 
 
 def predict_episodes(trained: TrainedModel, episodes: Sequence[Episode], batch_size: int = 32) -> list[dict[str, np.ndarray]]:
-    """Like :func:`predict_sequences` on raw episodes, with actions de-normalized to the dataset's units."""
+    """Like [`predict_sequences`][trainers.core.evaluation.predict_sequences] on raw episodes, with actions de-normalized to the dataset's units."""
     data = sequence_data(episodes, trained.features, trained.state_norm, trained.action_norm)
     preds = predict_sequences(trained.model, data, batch_size)
     for p in preds:
@@ -127,7 +127,7 @@ def evaluate(
     ``blend_mse_by_primitive`` (blended-action MSE on the steps of each true
     primitive) and ``primitive_mse`` (MSE of the matched primitive's *own*
     action on the steps of each true primitive). Without labels, ``needs_labels``
-    lists those metrics (:data:`LABEL_METRICS`) instead.
+    lists those metrics (`LABEL_METRICS`) instead.
     """
     preds = predict_episodes(trained, episodes, batch_size)
     actions = [e.actions for e in episodes]
@@ -154,19 +154,7 @@ def evaluate(
     scores = label_scores(labels, truth, len(model_names), len(names), fixed)
     mapping = scores["mapping"]
     conf = metrics.confusion_matrix(labels, truth, len(model_names), len(names))
-    all_truth = np.concatenate(truth)
-    all_pred = np.concatenate([p["action"] for p in preds]).astype(np.float64)
-    all_prim = np.concatenate([p["primitive_actions"] for p in preds]).astype(np.float64)
-    all_act = np.concatenate(actions).astype(np.float64)
-    blend_by, prim_by = {}, {}
-    inverse = {g: j for j, g in mapping.items()}
-    for g, name in enumerate(names):
-        sel = all_truth == g
-        if not sel.any():
-            continue
-        blend_by[name] = float(np.mean((all_pred[sel] - all_act[sel]) ** 2))
-        if g in inverse:
-            prim_by[name] = float(np.mean((all_prim[sel, inverse[g]] - all_act[sel]) ** 2))
+    blend_by, prim_by = _mse_by_true_primitive(preds, actions, truth, mapping, names)
     out.update(
         {
             "label_accuracy": scores["label_accuracy"],
@@ -183,20 +171,43 @@ def evaluate(
     )
     cost = switch_cost_of(trained) if switch_cost is None else float(switch_cost)
     if cost is not None:
-        decoded, refined = decode_labels(trained, preds, episodes, cost)
-        d_scores = label_scores(decoded, truth, len(model_names), len(names), fixed)
-        out["decoded"] = {
-            "switch_cost": cost,
-            "refined": refined,
-            "label_accuracy": d_scores["label_accuracy"],
-            "hungarian_accuracy": d_scores["hungarian_accuracy"],
-            "boundary_f1": metrics.boundary_f1(decoded, truth, tolerance=tolerance),
-        }
+        out["decoded"] = _decoded_scores(trained, preds, episodes, cost, truth, len(names), fixed, tolerance)
     return out
 
 
+def _mse_by_true_primitive(preds, actions, truth, mapping: dict[int, int], names: Sequence[str]) -> tuple[dict[str, float], dict[str, float]]:
+    """On the steps of each true primitive: the blended action's MSE, and that of the matched model primitive's own action."""
+    all_truth = np.concatenate(truth)
+    all_pred = np.concatenate([p["action"] for p in preds]).astype(np.float64)
+    all_prim = np.concatenate([p["primitive_actions"] for p in preds]).astype(np.float64)
+    all_act = np.concatenate(actions).astype(np.float64)
+    blend_by, prim_by = {}, {}
+    inverse = {g: j for j, g in mapping.items()}
+    for g, name in enumerate(names):
+        sel = all_truth == g
+        if not sel.any():
+            continue
+        blend_by[name] = float(np.mean((all_pred[sel] - all_act[sel]) ** 2))
+        if g in inverse:
+            prim_by[name] = float(np.mean((all_prim[sel, inverse[g]] - all_act[sel]) ** 2))
+    return blend_by, prim_by
+
+
+def _decoded_scores(trained: TrainedModel, preds, episodes, cost: float, truth, n_labels: int, fixed, tolerance: int) -> dict[str, Any]:
+    """The scores of the labels decoded with switch cost ``cost`` (and, where the model allows, refined by the actions)."""
+    decoded, refined = decode_labels(trained, preds, episodes, cost)
+    d_scores = label_scores(decoded, truth, len(trained.primitive_names), n_labels, fixed)
+    return {
+        "switch_cost": cost,
+        "refined": refined,
+        "label_accuracy": d_scores["label_accuracy"],
+        "hungarian_accuracy": d_scores["hungarian_accuracy"],
+        "boundary_f1": metrics.boundary_f1(decoded, truth, tolerance=tolerance),
+    }
+
+
 def _switch_lag_summary(labels, truth, mapping: dict[int, int], names: Sequence[str]) -> dict[str, dict[str, Any]]:
-    """``{"a->b": {"mean", "median", "found", "missed"}}`` of :func:`trainers.core.metrics.switch_lags` (steps; + = late)."""
+    """``{"a->b": {"mean", "median", "found", "missed"}}`` of [`trainers.core.metrics.switch_lags`][trainers.core.metrics.switch_lags] (steps; + = late)."""
     lut = np.full(max(mapping, default=-1) + 2, -1, dtype=np.int64)
     for j, g in mapping.items():
         lut[j] = g
@@ -223,7 +234,7 @@ def _lag_lines(lags: dict[str, dict[str, Any]], most: int = 4):
 
 
 def format_report(m: dict[str, Any]) -> str:
-    """Human-readable lines for an :func:`evaluate` result."""
+    """Human-readable lines for an [`evaluate`][trainers.core.evaluation.evaluate] result."""
     lines = [f"test episodes: {m['episodes']}, steps: {m['steps']}", f"action MSE:          {m['action_mse']:.5f}  (normalized {m['action_mse_normalized']:.4f})"]
     if "primitive_step_share" in m:
         lines.append("primitive step share: " + ", ".join(f"{k} {v:.1%}" for k, v in m["primitive_step_share"].items()) + "  (argmax label)")

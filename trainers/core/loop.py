@@ -3,7 +3,7 @@
 A run lives in ``<run_dir>/<name>/``:
 
 * ``config.json``: the resolved config;
-* ``metrics.jsonl``: one JSON line per epoch (train loss, val MSE, val label accuracy, time, and where it went: :data:`PHASES`);
+* ``metrics.jsonl``: one JSON line per epoch (train loss, val MSE, val label accuracy, time, and where it went: [`PHASES`][trainers.core.loop.PHASES]);
 * ``last.pt``: model + optimizer + early-stopping state, rewritten every epoch (resume point);
 * ``best.pt``: the model with the lowest validation MSE so far (what ``eval``/``rollout`` load);
 * ``eval.json``: the final test-split metrics (written last: a run with it has finished).
@@ -17,7 +17,7 @@ resumed run continues exactly as the uninterrupted one would have.
 
 Resuming (``--resume``) refuses changed settings (the error names each changed key
 with the run's value and the new one) and a changed dataset (its sha256). Only
-:data:`RESUME_MAY_CHANGE` may differ: ``--threads`` and ``--progress`` (how it runs),
+[`RESUME_MAY_CHANGE`][trainers.core.loop.RESUME_MAY_CHANGE] may differ: ``--threads`` and ``--progress`` (how it runs),
 ``--run-dir``, ``--data`` and ``--minari-root`` (where things are; the dataset's content is checked by
 hash), and ``--epochs``, which may be raised to train on but never set below the
 epochs already run. A finished run (``eval.json``) resumed with nothing left to do
@@ -148,11 +148,11 @@ class Run:
 
     Constructing it writes nothing. With ``resume`` and a ``last.pt`` in the folder, that checkpoint
     is loaded (``resumed``) and its settings and dataset hash are compared with ``config`` and
-    ``dataset_sha256`` (:class:`~trainers.core.options.ConfigError` naming every difference). A finished run
+    ``dataset_sha256`` ([`ConfigError`][trainers.core.options.ConfigError] naming every difference). A finished run
     with nothing left to do sets ``finished`` (its ``eval.json``) and must not be trained again.
-    :meth:`start` creates the folder and records the config once training is under way.
+    [`start`][trainers.core.loop.Run.start] creates the folder and records the config once training is under way.
 
-    From construction to :meth:`close` (:func:`holding`) the folder is locked (:class:`~pico_gym.files.OutputLock`,
+    From construction to [`close`][trainers.core.loop.Run.close] ([`holding`][trainers.core.loop.holding]) the folder is locked ([`OutputLock`][pico_gym.files.OutputLock],
     ``.<name>.lock`` beside it): a second process training into the same folder fails at once, before it reads or
     writes anything there.
     """
@@ -295,7 +295,7 @@ class _Curves:
 
 
 class _Laps:
-    """Seconds spent in each of :data:`PHASES`: ``start()``, then ``lap(phase)`` adds the time since the last mark."""
+    """Seconds spent in each of [`PHASES`][trainers.core.loop.PHASES]: ``start()``, then ``lap(phase)`` adds the time since the last mark."""
 
     def __init__(self):
         self.totals = dict.fromkeys(PHASES, 0.0)
@@ -382,6 +382,22 @@ def _show(bar, record: dict[str, Any], val: dict[str, float], monitor: str) -> N
         bar.update(1)
 
 
+def _epoch(model, epoch: int, epoch_batches, batch_loss, opt, params, cfg: TrainConfig, device, validate, diverged) -> tuple[dict[str, Any], dict[str, float], int]:
+    """One epoch: train on its batches, then validate; ``(its metrics.jsonl record, the validation numbers, steps trained)``."""
+    model.train()
+    t0, laps = time.perf_counter(), _Laps()
+    total, count = _train_epoch(epoch_batches(np.random.default_rng([cfg.seed, epoch])), batch_loss, opt, params, cfg, device, laps,
+                                lambda what: diverged(what, epoch))
+    dt = time.perf_counter() - t0
+    model.eval()
+    laps.start()
+    with torch.no_grad():
+        val = validate()
+    laps.lap("val_s")
+    record = {"epoch": epoch + 1, "train_loss": total / max(count, 1), **val, "epoch_s": dt, "steps_per_s": count / max(dt, 1e-9), **laps.totals}
+    return record, val, count
+
+
 def train_loop(
     trained: TrainedModel,
     cfg: TrainConfig,
@@ -395,7 +411,7 @@ def train_loop(
     """Train ``trained.model`` with Adam on ``cfg.device``; early-stop on ``validate()[monitor]`` (lower is better); returns a summary.
 
     The model and each batch move to the device for training (``validate`` runs there too: it finds the model's device
-    with :func:`~trainers.core.devices.model_device`), and the model is back on the CPU when this returns, also after an error.
+    with [`model_device`][trainers.core.devices.model_device]), and the model is back on the CPU when this returns, also after an error.
 
     ``batch_loss(batch, carried_state) -> (loss, new_state)`` is called for each
     minibatch; the state it returns is handed (detached) to the next batch,
@@ -425,18 +441,8 @@ def train_loop(
             if bad_epochs >= cfg.patience:
                 stopped_early = True
                 break
-            model.train()
-            t0, laps = time.perf_counter(), _Laps()
-            total, count = _train_epoch(epoch_batches(np.random.default_rng([cfg.seed, epoch])), batch_loss, opt, params, cfg, device, laps,
-                                        lambda what: diverged(what, epoch))
-            dt = time.perf_counter() - t0
-            t_train, steps_seen = t_train + dt, steps_seen + count
-            model.eval()
-            laps.start()
-            with torch.no_grad():
-                val = validate()
-            laps.lap("val_s")
-            record = {"epoch": epoch + 1, "train_loss": total / max(count, 1), **val, "epoch_s": dt, "steps_per_s": count / max(dt, 1e-9), **laps.totals}
+            record, val, count = _epoch(model, epoch, epoch_batches, batch_loss, opt, params, cfg, device, validate, diverged)
+            t_train, steps_seen = t_train + record["epoch_s"], steps_seen + count
             history.append(record)
             if monitor not in val or not math.isfinite(val[monitor]):
                 raise diverged(f"validation {monitor} is {val.get(monitor)}", epoch)
