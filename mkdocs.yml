@@ -26,6 +26,7 @@ nav:
   - API reference:
       - pico_gym: reference/pico_gym.md
       - trainers: reference/trainers.md
+      - trainers.core: reference/trainers_core.md
   - Citing: citing.md
   - Changelog: changelog.md
 hooks:
@@ -46,6 +47,7 @@ plugins:
 markdown_extensions:
   - admonition
   - tables
+  - attr_list
   - toc:
       permalink: true
   - pymdownx.superfences

@@ -3,7 +3,7 @@ backward), in the same run, one torch thread, float32.
 
 The default shapes are the recurrent training batches of the fits: PICO's metacontroller on the Husky (8 windows of
 200 steps, hidden 128), TACO / CTC (RNN) on whole Husky demos (6 x 1,500, hidden 128), flat dial metacontrollers
-(8 x 300, hidden 64), and batches above :data:`trainers.core.gru.MAX_FAST_ROWS`, where ``gru`` falls back to
+(8 x 300, hidden 64), and batches above `trainers.core.gru.MAX_FAST_ROWS`, where ``gru`` falls back to
 ``nn.GRU`` in training (the dial's slot metacontroller: 32 demos x 10 slots). Prints the median milliseconds of each
 over ``--repeats`` (the two alternate), their ratio, and the largest difference of the outputs and of the gradients.
 

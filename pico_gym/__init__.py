@@ -1,14 +1,16 @@
 """pico_gym: environments, scripted experts and datasets for Primitive Imitation for Control.
 
-Importing the package registers the environments with Gymnasium::
+Importing the package registers the environments with Gymnasium:
 
-    import gymnasium as gym
-    import pico_gym
+```python
+import gymnasium as gym
+import pico_gym
 
-    env = gym.make("pico_gym/HuskyUR5ReachGraspLift-v0")
-    obs, info = env.reset(seed=0)
-    expert = pico_gym.make_expert(env)
-    action, primitive = expert.act(obs)
+env = gym.make("pico_gym/HuskyUR5ReachGraspLift-v0")
+obs, info = env.reset(seed=0)
+expert = pico_gym.make_expert(env)
+action, primitive = expert.act(obs)
+```
 """
 
 from __future__ import annotations
@@ -50,8 +52,8 @@ def make_expert(env: gym.Env):
 
 
 def env_ids() -> list[str]:
-    """pico_gym's own env ids (those of :data:`ENV_SPECS`; :func:`is_pico_env` also accepts third-party envs built on
-    :class:`~pico_gym.envs.base.PicoMujocoGoalEnv`)."""
+    """pico_gym's own env ids (those of `ENV_SPECS`; [`is_pico_env`][pico_gym.is_pico_env] also accepts third-party envs built on
+    [`PicoMujocoGoalEnv`][pico_gym.envs.base.PicoMujocoGoalEnv])."""
     return [s[0] for s in ENV_SPECS]
 
 
@@ -80,15 +82,15 @@ def env_class(env_id: str) -> type:
 
 def is_pico_env(env_id: str) -> bool:
     """Whether ``env_id`` is registered with Gymnasium and its entry point is a pico_gym env class (a
-    :class:`~pico_gym.envs.base.PicoMujocoGoalEnv` subclass: one of ours, or a third party's built on it)."""
+    [`PicoMujocoGoalEnv`][pico_gym.envs.base.PicoMujocoGoalEnv] subclass: one of ours, or a third party's built on it)."""
     return _env_class_or_none(env_id) is not None
 
 
 def task_spec(env_id: str):
-    """The task facts of ``env_id`` for collection and training (:class:`~pico_gym.envs.task.TaskSpec`: feature sets,
+    """The task facts of ``env_id`` for collection and training ([`TaskSpec`][pico_gym.envs.task.TaskSpec]: feature sets,
     DART defaults, default policy mode, per-method training defaults), the env class's ``task_spec``, found through
     its registry entry without making an env. Any other id (a foreign Minari dataset's) gets
-    :data:`~pico_gym.envs.task.GENERIC_TASK`: the whole observation and goals as the state, no defaults."""
+    `GENERIC_TASK`: the whole observation and goals as the state, no defaults."""
     from pico_gym.envs.task import GENERIC_TASK
 
     cls = _env_class_or_none(env_id)

@@ -1,17 +1,17 @@
 """Output files that never lose work: checked before the work, written atomically, locked, hashed.
 
-* :func:`check_output_path`: before a long job starts, check that its output can be written (right
+* [`check_output_path`][pico_gym.files.check_output_path]: before a long job starts, check that its output can be written (right
   extension, the folder writable, an existing file only replaced when asked), so a read-only folder or a
   typo fails in a second, not after the work.
-* :func:`atomic_write`: write to a temporary file beside the target (``.<name>.<pid>-<random>.tmp``),
+* [`atomic_write`][pico_gym.files.atomic_write]: write to a temporary file beside the target (``.<name>.<pid>-<random>.tmp``),
   fsync, then rename it into place, so a reader never sees half a file. Temporaries left by a writer
-  that was killed (its pid is gone, or the file has not changed for :data:`STALE_AFTER_S`) are removed
+  that was killed (its pid is gone, or the file has not changed for `STALE_AFTER_S`) are removed
   by the next write of the same target. ``overwrite=False`` never replaces a file that appeared meanwhile.
-* :class:`OutputLock`: one writer per target (``flock`` on ``.<name>.lock`` beside it, released by the
+* [`OutputLock`][pico_gym.files.OutputLock]: one writer per target (``flock`` on ``.<name>.lock`` beside it, released by the
   kernel if the holder dies; the next writer removes the leftover file; a lock of an orphaned worker whose
   sweep has ended is waited for, not refused).
-* :func:`fallback_path`: where work whose final write failed is kept instead (the system temp folder).
-* :func:`sha256_file`: the content hash a run records of its dataset.
+* [`fallback_path`][pico_gym.files.fallback_path]: where work whose final write failed is kept instead (the system temp folder).
+* [`sha256_file`][pico_gym.files.sha256_file]: the content hash a run records of its dataset.
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ def clean_stale_temporaries(target: str | os.PathLike) -> list[Path]:
     """Remove the temporary files of ``target`` left by killed writers; returns the removed paths.
 
     A temporary (``.<name>.*.tmp``) is stale when the pid in its name is not a live process, or when
-    it has not been modified for :data:`STALE_AFTER_S` seconds (also the rule for names without a pid,
+    it has not been modified for `STALE_AFTER_S` seconds (also the rule for names without a pid,
     written by older versions). Live writers' temporaries are left alone.
     """
     target = Path(target)
@@ -113,7 +113,7 @@ def check_output_path(
 ) -> Path:
     """Check, before the work, that ``path`` can be written; returns it as a ``Path``.
 
-    Raises :class:`OutputError` (an ``OSError``) naming the file when its extension is not one of
+    Raises [`OutputError`][pico_gym.files.OutputError] (an ``OSError``) naming the file when its extension is not one of
     ``suffixes``, it is a folder, it exists and ``overwrite`` is False, or its folder (or the nearest
     existing folder above it, which would be created) does not accept a new file (read-only, immutable,
     not a folder). The write test creates and removes a temporary file there.
@@ -131,7 +131,7 @@ def check_output_path(
 
 def check_writable_folder(folder: str | os.PathLike, what: str = "output", option: str = "--out") -> Path:
     """Check that ``folder`` (or, if it does not exist yet, the nearest existing folder above it) accepts a
-    new file, by creating and removing one; raises :class:`OutputError` naming ``what`` otherwise."""
+    new file, by creating and removing one; raises [`OutputError`][pico_gym.files.OutputError] naming ``what`` otherwise."""
     folder = Path(folder)
     existing = _existing_ancestor(folder)
     if not existing.is_dir():
@@ -147,7 +147,7 @@ def check_writable_folder(folder: str | os.PathLike, what: str = "output", optio
 
 
 def check_free_space(folder: str | os.PathLike, needed_bytes: int, what: str = "output", option: str = "--out") -> None:
-    """Raise :class:`OutputError` when the file system of ``folder`` (or its nearest existing parent) has less
+    """Raise [`OutputError`][pico_gym.files.OutputError] when the file system of ``folder`` (or its nearest existing parent) has less
     than ``needed_bytes`` free: checked before the work, from an upper-bound estimate of what it will write."""
     existing = _existing_ancestor(Path(folder))
     free = shutil.disk_usage(existing).free
@@ -163,7 +163,7 @@ def atomic_write(target: str | os.PathLike, write: Callable[[BinaryIO], None], o
 
     The file object is opened ``w+b`` (``write`` may read back what it wrote, e.g. to hash it).
 
-    Stale temporaries of the same target (:func:`clean_stale_temporaries`) are removed first. With
+    Stale temporaries of the same target ([`clean_stale_temporaries`][pico_gym.files.clean_stale_temporaries]) are removed first. With
     ``overwrite=False`` the rename never replaces an existing file (a hard link, which fails if the target
     exists): ``FileExistsError``. ``mode`` is masked by the umask. On any failure the temporary is removed
     and the target is untouched.
@@ -199,7 +199,7 @@ def atomic_write(target: str | os.PathLike, write: Callable[[BinaryIO], None], o
 
 
 def atomic_write_json(target: str | os.PathLike, data: Any, indent: int = 2, sort_keys: bool = True) -> Path:
-    """Write ``data`` as JSON text (``indent``, a final newline) with :func:`atomic_write`."""
+    """Write ``data`` as JSON text (``indent``, a final newline) with [`atomic_write`][pico_gym.files.atomic_write]."""
     text = json.dumps(data, indent=indent, sort_keys=sort_keys) + "\n"
     return atomic_write(target, lambda fh: fh.write(text.encode()))
 
@@ -225,13 +225,13 @@ class OutputLock:
     """Exclusive right to write ``target`` while held: ``with OutputLock(path): ...work...; write``.
 
     An ``flock`` on ``.<name>.lock`` beside the target (the folder is created). A second holder fails at
-    once with :class:`OutputError` naming the holder's pid and ``advice``. If the holder is killed the kernel drops the
+    once with [`OutputError`][pico_gym.files.OutputError] naming the holder's pid and ``advice``. If the holder is killed the kernel drops the
     lock; the next holder reuses the leftover file and removes it on release.
 
     ``owner``: the process whose end frees the lock too (default: the holder itself). A worker of a sweep
     names the sweep: its lock file then says ``<holder pid> <owner pid>``, and a lock whose owner has ended
     while its holder still runs (an orphaned worker, which dies with its sweep) is waited for up to
-    :data:`ORPHAN_WAIT_S` seconds instead of being refused at once; past that the error names the orphan to kill.
+    `ORPHAN_WAIT_S` seconds instead of being refused at once; past that the error names the orphan to kill.
     """
 
     def __init__(self, target: str | os.PathLike, advice: str = "wait for it to finish or pick another --out", owner: int | None = None):

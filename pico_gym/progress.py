@@ -2,7 +2,7 @@
 
 In a terminal a bar redraws a few times a second. Written to a file (CI logs, ``nohup``,
 ``> run.log``) every redraw is another frame in the file: one ``collect`` of 100 demos used to
-write about 200. :func:`progress_bar` keeps tqdm's terminal behaviour and, when the stream is not
+write about 200. [`progress_bar`][pico_gym.progress.progress_bar] keeps tqdm's terminal behaviour and, when the stream is not
 a terminal, redraws at most once a minute (plus the final state), so a log holds a handful of
 lines per bar. Update postfixes with ``set_postfix(..., refresh=False)``: the next ``update``
 shows them, at the bar's own pace.
@@ -22,7 +22,7 @@ LOG_INTERVAL_S = 60.0
 
 
 def progress_bar(total: int | None = None, file=None, **kwargs: Any) -> tqdm:
-    """A tqdm bar; to a non-terminal stream it redraws at most every :data:`LOG_INTERVAL_S` seconds."""
+    """A tqdm bar; to a non-terminal stream it redraws at most every [`LOG_INTERVAL_S`][pico_gym.progress.LOG_INTERVAL_S] seconds."""
     stream = sys.stderr if file is None else file
     if not (hasattr(stream, "isatty") and stream.isatty()):
         kwargs = {**kwargs, "mininterval": LOG_INTERVAL_S, "maxinterval": 2 * LOG_INTERVAL_S, "dynamic_ncols": False, "ncols": 100}

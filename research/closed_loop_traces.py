@@ -6,7 +6,7 @@
 RUN: a Husky or dial PICO run folder or checkpoint (``pico-train fit ... --name NAME`` makes ``runs/NAME``;
 ``pico-train experiment closed-loop`` makes ``results/runs/<fit job>/run``).
 
-Each episode is :func:`trainers.core.closed_loop.trace_episode` with env seed ``--seed + i`` (the closed-loop
+Each episode is `trainers.core.closed_loop.trace_episode` with env seed ``--seed + i`` (the closed-loop
 table's seeds are 10000 + the training seed): at every step the policy's most likely primitive and the label
 the scripted expert gives the same observation (what the task needs there). For each failed episode it prints
 its length, the share of steps where the two agree, and over its last ``--window`` steps the agreement and the

@@ -5,7 +5,7 @@
 (``pico-train collect pico_gym/HuskyUR5ReachGraspLift-v0 --out data/husky.npz``, and with ``--disturbance drop
 --disturbance-probability 0.5 --out data/husky_drop_p0.5.npz``.)
 
-The scripted expert (:class:`pico_gym.envs.husky_ur5_expert.HuskyUR5Expert`) closes the gripper on the cube and
+The scripted expert (`pico_gym.envs.husky_ur5_expert.HuskyUR5Expert`) closes the gripper on the cube and
 lifts after ``min_grasp_steps`` (0.6 s of closing) once the fingers hold it. The fingers stop on the cube well
 before that, so for the rest of the grasp a metacontroller that does not see the gripper's command traces (the
 ``control`` feature set) sees a nearly still state and has to count the steps itself. The one observed quantity

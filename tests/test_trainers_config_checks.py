@@ -1,9 +1,9 @@
 """The training configs' option help and validation (issue 33, item 2).
 
-* every field of every training config has a one-line ``--help`` (at most :data:`MAX_HELP` characters, as
-  :func:`~trainers.core.options.field_docs` reads it); so has every ``--preset``;
-* every check of their ``__post_init__`` raises :class:`~trainers.core.options.ConfigError` with a message that
-  starts with the option's ``--kebab-case`` name (:data:`BAD_VALUES`: one row or more per check);
+* every field of every training config has a one-line ``--help`` (at most `MAX_HELP` characters, as
+  `field_docs` reads it); so has every ``--preset``;
+* every check of their ``__post_init__`` raises `ConfigError` with a message that
+  starts with the option's ``--kebab-case`` name (`BAD_VALUES`: one row or more per check);
 * through ``pico-train``, such an error is exit code 2 and one line naming the option, before any dataset or
   checkpoint is read.
 """

@@ -67,7 +67,7 @@ def _dataset_output(args: argparse.Namespace, env_id: str, extra_bytes: int = 0)
     """Check ``--out`` before the work (extension, writable folder, ``--overwrite``, free space for ``--episodes``
     demos of ``env_id`` plus ``extra_bytes``) and hold it for this command.
 
-    npz: the file is locked (:class:`pico_gym.files.OutputLock`: a second command writing it fails at once),
+    npz: the file is locked ([`pico_gym.files.OutputLock`][pico_gym.files.OutputLock]: a second command writing it fails at once),
     and an existing file needs ``--overwrite`` (checked again under the lock). Minari: the id, the extra
     and the datasets folder are checked.
     """
@@ -164,7 +164,7 @@ def _write_dataset(ds, args: argparse.Namespace) -> int:
 
 
 def _cores(n: int | None) -> int:
-    """``--jobs`` / ``--workers``: the number given, or by default one per CPU core (:func:`pico_gym.datasets.available_cores`)."""
+    """``--jobs`` / ``--workers``: the number given, or by default one per CPU core ([`pico_gym.datasets.available_cores`][pico_gym.datasets.collect.available_cores])."""
     from pico_gym.datasets import available_cores
 
     return available_cores() if n is None else n

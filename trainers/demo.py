@@ -1,7 +1,7 @@
 """The README's main job in one command (``pico-train demo``, ``bash scripts/demo.sh``).
 
 A small, fast version of the paper's reproduction, through the same runner as
-``pico-train experiment`` (:mod:`trainers.experiments`): it collects a small
+``pico-train experiment`` ([`trainers.experiments`][trainers.experiments]): it collects a small
 Husky+UR5 dataset with DART noise, pretrains the primitive library, fits PICO
 (frozen library, ``husky-closed-loop`` preset: the metacontroller does not see
 the traces of the expert's previous commands), TACO and CTC (MLP) on the same

@@ -3,7 +3,7 @@
 A dataset is one ``.npz`` file (a deflated zip of ``.npy`` arrays) that ``numpy.load``
 opens with ``allow_pickle=False``. Episodes are stored concatenated along time
 with an offsets array; metadata is one JSON string. Files are written
-atomically (:func:`pico_gym.files.atomic_write`: temporary file + rename; a killed
+atomically ([`pico_gym.files.atomic_write`][pico_gym.files.atomic_write]: temporary file + rename; a killed
 writer's leftover temporary is removed by the next write) with fixed zip timestamps,
 so the same data always gives the same bytes.
 
@@ -14,8 +14,8 @@ dataset carries the sha256 of its file (``DemoDataset.sha256``), which a trainin
 run records and ``pico-train eval`` / ``dart`` / ``dagger`` check.
 
 A dataset without ground-truth primitive labels (a Minari dataset recorded by
-another tool, see :mod:`pico_gym.datasets.minari_import`) has
-``metadata["primitive_names"] == []`` and every label :data:`UNLABELED` (-1);
+another tool, see [`pico_gym.datasets.minari_import`][pico_gym.datasets.minari_import]) has
+``metadata["primitive_names"] == []`` and every label `UNLABELED` (-1);
 the loader refuses a file that mixes the two.
 """
 
@@ -72,7 +72,7 @@ class Episode:
         actions: ``(T, A) float32`` clean expert actions in ``[-1, 1]`` (the imitation target).
         executed_actions: ``(T, A) float32`` actions sent to the env (clean + DART noise, clipped).
         primitives: ``(T,) int64`` ground-truth primitive label of each step
-            (:data:`UNLABELED` = -1 everywhere in a dataset without labels).
+            (`UNLABELED` = -1 everywhere in a dataset without labels).
         rewards: ``(T,) float32`` env rewards.
         success: whether the episode ended with ``info["is_success"]``.
         seed: the ``env.reset`` seed; with the collection settings it replays the episode exactly.
@@ -103,7 +103,7 @@ class DemoDataset:
 
     ``sha256`` is the hash of the file the dataset was loaded from or last saved to
     (``None`` for a dataset built in memory): what a training run records. For a
-    Minari dataset it is the digest of its files (:func:`pico_gym.datasets.minari_import.minari_digest`).
+    Minari dataset it is the digest of its files (`pico_gym.datasets.minari_import.minari_digest`).
     ``source`` names where it was loaded from: the ``.npz`` path or ``minari:<dataset id>``.
     """
 
@@ -255,7 +255,7 @@ _REQUIRED = ("metadata", "episode_offsets", "actions", "executed_actions", "prim
 
 
 def load(path: str | os.PathLike) -> DemoDataset:
-    """Load a dataset written by :func:`save`.
+    """Load a dataset written by [`save`][pico_gym.datasets.format.save].
 
     Raises:
         FileNotFoundError: no such file.
@@ -361,7 +361,7 @@ def _check_widths(path: Path, meta: dict, a: dict[str, np.ndarray]) -> None:
 
 def from_arrays(path: Path | str, meta: dict, a: dict[str, np.ndarray]) -> DemoDataset:
     """The entries of a dataset file (docs/dataset.md: ``episode_offsets``, ``actions``, ``obs.observation``...) as a
-    checked :class:`DemoDataset` (:func:`load` and :func:`pico_gym.datasets.minari_import.load_minari` share it);
+    checked [`DemoDataset`][pico_gym.datasets.format.DemoDataset] ([`load`][pico_gym.datasets.format.load] and [`pico_gym.datasets.minari_import.load_minari`][pico_gym.datasets.minari_import.load_minari] share it);
     ``path`` names the source in the errors."""
     offsets = a["episode_offsets"]
     n = offsets.size - 1

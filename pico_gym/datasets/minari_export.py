@@ -9,7 +9,7 @@ recorded ``actions`` are the clean expert actions, as in the ``.npz`` file.
 The dataset's own metadata (env, primitive names, observation layout,
 collection settings), its splits and each episode's success and seed are kept
 as one JSON string under the Minari metadata key ``pico_gym``
-(:data:`MINARI_METADATA_KEY`), so :func:`pico_gym.datasets.minari_import.load_minari`
+([`MINARI_METADATA_KEY`][pico_gym.datasets.minari_export.MINARI_METADATA_KEY]), so [`pico_gym.datasets.minari_import.load_minari`][pico_gym.datasets.minari_import.load_minari]
 gives back what the ``.npz`` file holds. A dataset of an env id Gymnasium does
 not know (the synthetic test data) is written with its spaces instead of its env.
 """
@@ -160,7 +160,7 @@ def export_minari(dataset: DemoDataset, dataset_id: str, root: str | os.PathLike
     """Write ``dataset`` as the Minari dataset ``dataset_id`` (e.g. ``"pico_gym/dial/expert-v0"``).
 
     Args:
-        dataset: a loaded or freshly collected :class:`DemoDataset`.
+        dataset: a loaded or freshly collected [`DemoDataset`][pico_gym.datasets.format.DemoDataset].
         dataset_id: Minari id, ``(namespace/)(env_name/)name-vN``.
         root: Minari's datasets folder (default: ``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets``).
         overwrite: replace an existing dataset of that id (it is kept until the new one is written).

@@ -1,8 +1,8 @@
-"""Read a Minari dataset (Farama's offline-dataset standard) as a :class:`DemoDataset`.
+"""Read a Minari dataset (Farama's offline-dataset standard) as a [`DemoDataset`][pico_gym.datasets.format.DemoDataset].
 
 Needs the optional extra ``pip install "pico_gym[minari]"`` (minari + h5py). A dataset is
 named by its id and read from a local Minari root: ``root``, else ``$MINARI_DATASETS_PATH``,
-else ``~/.minari/datasets`` (as :func:`~pico_gym.datasets.minari_export.export_minari`
+else ``~/.minari/datasets`` (as [`export_minari`][pico_gym.datasets.minari_export.export_minari]
 writes it); nothing is downloaded and the root is never created.
 
 Two kinds of dataset:
@@ -22,7 +22,7 @@ Two kinds of dataset:
 Observations: Minari stores ``T + 1`` per episode; the first ``T`` are the observations
 before each action and the last one the final observation. A foreign observation is
 flattened into ``observations["observation"]`` (the goal entries are empty, width 0) in
-this fixed order (:func:`flatten_observation`):
+this fixed order ([`flatten_observation`][pico_gym.datasets.minari_import.flatten_observation]):
 
 1. a dict: the keys ``observation``, ``achieved_goal``, ``desired_goal`` first (those present,
    in that order), then the other keys sorted; the same rule inside nested dicts, depth
@@ -35,18 +35,18 @@ them. A dataset recorded on a pico_gym env (a dict of exactly our three keys) ke
 three keys and the env's own layout, as collected data has them.
 
 Labels: a dataset without ``infos["primitive"]`` is **unlabeled**: ``primitive_names == []``
-and every label -1 (:data:`~pico_gym.datasets.format.UNLABELED`); methods that need labels
+and every label -1 (`UNLABELED`); methods that need labels
 refuse it, PICO trains on reconstruction alone.
 
 Digest (``DemoDataset.sha256``, recorded by training runs and checked by ``eval``):
-:func:`minari_digest`, the sha256 over the files of ``<root>/<id>/data/`` in sorted order
+`minari_digest`, the sha256 over the files of ``<root>/<id>/data/`` in sorted order
 of their relative paths, each as its relative path, a NUL byte, its size in bytes, a NUL
 byte and its bytes (hidden files skipped).
 
 Safety: reading a dataset never imports or calls anything the dataset's files name. Minari
 rebuilds a space the metadata lacks by making the recorded env (``gym.make`` of the file's own
 ``entry_point`` and ``kwargs``: any code). So before Minari reads it, ``metadata.json`` must hold
-both ``observation_space`` and ``action_space``, and both are parsed by :func:`parse_space` (this
+both ``observation_space`` and ``action_space``, and both are parsed by [`parse_space`][pico_gym.datasets.minari_import.parse_space] (this
 module's own reader of Minari's space JSON: Box, Discrete, MultiDiscrete, MultiBinary, Dict,
 Tuple and Text, numeric dtypes only); the storage format must be one of Minari's
 (``hdf5``, ``arrow``, ``parquet``). The recorded env spec is read as text (its id and kwargs go
@@ -113,7 +113,7 @@ def flatten_observation(obs: Any, path: str = "") -> list[tuple[str, np.ndarray]
 
 
 def load_minari(dataset_id: str, root: str | os.PathLike | None = None) -> DemoDataset:
-    """Load the local Minari dataset ``dataset_id`` as a :class:`DemoDataset` (see the module docstring).
+    """Load the local Minari dataset ``dataset_id`` as a [`DemoDataset`][pico_gym.datasets.format.DemoDataset] (see the module docstring).
 
     Raises:
         FileNotFoundError: the Minari root or the dataset is not there (the message lists the local ids).
@@ -182,7 +182,7 @@ def _read_json(name: str, path: Path) -> dict:
 
 
 def _check_metadata(name: str, raw: dict) -> None:
-    """Both spaces recorded and parsed by :func:`parse_space`, a known storage format, env specs as JSON text: then
+    """Both spaces recorded and parsed by [`parse_space`][pico_gym.datasets.minari_import.parse_space], a known storage format, env specs as JSON text: then
     Minari reads the spaces from the file and never makes the recorded env (which would run the code it names)."""
     for key in ("action_space", "observation_space"):
         if key not in raw:
@@ -210,7 +210,7 @@ def _check_metadata(name: str, raw: dict) -> None:
 
 
 def parse_space(text: "str | dict", depth: int = 0):
-    """A Gymnasium space from Minari's space JSON; see :func:`_parse_space`."""
+    """A Gymnasium space from Minari's space JSON; see [`_parse_space`][pico_gym.datasets.minari_import._parse_space]."""
     try:
         return _parse_space(text, depth)
     except (TypeError, AssertionError, OverflowError) as exc:  # what Gymnasium's constructors raise for values that do not fit
@@ -277,7 +277,7 @@ def _parse_space(text: "str | dict", depth: int = 0):
     """A Gymnasium space from Minari's space JSON (``minari.serialization``), parsed without Minari and checked field by field.
 
     Box, Discrete, MultiDiscrete, MultiBinary, Dict, Tuple and Text; numeric dtypes only; nesting at most
-    :data:`MAX_SPACE_DEPTH`. Raises ``ValueError`` naming what is wrong; never imports or calls anything the text names.
+    [`MAX_SPACE_DEPTH`][pico_gym.datasets.minari_import.MAX_SPACE_DEPTH]. Raises ``ValueError`` naming what is wrong; never imports or calls anything the text names.
     """
     from gymnasium import spaces
 

@@ -4,7 +4,7 @@
 >>> ds = load_any("minari:pico_gym/dial/expert-v0", minari_root="/data/minari")  # doctest: +SKIP
 
 A Minari dataset is read from ``minari_root``, else ``$MINARI_DATASETS_PATH``, else
-``~/.minari/datasets`` (:func:`pico_gym.datasets.minari_import.load_minari`).
+``~/.minari/datasets`` ([`pico_gym.datasets.minari_import.load_minari`][pico_gym.datasets.minari_import.load_minari]).
 """
 
 from __future__ import annotations

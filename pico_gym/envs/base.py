@@ -1,11 +1,11 @@
 """Shared MuJoCo machinery for the pico_gym goal environments.
 
-Every task env subclasses :class:`PicoMujocoGoalEnv` and fills in a handful of
+Every task env subclasses [`PicoMujocoGoalEnv`][pico_gym.envs.base.PicoMujocoGoalEnv] and fills in a handful of
 hooks (``_reset_sim``, ``_sample_goal``, ``_set_action``, ``_get_obs``,
 ``_get_info``, ``compute_reward``); stepping, action validation, divergence
 detection, rendering, seeding and pickling live here once.
 
-Observation vectors are described by an :class:`ObservationLayout`: the one
+Observation vectors are described by an [`ObservationLayout`][pico_gym.envs.base.ObservationLayout]: the one
 place where the name, size, units and meaning of every slice are written down.
 Everything else (experts, trainers, docs) refers to those names.
 """
@@ -56,7 +56,7 @@ class NoDisplayError(RuntimeError):
 
 
 def _check_display() -> None:
-    """Raise :class:`NoDisplayError` on an X11/Wayland system without a display (before GLFW is touched:
+    """Raise [`NoDisplayError`][pico_gym.envs.base.NoDisplayError] on an X11/Wayland system without a display (before GLFW is touched:
     GLFW aborts the whole process there, with a C assertion no Python code can catch)."""
     if os.name == "posix" and sys.platform != "darwin" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise NoDisplayError(
@@ -199,7 +199,7 @@ class PicoMujocoGoalEnv(GoalEnv):
     implement the hooks; an env that offers ``disturbances`` implements ``_plan_disturbance`` and
     ``_disturb`` too. Actions are validated (shape, finiteness) before they
     reach the simulator and saturate at ``[-1, 1]`` (actuator ``ctrlrange``); a diverged simulation raises
-    :class:`SimulationDivergedError` instead of returning NaNs.
+    [`SimulationDivergedError`][pico_gym.envs.base.SimulationDivergedError] instead of returning NaNs.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 25}
@@ -211,7 +211,7 @@ class PicoMujocoGoalEnv(GoalEnv):
 
     task_spec: ClassVar[TaskSpec] = GENERIC_TASK
     """the task's facts for collection and training (feature sets, DART defaults, policy mode, training defaults),
-    read through :func:`pico_gym.task_spec`"""
+    read through [`pico_gym.task_spec`][pico_gym.task_spec]"""
 
     model_file: ClassVar[str]
     """the MJCF: a file name in ``pico_gym/assets``, or an absolute path (an env defined outside the package)"""

@@ -47,7 +47,7 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
     parallel gripper (two slide-joint fingers, 85 mm stroke), a table in front
     of the robot and a 5 cm, 0.1 kg cube with a free joint. The task is the
     paper's: reach the cube, grasp it, lift it to a goal above its start. The
-    scripted expert (``env.make_expert()``, :class:`HuskyUR5Expert`) labels its
+    scripted expert (``env.make_expert()``, `HuskyUR5Expert`) labels its
     steps with the primitives ``reach`` (0), ``grasp`` (1) and ``lift`` (2).
 
     World frame: x forward (towards the table), z up, origin on the floor
@@ -120,7 +120,7 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
     No termination (Gymnasium-Robotics Fetch convention: ``compute_terminated``
     is False, success is reported in ``info``); the registered envs truncate
     after 3000 steps (30 s; the expert needs at most ~2350 with i.i.d. noise 0.2). The simulation raises
-    :class:`pico_gym.envs.base.SimulationDivergedError` if it ever diverges.
+    [`pico_gym.envs.base.SimulationDivergedError`][pico_gym.envs.base.SimulationDivergedError] if it ever diverges.
 
     ## Arguments
 
@@ -409,7 +409,7 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         ``achieved_goal`` (the cube's centre) and ``desired_goal`` are world positions in metres, ``(3,)`` for one
         step or ``(..., 3)`` for a batch (HER passes ``(N, 3)``); ``info`` is not read, so any form works (a dict, or
         SB3's array or a list of per-step dicts). One goal gives a Python float, a batch a float64 array of the leading
-        shape ``(...)`` whose values equal the per-step calls' bit for bit (one computation, :func:`goal_distance`).
+        shape ``(...)`` whose values equal the per-step calls' bit for bit (one computation, [`goal_distance`][pico_gym.envs.husky_ur5.goal_distance]).
         """
         dist = goal_distance(achieved_goal, desired_goal)
         reward = -(dist > self.distance_threshold).astype(np.float64) if self.reward_type == "sparse" else -dist

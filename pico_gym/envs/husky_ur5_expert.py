@@ -1,4 +1,4 @@
-"""Scripted reach-grasp-lift expert for :class:`HuskyUR5ReachGraspLiftEnv`.
+"""Scripted reach-grasp-lift expert for [`HuskyUR5ReachGraspLiftEnv`][pico_gym.envs.husky_ur5.HuskyUR5ReachGraspLiftEnv].
 
 Closed loop from the observation only: every step it writes the observed arm
 joint angles into its own ``MjData``, computes the grasp site pose and

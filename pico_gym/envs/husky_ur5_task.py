@@ -1,4 +1,4 @@
-"""The Husky+UR5 task's facts for collection and training (:class:`~pico_gym.envs.task.TaskSpec`)."""
+"""The Husky+UR5 task's facts for collection and training ([`TaskSpec`][pico_gym.envs.task.TaskSpec])."""
 
 from __future__ import annotations
 

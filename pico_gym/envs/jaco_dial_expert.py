@@ -28,7 +28,7 @@ class JacoDialExpert(ScriptedExpert):
     ``p + v_k`` (``v_k`` the observed fingertip-to-key vector of digit ``k``). There
     are no set points, integrators, warm starts, counters or velocity feedback: the
     same (observation, goal) always gives the same action, whatever the observation's
-    joint-velocity slice (:meth:`action_for` is the pure function).
+    joint-velocity slice ([`action_for`][pico_gym.envs.jaco_dial_expert.JacoDialExpert.action_for] is the pure function).
 
     With ``d`` the horizontal distance and ``h`` the height of the fingertip above the
     key top, the fingertip follows a smooth velocity field:

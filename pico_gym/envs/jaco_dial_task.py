@@ -1,4 +1,4 @@
-"""The Jaco dial task's facts for collection and training (:class:`~pico_gym.envs.task.TaskSpec`)."""
+"""The Jaco dial task's facts for collection and training ([`TaskSpec`][pico_gym.envs.task.TaskSpec])."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
-"""What an env tells the rest of the project about its task: :class:`TaskSpec`.
+"""What an env tells the rest of the project about its task: [`TaskSpec`][pico_gym.envs.task.TaskSpec].
 
 Each env class carries one as its ``task_spec`` class attribute, beside the MJCF,
-the observation layout and the expert; :func:`pico_gym.task_spec` finds it
+the observation layout and the expert; [`pico_gym.task_spec`][pico_gym.task_spec] finds it
 through the env's Gymnasium registry entry. Collection reads the DART defaults
 and splits from it, the trainers read the feature sets, the default policy
 mode and the per-method training defaults. So a new env is one module (its
@@ -9,7 +9,7 @@ class with a ``task``) and one ``gym.register`` call: nothing in ``trainers/``
 names an env.
 
 An id that is not a pico_gym env (a foreign Minari dataset) gets
-:data:`GENERIC_TASK`: the whole observation and both goals as the state, no
+`GENERIC_TASK`: the whole observation and both goals as the state, no
 training defaults.
 """
 
@@ -56,7 +56,7 @@ FULL = FeatureSet("full", "observation, achieved_goal and desired_goal", ((OBSER
 
 @dataclasses.dataclass(frozen=True)
 class DemoDefaults:
-    """How demonstrations of the env are collected by default (``pico-train collect``, :func:`pico_gym.datasets.collect`).
+    """How demonstrations of the env are collected by default (``pico-train collect``, `pico_gym.datasets.collect`).
 
     DART noise (Laskey et al. 2017): each episode draws one level from ``noise_levels`` (a fraction of the
     action range, the std of Gaussian noise added to the *executed* action), and each noise sample is held
@@ -75,9 +75,9 @@ class TaskSpec:
     """An env's task facts for collection and training.
 
     Attributes:
-        feature_sets: named state feature sets (:class:`FeatureSet`), ``pico-train fit --features NAME``.
+        feature_sets: named state feature sets ([`FeatureSet`][pico_gym.envs.task.FeatureSet]), ``pico-train fit --features NAME``.
         default_features: the set used when none is asked for (the paper's protocol).
-        demos: the default collection settings (:class:`DemoDefaults`).
+        demos: the default collection settings ([`DemoDefaults`][pico_gym.envs.task.DemoDefaults]).
         policy_mode: PICO's default closed-loop mode: ``"blend"`` (``sum_k lambda_k pi_k(s)``, the paper's)
             or ``"argmax"`` (run the most likely primitive alone).
         training: per-method defaults, ``{method name: {config field: value}}`` (the method names of

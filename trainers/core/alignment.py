@@ -22,7 +22,7 @@ Conventions shared by every function here:
 TACO (trainers.methods.taco) and no-blank CTC (trainers.methods.ctc) are thin wrappers.
 
 The log-likelihood's gradient is computed by forward-backward, not by autograd through the
-recursion (:class:`_MonotoneLogZ`): the forward pass runs without recording a graph, and the
+recursion ([`_MonotoneLogZ`][trainers.core.alignment._MonotoneLogZ]): the forward pass runs without recording a graph, and the
 backward pass returns the posteriors (the gradient of log Z with respect to each emission is its
 posterior marginal; with respect to each stay / advance score, the posterior of that transition).
 """
@@ -162,7 +162,7 @@ def _backward_messages(alphas, emission, stay, advance, lengths, sketch_lengths,
 
 
 class _MonotoneLogZ(torch.autograd.Function):
-    """log Z of masked scores: forward recursion without a graph, gradients by forward-backward (:func:`_backward_messages`).
+    """log Z of masked scores: forward recursion without a graph, gradients by forward-backward ([`_backward_messages`][trainers.core.alignment._backward_messages]).
 
     Both passes run in float64 (the result is cast back to the input's dtype): a posterior ``exp(alpha + beta - log Z)``
     subtracts messages of the size of the whole episode's log-likelihood, whose float32 rounding (thousands of nats on
@@ -198,7 +198,7 @@ def monotonic_log_likelihood(
     """Log of the summed ``exp(score)`` over all monotone paths, per batch element: ``(B,)``.
 
     Inputs ``(B, T, L)`` and ``(B,)`` as in the module docstring. Differentiable; the
-    gradient with respect to ``emission`` is the posterior (:func:`monotonic_posteriors`).
+    gradient with respect to ``emission`` is the posterior ([`monotonic_posteriors`][trainers.core.alignment.monotonic_posteriors]).
     Raises ``ValueError`` on a shape mismatch, lengths out of range, or a sketch longer
     than its episode (naming the batch element).
     """
@@ -254,7 +254,7 @@ def monotonic_posteriors(
     """Posterior marginals ``p(z_t = l | scores)``: ``(B, T, L)``, detached.
 
     Each real step's row sums to 1; padded steps and positions are 0. Computed as the
-    gradient of :func:`monotonic_log_likelihood` with respect to ``emission`` (which is
+    gradient of [`monotonic_log_likelihood`][trainers.core.alignment.monotonic_log_likelihood] with respect to ``emission`` (which is
     exactly forward-backward), on detached copies of the inputs. ``with_log_likelihood``:
     also return that log-likelihood ``(B,)`` (detached), which the forward pass computes anyway.
     """

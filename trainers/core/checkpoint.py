@@ -10,7 +10,7 @@ arbitrary code runs on load). Its JSON parts are:
   names, the resolved state features, the state/action normalizers, the
   training episode indices and the sha256 of the dataset file it was trained on.
 
-Files are written atomically (:func:`pico_gym.files.atomic_write`: temporary
+Files are written atomically ([`pico_gym.files.atomic_write`][pico_gym.files.atomic_write]: temporary
 file + rename), so a killed run never leaves a half-written checkpoint, and the
 temporary a killed writer leaves behind is removed by the next write. A model with
 a non-finite weight is never written. ``train_state`` (optimizer, epoch,
@@ -58,7 +58,7 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any], overwrite:
     """Atomically write ``payload`` (tensors, numbers, strings, dicts/lists of those) to ``path``.
 
     ``overwrite=False``: an existing ``path`` is never replaced, even one that appears while this writes
-    (``FileExistsError``; :func:`pico_gym.files.atomic_write`).
+    (``FileExistsError``; [`pico_gym.files.atomic_write`][pico_gym.files.atomic_write]).
 
     Raises ``FloatingPointError`` (and writes nothing) when a floating tensor of ``payload["state_dict"]``
     holds a NaN or an infinity: a diverged model is never saved.
@@ -77,9 +77,9 @@ RUN_CHECKPOINTS = ("best.pt", "library.pt", "last.pt")
 
 
 def checkpoint_file(path: str | os.PathLike) -> Path:
-    """The file a checkpoint path means: itself, or for a run folder the first of :data:`RUN_CHECKPOINTS` in it.
+    """The file a checkpoint path means: itself, or for a run folder the first of `RUN_CHECKPOINTS` in it.
 
-    Raises :class:`CheckpointError` when there is none. A caller that wants to tell the user about a
+    Raises [`CheckpointError`][trainers.core.checkpoint.CheckpointError] when there is none. A caller that wants to tell the user about a
     fallback compares the name (``last.pt``: the last epoch's weights, not the best validation epoch's).
     """
     path = Path(path)
@@ -94,9 +94,9 @@ def checkpoint_file(path: str | os.PathLike) -> Path:
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    """Read a checkpoint safely (``weights_only=True``); raises :class:`CheckpointError` naming the file.
+    """Read a checkpoint safely (``weights_only=True``); raises [`CheckpointError`][trainers.core.checkpoint.CheckpointError] naming the file.
 
-    A run folder loads its :func:`checkpoint_file` (``best.pt``, else ``library.pt``, else ``last.pt``).
+    A run folder loads its [`checkpoint_file`][trainers.core.checkpoint.checkpoint_file] (``best.pt``, else ``library.pt``, else ``last.pt``).
     """
     path = checkpoint_file(path)
     try:

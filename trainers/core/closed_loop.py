@@ -1,9 +1,9 @@
 """Closed-loop evaluation: a policy in its env for many seeded episodes, and the scripted expert on the same ones.
 
-:func:`evaluate_closed_loop` runs stable-baselines3's ``evaluate_policy`` over a ``DummyVecEnv`` of
+[`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop] runs stable-baselines3's ``evaluate_policy`` over a ``DummyVecEnv`` of
 ``n_envs`` envs with one batched policy forward per step; the episodes are those of one env seeded once
-(:func:`episode_starts`, :class:`ScheduledEpisodes`), whatever ``n_envs``. :func:`evaluate_expert` runs the
-scripted expert on the same stream, :func:`trace_episode` records one episode step by step.
+([`episode_starts`][trainers.core.closed_loop.episode_starts], [`ScheduledEpisodes`][trainers.core.closed_loop.ScheduledEpisodes]), whatever ``n_envs``. [`evaluate_expert`][trainers.core.closed_loop.evaluate_expert] runs the
+scripted expert on the same stream, [`trace_episode`][trainers.core.closed_loop.trace_episode] records one episode step by step.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def episode_starts(env_id: str, episodes: int, seed: int, env_kwargs: dict[str, 
 class ScheduledEpisodes(gym.Wrapper):
     """Run exactly the given episodes, in order, then park.
 
-    ``starts`` are random-generator states (:func:`episode_starts`): each reset starts the next one
+    ``starts`` are random-generator states ([`episode_starts`][trainers.core.closed_loop.episode_starts]): each reset starts the next one
     (a reset's ``seed`` is ignored). Once they are used up, the next reset parks the env: ``step``
     returns the observation of that reset, zero reward and no end, without stepping the simulation.
     ``evaluate_policy`` steps every env of a vector env until all have run their share of episodes;
@@ -105,11 +105,11 @@ def evaluate_closed_loop(
 ) -> dict[str, float]:
     """Run ``evaluate_policy`` on the checkpoint's env; returns mean return, success rate, episode length.
 
-    ``n_envs`` envs (default :data:`DEFAULT_N_ENVS`, at most ``episodes``) step together in one
+    ``n_envs`` envs (default `DEFAULT_N_ENVS`, at most ``episodes``) step together in one
     ``DummyVecEnv`` with one batched policy forward per step. The episodes do not depend on ``n_envs``:
-    episode ``k`` starts from the ``k``-th start of the env seeded once with ``seed`` (:func:`episode_starts`),
+    episode ``k`` starts from the ``k``-th start of the env seeded once with ``seed`` ([`episode_starts`][trainers.core.closed_loop.episode_starts]),
     env slot ``i`` runs its consecutive share of them (``evaluate_policy``'s per-env counts) and then parks
-    (:class:`ScheduledEpisodes`), so no simulation step is spent past the requested episodes.
+    ([`ScheduledEpisodes`][trainers.core.closed_loop.ScheduledEpisodes]), so no simulation step is spent past the requested episodes.
 
     ``env_kwargs`` are added to the env settings the model was trained with (e.g. ``{"disturbance": "drop"}``).
 
@@ -161,7 +161,7 @@ def evaluate_closed_loop(
 
 
 class RolloutInterrupted(KeyboardInterrupt):
-    """Ctrl-C during :func:`evaluate_closed_loop`: ``partial`` is the summary of the episodes that had finished
+    """Ctrl-C during [`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop]: ``partial`` is the summary of the episodes that had finished
     (``episodes`` of them, out of ``requested_episodes``)."""
 
     def __init__(self, partial: dict[str, Any]):
@@ -170,7 +170,7 @@ class RolloutInterrupted(KeyboardInterrupt):
 
 
 def _episode_summary(rewards, lengths, successes: list[bool], outcomes: dict[str, int]) -> dict[str, Any]:
-    """What :func:`evaluate_closed_loop` and :func:`evaluate_expert` return (NaN figures for no episode)."""
+    """What [`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop] and [`evaluate_expert`][trainers.core.closed_loop.evaluate_expert] return (NaN figures for no episode)."""
     nan = float("nan")
     return {
         "episodes": len(rewards),
@@ -183,11 +183,11 @@ def _episode_summary(rewards, lengths, successes: list[bool], outcomes: dict[str
 
 
 def evaluate_expert(env_id: str, episodes: int = 100, seed: int = 0, env_kwargs: dict[str, Any] | None = None) -> dict[str, float]:
-    """The scripted expert on the episodes :func:`evaluate_closed_loop` runs with the same ``seed`` (one env).
+    """The scripted expert on the episodes [`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop] runs with the same ``seed`` (one env).
 
     The first reset takes ``seed``, the later ones continue the env's random
     stream, as a seeded ``DummyVecEnv`` does; the keys of the result are those of
-    :func:`evaluate_closed_loop`.
+    [`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop].
     """
     env = make_env(env_id, env_kwargs)
     rewards, lengths, successes = [], [], []
@@ -247,7 +247,7 @@ def trace_episode(policy: TrainedPolicy, seed: int, env_kwargs: dict[str, Any] |
 
 
 def format_failures(outcomes: dict[str, int]) -> str:
-    """``"wrong_press 3, time_limit 2"`` from :func:`evaluate_closed_loop`'s ``outcomes`` (``"none"`` without failures)."""
+    """``"wrong_press 3, time_limit 2"`` from [`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop]'s ``outcomes`` (``"none"`` without failures)."""
     return ", ".join(f"{k} {v}" for k, v in outcomes.items() if k != "success" and v) or "none"
 
 

@@ -1,8 +1,8 @@
-"""The settings every trainer shares: :class:`TrainConfig`, which each method's config extends.
+"""The settings every trainer shares: [`TrainConfig`][trainers.core.config.TrainConfig], which each method's config extends.
 
-Each field is followed by its one-line ``--help`` (:mod:`trainers.core.options` turns the fields into
+Each field is followed by its one-line ``--help`` ([`trainers.core.options`][trainers.core.options] turns the fields into
 command-line options and JSON keys); ``__post_init__`` refuses a bad value with a
-:class:`~trainers.core.options.ConfigError` naming the option.
+[`ConfigError`][trainers.core.options.ConfigError] naming the option.
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ class TrainConfig:
     tensorboard: str | None = None
     """also write the training curves to this TensorBoard log folder, one sub-folder per run (extra tensorboard)"""
 
-    #: ``--help`` groups (:func:`trainers.core.config.option_groups`; a method's config puts its own first)
+    #: ``--help`` groups (`option_groups`; a method's config puts its own first)
     option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
         "data": ("data", "minari_root", "features", "split_seed", "val_fraction", "max_train_noise"),
         "optimization": ("epochs", "batch_size", "lr", "weight_decay", "grad_clip", "window", "patience"),

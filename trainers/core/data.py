@@ -1,14 +1,14 @@
 """Data pieces shared by every method: state feature sets, normalization, padded batches.
 
-* **Feature sets** (:class:`pico_gym.envs.task.FeatureSet`) name which observation fields form the model's state
-  ``s_t``. Each env declares its own in its task spec (:func:`pico_gym.task_spec`); they are
+* **Feature sets** ([`pico_gym.envs.task.FeatureSet`][pico_gym.envs.task.FeatureSet]) name which observation fields form the model's state
+  ``s_t``. Each env declares its own in its task spec ([`pico_gym.task_spec`][pico_gym.task_spec]); they are
   resolved against the observation layout stored in the dataset (or env), so
   nothing downstream uses raw indices. The resolved form (key + slice) is
   stored in every checkpoint, which makes a checkpoint self-contained.
-* :class:`Normalizer`: per-dimension mean/std fitted on the training split.
-* :class:`SequenceData` holds normalized per-episode arrays;
-  :func:`pad_batch` pads a list of episodes into ``(B, T, .)`` tensors with a
-  mask; :func:`training_batches` yields the minibatches of one epoch, either
+* [`Normalizer`][trainers.core.data.Normalizer]: per-dimension mean/std fitted on the training split.
+* [`SequenceData`][trainers.core.data.SequenceData] holds normalized per-episode arrays;
+  [`pad_batch`][trainers.core.data.pad_batch] pads a list of episodes into ``(B, T, .)`` tensors with a
+  mask; [`training_batches`][trainers.core.data.training_batches] yields the minibatches of one epoch, either
   full sequences or truncated-BPTT windows.
 
 Truncated BPTT (``window=W``): a minibatch of episodes is cut into consecutive
@@ -51,7 +51,7 @@ __all__ = [
 
 
 def feature_set(env_id: str, name: str) -> FeatureSet:
-    """The feature set ``name`` of ``env_id``'s task spec (:func:`pico_gym.task_spec`; ``KeyError`` lists the valid names)."""
+    """The feature set ``name`` of ``env_id``'s task spec ([`pico_gym.task_spec`][pico_gym.task_spec]; ``KeyError`` lists the valid names)."""
     try:
         return pico_gym.task_spec(env_id).feature_set(name)
     except KeyError as e:
@@ -68,7 +68,7 @@ def default_feature_set(env_id: str) -> str:
 class ResolvedFeatures:
     """A feature set resolved to slices: ``parts`` = ``((obs key, start, stop, label), ...)``.
 
-    ``slots`` is the label of the per-primitive field (see :class:`FeatureSet`), if any.
+    ``slots`` is the label of the per-primitive field (see [`FeatureSet`][pico_gym.envs.task.FeatureSet]), if any.
     """
 
     name: str
@@ -174,7 +174,7 @@ def feature_field_indices(features: ResolvedFeatures, metadata: Mapping[str, Any
 
 
 def require_labels(dataset: DemoDataset, method: str, why: str) -> None:
-    """Refuse a dataset without ground-truth primitive labels (:attr:`DemoDataset.labeled`) for ``method``, which needs them ``why``."""
+    """Refuse a dataset without ground-truth primitive labels ([`DemoDataset.labeled`][pico_gym.datasets.format.DemoDataset.labeled]) for ``method``, which needs them ``why``."""
     if not dataset.labeled:
         raise ValueError(
             f"{dataset.source or 'the dataset'} has no ground-truth primitive labels (a Minari dataset's infos['primitive']); "
@@ -244,7 +244,7 @@ def make_splits(dataset: DemoDataset, split_seed: int | None) -> dict[str, np.nd
 
     Episodes aggregated after the original demos (DAgger, ``metadata["aggregation"]``) are training data
     only: a seeded split partitions the original demos and appends the aggregated ones to ``train``, each
-    as many times as its round's ``weight`` (default 1; :func:`aggregated_train_indices`).
+    as many times as its round's ``weight`` (default 1; [`aggregated_train_indices`][trainers.core.data.aggregated_train_indices]).
     """
     if split_seed is None:
         if "train" not in dataset.splits or "test" not in dataset.splits:
@@ -277,8 +277,8 @@ class SequenceData:
     """Normalized per-episode arrays: ``states[i]`` ``(T_i, F)``, ``actions[i]`` ``(T_i, A)``, ``labels[i]`` ``(T_i,)``.
 
     ``cached`` holds further per-step arrays by name (``cached[name][i]`` ``(T_i, ...)``), padded into
-    :attr:`Batch.cached` alongside the states: what a model computes from the states alone with weights
-    that never change (PICO's frozen library actions, :meth:`~trainers.methods.pico.PicoModel.step_cache`),
+    [`Batch.cached`][trainers.core.data.Batch.cached] alongside the states: what a model computes from the states alone with weights
+    that never change (PICO's frozen library actions, [`step_cache`][trainers.methods.pico.PicoModel.step_cache]),
     computed once per split instead of on every step of every epoch.
     """
 
@@ -325,7 +325,7 @@ class Batch:
     ``carry`` is True when this batch continues the episodes of the previous
     one (truncated BPTT): the recurrent state should be carried over.
     ``sketch (B, L)`` (-1 = padding) and ``sketch_lengths (B,)`` are each whole
-    episode's task sketch (:func:`label_sketch` of its ground-truth labels):
+    episode's task sketch ([`label_sketch`][trainers.core.data.label_sketch] of its ground-truth labels):
     the weak supervision of TACO and CTC, never read by PICO.
     """
 
@@ -338,7 +338,7 @@ class Batch:
     sketch: torch.Tensor | None = None
     sketch_lengths: torch.Tensor | None = None
     cached: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)
-    """:attr:`SequenceData.cached` padded like the states: ``(B, T, ...)``, zero on padded steps"""
+    """`SequenceData.cached` padded like the states: ``(B, T, ...)``, zero on padded steps"""
 
     def to(self, device: torch.device | str) -> "Batch":
         """This batch with every tensor on ``device`` (itself when they are there already)."""
@@ -351,7 +351,7 @@ class Batch:
 
 
 def pad_batch(data: SequenceData, idx: Sequence[int], start: int = 0, stop: int | None = None) -> Batch:
-    """Pad episodes ``idx`` (steps ``start:stop``) into one :class:`Batch`; padded steps have mask 0."""
+    """Pad episodes ``idx`` (steps ``start:stop``) into one [`Batch`][trainers.core.data.Batch]; padded steps have mask 0."""
     lengths = np.array([len(data.states[i]) for i in idx])
     T = int(lengths.max()) if stop is None else stop
     T = min(T, int(lengths.max())) - start

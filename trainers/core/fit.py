@@ -109,11 +109,11 @@ def fit_sequence_model(
     the recorded ones), ``val_label_acc`` when the model predicts primitives,
     and ``val_loss`` (``batch_loss`` over whole validation episodes); the
     weights with the lowest ``monitor`` are kept. ``after_training(train, val)``
-    (the normalized :class:`~trainers.core.data.SequenceData` of both) runs
+    (the normalized [`SequenceData`][trainers.core.data.SequenceData] of both) runs
     after that, before the test evaluation, and its summary is stored under
     ``"after"`` (PICO's gap-primitive refit, CTC's sub-policy BC). Writes the
     run folder unless ``cfg.run_dir`` is empty. A finished run resumed with nothing left to do
-    (:class:`~trainers.core.loop.Run`) returns its saved model and summary (``"already_finished"``) untouched.
+    (`Run`) returns its saved model and summary (``"already_finished"``) untouched.
     """
     if getattr(cfg, "bidirectional", False) and cfg.window is not None:
         raise ValueError("a bidirectional model needs full sequences: leave --window unset")

@@ -3,7 +3,7 @@
 ``nn.GRU`` on the CPU steps through time in C++, but autograd records about
 fifteen operations a step and replays them one by one in the backward pass;
 for PICO's metacontroller (200-step windows of 8 sequences, hidden 128) that
-backward is most of a training epoch. :func:`gru` computes the same function
+backward is most of a training epoch. [`gru`][trainers.core.gru.gru] computes the same function
 from an ``nn.GRU``'s own parameters (so checkpoints do not change) with
 
 * the input projections of all steps in one matmul, left to autograd;
@@ -81,14 +81,14 @@ class _GRURecurrence(torch.autograd.Function):
         return d_gi.view(T, B, 3 * H), carry, d_w, flat.sum(0)
 
 
-#: most sequences in a batch for which :func:`gru` is faster than ``nn.GRU`` on the CPU (``benchmarks/gru.py``, one thread:
+#: most sequences in a batch for which [`gru`][trainers.core.gru.gru] is faster than ``nn.GRU`` on the CPU (``benchmarks/gru.py``, one thread:
 #: 1.2-1.6x at 6-16 sequences, 1.1x at 32, slower from about 80, where the elementwise work outweighs the per-step overhead)
 MAX_FAST_ROWS = 32
 
 
 def use_fast_gru(rnn: nn.Module, x: torch.Tensor) -> bool:
-    """Whether :func:`gru` should run ``rnn`` on ``x``: a one-layer unidirectional ``nn.GRU`` training on the CPU, on at
-    most :data:`MAX_FAST_ROWS` sequences.
+    """Whether [`gru`][trainers.core.gru.gru] should run ``rnn`` on ``x``: a one-layer unidirectional ``nn.GRU`` training on the CPU, on at
+    most [`MAX_FAST_ROWS`][trainers.core.gru.MAX_FAST_ROWS] sequences.
 
     On a GPU cuDNN's fused GRU is faster, without gradients ``nn.GRU``'s C++ loop is, and so it is on large batches.
     """
@@ -100,8 +100,8 @@ def use_fast_gru(rnn: nn.Module, x: torch.Tensor) -> bool:
 def gru(rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """``rnn(x, h0)`` for a batch-first one-layer ``nn.GRU``: ``x`` ``(B, T, I)``, ``h0`` ``(1, B, H)`` or None (zeros).
 
-    Returns ``(outputs (B, T, H), final state (1, B, H))`` like ``nn.GRU``; runs :class:`_GRURecurrence`
-    where :func:`use_fast_gru` says it pays, else ``rnn`` itself.
+    Returns ``(outputs (B, T, H), final state (1, B, H))`` like ``nn.GRU``; runs [`_GRURecurrence`][trainers.core.gru._GRURecurrence]
+    where [`use_fast_gru`][trainers.core.gru.use_fast_gru] says it pays, else ``rnn`` itself.
     """
     if not use_fast_gru(rnn, x):
         return rnn(x, h0)
@@ -109,7 +109,7 @@ def gru(rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor | None = None) -> tuple[t
 
 
 def fast_gru(rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`gru` through :class:`_GRURecurrence` whatever :func:`use_fast_gru` says (``benchmarks/gru.py`` times it everywhere)."""
+    """[`gru`][trainers.core.gru.gru] through [`_GRURecurrence`][trainers.core.gru._GRURecurrence] whatever [`use_fast_gru`][trainers.core.gru.use_fast_gru] says (``benchmarks/gru.py`` times it everywhere)."""
     B, T = x.shape[:2]
     h = x.new_zeros(B, rnn.hidden_size) if h0 is None else h0[0]
     gi = torch.addmm(rnn.bias_ih_l0, x.transpose(0, 1).reshape(-1, x.shape[-1]), rnn.weight_ih_l0.t()).view(T, B, -1)

@@ -1,17 +1,17 @@
 """Segmentation and imitation metrics (numpy in, floats out), computed over all test steps.
 
-* :func:`action_mse`: mean over steps and action dimensions (the paper's MSE).
-* :func:`label_accuracy`: matching labels / all steps (indices must already agree).
-* :func:`confusion_matrix`: ``C[p, g]`` = steps predicted ``p`` with ground truth ``g``
+* [`action_mse`][trainers.core.metrics.action_mse]: mean over steps and action dimensions (the paper's MSE).
+* [`label_accuracy`][trainers.core.metrics.label_accuracy]: matching labels / all steps (indices must already agree).
+* [`confusion_matrix`][trainers.core.metrics.confusion_matrix]: ``C[p, g]`` = steps predicted ``p`` with ground truth ``g``
   (rectangular: ``n_pred x n_true``).
-* :func:`hungarian_accuracy`: accuracy after the one-to-one relabelling of
+* [`hungarian_accuracy`][trainers.core.metrics.hungarian_accuracy]: accuracy after the one-to-one relabelling of
   predicted primitives that maximizes matched steps (``linear_sum_assignment``);
   predicted primitives left unmatched count as errors. ``fixed`` pins known
   primitives (e.g. a pretrained library's) to their ground-truth label, so only
   discovered primitives are matched.
-* :func:`boundary_f1`: precision/recall/F1 of segment boundaries, a predicted
+* [`boundary_f1`][trainers.core.metrics.boundary_f1]: precision/recall/F1 of segment boundaries, a predicted
   boundary counting as a hit if an unused true boundary lies within ``tolerance`` steps.
-* :func:`step_shares`: the fraction of steps given to each predicted primitive (needs no labels).
+* [`step_shares`][trainers.core.metrics.step_shares]: the fraction of steps given to each predicted primitive (needs no labels).
 """
 
 from __future__ import annotations

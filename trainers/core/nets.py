@@ -176,7 +176,7 @@ class BidirectionalRNN(nn.Module):
 
     Same function and parameter count as ``nn.GRU(..., bidirectional=True)``
     on packed sequences: the backward direction reads each sequence reversed
-    over its real steps only (:func:`reverse_within_lengths`), so padding
+    over its real steps only ([`reverse_within_lengths`][trainers.core.nets.reverse_within_lengths]), so padding
     never reaches a real step. Packing is avoided because on CPU it is an order
     of magnitude slower (forward + backward of 160 sequences of 150-300 steps,
     hidden 64, one thread: 13x in ``benchmarks/train.py``). Layer ``l + 1``
@@ -222,7 +222,7 @@ class RecurrentEncoder(nn.Module):
     ``forward(x, mask, state)`` maps ``(B, T, F)`` to ``(B, T, H)`` (``2H`` if
     bidirectional) and returns the final recurrent state. The causal encoder
     runs unpacked: padding sits after the real steps, so it cannot influence
-    them. The bidirectional one (:class:`BidirectionalRNN`) reverses each
+    them. The bidirectional one ([`BidirectionalRNN`][trainers.core.nets.BidirectionalRNN]) reverses each
     sequence within its mask length, so padding never enters the backward
     direction either.
     """
@@ -269,7 +269,7 @@ class RecurrentEncoder(nn.Module):
 
 
 class SlotRecurrentEncoder(nn.Module):
-    """One :class:`RecurrentEncoder` shared by ``num_slots`` slots: equivariant to permuting the slots.
+    """One [`RecurrentEncoder`][trainers.core.nets.RecurrentEncoder] shared by ``num_slots`` slots: equivariant to permuting the slots.
 
     The feature vector ``(B, T, F)`` holds a per-slot field at ``slot_range``
     (``num_slots`` equal chunks, e.g. one fingertip-to-key vector per digit)

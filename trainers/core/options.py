@@ -1,9 +1,9 @@
 """Locked dataclass configs and a small dataclass -> argparse bridge.
 
 Every method has one dataclass config whose fields carry a one-line docstring
-(the string literal right after the field, CleanRL style). :func:`add_dataclass_arguments`
+(the string literal right after the field, CleanRL style). [`add_dataclass_arguments`][trainers.core.options.add_dataclass_arguments]
 turns the fields into typed ``--kebab-case`` options whose ``--help`` text is
-that docstring, grouped as the config's ``option_groups`` say; :func:`layered_config`
+that docstring, grouped as the config's ``option_groups`` say; [`layered_config`][trainers.core.options.layered_config]
 builds a config from three layers, each overriding the one before: the defaults (the
 dataclass's, under the env's), a preset or a JSON config file, and the options given on
 the command line. Unknown keys anywhere are an error (robomimic-style locked config),
@@ -130,7 +130,7 @@ def _coerce(name: str, tp: Any, value: Any) -> Any:
 
 
 def config_from_dict(cls: type, data: dict[str, Any], base: Any | None = None) -> Any:
-    """Build ``cls`` from ``data`` (over ``base`` or the defaults); unknown keys raise :class:`ConfigError`. A composed
+    """Build ``cls`` from ``data`` (over ``base`` or the defaults); unknown keys raise [`ConfigError`][trainers.core.options.ConfigError]. A composed
     config (``flat_parts``) takes its parts' keys flat, beside its own."""
     names = {f.name for f in flat_fields(cls)}
     unknown = sorted(set(data) - names)
@@ -192,8 +192,8 @@ def option_groups(cls: type) -> dict[str, tuple[str, ...]]:
 
 
 def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = ()) -> None:
-    """Add one ``--field-name`` option per field of ``cls``, grouped by :func:`option_groups` (defaults are resolved
-    later, see :func:`layered_config`)."""
+    """Add one ``--field-name`` option per field of ``cls``, grouped by [`option_groups`][trainers.core.options.option_groups] (defaults are resolved
+    later, see [`layered_config`][trainers.core.options.layered_config])."""
     docs = field_docs(cls)
     hints = _hints(cls)
     fields = {f.name: f for f in flat_fields(cls)}
@@ -230,7 +230,7 @@ def _add_field(group, f: dataclasses.Field, hint: Any, doc: str) -> None:
 
 def read_config_file(cls: type, path: str | Path) -> dict[str, Any]:
     """The settings of a JSON config file (an object of ``cls`` field names); a missing file, bad JSON or an unknown key is a
-    :class:`ConfigError` naming the file."""
+    [`ConfigError`][trainers.core.options.ConfigError] naming the file."""
     path = Path(path)
     try:
         data = json.loads(path.read_text())
@@ -248,7 +248,7 @@ def read_config_file(cls: type, path: str | Path) -> dict[str, Any]:
 
 
 def given_options(cls: type, args: argparse.Namespace) -> dict[str, Any]:
-    """The ``cls`` fields set on the command line (:func:`add_dataclass_arguments` leaves the others out of ``args``)."""
+    """The ``cls`` fields set on the command line ([`add_dataclass_arguments`][trainers.core.options.add_dataclass_arguments] leaves the others out of ``args``)."""
     out = {}
     for f in flat_fields(cls):
         if hasattr(args, f.name):
@@ -266,7 +266,7 @@ def layered_config(cls: type, defaults: Mapping[str, Any], settings: Mapping[str
     3. ``options``: those given on the command line.
 
     ``fixed`` are the fields a method variant is defined by (``taco-mlp``: ``network="mlp"``): they hold whatever
-    the layers say, and a layer that sets one otherwise is a :class:`ConfigError`.
+    the layers say, and a layer that sets one otherwise is a [`ConfigError`][trainers.core.options.ConfigError].
     """
     fixed = dict(fixed or {})
     for layer, what in ((settings, "the preset or config file"), (options, "the command line")):

@@ -1,13 +1,13 @@
 """A trained causal model as a Gym policy (stable-baselines3 ``predict`` interface).
 
-:class:`TrainedPolicy` wraps a PICO (or recurrent BC, or TACO) checkpoint the way
+[`TrainedPolicy`][trainers.core.policy.TrainedPolicy] wraps a PICO (or recurrent BC, or TACO) checkpoint the way
 robomimic's ``RolloutPolicy`` does: it extracts the model's state features
 from raw (batched) Dict observations, normalizes them, steps the recurrent
 metacontroller one control step, de-normalizes the action and clips it to the
 action space. The recurrent state travels in ``state`` (numpy, batch axis
 second to last) and is zeroed for every env whose ``episode_start`` is True,
 as ``stable_baselines3.common.evaluation.evaluate_policy`` expects.
-Closed-loop evaluation is :mod:`trainers.core.closed_loop`, videos :mod:`trainers.core.video`.
+Closed-loop evaluation is [`trainers.core.closed_loop`][trainers.core.closed_loop], videos [`trainers.core.video`][trainers.core.video].
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ class TrainedPolicy:
     normalized single steps.
 
     Args:
-        trained: a :class:`TrainedModel` or a checkpoint path / run folder.
+        trained: a [`TrainedModel`][trainers.core.checkpoint.TrainedModel] or a checkpoint path / run folder.
         mode: one of the model's ``policy_modes``; for PICO ``"blend"`` (the paper's
             ``sum_k lambda_k pi_k(s)``) or ``"argmax"`` (execute only the most likely primitive's action);
             default: the model's default for the env (PICO on the dial: argmax).

@@ -3,12 +3,12 @@
 A method is one module under ``trainers/methods/`` holding its config
 dataclass, model, loss and fit function; this table is the only place that
 names it. The CLI, checkpoint loading, the policy wrapper, the experiment
-runner and the tests loop over :data:`METHODS` and :data:`MODEL_KINDS`.
+runner and the tests loop over `METHODS` and `MODEL_KINDS`.
 Entries are ``"module:attribute"`` strings resolved on first use (as
 Gymnasium's ``entry_point``), so the shared core never imports a method
 module at import time and no import cycle can form.
 
-Adding a method = one module + one :class:`MethodSpec` line here (+ a model
+Adding a method = one module + one [`MethodSpec`][trainers.core.registry.MethodSpec] line here (+ a model
 kind if it saves a new network class).
 """
 
@@ -35,7 +35,7 @@ class MethodSpec:
 
     ``config`` and ``fit`` are entry points of the method's config dataclass and
     ``fit(cfg, dataset) -> (TrainedModel, summary)``; per-env defaults come from
-    the env's task spec (:meth:`pico_gym.envs.task.TaskSpec.training_defaults`); ``preset`` fixes config fields that define this variant (TACO's
+    the env's task spec ([`pico_gym.envs.task.TaskSpec.training_defaults`][pico_gym.envs.task.TaskSpec.training_defaults]); ``preset`` fixes config fields that define this variant (TACO's
     MLP vs RNN sub-policies). ``command`` is the ``pico-train`` subcommand that
     also trains it on its own (``pretrain``), if any.
     """
@@ -85,7 +85,7 @@ METHODS: dict[str, MethodSpec] = {
     )
 }
 
-#: checkpoint ``kind`` -> the network class that :func:`trainers.core.checkpoint.build_model` rebuilds
+#: checkpoint ``kind`` -> the network class that [`trainers.core.checkpoint.build_model`][trainers.core.checkpoint.build_model] rebuilds
 MODEL_KINDS: dict[str, str] = {
     "pico": "trainers.methods.pico:PicoModel",
     "bc_gru": "trainers.methods.bc:GRUBCModel",

@@ -10,7 +10,7 @@ labels are the path ``z_1..z_T`` that maximizes
 (Viterbi over a chain whose only transition cost is a constant per switch, in
 nats). ``switch_cost = 0`` gives the raw labels back.
 
-The cost is chosen without labels (:func:`choose_switch_cost`), by minimum
+The cost is chosen without labels ([`choose_switch_cost`][trainers.core.segmentation.choose_switch_cost]), by minimum
 description length on the validation demos. A switch must at least pay for
 describing its segment (its label, ``ln K`` nats, and its start step, ``ln T``
 nats): that is the smallest cost tried. Above it, the cost is the one whose
@@ -19,14 +19,14 @@ hard segmentation (each step's action from its decoded primitive's own policy,
 Gaussian with one variance per action dimension fitted to the residuals) plus
 the code of the segments. Labels only measure.
 
-For a model whose ``lambda`` reads the states only (PICO), :func:`refine` then keeps each decoded demo's
+For a model whose ``lambda`` reads the states only (PICO), [`refine`][trainers.core.segmentation.refine] then keeps each decoded demo's
 primitives in their order and moves the boundaries between them to where the recorded actions put them:
 the best monotone path under ``log lambda_t(z_t)`` plus the Gaussian log-likelihood of the action ``a_t``
 under primitive ``z_t``'s own action (one variance per action dimension, fitted to the decoded labels'
 residuals). The metacontroller decides what happens and in which order, the actions decide when. TACO's
 and CTC's ``lambda`` already read the actions, so they are not refined.
 
-Segments are written by ``pico-train segment`` as JSON (:func:`segments`).
+Segments are written by ``pico-train segment`` as JSON ([`segments`][trainers.core.segmentation.segments]).
 """
 
 from __future__ import annotations
@@ -45,11 +45,11 @@ __all__ = ["SEGMENTS_FORMAT", "SWITCH_COSTS", "choose_switch_cost", "decode", "d
 #: the ``format`` field of a ``pico-train segment`` file. The file is JSON: ``checkpoint``, ``data``, ``data_sha256``,
 #: ``split``, ``switch_cost`` (nats), ``primitive_names`` (the model's), and ``episodes``: per demo ``episode`` (its index
 #: in the dataset), ``steps``, ``raw_switches`` (switches of the step-by-step argmax labels) and ``segments``
-#: (:func:`segments`: ``start``, ``end`` exclusive, ``primitive`` index, ``name``), covering every step once, in order;
-#: ``refined`` says whether the boundaries were placed by the actions (:func:`refine`).
+#: ([`segments`][trainers.core.segmentation.segments]: ``start``, ``end`` exclusive, ``primitive`` index, ``name``), covering every step once, in order;
+#: ``refined`` says whether the boundaries were placed by the actions ([`refine`][trainers.core.segmentation.refine]).
 SEGMENTS_FORMAT = "pico_gym.segments/1"
 
-#: the switch costs (nats) :func:`choose_switch_cost` tries (those above its floor, ``ln K + ln T``): 0 and 2^-2 .. 2^10
+#: the switch costs (nats) [`choose_switch_cost`][trainers.core.segmentation.choose_switch_cost] tries (those above its floor, ``ln K + ln T``): 0 and 2^-2 .. 2^10
 SWITCH_COSTS: tuple[float, ...] = (0.0,) + tuple(2.0**k for k in range(-2, 11))
 
 _FLOOR = 1e-12  # lambda below this counts as this (log 0 would forbid a label outright)
@@ -140,8 +140,8 @@ def choose_switch_cost(
 
     The decoder's objective, ``sum_t log lambda_t(z_t) - cost * switches``, is minus the code length of
     the labels under the model plus one cost per switch; a switch must at least pay for describing its
-    segment, so the cost is at least :func:`switch_cost_floor` (``ln K + ln T``). Of that floor and the
-    larger ``costs``, the one whose decoded segmentation gives the shortest :func:`description_length`
+    segment, so the cost is at least [`switch_cost_floor`][trainers.core.segmentation.switch_cost_floor] (``ln K + ln T``). Of that floor and the
+    larger ``costs``, the one whose decoded segmentation gives the shortest [`description_length`][trainers.core.segmentation.description_length]
     of the demos (actions given the hard segmentation, plus the segments) is taken. Neighbouring costs
     often decode the same segmentation: then the middle one of that run of costs is taken, away from both
     edges of the plateau. Returns ``{"switch_cost", "rule": "mdl", "floor", "scores": [{cost, total,
@@ -176,7 +176,7 @@ def refine(labels: Sequence[np.ndarray], lam: Sequence[np.ndarray], primitive_ac
     """Each episode's ``labels`` with the same primitives in the same order, the boundaries moved to fit the actions.
 
     Args:
-        labels: per episode ``(T,)`` decoded labels (:func:`decode`); their runs give the order of segments kept.
+        labels: per episode ``(T,)`` decoded labels ([`decode`][trainers.core.segmentation.decode]); their runs give the order of segments kept.
         lam: per episode ``(T, K)`` primitive probabilities, read from the states only (PICO's metacontroller).
         primitive_actions: per episode ``(T, K, A)`` each primitive's own action; ``actions``: ``(T, A)`` the
             recorded ones, in the same units (any per-dimension scale: the variances are fitted).
@@ -201,8 +201,8 @@ def refine(labels: Sequence[np.ndarray], lam: Sequence[np.ndarray], primitive_ac
 
 def decode(lam: Sequence[np.ndarray], switch_cost: float, primitive_actions: Sequence[np.ndarray] | None = None,
            actions: Sequence[np.ndarray] | None = None) -> list[np.ndarray]:
-    """The decoded labels of each episode: :func:`viterbi` at one cost, then, given the primitives' and the recorded
-    actions, :func:`refine` (for models whose ``lam`` reads the states only)."""
+    """The decoded labels of each episode: [`viterbi`][trainers.core.segmentation.viterbi] at one cost, then, given the primitives' and the recorded
+    actions, [`refine`][trainers.core.segmentation.refine] (for models whose ``lam`` reads the states only)."""
     labels = viterbi(lam, float(switch_cost))
     if primitive_actions is None or actions is None:
         return labels  # type: ignore[return-value]

@@ -1,6 +1,6 @@
 """One closed-loop episode of a trained policy rendered to an .mp4 or .gif, with what it runs drawn beside the robot.
 
-Every frame gets a panel on its right (:func:`overlay`): the step, the primitive the
+Every frame gets a panel on its right ([`overlay`][trainers.core.video.overlay]): the step, the primitive the
 policy runs (PICO: the most likely one; TACO: its current sub-policy), one bar per
 primitive with its weight ``lambda_k`` (PICO's blend weights: in blend mode the action
 is ``sum_k lambda_k pi_k(s)``), and the label the env's scripted expert gives the same
@@ -49,7 +49,7 @@ def overlay(
     step: int,
     title: str = "",
 ) -> np.ndarray:
-    """``frame`` (H, W, 3 uint8) with a panel of width :data:`PANEL_WIDTH` appended on the right.
+    """``frame`` (H, W, 3 uint8) with a panel of width `PANEL_WIDTH` appended on the right.
 
     A frame too short for one 12-pixel bar per primitive is padded below.
 

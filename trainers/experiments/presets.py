@@ -20,7 +20,7 @@ __all__ = ["PRESETS", "Preset", "get_preset"]
 
 @dataclasses.dataclass(frozen=True)
 class Preset:
-    """``pretrain``: :class:`~trainers.methods.library.PretrainConfig` fields; ``fit``: the method's config fields."""
+    """``pretrain``: [`PretrainConfig`][trainers.methods.library.PretrainConfig] fields; ``fit``: the method's config fields."""
 
     name: str
     env: str

@@ -1,4 +1,4 @@
-"""The content-addressed store of a sweep's runs: a :class:`Job`, its folder in the store, and :func:`run_job`.
+"""The content-addressed store of a sweep's runs: a [`Job`][trainers.experiments.store.Job], its folder in the store, and [`run_job`][trainers.experiments.store.run_job].
 
 A job is a kind and JSON parameters (the dataset by path and content hash, the
 seed, the config overrides, the jobs it reads from). Its id is a readable label
@@ -106,10 +106,10 @@ def _jsonable(x: Any) -> Any:
 def job_result(store: Path, job: Job) -> dict[str, Any] | None:
     """The job's saved result, or None when it has not completed.
 
-    A record that does not parse or lacks what its kind's reports read (:func:`result_problem`) is not a
-    result: it is set aside (:func:`set_aside`, named on stderr) and the job counts as not run.
+    A record that does not parse or lacks what its kind's reports read ([`result_problem`][trainers.experiments.store.result_problem]) is not a
+    result: it is set aside ([`set_aside`][trainers.experiments.store.set_aside], named on stderr) and the job counts as not run.
     A fit result written before results kept their ``val`` figures gets them from its run folder
-    (:func:`kept_validation`) when that is still there.
+    ([`kept_validation`][trainers.experiments.store.kept_validation]) when that is still there.
     """
     f = Path(store) / job.id / "result.json"
     if not f.is_file():
@@ -168,7 +168,7 @@ def result_problem(result: Any, job_id: str | None = None, kind: str | None = No
     """What makes ``result`` no complete record of job ``job_id`` (of ``kind``), or None when it is one.
 
     Every result names its job and kind and has a numeric ``wall_s``; each kind has the fields of
-    :data:`RESULT_FIELDS`; the ``test`` metrics the tables average (:data:`TEST_NUMBERS`, ``primitive_mse``'s
+    [`RESULT_FIELDS`][trainers.experiments.store.RESULT_FIELDS]; the ``test`` metrics the tables average ([`TEST_NUMBERS`][trainers.experiments.store.TEST_NUMBERS], ``primitive_mse``'s
     values) are numbers. A discover job skipped for want of an input library has ``chosen`` null and says why
     (``skipped``) instead.
     """
@@ -210,7 +210,7 @@ def _kept_record(history: list[dict[str, Any]], monitor: str) -> dict[str, Any] 
 
 
 def kept_validation(run: str | Path) -> dict[str, Any] | None:
-    """:func:`_kept_record` of a finished fit's run folder (its ``eval.json`` names the monitor, ``metrics.jsonl`` has
+    """[`_kept_record`][trainers.experiments.store._kept_record] of a finished fit's run folder (its ``eval.json`` names the monitor, ``metrics.jsonl`` has
     every epoch); None when the folder or either file is missing."""
     run = Path(run)
     try:
@@ -223,7 +223,7 @@ def kept_validation(run: str | Path) -> dict[str, Any] | None:
 
 #: torch threads of every job (rollouts and experts included; the training configs say the same)
 JOB_THREADS = 1
-#: where the training jobs of this process train (:func:`run_job`'s ``device``, from the sweep's ``--device``)
+#: where the training jobs of this process train ([`run_job`][trainers.experiments.store.run_job]'s ``device``, from the sweep's ``--device``)
 JOB_DEVICE = "cpu"
 #: the sweep a pool worker runs for (set by the runner's pool initializer); its job locks name it as their owner
 SWEEP_PID: int | None = None
@@ -248,7 +248,7 @@ CODE_FOLDERS = ("pico_gym", "trainers")
 def code_version() -> dict[str, str | None]:
     """The code a result comes from: ``{"commit": HEAD, "tree": ...}`` of the git checkout this package runs from.
 
-    ``tree`` identifies the content of :data:`CODE_FOLDERS` (their git tree ids; a commit that changes only docs keeps
+    ``tree`` identifies the content of [`CODE_FOLDERS`][trainers.experiments.store.CODE_FOLDERS] (their git tree ids; a commit that changes only docs keeps
     it), with ``+changes`` when tracked files there differ from HEAD. Outside a git checkout: ``commit`` None and
     ``tree`` the package version. Computed once per process.
     """
@@ -279,7 +279,7 @@ def run_job(job: Job, store: str | Path, progress: bool = False, device: str = "
 
     Its dependencies must be complete. A folder without ``result.json`` is the
     remains of an interrupted run: it is removed first. While it runs the job holds a lock beside its folder
-    (:class:`~pico_gym.files.OutputLock`): another process running the same job (a second sweep on the same
+    ([`OutputLock`][pico_gym.files.OutputLock]): another process running the same job (a second sweep on the same
     store) gets an error naming this one's pid, and the folder is left alone. Every job runs with 1 torch thread (training jobs set
     it from their config too): the runner runs ``--jobs`` of them at once, one per core, and a rollout's
     per-step forward passes are far slower with threads that wait on each other. Training jobs train on ``device``
@@ -435,5 +435,5 @@ def _discover(p, inputs, store, name, progress):
 
 
 _KINDS = {"pretrain": _pretrain, "fit": _fit, "rollout": _rollout, "expert": _expert, "latent": _latent, "discover": _discover}
-#: the job kinds that train (on :data:`JOB_DEVICE`)
+#: the job kinds that train (on [`JOB_DEVICE`][trainers.experiments.store.JOB_DEVICE])
 TRAINING_KINDS = ("pretrain", "fit", "discover")

@@ -1,6 +1,6 @@
 """Plain recurrent behavior cloning: the reference without primitives (``pico-train fit --method bc``).
 
-:class:`GRUBCModel`: FC(ReLU) encoder -> GRU/LSTM -> MLP head -> action,
+[`GRUBCModel`][trainers.methods.bc.GRUBCModel]: FC(ReLU) encoder -> GRU/LSTM -> MLP head -> action,
 trained on the squared error of its action by the shared sequence loop.
 """
 
@@ -48,7 +48,7 @@ class BCConfig(TrainConfig):
 
 @dataclasses.dataclass
 class BCOutput:
-    """What :meth:`GRUBCModel.forward` returns (normalized units)."""
+    """What [`GRUBCModel.forward`][trainers.methods.bc.GRUBCModel.forward] returns (normalized units)."""
 
     action: torch.Tensor
     h: torch.Tensor
@@ -72,7 +72,7 @@ class GRUBCModel(nn.Module):
         return self.recurrent.initial_state(batch)
 
     def predict_batch(self, batch) -> BCOutput:
-        """Outputs on a padded :class:`~trainers.core.data.Batch` (evaluation)."""
+        """Outputs on a padded [`Batch`][trainers.core.data.Batch] (evaluation)."""
         return self(batch.states, batch.mask)
 
     def act(self, x: torch.Tensor, state: torch.Tensor, mode: str, sketch=None):

@@ -7,7 +7,7 @@
    bidirectional GRU over the whole ``(s, a)`` trajectory (``network="rnn"``,
    the reference's FC 200 -> BiGRU 200 -> FC 50). It is trained to maximize the
    sum over alignments of the demo to its task sketch, stay or advance, no
-   blank (:func:`ctc_log_likelihood`, log space), early-stopped on the
+   blank (`ctc_log_likelihood`, log space), early-stopped on the
    validation negative log-likelihood.
 2. The most likely alignment under the sketch (Viterbi) labels every training
    step; one sub-policy per primitive is then trained by behavior cloning on
@@ -101,7 +101,7 @@ class CTCConfig(TrainConfig):
 
 @dataclasses.dataclass
 class CTCOutput:
-    """What :meth:`CTCModel.predict_batch` returns (normalized action units)."""
+    """What [`CTCModel.predict_batch`][trainers.methods.ctc.CTCModel.predict_batch] returns (normalized action units)."""
 
     action: torch.Tensor
     """the labeled sub-policy's action ``(B, T, A)``"""
@@ -110,7 +110,7 @@ class CTCOutput:
     primitive_actions: torch.Tensor
     """each sub-policy's action ``(B, T, K, A)``"""
     log_likelihood: torch.Tensor | None = None
-    """the classifier's CTC log-likelihood of each demo's sketch ``(B,)`` (:func:`ctc_log_likelihood`; validation reads it)"""
+    """the classifier's CTC log-likelihood of each demo's sketch ``(B,)`` (`ctc_log_likelihood`; validation reads it)"""
 
 
 class CTCModel(nn.Module):
@@ -158,7 +158,7 @@ class CTCModel(nn.Module):
     @torch.no_grad()
     def decode(self, batch, sketch_logp: torch.Tensor | None = None) -> torch.Tensor:
         """The Viterbi labels under each demo's sketch ``(B, T)`` (primitive ids; 0 on padding); ``sketch_logp``:
-        :meth:`sketch_logp` of ``batch`` if already computed."""
+        [`sketch_logp`][trainers.methods.ctc.CTCModel.sketch_logp] of ``batch`` if already computed."""
         logp = self.sketch_logp(batch) if sketch_logp is None else sketch_logp
         paths = monotonic_viterbi(logp, None, None, batch.lengths, batch.sketch_lengths)
         labels = torch.zeros(batch.states.shape[:2], dtype=torch.long, device=batch.states.device)

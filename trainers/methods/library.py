@@ -1,11 +1,11 @@
 """The primitive library: behavior cloning of each primitive on its ground-truth-labeled steps.
 
-:func:`pretrain_library` is the paper's "pretrained with DART" library:
+[`pretrain_library`][trainers.methods.library.pretrain_library] is the paper's "pretrained with DART" library:
   primitive ``k`` is regressed on the (DART-collected, clean-labeled) steps
   whose ground-truth label is ``k``. All ``K`` networks train at once as one
-  :class:`~trainers.core.nets.StackedMLP`; each step's loss only reaches its own
+  [`StackedMLP`][trainers.core.nets.StackedMLP]; each step's loss only reaches its own
   primitive, and the loss is the mean over primitives of each one's MSE
-  (:func:`balanced_primitive_mse`: rare primitives are not under-trained;
+  (`balanced_primitive_mse`: rare primitives are not under-trained;
   validation uses the same balance). The result is a ``library.pt`` checkpoint that ``pico-train fit
   --library`` loads (frozen or fine-tuned), with its own state/action
   normalizers and the training episode indices (so a fit can check it uses the
@@ -98,11 +98,11 @@ def train_primitives(
     batch_size: int = 256,
     desc: str = "primitives",
 ) -> dict[str, Any]:
-    """BC of each network of ``net`` on its own steps (:func:`balanced_primitive_mse`), early-stopped on ``val``.
+    """BC of each network of ``net`` on its own steps (`balanced_primitive_mse`), early-stopped on ``val``.
 
     ``train`` / ``val`` are ``(states, actions, labels)`` of single steps (normalized; label ``k`` = network
     ``k``). Only ``net``'s parameters train: the rest of ``trained.model`` is frozen meanwhile and its
-    ``requires_grad`` flags are restored afterwards. Returns :func:`~trainers.core.loop.train_loop`'s summary.
+    ``requires_grad`` flags are restored afterwards. Returns [`train_loop`][trainers.core.loop.train_loop]'s summary.
     Used for the library, PICO's gap-primitive refit and CTC's per-segment sub-policies.
     """
     S, A, Y = train
@@ -209,7 +209,7 @@ def library_record(trained: TrainedModel, path: str | os.PathLike | None = None)
     ``{"format": 1, "version": V, "parent": <file it was derived from> | None, "primitives": [{"name",
     "version" (the library version that added it), "origin" ("pretrained" | "discovered"), "dataset",
     "dataset_sha256", "run"}]}``. A library written before versions existed reads as version 1, every
-    primitive pretrained on the checkpoint's dataset. Raises :class:`CheckpointError` (naming ``path``) for
+    primitive pretrained on the checkpoint's dataset. Raises [`CheckpointError`][trainers.core.checkpoint.CheckpointError] (naming ``path``) for
     a record of another format, or one that does not match the networks.
     """
     where = str(path or "<library>")

@@ -5,7 +5,7 @@ Model (paper Fig. 6), on normalized states ``s_t`` and actions:
 * metacontroller: FC(ReLU) encoder -> GRU/LSTM -> FC -> softmax over the ``K``
   primitives, giving ``lambda_t = p(pi | s_<=t)`` and the latent ``h_t``;
 * primitive library: ``K`` FC(ReLU) networks with a linear last layer,
-  ``pi_k(s_t) -> a``, evaluated as one batched op (:class:`~trainers.core.nets.StackedMLP`);
+  ``pi_k(s_t) -> a``, evaluated as one batched op ([`StackedMLP`][trainers.core.nets.StackedMLP]);
 * blended action ``a_hat_t = sum_k lambda_t[k] pi_k(s_t)``; label ``argmax_k lambda_t[k]``.
 
 The loss is the masked squared error of ``a_hat_t`` against the recorded
@@ -148,7 +148,7 @@ def blend_actions(lam: torch.Tensor, primitive_actions: torch.Tensor) -> torch.T
 
 @dataclasses.dataclass
 class PicoOutput:
-    """What :meth:`PicoModel.forward` returns (normalized action units)."""
+    """What [`PicoModel.forward`][trainers.methods.pico.PicoModel.forward] returns (normalized action units)."""
 
     action: torch.Tensor
     """blended action ``(B, T, A)``"""
@@ -232,7 +232,7 @@ class PicoModel(nn.Module):
 
     lam_reads_actions = False
     """lambda is computed from the states alone, so a decoded segmentation's boundaries can be placed by the recorded
-    actions (:func:`trainers.core.segmentation.refine`); TACO's and CTC's lambda already read them"""
+    actions ([`trainers.core.segmentation.refine`][trainers.core.segmentation.refine]); TACO's and CTC's lambda already read them"""
 
     @staticmethod
     def default_policy_mode(env_id: str) -> str:
@@ -244,7 +244,7 @@ class PicoModel(nn.Module):
         return self.library_names + self.gap_names
 
     def predict_batch(self, batch) -> PicoOutput:
-        """Outputs on a padded :class:`~trainers.core.data.Batch` (evaluation; PICO reads only the states, and the frozen library's cached actions)."""
+        """Outputs on a padded [`Batch`][trainers.core.data.Batch] (evaluation; PICO reads only the states, and the frozen library's cached actions)."""
         return self(batch.states, batch.mask, library_actions=batch.cached.get("library_actions"))
 
     @torch.no_grad()
@@ -252,7 +252,7 @@ class PicoModel(nn.Module):
         """What depends only on the states and never changes in training, per episode: ``{"library_actions": [(T_i, K_lib, A)]}``.
 
         A frozen library's actions; nothing (``{}``) when the library trains or is empty. Training hands them back
-        through :attr:`~trainers.core.data.Batch.cached` (:func:`~trainers.core.fit.fit_sequence_model`), so the
+        through [`Batch.cached`][trainers.core.data.Batch.cached] ([`fit_sequence_model`][trainers.core.fit.fit_sequence_model]), so the
         library runs once per split instead of on every step of every epoch; the numbers equal the live ones to float rounding.
         """
         if self.library.num == 0 or any(p.requires_grad for p in self.library.parameters()):
@@ -283,7 +283,7 @@ class PicoModel(nn.Module):
         """``(..., F) -> (..., K, A)``: library primitives first, then gap primitives.
 
         ``library_actions`` ``(..., K_lib, A)``: the library's actions on ``states`` when they are known already
-        (:meth:`step_cache`); only the gap primitives then run.
+        ([`step_cache`][trainers.methods.pico.PicoModel.step_cache]); only the gap primitives then run.
         """
         lib = library_actions if library_actions is not None else (self.library(states) if self.library.num > 0 else None)
         parts = [p for p in (lib, self.gap(states) if self.gap.num > 0 else None) if p is not None]
@@ -317,7 +317,7 @@ class PicoModel(nn.Module):
         primitive's residual is the held noise, so its change is about zero. Zero where a
         needed previous step does not exist. ``prev`` ``(B, L, F)`` are the steps before
         ``states`` (oldest first), ``valid`` ``(B, L)`` says which exist. Causal. ``library_actions``: the
-        library's cached actions on ``states`` (:meth:`step_cache`); it then runs only on the ``L`` previous steps.
+        library's cached actions on ``states`` ([`step_cache`][trainers.methods.pico.PicoModel.step_cache]); it then runs only on the ``L`` previous steps.
         """
         L = self._lags
         seq, ok = self._with_previous(states, prev, valid)
@@ -339,7 +339,7 @@ class PicoModel(nn.Module):
     def forward(self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None,
                 library_actions: torch.Tensor | None = None) -> PicoOutput:
         """``states`` ``(B, T, F)``, ``mask`` ``(B, T)`` (None: all real), ``state`` the carried recurrent state (None: zero);
-        ``library_actions`` ``(B, T, K_lib, A)``: the frozen library's actions on ``states`` if known (:meth:`step_cache`)."""
+        ``library_actions`` ``(B, T, K_lib, A)``: the frozen library's actions on ``states`` if known ([`step_cache`][trainers.methods.pico.PicoModel.step_cache])."""
         meta_states = states if self.meta_inputs is None else states.index_select(-1, self._meta_index)
         residuals = None
         if self.evidence:
@@ -500,7 +500,7 @@ REFIT_BATCH_STEPS = PretrainConfig.batch_size
 def refit_gap_primitives(trained: TrainedModel, cfg: PicoConfig, train, val) -> dict[str, Any]:
     """Retrain ``trained``'s gap primitives on the steps its metacontroller assigns them (``argmax lambda``).
 
-    ``train`` / ``val`` are normalized :class:`~trainers.core.data.SequenceData`; their
+    ``train`` / ``val`` are normalized [`SequenceData`][trainers.core.data.SequenceData]; their
     ground-truth labels are not used. The metacontroller and the library stay
     fixed. This is the M-step of hard EM on the discovered segmentation, and it
     gives a discovered primitive the same per-step BC training a pretrained one
@@ -532,7 +532,7 @@ def fit_pico(cfg: PicoConfig, dataset: datasets.DemoDataset | None = None,
              gap_init: dict[str, torch.Tensor] | None = None) -> tuple[TrainedModel, dict[str, Any]]:
     """Train PICO per ``cfg`` (then the gap-primitive refit if ``cfg.refit_epochs``); returns the best model and a summary with the test-split metrics.
 
-    ``gap_init``: a state dict for the gap primitives (:class:`~trainers.core.nets.StackedMLP` of ``cfg``'s gap count) to
+    ``gap_init``: a state dict for the gap primitives ([`StackedMLP`][trainers.core.nets.StackedMLP] of ``cfg``'s gap count) to
     start from instead of random weights: ``discover --search em`` hands over the gap primitives its search fitted.
     """
     dataset = dataset if dataset is not None else datasets.load_any(cfg.data, cfg.minari_root)

@@ -4,7 +4,7 @@ Each primitive ``k`` of the dataset has a sub-policy with a Gaussian action
 likelihood ``pi_k(a | s) = N(mu_k(s), action_std^2 I)`` on normalized actions
 and a stop head ``P_k(stop | s) = sigmoid(stop_k(s))``. Trained on
 ``-log p(a_1..T | s_1..T, sketch)``, the sum over every alignment of the
-episode to its task sketch (:func:`taco_log_likelihood`, log space), per step.
+episode to its task sketch (`taco_log_likelihood`, log space), per step.
 The sketch (the episode's ground-truth order of primitives) is TACO's weak
 supervision; PICO never sees it.
 
@@ -13,7 +13,7 @@ supervision; PICO never sees it.
 * Labels (offline): the argmax of the forward-backward posterior over sketch positions,
   summed per primitive (maximizes the expected number of correctly labeled steps); the
   action is the labeled sub-policy's mean.
-* Closed loop (:meth:`TacoModel.act`): run the sub-policy at the current sketch position
+* Closed loop (`TacoModel.act`): run the sub-policy at the current sketch position
   until it stops (``median``: its modelled probability of having stopped reaches 1/2;
   ``threshold``: this step's stop probability exceeds 1/2), then advance along the task's
   sketch, which the env reads from the observation (``pico_gym.task_sketch``).
@@ -123,7 +123,7 @@ class TacoConfig(TrainConfig):
 
 @dataclasses.dataclass
 class TacoOutput:
-    """What :meth:`TacoModel.predict_batch` returns (normalized action units)."""
+    """What [`TacoModel.predict_batch`][trainers.methods.taco.TacoModel.predict_batch] returns (normalized action units)."""
 
     action: torch.Tensor
     """the labeled sub-policy's mean action ``(B, T, A)``"""

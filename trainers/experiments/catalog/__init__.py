@@ -1,11 +1,11 @@
 """Every experiment of ``pico-train experiment``: one module per table or figure, holding its jobs and how its table is read off them.
 
-An :class:`~trainers.experiments.catalog.base.Experiment` turns a
-:class:`~trainers.experiments.catalog.base.Context` (the profile: datasets, seeds, episodes, scale) into
+An [`Experiment`][trainers.experiments.catalog.base.Experiment] turns a
+[`Context`][trainers.experiments.catalog.base.Context] (the profile: datasets, seeds, episodes, scale) into
 jobs and their results into tables and figures. Jobs that two experiments share (the Husky frozen-library
 PICO of Table I is Figure 4's full library and Figure 5's model) have the same id and run once.
 
-Adding an experiment = a module here with its ``EXPERIMENTS`` tuple, listed in :data:`EXPERIMENTS` below.
+Adding an experiment = a module here with its ``EXPERIMENTS`` tuple, listed in [`EXPERIMENTS`][trainers.experiments.catalog.EXPERIMENTS] below.
 """
 
 from __future__ import annotations

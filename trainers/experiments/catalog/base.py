@@ -1,8 +1,8 @@
-"""What every experiment is made of: the profiles, the datasets, the :class:`Context` that makes jobs, tables, statistics.
+"""What every experiment is made of: the profiles, the datasets, the [`Context`][trainers.experiments.catalog.base.Context] that makes jobs, tables, statistics.
 
-An :class:`Experiment` turns a :class:`Context` (the profile: datasets, seeds,
-episodes, scale) into :class:`~trainers.experiments.store.Job` s and the finished
-results into a :class:`Table` and figures. Jobs that two experiments share (the
+An [`Experiment`][trainers.experiments.catalog.base.Experiment] turns a [`Context`][trainers.experiments.catalog.base.Context] (the profile: datasets, seeds,
+episodes, scale) into [`Job`][trainers.experiments.store.Job] s and the finished
+results into a [`Table`][trainers.experiments.catalog.base.Table] and figures. Jobs that two experiments share (the
 Husky frozen-library PICO of Table I is Figure 4's full library and Figure 5's
 model) have the same id and run once.
 """
@@ -65,7 +65,7 @@ def data_key(env_id: str, disturbance: str | None = None, probability: float = 1
 
 
 def split_data_key(key: str) -> tuple[str, dict[str, Any]]:
-    """(env id, the env options its demos were collected under) of a :func:`data_key`."""
+    """(env id, the env options its demos were collected under) of a [`data_key`][trainers.experiments.catalog.base.data_key]."""
     env_id, _, rest = key.partition("+")
     if not rest:
         return env_id, {}
@@ -93,7 +93,7 @@ class DataRef:
 class Context:
     profile: Profile
     data: dict[str, DataRef]
-    """by :func:`data_key`; the job builders take a data key wherever they take an env id"""
+    """by [`data_key`][trainers.experiments.catalog.base.data_key]; the job builders take a data key wherever they take an env id"""
 
     # -- job builders (the same arguments give the same job, hence one run) --
 
@@ -191,7 +191,7 @@ class Experiment:
     report: Callable[[Context, dict[str, dict[str, Any] | None], Path], tuple[list[Table], list[Path]]]
     """(the tables, the figures it wrote under the folder) from the named jobs' results (None = not run)"""
     envs: tuple[str, ...]
-    """the datasets it reads, by :func:`data_key` (an env id: its demos; ``ENV+DISTURBANCE``: demos under that disturbance)"""
+    """the datasets it reads, by [`data_key`][trainers.experiments.catalog.base.data_key] (an env id: its demos; ``ENV+DISTURBANCE``: demos under that disturbance)"""
     in_all: bool = True
     """part of ``experiment all``"""
 
@@ -260,4 +260,4 @@ def method_row(name: str, runs: list[dict | None], paper_acc: str, paper_mse: st
 TABLE_COLUMNS = ["method", "paper label accuracy", "label accuracy", "decoded label accuracy", "paper action MSE", "action MSE", "boundary F1",
                  "decoded boundary F1", "decoded P / R", "seeds", "per seed (label accuracy, %)", "per seed (decoded boundary F1)"]
 """Tables I and II (and the discovery table): boundary F1 within 5 steps of the raw (argmax) labels and of the decoded ones
-(:mod:`trainers.core.segmentation`, switch cost chosen on the validation demos); P / R = the decoded boundaries' precision / recall."""
+([`trainers.core.segmentation`][trainers.core.segmentation], switch cost chosen on the validation demos); P / R = the decoded boundaries' precision / recall."""

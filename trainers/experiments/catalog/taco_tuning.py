@@ -29,7 +29,7 @@ def taco_job(c: Context, seed: int, std: float, method: str = "taco-mlp") -> Job
 
 
 def _taco_tuning_jobs(c: Context) -> dict[str, Job]:
-    """Each TACO variant of :data:`TACO_METHODS` on the Husky at each std of :data:`TACO_STDS`."""
+    """Each TACO variant of [`TACO_METHODS`][trainers.experiments.catalog.taco_tuning.TACO_METHODS] on the Husky at each std of [`TACO_STDS`][trainers.experiments.catalog.taco_tuning.TACO_STDS]."""
     return {f"{m} std {sd:g}/s{s}": taco_job(c, s, sd, m) for s in c.profile.seeds for m in TACO_METHODS for sd in TACO_STDS}
 
 
