@@ -167,7 +167,7 @@ class _ExpertAsPolicy:
     """A stand-in policy that runs the env's expert and reports its label as a one-hot lambda (the video's input)."""
 
     def __init__(self):
-        self.trained = SimpleNamespace(env_id=ENV_ID, env_kwargs={}, kind="pico")
+        self.trained = SimpleNamespace(env_id=ENV_ID, env_kwargs={}, method="pico")
         self.model = SimpleNamespace(policy_modes=("blend",))
         self.mode, self.primitive_names, self.last_lambda, self.labels = "blend", ["to_a", "to_b"], None, []
         self._expert = pico_gym.make_expert(gym.make(ENV_ID))

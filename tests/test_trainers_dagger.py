@@ -129,4 +129,4 @@ def test_dagger_rounds_collect_retrain_and_report_round_by_round(tmp_path, capsy
     assert main(["dagger-rounds", str(tmp_path / "runs" / "pico"), "--out", str(out)]) == 2  # never into a used folder
     assert "not empty" in capsys.readouterr().err
     assert main(["dagger-rounds", str(tmp_path / "runs" / "lib"), "--out", str(tmp_path / "x")]) == 2
-    assert "not a causal policy" in capsys.readouterr().err
+    assert "a primitive library (library) checkpoint is not a policy" in capsys.readouterr().err

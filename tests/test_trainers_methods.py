@@ -18,7 +18,8 @@ from trainers.core.evaluation import predict_episodes
 from trainers.core.config import TrainConfig
 from trainers.core.policy import TrainedPolicy
 from trainers.core.closed_loop import evaluate_closed_loop
-from trainers.core.registry import METHODS, MODEL_KINDS, get_method, model_class
+from trainers.core.model import PolicyModel, StepModel
+from trainers.core.registry import METHODS, get_method
 from trainers.methods.ctc import CTCConfig, fit_ctc
 from trainers.methods.taco import TacoConfig, TacoModel, fit_taco
 from trainers.synthetic import two_primitive_dataset
@@ -47,12 +48,13 @@ def test_registry_entries_resolve():
         assert callable(spec.fit_function), name
         fields = {f.name for f in dataclasses.fields(spec.config_class)}
         assert set(dict(spec.preset)) <= fields, name
-    for kind in MODEL_KINDS:
-        assert issubclass(model_class(kind), torch.nn.Module), kind
+        assert issubclass(spec.model_class, torch.nn.Module), name
+        # every network that trains on demos declares what it can do (trainers.core.model); the library is a bank of MLPs
+        assert issubclass(spec.model_class, StepModel) or spec.command == "pretrain", name
+    acting = {n for n, s in METHODS.items() if issubclass(s.model_class, PolicyModel)}
+    assert acting == {"pico", "taco-mlp", "taco-rnn", "bc"}
     with pytest.raises(KeyError, match="registered methods"):
         get_method("tacoo")
-    with pytest.raises(KeyError, match="known kinds"):
-        model_class("nope")
 
 
 @pytest.mark.parametrize("method", FIT_METHODS)
@@ -102,7 +104,7 @@ def test_same_seed_gives_the_same_model_and_checkpoints_round_trip(kind, network
     assert all(torch.equal(v, b.model.state_dict()[k]) for k, v in a.model.state_dict().items())
     assert sa["test"]["label_accuracy"] == sb["test"]["label_accuracy"]
     loaded = TrainedModel.load(a.save(tmp_path / "m.pt"))
-    assert loaded.kind == kind
+    assert loaded.method == f"{kind}-{network}"
     eps = synthetic.split("test")
     for p, q in zip(predict_episodes(a, eps), predict_episodes(loaded, eps)):
         assert np.array_equal(p["action"], q["action"]) and np.array_equal(p["lam"], q["lam"])

@@ -45,7 +45,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 import pico_gym
-from trainers.core.registry import METHODS, get_method
+from trainers.core.model import StepModel, acts
+from trainers.core.registry import METHODS, get_method, labeling_methods
 from trainers.experiments.presets import PRESETS, get_preset
 
 __all__ = ["main", "build_parser"]
@@ -311,9 +312,10 @@ def _load_trained(args: argparse.Namespace):
 def _require_policy(tm, args: argparse.Namespace) -> None:
     """A command that runs a policy in its env refuses a checkpoint that cannot act (a library, CTC, a bidirectional
     model) or whose env is not a pico_gym env (the synthetic dataset's)."""
-    if not hasattr(tm.model, "act") or not getattr(tm.model, "causal", False):
-        what = "a primitive library (pretrain)" if tm.kind == "library" else f"a {tm.kind!r} model that cannot act as a policy"
-        raise ValueError(f"{args.checkpoint} is {what}; {args.command} needs a causal policy from `pico-train fit` (pico, bc, taco)")
+    from trainers.core.policy import not_a_policy
+
+    if not acts(tm.model):
+        raise ValueError(f"{args.checkpoint}: {args.command} needs a policy; {not_a_policy(tm)}")
     if not pico_gym.is_pico_env(tm.env_id):
         raise ValueError(f"{args.checkpoint} was trained on {tm.env_id!r}, not a pico_gym env: {args.command} runs the policy in its env; "
                          f"pico_gym envs are {pico_gym.env_ids()} and any registered env built on pico_gym.envs.PicoMujocoGoalEnv")
@@ -369,8 +371,8 @@ def _split_to_evaluate(args: argparse.Namespace, what: str):
     _switch_cost_option(args)
     device = resolve_device(args.device)
     tm = _load_trained(args)
-    if tm.kind == "library":
-        raise ValueError(f"{args.checkpoint} is a primitive library (pretrain), it has no metacontroller; {what} a `fit` checkpoint")
+    if not isinstance(tm.model, StepModel):
+        raise ValueError(f"{args.checkpoint} is a {get_method(tm.method).display_name} ({tm.method}): it does not label demonstrations; {what} a `fit` checkpoint")
     data_path, dataset = _evaluation_dataset(tm, args)
     splits = make_splits(dataset, _evaluation_split_seed(tm, args, dataset))
     splits["all"] = np.arange(len(dataset.episodes))
@@ -424,7 +426,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     _check_json_output(args)
     tm, data_path, dataset, idx = _split_to_evaluate(args, "evaluate")
     m = evaluate(tm, [dataset.episodes[i] for i in idx], tolerance=args.tolerance, label_names=dataset.primitive_names, switch_cost=args.switch_cost)
-    print(f"checkpoint: {args.checkpoint} ({tm.kind}, {'causal' if getattr(tm.model, 'causal', False) else 'offline'}), data: {data_path} [{args.split}]")
+    print(f"checkpoint: {args.checkpoint} ({tm.method}, {'causal' if tm.model.causal else 'offline'}), data: {data_path} [{args.split}]")
     print(format_report(m))
     if args.json:
         _write_json(args.json, m)
@@ -443,8 +445,9 @@ def cmd_segment(args: argparse.Namespace) -> int:
         raise ValueError(f"{args.checkpoint} records no switch cost (fitted before the decoder existed); pass --switch-cost C (nats per switch)")
     demos = [dataset.episodes[i] for i in idx]
     preds = predict_episodes(tm, demos)
-    if "lam" not in preds[0]:
-        raise ValueError(f"a {tm.kind!r} model does not label steps; segment with a PICO, TACO or CTC checkpoint")
+    if not tm.model.labels_steps:
+        raise ValueError(f"a {tm.method!r} model does not label steps; segment with a checkpoint of a method that does "
+                         f"({', '.join(labeling_methods())})")
     lam = [p["lam"] for p in preds]
     decoded, refined = decode_labels(tm, preds, demos, cost)
     names = list(tm.primitive_names)
@@ -578,9 +581,9 @@ def cmd_dagger(args: argparse.Namespace) -> int:
 
 def _discover_config(args: argparse.Namespace, data: str, library: str | None):
     """``(DiscoverConfig, dataset)`` of ``discover`` / ``library add``: the same three layers as ``fit --method pico``."""
-    from trainers.discovery import DiscoverConfig
+    from trainers.discovery import DiscoverConfig, base_method
 
-    return _layered(DiscoverConfig, get_method("pico"), args, data, **({} if library is None else {"library": library}))
+    return _layered(DiscoverConfig, base_method(), args, data, **({} if library is None else {"library": library}))
 
 
 def cmd_discover(args: argparse.Namespace) -> int:

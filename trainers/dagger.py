@@ -47,8 +47,9 @@ from pico_gym.files import atomic_write_json
 from pico_gym.progress import progress_bar
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.options import ConfigError, config_from_dict
-from trainers.core.policy import TrainedPolicy
+from trainers.core.policy import TrainedPolicy, not_a_policy
 from trainers.core.closed_loop import evaluate_closed_loop, make_env
+from trainers.core.model import acts
 from trainers.core.registry import get_method
 from trainers.methods.library import PretrainConfig, load_library, pretrain_library
 
@@ -189,8 +190,6 @@ def aggregate(dataset: DemoDataset, episodes: list[Episode], info: dict[str, Any
 
 # ---------------------------------------------------------------- rounds until success stops rising
 
-#: checkpoint kind -> the registered method that retrains it (TACO: its network decides the variant)
-_RETRAIN = {"pico": "pico", "bc_gru": "bc", "taco": "taco-{network}"}
 #: env-reset seeds of round r's DAgger episodes: episode_seed(COLLECT_SEED_BASE + 1000 r + seed, i) (32-bit hashes: never an
 #: evaluation seed, which are ENV_SEED_BASE + seed + i)
 COLLECT_SEED_BASE = 100
@@ -235,9 +234,7 @@ class DaggerRounds:
 def _retrain(trained: TrainedModel, dataset: DemoDataset, data_path: Path, folder: Path) -> tuple[TrainedModel, dict[str, Any]]:
     """Train the checkpoint's method again, with its own settings, on ``dataset`` (saved at ``data_path``); a PICO model
     with a pretrained library gets its library pretrained again on the same data first (with the library's settings)."""
-    if trained.kind not in _RETRAIN:
-        raise ValueError(f"DAgger rounds retrain pico, bc or taco checkpoints, not {trained.kind!r}")
-    spec = get_method(_RETRAIN[trained.kind].format(network=trained.config.get("network", "mlp")))
+    spec = get_method(trained.method)  # the method that trained it, with its own settings
     where = {"data": str(data_path), "run_dir": str(folder), "resume": False, "progress": False}
     cfg = config_from_dict(spec.config_class, {**trained.config, **where, "name": "fit"})
     if getattr(cfg, "library", None):
@@ -265,8 +262,8 @@ def dagger_rounds(checkpoint: str | Path, out: str | Path, settings: DaggerRound
     """
     out = Path(out)
     trained = TrainedModel.load(checkpoint)
-    if not hasattr(trained.model, "act") or not getattr(trained.model, "causal", False):
-        raise ValueError(f"{checkpoint} is not a causal policy (pico, bc or taco from `pico-train fit`)")
+    if not acts(trained.model):
+        raise ValueError(f"{checkpoint}: DAgger rounds retrain a policy; {not_a_policy(trained)}")
     data_path = trained.config.get("data")
     if not data_path:
         raise ValueError(f"{checkpoint} does not record its dataset file")

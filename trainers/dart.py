@@ -15,6 +15,8 @@ from pico_gym.datasets import DemoDataset
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import make_splits
 from trainers.core.evaluation import predict_episodes
+from trainers.core.model import acts
+from trainers.core.policy import not_a_policy
 
 __all__ = ["estimate_covariance"]
 
@@ -24,8 +26,8 @@ def estimate_covariance(trained: TrainedModel, dataset: DemoDataset, split: str 
 
     ``trained`` must be a policy (a model that acts: not a primitive library) of ``dataset``'s env.
     """
-    if not hasattr(trained.model, "act"):
-        raise ValueError(f"DART needs a policy's errors; a {trained.kind!r} checkpoint is not a policy (train one with `pico-train fit`)")
+    if not acts(trained.model):
+        raise ValueError(f"DART needs a policy's errors; {not_a_policy(trained)}")
     if dataset.env_id != trained.env_id:
         raise ValueError(f"the dataset is a {dataset.env_id} dataset, the policy a {trained.env_id} one")
     splits = make_splits(dataset, trained.config.get("split_seed"))

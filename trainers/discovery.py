@@ -49,10 +49,16 @@ from trainers.core.data import Normalizer, default_feature_set, fit_state_normal
 from trainers.core.evaluation import predict_episodes
 from trainers.core.loop import filter_by_noise, seed_everything, split_train_val
 from trainers.core.nets import StackedMLP, mlp
+from trainers.core.registry import MethodSpec, get_method
 from trainers.methods.library import fresh_names, grow_library, library_record, load_library, remove_primitives, train_primitives
 from trainers.methods.pico import PicoConfig, build_pico, fit_pico
 
-__all__ = ["DiscoverConfig", "discover", "format_discovery", "library_lines", "split_gain"]
+__all__ = ["DiscoverConfig", "base_method", "discover", "format_discovery", "library_lines", "split_gain"]
+
+
+def base_method() -> MethodSpec:
+    """The method every candidate fit of the search is (PICO): its per-env defaults are the search's."""
+    return get_method("pico")
 
 
 #: PICO settings that discovery's candidate fits change from PICO's own defaults

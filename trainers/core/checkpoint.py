@@ -4,8 +4,10 @@ A checkpoint is one ``torch.save`` file holding only tensors, strings and
 numbers, so it is read back with ``torch.load(weights_only=True)`` (no
 arbitrary code runs on load). Its JSON parts are:
 
+* ``method``: the registered method that trained it (its network class rebuilds the model), and
+  ``pico_gym_version``, the package version that wrote the file;
 * ``config``: the method config the model was trained with;
-* ``model``: the keyword arguments that rebuild the network (``kind`` picks the class);
+* ``model``: the keyword arguments that rebuild the network;
 * ``meta``: env id and kwargs, dataset primitive names, the model's primitive
   names, the resolved state features, the state/action normalizers, the
   training episode indices and the sha256 of the dataset file it was trained on.
@@ -15,6 +17,9 @@ file + rename), so a killed run never leaves a half-written checkpoint, and the
 temporary a killed writer leaves behind is removed by the next write. A model with
 a non-finite weight is never written. ``train_state`` (optimizer, epoch,
 early-stopping counters) is present in ``last.pt`` for resuming.
+
+Format versions: 2 names the method; a version-1 file (which named its network ``kind`` instead) is read through
+[`upgrade_payload`][trainers.core.checkpoint.upgrade_payload], the one place that knows the older layout.
 """
 
 from __future__ import annotations
@@ -30,28 +35,61 @@ from typing import Any
 import torch
 from torch import nn
 
+import pico_gym
 from pico_gym.files import atomic_write
 from trainers.core.options import config_to_dict
 from trainers.core.data import Normalizer, ResolvedFeatures
-from trainers.core.registry import model_class
+from trainers.core.registry import get_method
 
-__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "TrainedModel", "build_model", "checkpoint_file", "load_checkpoint", "save_checkpoint"]
+__all__ = ["CHECKPOINT_FORMAT", "CHECKPOINT_VERSION", "CheckpointError", "TrainedModel", "build_model", "checkpoint_file", "load_checkpoint",
+           "save_checkpoint", "upgrade_payload"]
 
 CHECKPOINT_FORMAT = "pico_gym.trainers.core.checkpoint"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint file is missing, truncated, corrupted or of an unknown kind (message names the file)."""
 
 
-def build_model(kind: str, kwargs: dict[str, Any]) -> nn.Module:
-    """Rebuild an (untrained) network of ``kind`` (a key of the registry's ``MODEL_KINDS``) from its constructor keyword arguments."""
+def build_model(method: str, kwargs: dict[str, Any]) -> nn.Module:
+    """Rebuild an (untrained) network of the registered method ``method`` from its constructor keyword arguments."""
     try:
-        cls = model_class(kind)
+        cls = get_method(method).model_class
     except KeyError as exc:
-        raise CheckpointError(exc.args[0]) from None
+        raise CheckpointError(f"{exc.args[0]} (is the package that registers it installed?)") from None
     return cls(**kwargs)
+
+
+#: format 1's network ``kind`` -> the method that trained it (TACO and CTC: the variant is the config's ``network``)
+_V1_METHOD_OF_KIND = {"pico": "pico", "bc_gru": "bc", "library": "library", "taco": "taco-{network}", "ctc": "ctc-{network}"}
+
+
+def upgrade_payload(payload: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint payload as the current format (2) has it; the one place that reads older layouts.
+
+    Version 1 named the network class (``kind``: pico, bc_gru, library, taco, ctc), not the method, and its
+    first files had no ``env_kwargs``, ``train_episodes``, ``extra`` or ``dataset_sha256`` in ``meta``.
+    """
+    version = payload.get("version")
+    if version == CHECKPOINT_VERSION:
+        return payload
+    if version != 1:
+        raise CheckpointError(f"{payload.get('path', '<checkpoint>')}: unsupported checkpoint version {version!r} "
+                              f"(this pico_gym reads versions 1 and {CHECKPOINT_VERSION})")
+    kind = payload.get("kind")
+    if kind not in _V1_METHOD_OF_KIND:
+        raise CheckpointError(f"{payload.get('path', '<checkpoint>')}: unknown model kind {kind!r} in a version-1 checkpoint; "
+                              f"known kinds are {sorted(_V1_METHOD_OF_KIND)}")
+    try:
+        network = json.loads(payload["config"]).get("network", "mlp")
+        meta = json.loads(payload["meta"])
+    except (KeyError, TypeError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{payload.get('path', '<checkpoint>')}: checkpoint contents are inconsistent ({type(exc).__name__}: {exc})") from exc
+    meta = {"env_kwargs": {}, "train_episodes": [], "extra": {}, "dataset_sha256": None, **meta}
+    up = {k: v for k, v in payload.items() if k != "kind"}
+    return {**up, "version": CHECKPOINT_VERSION, "method": _V1_METHOD_OF_KIND[kind].format(network=network),
+            "pico_gym_version": None, "meta": json.dumps(meta, sort_keys=True)}
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any], overwrite: bool = True) -> Path:
@@ -112,12 +150,15 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         raise CheckpointError(f"{path}: truncated or corrupted checkpoint ({type(exc).__name__}: {_first_line(exc)})") from exc
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: not a pico_gym trainers checkpoint")
-    if payload.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"{path}: unsupported checkpoint version {payload.get('version')!r} (expected {CHECKPOINT_VERSION})")
-    missing = [k for k in ("kind", "config", "model", "meta", "state_dict") if k not in payload]
+    payload["path"] = str(path)
+    if payload.get("version") == 1 and "kind" not in payload:
+        raise CheckpointError(f"{path}: checkpoint is missing entries ['kind']")
+    missing = [k for k in ("config", "model", "meta", "state_dict") if k not in payload]
     if missing:
         raise CheckpointError(f"{path}: checkpoint is missing entries {missing}")
-    payload["path"] = str(path)
+    payload = upgrade_payload(payload)
+    if "method" not in payload:
+        raise CheckpointError(f"{path}: checkpoint is missing entries ['method']")
     return payload
 
 
@@ -130,7 +171,8 @@ def _first_line(exc: BaseException) -> str:
 class TrainedModel:
     """A trained network plus everything that gives its inputs and outputs meaning."""
 
-    kind: str
+    method: str
+    """the registered method that trained it (its ``model`` class is the network's)"""
     model: nn.Module
     model_kwargs: dict[str, Any]
     config: dict[str, Any]
@@ -149,7 +191,7 @@ class TrainedModel:
     @classmethod
     def for_dataset(
         cls,
-        kind: str,
+        method: str,
         model: nn.Module,
         model_kwargs: dict[str, Any],
         cfg: Any,
@@ -162,7 +204,7 @@ class TrainedModel:
     ) -> "TrainedModel":
         """A model trained on ``dataset``'s episodes ``train_idx`` with config dataclass ``cfg``: the dataset-derived fields filled in."""
         return cls(
-            kind=kind,
+            method=method,
             model=model,
             model_kwargs=model_kwargs,
             config=config_to_dict(cfg),
@@ -193,7 +235,8 @@ class TrainedModel:
 
     def payload(self, train_state: dict[str, Any] | None = None) -> dict[str, Any]:
         p = {
-            "kind": self.kind,
+            "method": self.method,
+            "pico_gym_version": pico_gym.__version__,
             "config": json.dumps(self.config, sort_keys=True),
             "model": json.dumps(self.model_kwargs, sort_keys=True),
             "meta": json.dumps(self.meta(), sort_keys=True),
@@ -213,23 +256,23 @@ class TrainedModel:
             kwargs = json.loads(payload["model"])
             meta = json.loads(payload["meta"])
             config = json.loads(payload["config"])
-            model = build_model(payload["kind"], kwargs)
+            model = build_model(payload["method"], kwargs)
             model.load_state_dict(payload["state_dict"])
             tm = cls(
-                kind=payload["kind"],
+                method=payload["method"],
                 model=model,
                 model_kwargs=kwargs,
                 config=config,
                 env_id=meta["env_id"],
-                env_kwargs=meta.get("env_kwargs", {}),
+                env_kwargs=meta["env_kwargs"],
                 dataset_primitive_names=list(meta["dataset_primitive_names"]),
                 primitive_names=list(meta["primitive_names"]),
                 features=ResolvedFeatures.from_json(meta["features"]),
                 state_norm=Normalizer.from_json(meta["state_norm"]),
                 action_norm=Normalizer.from_json(meta["action_norm"]),
-                train_episodes=list(meta.get("train_episodes", [])),
-                extra=meta.get("extra", {}),
-                dataset_sha256=meta.get("dataset_sha256"),
+                train_episodes=list(meta["train_episodes"]),
+                extra=meta["extra"],
+                dataset_sha256=meta["dataset_sha256"],
             )
         except CheckpointError:
             raise

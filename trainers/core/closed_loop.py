@@ -233,7 +233,7 @@ def trace_episode(policy: TrainedPolicy, seed: int, env_kwargs: dict[str, Any] |
             needed.append(int(expert.act(obs)[1]))
             action, state = policy.predict(obs, state, start)
             if policy.last_lambda is None:
-                raise ValueError(f"a {tm.kind!r} policy does not report which primitive it runs; only PICO can be traced")
+                raise ValueError(f"a {tm.method!r} policy does not report which primitive it runs (its act gives no lambda): it cannot be traced")
             chosen.append(index[int(policy.last_lambda[0].argmax())])
             start = np.zeros(1, dtype=bool)
             obs, _, terminated, truncated, info = env.step(action)

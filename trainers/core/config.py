@@ -53,8 +53,8 @@ class TrainConfig:
     """parent folder of the run folders"""
     name: str | None = None
     """run name (default: <env>__<exp>__s<seed>__<time>)"""
-    exp_name: str = "pico"
-    """experiment name used in the run name"""
+    exp_name: str = "run"
+    """experiment name used in the run name (each method's config names its own)"""
     resume: bool = False
     """continue the run folder `name` from its last.pt if it exists"""
     progress: bool = True

@@ -35,7 +35,7 @@ def decode_labels(trained: TrainedModel, preds: Sequence[dict[str, np.ndarray]],
     were placed by the recorded actions ([`refine`][trainers.core.segmentation.refine]: models whose lambda reads the states
     only, i.e. PICO)."""
     lam = [p["lam"] for p in preds]
-    if getattr(trained.model, "lam_reads_actions", True):
+    if trained.model.lam_reads_actions:
         return segmentation.decode(lam, cost), False
     return segmentation.decode(lam, cost, [p["primitive_actions"] for p in preds], [e.actions for e in episodes]), True
 
@@ -65,8 +65,8 @@ def predict_sequences(model: torch.nn.Module, data: SequenceData, batch_size: in
         b = pad_batch(data, idx)
         o = model.predict_batch(b.to(device))
         action = o.action.cpu().numpy()
-        lam, prim = (o.lam.cpu().numpy(), o.primitive_actions.cpu().numpy()) if hasattr(o, "lam") else (None, None)
-        ll = o.log_likelihood.cpu().numpy() if getattr(o, "log_likelihood", None) is not None else None
+        lam, prim = (o.lam.cpu().numpy(), o.primitive_actions.cpu().numpy()) if model.labels_steps else (None, None)
+        ll = o.log_likelihood.cpu().numpy() if model.reports_log_likelihood and o.log_likelihood is not None else None
         for r, j in enumerate(idx):
             n = int(b.lengths[r])
             d = {"action": action[r, :n]}

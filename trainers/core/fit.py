@@ -38,10 +38,8 @@ def _train_val_data(cfg: TrainConfig, dataset, trained: TrainedModel, splits: di
     feats, sn, an = trained.features, trained.state_norm, trained.action_norm
     train = sequence_data([dataset.episodes[i] for i in train_idx], feats, sn, an)
     val = sequence_data([dataset.episodes[i] for i in val_idx], feats, sn, an)
-    step_cache = getattr(trained.model, "step_cache", None)
-    if step_cache is not None:
-        train.cached.update(step_cache(train.states))
-        val.cached.update(step_cache(val.states))
+    train.cached.update(trained.model.step_cache(train.states))
+    val.cached.update(trained.model.step_cache(val.states))
     return train_idx, val_idx, train, val
 
 
@@ -88,7 +86,7 @@ def choose_switch_cost_again(trained: TrainedModel, dataset, eval_batch: int = 3
     val = sequence_data([dataset.episodes[i] for i in val_idx], trained.features, trained.state_norm, trained.action_norm)
     choice = _choose_switch_cost(trained.model, val, eval_batch)
     if choice is None:
-        raise ValueError(f"a {trained.kind!r} model does not label steps: it has no segmentation to decode")
+        raise ValueError(f"a {trained.method!r} model does not label steps: it has no segmentation to decode")
     return choice
 
 

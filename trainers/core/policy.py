@@ -19,6 +19,8 @@ import torch
 
 import pico_gym  # registers the envs
 from trainers.core.checkpoint import TrainedModel
+from trainers.core.model import PolicyModel, acts
+from trainers.core.registry import acting_methods, get_method
 
 __all__ = ["PicoPolicy", "TrainedPolicy"]
 
@@ -57,15 +59,13 @@ class TrainedPolicy:
         self.device = resolve_device(device)
         self.trained = trained if isinstance(trained, TrainedModel) else TrainedModel.load(trained)
         model = self.trained.model
-        if not hasattr(model, "act"):
-            raise ValueError(f"a {self.trained.kind!r} checkpoint is not a policy; load a `pico-train fit` checkpoint of a method that acts (pico, bc, taco)")
-        if not getattr(model, "causal", False):
-            raise ValueError("this model has a bidirectional metacontroller (it sees the future): it cannot act as a policy")
+        if not acts(model):
+            raise ValueError(not_a_policy(self.trained))
         modes = tuple(model.policy_modes)
         if mode is None:
-            mode = model.default_policy_mode(self.trained.env_id) if hasattr(model, "default_policy_mode") else modes[0]
+            mode = model.default_policy_mode(self.trained.env_id)
         if mode not in modes:
-            raise ValueError(f"mode {mode!r} is not one of this {self.trained.kind!r} model's policy modes {list(modes)}")
+            raise ValueError(f"mode {mode!r} is not one of this {self.trained.method!r} model's policy modes {list(modes)}")
         self.model, self.mode = model.to(self.device).eval(), mode
         self.low, self.high = action_low, action_high
         self.last_lambda: np.ndarray | None = None  # (n_envs, K) primitive distribution of the last call
@@ -108,13 +108,21 @@ class TrainedPolicy:
             start = torch.as_tensor(np.asarray(episode_start, dtype=bool).reshape(-1), device=self.device)
             h[..., start, :] = 0.0
         sketch = None
-        if getattr(self.model, "needs_sketch", False):
+        if self.model.needs_sketch:
             sketch = torch.from_numpy(pico_gym.task_sketch(self.trained.env_id, batched)).to(self.device)
         a, new_state, lam = self.model.act(x, h, self.mode, sketch)
         if lam is not None:
             self.last_lambda = lam.cpu().numpy()
         action = np.clip((a * self._a_std + self._a_mean).cpu().numpy(), self.low, self.high).astype(np.float32)
         return (action[0] if single else action), new_state.cpu().numpy()
+
+
+def not_a_policy(trained: TrainedModel) -> str:
+    """Why ``trained`` cannot run as a policy (for an error message)."""
+    if isinstance(trained.model, PolicyModel):
+        return f"this {trained.method!r} model is not a policy: it sees the future (a bidirectional metacontroller)"
+    return (f"a {get_method(trained.method).display_name} ({trained.method}) checkpoint is not a policy: its network does not act; "
+            f"a policy is a causal model of a method that acts, from `pico-train fit` ({', '.join(acting_methods())})")
 
 
 #: the name this adapter had when PICO was the only model it wrapped

@@ -21,6 +21,7 @@ import pico_gym
 from pico_gym.files import check_output_path
 from trainers.core.closed_loop import make_env
 from trainers.core.policy import TrainedPolicy
+from trainers.core.registry import get_method
 
 __all__ = ["PANEL_WIDTH", "overlay", "record_video"]
 
@@ -99,9 +100,8 @@ def overlay(
 
 
 def _title(policy: TrainedPolicy) -> str:
-    kind = policy.trained.kind
-    label = {"pico": "PICO", "taco": "TACO", "bc": "BC", "ctc": "CTC"}.get(kind, kind)
-    return f"{label} ({policy.mode})" if len(getattr(policy.model, "policy_modes", ())) > 1 else label
+    label = get_method(policy.trained.method).display_name
+    return f"{label} ({policy.mode})" if len(policy.model.policy_modes) > 1 else label
 
 
 def record_video(

@@ -49,8 +49,9 @@ from trainers.core.evaluation import predict_episodes
 from trainers.core.devices import resolve_device
 from trainers.core.policy import TrainedPolicy
 from trainers.core.closed_loop import evaluate_closed_loop, evaluate_expert, trace_episode
+from trainers.core.model import acts
 from trainers.core.registry import get_method
-from trainers.discovery import DiscoverConfig, discover
+from trainers.discovery import DiscoverConfig, base_method, discover
 from trainers.methods.library import PretrainConfig, pretrain_library
 
 __all__ = ["Job", "JobError", "job_result", "machine", "result_problem", "run_job"]
@@ -345,7 +346,7 @@ def _fit(p, inputs, store, name, progress):
     trained, s = spec.fit_function(cfg, ds)
     keep = ("label_accuracy", "hungarian_accuracy", "action_mse", "primitive_mse", "mapping", "boundary_f1", "decoded")
     out = {"run": s["run"], "env_id": ds.env_id, "epochs_run": s.get("epochs_run"), "test": {k: s["test"][k] for k in keep if k in s["test"]},
-           "primitive_names": list(ds.primitive_names), "acts": hasattr(trained.model, "act")}
+           "primitive_names": list(ds.primitive_names), "acts": acts(trained.model)}
     val = _kept_record(s.get("history") or [], s.get("monitor", "val_mse"))
     if val is not None:
         out["val"] = val
@@ -429,7 +430,7 @@ def _discover(p, inputs, store, name, progress):
         extra["library"] = inputs["library"]["library"]
         if extra["library"] is None:  # e.g. adding again what a first `library add` should have added: nothing to start from
             return {"chosen": None, "skipped": f"its input {inputs['library']['job']} found no new primitive, so it grew no library to start from"}
-    cfg = _config(DiscoverConfig, get_method("pico").defaults_for(ds.env_id), p, store, name, progress, **extra)
+    cfg = _config(DiscoverConfig, base_method().defaults_for(ds.env_id), p, store, name, progress, **extra)
     r = discover(dataclasses.replace(cfg, pico=dataclasses.replace(cfg.pico, name=f"{name}/search")), ds, progress=lambda line: None)
     return {k: r[k] for k in ("chosen", "reason", "candidates", "settings", "library", "library_in", "new_names", "model", "test", "run")}
 

@@ -17,6 +17,7 @@ from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import Normalizer, fit_state_normalizer
 from trainers.core.config import TrainConfig
 from trainers.core.loop import masked_mse, seeded_setup
+from trainers.core.model import PolicyModel
 from trainers.core.nets import RecurrentEncoder, mlp
 from trainers.core.fit import fit_sequence_model
 
@@ -55,18 +56,19 @@ class BCOutput:
     state: torch.Tensor
 
 
-class GRUBCModel(nn.Module):
+class GRUBCModel(nn.Module, PolicyModel):
     """Recurrent BC policy: FC(ReLU) encoder -> GRU/LSTM -> MLP head (state and recurrent output) -> action."""
 
     def __init__(self, state_size: int, action_size: int, encoder: Sequence[int] = (128,), hidden: int = 128, cell: str = "gru", head: Sequence[int] = (256, 256)):
         super().__init__()
-        self.causal = True
         self.primitive_names: list[str] = []
         self.recurrent = RecurrentEncoder(state_size, encoder, hidden, cell=cell)
         self.head = mlp(state_size + hidden, head, action_size)
 
     policy_modes = ("blend",)
     """closed-loop modes (one: the network's action)"""
+    labels_steps = False
+    """one network, no primitives"""
 
     def initial_state(self, batch: int) -> torch.Tensor:
         return self.recurrent.initial_state(batch)
@@ -98,7 +100,7 @@ def fit_bc(cfg: BCConfig, dataset: datasets.DemoDataset | None = None) -> tuple[
         "head": list(cfg.head),
     }
     trained = TrainedModel.for_dataset(
-        "bc_gru",
+        "bc",
         GRUBCModel(**kwargs),
         kwargs,
         cfg,

@@ -35,6 +35,7 @@ from trainers.core.data import Normalizer, fit_state_normalizer, require_labels
 from trainers.core.evaluation import predict_sequences
 from trainers.core.config import TrainConfig
 from trainers.core.loop import seeded_setup
+from trainers.core.model import StepModel
 from trainers.core.nets import RecurrentEncoder, StackedMLP, mlp
 from trainers.core.fit import fit_sequence_model
 from trainers.methods.library import train_primitives
@@ -113,8 +114,15 @@ class CTCOutput:
     """the classifier's CTC log-likelihood of each demo's sketch ``(B,)`` (`ctc_log_likelihood`; validation reads it)"""
 
 
-class CTCModel(nn.Module):
+class CTCModel(nn.Module, StepModel):
     """Per-step classifier over ``K`` primitives from (state, action) + ``K`` sub-policy MLPs on the state."""
+
+    causal = False
+    """it reads the demo's actions (and, rnn, its future): offline segmentation only"""
+    needs_sketch = True
+    """the CTC alignment is to the demo's task sketch"""
+    reports_log_likelihood = True
+    """each demo's CTC log-likelihood of its sketch (the negative training loss)"""
 
     def __init__(
         self,
@@ -133,7 +141,6 @@ class CTCModel(nn.Module):
             raise ValueError(f"network must be 'mlp' or 'rnn', got {network!r}")
         self.primitive_names = list(primitive_names)
         self.num, self.action_size, self.network = len(self.primitive_names), int(action_size), network
-        self.causal = False  # reads the demo's actions (and, rnn, its future): offline segmentation only
         in_size = state_size + action_size
         if network == "mlp":
             self.encoder, self.classifier = None, mlp(in_size, hidden, self.num)
@@ -219,7 +226,7 @@ def fit_ctc(cfg: CTCConfig, dataset: datasets.DemoDataset | None = None) -> tupl
         "primitive_hidden": list(cfg.primitive_hidden),
     }
     trained = TrainedModel.for_dataset(
-        "ctc", CTCModel(**kwargs), kwargs, cfg, dataset, splits["train"], dataset.primitive_names, features,
+        f"ctc-{cfg.network}", CTCModel(**kwargs), kwargs, cfg, dataset, splits["train"], dataset.primitive_names, features,
         fit_state_normalizer(features, train_all), Normalizer.fit([e.actions for e in train_all]),
     )
     stage2 = lambda train, val: _fit_segment_policies(trained, cfg, train, val)  # noqa: E731

@@ -229,8 +229,8 @@ def library_record(trained: TrainedModel, path: str | os.PathLike | None = None)
 def load_library(path: str | os.PathLike) -> TrainedModel:
     """A primitive library checkpoint (``library.pt``, a ``library.vN.pt`` or a ``pretrain`` run folder), its record checked."""
     trained = TrainedModel.load(path)
-    if trained.kind != "library":
-        raise CheckpointError(f"{path}: expected a primitive library (`pico-train pretrain`, `library add`), got a {trained.kind!r} checkpoint")
+    if trained.method != "library":
+        raise CheckpointError(f"{path}: expected a primitive library (`pico-train pretrain`, `library add`), got a {trained.method!r} checkpoint")
     library_record(trained, path)
     return trained
 
@@ -328,7 +328,7 @@ def grow_library(base: TrainedModel | None, new: StackedMLP, trained_with: Train
     if base is None:
         net = new.select(range(new.num))
         tm = TrainedModel(
-            kind="library", model=net, model_kwargs={}, config=dict(trained_with.config), env_id=trained_with.env_id,
+            method="library", model=net, model_kwargs={}, config=dict(trained_with.config), env_id=trained_with.env_id,
             env_kwargs=dict(trained_with.env_kwargs), dataset_primitive_names=list(trained_with.dataset_primitive_names), primitive_names=names,
             features=trained_with.features, state_norm=trained_with.state_norm, action_norm=trained_with.action_norm,
             train_episodes=list(trained_with.train_episodes), dataset_sha256=trained_with.dataset_sha256,

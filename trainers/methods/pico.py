@@ -38,6 +38,7 @@ from trainers.core.data import Normalizer, default_feature_set, feature_field_in
 from trainers.core.evaluation import predict_sequences
 from trainers.core.config import TrainConfig
 from trainers.core.loop import masked_mse, seed_everything
+from trainers.core.model import PolicyModel
 from trainers.core.nets import RecurrentEncoder, SlotRecurrentEncoder, StackedMLP
 from trainers.core.fit import fit_sequence_model
 from trainers.methods.library import PretrainConfig, check_library_fits, fresh_names, load_library, train_primitives
@@ -93,6 +94,8 @@ class PicoConfig(TrainConfig):
     """with --loss nll: std of each primitive's Gaussian action likelihood, in normalized action units"""
     refit_epochs: int = 0
     """after the fit: max epochs of BC refitting the gap primitives on the steps they won (0 = off)"""
+    exp_name: str = "pico"
+    """experiment name used in the run name"""
 
     def __post_init__(self):
         super().__post_init__()
@@ -164,7 +167,7 @@ class PicoOutput:
     """final recurrent state (pass back to continue the sequences)"""
 
 
-class PicoModel(nn.Module):
+class PicoModel(nn.Module, PolicyModel):
     """Metacontroller + primitives; ``forward(states, mask, state) -> PicoOutput``."""
 
     def __init__(
@@ -234,8 +237,7 @@ class PicoModel(nn.Module):
     """lambda is computed from the states alone, so a decoded segmentation's boundaries can be placed by the recorded
     actions ([`trainers.core.segmentation.refine`][trainers.core.segmentation.refine]); TACO's and CTC's lambda already read them"""
 
-    @staticmethod
-    def default_policy_mode(env_id: str) -> str:
+    def default_policy_mode(self, env_id: str) -> str:
         """The env's default (its task spec's ``policy_mode``: argmax on the dial, blend elsewhere)."""
         return pico_gym.task_spec(env_id).policy_mode
 

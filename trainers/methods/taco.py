@@ -36,6 +36,7 @@ from trainers.core.options import ConfigError
 from trainers.core.data import Normalizer, fit_state_normalizer, require_labels
 from trainers.core.config import TrainConfig
 from trainers.core.loop import seeded_setup
+from trainers.core.model import PolicyModel
 from trainers.core.nets import RecurrentEncoder, StackedMLP
 from trainers.core.fit import fit_sequence_model
 
@@ -135,11 +136,13 @@ class TacoOutput:
     """``log p(a_1..T | s_1..T, sketch)`` of each demo ``(B,)``: minus the training loss's numerator (validation reads it)"""
 
 
-class TacoModel(nn.Module):
+class TacoModel(nn.Module, PolicyModel):
     """``K`` sub-policies, each a mean-action MLP and a stop MLP, on the state (mlp) or the state and a GRU's output (rnn)."""
 
     needs_sketch = True
     """the policy follows the task sketch the env reads from the observation"""
+    reports_log_likelihood = True
+    """each demo's log-likelihood under the sketch alignment (the negative training loss)"""
     policy_modes = ("median", "threshold")
     """closed loop: the current sketch position's sub-policy acts until it stops (by the median of its stopping time, or p > 1/2)"""
 
@@ -160,7 +163,6 @@ class TacoModel(nn.Module):
         self.primitive_names = list(primitive_names)
         self.num = len(self.primitive_names)
         self.state_size, self.action_size, self.network, self.action_std = int(state_size), int(action_size), network, float(action_std)
-        self.causal = True
         self.recurrent = RecurrentEncoder(state_size, rnn_encoder, rnn_hidden) if network == "rnn" else None
         in_size = state_size + (self.recurrent.out_size if self.recurrent is not None else 0)
         self.policies = StackedMLP(self.num, in_size, hidden, action_size)
@@ -270,7 +272,7 @@ def fit_taco(cfg: TacoConfig, dataset: datasets.DemoDataset | None = None) -> tu
         "action_std": cfg.action_std,
     }
     trained = TrainedModel.for_dataset(
-        "taco", TacoModel(**kwargs), kwargs, cfg, dataset, splits["train"], dataset.primitive_names, features,
+        f"taco-{cfg.network}", TacoModel(**kwargs), kwargs, cfg, dataset, splits["train"], dataset.primitive_names, features,
         fit_state_normalizer(features, train_all), Normalizer.fit([e.actions for e in train_all]),
     )
     return fit_sequence_model(cfg, dataset, trained, splits, taco_loss, desc=f"taco-{cfg.network} s{cfg.seed}", monitor="val_loss")

@@ -17,19 +17,26 @@ import numpy as np
 
 from pico_gym.envs.base import disturbance_setting
 from trainers.core.options import flat_fields
-from trainers.core.registry import get_method
+from trainers.core.registry import METHODS, get_method
 from trainers.discovery import DiscoverConfig
 from trainers.experiments.store import ENV_SEED_BASE, Job
 from trainers.experiments.presets import get_preset
 from trainers.methods.library import PretrainConfig
 
-__all__ = ["BASELINES", "DIAL", "HUSKY", "PROFILES", "TABLE_COLUMNS", "Context", "DataRef", "Experiment", "Profile", "Table", "data_key", "disturbance_params", "display_name", "method_row", "options_tag", "per_seed_text", "score_text", "seed_runs", "short_name", "split_data_key", "stat_text", "test_metric"]
+__all__ = ["NOT_IN_PAPER", "compared_methods", "DIAL", "HUSKY", "PROFILES", "TABLE_COLUMNS", "Context", "DataRef", "Experiment", "Profile", "Table", "data_key", "disturbance_params", "display_name", "method_row", "options_tag", "per_seed_text", "score_text", "seed_runs", "short_name", "split_data_key", "stat_text", "test_metric"]
 
 #: the two envs of the paper's experiments, and their names in job labels
 HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
 DIAL = "pico_gym/JacoDial-v0"
 SHORT_NAMES = {HUSKY: "husky", DIAL: "dial"}
-BASELINES = ("taco-mlp", "taco-rnn", "ctc-mlp", "ctc-rnn")
+#: the paper columns of a method the paper did not run
+NOT_IN_PAPER = ("-", "-")
+
+
+def compared_methods() -> list[str]:
+    """The registered methods with a row in the method comparisons beside PICO (``MethodSpec.compared``: the paper's
+    baselines TACO and CTC, then any registered method that asks), in registry order."""
+    return [name for name, spec in METHODS.items() if spec.compared]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -238,8 +245,8 @@ def seed_runs(results: dict[str, dict | None], prefix: str, seeds) -> list[dict 
 
 
 def display_name(method: str) -> str:
-    """A baseline's name in the tables: ``taco-mlp`` -> ``TACO (MLP)``."""
-    return method.upper().replace("-", " (", 1) + ")"
+    """A method's name in the tables (its registered title): ``taco-mlp`` -> ``TACO (MLP)``."""
+    return get_method(method).display_name
 
 
 def method_row(name: str, runs: list[dict | None], paper_acc: str, paper_mse: str) -> dict[str, Any]:

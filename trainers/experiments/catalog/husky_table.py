@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 from trainers.experiments import figures
-from trainers.experiments.catalog.base import BASELINES, Context, Experiment, HUSKY, TABLE_COLUMNS, Table, display_name, method_row, seed_runs
+from trainers.experiments.catalog.base import NOT_IN_PAPER, compared_methods, Context, Experiment, HUSKY, TABLE_COLUMNS, Table, display_name, method_row, seed_runs
 from trainers.experiments.catalog.taco_tuning import TACO_STDS, TACO_TUNED_STD, taco_job
 from trainers.experiments.store import Job
 
+#: the paper's label accuracy and action MSE (its Table I); a method it did not run has none
 HUSKY_PAPER = {"pico": ("96%", "0.053"), "taco-mlp": ("74%", "3.59"), "taco-rnn": ("73%", "3.75"), "ctc-mlp": ("25%", "4.20"), "ctc-rnn": ("33%", "2.68")}
 
 
@@ -15,7 +16,7 @@ def _husky_table_jobs(c: Context) -> dict[str, Job]:
     jobs = {}
     for s in c.profile.seeds:
         jobs[f"pico/s{s}"] = c.husky_frozen(s)
-        for m in BASELINES:
+        for m in compared_methods():
             jobs[f"{m}/s{s}"] = c.fit(HUSKY, m, s)
         for m, sd in TACO_TUNED_STD.items():
             jobs[f"{m} tuned/s{s}"] = taco_job(c, s, sd, m)  # taco-tuning's run
@@ -25,12 +26,12 @@ def _husky_table_jobs(c: Context) -> dict[str, Job]:
 def _husky_table_report(c: Context, results, out: Path):
     seeds = c.profile.seeds
     rows = [method_row("PICO (frozen library)", seed_runs(results, "pico", seeds), *HUSKY_PAPER["pico"])]
-    for m in BASELINES:
+    for m in compared_methods():
         name = display_name(m)
-        rows.append(method_row(name, seed_runs(results, m, seeds), *HUSKY_PAPER[m]))
+        rows.append(method_row(name, seed_runs(results, m, seeds), *HUSKY_PAPER.get(m, NOT_IN_PAPER)))
         if m in TACO_TUNED_STD:
             rows.append(method_row(f"{name}, action std {TACO_TUNED_STD[m]:g} (tuned: taco-tuning)", seed_runs(results, f"{m} tuned", seeds),
-                                    *HUSKY_PAPER[m]))
+                                    *HUSKY_PAPER.get(m, NOT_IN_PAPER)))
     table = Table("Table I: Husky UR5 reach, grasp, lift (test split, mean +- std over seeds)", TABLE_COLUMNS, rows,
                   ["Each seed is one random 80/20 split of the demos; PICO never sees labels or sketches, TACO and CTC get each demo's sketch.",
                    f"TACO's rows use the reference's settings (action std {TACO_STDS[0]:g}), except the tuned rows: the std the `taco-tuning` "
