@@ -9,7 +9,9 @@ line::
 
 Spawned pool workers import this file again (as ``__mp_main__``), so the job kind is registered in them too. With
 the environment variable ``SWEEP_PROBE_HOLD_IMPORT=FOLDER``, each worker writes ``importing_<pid>`` there while it
-imports this file and waits for ``import_gate``: the pool is held while its workers start.
+imports this file and waits for ``import_gate``: the pool is held while its workers start. With
+``SWEEP_PROBE_NO_TERMINATE=1`` the sweep's ``Pool.terminate`` raises: a sweep whose jobs all came back must end its
+pool without it.
 """
 
 from __future__ import annotations
@@ -63,6 +65,14 @@ if __name__ in ("__main__", "__mp_main__"):
     jobs._KINDS["wait"] = _wait  # a spawned worker needs the job kind only
 if __name__ == "__main__":
     from trainers.cli import main
+
+    if os.environ.get("SWEEP_PROBE_NO_TERMINATE"):
+        import multiprocessing.pool
+
+        def _no_terminate(self):
+            raise AssertionError("Pool.terminate was called on a sweep whose jobs all came back")
+
+        multiprocessing.pool.Pool.terminate = _no_terminate
 
     probe, workers = Path(sys.argv[1]), sys.argv[2]
     register(probe, int(sys.argv[3]) if len(sys.argv) > 3 else 2)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing as mp
+import multiprocessing.pool
 import os
 import signal
 
@@ -41,3 +42,29 @@ def test_a_ctrl_c_while_the_pool_starts_reaches_the_starting_process(monkeypatch
     for pool in made:
         pool.terminate()
         pool.join()
+
+
+def _no_terminate(self):
+    raise AssertionError("Pool.terminate called although every task had come back")
+
+
+def test_a_collection_ends_its_pool_without_terminate(monkeypatch):
+    """``Pool.terminate`` can kill a worker while it sends an episode, leaving the result pipe's lock taken and the
+    terminate hanging: a collection whose attempts have all come back closes its pool instead (the attempts still
+    running when the last demo arrives are waited for)."""
+    from pico_gym import datasets
+
+    monkeypatch.setattr(mp.pool.Pool, "terminate", _no_terminate)
+    ds = datasets.collect("pico_gym/JacoDial-v0", episodes=2, seed=0, workers=2, progress=False)
+    assert len(ds) == 2
+    assert ds.episodes[0].actions.tobytes() == datasets.collect("pico_gym/JacoDial-v0", episodes=1, seed=0, workers=1, progress=False).episodes[0].actions.tobytes()
+
+
+def test_a_sweep_ends_its_pool_without_terminate(tmp_path):
+    import procs
+
+    (tmp_path / "gate").touch()  # the probe's jobs finish at once
+    env = procs.subprocess_env(SWEEP_PROBE_NO_TERMINATE="1")
+    p = procs.start(str(procs.SWEEP_PROBE), str(tmp_path), "2", "2", cwd=tmp_path, env=env)
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0 and "Pool.terminate" not in err, err

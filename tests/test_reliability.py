@@ -454,7 +454,7 @@ def fault_killed_collection(ctx, tmp_path, monkeypatch, capsys):
     procs.wait_for(lambda: procs.held(gate, "attempt") == 2, p, "the second attempt")  # one episode done, the lock held
     assert (tmp_path / ".x.npz.lock").exists()
     p.send_signal(signal.SIGKILL)
-    p.communicate()
+    p.communicate(timeout=300)  # bounds a hang
     assert not target.exists() and _temporaries(tmp_path) == []
     assert main(["collect", DIAL, "--episodes", "2", "--out", str(target)]) == 0
     assert sorted(x.name for x in tmp_path.iterdir()) == ["x.npz"]
@@ -478,7 +478,7 @@ def fault_killed_during_final_write(ctx, tmp_path, monkeypatch, capsys):
     )
     procs = [_python("-c", script, which, cwd=tmp_path) for which in ("dataset", "checkpoint")]
     for p in procs:
-        p.communicate()
+        p.communicate(timeout=300)  # bounds a hang
         assert p.returncode == -signal.SIGKILL
     left = {t.name.split(".")[1] for t in _temporaries(tmp_path)}
     assert left == {"x", "m"} and not (tmp_path / "x.npz").exists() and not (tmp_path / "m.pt").exists()
@@ -491,7 +491,7 @@ def fault_stale_temporaries(ctx, tmp_path, monkeypatch, capsys):
     """Which leftovers a write removes: dead writers' and old ones; a live writer's (pid 1) and others' targets stay."""
     target = tmp_path / "x.npz"
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
-    dead.wait()
+    dead.wait(timeout=300)
     files = {
         "dead": tmp_path / f".x.npz.{dead.pid}-0123abcd.tmp",
         "old_format_old": tmp_path / ".x.npz.k3j_x9a1.tmp",
@@ -512,7 +512,7 @@ def fault_concurrent_collections(ctx, tmp_path, monkeypatch, capsys):
     """Two collections write the same file at once: exactly one reports saved, the other a clear error."""
     target = tmp_path / "x.npz"
     procs = [_python("-m", "trainers.cli", "collect", DIAL, "--episodes", "2", "--out", str(target), cwd=tmp_path) for _ in range(2)]
-    results = [(p.wait(), *p.communicate()) for p in procs]
+    results = [(p.wait(timeout=300), *p.communicate(timeout=300)) for p in procs]  # bounds a hang (each takes seconds)
     saved = [r for r in results if r[0] == 0 and f"saved {target}" in r[1]]
     refused = [r for r in results if r[0] == 2]
     assert len(saved) == 1 and len(refused) == 1, results
@@ -594,7 +594,7 @@ def fault_killed_training(ctx, tmp_path, monkeypatch, capsys):
     metrics = runs / "k" / "metrics.jsonl"
     procs.wait_for(lambda: procs.held(gate, "epoch") == 3, p, "the third epoch's save")  # two epochs saved, the third trained
     p.send_signal(signal.SIGKILL)
-    p.communicate()
+    p.communicate(timeout=300)  # bounds a hang
     ran = int(load_checkpoint(runs / "k" / "last.pt")["train_state"]["epoch"])
     assert ran == 2
     TrainedModel.load(runs / "k" / "last.pt")

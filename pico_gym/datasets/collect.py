@@ -214,18 +214,25 @@ def _env_metadata(env_id: str, env_kwargs: dict) -> dict[str, Any]:
 def _keep_demos(jobs: Iterator[tuple], episodes: int, workers: int, only_success: bool, bar) -> tuple[list[Episode], int, int]:
     """Run the attempts ``jobs`` (in order, on ``workers`` processes) until ``episodes`` demos are kept or the attempts
     run out: ``(kept demos, attempts, failures)``. The demos kept do not depend on ``workers``: results come back
-    in attempt order, and each attempt's episode depends only on its own seed."""
+    in attempt order, and each attempt's episode depends only on its own seed.
+
+    The pool ends gracefully once every attempt it was given has come back (the ones still running when the last
+    demo needed arrives are waited for): ``Pool.terminate`` kills a worker that may be sending its episode, and the
+    lock of the result pipe it held stays taken, so that terminate never returns. It is used only when the
+    collection stops early (an error, Ctrl-C)."""
     kept: list[Episode] = []
     attempts = failures = steps = 0
     t0 = time.perf_counter()
     pool = spawn_pool(workers) if workers > 1 else None  # a Ctrl-C is this process's alone
+    finished = False
     try:
         while len(kept) < episodes:
             # a batch sized for the demos still missing, in attempt order
             batch = list(itertools.islice(jobs, max(episodes - len(kept), workers * 2)))
             if not batch:
                 break
-            for ep in pool.imap(_attempt, batch) if pool is not None else map(_attempt, batch):
+            episodes_of_batch = pool.imap(_attempt, batch) if pool is not None else map(_attempt, batch)
+            for ep in episodes_of_batch:
                 attempts, steps, failures = attempts + 1, steps + ep.length, failures + (not ep.success)
                 if (ep.success or not only_success) and len(kept) < episodes:
                     kept.append(ep)
@@ -236,9 +243,16 @@ def _keep_demos(jobs: Iterator[tuple], episodes: int, workers: int, only_success
                     bar.set_postfix(success=f"{(attempts - failures) / attempts:.1%}", steps_per_s=f"{rate:.0f}", refresh=False)
                 if len(kept) >= episodes:
                     break
+            if pool is not None:
+                for _ in episodes_of_batch:  # the batch's attempts still running: let them come back (not counted)
+                    pass
+        finished = True
     finally:
         if pool is not None:
-            pool.terminate()
+            if finished:
+                pool.close()  # every attempt is back: the idle workers end on their own
+            else:
+                pool.terminate()
             pool.join()
     return kept, attempts, failures
 

@@ -137,9 +137,16 @@ class LocalBackend:
     def next_done(self) -> Outcome:
         return self.finished.get()
 
-    def close(self) -> None:
+    def close(self, completed: bool = False) -> None:
+        """End the pool: gracefully once every job has come back (``completed``), else at once (an interrupt, an error).
+
+        ``Pool.terminate`` kills a worker that may be sending its result, and the result pipe's lock it held stays
+        taken (terminate then never returns): it is kept for the early end, when the workers are busy with jobs."""
         if self.pool is not None:
-            self.pool.terminate()
+            if completed:
+                self.pool.close()
+            else:
+                self.pool.terminate()
             self.pool.join()
             signal.signal(signal.SIGTERM, self._previous)
 
@@ -193,7 +200,7 @@ class RayBackend:
         ready, self.pending = self.ray.wait(self.pending, num_returns=1)
         return self.ray.get(ready[0])
 
-    def close(self) -> None:
+    def close(self, completed: bool = False) -> None:
         for ref in self.pending:
             self.ray.cancel(ref, force=True)
         if self.started_here:
@@ -692,14 +699,15 @@ def run_experiments(
     sweep = _Sweep(names, ctx, named, store, out, command, record, docs, complete_ids,
                    progress_bar(total=len(to_run), desc="runs", unit="run", disable=not progress))
     pending = [] if report_only else to_run
-    be = None
+    be, completed = None, False
     try:
         if pending:
             be = RayBackend(str(store), jobs, address, device) if backend == "ray" else LocalBackend(str(store), jobs, device)
         sweep.run(pending, be, max(1, jobs))
+        completed = True
     finally:
         if be is not None:
-            be.close()
+            be.close(completed)
         sweep.bar.close()
         texts = sweep.report()
     print(f"wrote {', '.join(str(out / n / 'table.md') for n in names)} in {(time.perf_counter() - t0) / 60:.1f} min", flush=True)
