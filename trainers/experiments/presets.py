@@ -1,4 +1,4 @@
-"""Named settings behind every headline number of docs/results.md.
+"""Named settings behind every headline number of docs/results.md, and the paper's PICO as published (``*-paper``).
 
 A preset is the pair of config overrides for the library pretraining
 (``pico-train pretrain --preset NAME``) and for the fit (``pico-train fit
@@ -37,6 +37,12 @@ _DIAL_META = {"hidden": 64, "encoder": (64,), "lr": 0.003}
 PRESETS: dict[str, Preset] = {
     p.name: p
     for p in (
+        Preset("husky-paper", "husky", "the paper's PICO: frozen pretrained library, flat GRU metacontroller on the whole state, "
+               "blended-action MSE loss; 20 epochs (husky-frozen's budget)",
+               fit={"loss": "blend", "metacontroller": "flat", "epochs": 20}),
+        Preset("dial-paper", "dial", "the paper's PICO: library of full-state primitives, flat GRU metacontroller on the paper's 39-D state, "
+               "blended-action MSE loss; 30 epochs and dial-causal's layer sizes",
+               fit={**_DIAL_META, "epochs": 30, "loss": "blend", "metacontroller": "flat"}),
         Preset("husky-frozen", "husky", "Table I: frozen pretrained library, Gaussian-mixture NLL loss, 20 epochs",
                fit={"loss": "nll", "epochs": 20}),
         Preset("husky-gap", "husky", "Figure 4: a gap primitive replaces the `missing` one, NLL loss, 20 epochs, then a 40-epoch refit of it",
