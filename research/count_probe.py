@@ -1,7 +1,7 @@
 """Can reconstruction tell how many behaviours a group of primitives is? (docs/results.md, "How many primitives are missing?")
 
 For each group of ground-truth primitives and each network size, fits one MLP to all of the group's steps and one
-MLP per primitive to its own steps (``trainers.discovery.split_gain``), and prints the validation MSE of both and the
+MLP per primitive to its own steps (``trainers.rounds.discovery.split_gain``), and prints the validation MSE of both and the
 gain of splitting: the most that any reconstruction criterion (``pico-train discover``'s included) could see.
 
     python research/count_probe.py data/husky.npz --group grasp lift --group reach grasp lift --hidden 8 --hidden 32 --hidden 256 256
@@ -20,7 +20,7 @@ import torch
 
 from pico_gym import datasets
 from pico_gym.progress import progress_bar
-from trainers.discovery import split_gain
+from trainers.rounds.discovery import split_gain
 
 
 def main(argv: list[str] | None = None) -> int:

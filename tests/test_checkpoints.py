@@ -13,7 +13,7 @@ from trainers.methods.bc import BCConfig, fit_bc
 from trainers.methods.ctc import CTCConfig, fit_ctc
 from trainers.methods.library import PretrainConfig, pretrain_library
 from trainers.methods.taco import TacoConfig, fit_taco
-from trainers.synthetic import two_primitive_dataset
+from synthetic import two_primitive_dataset
 
 TINY = dict(epochs=1, run_dir="", progress=False)
 #: the method a version-1 checkpoint of each kind was trained by (the variant of TACO and CTC is its config's network)

@@ -11,7 +11,7 @@ from pico_gym.datasets import DatasetError
 from pico_gym.datasets.minari_export import export_minari, minari_dataset_path
 from pico_gym.datasets.minari_import import load_minari
 from trainers.cli import main
-from trainers.synthetic import two_primitive_dataset
+from synthetic import two_primitive_dataset
 
 minari = pytest.importorskip("minari")
 h5py = pytest.importorskip("h5py")

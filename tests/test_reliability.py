@@ -42,7 +42,7 @@ from pico_gym.files import STALE_AFTER_S, OutputError, atomic_write
 from trainers.cli import build_parser, main
 from trainers.core.checkpoint import CheckpointError, TrainedModel, load_checkpoint, save_checkpoint
 from trainers.core.options import ConfigError
-from trainers.synthetic import two_primitive_dataset
+from synthetic import two_primitive_dataset
 
 torch.set_num_threads(1)
 
@@ -179,7 +179,7 @@ def _forbid_work(monkeypatch) -> None:
     import trainers.core.evaluation
     import trainers.core.closed_loop
     import trainers.core.fit
-    import trainers.dagger
+    import trainers.rounds.dagger
     import trainers.methods.library
 
     def started(*a, **k):
@@ -191,7 +191,7 @@ def _forbid_work(monkeypatch) -> None:
         (trainers.methods.library, "train_loop"),
         (trainers.core.evaluation, "evaluate"),
         (trainers.core.closed_loop, "evaluate_closed_loop"),
-        (trainers.dagger, "collect_dagger"),
+        (trainers.rounds.dagger, "collect_dagger"),
     ):
         monkeypatch.setattr(module, name, started)
 
@@ -469,7 +469,8 @@ def fault_killed_during_final_write(ctx, tmp_path, monkeypatch, capsys):
         "os.replace = lambda a, b: os.kill(os.getpid(), signal.SIGKILL)\n"
         "if sys.argv[1] == 'dataset':\n"
         "    from pico_gym import datasets\n"
-        "    from trainers.synthetic import two_primitive_dataset\n"
+        f"    sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+        "    from synthetic import two_primitive_dataset\n"
         "    datasets.save(two_primitive_dataset(8), 'x.npz')\n"
         "else:\n"
         "    import torch\n"

@@ -12,7 +12,7 @@ from pico_gym import datasets
 from trainers.cli import main
 from trainers.core import metrics, segmentation as seg
 from trainers.core.data import make_splits
-from trainers.synthetic import two_primitive_dataset
+from synthetic import two_primitive_dataset
 
 
 def _brute_force(lam: np.ndarray, cost: float) -> float:

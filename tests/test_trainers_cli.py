@@ -53,7 +53,7 @@ def test_unknown_config_keys_are_errors(tmp_path):
 
 
 def test_cli_rejects_a_bad_config_file(tmp_path, capsys):
-    from trainers.synthetic import two_primitive_dataset
+    from synthetic import two_primitive_dataset
     from pico_gym import datasets
 
     data = tmp_path / "syn.npz"

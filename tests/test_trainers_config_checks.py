@@ -21,8 +21,8 @@ import pytest
 
 from trainers.core.options import ConfigError, field_docs, flat_fields
 from trainers.core.config import TrainConfig
-from trainers.dagger import DaggerRounds
-from trainers.discovery import DiscoverConfig
+from trainers.rounds.dagger import DaggerRounds
+from trainers.rounds.discovery import DiscoverConfig
 from trainers.methods.bc import BCConfig
 from trainers.methods.ctc import CTCConfig
 from trainers.methods.library import PretrainConfig

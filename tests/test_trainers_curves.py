@@ -10,7 +10,7 @@ import pytest
 
 from pico_gym import datasets
 from trainers.cli import main
-from trainers.synthetic import two_primitive_dataset
+from synthetic import two_primitive_dataset
 
 
 @pytest.fixture(scope="module")

@@ -13,13 +13,13 @@ from pico_gym import datasets
 from trainers.cli import main
 from trainers.core.checkpoint import CheckpointError, TrainedModel
 from trainers.core.nets import StackedMLP
-from trainers.discovery import DiscoverConfig, _scores, _window_mean, discover, split_gain
+from trainers.rounds.discovery import DiscoverConfig, _scores, _window_mean, discover, split_gain
 from trainers.methods.pico import PicoConfig, fit_pico
 from trainers.methods.library import (
     PretrainConfig, grow_library, library_record, load_library, next_library_path, pretrain_library, remove_primitives, rename_primitive,
     save_library,
 )
-from trainers.synthetic import two_primitive_dataset
+from synthetic import two_primitive_dataset
 
 torch.set_num_threads(1)
 

@@ -18,7 +18,7 @@ from trainers.experiments import store as jobs_mod
 from trainers.experiments.store import Job, job_result, run_job
 from trainers.experiments.runner import run_experiments
 from trainers.experiments.catalog.closed_loop import POLICY_NAMES, RECOVERY_DEMOS, _recovery_label
-from trainers.synthetic import two_primitive_dataset
+from synthetic import two_primitive_dataset
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

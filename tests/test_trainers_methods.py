@@ -22,7 +22,7 @@ from trainers.core.model import PolicyModel, StepModel
 from trainers.core.registry import METHODS, get_method
 from trainers.methods.ctc import CTCConfig, fit_ctc
 from trainers.methods.taco import TacoConfig, TacoModel, fit_taco
-from trainers.synthetic import two_primitive_dataset
+from synthetic import two_primitive_dataset
 
 torch.set_num_threads(1)
 

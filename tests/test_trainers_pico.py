@@ -12,7 +12,7 @@ from trainers.core.data import Normalizer, ResolvedFeatures, SequenceData, pad_b
 from trainers.core.gru import MAX_FAST_ROWS, gru, use_fast_gru
 from trainers.core.nets import BidirectionalRNN, RecurrentEncoder, StackedMLP, reverse_within_lengths
 from trainers.methods.pico import PicoConfig, PicoModel, blend_actions, fit_pico
-from trainers.synthetic import two_primitive_dataset
+from synthetic import two_primitive_dataset
 from trainers.core.loop import masked_mse
 
 torch.set_num_threads(1)

@@ -10,7 +10,7 @@ from trainers.core.checkpoint import CheckpointError, TrainedModel
 from trainers.core.evaluation import predict_episodes
 from trainers.methods.pico import PicoConfig, fit_pico
 from trainers.core.policy import TrainedPolicy
-from trainers.synthetic import two_primitive_dataset
+from synthetic import two_primitive_dataset
 
 torch.set_num_threads(1)
 
@@ -152,7 +152,7 @@ def test_episode_outcome_names_how_an_episode_ended():
 
 
 def test_dart_covariance_is_the_learners_error_second_moment(trained, synthetic):
-    from trainers.dart import estimate_covariance
+    from trainers.rounds.dart import estimate_covariance
 
     cov = estimate_covariance(trained, synthetic)
     assert cov.shape == (2, 2) and np.allclose(cov, cov.T) and np.linalg.eigvalsh(cov).min() >= -1e-12

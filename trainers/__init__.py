@@ -3,8 +3,8 @@
 * ``trainers.core``: data, networks, configs, metrics, checkpoints, the training
   loop, evaluation, the policy wrapper (``TrainedPolicy``) and the method registry;
 * ``trainers.methods``: one module per method (pico, library, bc, taco, ctc);
-* ``trainers.cli`` (``pico-train``), ``experiments``, ``demo``, ``dagger``,
-  ``dart``, ``synthetic``: commands that loop over the registry.
+* ``trainers.cli`` (``pico-train``), ``experiments``, ``demo`` and
+  ``rounds`` (discovery, DAgger, DART): commands and procedures over the registry.
 
 See docs/methods.md and docs/experiments.md.
 """

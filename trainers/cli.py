@@ -536,7 +536,7 @@ def _rollout_report(policy, tm, env_kwargs: dict, r: dict[str, Any], args: argpa
 
 def cmd_dart(args: argparse.Namespace) -> int:
     from pico_gym import datasets
-    from trainers.dart import estimate_covariance
+    from trainers.rounds.dart import estimate_covariance
 
     _at_least(args, 1, "episodes", "workers")
     _at_least(args, 0, "seed")
@@ -556,7 +556,7 @@ def cmd_dart(args: argparse.Namespace) -> int:
 
 def cmd_dagger(args: argparse.Namespace) -> int:
     from pico_gym.datasets.sources import source_bytes
-    from trainers.dagger import aggregate, collect_dagger
+    from trainers.rounds.dagger import aggregate, collect_dagger
 
     if args.format != "npz":
         raise ValueError("an aggregated DAgger dataset is saved as npz only (its train-only episodes have no Minari equivalent)")
@@ -581,13 +581,13 @@ def cmd_dagger(args: argparse.Namespace) -> int:
 
 def _discover_config(args: argparse.Namespace, data: str, library: str | None):
     """``(DiscoverConfig, dataset)`` of ``discover`` / ``library add``: the same three layers as ``fit --method pico``."""
-    from trainers.discovery import DiscoverConfig, base_method
+    from trainers.rounds.discovery import DiscoverConfig, base_method
 
     return _layered(DiscoverConfig, base_method(), args, data, **({} if library is None else {"library": library}))
 
 
 def cmd_discover(args: argparse.Namespace) -> int:
-    from trainers.discovery import discover, format_discovery
+    from trainers.rounds.discovery import discover, format_discovery
 
     cfg, dataset = _discover_config(args, args.data, getattr(args, "library", None))
     r = discover(cfg, dataset)
@@ -598,7 +598,7 @@ def cmd_discover(args: argparse.Namespace) -> int:
 
 def cmd_library(args: argparse.Namespace) -> int:
     from pico_gym.files import OutputLock
-    from trainers.discovery import discover, format_discovery, library_lines
+    from trainers.rounds.discovery import discover, format_discovery, library_lines
     from trainers.methods.library import library_record, load_library, next_library_path, remove_primitives, rename_primitive, save_library
 
     lib = load_library(args.lib)
@@ -627,7 +627,7 @@ def cmd_library(args: argparse.Namespace) -> int:
 
 
 def cmd_dagger_rounds(args: argparse.Namespace) -> int:
-    from trainers.dagger import DaggerRounds, dagger_rounds, format_rounds
+    from trainers.rounds.dagger import DaggerRounds, dagger_rounds, format_rounds
 
     settings = DaggerRounds(**{f.name: getattr(args, f.name) for f in dataclasses.fields(DaggerRounds) if hasattr(args, f.name)})
     _one_thread()
@@ -715,14 +715,14 @@ def _dataset_info_parser(c: argparse.ArgumentParser) -> None:
 
 def _discovery_options(c: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -> None:
     from trainers.core.options import add_dataclass_arguments
-    from trainers.discovery import DiscoverConfig
+    from trainers.rounds.discovery import DiscoverConfig
 
     _settings_options(c, sorted(n for n, v in PRESETS.items() if v.method == "pico"))
     add_dataclass_arguments(c, DiscoverConfig, skip=("data", "new_primitives", *skip))
 
 
 def _discover_parser(c: argparse.ArgumentParser) -> None:
-    from trainers import discovery
+    from trainers.rounds import discovery
 
     c.description, c.formatter_class = discovery.__doc__, argparse.RawDescriptionHelpFormatter
     c.add_argument("data", help="dataset: a .npz file, or minari:<dataset id> (see --minari-root)")
@@ -829,7 +829,7 @@ def _dagger_parser(c: argparse.ArgumentParser) -> None:
 
 def _dagger_rounds_parser(c: argparse.ArgumentParser) -> None:
     from trainers.core.options import add_dataclass_arguments
-    from trainers.dagger import DaggerRounds
+    from trainers.rounds.dagger import DaggerRounds
 
     c.description = ((DaggerRounds.__doc__ or "") + " Round 0 is the checkpoint itself; every round is evaluated on the same env seeds "
                      "(10000 + the run's seed), never used for a demo or a DAgger episode. The report lists each round's success, "

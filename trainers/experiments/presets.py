@@ -37,11 +37,9 @@ _DIAL_META = {"hidden": 64, "encoder": (64,), "lr": 0.003}
 PRESETS: dict[str, Preset] = {
     p.name: p
     for p in (
-        Preset("husky-paper", "husky", "the paper's PICO: frozen pretrained library, flat GRU metacontroller on the whole state, "
-               "blended-action MSE loss; 20 epochs (husky-frozen's budget)",
+        Preset("husky-paper", "husky", "the paper's PICO: frozen library, flat GRU metacontroller, blended-action MSE; 20 epochs",
                fit={"loss": "blend", "metacontroller": "flat", "epochs": 20}),
-        Preset("dial-paper", "dial", "the paper's PICO: library of full-state primitives, flat GRU metacontroller on the paper's 39-D state, "
-               "blended-action MSE loss; 30 epochs and dial-causal's layer sizes",
+        Preset("dial-paper", "dial", "the paper's PICO: full-state library, flat GRU metacontroller, blended-action MSE; 30 epochs",
                fit={**_DIAL_META, "epochs": 30, "loss": "blend", "metacontroller": "flat"}),
         Preset("husky-frozen", "husky", "Table I: frozen pretrained library, Gaussian-mixture NLL loss, 20 epochs",
                fit={"loss": "nll", "epochs": 20}),

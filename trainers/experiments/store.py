@@ -51,7 +51,7 @@ from trainers.core.policy import TrainedPolicy
 from trainers.core.closed_loop import evaluate_closed_loop, evaluate_expert, trace_episode
 from trainers.core.model import acts
 from trainers.core.registry import get_method
-from trainers.discovery import DiscoverConfig, base_method, discover
+from trainers.rounds.discovery import DiscoverConfig, base_method, discover
 from trainers.methods.library import PretrainConfig, pretrain_library
 
 __all__ = ["Job", "JobError", "job_result", "machine", "result_problem", "run_job"]

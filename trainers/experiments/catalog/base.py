@@ -18,7 +18,7 @@ import numpy as np
 from pico_gym.envs.base import disturbance_setting
 from trainers.core.options import flat_fields
 from trainers.core.registry import METHODS, get_method
-from trainers.discovery import DiscoverConfig
+from trainers.rounds.discovery import DiscoverConfig
 from trainers.experiments.store import ENV_SEED_BASE, Job
 from trainers.experiments.presets import get_preset
 from trainers.methods.library import PretrainConfig

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from trainers.discovery import DiscoverConfig
+from trainers.rounds.discovery import DiscoverConfig
 from trainers.experiments import figures
 from trainers.experiments.catalog.base import Context, DIAL, Experiment, HUSKY, Table, seed_runs, score_text, stat_text, test_metric
 from trainers.experiments.catalog.husky_discovery import HUSKY_PRIMITIVES
@@ -84,7 +84,7 @@ def _count_report(c: Context, results, out: Path, env: str):
                       else f"(the closest primitive's action at each step; the gap primitives grown by hard EM with the library frozen, "
                            f"`--search {DIAL_COUNT_SEARCH}`, then one PICO fit for the chosen count)")
                    + f" falls by {settings.margin:.0%} or more and "
-                   f"every gap primitive wins {settings.min_share:.0%} of the validation steps (trainers/discovery.py). 'Told the count' is "
+                   f"every gap primitive wins {settings.min_share:.0%} of the validation steps (trainers/rounds/discovery.py). 'Told the count' is "
                    + ("the search's own candidate with the true count (the same fit as `fit --new-primitives N`), '-' where the search stopped before it."
                       if env == HUSKY else "`fit --preset dial-gap --missing ...` (random gap primitives, the paper's gap fit), a job of its own."),
                    "Targets: the right count in 90% of the pairs; Hungarian accuracy within 2 points of the told run."])

@@ -8,7 +8,7 @@ the switch: offline the label lags the truth by 1-2 steps, which costs nothing)
 descends past the grasp pose with the gripper open and waits there forever.
 DAgger puts exactly those states into the data, labeled by the expert:
 
-* [`run_dagger_episode`][trainers.dagger.run_dagger_episode] runs one episode with the trained policy acting
+* [`run_dagger_episode`][trainers.rounds.dagger.run_dagger_episode] runs one episode with the trained policy acting
   (or the expert, per step, with probability ``beta``) and the scripted expert
   *shadowing* it: the expert sees every observation, so its phase logic follows
   the learner's trajectory, and its clean action and primitive are recorded as
@@ -17,7 +17,7 @@ DAgger puts exactly those states into the data, labeled by the expert:
   for ``takeover_steps`` steps in a row, the expert takes over for the rest of
   the episode, so a stuck learner adds one short stuck stretch and then the
   expert's recovery, not thousands of identical steps.
-* [`aggregate`][trainers.dagger.aggregate] appends such episodes to a dataset as training-only data:
+* [`aggregate`][trainers.rounds.dagger.aggregate] appends such episodes to a dataset as training-only data:
   ``metadata["aggregation"]`` records how many leading episodes are the
   original demos, and [`trainers.core.data.make_splits`][trainers.core.data.make_splits] splits only those
   (the test split stays expert demos, so offline metrics stay comparable) and
@@ -25,7 +25,7 @@ DAgger puts exactly those states into the data, labeled by the expert:
 
 ``pico-train dagger CHECKPOINT --episodes 50 --out data/husky_dagger1.npz``
 collects and aggregates one round; retrain on the new file with the same split seed.
-``pico-train dagger-rounds CHECKPOINT --out runs/dagger`` ([`dagger_rounds`][trainers.dagger.dagger_rounds]) runs
+``pico-train dagger-rounds CHECKPOINT --out runs/dagger`` ([`dagger_rounds`][trainers.rounds.dagger.dagger_rounds]) runs
 rounds of collect, aggregate, retrain and evaluate until the closed-loop success stops rising,
 and reports them round by round.
 """

@@ -262,7 +262,7 @@ def _search(cfg: DiscoverConfig, dataset, base, train_idx, val_idx, name: str, p
 
 
 def _discover_in(cfg: DiscoverConfig, dataset, base, splits, train_idx, val_idx, name: str, out: Path, progress: Any) -> dict[str, Any]:
-    """[`discover`][trainers.discovery.discover] in its locked run folder ``out``."""
+    """[`discover`][trainers.rounds.discovery.discover] in its locked run folder ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     chosen, reason, candidates, (trained, summary) = _search(cfg, dataset, base, train_idx, val_idx, name, progress)
     settings = {"max_new": cfg.max_new, "margin": cfg.margin, "min_share": cfg.min_share, "score": cfg.score, "search": cfg.search}
@@ -387,7 +387,7 @@ class _EmSearch:
 
     def grow(self, k: int) -> tuple[dict[str, Any], dict | None]:
         """Fit the ``k``-th gap primitive (call with k = 0 or 1, 2, ... in order); returns the validation figures of
-        [`_scores`][trainers.discovery._scores] with ``score="best"`` and the first ``k`` gap primitives' state dict (None for 0)."""
+        [`_scores`][trainers.rounds.discovery._scores] with ``score="best"`` and the first ``k`` gap primitives' state dict (None for 0)."""
         if k > 0:
             self._fresh(k - 1)
             self.refit(k, True)
@@ -401,7 +401,7 @@ class _EmSearch:
 
 
 def format_discovery(r: dict[str, Any]) -> str:
-    """Human-readable lines for a [`discover`][trainers.discovery.discover] result."""
+    """Human-readable lines for a [`discover`][trainers.rounds.discovery.discover] result."""
     lines = [f"chosen: {r['reason']}", "candidates (validation demos of the train split):",
              "  new  val MSE     change    smallest gap share  accepted  test label acc"]
     for c in r["candidates"]:
