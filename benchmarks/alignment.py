@@ -63,11 +63,18 @@ def main(argv: list[str] | None = None) -> None:
     old, g_old = _time(_autograd_through_recursion, inputs, args.repeats)
     new, g_new = _time(alignment.monotonic_log_likelihood, inputs, args.repeats)
     emission, stop_logits, lengths, sketch_lengths = inputs
-    exact = (emission.detach().double().requires_grad_(True), stop_logits.detach().double().requires_grad_(True), lengths, sketch_lengths)
+    exact = (
+        emission.detach().double().requires_grad_(True),
+        stop_logits.detach().double().requires_grad_(True),
+        lengths,
+        sketch_lengths,
+    )
     _, g_exact = _time(_autograd_through_recursion, exact, 1)
     err_old, err_new = (max(float((a.double() - b).abs().max()) for a, b in zip(g, g_exact)) for g in (g_old, g_new))
-    print(f"{args.episodes} episodes x {args.steps} steps x {args.sketch} sketch positions, float32, {args.threads} thread(s), "
-          f"median of {args.repeats}")
+    print(
+        f"{args.episodes} episodes x {args.steps} steps x {args.sketch} sketch positions, float32, {args.threads} thread(s), "
+        f"median of {args.repeats}"
+    )
     print(f"autograd through the recursion (before): {old:.3f} s forward + backward")
     print(f"forward-backward gradients (now):        {new:.3f} s forward + backward")
     print(f"ratio before / now: {old / new:.2f}x")

@@ -36,14 +36,18 @@ def main() -> None:
         ds2, t2 = timed_collect(env_id, n, 2)
         assert ds1.num_steps == ds2.num_steps
         sps1, sps2 = ds1.num_steps / t1, ds2.num_steps / t2
-        print(f"{env_id}: {n} demos, {ds1.num_steps} steps | 1 worker {sps1:,.0f} steps/s ({t1:.1f}s) | "
-              f"2 workers {sps2:,.0f} steps/s ({t2:.1f}s) | speed-up {sps2 / sps1:.2f}x")
+        print(
+            f"{env_id}: {n} demos, {ds1.num_steps} steps | 1 worker {sps1:,.0f} steps/s ({t1:.1f}s) | "
+            f"2 workers {sps2:,.0f} steps/s ({t2:.1f}s) | speed-up {sps2 / sps1:.2f}x"
+        )
     if args.full:
         for env_id in ("pico_gym/HuskyUR5ReachGraspLift-v0", "pico_gym/JacoDial-v0"):
             ds, t = timed_collect(env_id, None, 2)
             c = ds.metadata["collection"]
-            print(f"default {env_id}: {len(ds)} demos, {ds.num_steps} steps in {t:.0f}s with 2 workers "
-                  f"({c['attempts']} attempts, {c['failures']} failures)")
+            print(
+                f"default {env_id}: {len(ds)} demos, {ds.num_steps} steps in {t:.0f}s with 2 workers "
+                f"({c['attempts']} attempts, {c['failures']} failures)"
+            )
             if args.out_dir:
                 name = "husky.npz" if "Husky" in env_id else "dial.npz"
                 print("  saved", datasets.save(ds, f"{args.out_dir}/{name}"))

@@ -98,7 +98,9 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=7, help="repeats; the best time of each chunk is kept")
     p.add_argument("--chunk", type=int, default=100, help="control steps per interleaved env/raw chunk")
     args = p.parse_args()
-    print(f"{'env':42s} {'env.step/s':>11s} {'gym.make/s':>11s} {'raw mj/s':>10s} {'overhead':>9s} {'wrapped':>8s} {'expert':>10s}")
+    print(
+        f"{'env':42s} {'env.step/s':>11s} {'gym.make/s':>11s} {'raw mj/s':>10s} {'overhead':>9s} {'wrapped':>8s} {'expert':>10s}"
+    )
     for env_id, *_ in pico_gym.ENV_SPECS:
         r = bench(env_id, args.steps, args.repeats, args.chunk)
         print(
@@ -106,7 +108,9 @@ def main() -> None:
             f"{r['overhead']:8.1%} {r['wrapped_overhead']:8.1%} {r['expert_us']:8.0f}us"
         )
     print("overhead = env.step time / raw mj_step time for the same physics steps - 1 (target <= 25%);")
-    print("'wrapped' includes gym.make's TimeLimit/OrderEnforcing/PassiveEnvChecker wrappers; expert = expert.act per step.")
+    print(
+        "'wrapped' includes gym.make's TimeLimit/OrderEnforcing/PassiveEnvChecker wrappers; expert = expert.act per step."
+    )
 
 
 if __name__ == "__main__":

@@ -78,7 +78,13 @@ def run_one(job: tuple[str, dict[str, Any], int, Any]) -> dict[str, Any]:
     if noise is None:
         r = evaluate_expert(env_id, episodes=1, seed=seed, env_kwargs=env_kwargs)
         outcome = next(k for k, v in r["outcomes"].items() if v)
-        return {"seed": seed, "success": outcome == "success", "length": int(r["mean_length"]), "outcome": outcome, "level": 0.0}
+        return {
+            "seed": seed,
+            "success": outcome == "success",
+            "length": int(r["mean_length"]),
+            "outcome": outcome,
+            "level": 0.0,
+        }
     from pico_gym import datasets
 
     env = _LastInfo(gym.make(env_id, **env_kwargs))
@@ -96,15 +102,23 @@ def summary(results: list[dict[str, Any]]) -> tuple[str, str]:
     lengths = np.array([r["length"] for r in results])
     k, n = int(ok.sum()), len(ok)
     lo, hi = wilson_interval(k, n)
-    line = (f"success {k / n:.1%} ({k}/{n}), 95% CI {lo:.1%}-{hi:.1%}; length mean {lengths.mean():.1f} std {lengths.std():.1f} "
-            f"min {lengths.min()} median {np.median(lengths):.0f} max {lengths.max()}")
+    line = (
+        f"success {k / n:.1%} ({k}/{n}), 95% CI {lo:.1%}-{hi:.1%}; length mean {lengths.mean():.1f} std {lengths.std():.1f} "
+        f"min {lengths.min()} median {np.median(lengths):.0f} max {lengths.max()}"
+    )
     if k < n:
         failed = [r for r in results if not r["success"]]
         ends = {}
         for r in failed:
             ends[r["outcome"]] = ends.get(r["outcome"], 0) + 1
-        line += (f" (successful: mean {lengths[ok].mean():.1f})" if k else "") + "; failures: " + ", ".join(f"{o} {c}" for o, c in ends.items())
-        return line, "failed seeds: " + " ".join(str(r["seed"]) for r in failed[:30]) + (" ..." if len(failed) > 30 else "")
+        line += (
+            (f" (successful: mean {lengths[ok].mean():.1f})" if k else "")
+            + "; failures: "
+            + ", ".join(f"{o} {c}" for o, c in ends.items())
+        )
+        return line, "failed seeds: " + " ".join(str(r["seed"]) for r in failed[:30]) + (
+            " ..." if len(failed) > 30 else ""
+        )
     return line, ""
 
 
@@ -112,7 +126,7 @@ def disturbances_for(env_id: str, requested: list[str]) -> list[str | None]:
     offered = list(pico_gym.env_class(env_id).disturbances)
     out: list[str | None] = []
     for name in requested:
-        for d in ([None] if name == "none" else offered if name == "all" else [name] if name in offered else []):
+        for d in [None] if name == "none" else offered if name == "all" else [name] if name in offered else []:
             if d not in out:
                 out.append(d)
     return out
@@ -123,13 +137,34 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--env", nargs="+", default=ENVS, metavar="ENV_ID", help="pico_gym env ids (default: both envs)")
     p.add_argument("--episodes", type=int, default=200, help="episodes per setting (default 200)")
     p.add_argument("--seed", type=int, default=10000, help="episode i resets with seed SEED + i (default 10000)")
-    p.add_argument("--disturbance", nargs="+", default=["none"], metavar="NAME",
-                   help="none (default), all, or disturbance names; each env runs those it offers, in every episode")
-    p.add_argument("--noise", nargs="+", type=float, default=[0.0], metavar="LEVEL",
-                   help="DART noise std as a fraction of the action range, one setting each (default 0)")
-    p.add_argument("--hold", nargs=2, type=int, default=[1, 1], metavar=("LO", "HI"),
-                   help="keep each noise sample for U{LO..HI} steps (default 1 1: i.i.d.)")
-    p.add_argument("--dart", action="store_true", help="also run the env's default collection noise (pico_gym.datasets.defaults_for)")
+    p.add_argument(
+        "--disturbance",
+        nargs="+",
+        default=["none"],
+        metavar="NAME",
+        help="none (default), all, or disturbance names; each env runs those it offers, in every episode",
+    )
+    p.add_argument(
+        "--noise",
+        nargs="+",
+        type=float,
+        default=[0.0],
+        metavar="LEVEL",
+        help="DART noise std as a fraction of the action range, one setting each (default 0)",
+    )
+    p.add_argument(
+        "--hold",
+        nargs=2,
+        type=int,
+        default=[1, 1],
+        metavar=("LO", "HI"),
+        help="keep each noise sample for U{LO..HI} steps (default 1 1: i.i.d.)",
+    )
+    p.add_argument(
+        "--dart",
+        action="store_true",
+        help="also run the env's default collection noise (pico_gym.datasets.defaults_for)",
+    )
     p.add_argument("--workers", type=int, default=1, help="processes (the episodes do not depend on it; default 1)")
     a = p.parse_args(argv)
     if a.episodes < 1 or a.seed < 0 or a.workers < 1 or any(x < 0 or not math.isfinite(x) for x in a.noise):
@@ -139,9 +174,16 @@ def main(argv: list[str] | None = None) -> None:
             pico_gym.env_class(env_id)
     except ValueError as exc:
         p.error(str(exc))
-    unknown = [d for d in a.disturbance if d not in ("none", "all") and not any(d in pico_gym.env_class(e).disturbances for e in a.env)]
+    unknown = [
+        d
+        for d in a.disturbance
+        if d not in ("none", "all") and not any(d in pico_gym.env_class(e).disturbances for e in a.env)
+    ]
     if unknown:
-        p.error(f"no env of --env offers disturbance {unknown}: " + "; ".join(f"{e}: {list(pico_gym.env_class(e).disturbances)}" for e in a.env))
+        p.error(
+            f"no env of --env offers disturbance {unknown}: "
+            + "; ".join(f"{e}: {list(pico_gym.env_class(e).disturbances)}" for e in a.env)
+        )
 
     noises: list[tuple[str, Any]] = []  # (label, None or a DartNoise)
     for x in a.noise:
@@ -163,10 +205,17 @@ def main(argv: list[str] | None = None) -> None:
                 from pico_gym import datasets
 
                 d = datasets.defaults_for(env_id)["noise"]
-                env_noises.append((f"DART default (levels {'/'.join(f'{x:g}' for x in d.levels)}, held {d.hold_steps[0]}-{d.hold_steps[1]})", d))
+                env_noises.append(
+                    (
+                        f"DART default (levels {'/'.join(f'{x:g}' for x in d.levels)}, held {d.hold_steps[0]}-{d.hold_steps[1]})",
+                        d,
+                    )
+                )
             settings = disturbances_for(env_id, a.disturbance)
             if not settings:
-                print(f"{env_id}: offers none of --disturbance {a.disturbance} (it offers {list(pico_gym.env_class(env_id).disturbances)}); skipped")
+                print(
+                    f"{env_id}: offers none of --disturbance {a.disturbance} (it offers {list(pico_gym.env_class(env_id).disturbances)}); skipped"
+                )
             for disturbance in settings:
                 kwargs = disturbance_setting(disturbance)
                 for label, noise in env_noises:
@@ -174,7 +223,9 @@ def main(argv: list[str] | None = None) -> None:
                     jobs = [(env_id, kwargs, s, noise) for s in seeds]
                     results = list(pool.imap(run_one, jobs, chunksize=1) if pool else map(run_one, jobs))
                     line, failed = summary(results)
-                    print(f"{env_id} disturbance {disturbance or 'none'} {label}: {line}  [{time.perf_counter() - t0:.1f} s]")
+                    print(
+                        f"{env_id} disturbance {disturbance or 'none'} {label}: {line}  [{time.perf_counter() - t0:.1f} s]"
+                    )
                     if failed:
                         print("    " + failed)
                     if noise is not None and len(noise.levels) > 1:

@@ -35,7 +35,15 @@ FIGURES = ("first_train_loss", "best_val", "label_accuracy", "action_mse")
 
 def fit(spec, env_id: str, dataset, device: str, epochs: int, library: str | None) -> tuple[dict, float, object]:
     fields = {f.name for f in dataclasses.fields(spec.config_class)}
-    kw = {**spec.defaults_for(env_id), "data": "", "run_dir": "", "progress": False, "epochs": epochs, "threads": 1, "device": device}
+    kw = {
+        **spec.defaults_for(env_id),
+        "data": "",
+        "run_dir": "",
+        "progress": False,
+        "epochs": epochs,
+        "threads": 1,
+        "device": device,
+    }
     if library is not None:
         kw["library"] = library
     cfg = spec.config_class(**{k: v for k, v in kw.items() if k in fields})
@@ -45,8 +53,12 @@ def fit(spec, env_id: str, dataset, device: str, epochs: int, library: str | Non
         torch.cuda.synchronize()
     seconds = time.perf_counter() - t
     test = summary.get("test", {})
-    figures = {"first_train_loss": summary["history"][0]["train_loss"], "best_val": summary["best_val"],
-               "label_accuracy": test.get("label_accuracy", float("nan")), "action_mse": test.get("action_mse", float("nan"))}
+    figures = {
+        "first_train_loss": summary["history"][0]["train_loss"],
+        "best_val": summary["best_val"],
+        "label_accuracy": test.get("label_accuracy", float("nan")),
+        "action_mse": test.get("action_mse", float("nan")),
+    }
     return figures, seconds, trained
 
 
@@ -58,15 +70,26 @@ def relative(a: float, b: float) -> float:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--device", default="cuda", help="the device to compare with the CPU (cuda, cuda:N; cpu checks the script itself)")
+    p.add_argument(
+        "--device",
+        default="cuda",
+        help="the device to compare with the CPU (cuda, cuda:N; cpu checks the script itself)",
+    )
     p.add_argument("--husky", default=None)
     p.add_argument("--dial", default=None)
     p.add_argument("--husky-episodes", type=int, default=12)
     p.add_argument("--dial-episodes", type=int, default=40)
     p.add_argument("--epochs", type=int, default=1)
     p.add_argument("--envs", nargs="+", default=list(ENVS), choices=list(ENVS))
-    p.add_argument("--methods", nargs="+", default=[m for m in METHODS if m != "library"], choices=[m for m in METHODS if m != "library"])
-    p.add_argument("--rtol", type=float, default=0.05, help="largest relative difference of a figure between the devices")
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=[m for m in METHODS if m != "library"],
+        choices=[m for m in METHODS if m != "library"],
+    )
+    p.add_argument(
+        "--rtol", type=float, default=0.05, help="largest relative difference of a figure between the devices"
+    )
     a = p.parse_args(argv)
     try:
         device = str(resolve_device(a.device))
@@ -86,7 +109,12 @@ def main(argv=None) -> int:
                 ds = datasets.load_any(given)
             else:
                 path = Path(tmp) / f"{env}.npz"
-                datasets.save(datasets.collect(env_id, a.husky_episodes if env == "husky" else a.dial_episodes, seed=0, progress=False), path)
+                datasets.save(
+                    datasets.collect(
+                        env_id, a.husky_episodes if env == "husky" else a.dial_episodes, seed=0, progress=False
+                    ),
+                    path,
+                )
                 ds = datasets.load(path)
             libs = {}
             for dev in ("cpu", device):
@@ -95,7 +123,10 @@ def main(argv=None) -> int:
                 lib.save(libs[dev])
             for m in a.methods:
                 spec = METHODS[m]
-                runs = {dev: fit(spec, env_id, ds, dev, a.epochs, libs[dev] if m == "pico" else None) for dev in ("cpu", device)}
+                runs = {
+                    dev: fit(spec, env_id, ds, dev, a.epochs, libs[dev] if m == "pico" else None)
+                    for dev in ("cpu", device)
+                }
                 for f in FIGURES:
                     x, y = runs["cpu"][0][f], runs[device][0][f]
                     worst = max(worst, relative(x, y))

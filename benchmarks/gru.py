@@ -22,8 +22,15 @@ from torch import nn
 
 from trainers.core.gru import MAX_FAST_ROWS, fast_gru
 
-SHAPES = [(8, 200, 128, 128), (16, 200, 128, 128), (32, 200, 128, 128), (6, 1500, 128, 128), (8, 300, 64, 64), (80, 300, 64, 64),
-          (320, 300, 64, 64)]
+SHAPES = [
+    (8, 200, 128, 128),
+    (16, 200, 128, 128),
+    (32, 200, 128, 128),
+    (6, 1500, 128, 128),
+    (8, 300, 64, 64),
+    (80, 300, 64, 64),
+    (320, 300, 64, 64),
+]
 
 
 def _step(f, rnn: nn.GRU, x: torch.Tensor, w: torch.Tensor) -> tuple[float, list[torch.Tensor]]:
@@ -55,17 +62,31 @@ def bench(rows: int, steps: int, inputs: int, hidden: int, repeats: int) -> dict
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--shape", type=int, nargs=4, action="append", metavar=("ROWS", "STEPS", "IN", "HIDDEN"), help="shapes (default: the fits')")
+    p.add_argument(
+        "--shape",
+        type=int,
+        nargs=4,
+        action="append",
+        metavar=("ROWS", "STEPS", "IN", "HIDDEN"),
+        help="shapes (default: the fits')",
+    )
     p.add_argument("--repeats", type=int, default=9)
     a = p.parse_args(argv)
     torch.set_num_threads(1)
-    print(f"torch {torch.__version__}, 1 thread; gru() runs its own recurrence in training on at most {MAX_FAST_ROWS} rows\n")
-    print("| rows x steps x in x hidden | nn.GRU ms | gru ms | nn.GRU / gru | largest difference (outputs, gradients) |")
+    print(
+        f"torch {torch.__version__}, 1 thread; gru() runs its own recurrence in training on at most {MAX_FAST_ROWS} rows\n"
+    )
+    print(
+        "| rows x steps x in x hidden | nn.GRU ms | gru ms | nn.GRU / gru | largest difference (outputs, gradients) |"
+    )
     print("|---|---|---|---|---|")
     for shape in a.shape or SHAPES:
         r = bench(*shape, a.repeats)
         used = "" if shape[0] <= MAX_FAST_ROWS else " (training uses nn.GRU here)"
-        print(f"| {' x '.join(map(str, r['shape']))}{used} | {r['nn.GRU']:.1f} | {r['gru']:.1f} | {r['ratio']:.2f}x | {r['diff']:.1e} |", flush=True)
+        print(
+            f"| {' x '.join(map(str, r['shape']))}{used} | {r['nn.GRU']:.1f} | {r['gru']:.1f} | {r['ratio']:.2f}x | {r['diff']:.1e} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

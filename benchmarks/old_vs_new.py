@@ -26,8 +26,13 @@ REPO = Path(__file__).resolve().parents[1]
 def run_profile(code: Path, args: list[str], out: Path, show: bool = False) -> dict:
     """``profile_fit.py`` with the package at ``code``; ``show`` passes its table through."""
     env = {**os.environ, "PYTHONPATH": str(code), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    subprocess.run([sys.executable, str(REPO / "benchmarks" / "profile_fit.py"), *args, "--json", str(out)], check=True, env=env, cwd=code,
-                   stdout=None if show else subprocess.DEVNULL)
+    subprocess.run(
+        [sys.executable, str(REPO / "benchmarks" / "profile_fit.py"), *args, "--json", str(out)],
+        check=True,
+        env=env,
+        cwd=code,
+        stdout=None if show else subprocess.DEVNULL,
+    )
     return json.loads(out.read_text())
 
 
@@ -46,8 +51,10 @@ def main(argv=None) -> None:
         from pico_gym import datasets
 
         files = {}
-        for env, env_id, given, n in (("husky", "pico_gym/HuskyUR5ReachGraspLift-v0", a.husky, a.husky_episodes),
-                                      ("dial", "pico_gym/JacoDial-v0", a.dial, a.dial_episodes)):
+        for env, env_id, given, n in (
+            ("husky", "pico_gym/HuskyUR5ReachGraspLift-v0", a.husky, a.husky_episodes),
+            ("dial", "pico_gym/JacoDial-v0", a.dial, a.dial_episodes),
+        ):
             if given:
                 files[env] = given
             else:
@@ -62,9 +69,13 @@ def main(argv=None) -> None:
             after = run_profile(REPO, common, tmp / "new.json", show=True)
         finally:
             subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(old)], check=True)
-    sha = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    print(f"old {a.old} against {sha}; {a.epochs} epochs a fit; matmul {after['matmul_flops_per_s'] / 1e9:.0f} GFLOP/s (old run "
-          f"{before['matmul_flops_per_s'] / 1e9:.0f})\n")
+    sha = subprocess.run(
+        ["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    print(
+        f"old {a.old} against {sha}; {a.epochs} epochs a fit; matmul {after['matmul_flops_per_s'] / 1e9:.0f} GFLOP/s (old run "
+        f"{before['matmul_flops_per_s'] / 1e9:.0f})\n"
+    )
     print("| env | method | old train s/epoch | new train s/epoch | speed-up | old val s | new val s | new x limit |")
     print("|---|---|---|---|---|---|---|---|")
     old_rows = {(r["env"], r["method"]): r for r in before["rows"]}
@@ -72,8 +83,10 @@ def main(argv=None) -> None:
         o = old_rows.get((r["env"], r["method"]))
         if o is None:
             continue
-        print(f"| {r['env']} | {r['method']} | {o['epoch_s']:.2f} | {r['epoch_s']:.2f} | {o['epoch_s'] / r['epoch_s']:.2f}x | "
-              f"{o['val_s']:.2f} | {r['val_s']:.2f} | {r['x_limit']:.0f} |")
+        print(
+            f"| {r['env']} | {r['method']} | {o['epoch_s']:.2f} | {r['epoch_s']:.2f} | {o['epoch_s'] / r['epoch_s']:.2f}x | "
+            f"{o['val_s']:.2f} | {r['val_s']:.2f} | {r['x_limit']:.0f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -77,11 +77,18 @@ class Probe:
             out = real_ll(emission, stay, advance, *args, **kw)
             if torch.is_grad_enabled():
                 self.align_forward_s += time.perf_counter() - t
-                self.last_align = tuple(None if x is None else x.detach() for x in (emission, stay, advance)) + (args, kw)
+                self.last_align = tuple(None if x is None else x.detach() for x in (emission, stay, advance)) + (
+                    args,
+                    kw,
+                )
             return out
 
-        for module, name, value in ((sequence_fit, "train_loop", train_loop), (library, "train_loop", train_loop),
-                                    (taco, "monotonic_log_likelihood", timed_ll), (ctc, "monotonic_log_likelihood", timed_ll)):
+        for module, name, value in (
+            (sequence_fit, "train_loop", train_loop),
+            (library, "train_loop", train_loop),
+            (taco, "monotonic_log_likelihood", timed_ll),
+            (ctc, "monotonic_log_likelihood", timed_ll),
+        ):
             self._patched.append((module, name, getattr(module, name)))
             setattr(module, name, value)
         return self
@@ -142,8 +149,18 @@ def profile(name: str, spec, cfg, dataset, rate: float) -> dict:
     align = align_forward * ratio / max(len(hist), 1)
     limit = flops / max(steps, 1) * epoch_steps / rate
     compute = per_epoch["epoch_s"] - (0.0 if np.isnan(per_epoch["batch_s"]) else per_epoch["batch_s"])
-    return {"method": name, **per_epoch, "align_s": align, "limit_s": limit, "x_limit": compute / max(limit, 1e-12),
-            "steps": epoch_steps, "flops_per_step": flops / max(steps, 1), "fit_s": wall, "epochs": len(hist), "trained": trained_out}
+    return {
+        "method": name,
+        **per_epoch,
+        "align_s": align,
+        "limit_s": limit,
+        "x_limit": compute / max(limit, 1e-12),
+        "steps": epoch_steps,
+        "flops_per_step": flops / max(steps, 1),
+        "fit_s": wall,
+        "epochs": len(hist),
+        "trained": trained_out,
+    }
 
 
 def default_data(env_id: str, episodes: int, folder: Path) -> datasets.DemoDataset:
@@ -173,8 +190,12 @@ def main(argv=None) -> None:
         for env in a.envs:
             env_id, given, n = (HUSKY, a.husky, a.husky_episodes) if env == "husky" else (DIAL, a.dial, a.dial_episodes)
             ds = datasets.load_any(given) if given else default_data(env_id, n, tmp)
-            print(f"## {env_id}: {len(ds.episodes)} demos, {sum(len(e.actions) for e in ds.episodes)} steps; {a.epochs} epochs a fit\n")
-            print("| method | epoch s | batch s | loss s | backward s | step s | val s | align s | limit s | x limit | FLOP/step | fit s |")
+            print(
+                f"## {env_id}: {len(ds.episodes)} demos, {sum(len(e.actions) for e in ds.episodes)} steps; {a.epochs} epochs a fit\n"
+            )
+            print(
+                "| method | epoch s | batch s | loss s | backward s | step s | val s | align s | limit s | x limit | FLOP/step | fit s |"
+            )
             print("|---|---|---|---|---|---|---|---|---|---|---|---|")
             lib_path = tmp / f"{env}_library.pt"
             order = ["library"] + [m for m in a.methods if m != "library"]
@@ -192,8 +213,11 @@ def main(argv=None) -> None:
                     if "library" not in a.methods:
                         continue
                 rows.append({"env": env, **{k: v for k, v in r.items() if k != "trained"}})
-                print(f"| {name} | {r['epoch_s']:.2f} | {r['batch_s']:.2f} | {r['loss_s']:.2f} | {r['backward_s']:.2f} | {r['step_s']:.2f} | {r['val_s']:.2f} | "
-                      f"{r['align_s']:.2f} | {r['limit_s']:.3f} | {r['x_limit']:.0f} | {r['flops_per_step'] / 1e6:.2f} M | {r['fit_s']:.1f} |", flush=True)
+                print(
+                    f"| {name} | {r['epoch_s']:.2f} | {r['batch_s']:.2f} | {r['loss_s']:.2f} | {r['backward_s']:.2f} | {r['step_s']:.2f} | {r['val_s']:.2f} | "
+                    f"{r['align_s']:.2f} | {r['limit_s']:.3f} | {r['x_limit']:.0f} | {r['flops_per_step'] / 1e6:.2f} M | {r['fit_s']:.1f} |",
+                    flush=True,
+                )
             print()
     if a.json:
         Path(a.json).write_text(json.dumps({"matmul_flops_per_s": rate, "rows": rows}, indent=1))

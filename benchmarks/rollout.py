@@ -52,11 +52,15 @@ def main(argv=None) -> None:
     p.add_argument("policies", nargs="+", help="run folders or checkpoints of methods that act")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=10000)
-    p.add_argument("--skip-one-env", action="store_true", help="skip the unbatched baseline (its time is the slow part)")
+    p.add_argument(
+        "--skip-one-env", action="store_true", help="skip the unbatched baseline (its time is the slow part)"
+    )
     a = p.parse_args(argv)
     torch.set_num_threads(1)
-    print("| policy | success one env / batched | mean length one env / batched | env steps | one env s | batched s | env only s | "
-          "one env / batched | batched / env only |")
+    print(
+        "| policy | success one env / batched | mean length one env / batched | env steps | one env s | batched s | env only s | "
+        "one env / batched | batched / env only |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for path in a.policies:
         policy = TrainedPolicy(path)
@@ -71,8 +75,12 @@ def main(argv=None) -> None:
             one = evaluate_closed_loop(policy, episodes=a.episodes, n_envs=1, seed=a.seed)
             t_one = time.perf_counter() - t
         name = f"{policy.trained.kind} {policy.trained.env_id.split('/')[-1]}"
-        print(f"| {name} ({path}) | {one['success_rate']:.0%} / {r['success_rate']:.0%} | {one['mean_length']:.2f} / {r['mean_length']:.2f} | "
-              f"{steps} | {t_one:.1f} | {t_batched:.1f} | {t_env:.1f} | {t_one / t_batched:.2f} | {t_batched / t_env:.2f} |", flush=True)
+        print(
+            f"| {name} ({path}) | {one['success_rate']:.0%} / {r['success_rate']:.0%} | {one['mean_length']:.2f} / {r['mean_length']:.2f} | "
+            f"{steps} | {t_one:.1f} | {t_batched:.1f} | {t_env:.1f} | {t_one / t_batched:.2f} | {t_batched / t_env:.2f} |",
+            flush=True,
+        )
+
 
 if __name__ == "__main__":
     main()

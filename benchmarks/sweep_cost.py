@@ -75,19 +75,30 @@ def main(argv: list[str] | None = None) -> None:
         if o is not None and m is not None:
             both_old, both_new = both_old + n * o, both_new + n * m
         if m is not None:
-            print(f"| {t} | {n} | {'-' if o is None else f'{o:.0f}'} | {m:.0f} ({len(new_all[t])}) | {'-' if o is None else f'{o / m:.2f}x'} |")
+            print(
+                f"| {t} | {n} | {'-' if o is None else f'{o:.0f}'} | {m:.0f} ({len(new_all[t])}) | {'-' if o is None else f'{o / m:.2f}x'} |"
+            )
     measured = [t for t in counts if t in new]
-    print(f"\nrun types measured now: {len(measured)} of {len(counts)} ({sum(counts[t] for t in measured)} of {sum(counts.values())} runs)")
+    print(
+        f"\nrun types measured now: {len(measured)} of {len(counts)} ({sum(counts[t] for t in measured)} of {sum(counts.values())} runs)"
+    )
     if both_new:
-        print(f"the types measured on both sides, weighted by their runs: {both_old / 60:.0f} min recorded, {both_new / 60:.0f} min now: "
-              f"{both_old / both_new:.2f}x")
-    print(f"the recorded types of the whole sweep: {whole_old / 60:.0f} min of run time recorded; now at most {whole_new / 60:.0f} min "
-          f"({whole_old / max(whole_new, 1e-9):.2f}x; those not measured now at their recorded time)")
+        print(
+            f"the types measured on both sides, weighted by their runs: {both_old / 60:.0f} min recorded, {both_new / 60:.0f} min now: "
+            f"{both_old / both_new:.2f}x"
+        )
+    print(
+        f"the recorded types of the whole sweep: {whole_old / 60:.0f} min of run time recorded; now at most {whole_new / 60:.0f} min "
+        f"({whole_old / max(whole_new, 1e-9):.2f}x; those not measured now at their recorded time)"
+    )
     if unrecorded:
         seen = [t for t in unrecorded if t in new]
-        print(f"types with no recorded run time (a table's inputs, or never run; in neither total): {len(unrecorded)}, "
-              f"{sum(counts[t] for t in unrecorded)} runs; measured now: {len(seen)} types, "
-              f"{sum(counts[t] * new[t] for t in seen) / 60:.0f} min for all their runs")
+        print(
+            f"types with no recorded run time (a table's inputs, or never run; in neither total): {len(unrecorded)}, "
+            f"{sum(counts[t] for t in unrecorded)} runs; measured now: {len(seen)} types, "
+            f"{sum(counts[t] * new[t] for t in seen) / 60:.0f} min for all their runs"
+        )
+
 
 if __name__ == "__main__":
     main()

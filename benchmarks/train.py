@@ -81,8 +81,19 @@ def method_batches(x, a, mask, K: int, window: int | None):
     sketch = torch.arange(K)[None].expand(B, K).contiguous()
     if window is None:
         return [Batch(x, a, y, mask, mask.sum(1), sketch=sketch, sketch_lengths=torch.full((B,), K))]
-    return [Batch(x[:, s : s + window], a[:, s : s + window], y[:, s : s + window], mask[:, s : s + window], mask[:, s : s + window].sum(1),
-                  carry=s > 0, sketch=sketch, sketch_lengths=torch.full((B,), K)) for s in range(0, T, window)]
+    return [
+        Batch(
+            x[:, s : s + window],
+            a[:, s : s + window],
+            y[:, s : s + window],
+            mask[:, s : s + window],
+            mask[:, s : s + window].sum(1),
+            carry=s > 0,
+            sketch=sketch,
+            sketch_lengths=torch.full((B,), K),
+        )
+        for s in range(0, T, window)
+    ]
 
 
 def loss_throughput(model, loss_fn, batches, repeats: int) -> float:
@@ -109,7 +120,13 @@ def registered_method_models(F: int, A: int, K: int, hidden: int, primitive_hidd
     """``{method: (model, loss, whole episodes?)}`` for every trainable method of the registry, at its default sizes."""
     names = [f"p{k}" for k in range(K)]
     return {
-        "pico": (PicoModel(F, A, names, [], encoder=(128,), hidden=hidden, primitive_hidden=primitive_hidden, freeze_library=frozen), pico_loss, False),
+        "pico": (
+            PicoModel(
+                F, A, names, [], encoder=(128,), hidden=hidden, primitive_hidden=primitive_hidden, freeze_library=frozen
+            ),
+            pico_loss,
+            False,
+        ),
         "bc": (GRUBCModel(F, A), _bc_loss, False),
         "taco-mlp": (TacoModel(F, A, names, network="mlp"), taco_loss, True),
         "taco-rnn": (TacoModel(F, A, names, network="rnn"), taco_loss, True),
@@ -123,9 +140,20 @@ def predict_latency(model: PicoModel, F: int, steps: int = 2000) -> float:
     from trainers.core.data import Normalizer, ResolvedFeatures
     from trainers.core.policy import TrainedPolicy
 
-    tm = TrainedModel("pico", model, {}, {}, "bench", {}, ["a"], model.primitive_names,
-                      ResolvedFeatures("bench", (("observation", 0, F, "observation"),)), Normalizer.identity(F),
-                      Normalizer.identity(model.library.out_size), [])
+    tm = TrainedModel(
+        "pico",
+        model,
+        {},
+        {},
+        "bench",
+        {},
+        ["a"],
+        model.primitive_names,
+        ResolvedFeatures("bench", (("observation", 0, F, "observation"),)),
+        Normalizer.identity(F),
+        Normalizer.identity(model.library.out_size),
+        [],
+    )
     policy = TrainedPolicy(tm)
     obs = {"observation": np.random.default_rng(0).normal(size=(1, F))}
     state, start = None, np.ones(1, bool)
@@ -190,7 +218,9 @@ def library_step_speed(K: int, F: int, A: int, hidden, steps: int = 256, repeats
     return best["own"], best["all"]
 
 
-def stacked_step_latency(K: int = 3, F: int = 52, A: int = 7, hidden=(300, 200, 100), steps: int = 3000) -> tuple[float, float]:
+def stacked_step_latency(
+    K: int = 3, F: int = 52, A: int = 7, hidden=(300, 200, 100), steps: int = 3000
+) -> tuple[float, float]:
     """Seconds per closed-loop forward (one row, no grad) of ``K`` stacked MLPs (TACO's sub-policy sizes): ``StackedMLP.forward``
     against the same layers read by indexing the ``nn.ParameterList`` (the code before ``StackedMLP._layers``)."""
     from trainers.core.nets import StackedMLP
@@ -229,7 +259,9 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=3, help="interleaved PICO/BC rounds (best of each is reported)")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--frozen", action="store_true", help="freeze the library (the paper's first experiment)")
-    p.add_argument("--methods", action="store_true", help="also every registered method's training throughput against PICO's")
+    p.add_argument(
+        "--methods", action="store_true", help="also every registered method's training throughput against PICO's"
+    )
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -240,7 +272,12 @@ def main() -> None:
         ds = datasets.load(args.data)
         feats = resolve_features(ds, default_feature_set(ds.env_id))
         eps = ds.split("train")[: args.episodes]
-        data = sequence_data(eps, feats, Normalizer.fit([feats.extract(e.observations) for e in eps]), Normalizer.fit([e.actions for e in eps]))
+        data = sequence_data(
+            eps,
+            feats,
+            Normalizer.fit([feats.extract(e.observations) for e in eps]),
+            Normalizer.fit([e.actions for e in eps]),
+        )
         b = pad_batch(data, list(range(len(eps))))
         x, a, mask, K = b.states, b.actions, b.mask, len(ds.primitive_names)
     else:
@@ -249,17 +286,31 @@ def main() -> None:
         a = torch.randn(args.episodes, args.length, 7)
         mask = torch.ones(args.episodes, args.length, dtype=torch.bool)
     F, A = x.shape[-1], a.shape[-1]
-    pico = PicoModel(F, A, [f"p{k}" for k in range(K)], [], encoder=(128,), hidden=args.hidden,
-                     primitive_hidden=args.primitive_hidden, freeze_library=args.frozen)
+    pico = PicoModel(
+        F,
+        A,
+        [f"p{k}" for k in range(K)],
+        [],
+        encoder=(128,),
+        hidden=args.hidden,
+        primitive_hidden=args.primitive_hidden,
+        freeze_library=args.frozen,
+    )
     bc = bc_of_same_size(pico, F, A, (128,), args.hidden)
-    print(f"torch {torch.__version__}, {args.threads} thread(s); batch {tuple(mask.shape)}, window {args.window}, K={K}, F={F}, A={A}")
-    print(f"parameters: PICO {n_params(pico):,} ({'frozen' if args.frozen else 'trainable'} library), GRU BC {n_params(bc):,} (head {bc.head[0].out_features})")
+    print(
+        f"torch {torch.__version__}, {args.threads} thread(s); batch {tuple(mask.shape)}, window {args.window}, K={K}, F={F}, A={A}"
+    )
+    print(
+        f"parameters: PICO {n_params(pico):,} ({'frozen' if args.frozen else 'trainable'} library), GRU BC {n_params(bc):,} (head {bc.head[0].out_features})"
+    )
     # interleaved rounds, best of each: the machine is shared, so a single pass is noisy
     tp_pico = tp_bc = 0.0
     for _ in range(args.rounds):
         tp_pico = max(tp_pico, throughput(pico, x, a, mask, args.window, args.repeats))
         tp_bc = max(tp_bc, throughput(bc, x, a, mask, args.window, args.repeats))
-    print(f"train throughput: PICO {tp_pico:,.0f} steps/s, GRU BC {tp_bc:,.0f} steps/s, ratio BC/PICO {tp_bc / tp_pico:.2f} (target <= 1.5)")
+    print(
+        f"train throughput: PICO {tp_pico:,.0f} steps/s, GRU BC {tp_bc:,.0f} steps/s, ratio BC/PICO {tp_bc / tp_pico:.2f} (target <= 1.5)"
+    )
     if args.methods:
         models = registered_method_models(F, A, K, args.hidden, args.primitive_hidden, args.frozen)
         missing = {n for n, spec in METHODS.items() if spec.command is None} - set(models)
@@ -267,22 +318,32 @@ def main() -> None:
         rates = {}
         for _ in range(args.rounds):  # interleaved rounds, best of each
             for name, (model, loss_fn, whole) in models.items():
-                tp = loss_throughput(model, loss_fn, method_batches(x, a, mask, K, None if whole else args.window), args.repeats)
+                tp = loss_throughput(
+                    model, loss_fn, method_batches(x, a, mask, K, None if whole else args.window), args.repeats
+                )
                 rates[name] = max(rates.get(name, 0.0), tp)
-        print("train throughput by method (own loss, default sizes; whole episodes for TACO/CTC): " + ", ".join(
-            f"{n} {r:,.0f} steps/s ({r / rates['pico']:.2f}x PICO)" for n, r in rates.items()))
+        print(
+            "train throughput by method (own loss, default sizes; whole episodes for TACO/CTC): "
+            + ", ".join(f"{n} {r:,.0f} steps/s ({r / rates['pico']:.2f}x PICO)" for n, r in rates.items())
+        )
     lat = predict_latency(pico.eval(), F)
     print(f"TrainedPolicy.predict latency (1 env): {lat * 1e3:.3f} ms/step (target well under 1 ms)")
     ours, indexed = stacked_step_latency()
-    print(f"closed-loop StackedMLP forward (3 MLPs 300-200-100, 1 row): {ours * 1e3:.3f} ms, "
-          f"indexing the ParameterList {indexed * 1e3:.3f} ms, ratio {indexed / ours:.1f}x")
+    print(
+        f"closed-loop StackedMLP forward (3 MLPs 300-200-100, 1 row): {ours * 1e3:.3f} ms, "
+        f"indexing the ParameterList {indexed * 1e3:.3f} ms, ratio {indexed / ours:.1f}x"
+    )
     ours, packed = bidirectional_speed()
-    print(f"bidirectional GRU, 160 ragged sequences x <= 300 steps, forward+backward: BidirectionalRNN {ours:.3f} s, "
-          f"torch packed {packed:.3f} s, ratio packed/ours {packed / ours:.1f}")
+    print(
+        f"bidirectional GRU, 160 ragged sequences x <= 300 steps, forward+backward: BidirectionalRNN {ours:.3f} s, "
+        f"torch packed {packed:.3f} s, ratio packed/ours {packed / ours:.1f}"
+    )
     for name, K, F, A in (("Husky", 3, 52, 7), ("dial", 10, 48, 9)):
         own, every = library_step_speed(K, F, A, args.primitive_hidden)
-        print(f"library pretraining step, {name} ({K} primitives, 256 steps): own network {own * 1e3:.1f} ms, "
-              f"all {K} then gather {every * 1e3:.1f} ms, ratio {every / own:.1f}x")
+        print(
+            f"library pretraining step, {name} ({K} primitives, 256 steps): own network {own * 1e3:.1f} ms, "
+            f"all {K} then gather {every * 1e3:.1f} ms, ratio {every / own:.1f}x"
+        )
 
 
 if __name__ == "__main__":

@@ -21,8 +21,18 @@ __version__ = "0.1.0"
 
 # (id, entry point, max_episode_steps, kwargs): the single registry of pico_gym envs.
 ENV_SPECS: tuple[tuple[str, str, int, dict], ...] = (
-    ("pico_gym/HuskyUR5ReachGraspLift-v0", "pico_gym.envs.husky_ur5:HuskyUR5ReachGraspLiftEnv", 3000, {"reward_type": "sparse"}),
-    ("pico_gym/HuskyUR5ReachGraspLiftDense-v0", "pico_gym.envs.husky_ur5:HuskyUR5ReachGraspLiftEnv", 3000, {"reward_type": "dense"}),
+    (
+        "pico_gym/HuskyUR5ReachGraspLift-v0",
+        "pico_gym.envs.husky_ur5:HuskyUR5ReachGraspLiftEnv",
+        3000,
+        {"reward_type": "sparse"},
+    ),
+    (
+        "pico_gym/HuskyUR5ReachGraspLiftDense-v0",
+        "pico_gym.envs.husky_ur5:HuskyUR5ReachGraspLiftEnv",
+        3000,
+        {"reward_type": "dense"},
+    ),
     ("pico_gym/JacoDial-v0", "pico_gym.envs.jaco_dial:JacoDialEnv", 800, {}),
 )
 

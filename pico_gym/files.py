@@ -109,7 +109,11 @@ def _existing_ancestor(folder: Path) -> Path:
 
 
 def check_output_path(
-    path: str | os.PathLike, suffixes: Sequence[str] = (), overwrite: bool = False, what: str = "output", option: str = "--out"
+    path: str | os.PathLike,
+    suffixes: Sequence[str] = (),
+    overwrite: bool = False,
+    what: str = "output",
+    option: str = "--out",
 ) -> Path:
     """Check, before the work, that ``path`` can be written; returns it as a ``Path``.
 
@@ -122,7 +126,9 @@ def check_output_path(
     if suffixes and path.suffix.lower() not in suffixes:
         raise OutputError(f"{option} {str(path)!r}: a {what} file must end in {' or '.join(suffixes)}")
     if path.is_dir():
-        raise OutputError(f"{option} {str(path)!r} is a folder; give a file name ending in {' or '.join(suffixes) or 'an extension'}")
+        raise OutputError(
+            f"{option} {str(path)!r} is a folder; give a file name ending in {' or '.join(suffixes) or 'an extension'}"
+        )
     if path.exists() and not overwrite:
         raise OutputError(f"{option} {str(path)!r} exists; pass --overwrite to replace it, or pick another name")
     check_writable_folder(path.parent, f"{what} {str(path)!r}", option)
@@ -140,7 +146,9 @@ def check_writable_folder(folder: str | os.PathLike, what: str = "output", optio
     try:
         fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     except OSError as exc:
-        raise OutputError(f"cannot write {what}: folder {str(existing)!r} does not accept new files ({exc.strerror}); pick another {option}") from None
+        raise OutputError(
+            f"cannot write {what}: folder {str(existing)!r} does not accept new files ({exc.strerror}); pick another {option}"
+        ) from None
     os.close(fd)
     os.unlink(probe)
     return folder
@@ -158,7 +166,9 @@ def check_free_space(folder: str | os.PathLike, needed_bytes: int, what: str = "
         )
 
 
-def atomic_write(target: str | os.PathLike, write: Callable[[BinaryIO], None], overwrite: bool = True, mode: int = 0o666) -> Path:
+def atomic_write(
+    target: str | os.PathLike, write: Callable[[BinaryIO], None], overwrite: bool = True, mode: int = 0o666
+) -> Path:
     """Write ``target`` through ``write(file object)`` into a temporary file, fsync it and rename it into place.
 
     The file object is opened ``w+b`` (``write`` may read back what it wrote, e.g. to hash it).
@@ -189,7 +199,9 @@ def atomic_write(target: str | os.PathLike, write: Callable[[BinaryIO], None], o
             try:
                 os.link(tmp, target)
             except FileExistsError:
-                raise FileExistsError(f"{str(target)!r} appeared while it was being written (another writer?); pass --overwrite to replace it") from None
+                raise FileExistsError(
+                    f"{str(target)!r} appeared while it was being written (another writer?); pass --overwrite to replace it"
+                ) from None
             os.unlink(tmp)
     except BaseException:
         if os.path.lexists(tmp):
@@ -207,7 +219,11 @@ def atomic_write_json(target: str | os.PathLike, data: Any, indent: int = 2, sor
 def fallback_path(target: str | os.PathLike) -> Path:
     """A fresh file in the system temp folder for work whose write to ``target`` failed (same extension)."""
     target = Path(target)
-    fd, name = tempfile.mkstemp(prefix=f"{target.stem or 'output'}.{time.strftime('%Y%m%d-%H%M%S')}.", suffix=target.suffix, dir=tempfile.gettempdir())
+    fd, name = tempfile.mkstemp(
+        prefix=f"{target.stem or 'output'}.{time.strftime('%Y%m%d-%H%M%S')}.",
+        suffix=target.suffix,
+        dir=tempfile.gettempdir(),
+    )
     os.close(fd)
     return Path(name)
 
@@ -234,7 +250,12 @@ class OutputLock:
     `ORPHAN_WAIT_S` seconds instead of being refused at once; past that the error names the orphan to kill.
     """
 
-    def __init__(self, target: str | os.PathLike, advice: str = "wait for it to finish or pick another --out", owner: int | None = None):
+    def __init__(
+        self,
+        target: str | os.PathLike,
+        advice: str = "wait for it to finish or pick another --out",
+        owner: int | None = None,
+    ):
         self.target = Path(target)
         self.path = self.target.parent / f".{self.target.name}.lock"
         self.advice = advice
@@ -272,8 +293,11 @@ class OutputLock:
                 if not self._wait_for_orphan(fd):
                     holder, owner = self._holder(fd)
                     os.close(fd)
-                    orphan = (f", a worker of process {owner}, which has ended: it should have ended with it; kill {holder}"
-                              if owner is not None and str(owner) != holder and not _pid_alive(owner) else "")
+                    orphan = (
+                        f", a worker of process {owner}, which has ended: it should have ended with it; kill {holder}"
+                        if owner is not None and str(owner) != holder and not _pid_alive(owner)
+                        else ""
+                    )
                     raise OutputError(
                         f"{str(self.target)!r} is being written by another process (pid {holder}{orphan}, lock {str(self.path)!r}); {self.advice}"
                     ) from None

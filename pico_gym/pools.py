@@ -30,7 +30,9 @@ def ignore_ctrl_c() -> None:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
-def spawn_pool(workers: int, initializer: Callable[..., Any] = ignore_ctrl_c, initargs: tuple = ()) -> multiprocessing.pool.Pool:
+def spawn_pool(
+    workers: int, initializer: Callable[..., Any] = ignore_ctrl_c, initargs: tuple = ()
+) -> multiprocessing.pool.Pool:
     """A ``spawn`` pool of ``workers`` processes that start with SIGINT blocked; ``initializer`` must call
     [`ignore_ctrl_c`][pico_gym.pools.ignore_ctrl_c] first (the default is that alone)."""
     if not _MASKS:

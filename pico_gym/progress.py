@@ -25,5 +25,11 @@ def progress_bar(total: int | None = None, file=None, **kwargs: Any) -> tqdm:
     """A tqdm bar; to a non-terminal stream it redraws at most every [`LOG_INTERVAL_S`][pico_gym.progress.LOG_INTERVAL_S] seconds."""
     stream = sys.stderr if file is None else file
     if not (hasattr(stream, "isatty") and stream.isatty()):
-        kwargs = {**kwargs, "mininterval": LOG_INTERVAL_S, "maxinterval": 2 * LOG_INTERVAL_S, "dynamic_ncols": False, "ncols": 100}
+        kwargs = {
+            **kwargs,
+            "mininterval": LOG_INTERVAL_S,
+            "maxinterval": 2 * LOG_INTERVAL_S,
+            "dynamic_ncols": False,
+            "ncols": 100,
+        }
     return tqdm(total=total, file=stream, **kwargs)

@@ -31,9 +31,15 @@ def summarize(trace: dict, window: int) -> dict:
     pairs = Counter(zip(chosen[tail].tolist(), needed[tail].tolist()))
     n = max(1, len(chosen[tail]))
     label = lambda k: names[k] if k >= 0 else "?"  # noqa: E731
-    return {"seed": trace["seed"], "success": trace["success"], "length": len(chosen), "agree": float(np.mean(chosen == needed)),
-            "tail_agree": float(np.mean(chosen[tail] == needed[tail])), "disturbed_at": trace["disturbed_at"],
-            "tail_pairs": [(f"{label(a)}/{label(b)}", c / n) for (a, b), c in pairs.most_common(3)]}
+    return {
+        "seed": trace["seed"],
+        "success": trace["success"],
+        "length": len(chosen),
+        "agree": float(np.mean(chosen == needed)),
+        "tail_agree": float(np.mean(chosen[tail] == needed[tail])),
+        "disturbed_at": trace["disturbed_at"],
+        "tail_pairs": [(f"{label(a)}/{label(b)}", c / n) for (a, b), c in pairs.most_common(3)],
+    }
 
 
 def main() -> None:
@@ -45,7 +51,9 @@ def main() -> None:
     p.add_argument("run", help="a PICO run folder or checkpoint")
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=10000, help="env seed of the first episode")
-    p.add_argument("--disturbance", default=None, help="one of the env's disturbances, in every episode (default: none)")
+    p.add_argument(
+        "--disturbance", default=None, help="one of the env's disturbances, in every episode (default: none)"
+    )
     p.add_argument("--window", type=int, default=500, help="steps at the end of a failed episode to summarize")
     p.add_argument("--all", action="store_true", help="print every episode, not only the failures")
     a = p.parse_args()
@@ -53,15 +61,22 @@ def main() -> None:
         p.error("--episodes and --window must be >= 1")
     torch.set_num_threads(1)
     policy = TrainedPolicy(a.run)
-    rows = [summarize(trace_episode(policy, a.seed + i, disturbance_setting(a.disturbance)), a.window) for i in range(a.episodes)]
+    rows = [
+        summarize(trace_episode(policy, a.seed + i, disturbance_setting(a.disturbance)), a.window)
+        for i in range(a.episodes)
+    ]
     for r in rows:
         if a.all or not r["success"]:
             pairs = ", ".join(f"{k} {v:.0%}" for k, v in r["tail_pairs"])
-            print(f"seed {r['seed']}: {'success' if r['success'] else 'failed '} {r['length']:5d} steps, policy = expert on {r['agree']:.0%}; "
-                  f"last {a.window} steps: {r['tail_agree']:.0%} (policy/expert: {pairs})"
-                  + ("" if r["disturbed_at"] is None else f"; disturbed at step {r['disturbed_at']}"))
+            print(
+                f"seed {r['seed']}: {'success' if r['success'] else 'failed '} {r['length']:5d} steps, policy = expert on {r['agree']:.0%}; "
+                f"last {a.window} steps: {r['tail_agree']:.0%} (policy/expert: {pairs})"
+                + ("" if r["disturbed_at"] is None else f"; disturbed at step {r['disturbed_at']}")
+            )
     failed = [r for r in rows if not r["success"]]
-    print(f"{len(rows) - len(failed)} / {len(rows)} succeeded (policy primitive vs the shadowing expert's label; policy mode {policy.mode})")
+    print(
+        f"{len(rows) - len(failed)} / {len(rows)} succeeded (policy primitive vs the shadowing expert's label; policy mode {policy.mode})"
+    )
 
 
 if __name__ == "__main__":

@@ -26,8 +26,22 @@ from trainers.rounds.discovery import split_gain
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("data", help="a labeled dataset (.npz, or a Minari id with --minari-root)")
-    p.add_argument("--group", nargs="+", action="append", required=True, metavar="PRIMITIVE", help="primitives fitted together (repeat for more groups)")
-    p.add_argument("--hidden", nargs="*", type=int, action="append", metavar="SIZE", help="hidden layer sizes of one network (repeat; none = linear); default 256 256")
+    p.add_argument(
+        "--group",
+        nargs="+",
+        action="append",
+        required=True,
+        metavar="PRIMITIVE",
+        help="primitives fitted together (repeat for more groups)",
+    )
+    p.add_argument(
+        "--hidden",
+        nargs="*",
+        type=int,
+        action="append",
+        metavar="SIZE",
+        help="hidden layer sizes of one network (repeat; none = linear); default 256 256",
+    )
     p.add_argument("--epochs", type=int, default=15)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--minari-root", default=None)
@@ -51,7 +65,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"count_probe: {e}", file=sys.stderr)
                 return 2
             bar.update()
-            bar.write(f"| {' + '.join(g)} | {tuple(h) or 'linear'} | {r['merged']:.4f} | {r['separate']:.4f} | {r['gain']:+.1%} |", file=sys.stdout)
+            bar.write(
+                f"| {' + '.join(g)} | {tuple(h) or 'linear'} | {r['merged']:.4f} | {r['separate']:.4f} | {r['gain']:+.1%} |",
+                file=sys.stdout,
+            )
     return 0
 
 

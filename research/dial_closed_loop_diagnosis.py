@@ -51,7 +51,9 @@ def diagnose(run: str, episodes: int, mode: str = "argmax", window: int = 200) -
             targets.append(target)
             want = expert.action_for(obs["observation"], target)
             cos.append(float(want @ action[0] / (np.linalg.norm(want) * np.linalg.norm(action[0]) + 1e-9)))
-            rel.append(-obs["observation"][expert._sl_keys][3 * target: 3 * target + 3])  # fingertip - target key top (m)
+            rel.append(
+                -obs["observation"][expert._sl_keys][3 * target : 3 * target + 3]
+            )  # fingertip - target key top (m)
             n_before = len(u.pressed)
             obs, _, terminated, truncated, info = env.step(action[0])
             if len(u.pressed) > n_before:
@@ -61,9 +63,17 @@ def diagnose(run: str, episodes: int, mode: str = "argmax", window: int = 200) -
         labels, targets = np.array(labels), np.array(targets)
         steps = len(labels)
         outcome = episode_outcome(info)
-        outcome = "time_limit" if outcome == "other" and truncated else outcome  # gymnasium's TimeLimit sets no info key
-        row = {"episode": ep, "outcome": outcome, "length": steps, "label_is_target": float(np.mean(labels == targets)),
-               "task": u.task, "presses": len(u.pressed)}
+        outcome = (
+            "time_limit" if outcome == "other" and truncated else outcome
+        )  # gymnasium's TimeLimit sets no info key
+        row = {
+            "episode": ep,
+            "outcome": outcome,
+            "length": steps,
+            "label_is_target": float(np.mean(labels == targets)),
+            "task": u.task,
+            "presses": len(u.pressed),
+        }
         tail = slice(max(0, steps - window), steps)
         row["shadow_cos"] = float(np.mean(cos[tail]))
         if row["outcome"] == "wrong_press":
@@ -84,14 +94,20 @@ def diagnose(run: str, episodes: int, mode: str = "argmax", window: int = 200) -
 
 
 def _describe(r: dict) -> str:
-    text = (f"episode {r['episode']:3d} task {r['task']}: {r['outcome']:11s} {r['length']:4d} steps, {r['presses']} presses, "
-            f"label = target on {r['label_is_target']:.0%} of steps, shadow cos {r['shadow_cos']:+.2f}")
+    text = (
+        f"episode {r['episode']:3d} task {r['task']}: {r['outcome']:11s} {r['length']:4d} steps, {r['presses']} presses, "
+        f"label = target on {r['label_is_target']:.0%} of steps, shadow cos {r['shadow_cos']:+.2f}"
+    )
     if "pressed" in r:
-        text += (f"; pressed {r['pressed']} (already pressed: {r['already_pressed']}; previous key {r['previous_key']}) "
-                 f"{r['since_good_press']} steps after the last good press, label then {r['label_at_press']}")
+        text += (
+            f"; pressed {r['pressed']} (already pressed: {r['already_pressed']}; previous key {r['previous_key']}) "
+            f"{r['since_good_press']} steps after the last good press, label then {r['label_at_press']}"
+        )
     if "tail_labels" in r:
-        text += (f"; last steps: label = target {r['tail_label_is_target']:.0%} (labels {r['tail_labels']}), fingertip "
-                 f"{r['final_distance_mm']:.0f} mm from the key centre, {r['final_height_mm']:.0f} mm above its top, moved {r['tail_moved_mm']:.0f} mm")
+        text += (
+            f"; last steps: label = target {r['tail_label_is_target']:.0%} (labels {r['tail_labels']}), fingertip "
+            f"{r['final_distance_mm']:.0f} mm from the key centre, {r['final_height_mm']:.0f} mm above its top, moved {r['tail_moved_mm']:.0f} mm"
+        )
     return text
 
 
@@ -107,8 +123,10 @@ def main() -> None:
         if r["outcome"] != "success" or a.all:
             print(_describe(r))
     failed = [r for r in rows if r["outcome"] != "success"]
-    print(f"{len(rows) - len(failed)} / {len(rows)} succeeded; failures with the target label on >= 99% of steps: "
-          f"{sum(r['label_is_target'] >= 0.99 for r in failed)} / {len(failed)}")
+    print(
+        f"{len(rows) - len(failed)} / {len(rows)} succeeded; failures with the target label on >= 99% of steps: "
+        f"{sum(r['label_is_target'] >= 0.99 for r in failed)} / {len(failed)}"
+    )
 
 
 if __name__ == "__main__":

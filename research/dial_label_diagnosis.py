@@ -44,7 +44,9 @@ def diagnose(run: str, bins: int = 8, width: int = 5) -> dict:
         switches = np.nonzero(e.primitives[1:] != e.primitives[:-1])[0]
         if len(switches) == 0:
             continue
-        for t in range(switches[0] + 1, len(ok)):  # after the first switch only: the first press starts from the home pose
+        for t in range(
+            switches[0] + 1, len(ok)
+        ):  # after the first switch only: the first press starts from the home pose
             by_bin[min(since[t] // width, bins)].append(ok[t])
     everything = np.concatenate([o for v in by_noise.values() for o in v])
     return {
@@ -67,7 +69,10 @@ def main() -> None:
         print(f"{r['run']}: test label accuracy {r['accuracy']:.4f}")
         print("  by DART noise level: " + ", ".join(f"{k:g}: {v:.4f}" for k, v in r["by_noise"].items()))
         labels = [f"{i * w}-{i * w + w - 1}" for i in range(len(r["by_bin"]) - 1)] + [f">={(len(r['by_bin']) - 1) * w}"]
-        print("  by steps since the target changed: " + ", ".join(f"{lab}: {v:.3f}" for lab, v in zip(labels, r["by_bin"])))
+        print(
+            "  by steps since the target changed: "
+            + ", ".join(f"{lab}: {v:.3f}" for lab, v in zip(labels, r["by_bin"]))
+        )
 
 
 if __name__ == "__main__":

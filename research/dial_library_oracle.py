@@ -52,13 +52,19 @@ def main() -> None:
         where.append(pos)
         level.append(np.full(len(y), e.noise_level))
     hit, own, other, where, level = map(np.concatenate, (hit, own, other, where, level))
-    print(f"{len(test)} test demos: oracle accuracy {hit.mean():.3f}; own primitive MSE {own.mean():.3f}, others {other.mean():.3f}")
+    print(
+        f"{len(test)} test demos: oracle accuracy {hit.mean():.3f}; own primitive MSE {own.mean():.3f}, others {other.mean():.3f}"
+    )
     for lo in np.arange(0.0, 1.0, 0.2):
         m = (where >= lo) & (where < lo + 0.2)
-        print(f"  press fifth {lo:.1f}-{lo + 0.2:.1f}: oracle accuracy {hit[m].mean():.3f}, own {own[m].mean():.3f}, others {other[m].mean():.3f}")
+        print(
+            f"  press fifth {lo:.1f}-{lo + 0.2:.1f}: oracle accuracy {hit[m].mean():.3f}, own {own[m].mean():.3f}, others {other[m].mean():.3f}"
+        )
     for lv in np.unique(level):
         m = level == lv
-        print(f"  noise level {lv:g}: oracle accuracy {hit[m].mean():.3f}, own {own[m].mean():.3f}, others {other[m].mean():.3f}")
+        print(
+            f"  noise level {lv:g}: oracle accuracy {hit[m].mean():.3f}, own {own[m].mean():.3f}, others {other[m].mean():.3f}"
+        )
 
 
 if __name__ == "__main__":

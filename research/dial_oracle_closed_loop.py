@@ -47,12 +47,25 @@ def run(library: str, episodes: int, seed: int = 10_000) -> dict:
                 last_press = t
             if info.get("wrong_press"):
                 k = int(info["key_pressed"])
-                wrong.append({"episode": i, "key": k, "already_pressed": k in done_before, "just_pressed": bool(done_before) and k == done_before[-1],
-                              "steps_after_last_press": t - last_press, "progress": len(done_before)})
+                wrong.append(
+                    {
+                        "episode": i,
+                        "key": k,
+                        "already_pressed": k in done_before,
+                        "just_pressed": bool(done_before) and k == done_before[-1],
+                        "steps_after_last_press": t - last_press,
+                        "progress": len(done_before),
+                    }
+                )
             done = terminated or truncated
         outcomes["time_limit" if truncated and not terminated else episode_outcome(info)] += 1
         env.close()
-    return {"episodes": episodes, "outcomes": dict(outcomes), "success_rate": outcomes["success"] / episodes, "wrong_presses": wrong}
+    return {
+        "episodes": episodes,
+        "outcomes": dict(outcomes),
+        "success_rate": outcomes["success"] / episodes,
+        "wrong_presses": wrong,
+    }
 
 
 def main() -> None:
@@ -61,14 +74,20 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=100)
     a = p.parse_args()
     r = run(a.library, a.episodes)
-    print(f"oracle switch, {a.episodes} episodes (env seeds 10000+): success {r['success_rate']:.1%}; outcomes {r['outcomes']}")
+    print(
+        f"oracle switch, {a.episodes} episodes (env seeds 10000+): success {r['success_rate']:.1%}; outcomes {r['outcomes']}"
+    )
     w = r["wrong_presses"]
     if w:
-        print(f"wrong presses: {len(w)}; of a key already pressed {sum(x['already_pressed'] for x in w)}, of the key just pressed "
-              f"{sum(x['just_pressed'] for x in w)}; steps after the last good press: median {np.median([x['steps_after_last_press'] for x in w]):.0f}")
+        print(
+            f"wrong presses: {len(w)}; of a key already pressed {sum(x['already_pressed'] for x in w)}, of the key just pressed "
+            f"{sum(x['just_pressed'] for x in w)}; steps after the last good press: median {np.median([x['steps_after_last_press'] for x in w]):.0f}"
+        )
         for x in w:
-            print(f"  episode {x['episode']}: key {x['key']} after {x['progress']} good presses, {x['steps_after_last_press']} steps after the last "
-                  f"({'the key just pressed' if x['just_pressed'] else 'already pressed' if x['already_pressed'] else 'a key not pressed yet'})")
+            print(
+                f"  episode {x['episode']}: key {x['key']} after {x['progress']} good presses, {x['steps_after_last_press']} steps after the last "
+                f"({'the key just pressed' if x['just_pressed'] else 'already pressed' if x['already_pressed'] else 'a key not pressed yet'})"
+            )
 
 
 if __name__ == "__main__":

@@ -56,7 +56,9 @@ def main() -> None:
             obs = ep.observations["observation"]
             for seg in grasp_segments(np.asarray(ep.primitives), grasp):
                 o = obs[seg]
-                held = (o[:, opening][:, 0] < width + 0.004) & (np.abs(o[:, layout["gripper_opening_vel"]][:, 0]) < 0.01)
+                held = (o[:, opening][:, 0] < width + 0.004) & (
+                    np.abs(o[:, layout["gripper_opening_vel"]][:, 0]) < 0.01
+                )
                 first = int(np.argmax(held)) if held.any() else len(o)
                 lengths.append(len(o))
                 held_at.append(first)

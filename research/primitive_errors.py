@@ -32,7 +32,12 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("library", help="a library file (library.pt, library.vN.pt) or a pretrain run folder")
     p.add_argument("data", help="a labeled dataset (.npz, or a Minari id with --minari-root)")
-    p.add_argument("--split", choices=("train", "test"), default="test", help="the dataset split whose steps are scored (default test)")
+    p.add_argument(
+        "--split",
+        choices=("train", "test"),
+        default="test",
+        help="the dataset split whose steps are scored (default test)",
+    )
     p.add_argument("--minari-root", default=None)
     a = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -48,20 +53,33 @@ def main(argv: list[str] | None = None) -> int:
     d = sequence_data(eps, lib.features, lib.state_norm, lib.action_norm)
     S, A, Y = (np.concatenate(x) for x in (d.states, d.actions, d.labels))
     with torch.no_grad():
-        err = ((lib.model(torch.from_numpy(S.astype(np.float32))).numpy() - A[:, None]) ** 2).mean(-1)  # (steps, primitives)
+        err = ((lib.model(torch.from_numpy(S.astype(np.float32))).numpy() - A[:, None]) ** 2).mean(
+            -1
+        )  # (steps, primitives)
     names, labels = lib.primitive_names, ds.primitive_names
     new = [j for j, n in enumerate(names) if n not in labels]
     closest = err.argmin(1)
     print(f"{a.library} on {a.data} ({a.split} split: {len(eps)} demos, {len(S)} steps, sha256 {ds.sha256[:12]})")
-    print("| behaviour | steps | own | " + " | ".join(names[j] for j in new) + " | closest | " + " | ".join(f"{names[j]} closest" for j in new) + " |")
+    print(
+        "| behaviour | steps | own | "
+        + " | ".join(names[j] for j in new)
+        + " | closest | "
+        + " | ".join(f"{names[j]} closest" for j in new)
+        + " |"
+    )
     print("|---" * (4 + 2 * len(new)) + "|")
     for k, label in enumerate(labels):
         m = Y == k
         if not m.any():
             continue
         own = f"{err[m, names.index(label)].mean():.3f}" if label in names else "-"
-        print(f"| {label} | {m.mean():.1%} | {own} | " + " | ".join(f"{err[m, j].mean():.3f}" for j in new)
-              + f" | {err[m].min(1).mean():.3f} | " + " | ".join(f"{(closest[m] == j).mean():.0%}" for j in new) + " |")
+        print(
+            f"| {label} | {m.mean():.1%} | {own} | "
+            + " | ".join(f"{err[m, j].mean():.3f}" for j in new)
+            + f" | {err[m].min(1).mean():.3f} | "
+            + " | ".join(f"{(closest[m] == j).mean():.0%}" for j in new)
+            + " |"
+        )
     return 0
 
 

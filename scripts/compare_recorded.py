@@ -20,8 +20,18 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-EXPERIMENTS = ("husky-table", "taco-tuning", "husky-discovery", "dial-table", "closed-loop", "disturbances", "husky-count",
-               "dial-count", "library-growth", "latent")
+EXPERIMENTS = (
+    "husky-table",
+    "taco-tuning",
+    "husky-discovery",
+    "dial-table",
+    "closed-loop",
+    "disturbances",
+    "husky-count",
+    "dial-count",
+    "library-growth",
+    "latent",
+)
 
 
 def _load(exp: str, new: Path | None, old_rev: str | None) -> list[dict]:
@@ -30,7 +40,9 @@ def _load(exp: str, new: Path | None, old_rev: str | None) -> list[dict]:
         path = new / exp / "runs.json"
         return json.loads(path.read_text()) if path.is_file() else []
     try:
-        text = subprocess.run(["git", "show", f"{old_rev}:results/{exp}/runs.json"], check=True, capture_output=True, text=True).stdout
+        text = subprocess.run(
+            ["git", "show", f"{old_rev}:results/{exp}/runs.json"], check=True, capture_output=True, text=True
+        ).stdout
     except subprocess.CalledProcessError:
         return []
     return json.loads(text)
@@ -91,8 +103,12 @@ def compare(old_runs: list[dict], new_runs: list[dict]) -> tuple[list[str], int]
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("experiments", nargs="+", help=f"experiment names, or all ({', '.join(EXPERIMENTS)})")
-    p.add_argument("--old", required=True, help="the git revision whose committed results/*/runs.json are the recorded rows")
-    p.add_argument("--new", type=Path, default=Path("results"), help="the folder holding the new sweep's <experiment>/runs.json")
+    p.add_argument(
+        "--old", required=True, help="the git revision whose committed results/*/runs.json are the recorded rows"
+    )
+    p.add_argument(
+        "--new", type=Path, default=Path("results"), help="the folder holding the new sweep's <experiment>/runs.json"
+    )
     args = p.parse_args(argv)
     names = EXPERIMENTS if args.experiments == ["all"] else args.experiments
     unknown = [n for n in names if n not in EXPERIMENTS]
@@ -101,8 +117,10 @@ def main(argv: list[str] | None = None) -> int:
     moved = 0
     for exp in names:
         old_runs, new_runs = _load(exp, None, args.old), _load(exp, args.new, None)
-        print(f"\n## {exp}\nrecorded ({args.old}): {len(old_runs)} runs, {_provenance(old_runs)}\n"
-              f"new ({args.new}): {len(new_runs)} runs, {_provenance(new_runs)}")
+        print(
+            f"\n## {exp}\nrecorded ({args.old}): {len(old_runs)} runs, {_provenance(old_runs)}\n"
+            f"new ({args.new}): {len(new_runs)} runs, {_provenance(new_runs)}"
+        )
         lines, n = compare(old_runs, new_runs)
         print("\n".join(lines))
         moved += n

@@ -29,7 +29,9 @@ class Tables:
             with f.open(newline="") as fh:
                 self.rows[f.parent.name] = list(csv.DictReader(fh))
 
-    def row(self, exp: str, key: str, value: str, env: str | None = None, prefix: bool = False) -> dict[str, str] | None:
+    def row(
+        self, exp: str, key: str, value: str, env: str | None = None, prefix: bool = False
+    ) -> dict[str, str] | None:
         for r in self.rows.get(exp, []):
             v = r.get(key, "")
             if (v.startswith(value) if prefix else v == value) and (env is None or r.get("env") == env):
@@ -76,28 +78,84 @@ def summary(results: Path) -> str:
     rows = [
         ("**Husky, label accuracy** (Table I)", "", "", None),
         ("PICO, frozen library", hp("PICO (frozen library)"), "{}", [h("PICO (frozen library)")]),
-        ("TACO MLP / RNN", f"{hp('TACO (MLP)')} / {hp('TACO (RNN)')}", "{} / {} (tuned std: {} / {})",
-         [h("TACO (MLP)"), h("TACO (RNN)"), h("TACO (MLP), action std", prefix=True), h("TACO (RNN), action std", prefix=True)]),
-        ("CTC MLP / RNN", f"{hp('CTC (MLP)')} / {hp('CTC (RNN)')}", "{} / {}" + ctc_low, [h("CTC (MLP)"), h("CTC (RNN)")]),
+        (
+            "TACO MLP / RNN",
+            f"{hp('TACO (MLP)')} / {hp('TACO (RNN)')}",
+            "{} / {} (tuned std: {} / {})",
+            [
+                h("TACO (MLP)"),
+                h("TACO (RNN)"),
+                h("TACO (MLP), action std", prefix=True),
+                h("TACO (RNN), action std", prefix=True),
+            ],
+        ),
+        (
+            "CTC MLP / RNN",
+            f"{hp('CTC (MLP)')} / {hp('CTC (RNN)')}",
+            "{} / {}" + ctc_low,
+            [h("CTC (MLP)"), h("CTC (RNN)")],
+        ),
         ("**Dial, label accuracy** (Table II)", "", "", None),
-        ("PICO causal / bidirectional", f"{dp('PICO causal (the policy)')} / {dp('PICO bidirectional (offline)')}", "{} / {}",
-         [d("PICO causal (the policy)"), d("PICO bidirectional (offline)")]),
+        (
+            "PICO causal / bidirectional",
+            f"{dp('PICO causal (the policy)')} / {dp('PICO bidirectional (offline)')}",
+            "{} / {}",
+            [d("PICO causal (the policy)"), d("PICO bidirectional (offline)")],
+        ),
         ("TACO MLP / RNN", f"{dp('TACO (MLP)')} / {dp('TACO (RNN)')}", "{} / {}", [d("TACO (MLP)"), d("TACO (RNN)")]),
         ("CTC MLP / RNN", f"{dp('CTC (MLP)')} / {dp('CTC (RNN)')}", "{} / {}", [d("CTC (MLP)"), d("CTC (RNN)")]),
         ("**Segmentation, decoded boundary F1** (within 5 steps)", "", "", None),
-        ("Husky PICO / dial PICO bidirectional / causal", "-", "{} / {} / {}",
-         [f1("husky-table", "PICO (frozen library)"), f1("dial-table", "PICO bidirectional (offline)"), f1("dial-table", "PICO causal (the policy)")]),
+        (
+            "Husky PICO / dial PICO bidirectional / causal",
+            "-",
+            "{} / {} / {}",
+            [
+                f1("husky-table", "PICO (frozen library)"),
+                f1("dial-table", "PICO bidirectional (offline)"),
+                f1("dial-table", "PICO causal (the policy)"),
+            ],
+        ),
         ("**Closed-loop success** (100 episodes per seed)", "", "", None),
-        ("Husky: PICO / TACO MLP / BC", "-", "{} / {} / {}", [s("closed-loop", "husky", p, prefix=True) for p in ("PICO", "TACO (MLP)", "plain BC")]),
-        ("Dial: PICO / TACO MLP / BC", "-", "{} / {} / {}", [s("closed-loop", "dial", p, prefix=True) for p in ("PICO", "TACO (MLP)", "plain BC")]),
-        ("Husky, cube dropped: PICO (`husky-closed-loop-grip`) trained on demos, half with a drop", "-", "{} (expert {})",
-         [s("disturbances", "husky/drop", grip, prefix=True), s("disturbances", "husky/drop", "scripted expert")]),
-        ("Dial, arm pushed / keys re-shuffled: PICO", "-", "{} / {}",
-         [s("disturbances", "dial/impulse", "PICO", prefix=True), s("disturbances", "dial/reshuffle", "PICO", prefix=True)]),
+        (
+            "Husky: PICO / TACO MLP / BC",
+            "-",
+            "{} / {} / {}",
+            [s("closed-loop", "husky", p, prefix=True) for p in ("PICO", "TACO (MLP)", "plain BC")],
+        ),
+        (
+            "Dial: PICO / TACO MLP / BC",
+            "-",
+            "{} / {} / {}",
+            [s("closed-loop", "dial", p, prefix=True) for p in ("PICO", "TACO (MLP)", "plain BC")],
+        ),
+        (
+            "Husky, cube dropped: PICO (`husky-closed-loop-grip`) trained on demos, half with a drop",
+            "-",
+            "{} (expert {})",
+            [s("disturbances", "husky/drop", grip, prefix=True), s("disturbances", "husky/drop", "scripted expert")],
+        ),
+        (
+            "Dial, arm pushed / keys re-shuffled: PICO",
+            "-",
+            "{} / {}",
+            [
+                s("disturbances", "dial/impulse", "PICO", prefix=True),
+                s("disturbances", "dial/reshuffle", "PICO", prefix=True),
+            ],
+        ),
         ("**Discovery**", "", "", None),
-        ("Husky, reach / grasp / lift replaced by a gap primitive (Figure 4), label accuracy", "~96%", "{} / {} / {}",
-         [t.mean("husky-discovery", "method", f"{p} missing", acc, prefix=True) for p in ("reach", "grasp", "lift")]),
-        ("right count of missing primitives", "- (given)", "Husky {}, dial {}", [t.right_counts("husky-count"), t.right_counts("dial-count")]),
+        (
+            "Husky, reach / grasp / lift replaced by a gap primitive (Figure 4), label accuracy",
+            "~96%",
+            "{} / {} / {}",
+            [t.mean("husky-discovery", "method", f"{p} missing", acc, prefix=True) for p in ("reach", "grasp", "lift")],
+        ),
+        (
+            "right count of missing primitives",
+            "- (given)",
+            "Husky {}, dial {}",
+            [t.right_counts("husky-count"), t.right_counts("dial-count")],
+        ),
     ]
     out = ["| | paper | pico_gym |", "|---|---|---|"]
     for label, paper, template, figures in rows:
@@ -106,7 +164,11 @@ def summary(results: Path) -> str:
         elif any(v != "-" for v in figures):
             out.append(f"| {label} | {paper} | {template.format(*figures)} |")
     # a heading left without rows under it goes too
-    keep = [r for i, r in enumerate(out) if not (r.endswith("| | |") and (i + 1 == len(out) or out[i + 1].endswith("| | |")))]
+    keep = [
+        r
+        for i, r in enumerate(out)
+        if not (r.endswith("| | |") and (i + 1 == len(out) or out[i + 1].endswith("| | |")))
+    ]
     return "\n".join(keep)
 
 
@@ -128,7 +190,9 @@ def main(argv: list[str] | None = None) -> int:
     new = replace_block(text, summary(args.results))
     if args.check:
         if new != text:
-            print(f"{args.readme}: its results table is not the one {args.results}/*/table.csv give; run python scripts/readme_results.py")
+            print(
+                f"{args.readme}: its results table is not the one {args.results}/*/table.csv give; run python scripts/readme_results.py"
+            )
             return 1
         return 0
     if new != text:

@@ -18,7 +18,9 @@ from pathlib import Path
 
 from trainers.core import loop
 
-collect = importlib.import_module("pico_gym.datasets.collect")  # the module (the package's name `collect` is its function)
+collect = importlib.import_module(
+    "pico_gym.datasets.collect"
+)  # the module (the package's name `collect` is its function)
 
 GATE = Path(sys.argv[1])
 _COUNT = {"epoch": 0, "attempt": 0}

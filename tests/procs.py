@@ -40,7 +40,9 @@ def start(*args: str, cwd: Path, env: dict[str, str] | None = None, **kw) -> sub
     """``python ARGS`` in ``cwd`` (pipes for stdout and stderr unless given), as a terminal starts it."""
     kw.setdefault("stdout", subprocess.PIPE)
     kw.setdefault("stderr", subprocess.PIPE)
-    proc = subprocess.Popen([sys.executable, *args], cwd=cwd, env=env or subprocess_env(), text=True, preexec_fn=as_in_a_terminal, **kw)
+    proc = subprocess.Popen(
+        [sys.executable, *args], cwd=cwd, env=env or subprocess_env(), text=True, preexec_fn=as_in_a_terminal, **kw
+    )
     _CHILDREN.append(proc)
     return proc
 
@@ -66,7 +68,9 @@ def wait_for(done, proc: subprocess.Popen, what: str, timeout: float = 300) -> N
     while not done():
         if proc.poll() is not None:
             out, err = proc.communicate()
-            raise AssertionError(f"the process ended (rc {proc.returncode}) before {what}: {err[-3000:] if err else ''}")
+            raise AssertionError(
+                f"the process ended (rc {proc.returncode}) before {what}: {err[-3000:] if err else ''}"
+            )
         assert time.monotonic() < deadline, f"no {what} within {timeout:.0f} s"
         time.sleep(0.02)
 

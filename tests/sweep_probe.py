@@ -37,7 +37,9 @@ def _wait(p, inputs, store, name, progress):
 
 
 def _jobs(ctx) -> dict[str, Job]:
-    return {f"w{n}": Job.make("wait", f"w{n}", {"folder": str(SETTINGS["folder"]), "n": n}) for n in range(SETTINGS["n"])}
+    return {
+        f"w{n}": Job.make("wait", f"w{n}", {"folder": str(SETTINGS["folder"]), "n": n}) for n in range(SETTINGS["n"])
+    }
 
 
 def _report(ctx, results, folder):
@@ -45,7 +47,9 @@ def _report(ctx, results, folder):
     return [catalog.Table("waits", ["run", "value"], rows)], []
 
 
-EXPERIMENT = catalog.Experiment("waits", "jobs that wait for a gate file (tests only)", _jobs, _report, envs=(), in_all=False)
+EXPERIMENT = catalog.Experiment(
+    "waits", "jobs that wait for a gate file (tests only)", _jobs, _report, envs=(), in_all=False
+)
 
 
 def register(folder: str | os.PathLike, n: int = 2, setitem=None) -> None:

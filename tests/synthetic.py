@@ -28,7 +28,16 @@ _LAYOUT = [
 ]
 
 
-def _episode(rng: np.random.Generator, seed: int, noise: float, speed: float = 0.8, slow_radius: float = 0.2, step: float = 0.05, tol: float = 0.05, max_steps: int = 200) -> Episode:
+def _episode(
+    rng: np.random.Generator,
+    seed: int,
+    noise: float,
+    speed: float = 0.8,
+    slow_radius: float = 0.2,
+    step: float = 0.05,
+    tol: float = 0.05,
+    max_steps: int = 200,
+) -> Episode:
     p = rng.uniform(-1, 1, 2)
     g = [rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2)]
     phase = 0

@@ -37,7 +37,12 @@ def _as_version_1(path, kind: str) -> None:
     meta = json.loads(p["meta"])
     for k in ("env_kwargs", "train_episodes", "extra", "dataset_sha256"):
         meta.pop(k)
-    p = {**{k: v for k, v in p.items() if k not in ("method", "pico_gym_version")}, "version": 1, "kind": kind, "meta": json.dumps(meta)}
+    p = {
+        **{k: v for k, v in p.items() if k not in ("method", "pico_gym_version")},
+        "version": 1,
+        "kind": kind,
+        "meta": json.dumps(meta),
+    }
     torch.save(p, path)
 
 
@@ -45,7 +50,11 @@ def _as_version_1(path, kind: str) -> None:
 def test_a_checkpoint_names_its_method_and_a_version_1_file_reads_as_the_same(method, models, tmp_path):
     path = models[method].save(tmp_path / "m.pt")
     raw = torch.load(path, weights_only=True)
-    assert raw["version"] == CHECKPOINT_VERSION == 2 and raw["method"] == method and raw["pico_gym_version"] == pico_gym.__version__
+    assert (
+        raw["version"] == CHECKPOINT_VERSION == 2
+        and raw["method"] == method
+        and raw["pico_gym_version"] == pico_gym.__version__
+    )
     _as_version_1(path, V1_KINDS[method])
     old = TrainedModel.load(path)
     assert old.method == method and old.train_episodes == [] and old.dataset_sha256 is None
@@ -56,11 +65,15 @@ def test_an_unknown_version_or_kind_is_refused_naming_the_file(models, tmp_path)
     path = models["bc"].save(tmp_path / "m.pt")
     raw = torch.load(path, weights_only=True)
     torch.save({**raw, "version": 7}, tmp_path / "v7.pt")
-    with pytest.raises(CheckpointError, match=r"v7.pt: unsupported checkpoint version 7 \(this pico_gym reads versions 1 and 2\)"):
+    with pytest.raises(
+        CheckpointError, match=r"v7.pt: unsupported checkpoint version 7 \(this pico_gym reads versions 1 and 2\)"
+    ):
         load_checkpoint(tmp_path / "v7.pt")
     _as_version_1(path, "gru_thing")
     with pytest.raises(CheckpointError, match="m.pt: unknown model kind 'gru_thing' in a version-1 checkpoint"):
         load_checkpoint(path)
     torch.save({**raw, "method": "no-such-method"}, tmp_path / "x.pt")
-    with pytest.raises(CheckpointError, match="unknown method 'no-such-method'.*is the package that registers it installed"):
+    with pytest.raises(
+        CheckpointError, match="unknown method 'no-such-method'.*is the package that registers it installed"
+    ):
         TrainedModel.load(tmp_path / "x.pt")

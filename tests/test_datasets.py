@@ -24,7 +24,9 @@ def _sha(path) -> str:
 
 @pytest.fixture(scope="module")
 def dial_ds():
-    return datasets.collect(DIAL, episodes=4, seed=3, noise=DartNoise(levels=(0.0, 0.2), hold_steps=(5, 10)), progress=False)
+    return datasets.collect(
+        DIAL, episodes=4, seed=3, noise=DartNoise(levels=(0.0, 0.2), hold_steps=(5, 10)), progress=False
+    )
 
 
 @pytest.fixture(scope="module")
@@ -150,7 +152,9 @@ def test_failures_are_counted_and_limited():
     with pytest.raises(datasets.CollectionError, match="successful demos"):
         # a 5-step time limit makes every attempt fail
         datasets.collect(DIAL, episodes=2, seed=0, env_kwargs={"max_episode_steps": 5}, max_attempts=3, progress=False)
-    ds = datasets.collect(DIAL, episodes=2, seed=0, env_kwargs={"max_episode_steps": 5}, only_success=False, progress=False)
+    ds = datasets.collect(
+        DIAL, episodes=2, seed=0, env_kwargs={"max_episode_steps": 5}, only_success=False, progress=False
+    )
     assert ds.metadata["collection"]["failures"] == 2 and not any(e.success for e in ds.episodes)
 
 
@@ -276,7 +280,23 @@ def test_cli_collect_minari_and_dataset_info(tmp_path, capsys):
 
     from trainers.cli import main
 
-    assert main(["collect", DIAL, "--episodes", "2", "--format", "minari", "--out", "pico_gym/dial/cli-v0", "--minari-root", str(tmp_path)]) == 0
+    assert (
+        main(
+            [
+                "collect",
+                DIAL,
+                "--episodes",
+                "2",
+                "--format",
+                "minari",
+                "--out",
+                "pico_gym/dial/cli-v0",
+                "--minari-root",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     assert "saved Minari dataset" in capsys.readouterr().out
     import os
 
@@ -286,7 +306,10 @@ def test_cli_collect_minari_and_dataset_info(tmp_path, capsys):
     finally:
         os.environ.pop("MINARI_DATASETS_PATH", None)
     out = tmp_path / "d.npz"
-    assert main(["collect", DIAL, "--episodes", "2", "--out", str(out), "--noise-levels", "0.1", "--hold-steps", "2", "4"]) == 0
+    assert (
+        main(["collect", DIAL, "--episodes", "2", "--out", str(out), "--noise-levels", "0.1", "--hold-steps", "2", "4"])
+        == 0
+    )
     capsys.readouterr()
     assert main(["dataset-info", str(out)]) == 0
     text = capsys.readouterr().out
@@ -322,12 +345,39 @@ def test_cli_collect_under_a_disturbance_and_with_the_envs_default_episode_count
     assert ds.metadata["env_kwargs"] == {"disturbance": "impulse"} and len(ds) == 2
     capsys.readouterr()
     assert main(["collect", DIAL, "--episodes", "2", "--disturbance", "drop", "--out", str(tmp_path / "bad.npz")]) == 2
-    assert "--disturbance: pico_gym/JacoDial-v0 offers ['none', 'impulse', 'reshuffle'], got 'drop'" in capsys.readouterr().err
+    assert (
+        "--disturbance: pico_gym/JacoDial-v0 offers ['none', 'impulse', 'reshuffle'], got 'drop'"
+        in capsys.readouterr().err
+    )
     assert not (tmp_path / "bad.npz").exists()
-    assert main(["collect", DIAL, "--episodes", "2", "--disturbance-probability", "0.5", "--out", str(tmp_path / "bad.npz")]) == 2
+    assert (
+        main(
+            ["collect", DIAL, "--episodes", "2", "--disturbance-probability", "0.5", "--out", str(tmp_path / "bad.npz")]
+        )
+        == 2
+    )
     assert "--disturbance-probability needs --disturbance" in capsys.readouterr().err
-    assert main(["collect", DIAL, "--episodes", "2", "--disturbance", "impulse", "--disturbance-probability", "0.5", "--out", str(tmp_path / "half.npz")]) == 0
-    assert datasets.load(tmp_path / "half.npz").metadata["env_kwargs"] == {"disturbance": "impulse", "disturbance_probability": 0.5}
+    assert (
+        main(
+            [
+                "collect",
+                DIAL,
+                "--episodes",
+                "2",
+                "--disturbance",
+                "impulse",
+                "--disturbance-probability",
+                "0.5",
+                "--out",
+                str(tmp_path / "half.npz"),
+            ]
+        )
+        == 0
+    )
+    assert datasets.load(tmp_path / "half.npz").metadata["env_kwargs"] == {
+        "disturbance": "impulse",
+        "disturbance_probability": 0.5,
+    }
 
     real = datasets.defaults_for
     monkeypatch.setattr(datasets, "defaults_for", lambda env_id: {**real(env_id), "episodes": 2})
@@ -355,5 +405,7 @@ def test_collection_workers_and_sweep_jobs_default_to_the_cores_this_process_may
         cli.main(["collect", "pico_gym/JacoDial-v0", "--episodes", "2", "--out", str(tmp_path / "d.npz")])
     assert seen["workers"] == 3
     with pytest.raises(SystemExit):
-        cli.main(["collect", "pico_gym/JacoDial-v0", "--episodes", "2", "--out", str(tmp_path / "d.npz"), "--workers", "1"])
+        cli.main(
+            ["collect", "pico_gym/JacoDial-v0", "--episodes", "2", "--out", str(tmp_path / "d.npz"), "--workers", "1"]
+        )
     assert seen["workers"] == 1

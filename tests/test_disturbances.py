@@ -207,7 +207,10 @@ def test_disturbance_probability_disturbs_that_share_of_the_episodes():
 def test_probability_one_draws_the_same_episode_as_without_it():
     a, b = gym.make(HUSKY, disturbance="drop"), gym.make(HUSKY, disturbance="drop", disturbance_probability=1.0)
     a.reset(seed=4), b.reset(seed=4)
-    assert a.unwrapped._disturb_trigger == b.unwrapped._disturb_trigger and a.unwrapped._disturb_offset == b.unwrapped._disturb_offset
+    assert (
+        a.unwrapped._disturb_trigger == b.unwrapped._disturb_trigger
+        and a.unwrapped._disturb_offset == b.unwrapped._disturb_offset
+    )
 
 
 @pytest.mark.parametrize("bad", [-0.1, 1.5, "half", True, float("nan")])

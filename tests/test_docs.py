@@ -18,8 +18,14 @@ ENV = {**os.environ, "NO_MKDOCS_2_WARNING": "1", "MUJOCO_GL": os.environ.get("MU
 
 
 def _build(root: Path, site: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([str(MKDOCS), "build", "--strict", "-f", str(root / "mkdocs.yml"), "-d", str(site)],
-                          cwd=root, capture_output=True, text=True, timeout=600, env=ENV)
+    return subprocess.run(
+        [str(MKDOCS), "build", "--strict", "-f", str(root / "mkdocs.yml"), "-d", str(site)],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=ENV,
+    )
 
 
 #: markup that mkdocs and mkdocstrings leave as text when nothing renders it: Sphinx/reST roles, literal-block markers,
@@ -37,7 +43,11 @@ RAW_MARKUP = {
 def raw_markup(page: str) -> list[str]:
     """Each piece of `RAW_MARKUP` in the text of an HTML page (code blocks, scripts and styles left out)."""
     text = re.sub(r"<(pre|script|style)\b.*?</\1>", "", page, flags=re.S)
-    return [f"{kind}: {text[max(0, m.start() - 40):m.end() + 20]!r}" for kind, pattern in RAW_MARKUP.items() for m in pattern.finditer(text)]
+    return [
+        f"{kind}: {text[max(0, m.start() - 40) : m.end() + 20]!r}"
+        for kind, pattern in RAW_MARKUP.items()
+        for m in pattern.finditer(text)
+    ]
 
 
 def _nav_pages(nav) -> list[str]:
@@ -69,14 +79,22 @@ def test_the_site_builds_strict_and_every_page_is_in_the_navigation(tmp_path):
     left = {str(p.relative_to(tmp_path / "site")): found for p, text in pages.items() if (found := raw_markup(text))}
     assert left == {}, left
     api = pages[tmp_path / "site" / "reference" / "trainers" / "index.html"]
-    assert 'href="../trainers_core/#trainers.core.options.ConfigError"' in api  # a docstring's cross-reference, as a link
-    for page in ("index.html", "envs/husky_ur5/index.html", "envs/jaco_dial/index.html"):  # the figures are sized, not full width
+    assert (
+        'href="../trainers_core/#trainers.core.options.ConfigError"' in api
+    )  # a docstring's cross-reference, as a link
+    for page in (
+        "index.html",
+        "envs/husky_ur5/index.html",
+        "envs/jaco_dial/index.html",
+    ):  # the figures are sized, not full width
         assert re.search(r'<img alt="[^"]+" src="[^"]+png" width="\d+"', pages[tmp_path / "site" / page]), page
 
 
 def test_the_raw_markup_check_finds_what_a_reader_would_see():
     assert raw_markup("<p>see :class:<code>TaskSpec</code> and `collect`</p>")[0].startswith("reST role")
-    assert [k.split(":")[0] for k in raw_markup('<p><img src="a.png"> { width=&quot;360&quot; }</p>')] == ["attribute list"]
+    assert [k.split(":")[0] for k in raw_markup('<p><img src="a.png"> { width=&quot;360&quot; }</p>')] == [
+        "attribute list"
+    ]
     assert raw_markup("<p>with Gymnasium::</p>")[0].startswith("reST literal-block marker")
     assert raw_markup("<pre><code>`x` {: .y }</code></pre><p>a <a href='#x'>link</a>: fine</p>") == []
 
@@ -87,7 +105,9 @@ def test_a_broken_link_fails_the_build(tmp_path):
     for name in ("mkdocs.yml", "pico_gym", "trainers", "results"):
         src = REPO / name
         (root / name).symlink_to(src) if src.is_dir() else shutil.copy(src, root / name)
-    (root / "docs" / "install.md").write_text((root / "docs" / "install.md").read_text() + "\nSee [nothing](no_such_page.md).\n")
+    (root / "docs" / "install.md").write_text(
+        (root / "docs" / "install.md").read_text() + "\nSee [nothing](no_such_page.md).\n"
+    )
     out = _build(root, tmp_path / "site")
     assert out.returncode != 0 and "no_such_page.md" in out.stderr
 
@@ -97,8 +117,12 @@ def test_the_quickstart_snippets_run(tmp_path):
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     assert len(blocks) >= 4
     script = tmp_path / "quickstart.py"
-    script.write_text("\n".join(blocks) + '\nprint("QUICKSTART-OK", summary["test"]["label_accuracy"] >= 0, len(successes))\n')
-    out = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=900, env=ENV)
+    script.write_text(
+        "\n".join(blocks) + '\nprint("QUICKSTART-OK", summary["test"]["label_accuracy"] >= 0, len(successes))\n'
+    )
+    out = subprocess.run(
+        [sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=900, env=ENV
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     assert "QUICKSTART-OK True 3" in out.stdout, out.stdout[-2000:]
     assert (tmp_path / "runs" / "quickstart_pico" / "best.pt").is_file()

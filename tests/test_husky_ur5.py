@@ -172,10 +172,14 @@ def test_compute_reward_on_a_rollout_batch_equals_the_step_rewards_exactly(env_i
     for batch_info in (np.array(infos), infos, {"is_success": np.array(successes, dtype=np.float64)}, {}):
         batch = u.compute_reward(achieved, desired, batch_info)
         assert isinstance(batch, np.ndarray) and batch.shape == (n,) and batch.dtype == np.float64
-        assert np.array_equal(batch, rewards), f"{np.sum(batch != rewards)} of {n} batched rewards differ from the step's"
+        assert np.array_equal(batch, rewards), (
+            f"{np.sum(batch != rewards)} of {n} batched rewards differ from the step's"
+        )
     # more leading axes, and one row of a batch, give the same values too
     m = n - n % 4
-    assert np.array_equal(u.compute_reward(achieved[:m].reshape(-1, 4, 3), desired[:m].reshape(-1, 4, 3), {}), rewards[:m].reshape(-1, 4))
+    assert np.array_equal(
+        u.compute_reward(achieved[:m].reshape(-1, 4, 3), desired[:m].reshape(-1, 4, 3), {}), rewards[:m].reshape(-1, 4)
+    )
     assert np.array_equal(u.compute_reward(achieved[:1], desired[:1], infos[:1]), rewards[:1])
     if u.reward_type == "sparse":
         np.testing.assert_array_equal(rewards == 0.0, successes)
@@ -200,8 +204,16 @@ def test_docstring_documents_every_observation_field():
     for name in layout.names:
         assert f"`{name}`" in doc
     assert f"vector of {layout.size} values" in doc
-    for section in ("## Description", "## Action Space", "## Observation Space", "## Rewards",
-                    "## Starting State", "## Episode End", "## Arguments", "## Version History"):
+    for section in (
+        "## Description",
+        "## Action Space",
+        "## Observation Space",
+        "## Rewards",
+        "## Starting State",
+        "## Episode End",
+        "## Arguments",
+        "## Version History",
+    ):
         assert section in doc
 
 
@@ -229,7 +241,7 @@ def test_face_yaw_is_the_fingers_alignment_with_the_cube_faces(env):
     L = u.obs_layout
     expert = HuskyUR5Expert(env)
     obs, _ = env.reset(seed=5)
-    quat = u.data.qpos[u._cube_pos.stop:u._cube_pos.stop + 4].copy()
+    quat = u.data.qpos[u._cube_pos.stop : u._cube_pos.stop + 4].copy()
     cube_yaw = 2.0 * np.arctan2(quat[3], quat[0])  # the cube lies flat: a pure rotation about z
     _, rot, _ = expert._kinematics(obs["observation"][L["arm_qpos"]])
     d = np.arctan2(rot[1, 0], rot[0, 0]) - cube_yaw
@@ -239,11 +251,18 @@ def test_face_yaw_is_the_fingers_alignment_with_the_cube_faces(env):
         mujoco.mju_axisAngle2Quat(turn, np.array([0.0, 0.0, 1.0]), quarter_turns * np.pi / 2)
         turned = np.empty(4)
         mujoco.mju_mulQuat(turned, turn, quat)
-        u.data.qpos[u._cube_pos.stop:u._cube_pos.stop + 4] = turned
+        u.data.qpos[u._cube_pos.stop : u._cube_pos.stop + 4] = turned
         mujoco.mj_forward(u.model, u.data)
-        np.testing.assert_allclose(u._get_obs()["observation"][L["face_yaw"]], obs["observation"][L["face_yaw"]], atol=1e-9)
+        np.testing.assert_allclose(
+            u._get_obs()["observation"][L["face_yaw"]], obs["observation"][L["face_yaw"]], atol=1e-9
+        )
     # aligned with a face: cos(4 d) = 1
-    u.data.qpos[u._cube_pos.stop:u._cube_pos.stop + 4] = [np.cos(cube_yaw / 2 + d / 2), 0.0, 0.0, np.sin(cube_yaw / 2 + d / 2)]
+    u.data.qpos[u._cube_pos.stop : u._cube_pos.stop + 4] = [
+        np.cos(cube_yaw / 2 + d / 2),
+        0.0,
+        0.0,
+        np.sin(cube_yaw / 2 + d / 2),
+    ]
     mujoco.mj_forward(u.model, u.data)
     np.testing.assert_allclose(u._get_obs()["observation"][L["face_yaw"]], [0.0, 1.0], atol=1e-9)
 

@@ -272,7 +272,9 @@ def test_expert_action_is_a_function_of_the_observation(env):
             np.testing.assert_array_equal(a2, action)
             assert l1 == l2 == label
             # the pure function: paper state + digit only
-            np.testing.assert_array_equal(np.clip(fresh_a.action_for(obs["observation"][:39], label), -1, 1).astype(np.float32), action)
+            np.testing.assert_array_equal(
+                np.clip(fresh_a.action_for(obs["observation"][:39], label), -1, 1).astype(np.float32), action
+            )
             checked += 1
         noisy = np.clip(action + rng.normal(0.0, 0.4, 9), -1.0, 1.0).astype(np.float32)
         obs, _, terminated, truncated, _ = env.step(noisy)

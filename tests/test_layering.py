@@ -16,8 +16,14 @@ HEAVY = ("torch", "stable_baselines3", "scipy", "matplotlib", "ray")
 
 
 def _run(code: str, cwd: Path) -> dict:
-    out = subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True, timeout=300,
-                         env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
+    )
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -36,13 +42,24 @@ def test_a_broken_contract_is_reported(tmp_path):
     bad = tmp_path / "extra"
     bad.mkdir()
     # a package beside the real ones, declared a part of trainers.core for the contract: import-linter reads the source
-    (tmp_path / "pyproject.toml").write_text((REPO / "pyproject.toml").read_text().replace(
-        'source_modules = ["trainers.core"]', 'source_modules = ["trainers.core", "extra"]').replace(
-        'root_packages = ["pico_gym", "trainers"]', 'root_packages = ["pico_gym", "trainers", "extra"]'))
+    (tmp_path / "pyproject.toml").write_text(
+        (REPO / "pyproject.toml")
+        .read_text()
+        .replace('source_modules = ["trainers.core"]', 'source_modules = ["trainers.core", "extra"]')
+        .replace('root_packages = ["pico_gym", "trainers"]', 'root_packages = ["pico_gym", "trainers", "extra"]')
+    )
     (bad / "__init__.py").write_text("from trainers.methods import pico  # noqa: F401\n")
-    out = subprocess.run([str(LINT_IMPORTS), "--no-cache"], cwd=tmp_path, capture_output=True, text=True, timeout=300,
-                         env={**os.environ, "PYTHONPATH": str(tmp_path)})
-    assert out.returncode != 0 and "trainers.core never imports a method" in out.stdout and "BROKEN" in out.stdout, out.stdout + out.stderr
+    out = subprocess.run(
+        [str(LINT_IMPORTS), "--no-cache"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "PYTHONPATH": str(tmp_path)},
+    )
+    assert out.returncode != 0 and "trainers.core never imports a method" in out.stdout and "BROKEN" in out.stdout, (
+        out.stdout + out.stderr
+    )
 
 
 def test_the_core_install_needs_no_training_stack(tmp_path):
@@ -58,8 +75,8 @@ obs, _ = env.reset(seed=0)
 action, primitive = pico_gym.make_expert(env).act(obs)
 ds = datasets.collect("pico_gym/HuskyUR5ReachGraspLift-v0", episodes=1, seed=0, workers=1)
 from trainers.cli import main
-rc = main(["collect", "pico_gym/JacoDial-v0", "--episodes", "1", "--out", {str(tmp_path / 'd.npz')!r}, "--workers", "1", "--seed", "3"])
-rc2 = main(["dataset-info", {str(tmp_path / 'd.npz')!r}])
+rc = main(["collect", "pico_gym/JacoDial-v0", "--episodes", "1", "--out", {str(tmp_path / "d.npz")!r}, "--workers", "1", "--seed", "3"])
+rc2 = main(["dataset-info", {str(tmp_path / "d.npz")!r}])
 print(json.dumps({{"rc": [rc, rc2], "episodes": len(ds), "loaded": [m for m in {HEAVY!r} if m in sys.modules]}}))
 """
     r = _run(code, tmp_path)
@@ -68,7 +85,10 @@ print(json.dumps({{"rc": [rc, rc2], "episodes": len(ds), "loaded": [m for m in {
 
 def test_the_check_sees_torch_when_it_is_loaded(tmp_path):
     """The same probe reports torch once a training module is imported (so an empty list above means something)."""
-    r = _run(f"import json, sys\nimport trainers.core.loop\nprint(json.dumps([m for m in {HEAVY!r} if m in sys.modules]))", tmp_path)
+    r = _run(
+        f"import json, sys\nimport trainers.core.loop\nprint(json.dumps([m for m in {HEAVY!r} if m in sys.modules]))",
+        tmp_path,
+    )
     assert "torch" in r
 
 

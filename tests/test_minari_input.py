@@ -23,6 +23,7 @@ TINY = ["--epochs", "1", "--no-progress", "--hidden", "8", "--encoder", "8", "--
 
 def _no_nan(text: str):
     """Parse JSON refusing NaN / Infinity (they are not JSON numbers)."""
+
     def refuse(c):
         raise AssertionError(f"{c} written as a number")
 
@@ -58,7 +59,9 @@ def _assert_same(a: datasets.DemoDataset, b: datasets.DemoDataset) -> None:
             u, v = getattr(x, f), getattr(y, f)
             assert u.dtype == v.dtype and np.array_equal(u, v), f
         for k in x.observations:
-            assert x.observations[k].dtype == y.observations[k].dtype and np.array_equal(x.observations[k], y.observations[k])
+            assert x.observations[k].dtype == y.observations[k].dtype and np.array_equal(
+                x.observations[k], y.observations[k]
+            )
             assert np.array_equal(x.final_observation[k], y.final_observation[k])
         assert (x.success, x.seed, x.noise_level) == (y.success, y.seed, y.noise_level)
 
@@ -74,7 +77,10 @@ def test_exporter_round_trip_fit_and_eval_through_the_cli(exported, tmp_path, ca
     out = capsys.readouterr().out
     assert "label accuracy" in out and "primitive step share: new_0" in out
     summary = _no_nan((runs / "m" / "eval.json").read_text())
-    assert summary["dataset_sha256"] == back.sha256 and abs(sum(summary["test"]["primitive_step_share"].values()) - 1) < 1e-9
+    assert (
+        summary["dataset_sha256"] == back.sha256
+        and abs(sum(summary["test"]["primitive_step_share"].values()) - 1) < 1e-9
+    )
     assert main(["eval", str(runs / "m")]) == 0  # the run recorded minari:<id> and its root
     assert "hungarian accuracy" in capsys.readouterr().out
     export_minari(two_primitive_dataset(6, seed=1), SYN, root=root, overwrite=True)  # other content, same id
@@ -86,7 +92,11 @@ def test_labels_stripped_from_infos_train_unsupervised(exported, tmp_path, capsy
     npz, root = exported
     _strip(root, SYN, "infos/primitive")
     ds = load_minari(SYN, root)
-    assert not ds.labeled and ds.primitive_names == [] and all((e.primitives == datasets.UNLABELED).all() for e in ds.episodes)
+    assert (
+        not ds.labeled
+        and ds.primitive_names == []
+        and all((e.primitives == datasets.UNLABELED).all() for e in ds.episodes)
+    )
     src = datasets.load(npz)
     assert np.array_equal(ds.episodes[0].executed_actions, src.episodes[0].executed_actions)  # the rest is still there
     runs, spec = tmp_path / "runs", f"minari:{SYN}"
@@ -107,7 +117,25 @@ def test_labels_stripped_from_infos_train_unsupervised(exported, tmp_path, capsy
     assert main(["fit", spec, "--name", "k", *common]) == 2
     assert "--new-primitives" in capsys.readouterr().err
     for command in (["pretrain"], ["fit", "--method", "taco-mlp"], ["fit", "--method", "ctc-mlp"]):
-        assert main([command[0], spec, *command[1:], "--name", "x", "--minari-root", str(root), "--run-dir", str(runs), "--epochs", "1", "--no-progress"]) == 2
+        assert (
+            main(
+                [
+                    command[0],
+                    spec,
+                    *command[1:],
+                    "--name",
+                    "x",
+                    "--minari-root",
+                    str(root),
+                    "--run-dir",
+                    str(runs),
+                    "--epochs",
+                    "1",
+                    "--no-progress",
+                ]
+            )
+            == 2
+        )
         err = capsys.readouterr().err
         assert f"minari:{SYN} has no ground-truth primitive labels" in err, err
     assert main(["dataset-info", spec, "--minari-root", str(root)]) == 0
@@ -117,7 +145,11 @@ def test_labels_stripped_from_infos_train_unsupervised(exported, tmp_path, capsy
     out = capsys.readouterr().out
     assert "chosen: " in out and "new primitive(s)" in out
     found = _no_nan((runs / "d" / "discovery.json").read_text())
-    assert [c["new"] for c in found["candidates"]][:1] == [1] and "label_accuracy" not in found["test"] and "needs_labels" in found["test"]
+    assert (
+        [c["new"] for c in found["candidates"]][:1] == [1]
+        and "label_accuracy" not in found["test"]
+        and "needs_labels" in found["test"]
+    )
 
 
 def test_a_dataset_recorded_by_minaris_data_collector(tmp_path, monkeypatch, capsys):
@@ -131,8 +163,15 @@ def test_a_dataset_recorded_by_minaris_data_collector(tmp_path, monkeypatch, cap
         while not done:
             _, _, term, trunc, _ = env.step(env.action_space.sample())
             done = term or trunc
-    env.create_dataset("test/pendulum/random-v0", eval_env="Pendulum-v1", algorithm_name="random", author="pico_gym tests", author_email="-",
-                       code_permalink="-", description="random actions")
+    env.create_dataset(
+        "test/pendulum/random-v0",
+        eval_env="Pendulum-v1",
+        algorithm_name="random",
+        author="pico_gym tests",
+        author_email="-",
+        code_permalink="-",
+        description="random actions",
+    )
     raw = minari.load_dataset("test/pendulum/random-v0")
     monkeypatch.delenv("MINARI_DATASETS_PATH")  # from here on only --minari-root / root say where it is
     ds = load_minari("test/pendulum/random-v0", tmp_path)
@@ -146,8 +185,24 @@ def test_a_dataset_recorded_by_minaris_data_collector(tmp_path, monkeypatch, cap
     assert np.array_equal(ep.executed_actions, ep.actions) and ep.noise_level == 0.0 and ep.seed == 2
     assert ep.observations["desired_goal"].shape == (15, 0) and sorted(ds.splits) == ["test", "train"]
     runs = tmp_path / "runs"
-    assert main(["fit", "minari:test/pendulum/random-v0", "--minari-root", str(tmp_path), "--new-primitives", "3",
-                 "--run-dir", str(runs), "--name", "p", *TINY]) == 0
+    assert (
+        main(
+            [
+                "fit",
+                "minari:test/pendulum/random-v0",
+                "--minari-root",
+                str(tmp_path),
+                "--new-primitives",
+                "3",
+                "--run-dir",
+                str(runs),
+                "--name",
+                "p",
+                *TINY,
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "action MSE" in out and "primitive step share: new_0" in out and "not reported:" in out
     assert main(["eval", str(runs / "p")]) == 0
@@ -160,9 +215,18 @@ def _buffers(obs_fn, actions_fn, T=6, n=3, infos_fn=None):
     rng = np.random.default_rng(0)
     out = []
     for i in range(n):
-        out.append(EpisodeBuffer(id=i, seed=i, observations=obs_fn(rng, T + 1), actions=actions_fn(rng, T), rewards=np.zeros(T),
-                                 terminations=np.eye(T, dtype=bool)[-1], truncations=np.zeros(T, bool),
-                                 infos=infos_fn(T) if infos_fn else None))
+        out.append(
+            EpisodeBuffer(
+                id=i,
+                seed=i,
+                observations=obs_fn(rng, T + 1),
+                actions=actions_fn(rng, T),
+                rewards=np.zeros(T),
+                terminations=np.eye(T, dtype=bool)[-1],
+                truncations=np.zeros(T, bool),
+                infos=infos_fn(T) if infos_fn else None,
+            )
+        )
     return out
 
 
@@ -179,45 +243,79 @@ def _create(tmp_path, monkeypatch, dataset_id, obs_space, action_space, buffers)
 def test_dict_observations_are_flattened_in_the_documented_order(tmp_path, monkeypatch):
     S = gym.spaces
     box = lambda *shape: S.Box(-10, 10, shape=shape, dtype=np.float64)  # noqa: E731
-    space = S.Dict({"z": box(2), "observation": box(1), "desired_goal": box(1), "nested": S.Dict({"b": box(1), "a": box(2, 2)})})
+    space = S.Dict(
+        {"z": box(2), "observation": box(1), "desired_goal": box(1), "nested": S.Dict({"b": box(1), "a": box(2, 2)})}
+    )
 
     def obs(rng, n):
-        return {"z": rng.normal(size=(n, 2)), "observation": rng.normal(size=(n, 1)), "desired_goal": rng.normal(size=(n, 1)),
-                "nested": {"b": rng.normal(size=(n, 1)), "a": rng.normal(size=(n, 2, 2))}}
+        return {
+            "z": rng.normal(size=(n, 2)),
+            "observation": rng.normal(size=(n, 1)),
+            "desired_goal": rng.normal(size=(n, 1)),
+            "nested": {"b": rng.normal(size=(n, 1)), "a": rng.normal(size=(n, 2, 2))},
+        }
 
     labels = lambda T: {"primitive": np.r_[0, np.arange(T) % 2]}  # noqa: E731
     bufs = _buffers(obs, lambda rng, T: rng.uniform(-1, 1, (T, 2)).astype(np.float32), infos_fn=labels)
     _create(tmp_path, monkeypatch, "test/dict-v0", space, S.Box(-1, 1, (2,), np.float32), bufs)
     ds = load_minari("test/dict-v0", tmp_path)
-    assert [(f["name"], f["size"]) for f in ds.obs_fields] == [("observation", 1), ("desired_goal", 1), ("nested/a", 4), ("nested/b", 1), ("z", 2)]
+    assert [(f["name"], f["size"]) for f in ds.obs_fields] == [
+        ("observation", 1),
+        ("desired_goal", 1),
+        ("nested/a", 4),
+        ("nested/b", 1),
+        ("z", 2),
+    ]
     o = bufs[1].observations
-    want = np.concatenate([o["observation"], o["desired_goal"], o["nested"]["a"].reshape(-1, 4), o["nested"]["b"], o["z"]], axis=1)
+    want = np.concatenate(
+        [o["observation"], o["desired_goal"], o["nested"]["a"].reshape(-1, 4), o["nested"]["b"], o["z"]], axis=1
+    )
     np.testing.assert_array_equal(ds.episodes[1].observations["observation"], want[:-1])
-    np.testing.assert_array_equal(ds.episodes[1].observations["observation"][:, ds.obs_slice("nested/b")], o["nested"]["b"][:-1])
+    np.testing.assert_array_equal(
+        ds.episodes[1].observations["observation"][:, ds.obs_slice("nested/b")], o["nested"]["b"][:-1]
+    )
     # labels in a foreign dataset's infos are read (one per step, after the reset entry) under generic names
-    assert ds.labeled and ds.primitive_names == ["primitive_0", "primitive_1"] and ds.episodes[0].primitives.tolist() == [0, 1, 0, 1, 0, 1]
+    assert (
+        ds.labeled
+        and ds.primitive_names == ["primitive_0", "primitive_1"]
+        and ds.episodes[0].primitives.tolist() == [0, 1, 0, 1, 0, 1]
+    )
     from trainers.core.data import default_feature_set, resolve_features
 
-    assert resolve_features(ds, default_feature_set(ds.env_id)).size == 9  # the generic set: the whole flattened observation
+    assert (
+        resolve_features(ds, default_feature_set(ds.env_id)).size == 9
+    )  # the generic set: the whole flattened observation
 
 
 def test_bad_minari_input_is_a_clear_error(tmp_path, monkeypatch, exported, capsys):
     npz, root = exported
     S = gym.spaces
     obs = lambda rng, n: rng.normal(size=(n, 3))  # noqa: E731
-    _create(tmp_path / "m2", monkeypatch, "test/empty-v0", S.Box(-9, 9, (3,)), S.Box(-1, 1, (0,), np.float32),
-            _buffers(obs, lambda rng, T: np.zeros((T, 0), np.float32)))
+    _create(
+        tmp_path / "m2",
+        monkeypatch,
+        "test/empty-v0",
+        S.Box(-9, 9, (3,)),
+        S.Box(-1, 1, (0,), np.float32),
+        _buffers(obs, lambda rng, T: np.zeros((T, 0), np.float32)),
+    )
     with pytest.raises(DatasetError, match=r"Minari dataset 'test/empty-v0': actions are empty"):
         load_minari("test/empty-v0", tmp_path / "m2")
     _strip(root, SYN, "actions")
     with pytest.raises(DatasetError, match=rf"Minari dataset '{SYN}': episode_0 stores no 'actions'"):
         load_minari(SYN, root)
-    with pytest.raises(FileNotFoundError, match=rf"Minari dataset 'nope/x-v0' not found in the Minari root .*local datasets there: \['{SYN}'\]"):
+    with pytest.raises(
+        FileNotFoundError,
+        match=rf"Minari dataset 'nope/x-v0' not found in the Minari root .*local datasets there: \['{SYN}'\]",
+    ):
         load_minari("nope/x-v0", root)
     with pytest.raises(FileNotFoundError, match=r"Minari dataset 'nope/x-v0': the Minari root .* does not exist"):
         load_minari("nope/x-v0", tmp_path / "absent")
     assert not (tmp_path / "absent").exists()  # a missing root is reported, never created
-    assert main(["fit", f"minari:{SYN}", "--minari-root", str(root), "--run-dir", str(tmp_path / "runs"), "--epochs", "1"]) == 2
+    assert (
+        main(["fit", f"minari:{SYN}", "--minari-root", str(root), "--run-dir", str(tmp_path / "runs"), "--epochs", "1"])
+        == 2
+    )
     assert f"Minari dataset '{SYN}': episode_0 stores no 'actions'" in capsys.readouterr().err
     assert main(["dataset-info", "minari:", "--minari-root", str(root)]) == 2
     assert "names no Minari dataset" in capsys.readouterr().err

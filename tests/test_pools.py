@@ -57,7 +57,12 @@ def test_a_collection_ends_its_pool_without_terminate(monkeypatch):
     monkeypatch.setattr(mp.pool.Pool, "terminate", _no_terminate)
     ds = datasets.collect("pico_gym/JacoDial-v0", episodes=2, seed=0, workers=2, progress=False)
     assert len(ds) == 2
-    assert ds.episodes[0].actions.tobytes() == datasets.collect("pico_gym/JacoDial-v0", episodes=1, seed=0, workers=1, progress=False).episodes[0].actions.tobytes()
+    assert (
+        ds.episodes[0].actions.tobytes()
+        == datasets.collect("pico_gym/JacoDial-v0", episodes=1, seed=0, workers=1, progress=False)
+        .episodes[0]
+        .actions.tobytes()
+    )
 
 
 def test_a_sweep_ends_its_pool_without_terminate(tmp_path):

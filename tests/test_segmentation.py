@@ -65,10 +65,14 @@ def _flickering(seed: int, n: int = 6, length: int = 120, flips: int = 4):
     for _ in range(n):
         b = int(rng.integers(40, 80))
         z = (np.arange(length) >= b).astype(int)
-        own = np.stack([np.full((length, 2), -1.0), np.full((length, 2), 1.0)], 1) + 0.05 * rng.standard_normal((length, 2, 2))
+        own = np.stack([np.full((length, 2), -1.0), np.full((length, 2), 1.0)], 1) + 0.05 * rng.standard_normal(
+            (length, 2, 2)
+        )
         a = own[np.arange(length), z] + 0.05 * rng.standard_normal((length, 2))
         p = np.where(z[:, None] == np.arange(2), 0.9, 0.1)
-        for t in rng.choice(np.arange(b - 8, b + 8), size=flips, replace=False):  # wrong, less sure flips around the boundary
+        for t in rng.choice(
+            np.arange(b - 8, b + 8), size=flips, replace=False
+        ):  # wrong, less sure flips around the boundary
             p[t] = [0.35, 0.65] if z[t] == 0 else [0.65, 0.35]
         lam.append(p)
         prim.append(own)
@@ -188,7 +192,24 @@ def test_fit_chooses_a_cost_and_eval_and_segment_report_the_decoded_labels(tmp_p
     runs = str(tmp_path / "runs")
     common = ["--run-dir", runs, "--no-progress", "--features", "observation"]
     assert main(["pretrain", str(data), "--name", "lib", "--epochs", "5", "--split-seed", "3", *common]) == 0
-    assert main(["fit", str(data), "--library", f"{runs}/lib", "--name", "pico", "--epochs", "3", "--split-seed", "3", *common]) == 0
+    assert (
+        main(
+            [
+                "fit",
+                str(data),
+                "--library",
+                f"{runs}/lib",
+                "--name",
+                "pico",
+                "--epochs",
+                "3",
+                "--split-seed",
+                "3",
+                *common,
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "decoded (switch cost" in out
     eval_json = json.loads((tmp_path / "runs" / "pico" / "eval.json").read_text())
@@ -196,17 +217,26 @@ def test_fit_chooses_a_cost_and_eval_and_segment_report_the_decoded_labels(tmp_p
     assert chosen >= eval_json["segmentation"]["floor"] > 0 and eval_json["test"]["decoded"]["switch_cost"] == chosen
     assert main(["eval", f"{runs}/pico", "--json", str(tmp_path / "m.json"), "--switch-cost", "0"]) == 0
     m = json.loads((tmp_path / "m.json").read_text())
-    assert m["decoded"]["switch_cost"] == 0.0 and m["decoded"]["refined"] is True  # PICO: boundaries placed by the actions
+    assert (
+        m["decoded"]["switch_cost"] == 0.0 and m["decoded"]["refined"] is True
+    )  # PICO: boundaries placed by the actions
     assert m["decoded"]["boundary_f1"]["recall"] <= 1.0 and 0.0 <= m["decoded"]["label_accuracy"] <= 1.0
     assert main(["eval", f"{runs}/pico", "--json", str(tmp_path / "auto.json"), "--switch-cost", "auto"]) == 0
-    assert json.loads((tmp_path / "auto.json").read_text())["decoded"]["switch_cost"] == chosen  # the same demos and rule as the fit
+    assert (
+        json.loads((tmp_path / "auto.json").read_text())["decoded"]["switch_cost"] == chosen
+    )  # the same demos and rule as the fit
     assert main(["eval", f"{runs}/pico", "--switch-cost", "auto", "--data", str(data)]) == 2
     assert main(["eval", f"{runs}/pico", "--switch-cost", "cheap"]) == 2
     assert "--switch-cost" in capsys.readouterr().err
     out_file = tmp_path / "segments.json"
     assert main(["segment", f"{runs}/pico", "--out", str(out_file)]) == 0
     doc = json.loads(out_file.read_text())
-    assert doc["format"] == seg.SEGMENTS_FORMAT and doc["switch_cost"] == chosen and doc["split"] == "all" and doc["refined"] is True
+    assert (
+        doc["format"] == seg.SEGMENTS_FORMAT
+        and doc["switch_cost"] == chosen
+        and doc["split"] == "all"
+        and doc["refined"] is True
+    )
     ds = datasets.load(data)
     assert [e["episode"] for e in doc["episodes"]] == list(range(len(ds.episodes)))
     for e, ep in zip(doc["episodes"], ds.episodes):
@@ -217,8 +247,11 @@ def test_fit_chooses_a_cost_and_eval_and_segment_report_the_decoded_labels(tmp_p
     # the fit's own split (seed 3) whenever the file is its training data, named by --data or not; another seed on request
     fit_test = [int(i) for i in make_splits(ds, 3)["test"]]
     assert fit_test != [int(i) for i in ds.splits["test"]]  # the stored split differs, so using it would be caught
-    for extra, expected in [([], fit_test), (["--data", str(data)], fit_test), (["--data", str(data), "--split-seed", "5"],
-                                                                                 [int(i) for i in make_splits(ds, 5)["test"]])]:
+    for extra, expected in [
+        ([], fit_test),
+        (["--data", str(data)], fit_test),
+        (["--data", str(data), "--split-seed", "5"], [int(i) for i in make_splits(ds, 5)["test"]]),
+    ]:
         assert main(["segment", f"{runs}/pico", "--out", str(tmp_path / "t.json"), "--split", "test", *extra]) == 0
         assert [e["episode"] for e in json.loads((tmp_path / "t.json").read_text())["episodes"]] == expected, extra
     assert main(["eval", f"{runs}/pico", "--split-seed", "5"]) == 2

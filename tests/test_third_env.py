@@ -28,14 +28,21 @@ REPO = Path(__file__).resolve().parents[1]
 
 TASK = TaskSpec(
     feature_sets={
-        "pos": FeatureSet("pos", "position and both waypoint vectors, no velocity", ((OBSERVATION, ("pos", "to_a", "visited_a", "to_b")),)),
+        "pos": FeatureSet(
+            "pos",
+            "position and both waypoint vectors, no velocity",
+            ((OBSERVATION, ("pos", "to_a", "visited_a", "to_b")),),
+        ),
         "all": FeatureSet("all", "the observation and the goal", ((OBSERVATION, None), ("desired_goal", None))),
     },
     default_features="pos",
     demos=DemoDefaults(episodes=10, noise_levels=(0.0, 0.1), hold_steps=(1, 3), splits={"train": 0.7, "test": 0.3}),
     policy_mode="argmax",
-    training={"pico": {"window": None, "batch_size": 4, "epochs": 2, "hidden": 16, "encoder": (16,)},
-              "taco": {"epochs": 2, "hidden": (32, 32)}, "library": {"epochs": 3}},
+    training={
+        "pico": {"window": None, "batch_size": 4, "epochs": 2, "hidden": 16, "encoder": (16,)},
+        "taco": {"epochs": 2, "hidden": (32, 32)},
+        "library": {"epochs": 3},
+    },
 )
 
 
@@ -49,11 +56,15 @@ class TwoWaypointsEnv(PicoMujocoGoalEnv):
     goal_size = 2
     action_size = 2
     task_spec = TASK
-    obs_layout = ObservationLayout([
-        ObsField("pos", 2, "m", "puck position"), ObsField("vel", 2, "m/s", "puck velocity"),
-        ObsField("to_a", 2, "m", "waypoint A minus the position"), ObsField("visited_a", 1, "-", "1 once A was reached"),
-        ObsField("to_b", 2, "m", "waypoint B minus the position"),
-    ])
+    obs_layout = ObservationLayout(
+        [
+            ObsField("pos", 2, "m", "puck position"),
+            ObsField("vel", 2, "m/s", "puck velocity"),
+            ObsField("to_a", 2, "m", "waypoint A minus the position"),
+            ObsField("visited_a", 1, "-", "1 once A was reached"),
+            ObsField("to_b", 2, "m", "waypoint B minus the position"),
+        ]
+    )
     radius = 0.03  # m
 
     def _reset_sim(self):
@@ -72,8 +83,18 @@ class TwoWaypointsEnv(PicoMujocoGoalEnv):
 
     def _get_obs(self):
         pos = self.data.qpos.copy()
-        parts = {"pos": pos, "vel": self.data.qvel, "to_a": self.waypoint_a - pos, "visited_a": [float(self.visited_a)], "to_b": self.goal - pos}
-        return {"observation": self.obs_layout.concatenate(parts), "achieved_goal": pos, "desired_goal": self.goal.copy()}
+        parts = {
+            "pos": pos,
+            "vel": self.data.qvel,
+            "to_a": self.waypoint_a - pos,
+            "visited_a": [float(self.visited_a)],
+            "to_b": self.goal - pos,
+        }
+        return {
+            "observation": self.obs_layout.concatenate(parts),
+            "achieved_goal": pos,
+            "desired_goal": self.goal.copy(),
+        }
 
     def _get_info(self):
         return {"is_success": bool(self.visited_a and np.linalg.norm(self.data.qpos - self.goal) < self.radius)}
@@ -197,7 +218,9 @@ def test_the_video_panel_changes_where_the_primitive_changes(tmp_path, monkeypat
         for i in range(len(labels)):
             im.seek(i)
             panel = np.asarray(im.convert("RGB"), dtype=np.int32)[:, 96 + 80 : 96 + 150]
-            near_run = (np.abs(panel - np.array(video._RUN)).sum(-1) < 60).mean(1) > 0.9  # rows of the full highlighted bar
+            near_run = (np.abs(panel - np.array(video._RUN)).sum(-1) < 60).mean(
+                1
+            ) > 0.9  # rows of the full highlighted bar
             rows.append(int(np.flatnonzero(near_run).mean()))
     before, after = set(rows[:switch]), set(rows[switch:])
     assert len(before) == 1 and len(after) == 1 and before != after  # one bar before the switch, another after it

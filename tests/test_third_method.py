@@ -46,7 +46,24 @@ def test_without_the_package_the_method_is_unknown():
 def test_a_plugin_method_through_every_command(plugin, tmp_path, capsys):
     data = datasets.save(datasets.collect(DIAL, episodes=4, seed=0, progress=False), tmp_path / "dial.npz")
     runs = tmp_path / "runs"
-    assert main(["fit", str(data), "--method", "perstep", "--epochs", "2", "--run-dir", str(runs), "--name", "p", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "fit",
+                str(data),
+                "--method",
+                "perstep",
+                "--epochs",
+                "2",
+                "--run-dir",
+                str(runs),
+                "--name",
+                "p",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert load_checkpoint(runs / "p")["method"] == "perstep" and TrainedModel.load(runs / "p").method == "perstep"
     assert main(["eval", str(runs / "p"), "--json", str(tmp_path / "eval.json")]) == 0
     scores = json.loads((tmp_path / "eval.json").read_text())
@@ -57,27 +74,56 @@ def test_a_plugin_method_through_every_command(plugin, tmp_path, capsys):
     assert main(["rollout", str(runs / "p"), "--episodes", "1", "--json", str(tmp_path / "rollout.json")]) == 0
     assert json.loads((tmp_path / "rollout.json").read_text())["episodes"] == 1
     out = tmp_path / "dagger"
-    assert main(["dagger-rounds", str(runs / "p"), "--out", str(out), "--max-rounds", "1", "--episodes", "1", "--eval-episodes", "1",
-                 "--patience", "1"]) == 0
+    assert (
+        main(
+            [
+                "dagger-rounds",
+                str(runs / "p"),
+                "--out",
+                str(out),
+                "--max-rounds",
+                "1",
+                "--episodes",
+                "1",
+                "--eval-episodes",
+                "1",
+                "--patience",
+                "1",
+            ]
+        )
+        == 0
+    )
     rounds = json.loads((out / "rounds.json").read_text())["rounds"]
-    assert len(rounds) == 2 and TrainedModel.load(rounds[1]["run"]).method == "perstep"  # retrained by the method it records
+    assert (
+        len(rounds) == 2 and TrainedModel.load(rounds[1]["run"]).method == "perstep"
+    )  # retrained by the method it records
     capsys.readouterr()
 
 
 #: the shared code every method's commands run: it may not name a built-in method (the registry lists them, and the
 #: version-1 checkpoint upgrade maps the old kinds to them)
 SHARED = [p for p in sorted((REPO / "trainers" / "core").glob("*.py")) if p.name != "registry.py"] + [
-    REPO / "trainers" / "dagger.py", REPO / "trainers" / "dart.py", REPO / "trainers" / "experiments" / "store.py"]
+    REPO / "trainers" / "dagger.py",
+    REPO / "trainers" / "dart.py",
+    REPO / "trainers" / "experiments" / "store.py",
+]
 
 
 def _names_of_built_ins(path: Path) -> list[str]:
     """String constants in ``path`` that are a built-in method's name (the v1 upgrade table left out)."""
     names = {m.name for m in BUILT_IN} - {"library"}  # "library" is also the primitive library's key and folder
     tree = ast.parse(path.read_text())
-    skip = {id(n) for node in ast.walk(tree) if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "_V1_METHOD_OF_KIND" for t in node.targets)
-            for n in ast.walk(node)}
-    return [f"{path.relative_to(REPO)}:{n.lineno}: {n.value!r}" for n in ast.walk(tree)
-            if isinstance(n, ast.Constant) and n.value in names and id(n) not in skip]
+    skip = {
+        id(n)
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "_V1_METHOD_OF_KIND" for t in node.targets)
+        for n in ast.walk(node)
+    }
+    return [
+        f"{path.relative_to(REPO)}:{n.lineno}: {n.value!r}"
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Constant) and n.value in names and id(n) not in skip
+    ]
 
 
 def test_the_shared_code_names_no_built_in_method():
@@ -114,4 +160,8 @@ def test_a_plugin_method_joins_the_method_comparison(plugin, tmp_path):
     assert not r["failed"], r["failed"]
     rows = list(csv.DictReader(io.StringIO((tmp_path / "husky-table" / "table.csv").read_text())))
     row = next(x for x in rows if x["method"] == "per-step classifier")
-    assert row["seeds"] == "2" and row["label accuracy"] != "-" and row["paper label accuracy"] == row["paper action MSE"] == "-", row
+    assert (
+        row["seeds"] == "2"
+        and row["label accuracy"] != "-"
+        and row["paper label accuracy"] == row["paper action MSE"] == "-"
+    ), row

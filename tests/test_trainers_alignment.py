@@ -73,7 +73,9 @@ def _brute(path_score, *inputs, lengths=LENGTHS, sketch_lengths=SKETCH):
 
 
 def _brute_log_likelihood(path_score, *inputs):
-    return torch.stack([torch.logsumexp(torch.stack([s for _, s in paths]), 0) for paths in _brute(path_score, *inputs)])
+    return torch.stack(
+        [torch.logsumexp(torch.stack([s for _, s in paths]), 0) for paths in _brute(path_score, *inputs)]
+    )
 
 
 def _assert_value_and_grads_match(ours, theirs, inputs):
@@ -122,10 +124,13 @@ def test_padding_gets_zero_gradient_and_does_not_change_results():
     other_logp = torch.where(pad, other_logp, action_logp).detach()
     other_stop = torch.where(pad, -other_stop, stop_logits).detach()
     assert torch.equal(taco_log_likelihood(other_logp, other_stop, LENGTHS, SKETCH), ll.detach())
-    assert torch.equal(monotonic_posteriors(other_logp, None, None, LENGTHS, SKETCH),
-                       monotonic_posteriors(action_logp, None, None, LENGTHS, SKETCH))
-    assert [p.tolist() for p in monotonic_viterbi(other_logp, None, None, LENGTHS, SKETCH)] == \
-           [p.tolist() for p in monotonic_viterbi(action_logp, None, None, LENGTHS, SKETCH)]
+    assert torch.equal(
+        monotonic_posteriors(other_logp, None, None, LENGTHS, SKETCH),
+        monotonic_posteriors(action_logp, None, None, LENGTHS, SKETCH),
+    )
+    assert [p.tolist() for p in monotonic_viterbi(other_logp, None, None, LENGTHS, SKETCH)] == [
+        p.tolist() for p in monotonic_viterbi(action_logp, None, None, LENGTHS, SKETCH)
+    ]
 
 
 def _distinct_neighbour_sketch(g, length, n_labels):
@@ -154,8 +159,8 @@ def test_no_blank_ctc_agrees_with_torch_ctc_loss_when_blank_is_impossible():
     ours = ctc_log_likelihood(label_logp, lengths, sketch_lengths)
     theirs = -F.ctc_loss(log_probs, sketches, lengths, sketch_lengths, blank=0, reduction="none")
     torch.testing.assert_close(ours, theirs, rtol=1e-9, atol=1e-9)
-    g_ours, = torch.autograd.grad(ours.sum(), logits, retain_graph=True)
-    g_theirs, = torch.autograd.grad(theirs.sum(), logits)
+    (g_ours,) = torch.autograd.grad(ours.sum(), logits, retain_graph=True)
+    (g_theirs,) = torch.autograd.grad(theirs.sum(), logits)
     torch.testing.assert_close(g_ours, g_theirs, rtol=1e-7, atol=1e-9)
 
 
@@ -238,8 +243,13 @@ def test_sketch_longer_than_episode_is_an_error_naming_the_element():
     ],
 )
 def test_bad_inputs_raise_clear_errors(kwargs, match):
-    args = dict(emission=torch.zeros(2, 5, 4), stay=None, advance=None,
-                lengths=torch.tensor([5, 3]), sketch_lengths=torch.tensor([2, 1]))
+    args = dict(
+        emission=torch.zeros(2, 5, 4),
+        stay=None,
+        advance=None,
+        lengths=torch.tensor([5, 3]),
+        sketch_lengths=torch.tensor([2, 1]),
+    )
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         monotonic_log_likelihood(**args)
@@ -287,7 +297,7 @@ def test_forward_backward_gradients_equal_autograd_through_the_recursion():
     g = torch.Generator().manual_seed(3)
     B, T, L = 4, 300, 4
     lengths, sketch = torch.tensor([300, 211, 97, 4]), torch.tensor([4, 3, 4, 2])
-    em64 = (-20 * torch.rand(B, T, L, generator=g, dtype=torch.float64))
+    em64 = -20 * torch.rand(B, T, L, generator=g, dtype=torch.float64)
     stop64 = 3 * torch.randn(B, T, L, generator=g, dtype=torch.float64)
     weights = torch.linspace(0.5, 2.0, B, dtype=torch.float64)
 
@@ -297,7 +307,9 @@ def test_forward_backward_gradients_equal_autograd_through_the_recursion():
         if custom:
             v = monotonic_log_likelihood(em, stay, advance, lengths, sketch)
         else:
-            alpha, _ = alignment._forward(*alignment._masked_scores(em, stay, advance, lengths, sketch), lengths, sketch, viterbi=False)
+            alpha, _ = alignment._forward(
+                *alignment._masked_scores(em, stay, advance, lengths, sketch), lengths, sketch, viterbi=False
+            )
             v = alpha.gather(1, (sketch - 1)[:, None]).squeeze(1)
         return v, torch.autograd.grad((v * weights.to(v.dtype)).sum(), (em, stop))
 

@@ -19,7 +19,9 @@ def _command(spec) -> list[str]:
 def test_every_config_field_has_a_docstring(spec):
     cls = spec.config_class
     docs = field_docs(cls)
-    assert all(docs.get(f.name) for f in dataclasses.fields(cls)), [f.name for f in dataclasses.fields(cls) if not docs.get(f.name)]
+    assert all(docs.get(f.name) for f in dataclasses.fields(cls)), [
+        f.name for f in dataclasses.fields(cls) if not docs.get(f.name)
+    ]
 
 
 @pytest.mark.parametrize("spec", METHODS.values(), ids=list(METHODS))
@@ -67,14 +69,52 @@ def test_cli_rejects_a_bad_config_file(tmp_path, capsys):
 def test_end_to_end_husky(tmp_path, capsys):
     d = tmp_path / "husky.npz"
     runs = str(tmp_path / "runs")
-    assert main(["collect", "pico_gym/HuskyUR5ReachGraspLift-v0", "--episodes", "3", "--out", str(d), "--seed", "0", "--noise-levels", "0", "0.1"]) == 0
+    assert (
+        main(
+            [
+                "collect",
+                "pico_gym/HuskyUR5ReachGraspLift-v0",
+                "--episodes",
+                "3",
+                "--out",
+                str(d),
+                "--seed",
+                "0",
+                "--noise-levels",
+                "0",
+                "0.1",
+            ]
+        )
+        == 0
+    )
     assert main(["dataset-info", str(d)]) == 0
     assert "steps per primitive" in capsys.readouterr().out
     common = ["--run-dir", runs, "--epochs", "1", "--no-progress"]
     assert main(["pretrain", str(d), "--name", "lib", *common]) == 0
     cfg = tmp_path / "fit.json"
-    cfg.write_text(json.dumps({"window": 100, "hidden": 16, "encoder": [16], "meta_exclude": ["gripper_target", "arm_servo_error"]}))
-    assert main(["fit", str(d), "--library", f"{runs}/lib", "--missing", "lift", "--name", "gap", "--config", str(cfg), *common]) == 0
+    cfg.write_text(
+        json.dumps(
+            {"window": 100, "hidden": 16, "encoder": [16], "meta_exclude": ["gripper_target", "arm_servo_error"]}
+        )
+    )
+    assert (
+        main(
+            [
+                "fit",
+                str(d),
+                "--library",
+                f"{runs}/lib",
+                "--missing",
+                "lift",
+                "--name",
+                "gap",
+                "--config",
+                str(cfg),
+                *common,
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "label accuracy" in out and "new_0->" in out and "switch lag" in out
     saved = json.loads((tmp_path / "runs" / "gap" / "config.json").read_text())
@@ -96,7 +136,9 @@ def test_end_to_end_husky(tmp_path, capsys):
         assert im.n_frames == 4 and im.size == (480 + PANEL_WIDTH, 360)
     capsys.readouterr()
     assert main(["rollout", f"{runs}/gap", "--episodes", "1", "--disturbance", "cube_shift"]) == 0
-    assert "(blend, {'disturbance': 'cube_shift', 'disturbance_probability': 1.0})" in capsys.readouterr().out  # every episode
+    assert (
+        "(blend, {'disturbance': 'cube_shift', 'disturbance_probability': 1.0})" in capsys.readouterr().out
+    )  # every episode
     assert main(["dart", f"{runs}/gap", "--episodes", "1", "--out", str(tmp_path / "dart.npz")]) == 0
     assert "covariance" in capsys.readouterr().out and (tmp_path / "dart.npz").is_file()
     agg = tmp_path / "dagger.npz"
@@ -107,10 +149,15 @@ def test_end_to_end_husky(tmp_path, capsys):
     assert "npz only" in capsys.readouterr().err
     assert main(["fit", str(d), "--library", f"{runs}/lib", "--missing", "nope", "--name", "bad", *common]) == 2
     assert "nope" in capsys.readouterr().err
-    assert main(["fit", str(d), "--library", f"{runs}/lib", "--meta-exclude", "no_such_field", "--name", "bad2", *common]) == 2
+    assert (
+        main(["fit", str(d), "--library", f"{runs}/lib", "--meta-exclude", "no_such_field", "--name", "bad2", *common])
+        == 2
+    )
     assert "no_such_field" in capsys.readouterr().err
 
 
 def test_parser_lists_all_commands():
     sub = next(a for a in build_parser()._actions if a.dest == "command")
-    assert {"collect", "dataset-info", "pretrain", "fit", "eval", "rollout", "dart", "dagger", "demo"} <= set(sub.choices)
+    assert {"collect", "dataset-info", "pretrain", "fit", "eval", "rollout", "dart", "dagger", "demo"} <= set(
+        sub.choices
+    )

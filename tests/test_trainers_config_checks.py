@@ -41,26 +41,35 @@ def test_every_option_has_a_one_line_help(cls):
     missing = [f.name for f in flat_fields(cls) if not docs.get(f.name)]
     too_long = {name: f"{len(text)}: {text}" for name, text in docs.items() if len(text) > MAX_HELP}
     assert not missing, f"{cls.__name__} fields without a help: {missing}"
-    assert not too_long, f"{cls.__name__} helps over {MAX_HELP} characters (move the rest to docs/methods.md): {too_long}"
+    assert not too_long, (
+        f"{cls.__name__} helps over {MAX_HELP} characters (move the rest to docs/methods.md): {too_long}"
+    )
 
 
 def test_every_preset_has_a_one_line_help():
     from trainers.experiments.presets import PRESETS
 
-    too_long = {name: f"{len(p.help)}: {p.help}" for name, p in PRESETS.items() if len(p.help) > MAX_HELP or "\n" in p.help}
+    too_long = {
+        name: f"{len(p.help)}: {p.help}" for name, p in PRESETS.items() if len(p.help) > MAX_HELP or "\n" in p.help
+    }
     assert not too_long, f"preset helps over {MAX_HELP} characters (move the rest to docs/methods.md): {too_long}"
 
 
 # ---------------------------------------------------------------- bad values
+
 
 #: keyword arguments every row of a class starts from (valid on their own: test_the_base_configs_are_valid)
 def _make(cls: type, values: dict):
     """A config from flat settings, as the command line gives them (DiscoverConfig's PICO part included)."""
     if cls is not DiscoverConfig:
         return cls(**values)
-    pico = {f.name for f in flat_fields(PicoConfig)}  # built directly (no coercion), so each check of __post_init__ is what fails
-    return DiscoverConfig(pico=PicoConfig(**{"exp_name": "discover", **{k: v for k, v in values.items() if k in pico}}),
-                          **{k: v for k, v in values.items() if k not in pico})
+    pico = {
+        f.name for f in flat_fields(PicoConfig)
+    }  # built directly (no coercion), so each check of __post_init__ is what fails
+    return DiscoverConfig(
+        pico=PicoConfig(**{"exp_name": "discover", **{k: v for k, v in values.items() if k in pico}}),
+        **{k: v for k, v in values.items() if k not in pico},
+    )
 
 
 BASE: dict[type, dict] = {
@@ -234,8 +243,16 @@ def test_the_three_layers_override_in_order():
     from trainers.core.options import layered_config
     from trainers.methods.taco import TacoConfig
 
-    cfg = layered_config(TacoConfig, {"epochs": 30, "patience": 5}, {"epochs": 5, "lr": 0.1}, {"epochs": 7}, {"network": "mlp"})
-    assert (cfg.epochs, cfg.lr, cfg.patience, cfg.network, cfg.batch_size) == (7, 0.1, 5, "mlp", TacoConfig().batch_size)
+    cfg = layered_config(
+        TacoConfig, {"epochs": 30, "patience": 5}, {"epochs": 5, "lr": 0.1}, {"epochs": 7}, {"network": "mlp"}
+    )
+    assert (cfg.epochs, cfg.lr, cfg.patience, cfg.network, cfg.batch_size) == (
+        7,
+        0.1,
+        5,
+        "mlp",
+        TacoConfig().batch_size,
+    )
     with pytest.raises(ConfigError, match=re.escape("--network: this method fixes network='mlp'")):
         layered_config(TacoConfig, {}, {"network": "rnn"}, {}, {"network": "mlp"})
 

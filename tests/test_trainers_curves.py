@@ -24,26 +24,82 @@ def test_tensorboard_gets_every_training_curve(data, tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     runs, tb = tmp_path / "runs", tmp_path / "tb"
-    assert main(["fit", str(data), "--method", "bc", "--epochs", "3", "--name", "bc", "--run-dir", str(runs), "--no-progress",
-                 "--tensorboard", str(tb)]) == 0
+    assert (
+        main(
+            [
+                "fit",
+                str(data),
+                "--method",
+                "bc",
+                "--epochs",
+                "3",
+                "--name",
+                "bc",
+                "--run-dir",
+                str(runs),
+                "--no-progress",
+                "--tensorboard",
+                str(tb),
+            ]
+        )
+        == 0
+    )
     records = [json.loads(line) for line in (runs / "bc" / "metrics.jsonl").read_text().splitlines()]
     acc = EventAccumulator(str(tb / "bc"))
     acc.Reload()
     tags = set(acc.Tags()["scalars"])
     numbers = {k for r in records for k, v in r.items() if k != "epoch" and isinstance(v, (int, float))}
     assert tags == numbers and "val_mse" in tags and "train_loss" in tags
-    assert [(e.step, round(e.value, 5)) for e in acc.Scalars("val_mse")] == [(r["epoch"], round(r["val_mse"], 5)) for r in records]
+    assert [(e.step, round(e.value, 5)) for e in acc.Scalars("val_mse")] == [
+        (r["epoch"], round(r["val_mse"], 5)) for r in records
+    ]
 
 
 def test_without_the_option_no_tensorboard_folder(data, tmp_path):
-    assert main(["fit", str(data), "--method", "bc", "--epochs", "1", "--name", "bc", "--run-dir", str(tmp_path / "runs"), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "fit",
+                str(data),
+                "--method",
+                "bc",
+                "--epochs",
+                "1",
+                "--name",
+                "bc",
+                "--run-dir",
+                str(tmp_path / "runs"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert sorted(p.name for p in tmp_path.iterdir()) == ["runs"]
 
 
 def test_plot_draws_the_curves_of_several_runs(data, tmp_path, capsys):
     runs = tmp_path / "runs"
     for name, lr in (("a", "1e-3"), ("b", "3e-3")):
-        assert main(["fit", str(data), "--method", "bc", "--epochs", "2", "--lr", lr, "--name", name, "--run-dir", str(runs), "--no-progress"]) == 0
+        assert (
+            main(
+                [
+                    "fit",
+                    str(data),
+                    "--method",
+                    "bc",
+                    "--epochs",
+                    "2",
+                    "--lr",
+                    lr,
+                    "--name",
+                    name,
+                    "--run-dir",
+                    str(runs),
+                    "--no-progress",
+                ]
+            )
+            == 0
+        )
     png = tmp_path / "curves.png"
     assert main(["plot", str(runs / "a"), str(runs / "b"), "--out", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and "2 run(s)" in capsys.readouterr().out

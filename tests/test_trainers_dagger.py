@@ -52,7 +52,9 @@ def test_aggregated_dataset_round_trips_through_a_file(tmp_path):
 def husky_policy():
     ds = datasets.collect(HUSKY, episodes=2, seed=0, progress=False)
     ds.splits = {"train": np.array([0, 1]), "test": np.array([1])}
-    cfg = PicoConfig(epochs=1, batch_size=8, run_dir="", progress=False, hidden=16, encoder=(16,), primitive_hidden=(32,), window=100)
+    cfg = PicoConfig(
+        epochs=1, batch_size=8, run_dir="", progress=False, hidden=16, encoder=(16,), primitive_hidden=(32,), window=100
+    )
     tm, _ = fit_pico(cfg, ds)
     return tm
 
@@ -92,7 +94,9 @@ def test_weighted_aggregation_repeats_the_new_episodes_in_train_and_never_splits
         np.testing.assert_array_equal(make_splits(agg, seed)["test"], make_splits(ds, seed)["test"])
         tr, va = split_train_val(train, 0.25, seed)
         assert not set(tr) & set(va) and len(va) == round(0.25 * len(set(train)))
-        assert sorted(set(tr) | set(va)) == sorted(set(train)) and len(tr) + len(va) + 2 * sum(i in va for i in (20, 21, 22)) == len(train)
+        assert sorted(set(tr) | set(va)) == sorted(set(train)) and len(tr) + len(va) + 2 * sum(
+            i in va for i in (20, 21, 22)
+        ) == len(train)
     stored = make_splits(agg, None)["train"]
     assert int((stored == 21).sum()) == 3 and int((stored == 23).sum()) == 1
     plain = np.arange(30)[::-1].copy()  # without repeats the carve-out is what it always was
@@ -110,10 +114,48 @@ def test_dagger_rounds_collect_retrain_and_report_round_by_round(tmp_path, capsy
     datasets.save(datasets.collect(DIAL, episodes=5, seed=0, progress=False), data)
     tiny = ["--epochs", "1", "--no-progress", "--run-dir", str(tmp_path / "runs")]
     assert main(["pretrain", str(data), "--name", "lib", "--primitive-hidden", "16", *tiny]) == 0
-    assert main(["fit", str(data), "--library", str(tmp_path / "runs" / "lib"), "--name", "pico", "--hidden", "8", "--encoder", "8", *tiny]) == 0
+    assert (
+        main(
+            [
+                "fit",
+                str(data),
+                "--library",
+                str(tmp_path / "runs" / "lib"),
+                "--name",
+                "pico",
+                "--hidden",
+                "8",
+                "--encoder",
+                "8",
+                *tiny,
+            ]
+        )
+        == 0
+    )
     out = tmp_path / "rounds"
-    assert main(["dagger-rounds", str(tmp_path / "runs" / "pico"), "--out", str(out), "--max-rounds", "2", "--episodes", "2",
-                 "--eval-episodes", "2", "--weight", "2", "--patience", "2", "--takeover-steps", "10"]) == 0
+    assert (
+        main(
+            [
+                "dagger-rounds",
+                str(tmp_path / "runs" / "pico"),
+                "--out",
+                str(out),
+                "--max-rounds",
+                "2",
+                "--episodes",
+                "2",
+                "--eval-episodes",
+                "2",
+                "--weight",
+                "2",
+                "--patience",
+                "2",
+                "--takeover-steps",
+                "10",
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "best: round" in printed and "expert labels" in printed
     r = json.loads((out / "rounds.json").read_text())
@@ -125,7 +167,9 @@ def test_dagger_rounds_collect_retrain_and_report_round_by_round(tmp_path, capsy
     assert [x["weight"] for x in second.metadata["aggregation"]["rounds"]] == [2, 2]
     assert labels[2] == sum(e.length for e in second.episodes[5:])
     for k in (1, 2):  # each round retrained the library and PICO on its aggregated data
-        assert (out / f"round{k}" / "library" / "library.pt").is_file() and (out / f"round{k}" / "fit" / "best.pt").is_file()
+        assert (out / f"round{k}" / "library" / "library.pt").is_file() and (
+            out / f"round{k}" / "fit" / "best.pt"
+        ).is_file()
     assert main(["dagger-rounds", str(tmp_path / "runs" / "pico"), "--out", str(out)]) == 2  # never into a used folder
     assert "not empty" in capsys.readouterr().err
     assert main(["dagger-rounds", str(tmp_path / "runs" / "lib"), "--out", str(tmp_path / "x")]) == 2

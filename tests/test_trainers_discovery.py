@@ -16,7 +16,14 @@ from trainers.core.nets import StackedMLP
 from trainers.rounds.discovery import DiscoverConfig, _scores, _window_mean, discover, split_gain
 from trainers.methods.pico import PicoConfig, fit_pico
 from trainers.methods.library import (
-    PretrainConfig, grow_library, library_record, load_library, next_library_path, pretrain_library, remove_primitives, rename_primitive,
+    PretrainConfig,
+    grow_library,
+    library_record,
+    load_library,
+    next_library_path,
+    pretrain_library,
+    remove_primitives,
+    rename_primitive,
     save_library,
 )
 from synthetic import two_primitive_dataset
@@ -32,12 +39,16 @@ def data(tmp_path_factory):
     folder = tmp_path_factory.mktemp("disc")
     path = folder / "syn.npz"
     datasets.save(two_primitive_dataset(60, seed=0), path)
-    lib, _ = pretrain_library(PretrainConfig(data=str(path), epochs=30, progress=False, run_dir=str(folder), name="lib"), datasets.load(path))
+    lib, _ = pretrain_library(
+        PretrainConfig(data=str(path), epochs=30, progress=False, run_dir=str(folder), name="lib"), datasets.load(path)
+    )
     return folder, path, folder / "lib" / "library.pt"
 
 
 def _discover(folder, path, name, **kw):
-    return discover(DiscoverConfig.of(data=str(path), run_dir=str(folder), name=name, **{**FIT, **kw}), progress=lambda line: None)
+    return discover(
+        DiscoverConfig.of(data=str(path), run_dir=str(folder), name=name, **{**FIT, **kw}), progress=lambda line: None
+    )
 
 
 def test_a_library_that_explains_the_data_gets_nothing_new(data):
@@ -56,8 +67,12 @@ def test_one_missing_primitive_is_found_and_grows_the_library_by_one(data):
     assert r["test"]["mapping"]["new_0"] == "to_second" and r["test"]["hungarian_accuracy"] > 0.85
     grown = load_library(r["library"])
     rec = library_record(grown)
-    assert grown.primitive_names == ["to_first", "new_0"] and rec["version"] == 3  # v1, v2 without to_second, v3 with the new one
-    assert [p["origin"] for p in rec["primitives"]] == ["pretrained", "discovered"] and rec["primitives"][1]["run"] == r["model"]
+    assert (
+        grown.primitive_names == ["to_first", "new_0"] and rec["version"] == 3
+    )  # v1, v2 without to_second, v3 with the new one
+    assert [p["origin"] for p in rec["primitives"]] == ["pretrained", "discovered"] and rec["primitives"][1][
+        "run"
+    ] == r["model"]
     # the grown library's new network is the chosen model's gap primitive, the old one the pretrained network
     chosen = TrainedModel.load(r["model"])
     x = torch.randn(5, grown.model.in_size)
@@ -102,9 +117,17 @@ def test_rename_and_remove_write_new_versions_and_never_overwrite(data, tmp_path
     before = lib.read_bytes()
     out = tmp_path / "renamed.pt"
     assert main(["library", "rename", str(lib), "to_first", "first", "--out", str(out)]) == 0
-    assert load_library(out).primitive_names == ["first", "to_second"] and library_record(load_library(out))["version"] == 2
-    assert main(["library", "rename", str(lib), "to_first", "again", "--out", str(out)]) == 2  # exists: refused before any change
-    assert "never overwritten" in capsys.readouterr().err and load_library(out).primitive_names == ["first", "to_second"]
+    assert (
+        load_library(out).primitive_names == ["first", "to_second"]
+        and library_record(load_library(out))["version"] == 2
+    )
+    assert (
+        main(["library", "rename", str(lib), "to_first", "again", "--out", str(out)]) == 2
+    )  # exists: refused before any change
+    assert "never overwritten" in capsys.readouterr().err and load_library(out).primitive_names == [
+        "first",
+        "to_second",
+    ]
     assert lib.read_bytes() == before
     trained = load_library(lib)
     with pytest.raises(ValueError, match="no primitive"):
@@ -144,11 +167,20 @@ def test_bad_discovery_input_is_a_clear_error(data, tmp_path):
         DiscoverConfig.of(data=str(path), score="min")
     other = tmp_path / "other.npz"  # same env id, 3-D actions instead of 2-D
     ds = two_primitive_dataset(8, seed=1)
-    wide = [dataclasses.replace(e, actions=np.zeros((e.length, 3), np.float32), executed_actions=np.zeros((e.length, 3), np.float32)) for e in ds.episodes]
+    wide = [
+        dataclasses.replace(
+            e, actions=np.zeros((e.length, 3), np.float32), executed_actions=np.zeros((e.length, 3), np.float32)
+        )
+        for e in ds.episodes
+    ]
     datasets.save(dataclasses.replace(ds, episodes=wide, metadata={**ds.metadata, "action_size": 3}), other)
-    with pytest.raises(ValueError, match=r"library\.pt: the library's primitives output 2-D actions, the dataset's actions are 3-D"):
+    with pytest.raises(
+        ValueError, match=r"library\.pt: the library's primitives output 2-D actions, the dataset's actions are 3-D"
+    ):
         _discover(folder, other, "bad", library=str(lib), epochs=1)
-    pico, _ = fit_pico(PicoConfig(data=str(path), library=str(lib), epochs=1, run_dir="", progress=False), datasets.load(path))
+    pico, _ = fit_pico(
+        PicoConfig(data=str(path), library=str(lib), epochs=1, run_dir="", progress=False), datasets.load(path)
+    )
     pico.save(tmp_path / "pico.pt")
     with pytest.raises(CheckpointError, match=r"pico\.pt: expected a primitive library"):
         load_library(tmp_path / "pico.pt")
@@ -170,19 +202,30 @@ def test_grow_library_refuses_a_name_it_has(data):
     _, _, lib = data
     trained = load_library(lib)
     with pytest.raises(ValueError, match="already taken"):
-        grow_library(trained, StackedMLP(1, trained.model.in_size, trained.model.hidden, trained.model.out_size), trained, ["to_first"], {})
+        grow_library(
+            trained,
+            StackedMLP(1, trained.model.in_size, trained.model.hidden, trained.model.out_size),
+            trained,
+            ["to_first"],
+            {},
+        )
 
 
 def test_new_demos_from_another_dataset_grow_a_library_trained_elsewhere(data, tmp_path):
     folder, _, lib = data
     small = remove_primitives(load_library(lib), ["to_second"], lib)
     save_library(small, tmp_path / "first_only.pt")
-    other = tmp_path / "new_demos.npz"  # other demos of the same task, other splits: the library's split is not this data's
+    other = (
+        tmp_path / "new_demos.npz"
+    )  # other demos of the same task, other splits: the library's split is not this data's
     datasets.save(two_primitive_dataset(60, seed=7), other)
     r = _discover(tmp_path, other, "other", library=str(tmp_path / "first_only.pt"))
     assert r["chosen"] == 1 and r["test"]["mapping"]["new_0"] == "to_second"
     prov = library_record(load_library(r["library"]))["primitives"]
-    assert prov[0]["dataset_sha256"] == load_library(lib).dataset_sha256 and prov[1]["dataset_sha256"] == datasets.load(other).sha256
+    assert (
+        prov[0]["dataset_sha256"] == load_library(lib).dataset_sha256
+        and prov[1]["dataset_sha256"] == datasets.load(other).sha256
+    )
 
 
 def test_split_gain_sees_two_behaviours_that_the_state_does_not_tell_apart(data):
@@ -212,7 +255,10 @@ def test_split_gain_refuses_a_bad_group_and_unlabeled_data(data):
 def test_count_probe_script_prints_one_row_per_group_and_size(data, capsys):
     _, path, _ = data
     probe = runpy.run_path(str(Path(__file__).parents[1] / "research" / "count_probe.py"), run_name="count_probe")
-    assert probe["main"]([str(path), "--group", "to_first", "to_second", "--hidden", "--hidden", "8", "--epochs", "1"]) == 0
+    assert (
+        probe["main"]([str(path), "--group", "to_first", "to_second", "--hidden", "--hidden", "8", "--epochs", "1"])
+        == 0
+    )
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| to_first + to_second")]
     assert [r.split(" | ")[1] for r in rows] == ["linear", "(8,)"]
     assert probe["main"]([str(path), "--group", "to_first", "--epochs", "1"]) == 2
@@ -259,10 +305,16 @@ def test_bad_em_search_settings_are_clear_errors(data):
         DiscoverConfig.of(data=str(path), search="em", em_seed_share=1.0)
     with pytest.raises(ValueError, match="--em-window must be an integer >= 1"):
         DiscoverConfig.of(data=str(path), search="em", em_window=0)
-    assert DiscoverConfig.of(data=str(path)).score == "chosen" and DiscoverConfig.of(data=str(path), search="em").score == "best"
+    assert (
+        DiscoverConfig.of(data=str(path)).score == "chosen"
+        and DiscoverConfig.of(data=str(path), search="em").score == "best"
+    )
     with pytest.raises(ValueError, match="gap_init does not fit the 1 gap primitive"):
-        fit_pico(PicoConfig(data=str(path), library=str(lib), missing=("to_second",), epochs=1, run_dir="", progress=False), datasets.load(path),
-                 gap_init=StackedMLP(2, 4, (8,), 2).state_dict())
+        fit_pico(
+            PicoConfig(data=str(path), library=str(lib), missing=("to_second",), epochs=1, run_dir="", progress=False),
+            datasets.load(path),
+            gap_init=StackedMLP(2, 4, (8,), 2).state_dict(),
+        )
 
 
 def test_the_em_window_averages_each_error_within_its_demo_only():
@@ -270,7 +322,9 @@ def test_the_em_window_averages_each_error_within_its_demo_only():
     E = np.random.default_rng(0).random((12, 3)).astype(np.float32)
     lengths = np.array([5, 7])
     assert _window_mean(E, lengths, 1) is E
-    want = np.concatenate([np.stack([E[s: s + n][max(0, i - 1): i + 2].mean(0) for i in range(n)]) for s, n in ((0, 5), (5, 7))])
+    want = np.concatenate(
+        [np.stack([E[s : s + n][max(0, i - 1) : i + 2].mean(0) for i in range(n)]) for s, n in ((0, 5), (5, 7))]
+    )
     np.testing.assert_allclose(_window_mean(E, lengths, 3), want, rtol=1e-5)
     wide = _window_mean(E, lengths, 50)  # wider than a demo: every step of a demo gets its demo's mean
     np.testing.assert_allclose(wide[:5], np.broadcast_to(E[:5].mean(0), (5, 3)), rtol=1e-5)
@@ -279,18 +333,30 @@ def test_the_em_window_averages_each_error_within_its_demo_only():
 
 def test_the_em_search_with_a_window_finds_the_missing_primitive(data):
     folder, path, lib = data
-    r = _discover(folder, path, "em_window", library=str(lib), missing=("to_second",), search="em", em_window=5, max_new=1)
+    r = _discover(
+        folder, path, "em_window", library=str(lib), missing=("to_second",), search="em", em_window=5, max_new=1
+    )
     assert r["chosen"] == 1 and r["settings"]["em_window"] == 5
     assert r["test"]["mapping"]["new_0"] == "to_second" and r["test"]["hungarian_accuracy"] > 0.85
 
 
 def test_primitive_errors_script_shows_which_behaviour_a_discovered_primitive_learned(data, capsys):
     folder, path, lib = data
-    grown = _discover(folder, path, "em_errors", library=str(lib), missing=("to_second",), search="em", max_new=1)["library"]
-    script = runpy.run_path(str(Path(__file__).parents[1] / "research" / "primitive_errors.py"), run_name="primitive_errors")
+    grown = _discover(folder, path, "em_errors", library=str(lib), missing=("to_second",), search="em", max_new=1)[
+        "library"
+    ]
+    script = runpy.run_path(
+        str(Path(__file__).parents[1] / "research" / "primitive_errors.py"), run_name="primitive_errors"
+    )
     assert script["main"]([grown, str(path)]) == 0
-    rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in capsys.readouterr().out.splitlines() if line.startswith("| to_")}
-    assert rows["to_second"][2] == "-" and rows["to_first"][2] != "-"  # the grown library has no primitive named to_second
+    rows = {
+        line.split(" | ")[0][2:]: line.split(" | ")
+        for line in capsys.readouterr().out.splitlines()
+        if line.startswith("| to_")
+    }
+    assert (
+        rows["to_second"][2] == "-" and rows["to_first"][2] != "-"
+    )  # the grown library has no primitive named to_second
     assert float(rows["to_second"][3]) < 0.25 * float(rows["to_first"][3])  # new_0 reproduces to_second, not to_first
     assert script["main"]([str(path), str(path)]) == 2
     assert "primitive_errors" in capsys.readouterr().err

@@ -28,8 +28,17 @@ torch.set_num_threads(1)
 
 FIT_METHODS = [name for name, spec in METHODS.items() if spec.command is None]
 DIAL = "pico_gym/JacoDial-v0"
-SMALL = {"taco": {"hidden": (32, 32), "rnn_encoder": (16,), "rnn_hidden": 16},
-         "ctc": {"hidden": (32, 32), "rnn_encoder": (16,), "rnn_hidden": 16, "rnn_head": (16,), "primitive_hidden": (32,), "bc_epochs": 2}}
+SMALL = {
+    "taco": {"hidden": (32, 32), "rnn_encoder": (16,), "rnn_hidden": 16},
+    "ctc": {
+        "hidden": (32, 32),
+        "rnn_encoder": (16,),
+        "rnn_hidden": 16,
+        "rnn_head": (16,),
+        "primitive_hidden": (32,),
+        "bc_epochs": 2,
+    },
+}
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +71,24 @@ def test_every_method_trains_and_evaluates_through_the_cli(method, synthetic, tm
     data = tmp_path / "syn.npz"
     datasets.save(synthetic, data)
     runs = tmp_path / "runs"
-    assert main(["fit", str(data), "--method", method, "--epochs", "2", "--name", "m", "--run-dir", str(runs), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "fit",
+                str(data),
+                "--method",
+                method,
+                "--epochs",
+                "2",
+                "--name",
+                "m",
+                "--run-dir",
+                str(runs),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert main(["eval", str(runs / "m"), "--json", str(tmp_path / "m.json")]) == 0
     m = json.loads((tmp_path / "m.json").read_text())
     assert math.isfinite(m["action_mse"]) and m["steps"] == sum(e.length for e in synthetic.split("test"))
@@ -80,10 +106,44 @@ def test_a_variant_preset_cannot_be_overridden(synthetic, tmp_path, capsys):
     cfg = tmp_path / "c.json"
     cfg.write_text(json.dumps({"network": "rnn", "epochs": 1}))
     # a config file that sets taco-mlp's defining network otherwise is refused, naming the option, before any work
-    assert main(["fit", str(data), "--method", "taco-mlp", "--config", str(cfg), "--name", "t", "--run-dir", str(tmp_path / "r"), "--no-progress"]) == 2
+    assert (
+        main(
+            [
+                "fit",
+                str(data),
+                "--method",
+                "taco-mlp",
+                "--config",
+                str(cfg),
+                "--name",
+                "t",
+                "--run-dir",
+                str(tmp_path / "r"),
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert "--network: this method fixes network='mlp'" in capsys.readouterr().err and not (tmp_path / "r").exists()
     cfg.write_text(json.dumps({"network": "mlp", "epochs": 1}))  # saying the same is fine
-    assert main(["fit", str(data), "--method", "taco-mlp", "--config", str(cfg), "--name", "t", "--run-dir", str(tmp_path / "r"), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "fit",
+                str(data),
+                "--method",
+                "taco-mlp",
+                "--config",
+                str(cfg),
+                "--name",
+                "t",
+                "--run-dir",
+                str(tmp_path / "r"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert json.loads((tmp_path / "r" / "t" / "config.json").read_text())["network"] == "mlp"
     with pytest.raises(SystemExit):  # not an option of the variant
         main(["fit", str(data), "--method", "taco-mlp", "--network", "rnn"])
@@ -220,7 +280,10 @@ def test_taco_closed_loop_on_the_dial_reads_the_sketch_from_the_env(dial_data, t
 
 
 def test_taco_rnn_trains_without_nan_on_the_dial(dial_data):
-    _, s = fit_taco(TacoConfig(epochs=2, run_dir="", progress=False, network="rnn", hidden=(32,), rnn_hidden=16, rnn_encoder=(16,)), dial_data)
+    _, s = fit_taco(
+        TacoConfig(epochs=2, run_dir="", progress=False, network="rnn", hidden=(32,), rnn_hidden=16, rnn_encoder=(16,)),
+        dial_data,
+    )
     assert all(math.isfinite(r["train_loss"]) and math.isfinite(r["val_loss"]) for r in s["history"])
     assert math.isfinite(s["test"]["action_mse"])
 
@@ -246,7 +309,9 @@ def test_forward_selected_equals_the_gathered_full_forward():
 
 
 @pytest.mark.parametrize("kind,network", [("taco", "mlp"), ("ctc", "rnn")])
-def test_validation_loss_from_the_prediction_pass_equals_the_training_loss_on_the_validation_demos(kind, network, synthetic):
+def test_validation_loss_from_the_prediction_pass_equals_the_training_loss_on_the_validation_demos(
+    kind, network, synthetic
+):
     """TACO and CTC validate with one pass: the prediction's per-demo log-likelihood gives ``val_loss``."""
     from trainers.core.data import sequence_data, training_batches
     from trainers.core.evaluation import predict_sequences

@@ -21,7 +21,15 @@ torch.set_num_threads(1)
 def small_model(**kw):
     """A 3-primitive PICO model on 5-D states (``slots=(2, 5)``: 3 one-feature slots after 2 shared features)."""
     torch.manual_seed(0)
-    args = dict(state_size=5, action_size=3, library_names=["a", "b"], gap_names=["new_0"], encoder=[8], hidden=8, primitive_hidden=[16])
+    args = dict(
+        state_size=5,
+        action_size=3,
+        library_names=["a", "b"],
+        gap_names=["new_0"],
+        encoder=[8],
+        hidden=8,
+        primitive_hidden=[16],
+    )
     args.update(kw)
     return PicoModel(**args)
 
@@ -108,7 +116,9 @@ def test_padding_changes_neither_loss_nor_gradients(bidirectional, slots):
 @pytest.mark.parametrize("cell,layers", [("gru", 1), ("gru", 2), ("lstm", 2)])
 def test_unpacked_bidirectional_rnn_equals_torch_on_packed_sequences(cell, layers):
     torch.manual_seed(0)
-    ref = (torch.nn.GRU if cell == "gru" else torch.nn.LSTM)(5, 4, num_layers=layers, batch_first=True, bidirectional=True)
+    ref = (torch.nn.GRU if cell == "gru" else torch.nn.LSTM)(
+        5, 4, num_layers=layers, batch_first=True, bidirectional=True
+    )
     ours = BidirectionalRNN(cell, 5, 4, layers)
     with torch.no_grad():
         for layer in range(layers):
@@ -125,7 +135,9 @@ def test_unpacked_bidirectional_rnn_equals_torch_on_packed_sequences(cell, layer
     got, _ = ours(x, lengths, zeros if cell == "gru" else (zeros, zeros.clone()))
     real = torch.arange(7)[None] < lengths[:, None]
     torch.testing.assert_close(got[real], want[real])
-    np.testing.assert_array_equal(reverse_within_lengths(reverse_within_lengths(x, lengths), lengths).numpy(), x.numpy())
+    np.testing.assert_array_equal(
+        reverse_within_lengths(reverse_within_lengths(x, lengths), lengths).numpy(), x.numpy()
+    )
     np.testing.assert_array_equal(reverse_within_lengths(x, lengths)[1, :3].numpy(), x[1, :3].flip(0).numpy())
 
 
@@ -159,7 +171,9 @@ def test_fast_gru_runs_only_where_it_pays_and_the_encoder_trains_through_it(monk
     assert not use_fast_gru(torch.nn.GRU(4, 6, num_layers=2, batch_first=True), x)
     assert not use_fast_gru(torch.nn.LSTM(4, 6, batch_first=True), x)
     calls = []
-    monkeypatch.setattr(torch.nn.GRU, "forward", lambda self, *a: calls.append(a) or (_ for _ in ()).throw(AssertionError("nn.GRU ran")))
+    monkeypatch.setattr(
+        torch.nn.GRU, "forward", lambda self, *a: calls.append(a) or (_ for _ in ()).throw(AssertionError("nn.GRU ran"))
+    )
     torch.manual_seed(0)
     enc = RecurrentEncoder(4, [5], 6)
     out, hn = enc(x)
@@ -178,7 +192,9 @@ def test_frozen_library_gets_no_gradient():
 
 def test_training_batches_cover_every_step_once_with_windows():
     ds = two_primitive_dataset(10, seed=1)
-    feats = ResolvedFeatures.resolve(__import__("trainers.core.data", fromlist=["feature_set"]).feature_set(ds.env_id, "observation"), ds.metadata)
+    feats = ResolvedFeatures.resolve(
+        __import__("trainers.core.data", fromlist=["feature_set"]).feature_set(ds.env_id, "observation"), ds.metadata
+    )
     data = sequence_data(ds.episodes, feats, Normalizer.identity(feats.size), Normalizer.identity(2))
     batches = list(training_batches(data, 3, np.random.default_rng(0), window=7))
     assert sum(int(b.mask.sum()) for b in batches) == data.num_steps
@@ -193,7 +209,9 @@ def synthetic():
 
 @pytest.fixture(scope="module")
 def library(synthetic, tmp_path_factory):
-    cfg = PretrainConfig(run_dir="", progress=False, features="observation", primitive_hidden=(64, 64), batch_size=64, epochs=30)
+    cfg = PretrainConfig(
+        run_dir="", progress=False, features="observation", primitive_hidden=(64, 64), batch_size=64, epochs=30
+    )
     lib, summary = pretrain_library(cfg, synthetic)
     path = tmp_path_factory.mktemp("lib") / "library.pt"
     lib.save(path)
@@ -242,8 +260,22 @@ def test_library_from_another_split_is_refused(synthetic, library):
 def test_bc_model_runs_with_the_shared_loop(synthetic):
     from trainers.methods.bc import BCConfig, fit_bc
 
-    tm, s = fit_bc(BCConfig(epochs=3, batch_size=8, run_dir="", progress=False, features="observation", hidden=16, encoder=(16,), head=(32,)), synthetic)
-    assert isinstance(tm.model, GRUBCModel) and np.isfinite(s["test"]["action_mse"]) and "label_accuracy" not in s["test"]
+    tm, s = fit_bc(
+        BCConfig(
+            epochs=3,
+            batch_size=8,
+            run_dir="",
+            progress=False,
+            features="observation",
+            hidden=16,
+            encoder=(16,),
+            head=(32,),
+        ),
+        synthetic,
+    )
+    assert (
+        isinstance(tm.model, GRUBCModel) and np.isfinite(s["test"]["action_mse"]) and "label_accuracy" not in s["test"]
+    )
 
 
 def test_mixture_loss_ignores_padding_and_scores_each_primitive():
@@ -335,7 +367,13 @@ def test_slot_range_of_the_dial_paper_state_and_the_auto_choice():
     from trainers.core.data import feature_set
     from trainers.methods.pico import _slot_range
 
-    meta = {"obs_layout": [{"name": "joint_pos", "size": 9}, {"name": "key_vectors", "size": 30}, {"name": "joint_vel", "size": 9}]}
+    meta = {
+        "obs_layout": [
+            {"name": "joint_pos", "size": 9},
+            {"name": "key_vectors", "size": 30},
+            {"name": "joint_vel", "size": 9},
+        ]
+    }
     paper = ResolvedFeatures.resolve(feature_set("pico_gym/JacoDial-v0", "paper"), meta)
     assert paper.size == 39 and paper.slot_range == (9, 39)
     assert ResolvedFeatures.from_json(paper.to_json()) == paper
@@ -409,7 +447,12 @@ def test_meta_exclude_fit_round_trips_through_a_checkpoint(synthetic, library, t
     x = torch.randn(3, 5, 10)
     assert torch.equal(back.model(x).lam, trained.model(x).lam)
     with pytest.raises(ValueError, match="hides every feature"):
-        fit_pico(pico_cfg(library=str(library), meta_exclude=tuple(f["name"] for f in synthetic.metadata["obs_layout"]), epochs=1), synthetic)
+        fit_pico(
+            pico_cfg(
+                library=str(library), meta_exclude=tuple(f["name"] for f in synthetic.metadata["obs_layout"]), epochs=1
+            ),
+            synthetic,
+        )
 
 
 def test_husky_control_features_hide_the_command_traces_from_the_metacontroller_only():
@@ -436,10 +479,15 @@ def test_husky_control_features_hide_the_command_traces_from_the_metacontroller_
     grip = ResolvedFeatures.resolve(feature_set(husky, "control-grip"), meta, goal_size=3)
     assert grip.parts == paper.parts and set(grip.meta_exclude) == set(HUSKY_COMMAND_TRACES) - {"gripper_target"}
     keep_grip = _meta_inputs(grip, meta, grip.meta_exclude)
-    assert set(keep_grip) - set(keep) == set(feature_field_indices(grip, meta, ["gripper_target"])) and len(keep_grip) == len(keep) + 1
+    assert (
+        set(keep_grip) - set(keep) == set(feature_field_indices(grip, meta, ["gripper_target"]))
+        and len(keep_grip) == len(keep) + 1
+    )
 
 
-@pytest.mark.parametrize("cell,slots,change", [("gru", None, False), ("lstm", None, True), ("gru", (2, 5), True), ("lstm", (2, 5), False)])
+@pytest.mark.parametrize(
+    "cell,slots,change", [("gru", None, False), ("lstm", None, True), ("gru", (2, 5), True), ("lstm", (2, 5), False)]
+)
 def test_motion_evidence_carries_the_previous_steps_across_windows_and_steps(cell, slots, change):
     """With evidence the carried state also holds s_{t-1} (and s_{t-2}): windows and single steps equal one full pass."""
     m = small_model(cell=cell, slots=slots, evidence=True, evidence_change=change)
@@ -553,7 +601,13 @@ def test_dial_control_slots_set_gives_each_slot_primitive_its_own_key_and_the_ta
     from trainers.core.data import feature_set
     from trainers.methods.library import slot_inputs
 
-    meta = {"obs_layout": [{"name": "joint_pos", "size": 9}, {"name": "key_vectors", "size": 30}, {"name": "joint_vel", "size": 9}]}
+    meta = {
+        "obs_layout": [
+            {"name": "joint_pos", "size": 9},
+            {"name": "key_vectors", "size": 30},
+            {"name": "joint_vel", "size": 9},
+        ]
+    }
     fs = ResolvedFeatures.resolve(feature_set("pico_gym/JacoDial-v0", "control-slots"), meta, goal_size=40)
     plain = ResolvedFeatures.resolve(feature_set("pico_gym/JacoDial-v0", "control"), meta, goal_size=40)
     assert fs.parts == plain.parts and fs.slot_range == (9, 39) and plain.slot_range is None
@@ -592,7 +646,11 @@ def test_cached_frozen_library_actions_equal_the_live_ones_in_value_and_gradient
         m.inverse_dynamics.normal_()
     rng = np.random.default_rng(0)
     states = [rng.normal(size=(n, 5)).astype(np.float32) for n in (9, 4, 7)]
-    seq = SequenceData(states, [rng.normal(size=(len(s), 3)).astype(np.float32) for s in states], [np.zeros(len(s), np.int64) for s in states])
+    seq = SequenceData(
+        states,
+        [rng.normal(size=(len(s), 3)).astype(np.float32) for s in states],
+        [np.zeros(len(s), np.int64) for s in states],
+    )
     cache = m.step_cache(seq.states)
     assert [c.shape for c in cache["library_actions"]] == [(9, 2, 3), (4, 2, 3), (7, 2, 3)]
     seq.cached.update(cache)
@@ -634,7 +692,9 @@ def test_every_epoch_records_where_its_time_went(synthetic, library, tmp_path):
 
     from trainers.core.loop import PHASES
 
-    fit_pico(pico_cfg(library=str(library), missing=("to_first",), epochs=2, run_dir=str(tmp_path), name="r"), synthetic)
+    fit_pico(
+        pico_cfg(library=str(library), missing=("to_first",), epochs=2, run_dir=str(tmp_path), name="r"), synthetic
+    )
     records = [json.loads(line) for line in (tmp_path / "r" / "metrics.jsonl").read_text().splitlines()]
     assert len(records) == 2
     for rec in records:

@@ -16,7 +16,16 @@ torch.set_num_threads(1)
 
 
 def tiny_cfg(**kw):
-    base = dict(epochs=3, batch_size=8, run_dir="", progress=False, hidden=16, encoder=(16,), primitive_hidden=(32,), features="observation")
+    base = dict(
+        epochs=3,
+        batch_size=8,
+        run_dir="",
+        progress=False,
+        hidden=16,
+        encoder=(16,),
+        primitive_hidden=(32,),
+        features="observation",
+    )
     base.update(kw)
     return PicoConfig(**base)
 
@@ -62,7 +71,9 @@ def test_killed_run_resumes_to_the_same_weights(synthetic, tmp_path):
     assert s["epochs_run"] == 2
     a, b = full.model.state_dict(), resumed.model.state_dict()
     assert all(torch.allclose(a[k], b[k]) for k in a)
-    assert (tmp_path / "part" / "config.json").is_file() and len((tmp_path / "part" / "metrics.jsonl").read_text().splitlines()) == 4
+    assert (tmp_path / "part" / "config.json").is_file() and len(
+        (tmp_path / "part" / "metrics.jsonl").read_text().splitlines()
+    ) == 4
 
 
 def check_step_by_step_matches_whole_sequence(trained, eps, mode):
@@ -78,12 +89,17 @@ def check_step_by_step_matches_whole_sequence(trained, eps, mode):
         for i, e in enumerate(eps):
             p = offline[i]
             if mode == "blend":
-                np.testing.assert_allclose(action[i], np.clip(p["action"][t_env[i]], policy.low, policy.high), atol=1e-5)
+                np.testing.assert_allclose(
+                    action[i], np.clip(p["action"][t_env[i]], policy.low, policy.high), atol=1e-5
+                )
                 continue
             # argmax: the most likely primitive's action; where two are within rounding of the top (a model trained for one
             # epoch is nearly uniform), stepping may pick either
             lam = p["lam"][t_env[i]]
-            refs = [np.clip(p["primitive_actions"][t_env[i], k], policy.low, policy.high) for k in np.flatnonzero(lam >= lam.max() - 1e-4)]
+            refs = [
+                np.clip(p["primitive_actions"][t_env[i], k], policy.low, policy.high)
+                for k in np.flatnonzero(lam >= lam.max() - 1e-4)
+            ]
             assert any(np.allclose(action[i], r, atol=1e-5) for r in refs), (action[i], refs)
         start = np.zeros(2, bool)
         for i, e in enumerate(eps):
@@ -137,7 +153,9 @@ def test_policy_runs_under_evaluate_policy(real_policy, n_envs):
     # short episodes keep the test fast: TimeLimit via max_episode_steps
     venv = DummyVecEnv([lambda: make_env(tm.env_id, tm.env_kwargs, max_episode_steps=60) for _ in range(n_envs)])
     venv.seed(0)
-    rewards, lengths = evaluate_policy(TrainedPolicy(tm), venv, n_eval_episodes=2, return_episode_rewards=True, warn=False)
+    rewards, lengths = evaluate_policy(
+        TrainedPolicy(tm), venv, n_eval_episodes=2, return_episode_rewards=True, warn=False
+    )
     venv.close()
     assert len(rewards) == 2 and all(0 < n <= 60 for n in lengths) and np.all(np.isfinite(rewards))
 
@@ -176,9 +194,14 @@ def dial_pico(ds, path, primitive_inputs="state", **kw):
     """Frozen-library PICO on the dial's paper state: the default metacontroller there is the slot one."""
     from trainers.methods.library import PretrainConfig, pretrain_library
 
-    lib, _ = pretrain_library(PretrainConfig(run_dir="", progress=False, epochs=1, primitive_hidden=(32,), primitive_inputs=primitive_inputs), ds)
+    lib, _ = pretrain_library(
+        PretrainConfig(run_dir="", progress=False, epochs=1, primitive_hidden=(32,), primitive_inputs=primitive_inputs),
+        ds,
+    )
     lib.save(path)
-    cfg = PicoConfig(library=str(path), epochs=1, batch_size=8, run_dir="", progress=False, hidden=8, encoder=(8,), **kw)
+    cfg = PicoConfig(
+        library=str(path), epochs=1, batch_size=8, run_dir="", progress=False, hidden=8, encoder=(8,), **kw
+    )
     return fit_pico(cfg, ds)[0]
 
 
@@ -213,7 +236,9 @@ def test_dial_slot_metacontroller_round_trips_and_acts_as_a_policy(dial_slot_mod
 
     tm, ds = dial_slot_model
     assert tm.model.slots == (9, 39) and tm.features.slots == "key_vectors"
-    assert TrainedPolicy(tm).mode == "argmax" and TrainedPolicy(tm, mode="blend").mode == "blend"  # the dial's default mode
+    assert (
+        TrainedPolicy(tm).mode == "argmax" and TrainedPolicy(tm, mode="blend").mode == "blend"
+    )  # the dial's default mode
     loaded = TrainedModel.load(tm.save(tmp_path / "slots.pt"))
     a, b = predict_episodes(tm, ds.episodes[2:]), predict_episodes(loaded, ds.episodes[2:])
     np.testing.assert_array_equal(a[0]["lam"], b[0]["lam"])
@@ -221,7 +246,9 @@ def test_dial_slot_metacontroller_round_trips_and_acts_as_a_policy(dial_slot_mod
         check_step_by_step_matches_whole_sequence(loaded, [ds.episodes[2], ds.episodes[0]], mode)
     venv = DummyVecEnv([lambda: make_env(tm.env_id, tm.env_kwargs, max_episode_steps=40) for _ in range(2)])
     venv.seed(0)
-    rewards, lengths = evaluate_policy(TrainedPolicy(loaded), venv, n_eval_episodes=2, return_episode_rewards=True, warn=False)
+    rewards, lengths = evaluate_policy(
+        TrainedPolicy(loaded), venv, n_eval_episodes=2, return_episode_rewards=True, warn=False
+    )
     venv.close()
     assert len(rewards) == 2 and all(0 < n <= 40 for n in lengths)
 
@@ -237,13 +264,22 @@ def test_trace_episode_records_the_policys_primitive_and_the_shadowing_experts_l
     data = tmp_path / "dial.npz"
     ds = datasets.collect("pico_gym/JacoDial-v0", episodes=3, seed=0, progress=False)
     datasets.save(ds, data)
-    _, lib = pretrain_library(PretrainConfig(data=str(data), epochs=1, run_dir=str(tmp_path), name="lib", progress=False), ds)
-    trained, _ = fit_pico(PicoConfig(data=str(data), library=lib["library"], epochs=1, hidden=16, run_dir=str(tmp_path), name="p", progress=False), ds)
+    _, lib = pretrain_library(
+        PretrainConfig(data=str(data), epochs=1, run_dir=str(tmp_path), name="lib", progress=False), ds
+    )
+    trained, _ = fit_pico(
+        PicoConfig(
+            data=str(data), library=lib["library"], epochs=1, hidden=16, run_dir=str(tmp_path), name="p", progress=False
+        ),
+        ds,
+    )
     t = trace_episode(TrainedPolicy(trained), seed=20_000, env_kwargs={"disturbance": "impulse"})
     assert len(t["policy"]) == len(t["expert"]) > 0 and t["primitive_names"] == list(ds.primitive_names)
     assert set(t["policy"]) <= set(range(10)) and set(t["expert"]) <= set(range(10))
     assert t["disturbed_at"] is None or 0 <= t["disturbed_at"] < len(t["policy"])
-    assert t == trace_episode(TrainedPolicy(trained), seed=20_000, env_kwargs={"disturbance": "impulse"})  # deterministic
+    assert t == trace_episode(
+        TrainedPolicy(trained), seed=20_000, env_kwargs={"disturbance": "impulse"}
+    )  # deterministic
 
 
 def test_scheduled_episodes_start_like_one_seeded_env_and_park_after_their_share():
@@ -265,7 +301,12 @@ def test_scheduled_episodes_start_like_one_seeded_env_and_park_after_their_share
         parked_obs, _ = env.reset()
         t = env.unwrapped.data.time
         obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
-        assert env.unwrapped.data.time == t and reward == 0.0 and not (terminated or truncated) and np.array_equal(obs["observation"], parked_obs["observation"])
+        assert (
+            env.unwrapped.data.time == t
+            and reward == 0.0
+            and not (terminated or truncated)
+            and np.array_equal(obs["observation"], parked_obs["observation"])
+        )
         env.close()
     assert all(np.array_equal(a, b) for a, b in zip(got, firsts))
     assert not np.array_equal(firsts[0], firsts[1])
@@ -324,4 +365,3 @@ def test_the_policy_adapter_keeps_its_old_name():
     from trainers.core.policy import PicoPolicy, TrainedPolicy
 
     assert PicoPolicy is TrainedPolicy and TrainedPolicy.__name__ == "TrainedPolicy"
-

@@ -80,7 +80,11 @@ def _dataset_output(args: argparse.Namespace, env_id: str, extra_bytes: int = 0)
         from pico_gym.datasets.minari_export import check_minari_output
 
         check_minari_output(args.out, args.minari_root, args.overwrite)
-        check_free_space(args.minari_root or os.environ.get("MINARI_DATASETS_PATH") or Path.home() / ".minari" / "datasets", needed, "the Minari dataset")
+        check_free_space(
+            args.minari_root or os.environ.get("MINARI_DATASETS_PATH") or Path.home() / ".minari" / "datasets",
+            needed,
+            "the Minari dataset",
+        )
         yield
         return
     path = check_output_path(args.out, (".npz",), overwrite=True, what="dataset")
@@ -105,7 +109,11 @@ def _disturbance_kwargs(env_id: str, name: str | None, probability: float = 1.0)
         return {}
     if name != "none" and name not in offered:
         raise ValueError(f"--disturbance: {env_id} offers {['none', *offered]}, got {name!r}")
-    return disturbance_setting(None) if name == "none" else {**disturbance_setting(name), "disturbance_probability": probability}
+    return (
+        disturbance_setting(None)
+        if name == "none"
+        else {**disturbance_setting(name), "disturbance_probability": probability}
+    )
 
 
 def cmd_collect(args: argparse.Namespace) -> int:
@@ -114,9 +122,13 @@ def cmd_collect(args: argparse.Namespace) -> int:
     _at_least(args, 1, "episodes", "workers")
     _at_least(args, 0, "seed")
     env_kwargs = _disturbance_kwargs(args.env_id, args.disturbance, args.disturbance_probability)
-    env_kwargs = {k: v for k, v in env_kwargs.items() if v is not None and (k, v) != ("disturbance_probability", 1.0)}  # the defaults
+    env_kwargs = {
+        k: v for k, v in env_kwargs.items() if v is not None and (k, v) != ("disturbance_probability", 1.0)
+    }  # the defaults
     d = datasets.defaults_for(args.env_id)
-    if args.episodes is None:  # the env's paper default, resolved here so the free-space check before the work counts it
+    if (
+        args.episodes is None
+    ):  # the env's paper default, resolved here so the free-space check before the work counts it
         args.episodes = d["episodes"]
     base = d["noise"]
     noise = datasets.DartNoise(
@@ -125,7 +137,13 @@ def cmd_collect(args: argparse.Namespace) -> int:
     )
     with _dataset_output(args, args.env_id):
         ds = datasets.collect(
-            args.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=_cores(args.workers), only_success=not args.keep_failures, progress=True,
+            args.env_id,
+            episodes=args.episodes,
+            seed=args.seed,
+            noise=noise,
+            workers=_cores(args.workers),
+            only_success=not args.keep_failures,
+            progress=True,
             env_kwargs=env_kwargs,
         )
         return _write_dataset(ds, args)
@@ -152,15 +170,25 @@ def _write_dataset(ds, args: argparse.Namespace) -> int:
             print(f"saved {args.out}")
         return 0
     except FileExistsError:  # checked absent under the lock before the work: someone else wrote it since
-        failure = f"could not write {args.out}: it appeared during the work (another writer?) and --overwrite was not given"
+        failure = (
+            f"could not write {args.out}: it appeared during the work (another writer?) and --overwrite was not given"
+        )
     except (OSError, ValueError, RuntimeError) as exc:
         failure = f"could not write {args.out} ({type(exc).__name__}: {exc})"
-    keep = fallback_path(Path(args.out).with_suffix(".npz") if args.format == "npz" else Path(args.out.replace("/", "_") + ".npz"))
+    keep = fallback_path(
+        Path(args.out).with_suffix(".npz") if args.format == "npz" else Path(args.out.replace("/", "_") + ".npz")
+    )
     try:
         datasets.save(ds, keep)
     except OSError as exc:
-        raise OutputError(f"{failure}; keeping the data in {keep} failed too ({exc}): the {len(ds)} episodes are lost") from None
-    move = f"move it into place with: mv {keep} {args.out}" if args.format == "npz" else "export it with pico_gym.datasets.minari_export.export_minari"
+        raise OutputError(
+            f"{failure}; keeping the data in {keep} failed too ({exc}): the {len(ds)} episodes are lost"
+        ) from None
+    move = (
+        f"move it into place with: mv {keep} {args.out}"
+        if args.format == "npz"
+        else "export it with pico_gym.datasets.minari_export.export_minari"
+    )
     raise OutputError(f"{failure}; the {len(ds)} episodes are kept in {keep} ({move})")
 
 
@@ -180,11 +208,26 @@ def _one_thread() -> None:
 
 
 def _add_output_options(c: argparse.ArgumentParser) -> None:
-    c.add_argument("--out", required=True, help="output dataset file (.npz), or the Minari dataset id with --format minari")
-    c.add_argument("--format", choices=("npz", "minari"), default="npz", help="npz: pico_gym's file (docs/dataset.md); minari: a Minari dataset (extra pico_gym[minari])")
-    c.add_argument("--minari-root", default=None, help="Minari's datasets folder: where --format minari writes, and where a minari:<id> dataset is read "
-                   "(default $MINARI_DATASETS_PATH or ~/.minari/datasets)")
-    c.add_argument("--overwrite", action="store_true", help="replace an existing --out (otherwise an existing file or Minari id is an error, before the work)")
+    c.add_argument(
+        "--out", required=True, help="output dataset file (.npz), or the Minari dataset id with --format minari"
+    )
+    c.add_argument(
+        "--format",
+        choices=("npz", "minari"),
+        default="npz",
+        help="npz: pico_gym's file (docs/dataset.md); minari: a Minari dataset (extra pico_gym[minari])",
+    )
+    c.add_argument(
+        "--minari-root",
+        default=None,
+        help="Minari's datasets folder: where --format minari writes, and where a minari:<id> dataset is read "
+        "(default $MINARI_DATASETS_PATH or ~/.minari/datasets)",
+    )
+    c.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing --out (otherwise an existing file or Minari id is an error, before the work)",
+    )
 
 
 def cmd_dataset_info(args: argparse.Namespace) -> int:
@@ -228,7 +271,10 @@ def format_seed_table(rows: list[dict[str, float]]) -> str:
     lines = [head]
     for r in rows:
         lines.append(f"{r['seed']:<4d}  " + "  ".join(f"{r.get(k, float('nan')):14.5g}" for k in keys))
-    mean = "  ".join(f"{np.mean([r.get(k, np.nan) for r in rows]):7.4g}+-{np.std([r.get(k, np.nan) for r in rows]):<6.2g}" for k in keys)
+    mean = "  ".join(
+        f"{np.mean([r.get(k, np.nan) for r in rows]):7.4g}+-{np.std([r.get(k, np.nan) for r in rows]):<6.2g}"
+        for k in keys
+    )
     lines.append("mean  " + mean)
     return "\n".join(lines)
 
@@ -252,7 +298,13 @@ def _layered(cls: type, spec, args: argparse.Namespace, data: str, **given: Any)
     from pico_gym import datasets
     from trainers.core.options import flat_value, given_options, layered_config, read_config_file
 
-    settings = _preset_overrides(spec, args.preset) if args.preset else read_config_file(cls, args.config) if args.config else {}
+    settings = (
+        _preset_overrides(spec, args.preset)
+        if args.preset
+        else read_config_file(cls, args.config)
+        if args.config
+        else {}
+    )
     options = {**given_options(cls, args), "data": data, **given}
     fixed = dict(spec.preset)
     early = layered_config(cls, {}, settings, options, fixed)  # a bad value fails here, before the data is read
@@ -281,11 +333,15 @@ def cmd_train(args: argparse.Namespace) -> int:
         seed = cfg.seed
         trained, summary = fit(cfg, dataset)
         if summary.get("already_finished"):
-            print(f"run: {summary['run']} had already finished ({summary['already_finished']}, best {summary['monitor']} "
-                  f"{summary['best_val']:.5g}): nothing was trained or written; its saved results follow (raise --epochs to train on)")
+            print(
+                f"run: {summary['run']} had already finished ({summary['already_finished']}, best {summary['monitor']} "
+                f"{summary['best_val']:.5g}): nothing was trained or written; its saved results follow (raise --epochs to train on)"
+            )
         else:
-            print(f"run: {summary['run']}  ({summary['epochs_run']} epochs, best {summary['monitor']} {summary['best_val']:.5g}, "
-                  f"{summary['train_steps_per_s']:.0f} train steps/s)")
+            print(
+                f"run: {summary['run']}  ({summary['epochs_run']} epochs, best {summary['monitor']} {summary['best_val']:.5g}, "
+                f"{summary['train_steps_per_s']:.0f} train steps/s)"
+            )
         if spec.command == "pretrain":
             print("test MSE of each primitive on its own steps: " + json.dumps(summary["test"]["primitive_mse"]))
             if summary.get("library"):
@@ -304,8 +360,11 @@ def _load_trained(args: argparse.Namespace):
 
     path = checkpoint_file(args.checkpoint)
     if Path(args.checkpoint).is_dir() and path.name == "last.pt":
-        print(f"pico-train {args.command}: note: {args.checkpoint} has no best.pt; using last.pt "
-              "(the last epoch's weights, not the best validation epoch's)", file=sys.stderr)
+        print(
+            f"pico-train {args.command}: note: {args.checkpoint} has no best.pt; using last.pt "
+            "(the last epoch's weights, not the best validation epoch's)",
+            file=sys.stderr,
+        )
     return TrainedModel.load(path)
 
 
@@ -317,8 +376,10 @@ def _require_policy(tm, args: argparse.Namespace) -> None:
     if not acts(tm.model):
         raise ValueError(f"{args.checkpoint}: {args.command} needs a policy; {not_a_policy(tm)}")
     if not pico_gym.is_pico_env(tm.env_id):
-        raise ValueError(f"{args.checkpoint} was trained on {tm.env_id!r}, not a pico_gym env: {args.command} runs the policy in its env; "
-                         f"pico_gym envs are {pico_gym.env_ids()} and any registered env built on pico_gym.envs.PicoMujocoGoalEnv")
+        raise ValueError(
+            f"{args.checkpoint} was trained on {tm.env_id!r}, not a pico_gym env: {args.command} runs the policy in its env; "
+            f"pico_gym envs are {pico_gym.env_ids()} and any registered env built on pico_gym.envs.PicoMujocoGoalEnv"
+        )
 
 
 def _minari_root(tm, args: argparse.Namespace) -> str | None:
@@ -337,7 +398,9 @@ def _evaluation_dataset(tm, args: argparse.Namespace):
     else:
         path = tm.config.get("data")
         if not path:
-            raise ValueError(f"{args.checkpoint} does not record its dataset file (trained on a dataset in memory); pass --data")
+            raise ValueError(
+                f"{args.checkpoint} does not record its dataset file (trained on a dataset in memory); pass --data"
+            )
     dataset = datasets.load_any(path, _minari_root(tm, args))
     if args.data is None and tm.dataset_sha256 and dataset.sha256 != tm.dataset_sha256:
         raise ValueError(
@@ -345,7 +408,9 @@ def _evaluation_dataset(tm, args: argparse.Namespace):
             f"retrain, or pass --data {path} to use its new contents anyway"
         )
     if dataset.env_id != tm.env_id:
-        raise ValueError(f"the dataset is for {dataset.env_id}, the model for {tm.env_id} ({path}, {args.checkpoint}); pass a {tm.env_id} dataset")
+        raise ValueError(
+            f"the dataset is for {dataset.env_id}, the model for {tm.env_id} ({path}, {args.checkpoint}); pass a {tm.env_id} dataset"
+        )
     return path, dataset
 
 
@@ -372,7 +437,9 @@ def _split_to_evaluate(args: argparse.Namespace, what: str):
     device = resolve_device(args.device)
     tm = _load_trained(args)
     if not isinstance(tm.model, StepModel):
-        raise ValueError(f"{args.checkpoint} is a {get_method(tm.method).display_name} ({tm.method}): it does not label demonstrations; {what} a `fit` checkpoint")
+        raise ValueError(
+            f"{args.checkpoint} is a {get_method(tm.method).display_name} ({tm.method}): it does not label demonstrations; {what} a `fit` checkpoint"
+        )
     data_path, dataset = _evaluation_dataset(tm, args)
     splits = make_splits(dataset, _evaluation_split_seed(tm, args, dataset))
     splits["all"] = np.arange(len(dataset.episodes))
@@ -385,10 +452,14 @@ def _split_to_evaluate(args: argparse.Namespace, what: str):
         from trainers.core.fit import choose_switch_cost_again
 
         if args.data is not None or not tm.config.get("data"):
-            raise ValueError("--switch-cost auto chooses on the run's validation demos: leave --data out (the training dataset)")
+            raise ValueError(
+                "--switch-cost auto chooses on the run's validation demos: leave --data out (the training dataset)"
+            )
         choice = choose_switch_cost_again(tm, dataset)
         args.switch_cost = choice["switch_cost"]
-        print(f"switch cost chosen again on {args.checkpoint}'s validation demos: {args.switch_cost:g} nats (floor {choice['floor']:.3g})")
+        print(
+            f"switch cost chosen again on {args.checkpoint}'s validation demos: {args.switch_cost:g} nats (floor {choice['floor']:.3g})"
+        )
     return tm, data_path, dataset, [int(i) for i in splits[args.split]]
 
 
@@ -398,7 +469,9 @@ def _evaluation_split_seed(tm, args: argparse.Namespace, dataset) -> int | None:
     that its "test" split holds no training demo; else None (the file's stored split)."""
     if args.split_seed is not None:
         if args.data is None:
-            raise ValueError("--split-seed re-splits a --data file; without --data the run's own split is used (leave --split-seed out)")
+            raise ValueError(
+                "--split-seed re-splits a --data file; without --data the run's own split is used (leave --split-seed out)"
+            )
         return args.split_seed
     if args.data is None or (tm.dataset_sha256 and dataset.sha256 == tm.dataset_sha256):
         return tm.config.get("split_seed")
@@ -425,8 +498,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
     _at_least(args, 0, "tolerance")
     _check_json_output(args)
     tm, data_path, dataset, idx = _split_to_evaluate(args, "evaluate")
-    m = evaluate(tm, [dataset.episodes[i] for i in idx], tolerance=args.tolerance, label_names=dataset.primitive_names, switch_cost=args.switch_cost)
-    print(f"checkpoint: {args.checkpoint} ({tm.method}, {'causal' if tm.model.causal else 'offline'}), data: {data_path} [{args.split}]")
+    m = evaluate(
+        tm,
+        [dataset.episodes[i] for i in idx],
+        tolerance=args.tolerance,
+        label_names=dataset.primitive_names,
+        switch_cost=args.switch_cost,
+    )
+    print(
+        f"checkpoint: {args.checkpoint} ({tm.method}, {'causal' if tm.model.causal else 'offline'}), data: {data_path} [{args.split}]"
+    )
     print(format_report(m))
     if args.json:
         _write_json(args.json, m)
@@ -442,26 +523,46 @@ def cmd_segment(args: argparse.Namespace) -> int:
     tm, data_path, dataset, idx = _split_to_evaluate(args, "segment with")
     cost = switch_cost_of(tm) if args.switch_cost is None else float(args.switch_cost)
     if cost is None:
-        raise ValueError(f"{args.checkpoint} records no switch cost (fitted before the decoder existed); pass --switch-cost C (nats per switch)")
+        raise ValueError(
+            f"{args.checkpoint} records no switch cost (fitted before the decoder existed); pass --switch-cost C (nats per switch)"
+        )
     demos = [dataset.episodes[i] for i in idx]
     preds = predict_episodes(tm, demos)
     if not tm.model.labels_steps:
-        raise ValueError(f"a {tm.method!r} model does not label steps; segment with a checkpoint of a method that does "
-                         f"({', '.join(labeling_methods())})")
+        raise ValueError(
+            f"a {tm.method!r} model does not label steps; segment with a checkpoint of a method that does "
+            f"({', '.join(labeling_methods())})"
+        )
     lam = [p["lam"] for p in preds]
     decoded, refined = decode_labels(tm, preds, demos, cost)
     names = list(tm.primitive_names)
     episodes = [
-        {"episode": i, "steps": int(len(z)), "raw_switches": int(np.count_nonzero(np.diff(l.argmax(-1)))), "segments": segmentation.segments(z, names)}
+        {
+            "episode": i,
+            "steps": int(len(z)),
+            "raw_switches": int(np.count_nonzero(np.diff(l.argmax(-1)))),
+            "segments": segmentation.segments(z, names),
+        }
         for i, z, l in zip(idx, decoded, lam)
     ]
-    doc = {"format": segmentation.SEGMENTS_FORMAT, "checkpoint": str(args.checkpoint), "data": str(data_path), "data_sha256": dataset.sha256,
-           "split": args.split, "switch_cost": cost, "refined": refined, "primitive_names": names, "episodes": episodes}
+    doc = {
+        "format": segmentation.SEGMENTS_FORMAT,
+        "checkpoint": str(args.checkpoint),
+        "data": str(data_path),
+        "data_sha256": dataset.sha256,
+        "split": args.split,
+        "switch_cost": cost,
+        "refined": refined,
+        "primitive_names": names,
+        "episodes": episodes,
+    }
     atomic_write_json(args.out, doc)
     n_seg = sum(len(e["segments"]) for e in episodes)
     raw = sum(e["raw_switches"] for e in episodes)
-    print(f"{len(episodes)} demos of {data_path} [{args.split}]: {n_seg} segments ({n_seg - len(episodes)} switches; the raw labels switch {raw} times), "
-          f"switch cost {cost:g} nats -> {args.out}")
+    print(
+        f"{len(episodes)} demos of {data_path} [{args.split}]: {n_seg} segments ({n_seg - len(episodes)} switches; the raw labels switch {raw} times), "
+        f"switch cost {cost:g} nats -> {args.out}"
+    )
     return 0
 
 
@@ -508,16 +609,27 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     env_kwargs = _disturbance_kwargs(tm.env_id, args.disturbance)
     policy = TrainedPolicy(tm, mode=args.mode, device=args.device)
     try:
-        r = evaluate_closed_loop(policy, episodes=args.episodes, n_envs=args.n_envs, seed=args.seed, stop_on_success=args.stop_on_success,
-                                 env_kwargs=env_kwargs)
+        r = evaluate_closed_loop(
+            policy,
+            episodes=args.episodes,
+            n_envs=args.n_envs,
+            seed=args.seed,
+            stop_on_success=args.stop_on_success,
+            env_kwargs=env_kwargs,
+        )
     except RolloutInterrupted as stop:  # Ctrl-C: what finished is reported (and written with --json), then exit 130
         _rollout_report(policy, tm, env_kwargs, {**stop.partial, "interrupted": True}, args)
-        print(f"pico-train rollout: interrupted after {stop.partial['episodes']} of {args.episodes} episodes; the figures above are "
-              "those of the finished episodes" + (f" (written to {args.json})" if args.json else ""), file=sys.stderr)
+        print(
+            f"pico-train rollout: interrupted after {stop.partial['episodes']} of {args.episodes} episodes; the figures above are "
+            "those of the finished episodes" + (f" (written to {args.json})" if args.json else ""),
+            file=sys.stderr,
+        )
         return 130
     _rollout_report(policy, tm, env_kwargs, r, args)
     if args.video:
-        path = record_video(policy, args.video, seed=args.seed, max_steps=args.video_steps, every=args.video_every, size=size)
+        path = record_video(
+            policy, args.video, seed=args.seed, max_steps=args.video_steps, every=args.video_every, size=size
+        )
         print(f"video: {path}")
     return 0
 
@@ -525,7 +637,9 @@ def cmd_rollout(args: argparse.Namespace) -> int:
 def _rollout_report(policy, tm, env_kwargs: dict, r: dict[str, Any], args: argparse.Namespace) -> None:
     """Print a rollout's figures (and write them with ``--json``)."""
     setting = {**(tm.env_kwargs or {}), **env_kwargs}
-    print(f"{policy.trained.env_id}: {r['episodes']} episodes ({policy.mode}" + (f", {setting}" if setting else "") + ")")
+    print(
+        f"{policy.trained.env_id}: {r['episodes']} episodes ({policy.mode}" + (f", {setting}" if setting else "") + ")"
+    )
     print(f"mean return:    {r['mean_return']:.3f} +- {r['std_return']:.3f}")
     print(f"success rate:   {r['success_rate']:.1%}")
     print(f"episode length: {r['mean_length']:.1f}")
@@ -543,14 +657,27 @@ def cmd_dart(args: argparse.Namespace) -> int:
     tm = _load_trained(args)
     _require_policy(tm, args)
     data_path, dataset = _evaluation_dataset(tm, args)
-    hold = tuple(args.hold_steps) if args.hold_steps else tuple(dataset.metadata.get("collection", {}).get("noise", {}).get("hold_steps", (1, 1)))
+    hold = (
+        tuple(args.hold_steps)
+        if args.hold_steps
+        else tuple(dataset.metadata.get("collection", {}).get("noise", {}).get("hold_steps", (1, 1)))
+    )
     with _dataset_output(args, dataset.env_id):
         cov = estimate_covariance(tm, dataset, split=args.split, isotropic=args.isotropic)
-        print(f"DART covariance from {args.checkpoint} on {data_path} [{args.split}]: trace {np.trace(cov):.5g}, "
-              f"per-dim std {np.sqrt(np.diag(cov)).round(4).tolist()}")
+        print(
+            f"DART covariance from {args.checkpoint} on {data_path} [{args.split}]: trace {np.trace(cov):.5g}, "
+            f"per-dim std {np.sqrt(np.diag(cov)).round(4).tolist()}"
+        )
         noise = datasets.DartNoise(hold_steps=hold, covariance=tuple(tuple(float(v) for v in row) for row in cov))
-        ds = datasets.collect(dataset.env_id, episodes=args.episodes, seed=args.seed, noise=noise, workers=_cores(args.workers),
-                              env_kwargs=dataset.metadata.get("env_kwargs"), progress=True)
+        ds = datasets.collect(
+            dataset.env_id,
+            episodes=args.episodes,
+            seed=args.seed,
+            noise=noise,
+            workers=_cores(args.workers),
+            env_kwargs=dataset.metadata.get("env_kwargs"),
+            progress=True,
+        )
         return _write_dataset(ds, args)
 
 
@@ -559,7 +686,9 @@ def cmd_dagger(args: argparse.Namespace) -> int:
     from trainers.rounds.dagger import aggregate, collect_dagger
 
     if args.format != "npz":
-        raise ValueError("an aggregated DAgger dataset is saved as npz only (its train-only episodes have no Minari equivalent)")
+        raise ValueError(
+            "an aggregated DAgger dataset is saved as npz only (its train-only episodes have no Minari equivalent)"
+        )
     _at_least(args, 1, "episodes", "takeover_steps")
     _at_least(args, 0, "seed")
     if not 0.0 <= args.beta <= 1.0:
@@ -570,11 +699,22 @@ def cmd_dagger(args: argparse.Namespace) -> int:
     tm = _load_trained(args)
     _require_policy(tm, args)
     data_path, dataset = _evaluation_dataset(tm, args)
-    with _dataset_output(args, dataset.env_id, extra_bytes=source_bytes(data_path, _minari_root(tm, args))):  # the aggregate holds the base dataset too
-        episodes, info = collect_dagger(tm, args.episodes, seed=args.seed, mode=args.mode, beta=args.beta,
-                                        takeover_steps=args.takeover_steps, takeover_threshold=args.takeover_threshold)
-        print(f"DAgger with {args.checkpoint}: the learner succeeded alone in {info['learner_successes']} of {args.episodes} "
-              f"episodes, the expert took over in {info['takeovers']}; {info['steps']} labeled steps")
+    with _dataset_output(
+        args, dataset.env_id, extra_bytes=source_bytes(data_path, _minari_root(tm, args))
+    ):  # the aggregate holds the base dataset too
+        episodes, info = collect_dagger(
+            tm,
+            args.episodes,
+            seed=args.seed,
+            mode=args.mode,
+            beta=args.beta,
+            takeover_steps=args.takeover_steps,
+            takeover_threshold=args.takeover_threshold,
+        )
+        print(
+            f"DAgger with {args.checkpoint}: the learner succeeded alone in {info['learner_successes']} of {args.episodes} "
+            f"episodes, the expert took over in {info['takeovers']}; {info['steps']} labeled steps"
+        )
         ds = aggregate(dataset, episodes, dict(info, checkpoint=str(args.checkpoint), data=str(data_path)))
         return _write_dataset(ds, args)
 
@@ -599,14 +739,23 @@ def cmd_discover(args: argparse.Namespace) -> int:
 def cmd_library(args: argparse.Namespace) -> int:
     from pico_gym.files import OutputLock
     from trainers.rounds.discovery import discover, format_discovery, library_lines
-    from trainers.methods.library import library_record, load_library, next_library_path, remove_primitives, rename_primitive, save_library
+    from trainers.methods.library import (
+        library_record,
+        load_library,
+        next_library_path,
+        remove_primitives,
+        rename_primitive,
+        save_library,
+    )
 
     lib = load_library(args.lib)
     if args.library_command == "show":
         print("\n".join(library_lines(lib, args.lib)))
         return 0
     out = Path(args.out) if args.out else next_library_path(args.lib, library_record(lib, args.lib)["version"] + 1)
-    with OutputLock(out, advice="wait for it to finish (another change of this library writes that version), or give another --out"):
+    with OutputLock(
+        out, advice="wait for it to finish (another change of this library writes that version), or give another --out"
+    ):
         if out.exists():  # checked before any work, under the lock: a version is written once
             raise OSError(f"{str(out)!r} exists: a library version is never overwritten; give another --out")
         if args.library_command == "rename":
@@ -629,7 +778,9 @@ def cmd_library(args: argparse.Namespace) -> int:
 def cmd_dagger_rounds(args: argparse.Namespace) -> int:
     from trainers.rounds.dagger import DaggerRounds, dagger_rounds, format_rounds
 
-    settings = DaggerRounds(**{f.name: getattr(args, f.name) for f in dataclasses.fields(DaggerRounds) if hasattr(args, f.name)})
+    settings = DaggerRounds(
+        **{f.name: getattr(args, f.name) for f in dataclasses.fields(DaggerRounds) if hasattr(args, f.name)}
+    )
     _one_thread()
     r = dagger_rounds(args.checkpoint, args.out, settings)
     print(format_rounds(r))
@@ -640,8 +791,15 @@ def cmd_dagger_rounds(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from trainers.demo import run_demo
 
-    r = run_demo(episodes=args.episodes, epochs=args.epochs, rollouts=args.rollouts, jobs=_cores(args.jobs), out=args.out, seed=args.seed,
-                 progress=not args.no_progress)
+    r = run_demo(
+        episodes=args.episodes,
+        epochs=args.epochs,
+        rollouts=args.rollouts,
+        jobs=_cores(args.jobs),
+        out=args.out,
+        seed=args.seed,
+        progress=not args.no_progress,
+    )
     return 1 if r["failed"] else 0
 
 
@@ -662,9 +820,19 @@ def _method_in(argv: Sequence[str] | None) -> str:
 def _settings_options(c: argparse.ArgumentParser, presets: list[str]) -> None:
     """``--preset`` or ``--config``: the middle layer of a config (one of them), between the defaults and the options."""
     g = c.add_mutually_exclusive_group()
-    g.add_argument("--preset", choices=presets, default=None, metavar="NAME",
-                   help=f"named settings behind a docs/results.md number: {', '.join(presets)} (trainers/experiments/presets.py)")
-    g.add_argument("--config", default=None, metavar="FILE.json", help="JSON file of settings (keys: the option names with underscores)")
+    g.add_argument(
+        "--preset",
+        choices=presets,
+        default=None,
+        metavar="NAME",
+        help=f"named settings behind a docs/results.md number: {', '.join(presets)} (trainers/experiments/presets.py)",
+    )
+    g.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE.json",
+        help="JSON file of settings (keys: the option names with underscores)",
+    )
 
 
 def _add_training_parser(sub, name: str, spec, helptext: str, method_choices: list[str] | None = None) -> None:
@@ -675,17 +843,35 @@ def _add_training_parser(sub, name: str, spec, helptext: str, method_choices: li
     desc = (cls.__doc__ or "").strip()
     per_env = {env: spec.defaults_for(env) for env in pico_gym.env_ids()}
     if any(per_env.values()):
-        desc += "\n\nSettings come in three layers, each overriding the one before: the defaults (the env's, from its task spec, " \
-                "over the method's), then --preset or --config, then the options given here. Per-env defaults: " + "; ".join(
-            f"{env}: " + (" ".join(f"{k}={v}" for k, v in d.items()) or "none") for env, d in per_env.items()
-        ) + ". Pass 'none' to unset an optional value."
+        desc += (
+            "\n\nSettings come in three layers, each overriding the one before: the defaults (the env's, from its task spec, "
+            "over the method's), then --preset or --config, then the options given here. Per-env defaults: "
+            + "; ".join(
+                f"{env}: " + (" ".join(f"{k}={v}" for k, v in d.items()) or "none") for env, d in per_env.items()
+            )
+            + ". Pass 'none' to unset an optional value."
+        )
     c = sub.add_parser(name, help=helptext, description=desc, formatter_class=argparse.RawDescriptionHelpFormatter)
-    c.add_argument("data", help="dataset file (.npz) written by `pico-train collect`, or minari:<dataset id> (a Minari dataset, see --minari-root)")
+    c.add_argument(
+        "data",
+        help="dataset file (.npz) written by `pico-train collect`, or minari:<dataset id> (a Minari dataset, see --minari-root)",
+    )
     if method_choices is not None:
-        c.add_argument("--method", choices=method_choices, default="pico", help="training method (options below are this method's; see `--method NAME --help`)")
+        c.add_argument(
+            "--method",
+            choices=method_choices,
+            default="pico",
+            help="training method (options below are this method's; see `--method NAME --help`)",
+        )
     _settings_options(c, sorted(PRESETS))
     if spec.command is None:
-        c.add_argument("--seeds", type=int, nargs="+", default=None, help="train one run per seed and print a mean/std table; '{seed}' in --library is replaced")
+        c.add_argument(
+            "--seeds",
+            type=int,
+            nargs="+",
+            default=None,
+            help="train one run per seed and print a mean/std table; '{seed}' in --library is replaced",
+        )
     add_dataclass_arguments(c, cls, skip=("data", *dict(spec.preset)))
     c.set_defaults(func=cmd_train)
 
@@ -698,18 +884,43 @@ def _collect_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("--episodes", type=int, default=None, help="successful demos to keep (default: the env's)")
     _add_output_options(c)
     c.add_argument("--seed", type=int, default=0, help="collection seed (episode seeds and the train/test split)")
-    c.add_argument("--workers", type=int, default=None, help="worker processes (default: the CPU cores; does not change the data)")
-    c.add_argument("--noise-levels", type=float, nargs="+", default=None, help="per-episode DART noise std levels, fraction of the action range (default: the env's)")
-    c.add_argument("--hold-steps", type=int, nargs=2, default=None, metavar=("LO", "HI"), help="hold each noise sample for LO..HI steps (default: the env's)")
+    c.add_argument(
+        "--workers", type=int, default=None, help="worker processes (default: the CPU cores; does not change the data)"
+    )
+    c.add_argument(
+        "--noise-levels",
+        type=float,
+        nargs="+",
+        default=None,
+        help="per-episode DART noise std levels, fraction of the action range (default: the env's)",
+    )
+    c.add_argument(
+        "--hold-steps",
+        type=int,
+        nargs=2,
+        default=None,
+        metavar=("LO", "HI"),
+        help="hold each noise sample for LO..HI steps (default: the env's)",
+    )
     c.add_argument("--keep-failures", action="store_true", help="keep unsuccessful demos too")
-    c.add_argument("--disturbance", default=None, help="demos under one of the env's disturbances (env option `disturbance`; default: none)")
-    c.add_argument("--disturbance-probability", type=float, default=1.0, help="with --disturbance: the share of episodes disturbed")
+    c.add_argument(
+        "--disturbance",
+        default=None,
+        help="demos under one of the env's disturbances (env option `disturbance`; default: none)",
+    )
+    c.add_argument(
+        "--disturbance-probability", type=float, default=1.0, help="with --disturbance: the share of episodes disturbed"
+    )
     c.set_defaults(func=cmd_collect)
 
 
 def _dataset_info_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("file", help="dataset file (.npz), or minari:<dataset id>")
-    c.add_argument("--minari-root", default=None, help="Minari's datasets folder for a minari:<id> dataset (default $MINARI_DATASETS_PATH or ~/.minari/datasets)")
+    c.add_argument(
+        "--minari-root",
+        default=None,
+        help="Minari's datasets folder for a minari:<id> dataset (default $MINARI_DATASETS_PATH or ~/.minari/datasets)",
+    )
     c.set_defaults(func=cmd_dataset_info)
 
 
@@ -736,8 +947,11 @@ def _library_parser(c: argparse.ArgumentParser) -> None:
     out_help = "the new version's file (default: next to LIB, lib.v<N+1>.pt)"
     lc = lsub.add_parser("show", help="the version and each primitive's provenance")
     lc.add_argument("lib", help="library file (library.pt, lib.vN.pt) or pretrain run folder")
-    lc = lsub.add_parser("add", help="run discovery on new demos; write the next version with the primitives they need (none: nothing written)",
-                         formatter_class=_FMT)
+    lc = lsub.add_parser(
+        "add",
+        help="run discovery on new demos; write the next version with the primitives they need (none: nothing written)",
+        formatter_class=_FMT,
+    )
     lc.add_argument("lib", help="library file or pretrain run folder")
     lc.add_argument("data", help="dataset with the new demos: a .npz file, or minari:<dataset id>")
     lc.add_argument("--out", default=None, help=out_help)
@@ -756,10 +970,21 @@ def _library_parser(c: argparse.ArgumentParser) -> None:
 
 def _eval_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
-    c.add_argument("--data", default=None, help="dataset file or minari:<id> (default: the one the model was trained on)")
-    c.add_argument("--minari-root", default=None, help="Minari's datasets folder for a minari:<id> dataset (default: the training run's, else $MINARI_DATASETS_PATH or ~/.minari/datasets)")
+    c.add_argument(
+        "--data", default=None, help="dataset file or minari:<id> (default: the one the model was trained on)"
+    )
+    c.add_argument(
+        "--minari-root",
+        default=None,
+        help="Minari's datasets folder for a minari:<id> dataset (default: the training run's, else $MINARI_DATASETS_PATH or ~/.minari/datasets)",
+    )
     c.add_argument("--split", default="test", help="dataset split to evaluate")
-    c.add_argument("--split-seed", type=int, default=None, help="with --data: re-split with this seed (default: the run's own split when the file is its training data, else the file's stored split)")
+    c.add_argument(
+        "--split-seed",
+        type=int,
+        default=None,
+        help="with --data: re-split with this seed (default: the run's own split when the file is its training data, else the file's stored split)",
+    )
     c.add_argument("--tolerance", type=int, default=5, help="boundary F1 tolerance in steps")
     _decoding_options(c)
     c.add_argument("--json", default=None, help="also write the metrics to this JSON file")
@@ -767,18 +992,37 @@ def _eval_parser(c: argparse.ArgumentParser) -> None:
 
 
 def _decoding_options(c: argparse.ArgumentParser) -> None:
-    c.add_argument("--switch-cost", default=None, help="the decoder's cost per switch, nats, or auto: chosen again on the run's validation demos "
-                   "(default: the one chosen at fit time)")
-    c.add_argument("--device", default="auto", help="where the model runs over the demos: auto (a CUDA GPU when torch sees one), cpu, cuda or cuda:N")
+    c.add_argument(
+        "--switch-cost",
+        default=None,
+        help="the decoder's cost per switch, nats, or auto: chosen again on the run's validation demos "
+        "(default: the one chosen at fit time)",
+    )
+    c.add_argument(
+        "--device",
+        default="auto",
+        help="where the model runs over the demos: auto (a CUDA GPU when torch sees one), cpu, cuda or cuda:N",
+    )
 
 
 def _segment_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
     c.add_argument("--out", required=True, help="the segments file to write (.json)")
-    c.add_argument("--data", default=None, help="dataset file or minari:<id> (default: the one the model was trained on)")
-    c.add_argument("--minari-root", default=None, help="Minari's datasets folder for a minari:<id> dataset (default: the training run's)")
+    c.add_argument(
+        "--data", default=None, help="dataset file or minari:<id> (default: the one the model was trained on)"
+    )
+    c.add_argument(
+        "--minari-root",
+        default=None,
+        help="Minari's datasets folder for a minari:<id> dataset (default: the training run's)",
+    )
     c.add_argument("--split", default="all", help="the demos to segment: a dataset split, or all")
-    c.add_argument("--split-seed", type=int, default=None, help="with --data: re-split with this seed (default: the run's own split when the file is its training data, else the file's stored split)")
+    c.add_argument(
+        "--split-seed",
+        type=int,
+        default=None,
+        help="with --data: re-split with this seed (default: the run's own split when the file is its training data, else the file's stored split)",
+    )
     _decoding_options(c)
     c.set_defaults(func=cmd_segment)
 
@@ -786,44 +1030,100 @@ def _segment_parser(c: argparse.ArgumentParser) -> None:
 def _rollout_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
     c.add_argument("--episodes", type=int, default=100, help="evaluation episodes")
-    c.add_argument("--device", default="cpu", help="where the policy runs: cpu (fastest for a few envs), auto, cuda or cuda:N")
-    c.add_argument("--n-envs", type=int, default=20, help="envs stepped together (at most --episodes), one batched policy forward per step; "
-                   "the episodes do not depend on it")
-    c.add_argument("--mode", default=None, help="the policy mode, e.g. PICO's blend or argmax (default: the env's, its task spec's policy_mode)")
+    c.add_argument(
+        "--device", default="cpu", help="where the policy runs: cpu (fastest for a few envs), auto, cuda or cuda:N"
+    )
+    c.add_argument(
+        "--n-envs",
+        type=int,
+        default=20,
+        help="envs stepped together (at most --episodes), one batched policy forward per step; "
+        "the episodes do not depend on it",
+    )
+    c.add_argument(
+        "--mode",
+        default=None,
+        help="the policy mode, e.g. PICO's blend or argmax (default: the env's, its task spec's policy_mode)",
+    )
     c.add_argument("--seed", type=int, default=0, help="seed of the env resets")
-    c.add_argument("--stop-on-success", action=argparse.BooleanOptionalAction, default=True, help="end an episode at its first success (as the demos were recorded)")
-    c.add_argument("--video", default=None, help="also render one episode to this file (.mp4/.gif; the video extra), with the primitives drawn beside it")
+    c.add_argument(
+        "--stop-on-success",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="end an episode at its first success (as the demos were recorded)",
+    )
+    c.add_argument(
+        "--video",
+        default=None,
+        help="also render one episode to this file (.mp4/.gif; the video extra), with the primitives drawn beside it",
+    )
     c.add_argument("--video-steps", type=int, default=1000, help="at most this many steps in the video")
     c.add_argument("--video-every", type=int, default=1, help="keep one control step in this many (smaller GIFs)")
-    c.add_argument("--video-size", default=None, help="the robot's image in the video, WIDTHxHEIGHT pixels (default: the env's, 480x360)")
+    c.add_argument(
+        "--video-size",
+        default=None,
+        help="the robot's image in the video, WIDTHxHEIGHT pixels (default: the env's, 480x360)",
+    )
     c.add_argument("--json", default=None, help="also write the results to this JSON file")
-    c.add_argument("--disturbance", default=None, help="one of the env's disturbances, or `none` for the undisturbed env (default: the env settings of the model's demos)")
+    c.add_argument(
+        "--disturbance",
+        default=None,
+        help="one of the env's disturbances, or `none` for the undisturbed env (default: the env settings of the model's demos)",
+    )
     c.set_defaults(func=cmd_rollout)
 
 
 def _dart_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("checkpoint", help="a trained policy checkpoint (`fit`, a method that acts)")
-    c.add_argument("--data", default=None, help="dataset whose held-out demos measure the error (default: the training dataset)")
+    c.add_argument(
+        "--data", default=None, help="dataset whose held-out demos measure the error (default: the training dataset)"
+    )
     c.add_argument("--split", default="test", help="held-out split used to estimate the covariance")
     c.add_argument("--episodes", type=int, required=True, help="demos to collect")
     _add_output_options(c)
     c.add_argument("--seed", type=int, default=1, help="collection seed (use a new one per DART round)")
-    c.add_argument("--workers", type=int, default=None, help="collection worker processes (default: the CPU cores; does not change the data)")
+    c.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="collection worker processes (default: the CPU cores; does not change the data)",
+    )
     c.add_argument("--isotropic", action="store_true", help="use tr(Sigma)/d * I instead of the full covariance")
-    c.add_argument("--hold-steps", type=int, nargs=2, default=None, metavar=("LO", "HI"), help="noise hold steps (default: the dataset's)")
+    c.add_argument(
+        "--hold-steps",
+        type=int,
+        nargs=2,
+        default=None,
+        metavar=("LO", "HI"),
+        help="noise hold steps (default: the dataset's)",
+    )
     c.set_defaults(func=cmd_dart)
 
 
 def _dagger_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("checkpoint", help="a trained causal policy checkpoint (`fit`, a method that acts)")
-    c.add_argument("--data", default=None, help="dataset to aggregate into (default: the checkpoint's training dataset)")
+    c.add_argument(
+        "--data", default=None, help="dataset to aggregate into (default: the checkpoint's training dataset)"
+    )
     c.add_argument("--episodes", type=int, required=True, help="on-policy episodes to collect")
     _add_output_options(c)
     c.add_argument("--seed", type=int, default=1, help="seed of the env resets (use a new one per round)")
     c.add_argument("--mode", default=None, help="policy mode (default: the model's for the env, as in rollout)")
-    c.add_argument("--beta", type=float, default=0.0, help="per-step probability that the expert's action is executed instead")
-    c.add_argument("--takeover-steps", type=int, default=25, help="the expert takes over after this many steps in a row far from its action")
-    c.add_argument("--takeover-threshold", type=float, default=0.5, help="'far': max |learner - expert| over action dims above this")
+    c.add_argument(
+        "--beta", type=float, default=0.0, help="per-step probability that the expert's action is executed instead"
+    )
+    c.add_argument(
+        "--takeover-steps",
+        type=int,
+        default=25,
+        help="the expert takes over after this many steps in a row far from its action",
+    )
+    c.add_argument(
+        "--takeover-threshold",
+        type=float,
+        default=0.5,
+        help="'far': max |learner - expert| over action dims above this",
+    )
     c.set_defaults(func=cmd_dagger)
 
 
@@ -831,9 +1131,12 @@ def _dagger_rounds_parser(c: argparse.ArgumentParser) -> None:
     from trainers.core.options import add_dataclass_arguments
     from trainers.rounds.dagger import DaggerRounds
 
-    c.description = ((DaggerRounds.__doc__ or "") + " Round 0 is the checkpoint itself; every round is evaluated on the same env seeds "
-                     "(10000 + the run's seed), never used for a demo or a DAgger episode. The report lists each round's success, "
-                     "failures, and the expert labels used so far.")
+    c.description = (
+        (DaggerRounds.__doc__ or "")
+        + " Round 0 is the checkpoint itself; every round is evaluated on the same env seeds "
+        "(10000 + the run's seed), never used for a demo or a DAgger episode. The report lists each round's success, "
+        "failures, and the expert labels used so far."
+    )
     c.add_argument("checkpoint", help="a trained causal policy (`fit` run of pico, bc or taco)")
     c.add_argument("--out", required=True, help="new folder for the rounds' datasets, runs and rounds.json")
     add_dataclass_arguments(c, DaggerRounds)
@@ -841,10 +1144,24 @@ def _dagger_rounds_parser(c: argparse.ArgumentParser) -> None:
 
 
 def _demo_parser(c: argparse.ArgumentParser) -> None:
-    c.add_argument("--episodes", type=int, default=None, help="Husky demos to collect (default: the demo profile's, trainers/experiments/catalog/)")
-    c.add_argument("--epochs", type=int, default=None, help="epochs of every training run (default: the demo profile's)")
-    c.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes of PICO and TACO (default: the demo profile's)")
-    c.add_argument("--jobs", type=int, default=None, help="runs at once, one core each (also the collection workers; default: the CPU cores)")
+    c.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="Husky demos to collect (default: the demo profile's, trainers/experiments/catalog/)",
+    )
+    c.add_argument(
+        "--epochs", type=int, default=None, help="epochs of every training run (default: the demo profile's)"
+    )
+    c.add_argument(
+        "--rollouts", type=int, default=None, help="closed-loop episodes of PICO and TACO (default: the demo profile's)"
+    )
+    c.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="runs at once, one core each (also the collection workers; default: the CPU cores)",
+    )
     c.add_argument("--out", default=None, help="folder for the dataset, runs and report (default runs/demo)")
     c.add_argument("--seed", type=int, default=0, help="seed (and train/test split)")
     c.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -854,7 +1171,12 @@ def _demo_parser(c: argparse.ArgumentParser) -> None:
 def _plot_parser(c: argparse.ArgumentParser) -> None:
     c.add_argument("runs", nargs="+", help="run folders (each with its metrics.jsonl)")
     c.add_argument("--out", required=True, help="the figure (.png)")
-    c.add_argument("--metrics", nargs="+", default=None, help="the curves to draw (default: train_loss and every val_* figure; the timings *_s not)")
+    c.add_argument(
+        "--metrics",
+        nargs="+",
+        default=None,
+        help="the curves to draw (default: train_loss and every val_* figure; the timings *_s not)",
+    )
     c.set_defaults(func=cmd_plot)
 
 
@@ -893,19 +1215,45 @@ def _experiment_parser(c: argparse.ArgumentParser) -> None:
 COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "collect": ("collect expert demos with DART noise into a .npz dataset", _collect_parser),
     "dataset-info": ("print a dataset summary", _dataset_info_parser),
-    "fit": ("train a method on the demos: " + ", ".join(m.name for m in METHODS.values() if m.command is None) + " (--method, default pico)", None),
+    "fit": (
+        "train a method on the demos: "
+        + ", ".join(m.name for m in METHODS.values() if m.command is None)
+        + " (--method, default pico)",
+        None,
+    ),
     **{m.command: (m.help, None) for m in METHODS.values() if m.command is not None},  # pretrain
-    "discover": ("find how many primitives the demos need beyond a library (none: all of them), and grow it", _discover_parser),
-    "library": ("a primitive library's versions: show it, add what new demos need, rename or remove primitives", _library_parser),
+    "discover": (
+        "find how many primitives the demos need beyond a library (none: all of them), and grow it",
+        _discover_parser,
+    ),
+    "library": (
+        "a primitive library's versions: show it, add what new demos need, rename or remove primitives",
+        _library_parser,
+    ),
     "eval": ("test-split metrics of a checkpoint (label accuracy, MSE, confusion, boundary F1)", _eval_parser),
-    "segment": ("cut demos into primitive segments (the decoded labels) and write them to a JSON file", _segment_parser),
+    "segment": (
+        "cut demos into primitive segments (the decoded labels) and write them to a JSON file",
+        _segment_parser,
+    ),
     "rollout": ("closed-loop evaluate_policy on the checkpoint's env", _rollout_parser),
     "dart": ("iterative DART: estimate the noise covariance from a policy's errors, collect again", _dart_parser),
-    "dagger": ("DAgger: the policy acts, the expert labels its states; aggregate them as training data", _dagger_parser),
-    "dagger-rounds": ("DAgger rounds (collect, aggregate, retrain, evaluate) until closed-loop success stops rising", _dagger_rounds_parser),
-    "demo": ("the README's main job: PICO, TACO and CTC side by side on a small Husky dataset, then closed loop", _demo_parser),
+    "dagger": (
+        "DAgger: the policy acts, the expert labels its states; aggregate them as training data",
+        _dagger_parser,
+    ),
+    "dagger-rounds": (
+        "DAgger rounds (collect, aggregate, retrain, evaluate) until closed-loop success stops rising",
+        _dagger_rounds_parser,
+    ),
+    "demo": (
+        "the README's main job: PICO, TACO and CTC side by side on a small Husky dataset, then closed loop",
+        _demo_parser,
+    ),
     "plot": ("the learning curves of one or more runs (their metrics.jsonl) to a PNG", _plot_parser),
-    "experiment": ("the paper's tables and figures (and ours beyond it) from one command: results/<name>/", _experiment_parser),
+    "experiment": (
+        "the paper's tables and figures (and ours beyond it) from one command: results/<name>/",
+        _experiment_parser,
+    ),
 }
 _PLAIN_FORMAT = ("discover", "library", "dagger-rounds", "experiment")  # their descriptions are paragraphs
 
@@ -919,7 +1267,11 @@ def _command_in(argv: Sequence[str] | None) -> str | None:
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     """The ``pico-train`` parser. Only the command in ``argv`` gets its options (``fit``'s are those of the
     ``--method`` in ``argv``, default pico); the others are listed with their help."""
-    p = argparse.ArgumentParser(prog="pico-train", description=__doc__.split("\n\n")[0], epilog="Run `pico-train COMMAND --help` for the options of a command.")
+    p = argparse.ArgumentParser(
+        prog="pico-train",
+        description=__doc__.split("\n\n")[0],
+        epilog="Run `pico-train COMMAND --help` for the options of a command.",
+    )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     chosen = _command_in(argv)
     for name, (helptext, build) in COMMANDS.items():
@@ -955,8 +1307,17 @@ INTERRUPTED = {
 
 
 #: the extra that installs each package a command may miss on the core install
-_EXTRA_OF = {"torch": "train", "stable_baselines3": "train", "scipy": "train", "matplotlib": "experiments", "ray": "experiments",
-             "imageio": "video", "imageio_ffmpeg": "video", "minari": "minari", "h5py": "minari"}
+_EXTRA_OF = {
+    "torch": "train",
+    "stable_baselines3": "train",
+    "scipy": "train",
+    "matplotlib": "experiments",
+    "ray": "experiments",
+    "imageio": "video",
+    "imageio_ffmpeg": "video",
+    "minari": "minari",
+    "h5py": "minari",
+}
 
 
 def _missing_extra(exc: ModuleNotFoundError) -> str | None:

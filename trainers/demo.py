@@ -22,8 +22,15 @@ from trainers.experiments.catalog import PROFILES
 __all__ = ["run_demo"]
 
 
-def run_demo(episodes: int | None = None, epochs: int | None = None, rollouts: int | None = None, jobs: int = 1, out: str | None = None,
-             seed: int = 0, progress: bool = True) -> dict:
+def run_demo(
+    episodes: int | None = None,
+    epochs: int | None = None,
+    rollouts: int | None = None,
+    jobs: int = 1,
+    out: str | None = None,
+    seed: int = 0,
+    progress: bool = True,
+) -> dict:
     """Run the ``demo`` experiment (defaults: the ``demo`` profile) and print its report; returns the runner's result."""
     base = PROFILES["demo"]
     env = next(iter(base.episodes))
@@ -39,18 +46,36 @@ def run_demo(episodes: int | None = None, epochs: int | None = None, rollouts: i
     folder = f"{out or profile.out}/demo"
     print("\n==== pico_gym demo report ====\n")
     print(r["tables"]["demo"].split("\n### ", 1)[1].split("\n![")[0].rstrip())
-    print(f"\nfigure: {folder}/label_traces.png; tables: {folder}/table.md, {folder}/table.csv; runs: {out or profile.out}/runs/")
-    print(f"wall time: {(time.perf_counter() - t0) / 60:.1f} min. The full reproduction: pico-train experiment all (docs/results.md)")
+    print(
+        f"\nfigure: {folder}/label_traces.png; tables: {folder}/table.md, {folder}/table.csv; runs: {out or profile.out}/runs/"
+    )
+    print(
+        f"wall time: {(time.perf_counter() - t0) / 60:.1f} min. The full reproduction: pico-train experiment all (docs/results.md)"
+    )
     return r
 
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--episodes", type=int, default=None, help=f"Husky demos to collect (default {next(iter(PROFILES['demo'].episodes.values()))})")
-    p.add_argument("--epochs", type=int, default=None, help="epochs of every training run (default: PICO 40, the husky-closed-loop preset; TACO and CTC 10)")
-    p.add_argument("--rollouts", type=int, default=None, help=f"closed-loop episodes (default {PROFILES['demo'].rollouts})")
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help=f"Husky demos to collect (default {next(iter(PROFILES['demo'].episodes.values()))})",
+    )
+    p.add_argument(
+        "--epochs",
+        type=int,
+        default=None,
+        help="epochs of every training run (default: PICO 40, the husky-closed-loop preset; TACO and CTC 10)",
+    )
+    p.add_argument(
+        "--rollouts", type=int, default=None, help=f"closed-loop episodes (default {PROFILES['demo'].rollouts})"
+    )
     p.add_argument("--jobs", type=int, default=None, help="runs at once (default: the CPU cores)")
-    p.add_argument("--out", default=None, help=f"folder for the dataset, runs and report (default {PROFILES['demo'].out})")
+    p.add_argument(
+        "--out", default=None, help=f"folder for the dataset, runs and report (default {PROFILES['demo'].out})"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed (and train/test split)")
     a = p.parse_args(argv)
     from pico_gym.datasets import available_cores

@@ -18,7 +18,16 @@ from pico_gym.datasets.collect import (
     run_episode,
     summarize,
 )
-from pico_gym.datasets.format import FORMAT_VERSION, UNLABELED, DatasetError, DemoDataset, Episode, load, save, split_indices
+from pico_gym.datasets.format import (
+    FORMAT_VERSION,
+    UNLABELED,
+    DatasetError,
+    DemoDataset,
+    Episode,
+    load,
+    save,
+    split_indices,
+)
 from pico_gym.datasets.sources import MINARI_PREFIX, load_any
 
 __all__ = [

@@ -64,7 +64,12 @@ class DartNoise:
             raise ValueError(f"hold_steps must satisfy 1 <= lo <= hi, got {self.hold_steps}")
         if self.covariance is not None:
             c = np.asarray(self.covariance, dtype=np.float64)
-            if c.ndim != 2 or c.shape[0] != c.shape[1] or not np.allclose(c, c.T) or np.linalg.eigvalsh(c).min() < -1e-9:
+            if (
+                c.ndim != 2
+                or c.shape[0] != c.shape[1]
+                or not np.allclose(c, c.T)
+                or np.linalg.eigvalsh(c).min() < -1e-9
+            ):
                 raise ValueError("DART covariance must be a symmetric positive semi-definite square matrix")
 
     def to_json(self) -> dict[str, Any]:
@@ -76,7 +81,11 @@ def defaults_for(env_id: str) -> dict[str, Any]:
     ``{"episodes": int, "noise": DartNoise, "splits": {name: fraction}}`` (a generic 100-demo, 80/20 setting for an
     env that declares none)."""
     d = pico_gym.task_spec(env_id).demos
-    return {"episodes": d.episodes, "noise": DartNoise(levels=d.noise_levels, hold_steps=d.hold_steps), "splits": dict(d.splits)}
+    return {
+        "episodes": d.episodes,
+        "noise": DartNoise(levels=d.noise_levels, hold_steps=d.hold_steps),
+        "splits": dict(d.splits),
+    }
 
 
 def episode_seed(seed: int, attempt: int) -> int:
@@ -100,7 +109,9 @@ def run_episode(env: gym.Env, ep_seed: int, noise: DartNoise, expert=None, stop_
     if noise.covariance is not None:
         cov = np.asarray(noise.covariance, dtype=np.float64)
         if cov.shape != (action_dim, action_dim):
-            raise ValueError(f"DART covariance must be {action_dim}x{action_dim} for {env.spec.id if env.spec else env}")
+            raise ValueError(
+                f"DART covariance must be {action_dim}x{action_dim} for {env.spec.id if env.spec else env}"
+            )
         w, v = np.linalg.eigh(cov)
         chol = v * np.sqrt(np.clip(w, 0.0, None))  # a square root of cov that tolerates singular matrices
         level = float(np.sqrt(np.trace(cov) / action_dim) / 2.0)
@@ -138,7 +149,9 @@ class EpisodeRecorder:
         self.rewards: list = []
         self.success = False
 
-    def step(self, env: gym.Env, obs: dict, clean, executed, primitive: int, stop_on_success: bool = True) -> tuple[dict, bool]:
+    def step(
+        self, env: gym.Env, obs: dict, clean, executed, primitive: int, stop_on_success: bool = True
+    ) -> tuple[dict, bool]:
         """Record ``obs`` and the actions, step ``env`` with ``executed``; returns ``(next obs, episode over)``."""
         for k in OBS_KEYS:
             self.obs[k].append(obs[k])
@@ -211,7 +224,9 @@ def _env_metadata(env_id: str, env_kwargs: dict) -> dict[str, Any]:
         probe.close()
 
 
-def _keep_demos(jobs: Iterator[tuple], episodes: int, workers: int, only_success: bool, bar) -> tuple[list[Episode], int, int]:
+def _keep_demos(
+    jobs: Iterator[tuple], episodes: int, workers: int, only_success: bool, bar
+) -> tuple[list[Episode], int, int]:
     """Run the attempts ``jobs`` (in order, on ``workers`` processes) until ``episodes`` demos are kept or the attempts
     run out: ``(kept demos, attempts, failures)``. The demos kept do not depend on ``workers``: results come back
     in attempt order, and each attempt's episode depends only on its own seed.
@@ -240,7 +255,9 @@ def _keep_demos(jobs: Iterator[tuple], episodes: int, workers: int, only_success
                         bar.update(1)
                 if bar is not None:
                     rate = steps / max(time.perf_counter() - t0, 1e-9)
-                    bar.set_postfix(success=f"{(attempts - failures) / attempts:.1%}", steps_per_s=f"{rate:.0f}", refresh=False)
+                    bar.set_postfix(
+                        success=f"{(attempts - failures) / attempts:.1%}", steps_per_s=f"{rate:.0f}", refresh=False
+                    )
                 if len(kept) >= episodes:
                     break
             if pool is not None:
@@ -307,8 +324,10 @@ def collect(
         if bar is not None:
             bar.close()
     if len(kept) < episodes:
-        raise CollectionError(f"{env_id}: only {len(kept)} successful demos after {attempts} attempts ({failures} failures); "
-                              "raise max_attempts or lower the noise")
+        raise CollectionError(
+            f"{env_id}: only {len(kept)} successful demos after {attempts} attempts ({failures} failures); "
+            "raise max_attempts or lower the noise"
+        )
     meta["collection"] = {
         "seed": int(seed),
         "episodes": episodes,
@@ -356,10 +375,15 @@ def summarize(dataset: DemoDataset) -> str:
         f"success rate:   {np.mean([e.success for e in dataset.episodes]):.1%} of kept demos; "
         f"collection: {c.get('attempts', '?')} attempts, {c.get('failures', '?')} failures",
         f"noise:          {c.get('noise', '?')}",
-        f"noise levels:   " + ", ".join(f"{lv:g}: {n}" for lv, n in zip(*np.unique([e.noise_level for e in dataset.episodes], return_counts=True))),
+        f"noise levels:   "
+        + ", ".join(
+            f"{lv:g}: {n}" for lv, n in zip(*np.unique([e.noise_level for e in dataset.episodes], return_counts=True))
+        ),
         "steps per primitive:" if names else "steps per primitive: none (no ground-truth primitive labels)",
     ]
-    lines += [f"  {i:2d} {name:<12s} {counts[i]:8d} ({counts[i] / max(counts.sum(), 1):.1%})" for i, name in enumerate(names)]
+    lines += [
+        f"  {i:2d} {name:<12s} {counts[i]:8d} ({counts[i] / max(counts.sum(), 1):.1%})" for i, name in enumerate(names)
+    ]
     lines.append("splits:         " + ", ".join(f"{k}: {len(v)}" for k, v in sorted(dataset.splits.items())))
     agg = dataset.metadata.get("aggregation")
     if agg:
@@ -374,4 +398,3 @@ def summarize(dataset: DemoDataset) -> str:
     if dataset.sha256:  # what a training run records and eval / dart / dagger check
         lines.append(f"sha256:         {dataset.sha256}")
     return "\n".join(lines)
-

@@ -251,7 +251,17 @@ def save(dataset: DemoDataset, path: str | os.PathLike, overwrite: bool = True) 
 
 # ---------------------------------------------------------------- reading
 
-_REQUIRED = ("metadata", "episode_offsets", "actions", "executed_actions", "primitives", "rewards", "success", "seed", "noise_level")
+_REQUIRED = (
+    "metadata",
+    "episode_offsets",
+    "actions",
+    "executed_actions",
+    "primitives",
+    "rewards",
+    "success",
+    "seed",
+    "noise_level",
+)
 
 
 def load(path: str | os.PathLike) -> DemoDataset:
@@ -333,8 +343,10 @@ def _check_finite(path: Path, meta: dict, a: dict[str, np.ndarray], offsets: np.
         else:
             ep = int(np.searchsorted(offsets, row, side="right") - 1)
             at = f"episode {ep}, step {row - int(offsets[ep])}"
-        raise DatasetError(f"{path}: non-finite value {x[first]} in {where} at {at}; "
-                           f"{int((~finite).sum())} non-finite value(s) in {key!r}; re-collect or repair the dataset")
+        raise DatasetError(
+            f"{path}: non-finite value {x[first]} in {where} at {at}; "
+            f"{int((~finite).sum())} non-finite value(s) in {key!r}; re-collect or repair the dataset"
+        )
 
 
 def _check_widths(path: Path, meta: dict, a: dict[str, np.ndarray]) -> None:
@@ -349,14 +361,18 @@ def _check_widths(path: Path, meta: dict, a: dict[str, np.ndarray]) -> None:
         raise DatasetError(f"{path}: actions have {width} dims, the metadata's action_size is {meta['action_size']}")
     obs_width = a["obs.observation"].shape[1]
     if "obs_layout" in meta and sum(int(f["size"]) for f in meta["obs_layout"]) != obs_width:
-        raise DatasetError(f"{path}: observations have {obs_width} values, the metadata's obs_layout {sum(int(f['size']) for f in meta['obs_layout'])}")
+        raise DatasetError(
+            f"{path}: observations have {obs_width} values, the metadata's obs_layout {sum(int(f['size']) for f in meta['obs_layout'])}"
+        )
     env_id = meta.get("env_id")
     if env_id is not None and pico_gym.is_pico_env(env_id):
         cls = pico_gym.env_class(env_id)
         if width != cls.action_size:
             raise DatasetError(f"{path}: actions have {width} dims, but {env_id}'s action space has {cls.action_size}")
         if obs_width != cls.obs_layout.size:
-            raise DatasetError(f"{path}: observations have {obs_width} values, but {env_id}'s observation has {cls.obs_layout.size}")
+            raise DatasetError(
+                f"{path}: observations have {obs_width} values, but {env_id}'s observation has {cls.obs_layout.size}"
+            )
 
 
 def from_arrays(path: Path | str, meta: dict, a: dict[str, np.ndarray]) -> DemoDataset:
@@ -379,7 +395,9 @@ def from_arrays(path: Path | str, meta: dict, a: dict[str, np.ndarray]) -> DemoD
     _check_widths(path, meta, a)
     _check_finite(path, meta, a, offsets)
     if not meta.get("primitive_names", True) and np.any(a["primitives"] != UNLABELED):
-        raise DatasetError(f"{path}: the metadata names no primitives (an unlabeled dataset) but 'primitives' holds labels other than {UNLABELED}")
+        raise DatasetError(
+            f"{path}: the metadata names no primitives (an unlabeled dataset) but 'primitives' holds labels other than {UNLABELED}"
+        )
     episodes = []
     for i in range(n):
         s = slice(int(offsets[i]), int(offsets[i + 1]))
@@ -401,4 +419,3 @@ def from_arrays(path: Path | str, meta: dict, a: dict[str, np.ndarray]) -> DemoD
         if idx.size and (idx.min() < 0 or idx.max() >= n):
             raise DatasetError(f"{path}: split {name!r} refers to episodes outside 0..{n - 1}")
     return DemoDataset(episodes=episodes, metadata=meta, splits=splits)
-

@@ -27,7 +27,14 @@ import numpy as np
 from pico_gym.datasets.format import OBS_KEYS, DemoDataset
 from pico_gym.files import OutputError, check_writable_folder
 
-__all__ = ["MINARI_METADATA_FORMAT", "MINARI_METADATA_KEY", "check_minari_output", "export_minari", "minari_dataset_path", "require_minari"]
+__all__ = [
+    "MINARI_METADATA_FORMAT",
+    "MINARI_METADATA_KEY",
+    "check_minari_output",
+    "export_minari",
+    "minari_dataset_path",
+    "require_minari",
+]
 
 #: the Minari metadata key holding the pico_gym metadata, splits and episode facts (a JSON string)
 MINARI_METADATA_KEY = "pico_gym"
@@ -52,7 +59,9 @@ def _spaces(dataset: DemoDataset):
     from gymnasium import spaces
 
     ep = dataset.episodes[0]
-    obs = spaces.Dict({k: spaces.Box(-np.inf, np.inf, shape=(ep.observations[k].shape[1],), dtype=np.float64) for k in OBS_KEYS})
+    obs = spaces.Dict(
+        {k: spaces.Box(-np.inf, np.inf, shape=(ep.observations[k].shape[1],), dtype=np.float64) for k in OBS_KEYS}
+    )
     return obs, spaces.Box(-1.0, 1.0, shape=(ep.actions.shape[1],), dtype=np.float32)
 
 
@@ -86,11 +95,15 @@ def check_minari_output(dataset_id: str, root: str | os.PathLike | None = None, 
     try:
         parse_dataset_id(dataset_id)
     except (ValueError, TypeError):  # 'nope' (no -vN) is a TypeError inside Minari
-        raise OutputError(f"--out {dataset_id!r} is not a Minari dataset id: with --format minari give one like 'pico_gym/dial/expert-v0' "
-                          "((namespace/)name-vN); for a .npz file use --format npz") from None
+        raise OutputError(
+            f"--out {dataset_id!r} is not a Minari dataset id: with --format minari give one like 'pico_gym/dial/expert-v0' "
+            "((namespace/)name-vN); for a .npz file use --format npz"
+        ) from None
     folder = minari_dataset_path(dataset_id, root)
     if folder.exists() and not overwrite:
-        raise OutputError(f"Minari dataset {dataset_id!r} exists ({str(folder)!r}); pass --overwrite to replace it, or pick another id")
+        raise OutputError(
+            f"Minari dataset {dataset_id!r} exists ({str(folder)!r}); pass --overwrite to replace it, or pick another id"
+        )
     check_writable_folder(folder.parent, f"Minari dataset {dataset_id!r}", "--minari-root")
     return folder
 
@@ -120,7 +133,9 @@ def _replacing(folder: Path, dataset_id: str, overwrite: bool):
     """The block writes the dataset ``folder``: an existing one (only with ``overwrite``) is set aside, not deleted, and
     comes back if the block fails; a partly written one is removed."""
     if folder.exists() and not overwrite:
-        raise FileExistsError(f"Minari dataset {dataset_id!r} exists ({str(folder)!r}); pass overwrite=True to replace it")
+        raise FileExistsError(
+            f"Minari dataset {dataset_id!r} exists ({str(folder)!r}); pass overwrite=True to replace it"
+        )
     backup = None
     if folder.exists():
         backup = folder.with_name(f".{folder.name}.{os.getpid()}.replaced")
@@ -149,14 +164,27 @@ def _episode_buffer(EpisodeBuffer, i: int, ep, labeled: bool):
     truncations = np.zeros(T, dtype=bool)
     truncations[-1] = not ep.success
     # Minari infos hold one entry per observation (T + 1); the reset entry repeats step 0
-    infos = {"executed_action": np.concatenate([ep.executed_actions[:1], ep.executed_actions]), "noise_level": np.full(T + 1, ep.noise_level)}
+    infos = {
+        "executed_action": np.concatenate([ep.executed_actions[:1], ep.executed_actions]),
+        "noise_level": np.full(T + 1, ep.noise_level),
+    }
     if labeled:  # an unlabeled dataset has no labels to write
         infos["primitive"] = np.concatenate([ep.primitives[:1], ep.primitives])
-    return EpisodeBuffer(id=i, seed=ep.seed, observations=obs, actions=ep.actions, rewards=ep.rewards.astype(np.float64),
-                         terminations=terminations, truncations=truncations, infos=infos)
+    return EpisodeBuffer(
+        id=i,
+        seed=ep.seed,
+        observations=obs,
+        actions=ep.actions,
+        rewards=ep.rewards.astype(np.float64),
+        terminations=terminations,
+        truncations=truncations,
+        infos=infos,
+    )
 
 
-def export_minari(dataset: DemoDataset, dataset_id: str, root: str | os.PathLike | None = None, overwrite: bool = False):
+def export_minari(
+    dataset: DemoDataset, dataset_id: str, root: str | os.PathLike | None = None, overwrite: bool = False
+):
     """Write ``dataset`` as the Minari dataset ``dataset_id`` (e.g. ``"pico_gym/dial/expert-v0"``).
 
     Args:
@@ -186,7 +214,9 @@ def export_minari(dataset: DemoDataset, dataset_id: str, root: str | os.PathLike
         with warnings.catch_warnings():
             # Minari advises setting a code permalink / contact email / separate eval env: none applies
             warnings.filterwarnings("ignore", message=r"`(code_permalink|author_email|eval_env)` is set to None")
-            warnings.filterwarnings("ignore", message=r"env_spec is None")  # an env Gymnasium cannot make: the spaces are given
+            warnings.filterwarnings(
+                "ignore", message=r"env_spec is None"
+            )  # an env Gymnasium cannot make: the spaces are given
             result = create_dataset_from_buffers(
                 dataset_id=dataset_id,
                 buffer=buffers,

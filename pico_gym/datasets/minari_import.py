@@ -66,7 +66,12 @@ import numpy as np
 
 import pico_gym
 from pico_gym.datasets.format import OBS_KEYS, UNLABELED, DatasetError, DemoDataset, from_arrays, split_indices
-from pico_gym.datasets.minari_export import MINARI_METADATA_FORMAT, MINARI_METADATA_KEY, minari_dataset_path, require_minari
+from pico_gym.datasets.minari_export import (
+    MINARI_METADATA_FORMAT,
+    MINARI_METADATA_KEY,
+    minari_dataset_path,
+    require_minari,
+)
 
 __all__ = ["FOREIGN_SPLIT", "flatten_observation", "load_minari", "minari_digest", "parse_space"]
 
@@ -85,7 +90,11 @@ def minari_digest(data_folder: str | os.PathLike) -> str:
     folder = Path(data_folder)
     h = hashlib.sha256(_DIGEST_TAG)
     files = sorted(
-        (p for p in folder.rglob("*") if p.is_file() and not any(part.startswith(".") for part in p.relative_to(folder).parts)),
+        (
+            p
+            for p in folder.rglob("*")
+            if p.is_file() and not any(part.startswith(".") for part in p.relative_to(folder).parts)
+        ),
         key=lambda p: p.relative_to(folder).as_posix(),
     )
     for f in files:
@@ -105,7 +114,9 @@ def flatten_observation(obs: Any, path: str = "") -> list[tuple[str, np.ndarray]
     """The leaves of a (nested dict / tuple of) ``(N, ...)`` observation arrays in the documented order, as
     ``[(key path, (N, d) array), ...]``; a plain array is the one leaf ``observation``."""
     if isinstance(obs, dict):
-        return [leaf for k in _ordered_keys(obs) for leaf in flatten_observation(obs[k], f"{path}/{k}" if path else str(k))]
+        return [
+            leaf for k in _ordered_keys(obs) for leaf in flatten_observation(obs[k], f"{path}/{k}" if path else str(k))
+        ]
     if isinstance(obs, (tuple, list)) and not isinstance(obs, np.ndarray):
         return [leaf for i, x in enumerate(obs) for leaf in flatten_observation(x, f"{path}/{i}" if path else str(i))]
     x = np.asarray(obs)
@@ -129,17 +140,29 @@ def load_minari(dataset_id: str, root: str | os.PathLike | None = None) -> DemoD
     try:
         parse_dataset_id(dataset_id)
     except (ValueError, TypeError):  # 'nope' (no -vN) is a TypeError inside Minari
-        raise DatasetError(f"{name}: not a Minari dataset id; give one like 'pico_gym/dial/expert-v0' ((namespace/)name-vN)") from None
+        raise DatasetError(
+            f"{name}: not a Minari dataset id; give one like 'pico_gym/dial/expert-v0' ((namespace/)name-vN)"
+        ) from None
     base = minari_dataset_path("", root)
     if not base.is_dir():
-        src = "--minari-root" if root is not None else ("$MINARI_DATASETS_PATH" if os.environ.get("MINARI_DATASETS_PATH") else "the default Minari root")
-        raise FileNotFoundError(f"{name}: the Minari root {str(base)!r} ({src}) does not exist; pass --minari-root DIR or set MINARI_DATASETS_PATH")
+        src = (
+            "--minari-root"
+            if root is not None
+            else ("$MINARI_DATASETS_PATH" if os.environ.get("MINARI_DATASETS_PATH") else "the default Minari root")
+        )
+        raise FileNotFoundError(
+            f"{name}: the Minari root {str(base)!r} ({src}) does not exist; pass --minari-root DIR or set MINARI_DATASETS_PATH"
+        )
     data = (minari_dataset_path(dataset_id, root) / "data").absolute()
     if (data / "metadata.json").exists() and not (data / "metadata.json").is_file():
-        raise DatasetError(f"{name}: {str(data / 'metadata.json')!r} is not a file (a folder?); a Minari dataset's metadata is a JSON file")
+        raise DatasetError(
+            f"{name}: {str(data / 'metadata.json')!r} is not a file (a folder?); a Minari dataset's metadata is a JSON file"
+        )
     if not (data / "metadata.json").is_file():
         local = _local_ids(base)
-        raise FileNotFoundError(f"{name} not found in the Minari root {str(base)!r}; local datasets there: {local or 'none'}")
+        raise FileNotFoundError(
+            f"{name} not found in the Minari root {str(base)!r}; local datasets there: {local or 'none'}"
+        )
     digest = minari_digest(data)
     raw = _read_json(name, data / "metadata.json")
     _check_metadata(name, raw)  # before Minari reads it: nothing the file names is ever made or imported
@@ -187,16 +210,22 @@ def _check_metadata(name: str, raw: dict) -> None:
     for key in ("action_space", "observation_space"):
         if key not in raw:
             what = " (no actions); pico_gym trains on observations and actions" if key == "action_space" else ""
-            raise DatasetError(f"{name}: its metadata.json records no {key}{what}; pico_gym reads only datasets that record both spaces "
-                               "(Minari would rebuild a missing one by making the recorded env, which runs code the file names)")
+            raise DatasetError(
+                f"{name}: its metadata.json records no {key}{what}; pico_gym reads only datasets that record both spaces "
+                "(Minari would rebuild a missing one by making the recorded env, which runs code the file names)"
+            )
         if not isinstance(raw[key], str):
-            raise DatasetError(f"{name}: its metadata.json's {key} is not a serialized space (a JSON string), got {type(raw[key]).__name__}")
+            raise DatasetError(
+                f"{name}: its metadata.json's {key} is not a serialized space (a JSON string), got {type(raw[key]).__name__}"
+            )
         try:
             parse_space(raw[key])
         except ValueError as exc:
             raise DatasetError(f"{name}: its metadata.json's {key} is not a space pico_gym reads: {exc}") from None
     if raw.get("data_format") not in STORAGE_FORMATS:
-        raise DatasetError(f"{name}: its metadata.json's data_format {raw.get('data_format')!r} is not one of Minari's {list(STORAGE_FORMATS)}")
+        raise DatasetError(
+            f"{name}: its metadata.json's data_format {raw.get('data_format')!r} is not one of Minari's {list(STORAGE_FORMATS)}"
+        )
     for key in ("env_spec", "eval_env_spec"):
         spec = raw.get(key)
         if spec is None:
@@ -213,7 +242,11 @@ def parse_space(text: "str | dict", depth: int = 0):
     """A Gymnasium space from Minari's space JSON; see [`_parse_space`][pico_gym.datasets.minari_import._parse_space]."""
     try:
         return _parse_space(text, depth)
-    except (TypeError, AssertionError, OverflowError) as exc:  # what Gymnasium's constructors raise for values that do not fit
+    except (
+        TypeError,
+        AssertionError,
+        OverflowError,
+    ) as exc:  # what Gymnasium's constructors raise for values that do not fit
         raise ValueError(f"{type(exc).__name__}: {exc}") from None
 
 
@@ -233,7 +266,9 @@ class _SpaceFields:
             return default
         v = self.d[key]
         if not isinstance(v, types) or isinstance(v, bool) and bool not in types:
-            raise ValueError(f"{self.kind} {key!r} must be {' or '.join(t.__name__ for t in types)}, got {type(v).__name__}")
+            raise ValueError(
+                f"{self.kind} {key!r} must be {' or '.join(t.__name__ for t in types)}, got {type(v).__name__}"
+            )
         return v
 
     def dtype(self, default: str) -> np.dtype:
@@ -301,7 +336,9 @@ def _parse_space(text: "str | dict", depth: int = 0):
     if kind == "MultiDiscrete":
         dt = f.dtype("int64")
         nvec = f.ints("nvec")
-        return spaces.MultiDiscrete(nvec, dtype=dt, start=f.ints("start", [0] * nvec.size).reshape(nvec.shape) if "start" in f else None)
+        return spaces.MultiDiscrete(
+            nvec, dtype=dt, start=f.ints("start", [0] * nvec.size).reshape(nvec.shape) if "start" in f else None
+        )
     if kind == "MultiBinary":
         n = f.ints("n")
         return spaces.MultiBinary(int(n) if n.ndim == 0 else [int(x) for x in n])
@@ -310,9 +347,14 @@ def _parse_space(text: "str | dict", depth: int = 0):
     if kind == "Tuple":
         return spaces.Tuple([_parse_space(v, depth + 1) for v in f.field("subspaces", (list,))])
     if kind == "Text":
-        return spaces.Text(max_length=int(f.field("max_length", (int,))), min_length=int(f.field("min_length", (int,), 1)),
-                           charset=f.field("charset", (str,)))
-    raise ValueError(f"unknown space type {kind!r} (pico_gym reads Box, Discrete, MultiDiscrete, MultiBinary, Dict, Tuple, Text)")
+        return spaces.Text(
+            max_length=int(f.field("max_length", (int,))),
+            min_length=int(f.field("min_length", (int,), 1)),
+            charset=f.field("charset", (str,)),
+        )
+    raise ValueError(
+        f"unknown space type {kind!r} (pico_gym reads Box, Discrete, MultiDiscrete, MultiBinary, Dict, Tuple, Text)"
+    )
 
 
 def _check_stored_fields(name: str, data: Path, raw: dict) -> None:
@@ -328,8 +370,10 @@ def _check_stored_fields(name: str, data: Path, raw: dict) -> None:
             for g in groups:
                 for field in ("actions", "observations"):
                     if field not in f[g]:
-                        raise DatasetError(f"{name}: {g} stores no {field!r}; pico_gym trains on observations and actions, "
-                                           f"so a dataset without {field} cannot be used")
+                        raise DatasetError(
+                            f"{name}: {g} stores no {field!r}; pico_gym trains on observations and actions, "
+                            f"so a dataset without {field} cannot be used"
+                        )
     except DatasetError:
         raise
     except (OSError, ValueError, KeyError) as exc:
@@ -352,13 +396,17 @@ def _actions(name: str, i: int, ep) -> np.ndarray:
     for path, x in leaves:
         x = _leaf_array(name, f"episode {i}'s actions", x)
         if not np.issubdtype(x.dtype, np.floating):
-            raise DatasetError(f"{name}: actions are {x.dtype} (a discrete action space); pico_gym trainers regress continuous actions")
+            raise DatasetError(
+                f"{name}: actions are {x.dtype} (a discrete action space); pico_gym trainers regress continuous actions"
+            )
     a = np.concatenate([x for _, x in leaves], axis=1) if len(leaves) > 1 else leaves[0][1]
     T = len(ep.rewards)
     if T == 0 or a.shape[0] == 0:
         raise DatasetError(f"{name}: episode {i} has no steps (empty actions)")
     if a.shape[1] == 0:
-        raise DatasetError(f"{name}: actions are empty (0 values per step); pico_gym trains on observations and actions")
+        raise DatasetError(
+            f"{name}: actions are empty (0 values per step); pico_gym trains on observations and actions"
+        )
     if a.shape[0] != T:
         raise DatasetError(f"{name}: episode {i} has {a.shape[0]} actions for {T} rewards")
     return a.astype(np.float32)
@@ -370,7 +418,9 @@ def _per_step_info(name: str, i: int, infos: dict, key: str, T: int) -> np.ndarr
         return None
     x = _leaf_array(name, f"episode {i}'s infos[{key!r}]", infos[key])
     if x.shape[0] != T + 1:
-        raise DatasetError(f"{name}: episode {i}'s infos[{key!r}] has {x.shape[0]} entries, expected {T + 1} (one per observation)")
+        raise DatasetError(
+            f"{name}: episode {i}'s infos[{key!r}] has {x.shape[0]} entries, expected {T + 1} (one per observation)"
+        )
     return x[1:]
 
 
@@ -382,13 +432,22 @@ def _labels(name: str, episodes, n_names: int | None) -> list[np.ndarray] | None
         return None
     if len(have) != len(got):
         missing = [i for i, g in enumerate(got) if g is None]
-        raise DatasetError(f"{name}: infos['primitive'] (the labels) is in some episodes only; missing in episodes {missing[:10]}")
+        raise DatasetError(
+            f"{name}: infos['primitive'] (the labels) is in some episodes only; missing in episodes {missing[:10]}"
+        )
     out = []
     for i, g in enumerate(got):
         g = np.asarray(g)
-        if not np.issubdtype(g.dtype, np.integer) or g.ndim != 1 or (g.size and g.min() < 0) or (n_names is not None and g.size and g.max() >= n_names):
+        if (
+            not np.issubdtype(g.dtype, np.integer)
+            or g.ndim != 1
+            or (g.size and g.min() < 0)
+            or (n_names is not None and g.size and g.max() >= n_names)
+        ):
             valid = f"0..{n_names - 1}" if n_names is not None else "integers >= 0"
-            raise DatasetError(f"{name}: episode {i}'s infos['primitive'] must hold one label per step in {valid}, got {g.dtype} {g.shape}")
+            raise DatasetError(
+                f"{name}: episode {i}'s infos['primitive'] must hold one label per step in {valid}, got {g.dtype} {g.shape}"
+            )
         out.append(g.astype(np.int64))
     return out
 
@@ -428,21 +487,29 @@ def _ours(name: str, stored: Any, episodes) -> tuple[dict, dict[str, np.ndarray]
     except ValueError:
         p = None
     if not isinstance(p, dict) or p.get("format") != MINARI_METADATA_FORMAT or p.get("version") != 1:
-        raise DatasetError(f"{name}: its {MINARI_METADATA_KEY!r} metadata is not pico_gym's (format {MINARI_METADATA_FORMAT!r} version 1)")
+        raise DatasetError(
+            f"{name}: its {MINARI_METADATA_KEY!r} metadata is not pico_gym's (format {MINARI_METADATA_FORMAT!r} version 1)"
+        )
     meta = dict(p["metadata"])
     n = len(episodes)
     if len(p.get("success", [])) != n or len(p.get("seed", [])) != n:
-        raise DatasetError(f"{name}: its {MINARI_METADATA_KEY!r} metadata describes {len(p.get('success', []))} episodes, the dataset holds {n}")
+        raise DatasetError(
+            f"{name}: its {MINARI_METADATA_KEY!r} metadata describes {len(p.get('success', []))} episodes, the dataset holds {n}"
+        )
     obs, final, acts, execs, noise, rewards = {k: [] for k in OBS_KEYS}, {k: [] for k in OBS_KEYS}, [], [], [], []
     for i, ep in enumerate(episodes):
         if not isinstance(ep.observations, dict) or any(k not in ep.observations for k in OBS_KEYS):
-            raise DatasetError(f"{name}: episode {i}'s observations are not a dict of {list(OBS_KEYS)} as pico_gym writes them")
+            raise DatasetError(
+                f"{name}: episode {i}'s observations are not a dict of {list(OBS_KEYS)} as pico_gym writes them"
+            )
         T = len(ep.rewards)
         a = _actions(name, i, ep)
         for k in OBS_KEYS:
             o = _leaf_array(name, f"episode {i}'s observations[{k!r}]", ep.observations[k]).astype(np.float64)
             if o.shape[0] != T + 1:
-                raise DatasetError(f"{name}: episode {i} has {o.shape[0]} observations[{k!r}] for {T} steps (expected {T + 1})")
+                raise DatasetError(
+                    f"{name}: episode {i} has {o.shape[0]} observations[{k!r}] for {T} steps (expected {T + 1})"
+                )
             obs[k].append(o[:-1])
             final[k].append(o[-1])
         infos = ep.infos or {}
@@ -484,24 +551,42 @@ def _foreign(name: str, dataset_id: str, episodes, seeds, env_spec) -> tuple[dic
     first = episodes[0].observations
     keep_keys = cls is not None and isinstance(first, dict) and set(first) == set(OBS_KEYS)
     layout = None
-    obs, final, acts, execs, noise, rewards, success = {k: [] for k in OBS_KEYS}, {k: [] for k in OBS_KEYS}, [], [], [], [], []
+    obs, final, acts, execs, noise, rewards, success = (
+        {k: [] for k in OBS_KEYS},
+        {k: [] for k in OBS_KEYS},
+        [],
+        [],
+        [],
+        [],
+        [],
+    )
     for i, ep in enumerate(episodes):
         T = len(ep.rewards)
         a = _actions(name, i, ep)
         if keep_keys:
-            parts = {k: _leaf_array(name, f"episode {i}'s observations[{k!r}]", ep.observations[k]).astype(np.float64) for k in OBS_KEYS}
+            parts = {
+                k: _leaf_array(name, f"episode {i}'s observations[{k!r}]", ep.observations[k]).astype(np.float64)
+                for k in OBS_KEYS
+            }
         else:
             leaves = flatten_observation(ep.observations)
             fields = [(path, int(x.shape[1])) for path, x in leaves]
             if layout is None:
                 layout = fields
             elif fields != layout:
-                raise DatasetError(f"{name}: episode {i}'s observation fields {fields} differ from episode 0's {layout}")
-            flat = np.concatenate([_leaf_array(name, f"episode {i}'s observation {path!r}", x).astype(np.float64) for path, x in leaves], axis=1)
+                raise DatasetError(
+                    f"{name}: episode {i}'s observation fields {fields} differ from episode 0's {layout}"
+                )
+            flat = np.concatenate(
+                [_leaf_array(name, f"episode {i}'s observation {path!r}", x).astype(np.float64) for path, x in leaves],
+                axis=1,
+            )
             parts = {"observation": flat, "achieved_goal": flat[:, :0], "desired_goal": flat[:, :0]}
         for k in OBS_KEYS:
             if parts[k].shape[0] != T + 1:
-                raise DatasetError(f"{name}: episode {i} has {parts[k].shape[0]} observations for {T} steps (Minari stores {T + 1}: one per step and the final one)")
+                raise DatasetError(
+                    f"{name}: episode {i} has {parts[k].shape[0]} observations for {T} steps (Minari stores {T + 1}: one per step and the final one)"
+                )
             obs[k].append(parts[k][:-1])
             final[k].append(parts[k][-1])
         infos = ep.infos or {}
@@ -524,8 +609,10 @@ def _foreign(name: str, dataset_id: str, episodes, seeds, env_spec) -> tuple[dic
     if keep_keys:
         obs_layout = [dataclasses.asdict(f) for f in cls.obs_layout.fields]
     else:
-        obs_layout = [{"name": path, "size": size, "unit": "", "description": f"Minari observation {path!r}, flattened row-major"}
-                      for path, size in layout]
+        obs_layout = [
+            {"name": path, "size": size, "unit": "", "description": f"Minari observation {path!r}, flattened row-major"}
+            for path, size in layout
+        ]
     fractions, split_seed = FOREIGN_SPLIT
     meta = {
         "env_id": env_id,
@@ -534,8 +621,24 @@ def _foreign(name: str, dataset_id: str, episodes, seeds, env_spec) -> tuple[dic
         "obs_layout": obs_layout,
         "action_size": int(acts[0].shape[1]),
         "max_episode_steps": env_spec.max_episode_steps if env_spec is not None else None,
-        "minari": {"dataset_id": dataset_id, "split_seed": split_seed, "split_fractions": fractions,
-                   "observation": "as recorded (pico_gym env)" if keep_keys else "flattened (docs/cli.md, 'Minari datasets')"},
+        "minari": {
+            "dataset_id": dataset_id,
+            "split_seed": split_seed,
+            "split_fractions": fractions,
+            "observation": "as recorded (pico_gym env)" if keep_keys else "flattened (docs/cli.md, 'Minari datasets')",
+        },
     }
     seeds = [-1 if s is None else int(s) for s in seeds]
-    return meta, _arrays(lengths, acts, execs, labels, rewards, success, seeds, noise, obs, final, split_indices(len(episodes), fractions, split_seed))
+    return meta, _arrays(
+        lengths,
+        acts,
+        execs,
+        labels,
+        rewards,
+        success,
+        seeds,
+        noise,
+        obs,
+        final,
+        split_indices(len(episodes), fractions, split_seed),
+    )

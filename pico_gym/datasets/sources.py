@@ -27,9 +27,11 @@ def minari_id(spec: str | os.PathLike) -> str | None:
     spec = str(spec)
     if not spec.startswith(MINARI_PREFIX):
         return None
-    dataset_id = spec[len(MINARI_PREFIX):]
+    dataset_id = spec[len(MINARI_PREFIX) :]
     if not dataset_id:
-        raise ValueError(f"{spec!r} names no Minari dataset: write minari:<dataset id>, e.g. minari:pico_gym/dial/expert-v0")
+        raise ValueError(
+            f"{spec!r} names no Minari dataset: write minari:<dataset id>, e.g. minari:pico_gym/dial/expert-v0"
+        )
     return dataset_id
 
 

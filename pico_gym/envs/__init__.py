@@ -3,4 +3,12 @@
 from pico_gym.envs.base import ObservationLayout, PicoMujocoGoalEnv, ScriptedExpert, SimulationDivergedError
 from pico_gym.envs.task import DemoDefaults, FeatureSet, TaskSpec
 
-__all__ = ["DemoDefaults", "FeatureSet", "ObservationLayout", "PicoMujocoGoalEnv", "ScriptedExpert", "SimulationDivergedError", "TaskSpec"]
+__all__ = [
+    "DemoDefaults",
+    "FeatureSet",
+    "ObservationLayout",
+    "PicoMujocoGoalEnv",
+    "ScriptedExpert",
+    "SimulationDivergedError",
+    "TaskSpec",
+]

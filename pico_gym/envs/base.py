@@ -58,7 +58,11 @@ class NoDisplayError(RuntimeError):
 def _check_display() -> None:
     """Raise [`NoDisplayError`][pico_gym.envs.base.NoDisplayError] on an X11/Wayland system without a display (before GLFW is touched:
     GLFW aborts the whole process there, with a C assertion no Python code can catch)."""
-    if os.name == "posix" and sys.platform != "darwin" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    if (
+        os.name == "posix"
+        and sys.platform != "darwin"
+        and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    ):
         raise NoDisplayError(
             "render_mode='human' opens a window, but neither DISPLAY nor WAYLAND_DISPLAY is set (no display); "
             "render offscreen instead with render_mode='rgb_array' (headless: MUJOCO_GL=egl, or MUJOCO_GL=osmesa without a GPU), "
@@ -188,7 +192,9 @@ def disturbance_setting(disturbance: str | None) -> dict[str, Any]:
     Passed as ``env_kwargs`` they override whatever a model's demos were collected under (a disturbance, or a
     share of disturbed episodes), so the same model can be measured in each setting.
     """
-    return {"disturbance": None} if disturbance is None else {"disturbance": disturbance, "disturbance_probability": 1.0}
+    return (
+        {"disturbance": None} if disturbance is None else {"disturbance": disturbance, "disturbance_probability": 1.0}
+    )
 
 
 class PicoMujocoGoalEnv(GoalEnv):
@@ -227,14 +233,26 @@ class PicoMujocoGoalEnv(GoalEnv):
     _divergence_limit: ClassVar[float] = 1e6
     _divergence_limit2: ClassVar[float] = _divergence_limit**2
 
-    def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 360, disturbance: str | None = None,
-                 disturbance_probability: float = 1.0):
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 360,
+        disturbance: str | None = None,
+        disturbance_probability: float = 1.0,
+    ):
         if disturbance is not None and disturbance not in self.disturbances:
             raise ValueError(
                 f"{type(self).__name__}: disturbance must be None or one of {list(self.disturbances)}, got {disturbance!r}"
             )
-        if isinstance(disturbance_probability, bool) or not isinstance(disturbance_probability, (int, float)) or not 0.0 <= disturbance_probability <= 1.0:
-            raise ValueError(f"{type(self).__name__}: disturbance_probability must be a number in [0, 1], got {disturbance_probability!r}")
+        if (
+            isinstance(disturbance_probability, bool)
+            or not isinstance(disturbance_probability, (int, float))
+            or not 0.0 <= disturbance_probability <= 1.0
+        ):
+            raise ValueError(
+                f"{type(self).__name__}: disturbance_probability must be a number in [0, 1], got {disturbance_probability!r}"
+            )
         self.disturbance = disturbance
         self.disturbance_probability = float(disturbance_probability)
         self.disturbed = False  # the episode's disturbance has happened (always False without one)
@@ -243,7 +261,9 @@ class PicoMujocoGoalEnv(GoalEnv):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if render_mode == "human":
             _check_display()
-        self.model = mujoco.MjModel.from_xml_path(self.model_file if os.path.isabs(self.model_file) else asset_path(self.model_file))
+        self.model = mujoco.MjModel.from_xml_path(
+            self.model_file if os.path.isabs(self.model_file) else asset_path(self.model_file)
+        )
         self.data = mujoco.MjData(self.model)
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
@@ -328,7 +348,11 @@ class PicoMujocoGoalEnv(GoalEnv):
         if unknown:
             raise ValueError(
                 f"{type(self).__name__}.reset: unknown option(s) {unknown}; "
-                + (f"known options are {list(self.reset_options)}" if self.reset_options else "this env takes no reset options")
+                + (
+                    f"known options are {list(self.reset_options)}"
+                    if self.reset_options
+                    else "this env takes no reset options"
+                )
             )
         super().reset(seed=seed)
         mujoco.mj_resetData(self.model, self.data)
@@ -360,9 +384,7 @@ class PicoMujocoGoalEnv(GoalEnv):
         """
         a = np.asarray(action, dtype=np.float64)
         if a.shape != self._action_shape:
-            raise ValueError(
-                f"{type(self).__name__}: action must have shape ({self.action_size},), got {a.shape}"
-            )
+            raise ValueError(f"{type(self).__name__}: action must have shape ({self.action_size},), got {a.shape}")
         # a @ a is non-finite when an entry is (or when huge entries overflow: then look closer)
         if not math.isfinite(a @ a) and not np.isfinite(a).all():
             raise ValueError(f"{type(self).__name__}: action contains NaN or inf: {a}")

@@ -174,7 +174,12 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
     action_size: ClassVar[int] = 7
 
     arm_joint_names: ClassVar[tuple[str, ...]] = (
-        "shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3",
+        "shoulder_pan",
+        "shoulder_lift",
+        "elbow",
+        "wrist_1",
+        "wrist_2",
+        "wrist_3",
     )
     finger_joint_names: ClassVar[tuple[str, str]] = ("left_finger", "right_finger")
     max_joint_speed: ClassVar[float] = np.pi  # rad/s at action 1.0
@@ -198,10 +203,17 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
 
     obs_layout: ClassVar[ObservationLayout] = ObservationLayout(
         [
-            ObsField("arm_qpos", 6, "rad", "UR5 joint positions (shoulder_pan, shoulder_lift, elbow, wrist_1, wrist_2, wrist_3)"),
+            ObsField(
+                "arm_qpos",
+                6,
+                "rad",
+                "UR5 joint positions (shoulder_pan, shoulder_lift, elbow, wrist_1, wrist_2, wrist_3)",
+            ),
             ObsField("arm_qvel", 6, "rad/s", "UR5 joint velocities, same order"),
             ObsField(
-                "arm_qpos_target", 6, "rad",
+                "arm_qpos_target",
+                6,
+                "rad",
                 "joint position targets the arm servos track (the integrated velocity commands), same order",
             ),
             ObsField("gripper_opening", 1, "m", "distance between the finger pads (0 closed ... 0.085 open)"),
@@ -209,7 +221,9 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
             ObsField("gripper_opening_vel", 1, "m/s", "rate of change of gripper_opening"),
             ObsField("grip_pos", 3, "m", "grasp site position (between the finger pads), world frame"),
             ObsField(
-                "grip_rot6d", 6, "-",
+                "grip_rot6d",
+                6,
+                "-",
                 "first two columns of the grasp site rotation matrix (world coordinates of the gripper's x axis = "
                 "pad width direction, then y axis = finger closing direction); the approach axis z is their cross product",
             ),
@@ -220,11 +234,15 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
             ObsField("cube_velr", 3, "rad/s", "cube angular velocity, world frame"),
             ObsField("cube_rel_pos", 3, "m", "cube position minus grasp site position, world frame"),
             ObsField(
-                "arm_servo_error", 6, "rad",
+                "arm_servo_error",
+                6,
+                "rad",
                 "arm_qpos_target minus arm_qpos: how far each servo target leads its joint (the servo lag), same order",
             ),
             ObsField(
-                "face_yaw", 2, "-",
+                "face_yaw",
+                2,
+                "-",
                 "sin(4 d), cos(4 d) of d = gripper yaw - cube yaw (both about world z; the gripper's from its x axis): "
                 "the fingers' alignment with the cube's faces, in which the 4 equivalent faces are one "
                 "(cos = 1: aligned with a face, -1: on the diagonal)",
@@ -251,8 +269,13 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         if reward_type not in ("sparse", "dense"):
             raise ValueError(f"reward_type must be 'sparse' or 'dense', got {reward_type!r}")
         self.reward_type = reward_type
-        super().__init__(render_mode=render_mode, width=width, height=height, disturbance=disturbance,
-                         disturbance_probability=disturbance_probability)
+        super().__init__(
+            render_mode=render_mode,
+            width=width,
+            height=height,
+            disturbance=disturbance,
+            disturbance_probability=disturbance_probability,
+        )
 
     # ---- setup: cache every id and address once ----
     def _setup(self) -> None:
@@ -266,7 +289,10 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         self._cube_qvel = joint_qvel_adr(m, "cube")
         self._grasp_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "grasp_site")
         self._target_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "target")
-        act = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in self.arm_joint_names + self.finger_joint_names]
+        act = [
+            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n)
+            for n in self.arm_joint_names + self.finger_joint_names
+        ]
         if act != list(range(8)) or list(m.actuator_actadr) != list(range(8)):
             raise RuntimeError(f"unexpected actuator order in {self.model_file}: {act}")
         self._arm_act = slice(0, 6)
@@ -290,7 +316,7 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         self._v_grip_sensors = d.sensordata[self._grip_sensors]
         self._v_grip = self._v_grip_sensors[:3]
         self._v_cube_pos = d.qpos[self._cube_pos]
-        self._v_cube_quat = d.qpos[self._cube_pos.stop:self._cube_qpos.stop]
+        self._v_cube_quat = d.qpos[self._cube_pos.stop : self._cube_qpos.stop]
         self._v_cube_vel = d.qvel[self._cube_qvel]
 
     # ---- named physics helpers ----
@@ -341,11 +367,17 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
     def _disturb(self) -> bool:
         cube, grip = self._v_cube_pos, self._v_grip
         if self.disturbance == "cube_shift":
-            if grip[2] - cube[2] < self.shift_min_height or math.dist(cube.tolist(), grip.tolist()) > self._disturb_trigger:
+            if (
+                grip[2] - cube[2] < self.shift_min_height
+                or math.dist(cube.tolist(), grip.tolist()) > self._disturb_trigger
+            ):
                 return False
             xy = cube[:2] + self._disturb_offset
         else:  # "drop"
-            held = math.dist(cube.tolist(), grip.tolist()) < 0.02 and self.gripper_opening() < 2 * self.cube_half_size + 0.005
+            held = (
+                math.dist(cube.tolist(), grip.tolist()) < 0.02
+                and self.gripper_opening() < 2 * self.cube_half_size + 0.005
+            )
             if not held or cube[2] - (self.table_top_z + self.cube_half_size) < self._disturb_trigger:
                 return False
             x_axis = self._v_grip_sensors[3:5]  # the gripper's x axis (pad width direction), world xy
@@ -415,9 +447,10 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         reward = -(dist > self.distance_threshold).astype(np.float64) if self.reward_type == "sparse" else -dist
         return float(reward) if reward.ndim == 0 else reward
 
-
     @classmethod
     def task_sketch(cls, observation: dict[str, np.ndarray]) -> np.ndarray:
         """Every episode is reach, grasp, lift: ``(..., 3)`` = ``[0, 1, 2]``."""
         lead = np.asarray(observation["desired_goal"]).shape[:-1]
-        return np.broadcast_to(np.arange(len(cls.primitive_names), dtype=np.int64), (*lead, len(cls.primitive_names))).copy()
+        return np.broadcast_to(
+            np.arange(len(cls.primitive_names), dtype=np.int64), (*lead, len(cls.primitive_names))
+        ).copy()

@@ -161,7 +161,9 @@ class HuskyUR5Expert(ScriptedExpert):
         grasp_point = cube + np.array([0.0, 0.0, self.grasp_height])
         xy_err = float(np.linalg.norm(grasp_point[:2] - grip[:2]))
         self._update_phase(opening, float(o[L["gripper_opening_vel"]][0]), cube, rel, grip, grasp_point, xy_err)
-        gripper, waypoint, speed = self._phase_target(opening, cube, rel, grip, grip_yaw, grasp_point, xy_err, obs["desired_goal"])
+        gripper, waypoint, speed = self._phase_target(
+            opening, cube, rel, grip, grip_yaw, grasp_point, xy_err, obs["desired_goal"]
+        )
         return np.append(self._arm_command(o, grip, rot, jac, grip_yaw, waypoint, speed), gripper), self.phase
 
     def _update_phase(self, opening: float, opening_vel: float, cube, rel, grip, grasp_point, xy_err: float) -> None:

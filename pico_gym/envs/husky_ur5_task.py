@@ -16,26 +16,37 @@ _RECURRENT = {"window": 200, "batch_size": 8, "epochs": 60}
 
 HUSKY_TASK = TaskSpec(
     feature_sets={
-        "paper": FeatureSet("paper", "the whole proprioceptive+block observation vector and the lift target (desired_goal)", _STATE),
+        "paper": FeatureSet(
+            "paper", "the whole proprioceptive+block observation vector and the lift target (desired_goal)", _STATE
+        ),
         "control": FeatureSet(
             "control",
             f"the 'paper' state; the metacontroller does not see the traces of the previous commands ({', '.join(COMMAND_TRACES)}): "
             "what closed-loop control needs",
-            _STATE, meta_exclude=COMMAND_TRACES,
+            _STATE,
+            meta_exclude=COMMAND_TRACES,
         ),
         "control-grip": FeatureSet(
             "control-grip",
             "the 'control' set, except that the metacontroller also sees gripper_target: the expert lifts after 0.6 s of closing "
             "(its grasp timer), and the filtered close command, still decaying after the fingers have stopped on the cube, is the one "
             "observed quantity that tells how long the gripper has been closing",
-            _STATE, meta_exclude=tuple(f for f in COMMAND_TRACES if f != "gripper_target"),
+            _STATE,
+            meta_exclude=tuple(f for f in COMMAND_TRACES if f != "gripper_target"),
         ),
         "full": FULL,
     },
     default_features="paper",
     # DART proper (Laskey et al. 2017): i.i.d. Gaussian noise on every executed action; the paper's 100 demos, 80/20
-    demos=DemoDefaults(episodes=100, noise_levels=(0.0, 0.1, 0.2), hold_steps=(1, 1), splits={"train": 0.8, "test": 0.2}),
+    demos=DemoDefaults(
+        episodes=100, noise_levels=(0.0, 0.1, 0.2), hold_steps=(1, 1), splits={"train": 0.8, "test": 0.2}
+    ),
     policy_mode="blend",
     # epoch budgets that fit 5 seeds on 2 CPU cores (the references trained TACO 400, CTC 200 epochs)
-    training={"pico": _RECURRENT, "bc": _RECURRENT, "taco": {"epochs": 30, "patience": 5}, "ctc": {"epochs": 30, "patience": 5}},
+    training={
+        "pico": _RECURRENT,
+        "bc": _RECURRENT,
+        "taco": {"epochs": 30, "patience": 5},
+        "ctc": {"epochs": 30, "patience": 5},
+    },
 )

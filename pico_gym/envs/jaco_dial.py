@@ -200,7 +200,9 @@ class JacoDialEnv(PicoMujocoGoalEnv):
     obs_layout: ClassVar[ObservationLayout] = ObservationLayout(
         [
             ObsField("joint_pos", 9, "rad", "joint_1..joint_6 then finger_joint_1..3 angles"),
-            ObsField("key_vectors", 3 * N_KEYS, "m", "fingertip -> top centre of digit k's key, k = 0..9 (digit order)"),
+            ObsField(
+                "key_vectors", 3 * N_KEYS, "m", "fingertip -> top centre of digit k's key, k = 0..9 (digit order)"
+            ),
             ObsField("joint_vel", 9, "rad/s", "velocities of the same 9 joints"),
         ]
     )
@@ -213,10 +215,21 @@ class JacoDialEnv(PicoMujocoGoalEnv):
 
     disturbances: ClassVar[tuple[str, ...]] = ("impulse", "reshuffle")
 
-    def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 360, disturbance: str | None = None,
-                 disturbance_probability: float = 1.0):
-        super().__init__(render_mode=render_mode, width=width, height=height, disturbance=disturbance,
-                         disturbance_probability=disturbance_probability)
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 360,
+        disturbance: str | None = None,
+        disturbance_probability: float = 1.0,
+    ):
+        super().__init__(
+            render_mode=render_mode,
+            width=width,
+            height=height,
+            disturbance=disturbance,
+            disturbance_probability=disturbance_probability,
+        )
 
     # ---- setup: every id and address is looked up once here ----
     def _setup(self) -> None:
@@ -403,7 +416,6 @@ class JacoDialEnv(PicoMujocoGoalEnv):
     def key_depression(self) -> np.ndarray:
         """Depression (m, >= 0) of each key, indexed by digit."""
         return -self.data.qpos[self._key_qpos_idx][self.key_slots]
-
 
     @classmethod
     def task_sketch(cls, observation: dict[str, np.ndarray]) -> np.ndarray:

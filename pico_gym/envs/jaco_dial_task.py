@@ -14,8 +14,10 @@ _RECURRENT = {"window": None, "batch_size": 32, "epochs": 80}
 DIAL_TASK = TaskSpec(
     feature_sets={
         "paper": FeatureSet(
-            "paper", "the paper's 39-D state: 9 joint angles + 10 fingertip-to-key vectors (no task: the next key must be inferred)",
-            (_JOINTS_KEYS,), slots="key_vectors",
+            "paper",
+            "the paper's 39-D state: 9 joint angles + 10 fingertip-to-key vectors (no task: the next key must be inferred)",
+            (_JOINTS_KEYS,),
+            slots="key_vectors",
         ),
         "control": FeatureSet(
             "control",
@@ -27,15 +29,26 @@ DIAL_TASK = TaskSpec(
             "control-slots",
             "the 'control' set with key_vectors as its slot field: slot-input primitives (`pretrain --primitive-inputs slot`) read "
             "the joint angles, the task and its progress, and their own key's vector only",
-            _CONTROL, slots="key_vectors",
+            _CONTROL,
+            slots="key_vectors",
         ),
         "full": FULL,
     },
     default_features="paper",
     # the original dial data (TACO's): each noise sample held for 5-30 steps; 1200 training and 280 test demos
-    demos=DemoDefaults(episodes=1480, noise_levels=(0.0, 0.2, 0.3), hold_steps=(5, 30), splits={"train": 1200 / 1480, "test": 280 / 1480}),
+    demos=DemoDefaults(
+        episodes=1480,
+        noise_levels=(0.0, 0.2, 0.3),
+        hold_steps=(5, 30),
+        splits={"train": 1200 / 1480, "test": 280 / 1480},
+    ),
     # the blend of two key-pressing primitives presses between the keys: run the most likely one alone
     policy_mode="argmax",
     # epoch budgets that fit 5 seeds on 2 CPU cores (the references trained TACO 400, CTC 200 epochs)
-    training={"pico": _RECURRENT, "bc": _RECURRENT, "taco": {"epochs": 8, "patience": 3}, "ctc": {"epochs": 10, "patience": 3, "bc_epochs": 10}},
+    training={
+        "pico": _RECURRENT,
+        "bc": _RECURRENT,
+        "taco": {"epochs": 8, "patience": 3},
+        "ctc": {"epochs": 10, "patience": 3, "bc_epochs": 10},
+    },
 )

@@ -51,7 +51,11 @@ class FeatureSet:
 
 
 #: every observation and both goals: the state of an env that names no better set
-FULL = FeatureSet("full", "observation, achieved_goal and desired_goal", ((OBSERVATION, None), ("achieved_goal", None), ("desired_goal", None)))
+FULL = FeatureSet(
+    "full",
+    "observation, achieved_goal and desired_goal",
+    ((OBSERVATION, None), ("achieved_goal", None), ("desired_goal", None)),
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,7 +100,9 @@ class TaskSpec:
             if fs.name != name:
                 raise ValueError(f"feature set {fs.name!r} is filed under the name {name!r}")
         if self.default_features not in self.feature_sets:
-            raise ValueError(f"default_features {self.default_features!r} is not one of the feature sets {sorted(self.feature_sets)}")
+            raise ValueError(
+                f"default_features {self.default_features!r} is not one of the feature sets {sorted(self.feature_sets)}"
+            )
         if self.policy_mode not in ("blend", "argmax"):
             raise ValueError(f"policy_mode must be 'blend' or 'argmax', got {self.policy_mode!r}")
 
@@ -113,6 +119,9 @@ class TaskSpec:
 
 #: the task spec of any id that is not a pico_gym env: the whole flattened observation (and goals, if any)
 GENERIC_TASK = TaskSpec(
-    feature_sets={"full": FULL, "observation": FeatureSet("observation", "the observation vector only", ((OBSERVATION, None),))},
+    feature_sets={
+        "full": FULL,
+        "observation": FeatureSet("observation", "the observation vector only", ((OBSERVATION, None),)),
+    },
     default_features="full",
 )

@@ -82,13 +82,33 @@ def fit_perstep(cfg: PerStepConfig, dataset: datasets.DemoDataset | None = None)
     dataset = dataset if dataset is not None else datasets.load_any(cfg.data, cfg.minari_root)
     require_labels(dataset, "the per-step classifier", "it is trained on the labeled steps")
     splits, features, train_all = seeded_setup(cfg, dataset)
-    kwargs = {"state_size": features.size, "action_size": int(dataset.episodes[0].actions.shape[1]),
-              "primitive_names": list(dataset.primitive_names), "hidden": list(cfg.hidden)}
-    trained = TrainedModel.for_dataset("perstep", PerStepModel(**kwargs), kwargs, cfg, dataset, splits["train"], dataset.primitive_names,
-                                       features, fit_state_normalizer(features, train_all), Normalizer.fit([e.actions for e in train_all]))
+    kwargs = {
+        "state_size": features.size,
+        "action_size": int(dataset.episodes[0].actions.shape[1]),
+        "primitive_names": list(dataset.primitive_names),
+        "hidden": list(cfg.hidden),
+    }
+    trained = TrainedModel.for_dataset(
+        "perstep",
+        PerStepModel(**kwargs),
+        kwargs,
+        cfg,
+        dataset,
+        splits["train"],
+        dataset.primitive_names,
+        features,
+        fit_state_normalizer(features, train_all),
+        Normalizer.fit([e.actions for e in train_all]),
+    )
     return fit_sequence_model(cfg, dataset, trained, splits, _loss, desc=f"perstep s{cfg.seed}")
 
 
-SPEC = MethodSpec("perstep", "a per-step primitive classifier with linear action heads (a test-only plugin)",
-                  "pg_perstep:PerStepConfig", "pg_perstep:fit_perstep", "pg_perstep:PerStepModel", title="per-step classifier",
-                  compared=True)
+SPEC = MethodSpec(
+    "perstep",
+    "a per-step primitive classifier with linear action heads (a test-only plugin)",
+    "pg_perstep:PerStepConfig",
+    "pg_perstep:fit_perstep",
+    "pg_perstep:PerStepModel",
+    title="per-step classifier",
+    compared=True,
+)

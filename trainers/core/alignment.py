@@ -44,7 +44,9 @@ def _neg(dtype: torch.dtype) -> float:
 def _as_lengths(x, name: str, batch: int, device: torch.device) -> torch.Tensor:
     x = torch.as_tensor(x, device=device)
     if x.shape != (batch,) or x.is_floating_point() or x.is_complex():
-        raise ValueError(f"{name} must be an integer tensor of shape ({batch},), got {x.dtype} of shape {tuple(x.shape)}")
+        raise ValueError(
+            f"{name} must be an integer tensor of shape ({batch},), got {x.dtype} of shape {tuple(x.shape)}"
+        )
     return x.long()
 
 
@@ -136,14 +138,20 @@ def _backward_messages(alphas, emission, stay, advance, lengths, sketch_lengths,
     B, T, L = emission.shape
     neg = _neg(emission.dtype)
     pos = torch.arange(L, device=emission.device)
-    terminal = torch.where(pos[None, :] == (sketch_lengths - 1)[:, None], emission.new_zeros(()), emission.new_full((), neg))
+    terminal = torch.where(
+        pos[None, :] == (sketch_lengths - 1)[:, None], emission.new_zeros(()), emission.new_full((), neg)
+    )
     neg_column = emission.new_full((B, 1), neg)
     step = torch.arange(T, device=emission.device)[:, None]
     real = (step < lengths[None, :])[:, :, None]  # (T, B, 1)
-    at_end = (step >= (lengths - 1)[None, :])[:, :, None]  # at or past an element's last real step: beta is the end condition
+    at_end = (step >= (lengths - 1)[None, :])[
+        :, :, None
+    ]  # at or past an element's last real step: beta is the end condition
     em = emission.transpose(0, 1)  # (T, B, L), as the messages
     stay_em = stay.transpose(0, 1) + em  # staying into (t, l) and emitting there
-    advance_em = advance.transpose(0, 1) + torch.cat([em[:, :, 1:], em.new_full((T, B, 1), neg)], dim=2)  # advancing from l into l + 1
+    advance_em = advance.transpose(0, 1) + torch.cat(
+        [em[:, :, 1:], em.new_full((T, B, 1), neg)], dim=2
+    )  # advancing from l into l + 1
     betas = torch.empty_like(alphas)
     beta = terminal
     for t in range(T - 1, -1, -1):

@@ -41,8 +41,17 @@ from trainers.core.options import config_to_dict
 from trainers.core.data import Normalizer, ResolvedFeatures
 from trainers.core.registry import get_method
 
-__all__ = ["CHECKPOINT_FORMAT", "CHECKPOINT_VERSION", "CheckpointError", "TrainedModel", "build_model", "checkpoint_file", "load_checkpoint",
-           "save_checkpoint", "upgrade_payload"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CHECKPOINT_VERSION",
+    "CheckpointError",
+    "TrainedModel",
+    "build_model",
+    "checkpoint_file",
+    "load_checkpoint",
+    "save_checkpoint",
+    "upgrade_payload",
+]
 
 CHECKPOINT_FORMAT = "pico_gym.trainers.core.checkpoint"
 CHECKPOINT_VERSION = 2
@@ -62,7 +71,13 @@ def build_model(method: str, kwargs: dict[str, Any]) -> nn.Module:
 
 
 #: format 1's network ``kind`` -> the method that trained it (TACO and CTC: the variant is the config's ``network``)
-_V1_METHOD_OF_KIND = {"pico": "pico", "bc_gru": "bc", "library": "library", "taco": "taco-{network}", "ctc": "ctc-{network}"}
+_V1_METHOD_OF_KIND = {
+    "pico": "pico",
+    "bc_gru": "bc",
+    "library": "library",
+    "taco": "taco-{network}",
+    "ctc": "ctc-{network}",
+}
 
 
 def upgrade_payload(payload: dict[str, Any]) -> dict[str, Any]:
@@ -75,21 +90,32 @@ def upgrade_payload(payload: dict[str, Any]) -> dict[str, Any]:
     if version == CHECKPOINT_VERSION:
         return payload
     if version != 1:
-        raise CheckpointError(f"{payload.get('path', '<checkpoint>')}: unsupported checkpoint version {version!r} "
-                              f"(this pico_gym reads versions 1 and {CHECKPOINT_VERSION})")
+        raise CheckpointError(
+            f"{payload.get('path', '<checkpoint>')}: unsupported checkpoint version {version!r} "
+            f"(this pico_gym reads versions 1 and {CHECKPOINT_VERSION})"
+        )
     kind = payload.get("kind")
     if kind not in _V1_METHOD_OF_KIND:
-        raise CheckpointError(f"{payload.get('path', '<checkpoint>')}: unknown model kind {kind!r} in a version-1 checkpoint; "
-                              f"known kinds are {sorted(_V1_METHOD_OF_KIND)}")
+        raise CheckpointError(
+            f"{payload.get('path', '<checkpoint>')}: unknown model kind {kind!r} in a version-1 checkpoint; "
+            f"known kinds are {sorted(_V1_METHOD_OF_KIND)}"
+        )
     try:
         network = json.loads(payload["config"]).get("network", "mlp")
         meta = json.loads(payload["meta"])
     except (KeyError, TypeError, json.JSONDecodeError) as exc:
-        raise CheckpointError(f"{payload.get('path', '<checkpoint>')}: checkpoint contents are inconsistent ({type(exc).__name__}: {exc})") from exc
+        raise CheckpointError(
+            f"{payload.get('path', '<checkpoint>')}: checkpoint contents are inconsistent ({type(exc).__name__}: {exc})"
+        ) from exc
     meta = {"env_kwargs": {}, "train_episodes": [], "extra": {}, "dataset_sha256": None, **meta}
     up = {k: v for k, v in payload.items() if k != "kind"}
-    return {**up, "version": CHECKPOINT_VERSION, "method": _V1_METHOD_OF_KIND[kind].format(network=network),
-            "pico_gym_version": None, "meta": json.dumps(meta, sort_keys=True)}
+    return {
+        **up,
+        "version": CHECKPOINT_VERSION,
+        "method": _V1_METHOD_OF_KIND[kind].format(network=network),
+        "pico_gym_version": None,
+        "meta": json.dumps(meta, sort_keys=True),
+    }
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any], overwrite: bool = True) -> Path:
@@ -102,10 +128,21 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any], overwrite:
     holds a NaN or an infinity: a diverged model is never saved.
     """
     path = Path(path)
-    bad = [k for k, v in payload.get("state_dict", {}).items() if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    bad = [
+        k
+        for k, v in payload.get("state_dict", {}).items()
+        if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())
+    ]
     if bad:
-        raise FloatingPointError(f"refusing to write {path}: the model has non-finite weights in {bad[:5]}{' ...' if len(bad) > 5 else ''}")
-    atomic_write(path, lambda fh: torch.save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **payload}, fh), overwrite=overwrite, mode=0o600)
+        raise FloatingPointError(
+            f"refusing to write {path}: the model has non-finite weights in {bad[:5]}{' ...' if len(bad) > 5 else ''}"
+        )
+    atomic_write(
+        path,
+        lambda fh: torch.save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **payload}, fh),
+        overwrite=overwrite,
+        mode=0o600,
+    )
     return path
 
 
@@ -140,14 +177,22 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        if "Weights only load failed" in str(exc):  # torch's several-line advice: one line, and no advice to load it unsafely
+        if "Weights only load failed" in str(
+            exc
+        ):  # torch's several-line advice: one line, and no advice to load it unsafely
             found = re.search(r"Unsupported global: GLOBAL (\S+)", str(exc))
             what = f" ({found.group(1)})" if found else ""
-            raise CheckpointError(f"{path}: refused: it holds pickled Python objects{what}, and loading them could run code; "
-                                  "a pico_gym checkpoint holds only tensors, numbers and strings") from None
-        raise CheckpointError(f"{path}: truncated or corrupted checkpoint (UnpicklingError: {_first_line(exc)})") from exc
+            raise CheckpointError(
+                f"{path}: refused: it holds pickled Python objects{what}, and loading them could run code; "
+                "a pico_gym checkpoint holds only tensors, numbers and strings"
+            ) from None
+        raise CheckpointError(
+            f"{path}: truncated or corrupted checkpoint (UnpicklingError: {_first_line(exc)})"
+        ) from exc
     except Exception as exc:  # torch raises RuntimeError, EOFError, zip errors...
-        raise CheckpointError(f"{path}: truncated or corrupted checkpoint ({type(exc).__name__}: {_first_line(exc)})") from exc
+        raise CheckpointError(
+            f"{path}: truncated or corrupted checkpoint ({type(exc).__name__}: {_first_line(exc)})"
+        ) from exc
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: not a pico_gym trainers checkpoint")
     payload["path"] = str(path)
@@ -240,7 +285,9 @@ class TrainedModel:
             "config": json.dumps(self.config, sort_keys=True),
             "model": json.dumps(self.model_kwargs, sort_keys=True),
             "meta": json.dumps(self.meta(), sort_keys=True),
-            "state_dict": {k: v.detach().to("cpu", copy=True) for k, v in self.model.state_dict().items()},  # loads on any machine
+            "state_dict": {
+                k: v.detach().to("cpu", copy=True) for k, v in self.model.state_dict().items()
+            },  # loads on any machine
         }
         if train_state is not None:
             p["train_state"] = train_state
@@ -277,7 +324,9 @@ class TrainedModel:
         except CheckpointError:
             raise
         except (KeyError, TypeError, ValueError, RuntimeError, json.JSONDecodeError) as exc:
-            raise CheckpointError(f"{path}: checkpoint contents are inconsistent ({type(exc).__name__}: {exc})") from exc
+            raise CheckpointError(
+                f"{path}: checkpoint contents are inconsistent ({type(exc).__name__}: {exc})"
+            ) from exc
         model.eval()
         return tm
 

@@ -16,7 +16,19 @@ import numpy as np
 import pico_gym  # registers the envs
 from trainers.core.policy import TrainedPolicy
 
-__all__ = ["DEFAULT_N_ENVS", "RolloutInterrupted", "ScheduledEpisodes", "StopOnSuccess", "episode_outcome", "episode_starts", "evaluate_closed_loop", "evaluate_expert", "format_failures", "make_env", "trace_episode"]
+__all__ = [
+    "DEFAULT_N_ENVS",
+    "RolloutInterrupted",
+    "ScheduledEpisodes",
+    "StopOnSuccess",
+    "episode_outcome",
+    "episode_starts",
+    "evaluate_closed_loop",
+    "evaluate_expert",
+    "format_failures",
+    "make_env",
+    "trace_episode",
+]
 
 
 class StopOnSuccess(gym.Wrapper):
@@ -29,7 +41,9 @@ class StopOnSuccess(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def make_env(env_id: str, env_kwargs: dict[str, Any] | None = None, stop_on_success: bool = True, **make_kwargs) -> gym.Env:
+def make_env(
+    env_id: str, env_kwargs: dict[str, Any] | None = None, stop_on_success: bool = True, **make_kwargs
+) -> gym.Env:
     """``gym.make`` a pico_gym env (registered by importing pico_gym), optionally stopping at success."""
     env = gym.make(env_id, **{**(env_kwargs or {}), **make_kwargs})
     return StopOnSuccess(env) if stop_on_success else env
@@ -41,7 +55,9 @@ def make_env(env_id: str, env_kwargs: dict[str, Any] | None = None, stop_on_succ
 DEFAULT_N_ENVS = 20
 
 
-def episode_starts(env_id: str, episodes: int, seed: int, env_kwargs: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+def episode_starts(
+    env_id: str, episodes: int, seed: int, env_kwargs: dict[str, Any] | None = None
+) -> list[dict[str, Any]]:
     """The random-generator states that start episodes ``0 .. episodes - 1`` of one env seeded once with ``seed``.
 
     Episode 0 starts from ``seed``; each later one continues the env's random stream (what a seeded
@@ -132,10 +148,15 @@ def evaluate_closed_loop(
     first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
 
     def env_fn(i: int):
-        return lambda: Monitor(ScheduledEpisodes(make_env(tm.env_id, kwargs, stop_on_success), starts[first[i] : first[i] + counts[i]]))
+        return lambda: Monitor(
+            ScheduledEpisodes(make_env(tm.env_id, kwargs, stop_on_success), starts[first[i] : first[i] + counts[i]])
+        )
 
     venv = DummyVecEnv([env_fn(i) for i in range(n_envs)])
-    finished: tuple[list, list] = ([], [])  # the returns and lengths of the episodes finished so far (for an interrupted run)
+    finished: tuple[list, list] = (
+        [],
+        [],
+    )  # the returns and lengths of the episodes finished so far (for an interrupted run)
     successes: list[bool] = []
     outcomes = {"success": 0, "wrong_press": 0, "time_limit": 0, "other": 0}
 
@@ -151,10 +172,18 @@ def evaluate_closed_loop(
 
     try:
         rewards, lengths = evaluate_policy(
-            policy, venv, n_eval_episodes=episodes, deterministic=True, return_episode_rewards=True, callback=on_step, warn=False
+            policy,
+            venv,
+            n_eval_episodes=episodes,
+            deterministic=True,
+            return_episode_rewards=True,
+            callback=on_step,
+            warn=False,
         )
     except KeyboardInterrupt:
-        raise RolloutInterrupted({**_episode_summary(*finished, successes, outcomes), "requested_episodes": episodes}) from None
+        raise RolloutInterrupted(
+            {**_episode_summary(*finished, successes, outcomes), "requested_episodes": episodes}
+        ) from None
     finally:
         venv.close()
     return _episode_summary(rewards, lengths, successes, outcomes)
@@ -182,7 +211,9 @@ def _episode_summary(rewards, lengths, successes: list[bool], outcomes: dict[str
     }
 
 
-def evaluate_expert(env_id: str, episodes: int = 100, seed: int = 0, env_kwargs: dict[str, Any] | None = None) -> dict[str, float]:
+def evaluate_expert(
+    env_id: str, episodes: int = 100, seed: int = 0, env_kwargs: dict[str, Any] | None = None
+) -> dict[str, float]:
     """The scripted expert on the episodes [`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop] runs with the same ``seed`` (one env).
 
     The first reset takes ``seed``, the later ones continue the env's random
@@ -233,7 +264,9 @@ def trace_episode(policy: TrainedPolicy, seed: int, env_kwargs: dict[str, Any] |
             needed.append(int(expert.act(obs)[1]))
             action, state = policy.predict(obs, state, start)
             if policy.last_lambda is None:
-                raise ValueError(f"a {tm.method!r} policy does not report which primitive it runs (its act gives no lambda): it cannot be traced")
+                raise ValueError(
+                    f"a {tm.method!r} policy does not report which primitive it runs (its act gives no lambda): it cannot be traced"
+                )
             chosen.append(index[int(policy.last_lambda[0].argmax())])
             start = np.zeros(1, dtype=bool)
             obs, _, terminated, truncated, info = env.step(action)
@@ -242,8 +275,14 @@ def trace_episode(policy: TrainedPolicy, seed: int, env_kwargs: dict[str, Any] |
             done = terminated or truncated
     finally:
         env.close()
-    return {"seed": seed, "policy": chosen, "expert": needed, "disturbed_at": disturbed_at, "success": bool(info.get("is_success", False)),
-            "primitive_names": names}
+    return {
+        "seed": seed,
+        "policy": chosen,
+        "expert": needed,
+        "disturbed_at": disturbed_at,
+        "success": bool(info.get("is_success", False)),
+        "primitive_names": names,
+    }
 
 
 def format_failures(outcomes: dict[str, int]) -> str:

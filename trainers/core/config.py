@@ -72,11 +72,23 @@ class TrainConfig:
     option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
         "data": ("data", "minari_root", "features", "split_seed", "val_fraction", "max_train_noise"),
         "optimization": ("epochs", "batch_size", "lr", "weight_decay", "grad_clip", "window", "patience"),
-        "run": ("seed", "run_dir", "name", "exp_name", "resume", "progress", "threads", "device", "eval_batch_size", "tensorboard"),
+        "run": (
+            "seed",
+            "run_dir",
+            "name",
+            "exp_name",
+            "resume",
+            "progress",
+            "threads",
+            "device",
+            "eval_batch_size",
+            "tensorboard",
+        ),
     }
 
     def __post_init__(self):
         """Refuse values that would train garbage or fail late (the message names the option and the valid range)."""
+
         def bad(name: str, valid: str) -> ConfigError:
             return ConfigError(f"--{name.replace('_', '-')} must be {valid}, got {getattr(self, name)!r}")
 
@@ -84,7 +96,12 @@ class TrainConfig:
             v = getattr(self, name)
             if v is None and optional:
                 return
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (v <= low if strict else v < low):
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not math.isfinite(v)
+                or (v <= low if strict else v < low)
+            ):
                 raise bad(name, f"a finite number {'>' if strict else '>='} {low:g}")
 
         def integer(name: str, low: int, optional: bool = False) -> None:

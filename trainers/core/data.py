@@ -105,7 +105,9 @@ class ResolvedFeatures:
                     continue
                 for name in fields:
                     if name not in starts:
-                        raise KeyError(f"feature set {fs.name!r}: unknown observation field {name!r}; fields are {list(starts)}")
+                        raise KeyError(
+                            f"feature set {fs.name!r}: unknown observation field {name!r}; fields are {list(starts)}"
+                        )
                     parts.append((key, *starts[name], name))
             else:
                 size = goal_size if goal_size is not None else metadata.get("goal_sizes", {}).get(key)
@@ -119,9 +121,7 @@ class ResolvedFeatures:
 
     def with_goal_sizes(self, episode: Episode) -> "ResolvedFeatures":
         """Fill unknown (-1) goal sizes from an episode's arrays."""
-        parts = tuple(
-            (k, s, episode.observations[k].shape[-1] if e == -1 else e, lab) for k, s, e, lab in self.parts
-        )
+        parts = tuple((k, s, episode.observations[k].shape[-1] if e == -1 else e, lab) for k, s, e, lab in self.parts)
         return dataclasses.replace(self, parts=parts)
 
     def extract(self, observations: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -129,12 +129,19 @@ class ResolvedFeatures:
         pieces = []
         for key, start, stop, _ in self.parts:
             if key not in observations:
-                raise KeyError(f"observation has no key {key!r} (feature set {self.name!r}); keys are {sorted(observations)}")
+                raise KeyError(
+                    f"observation has no key {key!r} (feature set {self.name!r}); keys are {sorted(observations)}"
+                )
             pieces.append(np.asarray(observations[key])[..., start:stop])
         return np.concatenate(pieces, axis=-1).astype(np.float32)
 
     def to_json(self) -> dict[str, Any]:
-        return {"name": self.name, "parts": [list(p) for p in self.parts], "slots": self.slots, "meta_exclude": list(self.meta_exclude)}
+        return {
+            "name": self.name,
+            "parts": [list(p) for p in self.parts],
+            "slots": self.slots,
+            "meta_exclude": list(self.meta_exclude),
+        }
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> "ResolvedFeatures":
@@ -227,14 +234,20 @@ class Normalizer:
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> "Normalizer":
         clip = d.get("clip")
-        return cls(np.asarray(d["mean"], dtype=np.float64), np.asarray(d["std"], dtype=np.float64), None if clip is None else float(clip))
+        return cls(
+            np.asarray(d["mean"], dtype=np.float64),
+            np.asarray(d["std"], dtype=np.float64),
+            None if clip is None else float(clip),
+        )
 
 
 #: clip of normalized state features (in stds)
 STATE_CLIP = 5.0
 
 
-def fit_state_normalizer(features: "ResolvedFeatures", episodes: Sequence[Episode], clip: float | None = STATE_CLIP) -> Normalizer:
+def fit_state_normalizer(
+    features: "ResolvedFeatures", episodes: Sequence[Episode], clip: float | None = STATE_CLIP
+) -> Normalizer:
     """The state normalizer of ``features`` fitted on ``episodes`` (clipped to ``clip`` stds)."""
     return Normalizer.fit([features.extract(e.observations) for e in episodes], clip=clip)
 
@@ -295,8 +308,12 @@ class SequenceData:
         return int(sum(len(s) for s in self.states))
 
     def subset(self, idx: Sequence[int]) -> "SequenceData":
-        return SequenceData([self.states[i] for i in idx], [self.actions[i] for i in idx], [self.labels[i] for i in idx],
-                            {k: [v[i] for i in idx] for k, v in self.cached.items()})
+        return SequenceData(
+            [self.states[i] for i in idx],
+            [self.actions[i] for i in idx],
+            [self.labels[i] for i in idx],
+            {k: [v[i] for i in idx] for k, v in self.cached.items()},
+        )
 
 
 def sequence_data(
@@ -345,9 +362,17 @@ class Batch:
         if self.states.device == torch.device(device):
             return self
         move = lambda t: None if t is None else t.to(device, non_blocking=True)  # noqa: E731
-        return dataclasses.replace(self, states=move(self.states), actions=move(self.actions), labels=move(self.labels), mask=move(self.mask),
-                                   lengths=move(self.lengths), sketch=move(self.sketch), sketch_lengths=move(self.sketch_lengths),
-                                   cached={k: move(v) for k, v in self.cached.items()})
+        return dataclasses.replace(
+            self,
+            states=move(self.states),
+            actions=move(self.actions),
+            labels=move(self.labels),
+            mask=move(self.mask),
+            lengths=move(self.lengths),
+            sketch=move(self.sketch),
+            sketch_lengths=move(self.sketch_lengths),
+            cached={k: move(v) for k, v in self.cached.items()},
+        )
 
 
 def pad_batch(data: SequenceData, idx: Sequence[int], start: int = 0, stop: int | None = None) -> Batch:
@@ -378,8 +403,14 @@ def pad_batch(data: SequenceData, idx: Sequence[int], start: int = 0, stop: int 
     for b, k in enumerate(sketches):
         sk[b, : len(k)] = k
     return Batch(
-        torch.from_numpy(s), torch.from_numpy(a), torch.from_numpy(y), torch.from_numpy(m), torch.from_numpy(m.sum(1)),
-        sketch=torch.from_numpy(sk), sketch_lengths=torch.tensor([len(k) for k in sketches], dtype=torch.long), cached=cached,
+        torch.from_numpy(s),
+        torch.from_numpy(a),
+        torch.from_numpy(y),
+        torch.from_numpy(m),
+        torch.from_numpy(m.sum(1)),
+        sketch=torch.from_numpy(sk),
+        sketch_lengths=torch.tensor([len(k) for k in sketches], dtype=torch.long),
+        cached=cached,
     )
 
 
@@ -392,10 +423,16 @@ class StepBatch:
         self.carry = False
 
     def to(self, device: torch.device | str) -> "StepBatch":
-        return self if self.states.device == torch.device(device) else StepBatch(self.states.to(device), self.actions.to(device), self.labels.to(device))
+        return (
+            self
+            if self.states.device == torch.device(device)
+            else StepBatch(self.states.to(device), self.actions.to(device), self.labels.to(device))
+        )
 
 
-def step_batches(S: torch.Tensor, A: torch.Tensor, Y: torch.Tensor, batch_size: int, rng: np.random.Generator) -> Iterator[StepBatch]:
+def step_batches(
+    S: torch.Tensor, A: torch.Tensor, Y: torch.Tensor, batch_size: int, rng: np.random.Generator
+) -> Iterator[StepBatch]:
     """One epoch of shuffled single-step minibatches of ``(S, A, Y)``."""
     perm = torch.from_numpy(rng.permutation(len(Y)))
     for i in range(0, len(Y), batch_size):

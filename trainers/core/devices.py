@@ -28,8 +28,10 @@ def resolve_device(name: str) -> torch.device:
         count = torch.cuda.device_count() if torch.cuda.is_available() else 0
         index = int(name[5:]) if ":" in name else 0
         if index >= count:
-            raise ConfigError(f"--device {name}: torch sees {count} CUDA GPU(s) (torch {torch.__version__}, "
-                              f"CUDA build {torch.version.cuda or 'none'}); use --device cpu or auto")
+            raise ConfigError(
+                f"--device {name}: torch sees {count} CUDA GPU(s) (torch {torch.__version__}, "
+                f"CUDA build {torch.version.cuda or 'none'}); use --device cpu or auto"
+            )
     return torch.device(name)
 
 

@@ -23,14 +23,33 @@ from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import SequenceData, pad_batch, sequence_data
 from trainers.core.devices import model_device
 
-__all__ = ["LABEL_METRICS", "decode_labels", "evaluate", "label_mapping", "predict_episodes", "predict_sequences", "switch_cost_of"]
+__all__ = [
+    "LABEL_METRICS",
+    "decode_labels",
+    "evaluate",
+    "label_mapping",
+    "predict_episodes",
+    "predict_sequences",
+    "switch_cost_of",
+]
 
 #: the [`evaluate`][trainers.core.evaluation.evaluate] results that compare with ground-truth labels (absent for episodes without labels)
-LABEL_METRICS = ("label_accuracy", "hungarian_accuracy", "boundary_f1", "mapping", "confusion", "switch_lag", "blend_mse_by_primitive", "primitive_mse",
-                 "decoded")
+LABEL_METRICS = (
+    "label_accuracy",
+    "hungarian_accuracy",
+    "boundary_f1",
+    "mapping",
+    "confusion",
+    "switch_lag",
+    "blend_mse_by_primitive",
+    "primitive_mse",
+    "decoded",
+)
 
 
-def decode_labels(trained: TrainedModel, preds: Sequence[dict[str, np.ndarray]], episodes: Sequence[Episode], cost: float) -> tuple[list[np.ndarray], bool]:
+def decode_labels(
+    trained: TrainedModel, preds: Sequence[dict[str, np.ndarray]], episodes: Sequence[Episode], cost: float
+) -> tuple[list[np.ndarray], bool]:
     """The decoded labels of ``episodes`` from their [`predict_episodes`][trainers.core.evaluation.predict_episodes] outputs ``preds``, and whether their boundaries
     were placed by the recorded actions ([`refine`][trainers.core.segmentation.refine]: models whose lambda reads the states
     only, i.e. PICO)."""
@@ -79,7 +98,9 @@ def predict_sequences(model: torch.nn.Module, data: SequenceData, batch_size: in
     return [results[j] for j in range(len(data))]
 
 
-def predict_episodes(trained: TrainedModel, episodes: Sequence[Episode], batch_size: int = 32) -> list[dict[str, np.ndarray]]:
+def predict_episodes(
+    trained: TrainedModel, episodes: Sequence[Episode], batch_size: int = 32
+) -> list[dict[str, np.ndarray]]:
     """Like [`predict_sequences`][trainers.core.evaluation.predict_sequences] on raw episodes, with actions de-normalized to the dataset's units."""
     data = sequence_data(episodes, trained.features, trained.state_norm, trained.action_norm)
     preds = predict_sequences(trained.model, data, batch_size)
@@ -98,7 +119,11 @@ def label_mapping(trained: TrainedModel, names: Sequence[str] | None = None) -> 
 
 
 def label_scores(
-    pred_labels: Sequence[np.ndarray], true_labels: Sequence[np.ndarray], n_pred: int, n_true: int, fixed: dict[int, int]
+    pred_labels: Sequence[np.ndarray],
+    true_labels: Sequence[np.ndarray],
+    n_pred: int,
+    n_true: int,
+    fixed: dict[int, int],
 ) -> dict[str, Any]:
     """Label accuracy (library primitives pinned, gap primitives Hungarian-matched) and fully Hungarian accuracy."""
     acc, mapping = metrics.hungarian_accuracy(pred_labels, true_labels, n_pred, n_true, fixed=fixed)
@@ -137,7 +162,8 @@ def evaluate(
         "steps": int(sum(len(a) for a in actions)),
         "action_mse": metrics.action_mse([p["action"] for p in preds], actions),
         "action_mse_normalized": metrics.action_mse(
-            [trained.action_norm.normalize(p["action"]) for p in preds], [trained.action_norm.normalize(a) for a in actions]
+            [trained.action_norm.normalize(p["action"]) for p in preds],
+            [trained.action_norm.normalize(a) for a in actions],
         ),
     }
     if "lam" not in preds[0]:
@@ -175,7 +201,9 @@ def evaluate(
     return out
 
 
-def _mse_by_true_primitive(preds, actions, truth, mapping: dict[int, int], names: Sequence[str]) -> tuple[dict[str, float], dict[str, float]]:
+def _mse_by_true_primitive(
+    preds, actions, truth, mapping: dict[int, int], names: Sequence[str]
+) -> tuple[dict[str, float], dict[str, float]]:
     """On the steps of each true primitive: the blended action's MSE, and that of the matched model primitive's own action."""
     all_truth = np.concatenate(truth)
     all_pred = np.concatenate([p["action"] for p in preds]).astype(np.float64)
@@ -193,7 +221,9 @@ def _mse_by_true_primitive(preds, actions, truth, mapping: dict[int, int], names
     return blend_by, prim_by
 
 
-def _decoded_scores(trained: TrainedModel, preds, episodes, cost: float, truth, n_labels: int, fixed, tolerance: int) -> dict[str, Any]:
+def _decoded_scores(
+    trained: TrainedModel, preds, episodes, cost: float, truth, n_labels: int, fixed, tolerance: int
+) -> dict[str, Any]:
     """The scores of the labels decoded with switch cost ``cost`` (and, where the model allows, refined by the actions)."""
     decoded, refined = decode_labels(trained, preds, episodes, cost)
     d_scores = label_scores(decoded, truth, len(trained.primitive_names), n_labels, fixed)
@@ -235,30 +265,50 @@ def _lag_lines(lags: dict[str, dict[str, Any]], most: int = 4):
 
 def format_report(m: dict[str, Any]) -> str:
     """Human-readable lines for an [`evaluate`][trainers.core.evaluation.evaluate] result."""
-    lines = [f"test episodes: {m['episodes']}, steps: {m['steps']}", f"action MSE:          {m['action_mse']:.5f}  (normalized {m['action_mse_normalized']:.4f})"]
+    lines = [
+        f"test episodes: {m['episodes']}, steps: {m['steps']}",
+        f"action MSE:          {m['action_mse']:.5f}  (normalized {m['action_mse_normalized']:.4f})",
+    ]
     if "primitive_step_share" in m:
-        lines.append("primitive step share: " + ", ".join(f"{k} {v:.1%}" for k, v in m["primitive_step_share"].items()) + "  (argmax label)")
+        lines.append(
+            "primitive step share: "
+            + ", ".join(f"{k} {v:.1%}" for k, v in m["primitive_step_share"].items())
+            + "  (argmax label)"
+        )
     if "needs_labels" in m:
-        lines.append("not reported:        label accuracy, Hungarian accuracy and boundary F1 (and the mapping, confusion, "
-                     "switch lag and per-primitive MSE) need ground-truth primitive labels; these episodes have none")
+        lines.append(
+            "not reported:        label accuracy, Hungarian accuracy and boundary F1 (and the mapping, confusion, "
+            "switch lag and per-primitive MSE) need ground-truth primitive labels; these episodes have none"
+        )
     if "label_accuracy" in m:
         bf = m["boundary_f1"]
         d = m.get("decoded")
         dbf = d["boundary_f1"] if d else None
         side = (lambda text: f"{text:<62}") if d else (lambda text: text)  # noqa: E731
         lines += [
-            side(f"{'':21}raw labels") + f"decoded (switch cost {d['switch_cost']:g} nats{', boundaries by the actions' if d.get('refined') else ''})"
-            if d else None,
+            side(f"{'':21}raw labels")
+            + f"decoded (switch cost {d['switch_cost']:g} nats{', boundaries by the actions' if d.get('refined') else ''})"
+            if d
+            else None,
             side(f"label accuracy:      {m['label_accuracy']:.4f}") + (f"{d['label_accuracy']:.4f}" if d else ""),
-            side(f"hungarian accuracy:  {m['hungarian_accuracy']:.4f}") + (f"{d['hungarian_accuracy']:.4f}" if d else ""),
+            side(f"hungarian accuracy:  {m['hungarian_accuracy']:.4f}")
+            + (f"{d['hungarian_accuracy']:.4f}" if d else ""),
             side(f"boundary F1:         {bf['f1']:.3f} (precision {bf['precision']:.3f}, recall {bf['recall']:.3f})")
             + (f"{dbf['f1']:.3f} (precision {dbf['precision']:.3f}, recall {dbf['recall']:.3f})" if d else ""),
             "mapping:             " + ", ".join(f"{k}->{v}" for k, v in m["mapping"].items()),
-            "switch lag (steps):  " + (", ".join(
-                f"{k} {v['mean']:+.1f} ({v['found']} found, {v['missed']} missed)" for k, v in _lag_lines(m.get("switch_lag", {}))
-            ) or "-") + "  (+ = late; nearest predicted switch within 25 steps)",
-            "per true primitive:  " + ", ".join(
-                f"{k}: blend {m['blend_mse_by_primitive'][k]:.4g} / own {m['primitive_mse'].get(k, float('nan')):.4g}" for k in m["blend_mse_by_primitive"]
+            "switch lag (steps):  "
+            + (
+                ", ".join(
+                    f"{k} {v['mean']:+.1f} ({v['found']} found, {v['missed']} missed)"
+                    for k, v in _lag_lines(m.get("switch_lag", {}))
+                )
+                or "-"
+            )
+            + "  (+ = late; nearest predicted switch within 25 steps)",
+            "per true primitive:  "
+            + ", ".join(
+                f"{k}: blend {m['blend_mse_by_primitive'][k]:.4g} / own {m['primitive_mse'].get(k, float('nan')):.4g}"
+                for k in m["blend_mse_by_primitive"]
             ),
             "confusion (rows model " + str(m["confusion_rows"]) + ", cols true " + str(m["confusion_cols"]) + "):",
         ]

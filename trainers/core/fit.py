@@ -43,7 +43,9 @@ def _train_val_data(cfg: TrainConfig, dataset, trained: TrainedModel, splits: di
     return train_idx, val_idx, train, val
 
 
-def _validator(model, trained: TrainedModel, val, batch_loss: BatchLoss, eval_batch: int, monitor: str) -> Callable[[], dict[str, float]]:
+def _validator(
+    model, trained: TrainedModel, val, batch_loss: BatchLoss, eval_batch: int, monitor: str
+) -> Callable[[], dict[str, float]]:
     """The epoch's validation: ``val_mse``, ``val_label_acc`` when the model predicts primitives, ``val_loss`` when monitored."""
     fixed = label_mapping(trained)
     n_pred, n_true = len(trained.primitive_names), len(trained.dataset_primitive_names)
@@ -53,7 +55,9 @@ def _validator(model, trained: TrainedModel, val, batch_loss: BatchLoss, eval_ba
         se = sum(float(((p["action"] - a) ** 2).sum()) for p, a in zip(preds, val.actions))
         res = {"val_mse": se / (val.num_steps * val.actions[0].shape[1])}
         if "lam" in preds[0] and n_true:
-            res["val_label_acc"] = label_scores([p["lam"].argmax(-1) for p in preds], val.labels, n_pred, n_true, fixed)["label_accuracy"]
+            res["val_label_acc"] = label_scores(
+                [p["lam"].argmax(-1) for p in preds], val.labels, n_pred, n_true, fixed
+            )["label_accuracy"]
         if monitor == "val_loss" and all("log_likelihood" in p for p in preds):
             # the loss is minus the demos' log-likelihood per step, which the prediction pass has computed
             res["val_loss"] = -sum(p["log_likelihood"] for p in preds) / max(val.num_steps, 1)
@@ -82,8 +86,12 @@ def choose_switch_cost_again(trained: TrainedModel, dataset, eval_batch: int = 3
     training dataset): the same demos and rule as at the end of the fit, for a checkpoint fitted before the rule."""
     cfg = trained.config
     splits = make_splits(dataset, cfg.get("split_seed"))
-    _, val_idx = _train_val_indices(dataset, splits, cfg.get("max_train_noise"), cfg.get("val_fraction", 0.1), cfg.get("seed", 0))
-    val = sequence_data([dataset.episodes[i] for i in val_idx], trained.features, trained.state_norm, trained.action_norm)
+    _, val_idx = _train_val_indices(
+        dataset, splits, cfg.get("max_train_noise"), cfg.get("val_fraction", 0.1), cfg.get("seed", 0)
+    )
+    val = sequence_data(
+        [dataset.episodes[i] for i in val_idx], trained.features, trained.state_norm, trained.action_norm
+    )
     choice = _choose_switch_cost(trained.model, val, eval_batch)
     if choice is None:
         raise ValueError(f"a {trained.method!r} model does not label steps: it has no segmentation to decode")

@@ -69,7 +69,13 @@ class _GRURecurrence(torch.autograd.Function):
         d_gh = torch.empty_like(scale)  # gradient of W_hh h + b_hh per step
         d_h = torch.empty_like(out)  # total gradient of each step's output state
         carry = torch.zeros_like(h0)
-        d_outs, d_hs, d_ghs, scales, zs = d_out.unbind(0), d_h.unbind(0), d_gh.view(T, B, 3 * H).unbind(0), scale.unbind(0), z.unbind(0)
+        d_outs, d_hs, d_ghs, scales, zs = (
+            d_out.unbind(0),
+            d_h.unbind(0),
+            d_gh.view(T, B, 3 * H).unbind(0),
+            scale.unbind(0),
+            z.unbind(0),
+        )
         for t in range(T - 1, -1, -1):
             dh = torch.add(d_outs[t], carry, out=d_hs[t])
             torch.mul(scales[t], dh.unsqueeze(1), out=d_ghs[t].view(B, 3, H))
@@ -92,9 +98,18 @@ def use_fast_gru(rnn: nn.Module, x: torch.Tensor) -> bool:
 
     On a GPU cuDNN's fused GRU is faster, without gradients ``nn.GRU``'s C++ loop is, and so it is on large batches.
     """
-    return (isinstance(rnn, nn.GRU) and rnn.num_layers == 1 and not rnn.bidirectional and rnn.bias and rnn.batch_first
-            and x.device.type == "cpu" and torch.is_grad_enabled() and x.dim() == 3 and x.shape[1] > 1
-            and x.shape[0] <= MAX_FAST_ROWS)
+    return (
+        isinstance(rnn, nn.GRU)
+        and rnn.num_layers == 1
+        and not rnn.bidirectional
+        and rnn.bias
+        and rnn.batch_first
+        and x.device.type == "cpu"
+        and torch.is_grad_enabled()
+        and x.dim() == 3
+        and x.shape[1] > 1
+        and x.shape[0] <= MAX_FAST_ROWS
+    )
 
 
 def gru(rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:

@@ -54,7 +54,19 @@ from trainers.core.devices import resolve_device
 from trainers.core.options import ConfigError, config_to_dict
 from trainers.core.data import default_feature_set, make_splits, resolve_features
 
-__all__ = ["PHASES", "RESUME_MAY_CHANGE", "Run", "filter_by_noise", "holding", "masked_mse", "run_name", "seeded_setup", "seed_everything", "train_loop", "split_train_val"]
+__all__ = [
+    "PHASES",
+    "RESUME_MAY_CHANGE",
+    "Run",
+    "filter_by_noise",
+    "holding",
+    "masked_mse",
+    "run_name",
+    "seeded_setup",
+    "seed_everything",
+    "train_loop",
+    "split_train_val",
+]
 
 #: where an epoch's time goes, in each metrics.jsonl record (seconds): getting the batches, the loss (the model's forward
 #: and the method's loss, alignment included), backward, gradient clipping + optimizer step, validation
@@ -62,7 +74,17 @@ __all__ = ["PHASES", "RESUME_MAY_CHANGE", "Run", "filter_by_noise", "holding", "
 PHASES = ("batch_s", "loss_s", "backward_s", "step_s", "val_s")
 
 #: config keys a resumed run may change (``epochs`` only upwards, ``data`` only to a file of the same content)
-RESUME_MAY_CHANGE = ("resume", "progress", "threads", "device", "tensorboard", "run_dir", "data", "minari_root", "epochs")
+RESUME_MAY_CHANGE = (
+    "resume",
+    "progress",
+    "threads",
+    "device",
+    "tensorboard",
+    "run_dir",
+    "data",
+    "minari_root",
+    "epochs",
+)
 
 
 def seed_everything(seed: int, threads: int = 1) -> None:
@@ -70,7 +92,6 @@ def seed_everything(seed: int, threads: int = 1) -> None:
     torch.manual_seed(seed)
     torch.set_num_threads(max(1, int(threads)))
     torch.use_deterministic_algorithms(True, warn_only=True)
-
 
 
 def seeded_setup(cfg: TrainConfig, dataset: datasets.DemoDataset):
@@ -157,7 +178,9 @@ class Run:
     writes anything there.
     """
 
-    def __init__(self, run_dir: str | Path, name: str, config: Any, resume: bool = False, dataset_sha256: str | None = None):
+    def __init__(
+        self, run_dir: str | Path, name: str, config: Any, resume: bool = False, dataset_sha256: str | None = None
+    ):
         self.path = Path(run_dir) / name
         self.name = name
         self.config = config
@@ -194,7 +217,9 @@ class Run:
     def _check_folder(self, resume: bool, dataset_sha256: str | None) -> None:
         """Under the lock: a folder with files needs ``resume``; a resumed one loads and checks its ``last.pt``."""
         if self.path.exists() and any(self.path.iterdir()) and not resume:
-            raise FileExistsError(f"run folder {str(self.path)!r} exists; pass --resume to continue it or pick another --name")
+            raise FileExistsError(
+                f"run folder {str(self.path)!r} exists; pass --resume to continue it or pick another --name"
+            )
         if resume and self.last.is_file():
             self.resumed = load_checkpoint(self.last)
             self._check_resume(self.resumed, dataset_sha256)
@@ -206,7 +231,9 @@ class Run:
             ts = payload["train_state"]
             ran, bad_epochs = int(ts["epoch"]), int(ts["bad_epochs"])
         except (KeyError, TypeError, ValueError) as exc:
-            raise CheckpointError(f"{self.last}: no usable training state to resume from ({type(exc).__name__}: {exc})") from None
+            raise CheckpointError(
+                f"{self.last}: no usable training state to resume from ({type(exc).__name__}: {exc})"
+            ) from None
         new = config_to_dict(self.config)
         same_data = bool(old_sha and dataset_sha256 and old_sha == dataset_sha256)
         missing = object()
@@ -227,12 +254,18 @@ class Run:
             )
         epochs = int(new["epochs"])
         if epochs < ran:
-            raise ConfigError(f"cannot resume {str(self.path)!r} with --epochs {epochs}: it has already run {ran} epochs (give --epochs {ran} or more)")
+            raise ConfigError(
+                f"cannot resume {str(self.path)!r} with --epochs {epochs}: it has already run {ran} epochs (give --epochs {ran} or more)"
+            )
         summary_file = self.path / "eval.json"
         stopped_early = bad_epochs >= int(old["patience"])
         if summary_file.is_file() and (epochs <= ran or stopped_early):
             summary = json.loads(summary_file.read_text())
-            why = f"early stopping after {bad_epochs} epochs without improvement" if stopped_early else f"--epochs {ran} reached"
+            why = (
+                f"early stopping after {bad_epochs} epochs without improvement"
+                if stopped_early
+                else f"--epochs {ran} reached"
+            )
             self.finished = {**summary, "already_finished": f"{ran} epochs, {why}", "run": str(self.path)}
 
     def start(self) -> None:
@@ -245,7 +278,9 @@ class Run:
         metrics = self.path / "metrics.jsonl"
         if self.resumed is not None and metrics.is_file():  # a kill between the log and last.pt leaves an extra line
             epoch = int(self.resumed["train_state"]["epoch"])
-            lines = [ln for ln in metrics.read_text().splitlines() if _epoch_of(ln) is not None and _epoch_of(ln) <= epoch]
+            lines = [
+                ln for ln in metrics.read_text().splitlines() if _epoch_of(ln) is not None and _epoch_of(ln) <= epoch
+            ]
             atomic_write(metrics, lambda fh: fh.write("".join(ln + "\n" for ln in lines).encode()))
 
     def log(self, record: dict[str, Any]) -> None:
@@ -327,7 +362,9 @@ def _resume(trained: TrainedModel, run: "Run | None", cfg: TrainConfig, opt) -> 
     return int(ts["epoch"]), float(ts["best_val"]), int(ts["bad_epochs"]), best_state
 
 
-def _train_epoch(batches: Iterable[Any], batch_loss, opt, params, cfg: TrainConfig, device, laps: "_Laps", diverged) -> tuple[float, int]:
+def _train_epoch(
+    batches: Iterable[Any], batch_loss, opt, params, cfg: TrainConfig, device, laps: "_Laps", diverged
+) -> tuple[float, int]:
     """One pass over an epoch's minibatches (forward, backward, clip, step); ``(summed loss x steps, steps)``.
     ``diverged(what)`` makes the error for a non-finite loss or gradient."""
     total, count, state = 0.0, 0, None
@@ -363,14 +400,23 @@ def _train_epoch(batches: Iterable[Any], batch_loss, opt, params, cfg: TrainConf
     return total, count
 
 
-def _save_epoch(run: "Run", trained: TrainedModel, record: dict[str, Any], improved: bool, opt, best_val: float, bad_epochs: int) -> None:
+def _save_epoch(
+    run: "Run", trained: TrainedModel, record: dict[str, Any], improved: bool, opt, best_val: float, bad_epochs: int
+) -> None:
     """The epoch's line in metrics.jsonl, best.pt when it improved, and last.pt with what a resume needs."""
     run.start()
     run.log(record)
     if improved:
         trained.save(run.best)
-    trained.save(run.last, train_state={"optimizer": opt.state_dict() if opt is not None else {}, "epoch": record["epoch"],
-                                        "best_val": best_val, "bad_epochs": bad_epochs})
+    trained.save(
+        run.last,
+        train_state={
+            "optimizer": opt.state_dict() if opt is not None else {},
+            "epoch": record["epoch"],
+            "best_val": best_val,
+            "bad_epochs": bad_epochs,
+        },
+    )
 
 
 def _show(bar, record: dict[str, Any], val: dict[str, float], monitor: str) -> None:
@@ -382,19 +428,36 @@ def _show(bar, record: dict[str, Any], val: dict[str, float], monitor: str) -> N
         bar.update(1)
 
 
-def _epoch(model, epoch: int, epoch_batches, batch_loss, opt, params, cfg: TrainConfig, device, validate, diverged) -> tuple[dict[str, Any], dict[str, float], int]:
+def _epoch(
+    model, epoch: int, epoch_batches, batch_loss, opt, params, cfg: TrainConfig, device, validate, diverged
+) -> tuple[dict[str, Any], dict[str, float], int]:
     """One epoch: train on its batches, then validate; ``(its metrics.jsonl record, the validation numbers, steps trained)``."""
     model.train()
     t0, laps = time.perf_counter(), _Laps()
-    total, count = _train_epoch(epoch_batches(np.random.default_rng([cfg.seed, epoch])), batch_loss, opt, params, cfg, device, laps,
-                                lambda what: diverged(what, epoch))
+    total, count = _train_epoch(
+        epoch_batches(np.random.default_rng([cfg.seed, epoch])),
+        batch_loss,
+        opt,
+        params,
+        cfg,
+        device,
+        laps,
+        lambda what: diverged(what, epoch),
+    )
     dt = time.perf_counter() - t0
     model.eval()
     laps.start()
     with torch.no_grad():
         val = validate()
     laps.lap("val_s")
-    record = {"epoch": epoch + 1, "train_loss": total / max(count, 1), **val, "epoch_s": dt, "steps_per_s": count / max(dt, 1e-9), **laps.totals}
+    record = {
+        "epoch": epoch + 1,
+        "train_loss": total / max(count, 1),
+        **val,
+        "epoch_s": dt,
+        "steps_per_s": count / max(dt, 1e-9),
+        **laps.totals,
+    }
     return record, val, count
 
 
@@ -429,10 +492,15 @@ def train_loop(
     saved = f"{run.path} keeps epoch {start_epoch}'s checkpoints" if resumed else "no checkpoint was written"
 
     def diverged(what: str, epoch: int) -> FloatingPointError:
-        return FloatingPointError(f"{desc}: epoch {epoch + 1}: {what} (diverged); training stopped and {saved}; "
-                                  "lower --lr or check the data")
+        return FloatingPointError(
+            f"{desc}: epoch {epoch + 1}: {what} (diverged); training stopped and {saved}; lower --lr or check the data"
+        )
 
-    bar = progress_bar(total=cfg.epochs, initial=start_epoch, desc=desc, unit="epoch", dynamic_ncols=True) if cfg.progress else None
+    bar = (
+        progress_bar(total=cfg.epochs, initial=start_epoch, desc=desc, unit="epoch", dynamic_ncols=True)
+        if cfg.progress
+        else None
+    )
     history: list[dict[str, Any]] = []
     steps_seen, t_train = 0, 0.0
     stopped_early = False
@@ -441,7 +509,9 @@ def train_loop(
             if bad_epochs >= cfg.patience:
                 stopped_early = True
                 break
-            record, val, count = _epoch(model, epoch, epoch_batches, batch_loss, opt, params, cfg, device, validate, diverged)
+            record, val, count = _epoch(
+                model, epoch, epoch_batches, batch_loss, opt, params, cfg, device, validate, diverged
+            )
             t_train, steps_seen = t_train + record["epoch_s"], steps_seen + count
             history.append(record)
             if monitor not in val or not math.isfinite(val[monitor]):

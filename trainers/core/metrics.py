@@ -123,7 +123,9 @@ def boundary_f1(predicted: Sequence[np.ndarray], true: Sequence[np.ndarray], tol
     return {"precision": float(precision), "recall": float(recall), "f1": float(f1)}
 
 
-def switch_lags(predicted: Sequence[np.ndarray], true: Sequence[np.ndarray], window: int = 25) -> dict[tuple[int, int], list[int | None]]:
+def switch_lags(
+    predicted: Sequence[np.ndarray], true: Sequence[np.ndarray], window: int = 25
+) -> dict[tuple[int, int], list[int | None]]:
     """Signed delay of each true switch ``a -> b`` in the predicted labels: ``{(a, b): [lag or None, ...]}``.
 
     ``predicted`` must use the true label ids (map discovered primitives first).
@@ -142,4 +144,3 @@ def switch_lags(predicted: Sequence[np.ndarray], true: Sequence[np.ndarray], win
             lag = int(cand[np.argmin(np.abs(cand - b))] - b) if cand.size else None
             out.setdefault((int(t[b - 1]), int(t[b])), []).append(lag)
     return out
-

@@ -10,7 +10,15 @@ from torch import nn
 
 from trainers.core.gru import gru
 
-__all__ = ["MLP", "BidirectionalRNN", "RecurrentEncoder", "SlotRecurrentEncoder", "StackedMLP", "mlp", "reverse_within_lengths"]
+__all__ = [
+    "MLP",
+    "BidirectionalRNN",
+    "RecurrentEncoder",
+    "SlotRecurrentEncoder",
+    "StackedMLP",
+    "mlp",
+    "reverse_within_lengths",
+]
 
 
 def mlp(in_size: int, hidden: Sequence[int], out_size: int | None = None) -> nn.Sequential:
@@ -38,15 +46,33 @@ class StackedMLP(nn.Module):
     digit k's key vector: ``PretrainConfig.primitive_inputs='slot'``).
     """
 
-    def __init__(self, num: int, in_size: int, hidden: Sequence[int], out_size: int, inputs: Sequence[Sequence[int]] | None = None):
+    def __init__(
+        self,
+        num: int,
+        in_size: int,
+        hidden: Sequence[int],
+        out_size: int,
+        inputs: Sequence[Sequence[int]] | None = None,
+    ):
         super().__init__()
-        self.num, self.in_size, self.hidden, self.out_size = int(num), int(in_size), tuple(int(h) for h in hidden), int(out_size)
+        self.num, self.in_size, self.hidden, self.out_size = (
+            int(num),
+            int(in_size),
+            tuple(int(h) for h in hidden),
+            int(out_size),
+        )
         self.inputs = None if inputs is None else [[int(i) for i in row] for row in inputs]
         net_in = self.in_size
         if self.inputs is not None:
             widths = {len(row) for row in self.inputs}
-            if len(self.inputs) != self.num or len(widths) != 1 or not all(0 <= i < self.in_size for row in self.inputs for i in row):
-                raise ValueError(f"inputs must give each of the {self.num} networks the same number of indices into the {self.in_size}-D input")
+            if (
+                len(self.inputs) != self.num
+                or len(widths) != 1
+                or not all(0 <= i < self.in_size for row in self.inputs for i in row)
+            ):
+                raise ValueError(
+                    f"inputs must give each of the {self.num} networks the same number of indices into the {self.in_size}-D input"
+                )
             net_in = widths.pop()
             # not persistent: the indices live in the constructor arguments (checkpoint kwargs)
             self.register_buffer("_inputs", torch.tensor(self.inputs, dtype=torch.long).reshape(-1), persistent=False)
@@ -116,13 +142,15 @@ class StackedMLP(nn.Module):
         order = torch.argsort(which, stable=True)
         counts = torch.bincount(which, minlength=self.num).tolist()
         rows = x[order]
-        layers = [(W.unbind(0), b.unbind(0)) for W, b in self._layers()]  # unbind once: one gradient per parameter, not one per network
+        layers = [
+            (W.unbind(0), b.unbind(0)) for W, b in self._layers()
+        ]  # unbind once: one gradient per parameter, not one per network
         cols = None if self.inputs is None else self._inputs.reshape(self.num, -1)
         outs, start = [], 0
         for k, c in enumerate(counts):
             if c == 0:
                 continue
-            h = rows[start:start + c]
+            h = rows[start : start + c]
             if cols is not None:
                 h = h.index_select(1, cols[k])
             for layer, (W, b) in enumerate(layers):
@@ -138,7 +166,9 @@ class StackedMLP(nn.Module):
         first = parts[0]
         for p in parts:
             if (p.in_size, p.hidden, p.out_size) != (first.in_size, first.hidden, first.out_size):
-                raise ValueError(f"cannot stack networks of sizes {(p.in_size, p.hidden, p.out_size)} and {(first.in_size, first.hidden, first.out_size)}")
+                raise ValueError(
+                    f"cannot stack networks of sizes {(p.in_size, p.hidden, p.out_size)} and {(first.in_size, first.hidden, first.out_size)}"
+                )
             if p.inputs is not None:
                 raise ValueError("cannot stack networks with per-network inputs (primitive_inputs='slot')")
         out = cls(sum(p.num for p in parts), first.in_size, first.hidden, first.out_size)
@@ -227,7 +257,15 @@ class RecurrentEncoder(nn.Module):
     direction either.
     """
 
-    def __init__(self, in_size: int, encoder: Sequence[int], hidden: int, cell: str = "gru", layers: int = 1, bidirectional: bool = False):
+    def __init__(
+        self,
+        in_size: int,
+        encoder: Sequence[int],
+        hidden: int,
+        cell: str = "gru",
+        layers: int = 1,
+        bidirectional: bool = False,
+    ):
         super().__init__()
         if cell not in ("gru", "lstm"):
             raise ValueError(f"recurrent cell must be 'gru' or 'lstm', got {cell!r}")
@@ -300,11 +338,15 @@ class SlotRecurrentEncoder(nn.Module):
         super().__init__()
         start, stop = (int(v) for v in slot_range)
         if not (0 <= start < stop <= in_size) or num_slots < 1 or (stop - start) % num_slots:
-            raise ValueError(f"slot field {start}:{stop} of a {in_size}-D input cannot be split into {num_slots} equal slots")
+            raise ValueError(
+                f"slot field {start}:{stop} of a {in_size}-D input cannot be split into {num_slots} equal slots"
+            )
         self.start, self.stop, self.num_slots = start, stop, int(num_slots)
         self.slot_size = (stop - start) // self.num_slots
         self.extra_size = int(extra_size)
-        self.inner = RecurrentEncoder(in_size - (stop - start) + self.slot_size + self.extra_size, encoder, hidden, cell, layers, bidirectional)
+        self.inner = RecurrentEncoder(
+            in_size - (stop - start) + self.slot_size + self.extra_size, encoder, hidden, cell, layers, bidirectional
+        )
         self.cell, self.hidden, self.out_size = cell, self.inner.hidden, self.inner.out_size
 
     def split(self, x: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
@@ -318,7 +360,9 @@ class SlotRecurrentEncoder(nn.Module):
         slots = x[..., self.start : self.stop].reshape(B, T, K, self.slot_size)
         parts = [shared.unsqueeze(2).expand(B, T, K, shared.shape[-1]), slots]
         if (0 if extra is None else extra.shape[-1]) != self.extra_size:
-            raise ValueError(f"this slot encoder takes {self.extra_size} extra inputs per slot, got {None if extra is None else tuple(extra.shape)}")
+            raise ValueError(
+                f"this slot encoder takes {self.extra_size} extra inputs per slot, got {None if extra is None else tuple(extra.shape)}"
+            )
         if extra is not None:
             parts.append(extra)
         z = torch.cat(parts, -1)
@@ -331,7 +375,13 @@ class SlotRecurrentEncoder(nn.Module):
         s = self.inner.initial_state(batch * self.num_slots)
         return s.reshape(*s.shape[:-2], batch, self.num_slots * self.hidden)
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None, extra: torch.Tensor | None = None):
+    def forward(
+        self,
+        x: torch.Tensor,
+        mask: torch.Tensor | None = None,
+        state: torch.Tensor | None = None,
+        extra: torch.Tensor | None = None,
+    ):
         B, T, _ = x.shape
         K = self.num_slots
         inner_mask = None if mask is None else mask.repeat_interleave(K, 0)

@@ -24,7 +24,19 @@ import typing
 from pathlib import Path
 from typing import Any, Literal, Mapping, get_args, get_origin
 
-__all__ = ["ConfigError", "add_dataclass_arguments", "config_from_dict", "config_to_dict", "field_docs", "flat_fields", "flat_value", "given_options", "option_groups", "layered_config", "read_config_file"]
+__all__ = [
+    "ConfigError",
+    "add_dataclass_arguments",
+    "config_from_dict",
+    "config_to_dict",
+    "field_docs",
+    "flat_fields",
+    "flat_value",
+    "given_options",
+    "option_groups",
+    "layered_config",
+    "read_config_file",
+]
 
 
 class ConfigError(ValueError):
@@ -208,7 +220,11 @@ def _add_field(group, f: dataclasses.Field, hint: Any, doc: str) -> None:
     tp, optional = _strip_optional(hint)
     default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
     flag = "--" + f.name.replace("_", "-")
-    kw: dict[str, Any] = {"dest": f.name, "default": _NOT_GIVEN, "help": f"{doc} (default: {default!r})".replace("%", "%%")}
+    kw: dict[str, Any] = {
+        "dest": f.name,
+        "default": _NOT_GIVEN,
+        "help": f"{doc} (default: {default!r})".replace("%", "%%"),
+    }
     origin = get_origin(tp)
     if tp is bool:
         group.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
@@ -257,8 +273,13 @@ def given_options(cls: type, args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
-def layered_config(cls: type, defaults: Mapping[str, Any], settings: Mapping[str, Any], options: Mapping[str, Any],
-                   fixed: Mapping[str, Any] | None = None) -> Any:
+def layered_config(
+    cls: type,
+    defaults: Mapping[str, Any],
+    settings: Mapping[str, Any],
+    options: Mapping[str, Any],
+    fixed: Mapping[str, Any] | None = None,
+) -> Any:
     """A config from its three layers, each overriding the one before:
 
     1. ``defaults``: the dataclass's own, under the env's (its task spec's training defaults);
@@ -272,8 +293,11 @@ def layered_config(cls: type, defaults: Mapping[str, Any], settings: Mapping[str
     for layer, what in ((settings, "the preset or config file"), (options, "the command line")):
         clash = sorted(k for k in fixed if k in layer and _plain(layer[k]) != _plain(fixed[k]))
         if clash:
-            raise ConfigError(f"--{clash[0].replace('_', '-')}: this method fixes " + ", ".join(f"{k}={fixed[k]!r}" for k in clash)
-                              + f" ({what} sets it otherwise); drop it or pick another method")
+            raise ConfigError(
+                f"--{clash[0].replace('_', '-')}: this method fixes "
+                + ", ".join(f"{k}={fixed[k]!r}" for k in clash)
+                + f" ({what} sets it otherwise); drop it or pick another method"
+            )
     return config_from_dict(cls, {**defaults, **settings, **options, **fixed})
 
 

@@ -65,7 +65,9 @@ class TrainedPolicy:
         if mode is None:
             mode = model.default_policy_mode(self.trained.env_id)
         if mode not in modes:
-            raise ValueError(f"mode {mode!r} is not one of this {self.trained.method!r} model's policy modes {list(modes)}")
+            raise ValueError(
+                f"mode {mode!r} is not one of this {self.trained.method!r} model's policy modes {list(modes)}"
+            )
         self.model, self.mode = model.to(self.device).eval(), mode
         self.low, self.high = action_low, action_high
         self.last_lambda: np.ndarray | None = None  # (n_envs, K) primitive distribution of the last call
@@ -101,7 +103,11 @@ class TrainedPolicy:
         x = (torch.from_numpy(feats).to(self.device) - self._s_mean) / self._s_std
         if self.trained.state_norm.clip is not None:
             x = x.clamp(-self.trained.state_norm.clip, self.trained.state_norm.clip)
-        h = self.model.initial_state(n) if state is None else torch.as_tensor(np.array(state, dtype=np.float32, copy=True), device=self.device)
+        h = (
+            self.model.initial_state(n)
+            if state is None
+            else torch.as_tensor(np.array(state, dtype=np.float32, copy=True), device=self.device)
+        )
         if h.shape[-2] != n:
             raise ValueError(f"recurrent state is for {h.shape[-2]} envs, observation has {n}")
         if episode_start is not None:
@@ -121,8 +127,10 @@ def not_a_policy(trained: TrainedModel) -> str:
     """Why ``trained`` cannot run as a policy (for an error message)."""
     if isinstance(trained.model, PolicyModel):
         return f"this {trained.method!r} model is not a policy: it sees the future (a bidirectional metacontroller)"
-    return (f"a {get_method(trained.method).display_name} ({trained.method}) checkpoint is not a policy: its network does not act; "
-            f"a policy is a causal model of a method that acts, from `pico-train fit` ({', '.join(acting_methods())})")
+    return (
+        f"a {get_method(trained.method).display_name} ({trained.method}) checkpoint is not a policy: its network does not act; "
+        f"a policy is a causal model of a method that acts, from `pico-train fit` ({', '.join(acting_methods())})"
+    )
 
 
 #: the name this adapter had when PICO was the only model it wrapped

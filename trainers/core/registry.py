@@ -82,25 +82,71 @@ class MethodSpec:
 
 #: the methods this package ships (CLI order)
 BUILT_IN: tuple[MethodSpec, ...] = (
-    MethodSpec("pico", "PICO: recurrent metacontroller blending a primitive library, trained on action reconstruction only",
-               "trainers.methods.pico:PicoConfig", "trainers.methods.pico:fit_pico", "trainers.methods.pico:PicoModel", title="PICO"),
-    MethodSpec("taco-mlp", "TACO with MLP sub-policies (action likelihood + stop head), aligned to the task sketch",
-               "trainers.methods.taco:TacoConfig", "trainers.methods.taco:fit_taco", "trainers.methods.taco:TacoModel",
-               preset=(("network", "mlp"),), title="TACO (MLP)", compared=True),
-    MethodSpec("taco-rnn", "TACO with sub-policies fed by a GRU over the trajectory",
-               "trainers.methods.taco:TacoConfig", "trainers.methods.taco:fit_taco", "trainers.methods.taco:TacoModel",
-               preset=(("network", "rnn"),), title="TACO (RNN)", compared=True),
-    MethodSpec("ctc-mlp", "CTC for control: per-step MLP classifier on (state, action) aligned to the sketch, then BC per segment",
-               "trainers.methods.ctc:CTCConfig", "trainers.methods.ctc:fit_ctc", "trainers.methods.ctc:CTCModel",
-               preset=(("network", "mlp"),), title="CTC (MLP)", compared=True),
-    MethodSpec("ctc-rnn", "CTC for control with a bidirectional GRU classifier over the trajectory",
-               "trainers.methods.ctc:CTCConfig", "trainers.methods.ctc:fit_ctc", "trainers.methods.ctc:CTCModel",
-               preset=(("network", "rnn"),), title="CTC (RNN)", compared=True),
-    MethodSpec("bc", "plain recurrent behavior cloning (no primitives)",
-               "trainers.methods.bc:BCConfig", "trainers.methods.bc:fit_bc", "trainers.methods.bc:GRUBCModel", title="BC"),
-    MethodSpec("library", "the primitive library: one MLP per primitive, BC on its ground-truth-labeled steps",
-               "trainers.methods.library:PretrainConfig", "trainers.methods.library:pretrain_library", "trainers.core.nets:StackedMLP",
-               command="pretrain", title="primitive library"),
+    MethodSpec(
+        "pico",
+        "PICO: recurrent metacontroller blending a primitive library, trained on action reconstruction only",
+        "trainers.methods.pico:PicoConfig",
+        "trainers.methods.pico:fit_pico",
+        "trainers.methods.pico:PicoModel",
+        title="PICO",
+    ),
+    MethodSpec(
+        "taco-mlp",
+        "TACO with MLP sub-policies (action likelihood + stop head), aligned to the task sketch",
+        "trainers.methods.taco:TacoConfig",
+        "trainers.methods.taco:fit_taco",
+        "trainers.methods.taco:TacoModel",
+        preset=(("network", "mlp"),),
+        title="TACO (MLP)",
+        compared=True,
+    ),
+    MethodSpec(
+        "taco-rnn",
+        "TACO with sub-policies fed by a GRU over the trajectory",
+        "trainers.methods.taco:TacoConfig",
+        "trainers.methods.taco:fit_taco",
+        "trainers.methods.taco:TacoModel",
+        preset=(("network", "rnn"),),
+        title="TACO (RNN)",
+        compared=True,
+    ),
+    MethodSpec(
+        "ctc-mlp",
+        "CTC for control: per-step MLP classifier on (state, action) aligned to the sketch, then BC per segment",
+        "trainers.methods.ctc:CTCConfig",
+        "trainers.methods.ctc:fit_ctc",
+        "trainers.methods.ctc:CTCModel",
+        preset=(("network", "mlp"),),
+        title="CTC (MLP)",
+        compared=True,
+    ),
+    MethodSpec(
+        "ctc-rnn",
+        "CTC for control with a bidirectional GRU classifier over the trajectory",
+        "trainers.methods.ctc:CTCConfig",
+        "trainers.methods.ctc:fit_ctc",
+        "trainers.methods.ctc:CTCModel",
+        preset=(("network", "rnn"),),
+        title="CTC (RNN)",
+        compared=True,
+    ),
+    MethodSpec(
+        "bc",
+        "plain recurrent behavior cloning (no primitives)",
+        "trainers.methods.bc:BCConfig",
+        "trainers.methods.bc:fit_bc",
+        "trainers.methods.bc:GRUBCModel",
+        title="BC",
+    ),
+    MethodSpec(
+        "library",
+        "the primitive library: one MLP per primitive, BC on its ground-truth-labeled steps",
+        "trainers.methods.library:PretrainConfig",
+        "trainers.methods.library:pretrain_library",
+        "trainers.core.nets:StackedMLP",
+        command="pretrain",
+        title="primitive library",
+    ),
 )
 
 
@@ -110,9 +156,13 @@ def _entry_point_methods() -> list[MethodSpec]:
     for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
         spec = ep.load()
         if not isinstance(spec, MethodSpec):
-            raise TypeError(f"entry point {ep.name!r} = {ep.value!r} of group {ENTRY_POINT_GROUP!r} is a {type(spec).__name__}, not a MethodSpec")
+            raise TypeError(
+                f"entry point {ep.name!r} = {ep.value!r} of group {ENTRY_POINT_GROUP!r} is a {type(spec).__name__}, not a MethodSpec"
+            )
         if spec.name != ep.name:
-            raise ValueError(f"entry point {ep.name!r} = {ep.value!r} of group {ENTRY_POINT_GROUP!r} names the method {spec.name!r}: give both one name")
+            raise ValueError(
+                f"entry point {ep.name!r} = {ep.value!r} of group {ENTRY_POINT_GROUP!r} names the method {spec.name!r}: give both one name"
+            )
         found.append(spec)
     return found
 
@@ -128,7 +178,9 @@ class _Methods(Mapping):
             table = {m.name: m for m in BUILT_IN}
             for m in _entry_point_methods():
                 if m.name in table:
-                    raise ValueError(f"method {m.name!r} of entry point group {ENTRY_POINT_GROUP!r} is registered twice (or is a built-in's name)")
+                    raise ValueError(
+                        f"method {m.name!r} of entry point group {ENTRY_POINT_GROUP!r} is registered twice (or is a built-in's name)"
+                    )
                 table[m.name] = m
             self._table = table
         return self._table
@@ -158,7 +210,11 @@ def acting_methods() -> list[str]:
 
 def labeling_methods() -> list[str]:
     """The registered methods whose network labels every step with a primitive (imports their modules)."""
-    return [name for name, spec in METHODS.items() if issubclass(spec.model_class, StepModel) and spec.model_class.labels_steps]
+    return [
+        name
+        for name, spec in METHODS.items()
+        if issubclass(spec.model_class, StepModel) and spec.model_class.labels_steps
+    ]
 
 
 def get_method(name: str) -> MethodSpec:

@@ -39,8 +39,17 @@ import torch
 
 from trainers.core.alignment import monotonic_viterbi
 
-__all__ = ["SEGMENTS_FORMAT", "SWITCH_COSTS", "choose_switch_cost", "decode", "description_length", "refine", "segments", "switch_cost_floor",
-           "viterbi"]
+__all__ = [
+    "SEGMENTS_FORMAT",
+    "SWITCH_COSTS",
+    "choose_switch_cost",
+    "decode",
+    "description_length",
+    "refine",
+    "segments",
+    "switch_cost_floor",
+    "viterbi",
+]
 
 #: the ``format`` field of a ``pico-train segment`` file. The file is JSON: ``checkpoint``, ``data``, ``data_sha256``,
 #: ``split``, ``switch_cost`` (nats), ``primitive_names`` (the model's), and ``episodes``: per demo ``episode`` (its index
@@ -55,7 +64,9 @@ SWITCH_COSTS: tuple[float, ...] = (0.0,) + tuple(2.0**k for k in range(-2, 11))
 _FLOOR = 1e-12  # lambda below this counts as this (log 0 would forbid a label outright)
 
 
-def viterbi(lam: Sequence[np.ndarray], switch_cost: float | Sequence[float]) -> list[np.ndarray] | list[list[np.ndarray]]:
+def viterbi(
+    lam: Sequence[np.ndarray], switch_cost: float | Sequence[float]
+) -> list[np.ndarray] | list[list[np.ndarray]]:
     """The labeling of each episode that maximizes ``sum_t log lam_t(z_t) - switch_cost * switches``.
 
     Args:
@@ -111,7 +122,9 @@ def viterbi(lam: Sequence[np.ndarray], switch_cost: float | Sequence[float]) -> 
     return paths if np.ndim(switch_cost) else paths[0]
 
 
-def description_length(labels: Sequence[np.ndarray], primitive_actions: Sequence[np.ndarray], actions: Sequence[np.ndarray], k: int) -> dict[str, float]:
+def description_length(
+    labels: Sequence[np.ndarray], primitive_actions: Sequence[np.ndarray], actions: Sequence[np.ndarray], k: int
+) -> dict[str, float]:
     """Code length (nats) of the demos' actions given a hard segmentation, plus that of the segmentation.
 
     ``actions``: per episode ``(T, A)``; ``primitive_actions``: ``(T, K, A)`` each primitive's own action
@@ -125,7 +138,13 @@ def description_length(labels: Sequence[np.ndarray], primitive_actions: Sequence
     action_nats = float(0.5 * n * np.log(mse).sum())
     n_seg = [1 + int(np.count_nonzero(np.diff(np.asarray(z)))) for z in labels]
     seg_nats = float(sum(s * (math.log(k) + math.log(len(z))) for s, z in zip(n_seg, labels)))
-    return {"total": action_nats + seg_nats, "actions": action_nats, "segments": seg_nats, "n_segments": int(sum(n_seg)), "mse": float(mse.mean())}
+    return {
+        "total": action_nats + seg_nats,
+        "actions": action_nats,
+        "segments": seg_nats,
+        "n_segments": int(sum(n_seg)),
+        "mse": float(mse.mean()),
+    }
 
 
 def switch_cost_floor(k: int, lengths: Sequence[int]) -> float:
@@ -134,7 +153,10 @@ def switch_cost_floor(k: int, lengths: Sequence[int]) -> float:
 
 
 def choose_switch_cost(
-    lam: Sequence[np.ndarray], primitive_actions: Sequence[np.ndarray], actions: Sequence[np.ndarray], costs: Sequence[float] = SWITCH_COSTS
+    lam: Sequence[np.ndarray],
+    primitive_actions: Sequence[np.ndarray],
+    actions: Sequence[np.ndarray],
+    costs: Sequence[float] = SWITCH_COSTS,
 ) -> dict[str, Any]:
     """The switch cost for these (validation) demos, from their description length; no labels.
 
@@ -164,15 +186,25 @@ def choose_switch_cost(
     return {"switch_cost": scores[(lo + hi) // 2]["cost"], "rule": "mdl", "floor": floor, "scores": scores}
 
 
-def _own_residuals(labels: Sequence[np.ndarray], primitive_actions: Sequence[np.ndarray], actions: Sequence[np.ndarray]) -> np.ndarray:
+def _own_residuals(
+    labels: Sequence[np.ndarray], primitive_actions: Sequence[np.ndarray], actions: Sequence[np.ndarray]
+) -> np.ndarray:
     """``(N, A)``: every step's action minus its labeled primitive's own action, all episodes stacked."""
     return np.concatenate(
-        [np.take_along_axis(np.asarray(p, np.float64), np.asarray(z)[:, None, None], 1)[:, 0] - np.asarray(a, np.float64)
-         for z, p, a in zip(labels, primitive_actions, actions)]
+        [
+            np.take_along_axis(np.asarray(p, np.float64), np.asarray(z)[:, None, None], 1)[:, 0]
+            - np.asarray(a, np.float64)
+            for z, p, a in zip(labels, primitive_actions, actions)
+        ]
     )
 
 
-def refine(labels: Sequence[np.ndarray], lam: Sequence[np.ndarray], primitive_actions: Sequence[np.ndarray], actions: Sequence[np.ndarray]) -> list[np.ndarray]:
+def refine(
+    labels: Sequence[np.ndarray],
+    lam: Sequence[np.ndarray],
+    primitive_actions: Sequence[np.ndarray],
+    actions: Sequence[np.ndarray],
+) -> list[np.ndarray]:
     """Each episode's ``labels`` with the same primitives in the same order, the boundaries moved to fit the actions.
 
     Args:
@@ -194,13 +226,21 @@ def refine(labels: Sequence[np.ndarray], lam: Sequence[np.ndarray], primitive_ac
     emission = np.zeros((B, T, L))
     for b, (sk, l, p, a) in enumerate(zip(sketches, lam, primitive_actions, actions)):
         p, a = np.asarray(p, np.float64)[:, sk], np.asarray(a, np.float64)
-        emission[b, : len(a), : len(sk)] = np.log(np.maximum(np.asarray(l, np.float64)[:, sk], _FLOOR)) - 0.5 * (((p - a[:, None]) ** 2) / var).sum(-1)
-    paths = monotonic_viterbi(torch.from_numpy(emission), None, None, torch.tensor(lengths), torch.tensor([len(k) for k in sketches]))
+        emission[b, : len(a), : len(sk)] = np.log(np.maximum(np.asarray(l, np.float64)[:, sk], _FLOOR)) - 0.5 * (
+            ((p - a[:, None]) ** 2) / var
+        ).sum(-1)
+    paths = monotonic_viterbi(
+        torch.from_numpy(emission), None, None, torch.tensor(lengths), torch.tensor([len(k) for k in sketches])
+    )
     return [sk[pos] for sk, pos in zip(sketches, paths)]
 
 
-def decode(lam: Sequence[np.ndarray], switch_cost: float, primitive_actions: Sequence[np.ndarray] | None = None,
-           actions: Sequence[np.ndarray] | None = None) -> list[np.ndarray]:
+def decode(
+    lam: Sequence[np.ndarray],
+    switch_cost: float,
+    primitive_actions: Sequence[np.ndarray] | None = None,
+    actions: Sequence[np.ndarray] | None = None,
+) -> list[np.ndarray]:
     """The decoded labels of each episode: [`viterbi`][trainers.core.segmentation.viterbi] at one cost, then, given the primitives' and the recorded
     actions, [`refine`][trainers.core.segmentation.refine] (for models whose ``lam`` reads the states only)."""
     labels = viterbi(lam, float(switch_cost))
@@ -218,5 +258,7 @@ def segments(labels: np.ndarray, names: Sequence[str] | None = None) -> list[dic
     out = []
     for s, e in zip(cuts[:-1], cuts[1:]):
         j = int(labels[s])
-        out.append({"start": int(s), "end": int(e), "primitive": j, **({"name": names[j]} if names is not None else {})})
+        out.append(
+            {"start": int(s), "end": int(e), "primitive": j, **({"name": names[j]} if names is not None else {})}
+        )
     return out

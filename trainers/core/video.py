@@ -123,7 +123,9 @@ def record_video(
     try:
         import imageio.v2 as imageio
     except ImportError:
-        raise RuntimeError("saving a video needs imageio: pip install 'pico_gym[video]' (imageio and imageio-ffmpeg)") from None
+        raise RuntimeError(
+            "saving a video needs imageio: pip install 'pico_gym[video]' (imageio and imageio-ffmpeg)"
+        ) from None
     if every < 1:
         raise ValueError(f"every must be >= 1, got {every}")
     path = check_output_path(path, (".mp4", ".gif"), overwrite=True, what="video", option="--video")
@@ -143,9 +145,15 @@ def record_video(
     try:
         fps = fps or max(1, round(int(env.metadata.get("render_fps", 25)) / every))
         try:
-            writer = imageio.get_writer(path, fps=fps) if path.suffix != ".gif" else imageio.get_writer(path, duration=1000.0 / fps, loop=0)
+            writer = (
+                imageio.get_writer(path, fps=fps)
+                if path.suffix != ".gif"
+                else imageio.get_writer(path, duration=1000.0 / fps, loop=0)
+            )
         except (ValueError, RuntimeError, ImportError) as exc:
-            raise RuntimeError(f"could not open {path} for writing ({exc}); for .mp4 install imageio-ffmpeg, or use a .gif path") from exc
+            raise RuntimeError(
+                f"could not open {path} for writing ({exc}); for .mp4 install imageio-ffmpeg, or use a .gif path"
+            ) from exc
         with writer:
             obs, _ = env.reset(seed=seed)
             state, start = None, np.ones(1, bool)

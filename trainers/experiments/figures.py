@@ -45,12 +45,16 @@ def label_traces(runs: dict[str, dict[str, Any] | None], path: Path, title: str)
         return None
     first = next(iter(runs.values()))
     names = first["primitive_names"]
-    rows = [("ground truth", np.asarray(first["trace"]["truth"]))] + [(k, np.asarray(r["trace"]["pred"])) for k, r in runs.items()]
+    rows = [("ground truth", np.asarray(first["trace"]["truth"]))] + [
+        (k, np.asarray(r["trace"]["pred"])) for k, r in runs.items()
+    ]
     fig, axes = plt.subplots(len(rows), 1, figsize=(9, 0.9 + 0.75 * len(rows)), sharex=True, squeeze=False)
     cmap = plt.get_cmap("tab10")
     for ax, (name, y) in zip(axes[:, 0], rows):
         ax.step(np.arange(len(y)), y, where="post", color="black" if name == "ground truth" else cmap(1), lw=1.4)
-        ax.set_yticks(range(len(names)), names if len(names) <= 4 else [n.replace("press_", "") for n in names], fontsize=7)
+        ax.set_yticks(
+            range(len(names)), names if len(names) <= 4 else [n.replace("press_", "") for n in names], fontsize=7
+        )
         ax.set_ylim(-0.5, len(names) - 0.5)
         ax.set_ylabel(name, rotation=0, ha="right", va="center", fontsize=8)
         ax.grid(axis="y", alpha=0.3)
@@ -75,7 +79,9 @@ def bars(settings: dict[str, tuple[list[float | None], list[float | None]]], pat
     for ax, i, label in ((a1, 0, "label accuracy (%)"), (a2, 1, "action MSE")):
         ms = [_mean_std(v[i]) for v in settings.values()]
         scale = 100.0 if i == 0 else 1.0
-        ax.bar(x, [m * scale for m, _ in ms], yerr=[s * scale for _, s in ms], capsize=4, color=plt.get_cmap("tab10")(i))
+        ax.bar(
+            x, [m * scale for m, _ in ms], yerr=[s * scale for _, s in ms], capsize=4, color=plt.get_cmap("tab10")(i)
+        )
         ax.set_xticks(x, [n.split(" (")[0] for n in names], rotation=20, ha="right", fontsize=8)
         ax.set_ylabel(label)
         if i == 0:
@@ -91,7 +97,9 @@ def success_bars(groups: dict[str, dict[str, list[float | None]]], path: Path, t
     groups = {env: {n: v for n, v in g.items() if any(x is not None for x in v)} for env, g in groups.items()}
     if not any(groups.values()):
         return None
-    colours = {n: plt.get_cmap("tab10")(j % 10) for j, n in enumerate(dict.fromkeys(n for g in groups.values() for n in g))}
+    colours = {
+        n: plt.get_cmap("tab10")(j % 10) for j, n in enumerate(dict.fromkeys(n for g in groups.values() for n in g))
+    }
     width = max(4.5, 0.95 * max(len(g) for g in groups.values()) + 0.5)  # inches a panel: room for each bar's label
     fig, axes = plt.subplots(1, len(groups), figsize=(width * len(groups), 3.6), squeeze=False)
     for ax, (env, g) in zip(axes[0], groups.items()):
@@ -111,7 +119,9 @@ def latent(result: dict[str, Any] | None, path: Path) -> Path | None:
     plt = _plt()
     if result is None:
         return None
-    panels = [("PCA", np.asarray(result["pca"]))] + ([("t-SNE", np.asarray(result["tsne"]))] if "tsne" in result else [])
+    panels = [("PCA", np.asarray(result["pca"]))] + (
+        [("t-SNE", np.asarray(result["tsne"]))] if "tsne" in result else []
+    )
     y = np.asarray(result["labels"])
     fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 4), squeeze=False)
     for ax, (name, z) in zip(axes[0], panels):
@@ -140,7 +150,9 @@ def recovery_traces(traces: dict[str, dict[str, Any] | None], path: Path, title:
         ax.step(steps, t["policy"], where="post", color=plt.get_cmap("tab10")(1), lw=1.2, label="PICO runs")
         if t["disturbed_at"] is not None:
             ax.axvline(t["disturbed_at"], color="red", ls="--", lw=1, label="disturbance")
-        ax.set_yticks(range(len(names)), names if len(names) <= 4 else [n.replace("press_", "") for n in names], fontsize=7)
+        ax.set_yticks(
+            range(len(names)), names if len(names) <= 4 else [n.replace("press_", "") for n in names], fontsize=7
+        )
         ax.set_title(f"{name}: env seed {t['seed']}, {'success' if t['success'] else 'failure'}", fontsize=8)
     axes[0, 0].legend(fontsize=7, loc="upper left")
     axes[-1, 0].set_xlabel("step")
@@ -185,7 +197,13 @@ def learning_curves(runs: dict[str, list[dict[str, Any]]], path: Path, metrics: 
     if not any(runs.values()):
         return None
     if metrics is None:
-        keys = dict.fromkeys(k for recs in runs.values() for r in recs for k in r if k == "train_loss" or (k.startswith("val_") and not k.endswith("_s")))
+        keys = dict.fromkeys(
+            k
+            for recs in runs.values()
+            for r in recs
+            for k in r
+            if k == "train_loss" or (k.startswith("val_") and not k.endswith("_s"))
+        )
         metrics = list(keys)
     fig, axes = plt.subplots(1, len(metrics), figsize=(3.6 * len(metrics), 3.0), squeeze=False)
     for ax, metric in zip(axes[0], metrics):
@@ -195,7 +213,9 @@ def learning_curves(runs: dict[str, list[dict[str, Any]]], path: Path, metrics: 
                 ax.plot(*zip(*pts), marker="o", ms=2.5, lw=1.2, label=label)
         ax.set_title(metric, fontsize=9)
         ax.set_xlabel("epoch")
-        if metric.endswith(("mse", "loss")) and all(v > 0 for recs in runs.values() for r in recs for v in [r.get(metric, 1)] if isinstance(v, (int, float))):
+        if metric.endswith(("mse", "loss")) and all(
+            v > 0 for recs in runs.values() for r in recs for v in [r.get(metric, 1)] if isinstance(v, (int, float))
+        ):
             ax.set_yscale("log")
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()

@@ -47,7 +47,16 @@ from pico_gym.progress import progress_bar
 from trainers.core.devices import resolve_device
 from trainers.experiments import store as store_module
 from trainers.experiments.store import Job, job_result, machine, result_problem, run_job
-from trainers.experiments.catalog import EXPERIMENTS, PROFILES, Context, DataRef, Profile, Table, options_tag, split_data_key
+from trainers.experiments.catalog import (
+    EXPERIMENTS,
+    PROFILES,
+    Context,
+    DataRef,
+    Profile,
+    Table,
+    options_tag,
+    split_data_key,
+)
 from trainers.experiments.catalog.base import SHORT_NAMES
 
 __all__ = ["add_arguments", "run_experiments", "main"]
@@ -61,8 +70,11 @@ def _profile_words(profile: Profile) -> str:
     demos = " / ".join(f"{n} {SHORT_NAMES.get(env, env)}" for env, n in profile.episodes.items())
     epochs = profile.scale.get("epochs")
     plural = lambda n, word: f"{n} {word}{'' if n == 1 else 's'}"  # noqa: E731
-    return (f"{demos} demos, seeds {' '.join(map(str, profile.seeds))}" + (f", {plural(epochs, 'epoch')}" if epochs else "")
-            + f", {plural(profile.rollouts, 'episode')}")
+    return (
+        f"{demos} demos, seeds {' '.join(map(str, profile.seeds))}"
+        + (f", {plural(epochs, 'epoch')}" if epochs else "")
+        + f", {plural(profile.rollouts, 'episode')}"
+    )
 
 
 # ---------------------------------------------------------------- backends
@@ -104,6 +116,7 @@ def _die_with(sweep: int) -> None:
 
         ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     else:
+
         def watch() -> None:
             while os.getppid() == sweep:
                 time.sleep(1.0)
@@ -163,12 +176,16 @@ def check_ray_address(address: str | None, timeout: float = RAY_CONNECT_TIMEOUT_
     hostport = address.split("://", 1)[1] if "://" in address else address
     host, sep, port = hostport.rstrip("/").rpartition(":")
     if not sep or not port.isdigit() or not host:
-        raise ValueError(f"--address {address!r}: give a Ray cluster address as HOST:PORT (or ray://HOST:PORT, or auto)")
+        raise ValueError(
+            f"--address {address!r}: give a Ray cluster address as HOST:PORT (or ray://HOST:PORT, or auto)"
+        )
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
     except OSError as exc:
-        raise RuntimeError(f"--address {address}: no Ray cluster answers there ({exc.strerror or exc} within {timeout:.0f} s); "
-                           "start one with `ray start --head`, or pass --address auto for the running one") from None
+        raise RuntimeError(
+            f"--address {address}: no Ray cluster answers there ({exc.strerror or exc} within {timeout:.0f} s); "
+            "start one with `ray start --head`, or pass --address auto for the running one"
+        ) from None
 
 
 class RayBackend:
@@ -189,7 +206,9 @@ class RayBackend:
         self.started_here = not ray.is_initialized()
         if self.started_here:
             kw = {"address": address} if address else {"num_cpus": max(1, workers), "include_dashboard": False}
-            ray.init(**kw, log_to_driver=False, runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}})
+            ray.init(
+                **kw, log_to_driver=False, runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}}
+            )
         self.remote = ray.remote(num_cpus=1, max_retries=0)(_call)
         self.pending: list = []
 
@@ -210,7 +229,9 @@ class RayBackend:
 # ---------------------------------------------------------------- datasets
 
 
-def ensure_datasets(profile: Profile, keys: Iterable[str], data_dir: Path, workers: int, progress: bool, collect: bool = True) -> dict[str, DataRef]:
+def ensure_datasets(
+    profile: Profile, keys: Iterable[str], data_dir: Path, workers: int, progress: bool, collect: bool = True
+) -> dict[str, DataRef]:
     """The profile's dataset of each data key ([`data_key`][trainers.experiments.catalog.base.data_key]), collected (seed 0) when missing.
 
     ``DATA_DIR/<env>.npz`` (``<env>_quick.npz`` for quick); a key with a disturbance: ``DATA_DIR/<env>_<disturbance>[_p<P>].npz``,
@@ -224,13 +245,19 @@ def ensure_datasets(profile: Profile, keys: Iterable[str], data_dir: Path, worke
         if path.is_file():
             ds = datasets.load(path)
             if ds.env_id != env or (ds.metadata.get("env_kwargs") or {}) != env_kwargs:
-                raise ValueError(f"{path}: demos of {ds.env_id!r} {ds.metadata.get('env_kwargs') or {}}, the experiment needs {env!r} "
-                                 f"{env_kwargs}; move it away or pass another --data-dir")
+                raise ValueError(
+                    f"{path}: demos of {ds.env_id!r} {ds.metadata.get('env_kwargs') or {}}, the experiment needs {env!r} "
+                    f"{env_kwargs}; move it away or pass another --data-dir"
+                )
         elif not collect:
-            raise FileNotFoundError(f"{path}: no dataset to report on (run the experiment without --report-only / --plan to collect it)")
+            raise FileNotFoundError(
+                f"{path}: no dataset to report on (run the experiment without --report-only / --plan to collect it)"
+            )
         else:
             n = profile.episodes[env]
-            print(f"collecting {n} demos of {env}{f' {env_kwargs}' if env_kwargs else ''} -> {path} (seed 0)", flush=True)
+            print(
+                f"collecting {n} demos of {env}{f' {env_kwargs}' if env_kwargs else ''} -> {path} (seed 0)", flush=True
+            )
             ds = datasets.collect(env, episodes=n, seed=0, workers=workers, progress=progress, env_kwargs=env_kwargs)
             datasets.save(ds, path)
         out[key] = DataRef(env, str(path), sha256_file(path), len(ds), int(ds.num_steps))
@@ -267,7 +294,9 @@ def recorded_results(out: Path) -> dict[str, dict[str, Any]]:
                         raise ValueError(f"row {name!r}: {problem}")
                     record[job] = result
         except (ValueError, KeyError, TypeError, AttributeError) as e:
-            raise ValueError(f"{f}: not a runs.json the runner wrote ({e}); move it away or restore it from git") from None
+            raise ValueError(
+                f"{f}: not a runs.json the runner wrote ({e}); move it away or restore it from git"
+            ) from None
     return record
 
 
@@ -277,7 +306,9 @@ def _to_run(chosen: Iterable[Job], store: Path, record: dict[str, dict[str, Any]
     return [j for j in _dependencies(missing) if job_result(store, j) is None]
 
 
-def _timing(store: Path, jobs: list[Job], record: dict[str, dict[str, Any]] | None = None) -> tuple[float, float, float]:
+def _timing(
+    store: Path, jobs: list[Job], record: dict[str, dict[str, Any]] | None = None
+) -> tuple[float, float, float]:
     """(sum of the complete runs' run times, wall time from the first one's start to the last one's end, busy wall
     time), seconds.
 
@@ -338,7 +369,9 @@ def measured_run_times(store: Path) -> dict[str, list[float]]:
     return times
 
 
-def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int, record: dict[str, dict[str, Any]] | None = None) -> str:
+def plan(
+    named: dict[str, dict[str, Job]], store: Path, jobs: int, record: dict[str, dict[str, Any]] | None = None
+) -> str:
     """What is left to run, per experiment and in all, with run times estimated from the store's complete runs.
 
     A pending run's estimate is the median run time of the complete runs of its type (the same settings on
@@ -361,33 +394,52 @@ def plan(named: dict[str, dict[str, Job]], store: Path, jobs: int, record: dict[
 
     groups = {n: _dependencies(js.values()) for n, js in named.items()}
     groups["all of them"] = _dependencies(j for js in named.values() for j in js.values())
-    pending = {j.id: _run_type(j.label) for j in _to_run([j for js in named.values() for j in js.values()], store, record)}
-    lines = [f"plan (store {store}): a pending run's time is the median of the complete runs of its type (other seeds, or the "
-             "nearest measured type it extends)", "",
-             "| experiment | runs | complete | their run time (min) | to run | estimated run time (min) | of them unmeasured |",
-             "|---|---|---|---|---|---|---|"]
+    pending = {
+        j.id: _run_type(j.label) for j in _to_run([j for js in named.values() for j in js.values()], store, record)
+    }
+    lines = [
+        f"plan (store {store}): a pending run's time is the median of the complete runs of its type (other seeds, or the "
+        "nearest measured type it extends)",
+        "",
+        "| experiment | runs | complete | their run time (min) | to run | estimated run time (min) | of them unmeasured |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for name, group in groups.items():  # the last group is "all of them": the totals below are its figures
         todo = [pending[j.id] for j in group if j.id in pending]
         spent, span, busy = _timing(store, [j for j in group if j.id not in pending], record)
         spent /= 60
         est = sum(time_of(t) or 0.0 for t in todo) / 60
-        lines.append(f"| {name} | {len(group)} | {len(group) - len(todo)} | {spent:.1f} | {len(todo)} | {est:.1f} | "
-                     f"{sum(time_of(t) is None for t in todo)} |")
+        lines.append(
+            f"| {name} | {len(group)} | {len(group) - len(todo)} | {spent:.1f} | {len(todo)} | {est:.1f} | "
+            f"{sum(time_of(t) is None for t in todo)} |"
+        )
     unmeasured = sorted({t for t in pending.values() if time_of(t) is None})
     plus, those = (", plus the unmeasured runs", " plus those") if unmeasured else ("", "")
-    lines += ["", f"estimated wall time with --jobs {jobs}: {est / jobs:.1f} min{plus} "
-              f"(the whole sweep from nothing: {(spent + est) / jobs:.1f} min{those})"]
+    lines += [
+        "",
+        f"estimated wall time with --jobs {jobs}: {est / jobs:.1f} min{plus} "
+        f"(the whole sweep from nothing: {(spent + est) / jobs:.1f} min{those})",
+    ]
     if unmeasured:
         lines.append("unmeasured run types (no complete run yet): " + ", ".join(unmeasured))
     if busy:
-        lines.append(f"measured wall time of the complete runs: {busy / 60:.1f} min with at least one of them running "
-                     f"({span / 60:.1f} min from the first one's start to the last one's end, interruptions included; "
-                     "collecting the datasets is not a run)")
+        lines.append(
+            f"measured wall time of the complete runs: {busy / 60:.1f} min with at least one of them running "
+            f"({span / 60:.1f} min from the first one's start to the last one's end, interruptions included; "
+            "collecting the datasets is not a run)"
+        )
     return "\n".join(lines)
 
 
-def write_report(name: str, ctx: Context, jobs: dict[str, Job], store: Path, out: Path, command: str,
-                 record: dict[str, dict[str, Any]] | None = None) -> str:
+def write_report(
+    name: str,
+    ctx: Context,
+    jobs: dict[str, Job],
+    store: Path,
+    out: Path,
+    command: str,
+    record: dict[str, dict[str, Any]] | None = None,
+) -> str:
     """``out/<name>/``: table.md, table.csv, figures, runs.json; returns the markdown.
 
     A row not in the store comes from ``record`` ([`recorded_results`][trainers.experiments.runner.recorded_results]) when it is there.
@@ -402,17 +454,32 @@ def write_report(name: str, ctx: Context, jobs: dict[str, Job], store: Path, out
     from_record = sum(r is None and results[k] is not None for k, r in stored.items())
     compute_s, span, _ = _timing(store, _dependencies(jobs.values()), record)
     code_words, apart = rows_apart(ctx, jobs, results, store, record)
-    data = "; ".join(f"`{d.path}` ({d.demos} demos, {d.steps:,} steps, sha256 {d.sha256[:12]})" for e, d in ctx.data.items() if e in exp.envs)
-    md = [f"## {exp.help}", "",
-          f"`{command}` (profile {ctx.profile.name}: seeds {list(ctx.profile.seeds)}, closed loop {ctx.profile.rollouts} episodes per seed). "
-          f"{complete} of {len(results)} runs complete"
-          + (f" ({from_record} of them from the committed `runs.json` of earlier sweeps, their inputs' run time not counted)" if from_record else "")
-          + f". Data: {data}. Compute: {compute_s / 60:.1f} min of run time; "
-          f"{span / 60:.1f} min from the first run's start to the last one's end in this store. {_machines(results.values())} "
-          f"Measured by {code_words}.", ""]
+    data = "; ".join(
+        f"`{d.path}` ({d.demos} demos, {d.steps:,} steps, sha256 {d.sha256[:12]})"
+        for e, d in ctx.data.items()
+        if e in exp.envs
+    )
+    md = [
+        f"## {exp.help}",
+        "",
+        f"`{command}` (profile {ctx.profile.name}: seeds {list(ctx.profile.seeds)}, closed loop {ctx.profile.rollouts} episodes per seed). "
+        f"{complete} of {len(results)} runs complete"
+        + (
+            f" ({from_record} of them from the committed `runs.json` of earlier sweeps, their inputs' run time not counted)"
+            if from_record
+            else ""
+        )
+        + f". Data: {data}. Compute: {compute_s / 60:.1f} min of run time; "
+        f"{span / 60:.1f} min from the first run's start to the last one's end in this store. {_machines(results.values())} "
+        f"Measured by {code_words}.",
+        "",
+    ]
     if apart:
-        md += ["**Rows measured apart from the rest of this block** (on another data file or by other code; compare them with care): "
-               + "; ".join(f"`{k}` ({why})" for k, why in apart.items()), ""]
+        md += [
+            "**Rows measured apart from the rest of this block** (on another data file or by other code; compare them with care): "
+            + "; ".join(f"`{k}` ({why})" for k, why in apart.items()),
+            "",
+        ]
     for t in tables:
         md += [_markdown(t), ""]
     md += [f"![{f.stem}]({f.name})" for f in figs]
@@ -425,7 +492,10 @@ def write_report(name: str, ctx: Context, jobs: dict[str, Job], store: Path, out
         w.writerows([[t.title] + [r.get(c, "") for c in t.columns] for r in t.rows])
     atomic_write(folder / "table.csv", lambda f: f.write(buf.getvalue().encode()))
     before = {row["job"]: row.get("config") for row in _read_runs(folder / "runs.json")}
-    runs = [{"name": k, "job": j.id, "config": _run_config(results[k]) or before.get(j.id), "result": results[k]} for k, j in jobs.items()]
+    runs = [
+        {"name": k, "job": j.id, "config": _run_config(results[k]) or before.get(j.id), "result": results[k]}
+        for k, j in jobs.items()
+    ]
     text_runs = runs_json_text(runs)
     atomic_write(folder / "runs.json", lambda f: f.write(text_runs.encode()))
     return text
@@ -445,7 +515,9 @@ def runs_json_text(runs: list[dict[str, Any]]) -> str:
 
 def _machines(results: Iterable[dict[str, Any] | None]) -> str:
     """Where the complete rows ran (each result names its machine; results written before 2026-12-18 do not)."""
-    seen = collections.Counter(r.get("machine", "a machine the result does not name (written before 2026-12-18)") for r in results if r)
+    seen = collections.Counter(
+        r.get("machine", "a machine the result does not name (written before 2026-12-18)") for r in results if r
+    )
     if len(seen) <= 1:
         return f"Run on {next(iter(seen), machine())}."
     return "Rows run on: " + "; ".join(f"{m} ({n})" for m, n in seen.most_common()) + "."
@@ -457,8 +529,13 @@ def _code_words(code: dict[str, Any] | None) -> str:
     return f"code {code.get('tree')}" + (f" (commit {code['commit']})" if code.get("commit") else "")
 
 
-def rows_apart(ctx: Context, jobs: dict[str, Job], results: dict[str, dict[str, Any] | None], store: Path,
-               record: dict[str, dict[str, Any]]) -> tuple[str, dict[str, str]]:
+def rows_apart(
+    ctx: Context,
+    jobs: dict[str, Job],
+    results: dict[str, dict[str, Any] | None],
+    store: Path,
+    record: dict[str, dict[str, Any]],
+) -> tuple[str, dict[str, str]]:
     """``(the block's code in words, {run name: why it stands apart})`` for a report's complete rows.
 
     A row stands apart when its result (or the result of a run it reads, such as a rollout's fit) records a dataset
@@ -484,14 +561,21 @@ def rows_apart(ctx: Context, jobs: dict[str, Job], results: dict[str, dict[str, 
     usual = json.loads(trees.most_common(1)[0][0]) if trees else None
     apart: dict[str, str] = {}
     for k, r in complete.items():
-        why = [f"data {path} sha256 {sha[:12]}, not {expected[path][:12]}"
-               for path, sha in dict.fromkeys(data_of(jobs[k], r)) if path in expected and sha != expected[path]]
+        why = [
+            f"data {path} sha256 {sha[:12]}, not {expected[path][:12]}"
+            for path, sha in dict.fromkeys(data_of(jobs[k], r))
+            if path in expected and sha != expected[path]
+        ]
         code = r.get("code")
         if len(trees) > 1 and (code or {}).get("tree") != (usual or {}).get("tree"):
             why.append(_code_words(code))
         if why:
             apart[k] = "; ".join(why)
-    words = "no complete row" if not complete else _code_words(usual) + (f" ({len(complete) - len(apart)} of {len(complete)} rows)" if apart else "")
+    words = (
+        "no complete row"
+        if not complete
+        else _code_words(usual) + (f" ({len(complete) - len(apart)} of {len(complete)} rows)" if apart else "")
+    )
     return words, apart
 
 
@@ -508,7 +592,11 @@ def _read_runs(f: Path) -> list[dict[str, Any]]:
     except ValueError as exc:
         aside = f.with_name(f"{f.name}.broken-{time.strftime('%Y%m%d-%H%M%S')}")
         os.replace(f, aside)
-        print(f"warning: {f} is broken ({exc}); it is moved to {aside} and written again from the store", file=sys.stderr, flush=True)
+        print(
+            f"warning: {f} is broken ({exc}); it is moved to {aside} and written again from the store",
+            file=sys.stderr,
+            flush=True,
+        )
         return []
     return rows
 
@@ -578,8 +666,19 @@ class _Sweep:
     """The runs of one ``run_experiments`` call in flight: which are complete or failed, the progress bar, and the
     tables, rewritten every [`REPORT_INTERVAL_S`][trainers.experiments.runner.REPORT_INTERVAL_S] seconds and at the end."""
 
-    def __init__(self, names: list[str], ctx: Context, named: dict[str, dict[str, Job]], store: Path, out: Path, command: str,
-                 record: dict[str, dict[str, Any]], docs: str | Path | None, complete_ids: set[str], bar):
+    def __init__(
+        self,
+        names: list[str],
+        ctx: Context,
+        named: dict[str, dict[str, Job]],
+        store: Path,
+        out: Path,
+        command: str,
+        record: dict[str, dict[str, Any]],
+        docs: str | Path | None,
+        complete_ids: set[str],
+        bar,
+    ):
         self.names, self.ctx, self.named, self.store, self.out, self.command = names, ctx, named, store, out, command
         self.record, self.docs, self.complete_ids, self.bar = record, docs, complete_ids, bar
         self.failed: dict[str, str] = {}
@@ -597,7 +696,10 @@ class _Sweep:
 
     def report(self) -> dict[str, str]:
         self.last_report = time.perf_counter()
-        texts = {n: write_report(n, self.ctx, self.named[n], self.store, self.out, self.command, self.record) for n in self.names}
+        texts = {
+            n: write_report(n, self.ctx, self.named[n], self.store, self.out, self.command, self.record)
+            for n in self.names
+        }
         if self.docs is not None:
             for n, text in texts.items():
                 update_docs(Path(self.docs), n, text, self.out / n)
@@ -610,8 +712,12 @@ class _Sweep:
             self.report()
         except Exception as exc:  # noqa: BLE001 - a table that cannot be written now must not end the running jobs
             self.last_report = time.perf_counter()
-            print(f"warning: the tables could not be written ({type(exc).__name__}: {exc}); the sweep goes on and "
-                  "writes them again later", file=sys.stderr, flush=True)
+            print(
+                f"warning: the tables could not be written ({type(exc).__name__}: {exc}); the sweep goes on and "
+                "writes them again later",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def run(self, pending: list[Job], be, capacity: int) -> None:
         """Submit ``pending`` jobs in sweep order, each as soon as its inputs are complete, at most ``capacity`` at once."""
@@ -627,7 +733,9 @@ class _Sweep:
                     be.submit(j)
             if not running:
                 if pending:  # nothing runs and nothing can start: an input vanished from the store under the sweep
-                    raise RuntimeError(f"cannot start {', '.join(j.id for j in pending)}: their inputs are not complete")
+                    raise RuntimeError(
+                        f"cannot start {', '.join(j.id for j in pending)}: their inputs are not complete"
+                    )
                 continue
             job, result, error = be.next_done()
             running.discard(job.id)
@@ -678,31 +786,63 @@ def run_experiments(
     t0 = time.perf_counter()
     record = recorded_results(out) if recorded else {}  # a broken record is an error before any dataset is collected
     envs = sorted({e for n in names for e in EXPERIMENTS[n].envs})
-    ctx = Context(profile, ensure_datasets(profile, envs, data_dir, jobs, progress, collect=not (report_only or plan_only)))
+    ctx = Context(
+        profile, ensure_datasets(profile, envs, data_dir, jobs, progress, collect=not (report_only or plan_only))
+    )
     named = {n: EXPERIMENTS[n].jobs(ctx) for n in names}
-    chosen = [j for js in named.values() for k, j in js.items() if not only or any(fnmatch.fnmatchcase(k, pat) for pat in only)]
+    chosen = [
+        j
+        for js in named.values()
+        for k, j in js.items()
+        if not only or any(fnmatch.fnmatchcase(k, pat) for pat in only)
+    ]
     if only and not chosen:
-        raise ValueError(f"--only {' '.join(only)} matches no run of {', '.join(names)}; their runs are named like {', '.join(list(k for js in named.values() for k in js)[:3])}")
+        raise ValueError(
+            f"--only {' '.join(only)} matches no run of {', '.join(names)}; their runs are named like {', '.join(list(k for js in named.values() for k in js)[:3])}"
+        )
     everything = _dependencies(chosen)
     if plan_only:
         ids = {j.id for j in chosen}
         text = plan({n: {k: j for k, j in js.items() if j.id in ids} for n, js in named.items()}, store, jobs, record)
         print(text, flush=True)
         if docs is not None:  # the plan's block: `<!-- experiment plan -->`
-            update_docs(Path(docs), "plan", f"`{command} --plan{' --recorded' if recorded else ''}`, on {machine()}:\n\n{text}\n", out)
+            update_docs(
+                Path(docs),
+                "plan",
+                f"`{command} --plan{' --recorded' if recorded else ''}`, on {machine()}:\n\n{text}\n",
+                out,
+            )
         return {"plan": text, "tables": {}, "failed": {}, "runs": len(everything)}
     to_run = _to_run(chosen, store, record)
     complete_ids = {j.id for j in everything if job_result(store, j) is not None}
     from_record = sum(j.id in record and j.id not in complete_ids for j in chosen)
-    print(f"{', '.join(names)}: {len(everything)} runs, {len(complete_ids)} already complete"
-          + (f", {from_record} more rows from the record (runs.json)" if recorded else "") + f"; {len(to_run)} to run; store {store}", flush=True)
-    sweep = _Sweep(names, ctx, named, store, out, command, record, docs, complete_ids,
-                   progress_bar(total=len(to_run), desc="runs", unit="run", disable=not progress))
+    print(
+        f"{', '.join(names)}: {len(everything)} runs, {len(complete_ids)} already complete"
+        + (f", {from_record} more rows from the record (runs.json)" if recorded else "")
+        + f"; {len(to_run)} to run; store {store}",
+        flush=True,
+    )
+    sweep = _Sweep(
+        names,
+        ctx,
+        named,
+        store,
+        out,
+        command,
+        record,
+        docs,
+        complete_ids,
+        progress_bar(total=len(to_run), desc="runs", unit="run", disable=not progress),
+    )
     pending = [] if report_only else to_run
     be, completed = None, False
     try:
         if pending:
-            be = RayBackend(str(store), jobs, address, device) if backend == "ray" else LocalBackend(str(store), jobs, device)
+            be = (
+                RayBackend(str(store), jobs, address, device)
+                if backend == "ray"
+                else LocalBackend(str(store), jobs, device)
+            )
         sweep.run(pending, be, max(1, jobs))
         completed = True
     finally:
@@ -710,38 +850,121 @@ def run_experiments(
             be.close(completed)
         sweep.bar.close()
         texts = sweep.report()
-    print(f"wrote {', '.join(str(out / n / 'table.md') for n in names)} in {(time.perf_counter() - t0) / 60:.1f} min", flush=True)
+    print(
+        f"wrote {', '.join(str(out / n / 'table.md') for n in names)} in {(time.perf_counter() - t0) / 60:.1f} min",
+        flush=True,
+    )
     return {"tables": texts, "failed": sweep.failed, "runs": len(everything)}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("names", nargs="+", metavar="NAME", help=f"experiments: {', '.join(EXPERIMENTS)}, or all; "
-                   + "; ".join(f"{k}: {e.help}" for k, e in EXPERIMENTS.items()))
-    p.add_argument("--quick", action="store_true", help=f"the whole sweep on tiny data ({_profile_words(PROFILES['quick'])}) in a few minutes")
-    p.add_argument("--seeds", type=int, nargs="+", default=None, help="only these seeds (default: the profile's, 0-4 full, 0 1 quick); a later run with more adds to the same tables")
-    p.add_argument("--device", default="cpu", help="where the training runs train: cpu (the recorded tables), auto (a CUDA GPU when torch sees "
-                   "one), cuda or cuda:N; rollouts stay on the CPU")
-    p.add_argument("--jobs", type=int, default=None, help="runs at once, one core each (local processes, or the CPUs of a local Ray; default: "
-                   "the CPU cores); results do not depend on it")
-    p.add_argument("--backend", choices=("local", "ray"), default="local", help="local process pool, or Ray tasks (extra pico_gym[experiments])")
-    p.add_argument("--address", default=None, help="with --backend ray: a Ray cluster address ('auto' = the running one); default a local Ray")
+    p.add_argument(
+        "names",
+        nargs="+",
+        metavar="NAME",
+        help=f"experiments: {', '.join(EXPERIMENTS)}, or all; "
+        + "; ".join(f"{k}: {e.help}" for k, e in EXPERIMENTS.items()),
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"the whole sweep on tiny data ({_profile_words(PROFILES['quick'])}) in a few minutes",
+    )
+    p.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=None,
+        help="only these seeds (default: the profile's, 0-4 full, 0 1 quick); a later run with more adds to the same tables",
+    )
+    p.add_argument(
+        "--device",
+        default="cpu",
+        help="where the training runs train: cpu (the recorded tables), auto (a CUDA GPU when torch sees "
+        "one), cuda or cuda:N; rollouts stay on the CPU",
+    )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="runs at once, one core each (local processes, or the CPUs of a local Ray; default: "
+        "the CPU cores); results do not depend on it",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local process pool, or Ray tasks (extra pico_gym[experiments])",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="with --backend ray: a Ray cluster address ('auto' = the running one); default a local Ray",
+    )
     p.add_argument("--out", default=None, help="results folder (default results/, results-quick/ with --quick)")
-    p.add_argument("--data-dir", default=None, help="where the datasets are (collected there when missing; default data/, OUT/data with --quick)")
-    p.add_argument("--docs", default=None, help="also write each table into this markdown file, between <!-- experiment NAME --> markers")
-    p.add_argument("--only", nargs="+", default=None, metavar="PATTERN",
-                   help="run only the runs whose table names match one of these shell patterns (e.g. 'dial/pico/*'), and their inputs")
-    p.add_argument("--plan", action="store_true", help="run nothing: print the runs left to do and their estimated run time (from the complete runs of the same kind)")
-    p.add_argument("--report-only", action="store_true", help="run nothing: write the tables and figures of the runs complete so far")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar (one line per finished run is still printed)")
-    p.add_argument("--recorded", action="store_true", help="rows in OUT/*/runs.json (the committed results of earlier sweeps) count as "
-                   "complete: reported from there, not run again; what a new row needs still runs")
+    p.add_argument(
+        "--data-dir",
+        default=None,
+        help="where the datasets are (collected there when missing; default data/, OUT/data with --quick)",
+    )
+    p.add_argument(
+        "--docs",
+        default=None,
+        help="also write each table into this markdown file, between <!-- experiment NAME --> markers",
+    )
+    p.add_argument(
+        "--only",
+        nargs="+",
+        default=None,
+        metavar="PATTERN",
+        help="run only the runs whose table names match one of these shell patterns (e.g. 'dial/pico/*'), and their inputs",
+    )
+    p.add_argument(
+        "--plan",
+        action="store_true",
+        help="run nothing: print the runs left to do and their estimated run time (from the complete runs of the same kind)",
+    )
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="run nothing: write the tables and figures of the runs complete so far",
+    )
+    p.add_argument(
+        "--no-progress", action="store_true", help="no progress bar (one line per finished run is still printed)"
+    )
+    p.add_argument(
+        "--recorded",
+        action="store_true",
+        help="rows in OUT/*/runs.json (the committed results of earlier sweeps) count as "
+        "complete: reported from there, not run again; what a new row needs still runs",
+    )
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     jobs = datasets.available_cores() if args.jobs is None else args.jobs
-    r = run_experiments(args.names, "quick" if args.quick else "full", args.out, args.data_dir, jobs, args.backend, args.address, not args.no_progress, args.docs,
-                        seeds=args.seeds, report_only=args.report_only, only=args.only, plan_only=args.plan, recorded=args.recorded, device=args.device,
-                        command="pico-train experiment " + " ".join(a for a in (sys.argv[2:] if sys.argv[1:2] == ["experiment"] else args.names) if a not in ("--report-only", "--plan", "--recorded")))
+    r = run_experiments(
+        args.names,
+        "quick" if args.quick else "full",
+        args.out,
+        args.data_dir,
+        jobs,
+        args.backend,
+        args.address,
+        not args.no_progress,
+        args.docs,
+        seeds=args.seeds,
+        report_only=args.report_only,
+        only=args.only,
+        plan_only=args.plan,
+        recorded=args.recorded,
+        device=args.device,
+        command="pico-train experiment "
+        + " ".join(
+            a
+            for a in (sys.argv[2:] if sys.argv[1:2] == ["experiment"] else args.names)
+            if a not in ("--report-only", "--plan", "--recorded")
+        ),
+    )
     for text in r["tables"].values():
         print(text)
     if r["failed"]:

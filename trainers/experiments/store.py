@@ -79,7 +79,12 @@ class Job:
 
     @staticmethod
     def make(kind: str, label: str, params: dict[str, Any], **deps: "Job | None") -> "Job":
-        return Job(kind, label, tuple(sorted(_jsonable(params).items())), tuple(sorted((k, v) for k, v in deps.items() if v is not None)))
+        return Job(
+            kind,
+            label,
+            tuple(sorted(_jsonable(params).items())),
+            tuple(sorted((k, v) for k, v in deps.items() if v is not None)),
+        )
 
     @property
     def p(self) -> dict[str, Any]:
@@ -135,14 +140,21 @@ def set_aside(record: Path, problem: str) -> Path | None:
     """Move a broken store record to ``<store>/.set-aside/<job id>.<time>.result.json`` (kept for a look, never deleted)
     and say so on stderr; returns where it went (None if another process moved it first)."""
     record = Path(record)
-    aside = record.parent.parent / ".set-aside" / f"{record.parent.name}.{time.strftime('%Y%m%d-%H%M%S')}.{os.getpid()}.result.json"
+    aside = (
+        record.parent.parent
+        / ".set-aside"
+        / f"{record.parent.name}.{time.strftime('%Y%m%d-%H%M%S')}.{os.getpid()}.result.json"
+    )
     aside.parent.mkdir(parents=True, exist_ok=True)
     try:
         os.replace(record, aside)
     except FileNotFoundError:
         return None
-    print(f"warning: the store record {record} is broken: {problem}; it is moved to {aside} and its job will run again",
-          file=sys.stderr, flush=True)
+    print(
+        f"warning: the store record {record} is broken: {problem}; it is moved to {aside} and its job will run again",
+        file=sys.stderr,
+        flush=True,
+    )
     return aside
 
 
@@ -154,15 +166,32 @@ def _is_number(x: Any) -> bool:
 RESULT_FIELDS: dict[str, dict[str, str]] = {
     "pretrain": {"library": "str?", "test": "dict"},
     "fit": {"run": "str?", "env_id": "str", "test": "dict"},
-    "rollout": {"episodes": "int", "success_rate": "number", "mean_return": "number", "mean_length": "number", "outcomes": "dict"},
-    "expert": {"episodes": "int", "success_rate": "number", "mean_return": "number", "mean_length": "number", "outcomes": "dict"},
+    "rollout": {
+        "episodes": "int",
+        "success_rate": "number",
+        "mean_return": "number",
+        "mean_length": "number",
+        "outcomes": "dict",
+    },
+    "expert": {
+        "episodes": "int",
+        "success_rate": "number",
+        "mean_return": "number",
+        "mean_length": "number",
+        "outcomes": "dict",
+    },
     "latent": {"pca": "list", "labels": "list"},
     "discover": {"chosen": "int", "candidates": "list"},  # unless it was skipped (below)
 }
 #: metrics of a result's ``test`` figures that the tables average: numbers when present
 TEST_NUMBERS = ("label_accuracy", "hungarian_accuracy", "action_mse")
-_CHECKS = {"number": _is_number, "int": lambda x: isinstance(x, int) and not isinstance(x, bool), "str": lambda x: isinstance(x, str),
-           "dict": lambda x: isinstance(x, dict), "list": lambda x: isinstance(x, list)}
+_CHECKS = {
+    "number": _is_number,
+    "int": lambda x: isinstance(x, int) and not isinstance(x, bool),
+    "str": lambda x: isinstance(x, str),
+    "dict": lambda x: isinstance(x, dict),
+    "list": lambda x: isinstance(x, list),
+}
 
 
 def result_problem(result: Any, job_id: str | None = None, kind: str | None = None) -> str | None:
@@ -181,12 +210,22 @@ def result_problem(result: Any, job_id: str | None = None, kind: str | None = No
         return f"its 'kind' is {result.get('kind')!r}, not {kind!r}"
     if not _is_number(result.get("wall_s")):
         return f"its 'wall_s' is {result.get('wall_s')!r}, not a number of seconds"
-    if result.get("kind") == "discover" and result.get("chosen") is None:  # a search that had nothing to start from says why
-        return None if isinstance(result.get("skipped"), str) else "it found no count ('chosen' null) and says no reason ('skipped')"
+    if (
+        result.get("kind") == "discover" and result.get("chosen") is None
+    ):  # a search that had nothing to start from says why
+        return (
+            None
+            if isinstance(result.get("skipped"), str)
+            else "it found no count ('chosen' null) and says no reason ('skipped')"
+        )
     for key, want in RESULT_FIELDS.get(result.get("kind"), {}).items():
         value = result.get(key, ...)
         optional = want.endswith("?")
-        if value is ... or (value is None and not optional) or (value is not None and not _CHECKS[want.rstrip("?")](value)):
+        if (
+            value is ...
+            or (value is None and not optional)
+            or (value is not None and not _CHECKS[want.rstrip("?")](value))
+        ):
             return f"its {key!r} is {'missing' if value is ... else repr(value)[:80]}, not {'a' if want[0] != 'i' else 'an'} {want.rstrip('?')}"
     test = result.get("test")
     if isinstance(test, dict):
@@ -258,7 +297,9 @@ def code_version() -> dict[str, str | None]:
     root = Path(__file__).resolve().parents[2]
 
     def git(*args: str) -> str:
-        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=20, check=True).stdout.strip()
+        return subprocess.run(
+            ["git", "-C", str(root), *args], capture_output=True, text=True, timeout=20, check=True
+        ).stdout.strip()
 
     try:
         commit = git("rev-parse", "--short=12", "HEAD")
@@ -318,17 +359,40 @@ def _run_locked(job: Job, store: Path, progress: bool) -> dict[str, Any]:
         out = _KINDS[job.kind](job.p, inputs, store, job.id, progress)
     except Exception as exc:
         raise JobError(f"job {job.id} ({job.kind}) failed: {type(exc).__name__}: {exc}") from exc
-    result = {"job": job.id, "kind": job.kind, "params": job.p, "inputs": {k: d.id for k, d in job.deps}, **out,
-              "wall_s": round(time.perf_counter() - t0, 1), "machine": machine(), "code": code_version(),
-              **({"device": str(resolve_device(JOB_DEVICE))} if job.kind in TRAINING_KINDS else {})}
+    result = {
+        "job": job.id,
+        "kind": job.kind,
+        "params": job.p,
+        "inputs": {k: d.id for k, d in job.deps},
+        **out,
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "machine": machine(),
+        "code": code_version(),
+        **({"device": str(resolve_device(JOB_DEVICE))} if job.kind in TRAINING_KINDS else {}),
+    }
     atomic_write_json(folder / "result.json", result, indent=1, sort_keys=False)
     return result
 
 
-def _config(config_class: type, method_defaults: dict[str, Any], p: dict[str, Any], store: Path, name: str, progress: bool, **extra):
+def _config(
+    config_class: type,
+    method_defaults: dict[str, Any],
+    p: dict[str, Any],
+    store: Path,
+    name: str,
+    progress: bool,
+    **extra,
+):
     """A job's config: the method's defaults for the env < the job's settings < ``extra`` < where and how the runner runs it."""
-    run = {"data": p["data"], "seed": p["seed"], "split_seed": p["seed"], "run_dir": str(store), "name": f"{name}/run", "progress": progress,
-           "device": JOB_DEVICE}
+    run = {
+        "data": p["data"],
+        "seed": p["seed"],
+        "split_seed": p["seed"],
+        "run_dir": str(store),
+        "name": f"{name}/run",
+        "progress": progress,
+        "device": JOB_DEVICE,
+    }
     return config_from_dict(config_class, {**method_defaults, **p["config"], **extra, **run})
 
 
@@ -345,8 +409,14 @@ def _fit(p, inputs, store, name, progress):
     cfg = _config(spec.config_class, spec.defaults_for(ds.env_id), p, store, name, progress, **extra)
     trained, s = spec.fit_function(cfg, ds)
     keep = ("label_accuracy", "hungarian_accuracy", "action_mse", "primitive_mse", "mapping", "boundary_f1", "decoded")
-    out = {"run": s["run"], "env_id": ds.env_id, "epochs_run": s.get("epochs_run"), "test": {k: s["test"][k] for k in keep if k in s["test"]},
-           "primitive_names": list(ds.primitive_names), "acts": acts(trained.model)}
+    out = {
+        "run": s["run"],
+        "env_id": ds.env_id,
+        "epochs_run": s.get("epochs_run"),
+        "test": {k: s["test"][k] for k in keep if k in s["test"]},
+        "primitive_names": list(ds.primitive_names),
+        "acts": acts(trained.model),
+    }
     val = _kept_record(s.get("history") or [], s.get("monitor", "val_mse"))
     if val is not None:
         out["val"] = val
@@ -389,7 +459,10 @@ def _recovery_trace(policy: TrainedPolicy, p: dict[str, Any]) -> dict[str, Any]:
 
 
 def _expert(p, inputs, store, name, progress):
-    return {**evaluate_expert(p["env_id"], episodes=p["episodes"], seed=p["env_seed"], env_kwargs=p.get("env_kwargs")), "env_id": p["env_id"]}
+    return {
+        **evaluate_expert(p["env_id"], episodes=p["episodes"], seed=p["env_seed"], env_kwargs=p.get("env_kwargs")),
+        "env_id": p["env_id"],
+    }
 
 
 def _latent(p, inputs, store, name, progress):
@@ -413,8 +486,12 @@ def _latent(p, inputs, store, name, progress):
     centred = h - h.mean(0)
     _, sv, vt = np.linalg.svd(centred, full_matrices=False)
     pca = centred @ vt[:2].T
-    out = {"pca": np.round(pca, 5).tolist(), "labels": y.tolist(), "explained": (sv[:2] ** 2 / (sv**2).sum()).tolist(),
-           "primitive_names": list(ds.primitive_names)}
+    out = {
+        "pca": np.round(pca, 5).tolist(),
+        "labels": y.tolist(),
+        "explained": (sv[:2] ** 2 / (sv**2).sum()).tolist(),
+        "primitive_names": list(ds.primitive_names),
+    }
     try:
         from sklearn.manifold import TSNE
     except ImportError:
@@ -428,13 +505,43 @@ def _discover(p, inputs, store, name, progress):
     extra = {}
     if "library" in inputs:
         extra["library"] = inputs["library"]["library"]
-        if extra["library"] is None:  # e.g. adding again what a first `library add` should have added: nothing to start from
-            return {"chosen": None, "skipped": f"its input {inputs['library']['job']} found no new primitive, so it grew no library to start from"}
+        if (
+            extra["library"] is None
+        ):  # e.g. adding again what a first `library add` should have added: nothing to start from
+            return {
+                "chosen": None,
+                "skipped": f"its input {inputs['library']['job']} found no new primitive, so it grew no library to start from",
+            }
     cfg = _config(DiscoverConfig, base_method().defaults_for(ds.env_id), p, store, name, progress, **extra)
-    r = discover(dataclasses.replace(cfg, pico=dataclasses.replace(cfg.pico, name=f"{name}/search")), ds, progress=lambda line: None)
-    return {k: r[k] for k in ("chosen", "reason", "candidates", "settings", "library", "library_in", "new_names", "model", "test", "run")}
+    r = discover(
+        dataclasses.replace(cfg, pico=dataclasses.replace(cfg.pico, name=f"{name}/search")),
+        ds,
+        progress=lambda line: None,
+    )
+    return {
+        k: r[k]
+        for k in (
+            "chosen",
+            "reason",
+            "candidates",
+            "settings",
+            "library",
+            "library_in",
+            "new_names",
+            "model",
+            "test",
+            "run",
+        )
+    }
 
 
-_KINDS = {"pretrain": _pretrain, "fit": _fit, "rollout": _rollout, "expert": _expert, "latent": _latent, "discover": _discover}
+_KINDS = {
+    "pretrain": _pretrain,
+    "fit": _fit,
+    "rollout": _rollout,
+    "expert": _expert,
+    "latent": _latent,
+    "discover": _discover,
+}
 #: the job kinds that train (on [`JOB_DEVICE`][trainers.experiments.store.JOB_DEVICE])
 TRAINING_KINDS = ("pretrain", "fit", "discover")

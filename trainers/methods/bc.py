@@ -24,7 +24,6 @@ from trainers.core.fit import fit_sequence_model
 __all__ = ["BCConfig", "BCOutput", "GRUBCModel", "fit_bc"]
 
 
-
 @dataclasses.dataclass
 class BCConfig(TrainConfig):
     """Plain recurrent behavior cloning (no primitives): encoder -> GRU -> MLP -> action."""
@@ -59,7 +58,15 @@ class BCOutput:
 class GRUBCModel(nn.Module, PolicyModel):
     """Recurrent BC policy: FC(ReLU) encoder -> GRU/LSTM -> MLP head (state and recurrent output) -> action."""
 
-    def __init__(self, state_size: int, action_size: int, encoder: Sequence[int] = (128,), hidden: int = 128, cell: str = "gru", head: Sequence[int] = (256, 256)):
+    def __init__(
+        self,
+        state_size: int,
+        action_size: int,
+        encoder: Sequence[int] = (128,),
+        hidden: int = 128,
+        cell: str = "gru",
+        head: Sequence[int] = (256, 256),
+    ):
         super().__init__()
         self.primitive_names: list[str] = []
         self.recurrent = RecurrentEncoder(state_size, encoder, hidden, cell=cell)
@@ -82,7 +89,9 @@ class GRUBCModel(nn.Module, PolicyModel):
         out = self(x[:, None, :], None, state)
         return out.action[:, 0], out.state, None
 
-    def forward(self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None) -> BCOutput:
+    def forward(
+        self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None
+    ) -> BCOutput:
         h, new_state = self.recurrent(states, mask, state)
         return BCOutput(self.head(torch.cat([states, h], dim=-1)), h, new_state)
 

@@ -61,7 +61,14 @@ class CTCConfig(TrainConfig):
     #: ``--help`` groups: what users change first (the shared training settings follow)
     option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
         "main options": ("features", "epochs", "bc_epochs", "seed", "name", "device"),
-        "classifier and sub-policies": ("network", "hidden", "rnn_encoder", "rnn_hidden", "rnn_head", "primitive_hidden"),
+        "classifier and sub-policies": (
+            "network",
+            "hidden",
+            "rnn_encoder",
+            "rnn_hidden",
+            "rnn_head",
+            "primitive_hidden",
+        ),
     }
 
     network: str = "mlp"
@@ -97,7 +104,6 @@ class CTCConfig(TrainConfig):
             raise ConfigError(f"--window must be unset: CTC aligns whole episodes to their sketch, got {self.window}")
         if self.bc_epochs < 1:
             raise ConfigError(f"--bc-epochs must be >= 1, got {self.bc_epochs}")
-
 
 
 @dataclasses.dataclass
@@ -170,7 +176,9 @@ class CTCModel(nn.Module, StepModel):
         paths = monotonic_viterbi(logp, None, None, batch.lengths, batch.sketch_lengths)
         labels = torch.zeros(batch.states.shape[:2], dtype=torch.long, device=batch.states.device)
         for b, z in enumerate(paths):
-            labels[b, : len(z)] = batch.sketch[b, torch.from_numpy(np.asarray(z, dtype=np.int64)).to(batch.sketch.device)]
+            labels[b, : len(z)] = batch.sketch[
+                b, torch.from_numpy(np.asarray(z, dtype=np.int64)).to(batch.sketch.device)
+            ]
         return labels
 
     def predict_batch(self, batch) -> CTCOutput:
@@ -204,7 +212,16 @@ def _fit_segment_policies(trained: TrainedModel, cfg: CTCConfig, train, val) -> 
     S, A, Y = labeled(train)
     Sv, Av, Yv = labeled(val)
     bc_cfg = dataclasses.replace(cfg, epochs=cfg.bc_epochs, patience=8, lr=1e-3)
-    summary = train_primitives(trained, model.policies, bc_cfg, (S, A, Y), (Sv, Av, Yv), None, BC_BATCH_STEPS, desc=f"ctc sub-policies s{cfg.seed}")
+    summary = train_primitives(
+        trained,
+        model.policies,
+        bc_cfg,
+        (S, A, Y),
+        (Sv, Av, Yv),
+        None,
+        BC_BATCH_STEPS,
+        desc=f"ctc sub-policies s{cfg.seed}",
+    )
     summary["segment_steps"] = {n: int((Y == k).sum()) for k, n in enumerate(model.primitive_names)}
     return summary
 
@@ -226,8 +243,25 @@ def fit_ctc(cfg: CTCConfig, dataset: datasets.DemoDataset | None = None) -> tupl
         "primitive_hidden": list(cfg.primitive_hidden),
     }
     trained = TrainedModel.for_dataset(
-        f"ctc-{cfg.network}", CTCModel(**kwargs), kwargs, cfg, dataset, splits["train"], dataset.primitive_names, features,
-        fit_state_normalizer(features, train_all), Normalizer.fit([e.actions for e in train_all]),
+        f"ctc-{cfg.network}",
+        CTCModel(**kwargs),
+        kwargs,
+        cfg,
+        dataset,
+        splits["train"],
+        dataset.primitive_names,
+        features,
+        fit_state_normalizer(features, train_all),
+        Normalizer.fit([e.actions for e in train_all]),
     )
     stage2 = lambda train, val: _fit_segment_policies(trained, cfg, train, val)  # noqa: E731
-    return fit_sequence_model(cfg, dataset, trained, splits, ctc_loss, desc=f"ctc-{cfg.network} s{cfg.seed}", after_training=stage2, monitor="val_loss")
+    return fit_sequence_model(
+        cfg,
+        dataset,
+        trained,
+        splits,
+        ctc_loss,
+        desc=f"ctc-{cfg.network} s{cfg.seed}",
+        after_training=stage2,
+        monitor="val_loss",
+    )

@@ -35,8 +35,22 @@ from trainers.core.devices import model_device
 from trainers.core.nets import StackedMLP
 
 __all__ = [
-    "LIBRARY_FORMAT", "PretrainConfig", "balanced_primitive_mse", "check_library_fits", "fresh_names", "grow_library", "library_record", "load_library", "next_library_path",
-    "own_primitive_actions", "pretrain_library", "remove_primitives", "rename_primitive", "save_library", "slot_inputs", "train_primitives",
+    "LIBRARY_FORMAT",
+    "PretrainConfig",
+    "balanced_primitive_mse",
+    "check_library_fits",
+    "fresh_names",
+    "grow_library",
+    "library_record",
+    "load_library",
+    "next_library_path",
+    "own_primitive_actions",
+    "pretrain_library",
+    "remove_primitives",
+    "rename_primitive",
+    "save_library",
+    "slot_inputs",
+    "train_primitives",
 ]
 
 
@@ -128,7 +142,9 @@ def train_primitives(
 def slot_inputs(features, num: int) -> list[list[int]]:
     """Per-primitive input indices for ``primitive_inputs='slot'``: shared features + chunk ``k`` of the slot field."""
     if features.slot_range is None:
-        raise ValueError(f"--primitive-inputs slot needs a feature set with a slot field; {features.name!r} has none (use the env's 'paper' set)")
+        raise ValueError(
+            f"--primitive-inputs slot needs a feature set with a slot field; {features.name!r} has none (use the env's 'paper' set)"
+        )
     start, stop = features.slot_range
     if (stop - start) % num:
         raise ValueError(f"the slot field {start}:{stop} cannot be split into one chunk per primitive ({num})")
@@ -137,7 +153,9 @@ def slot_inputs(features, num: int) -> list[list[int]]:
     return [shared + list(range(start + k * width, start + (k + 1) * width)) for k in range(num)]
 
 
-def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None = None) -> tuple[TrainedModel, dict[str, Any]]:
+def pretrain_library(
+    cfg: PretrainConfig, dataset: datasets.DemoDataset | None = None
+) -> tuple[TrainedModel, dict[str, Any]]:
     """Train the primitive library on the train split; returns it and a summary (per-primitive test MSE)."""
     dataset = dataset if dataset is not None else datasets.load_any(cfg.data, cfg.minari_root)
     require_labels(dataset, "library pretraining", "each primitive is regressed on the steps labeled with it")
@@ -154,26 +172,42 @@ def pretrain_library(cfg: PretrainConfig, dataset: datasets.DemoDataset | None =
         "library", net, kwargs, cfg, dataset, splits["train"], names, features, state_norm, action_norm
     )
     name = cfg.name or run_name(dataset.env_id, cfg.exp_name, cfg.seed)
-    origin = {"origin": "pretrained", "dataset": cfg.data, "dataset_sha256": trained.dataset_sha256,
-              "run": str(Path(cfg.run_dir) / name) if cfg.run_dir else None}
-    trained.extra["library"] = {"format": LIBRARY_FORMAT, "version": 1, "parent": None,
-                                "primitives": [{"name": n, "version": 1, **origin} for n in names]}
+    origin = {
+        "origin": "pretrained",
+        "dataset": cfg.data,
+        "dataset_sha256": trained.dataset_sha256,
+        "run": str(Path(cfg.run_dir) / name) if cfg.run_dir else None,
+    }
+    trained.extra["library"] = {
+        "format": LIBRARY_FORMAT,
+        "version": 1,
+        "parent": None,
+        "primitives": [{"name": n, "version": 1, **origin} for n in names],
+    }
     run = Run(cfg.run_dir, name, cfg, resume=cfg.resume, dataset_sha256=trained.dataset_sha256) if cfg.run_dir else None
     with holding(run):
         if run is not None and run.finished is not None:  # resumed after it finished: nothing to do
             return TrainedModel.load(run.path / "library.pt"), run.finished
-        tr_idx, va_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed)
+        tr_idx, va_idx = split_train_val(
+            filter_by_noise(dataset, splits["train"], cfg.max_train_noise), cfg.val_fraction, cfg.seed
+        )
         if len(va_idx) == 0:
             va_idx = tr_idx
 
         def flat(idx):
             d = sequence_data([dataset.episodes[i] for i in idx], features, state_norm, action_norm)
-            return (torch.from_numpy(np.concatenate(d.states)), torch.from_numpy(np.concatenate(d.actions)), torch.from_numpy(np.concatenate(d.labels)))
+            return (
+                torch.from_numpy(np.concatenate(d.states)),
+                torch.from_numpy(np.concatenate(d.actions)),
+                torch.from_numpy(np.concatenate(d.labels)),
+            )
 
         S, Aa, Y = flat(tr_idx)
         Sv, Av, Yv = flat(va_idx)
 
-        summary = train_primitives(trained, net, cfg, (S, Aa, Y), (Sv, Av, Yv), run, cfg.batch_size, desc=f"pretrain s{cfg.seed}")
+        summary = train_primitives(
+            trained, net, cfg, (S, Aa, Y), (Sv, Av, Yv), run, cfg.batch_size, desc=f"pretrain s{cfg.seed}"
+        )
         test = [dataset.episodes[i] for i in splits["test"]]
         per_prim = {}
         if test:
@@ -215,14 +249,32 @@ def library_record(trained: TrainedModel, path: str | os.PathLike | None = None)
     where = str(path or "<library>")
     rec = trained.extra.get("library")
     if rec is None:
-        origin = {"origin": "pretrained", "dataset": trained.config.get("data"), "dataset_sha256": trained.dataset_sha256, "run": None}
-        return {"format": LIBRARY_FORMAT, "version": 1, "parent": None, "primitives": [{"name": n, "version": 1, **origin} for n in trained.primitive_names]}
+        origin = {
+            "origin": "pretrained",
+            "dataset": trained.config.get("data"),
+            "dataset_sha256": trained.dataset_sha256,
+            "run": None,
+        }
+        return {
+            "format": LIBRARY_FORMAT,
+            "version": 1,
+            "parent": None,
+            "primitives": [{"name": n, "version": 1, **origin} for n in trained.primitive_names],
+        }
     if not isinstance(rec, dict) or rec.get("format") != LIBRARY_FORMAT:
         fmt = rec.get("format") if isinstance(rec, dict) else type(rec).__name__
-        raise CheckpointError(f"{where}: library format {fmt!r} is not one this pico_gym reads (format {LIBRARY_FORMAT}); upgrade pico_gym")
+        raise CheckpointError(
+            f"{where}: library format {fmt!r} is not one this pico_gym reads (format {LIBRARY_FORMAT}); upgrade pico_gym"
+        )
     names = [p.get("name") for p in rec.get("primitives", [])]
-    if names != list(trained.primitive_names) or len(set(names)) != len(names) or not isinstance(rec.get("version"), int):
-        raise CheckpointError(f"{where}: the library record (primitives {names}, version {rec.get('version')!r}) does not match its networks {trained.primitive_names}")
+    if (
+        names != list(trained.primitive_names)
+        or len(set(names)) != len(names)
+        or not isinstance(rec.get("version"), int)
+    ):
+        raise CheckpointError(
+            f"{where}: the library record (primitives {names}, version {rec.get('version')!r}) does not match its networks {trained.primitive_names}"
+        )
     return copy.deepcopy(rec)
 
 
@@ -230,7 +282,9 @@ def load_library(path: str | os.PathLike) -> TrainedModel:
     """A primitive library checkpoint (``library.pt``, a ``library.vN.pt`` or a ``pretrain`` run folder), its record checked."""
     trained = TrainedModel.load(path)
     if trained.method != "library":
-        raise CheckpointError(f"{path}: expected a primitive library (`pico-train pretrain`, `library add`), got a {trained.method!r} checkpoint")
+        raise CheckpointError(
+            f"{path}: expected a primitive library (`pico-train pretrain`, `library add`), got a {trained.method!r} checkpoint"
+        )
     library_record(trained, path)
     return trained
 
@@ -242,13 +296,19 @@ def check_library_fits(lib: TrainedModel, path: str | os.PathLike, dataset: data
     ep = dataset.episodes[0]
     action_size = int(ep.actions.shape[1])
     if lib.model.out_size != action_size:
-        raise ValueError(f"{path}: the library's primitives output {lib.model.out_size}-D actions, the dataset's actions are {action_size}-D")
+        raise ValueError(
+            f"{path}: the library's primitives output {lib.model.out_size}-D actions, the dataset's actions are {action_size}-D"
+        )
     try:
         width = int(lib.features.extract({k: v[:1] for k, v in ep.observations.items()}).shape[-1])
     except (KeyError, IndexError, ValueError) as exc:
-        raise ValueError(f"{path}: the library's feature set {lib.features.name!r} does not fit the dataset's observations ({exc})") from None
+        raise ValueError(
+            f"{path}: the library's feature set {lib.features.name!r} does not fit the dataset's observations ({exc})"
+        ) from None
     if width != lib.model.in_size:
-        raise ValueError(f"{path}: the library's primitives read {lib.model.in_size}-D states, its feature set gives {width}-D on this dataset")
+        raise ValueError(
+            f"{path}: the library's primitives read {lib.model.in_size}-D states, its feature set gives {width}-D on this dataset"
+        )
 
 
 def next_library_path(path: str | os.PathLike, version: int) -> Path:
@@ -268,13 +328,24 @@ def save_library(trained: TrainedModel, path: str | os.PathLike) -> Path:
     path = check_output_path(path, (".pt",), overwrite=True, what="library", option="--out")
     library_record(trained, path)
     try:
-        return trained.save(path, overwrite=False)  # an exclusive create: a version another writer made meanwhile is kept
+        return trained.save(
+            path, overwrite=False
+        )  # an exclusive create: a version another writer made meanwhile is kept
     except FileExistsError:
-        raise OutputError(f"{str(path)!r} was written by another process meanwhile: a library version is never overwritten; "
-                          "give another --out") from None
+        raise OutputError(
+            f"{str(path)!r} was written by another process meanwhile: a library version is never overwritten; "
+            "give another --out"
+        ) from None
 
 
-def _derived(trained: TrainedModel, net: StackedMLP, names: list[str], primitives: list[dict[str, Any]], parent, version: int | None = None) -> TrainedModel:
+def _derived(
+    trained: TrainedModel,
+    net: StackedMLP,
+    names: list[str],
+    primitives: list[dict[str, Any]],
+    parent,
+    version: int | None = None,
+) -> TrainedModel:
     """``trained`` with networks ``net`` named ``names``: the next library version (or ``version``)."""
     version = library_record(trained, parent)["version"] + 1 if version is None else version
     for p in primitives:
@@ -282,11 +353,23 @@ def _derived(trained: TrainedModel, net: StackedMLP, names: list[str], primitive
     out = dataclasses.replace(
         trained,
         model=net,
-        model_kwargs={"num": net.num, "in_size": net.in_size, "hidden": list(net.hidden), "out_size": net.out_size,
-                      **({"inputs": net.inputs} if net.inputs is not None else {})},
+        model_kwargs={
+            "num": net.num,
+            "in_size": net.in_size,
+            "hidden": list(net.hidden),
+            "out_size": net.out_size,
+            **({"inputs": net.inputs} if net.inputs is not None else {}),
+        },
         primitive_names=list(names),
-        extra={**copy.deepcopy(trained.extra),
-               "library": {"format": LIBRARY_FORMAT, "version": version, "parent": None if parent is None else str(parent), "primitives": primitives}},
+        extra={
+            **copy.deepcopy(trained.extra),
+            "library": {
+                "format": LIBRARY_FORMAT,
+                "version": version,
+                "parent": None if parent is None else str(parent),
+                "primitives": primitives,
+            },
+        },
     )
     library_record(out)
     return out
@@ -313,8 +396,14 @@ def fresh_names(taken: Sequence[str], n: int, names: Sequence[str] | None = None
     return out
 
 
-def grow_library(base: TrainedModel | None, new: StackedMLP, trained_with: TrainedModel, names: Sequence[str], provenance: dict[str, Any],
-                 parent: str | os.PathLike | None = None) -> TrainedModel:
+def grow_library(
+    base: TrainedModel | None,
+    new: StackedMLP,
+    trained_with: TrainedModel,
+    names: Sequence[str],
+    provenance: dict[str, Any],
+    parent: str | os.PathLike | None = None,
+) -> TrainedModel:
     """A new library version: ``base``'s primitives, then the networks of ``new`` named ``names``.
 
     ``trained_with`` is the PICO model whose gap primitives ``new`` are (its features and normalizers are the
@@ -328,24 +417,39 @@ def grow_library(base: TrainedModel | None, new: StackedMLP, trained_with: Train
     if base is None:
         net = new.select(range(new.num))
         tm = TrainedModel(
-            method="library", model=net, model_kwargs={}, config=dict(trained_with.config), env_id=trained_with.env_id,
-            env_kwargs=dict(trained_with.env_kwargs), dataset_primitive_names=list(trained_with.dataset_primitive_names), primitive_names=names,
-            features=trained_with.features, state_norm=trained_with.state_norm, action_norm=trained_with.action_norm,
-            train_episodes=list(trained_with.train_episodes), dataset_sha256=trained_with.dataset_sha256,
+            method="library",
+            model=net,
+            model_kwargs={},
+            config=dict(trained_with.config),
+            env_id=trained_with.env_id,
+            env_kwargs=dict(trained_with.env_kwargs),
+            dataset_primitive_names=list(trained_with.dataset_primitive_names),
+            primitive_names=names,
+            features=trained_with.features,
+            state_norm=trained_with.state_norm,
+            action_norm=trained_with.action_norm,
+            train_episodes=list(trained_with.train_episodes),
+            dataset_sha256=trained_with.dataset_sha256,
         )
         return _derived(tm, net, names, added, None, version=1)
     rec = library_record(base, parent)
     fresh_names(base.primitive_names, len(names), names)  # refuses a name the library has
-    return _derived(base, StackedMLP.concat([base.model, new]), base.primitive_names + names, rec["primitives"] + added, parent)
+    return _derived(
+        base, StackedMLP.concat([base.model, new]), base.primitive_names + names, rec["primitives"] + added, parent
+    )
 
 
-def rename_primitive(trained: TrainedModel, old: str, new: str, parent: str | os.PathLike | None = None) -> TrainedModel:
+def rename_primitive(
+    trained: TrainedModel, old: str, new: str, parent: str | os.PathLike | None = None
+) -> TrainedModel:
     """The next version of the library with primitive ``old`` called ``new`` (same networks)."""
     names = list(trained.primitive_names)
     if old not in names:
         raise ValueError(f"{parent or 'the library'} has no primitive {old!r}; it has {names}")
     if not isinstance(new, str) or not new.strip() or new != new.strip():
-        raise ValueError(f"a primitive's new name must be a non-empty name without leading or trailing spaces, got {new!r}")
+        raise ValueError(
+            f"a primitive's new name must be a non-empty name without leading or trailing spaces, got {new!r}"
+        )
     if new in names:
         raise ValueError(f"{parent or 'the library'} already has a primitive {new!r}")
     prims = library_record(trained, parent)["primitives"]
@@ -356,7 +460,9 @@ def rename_primitive(trained: TrainedModel, old: str, new: str, parent: str | os
     return _derived(trained, trained.model.select(range(trained.model.num)), names, prims, parent)
 
 
-def remove_primitives(trained: TrainedModel, remove: Sequence[str], parent: str | os.PathLike | None = None) -> TrainedModel:
+def remove_primitives(
+    trained: TrainedModel, remove: Sequence[str], parent: str | os.PathLike | None = None
+) -> TrainedModel:
     """The next version of the library without the primitives ``remove``."""
     names = list(trained.primitive_names)
     unknown = [n for n in remove if n not in names]

@@ -34,7 +34,14 @@ import pico_gym
 from pico_gym import datasets
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.options import ConfigError
-from trainers.core.data import Normalizer, default_feature_set, feature_field_indices, fit_state_normalizer, make_splits, resolve_features
+from trainers.core.data import (
+    Normalizer,
+    default_feature_set,
+    feature_field_indices,
+    fit_state_normalizer,
+    make_splits,
+    resolve_features,
+)
 from trainers.core.evaluation import predict_sequences
 from trainers.core.config import TrainConfig
 from trainers.core.loop import masked_mse, seed_everything
@@ -43,7 +50,19 @@ from trainers.core.nets import RecurrentEncoder, SlotRecurrentEncoder, StackedML
 from trainers.core.fit import fit_sequence_model
 from trainers.methods.library import PretrainConfig, check_library_fits, fresh_names, load_library, train_primitives
 
-__all__ = ["PicoConfig", "PicoModel", "PicoOutput", "blend_actions", "build_pico", "fit_inverse_dynamics", "fit_pico", "mixture_mse", "mixture_nll", "pico_loss", "refit_gap_primitives"]
+__all__ = [
+    "PicoConfig",
+    "PicoModel",
+    "PicoOutput",
+    "blend_actions",
+    "build_pico",
+    "fit_inverse_dynamics",
+    "fit_pico",
+    "mixture_mse",
+    "mixture_nll",
+    "pico_loss",
+    "refit_gap_primitives",
+]
 
 #: clip of the motion residuals fed to the metacontroller (normalized action units)
 RESIDUAL_CLIP = 5.0
@@ -55,7 +74,18 @@ class PicoConfig(TrainConfig):
 
     #: ``--help`` groups: what users change first, then PICO's settings by part
     option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
-        "main options": ("library", "missing", "new_primitives", "features", "loss", "bidirectional", "epochs", "seed", "name", "device"),
+        "main options": (
+            "library",
+            "missing",
+            "new_primitives",
+            "features",
+            "loss",
+            "bidirectional",
+            "epochs",
+            "seed",
+            "name",
+            "device",
+        ),
         "library and primitives": ("freeze_library", "primitive_hidden", "refit_epochs"),
         "metacontroller": ("metacontroller", "encoder", "hidden", "cell", "meta_exclude"),
         "loss": ("sigma",),
@@ -115,7 +145,9 @@ class PicoConfig(TrainConfig):
             raise ConfigError(f"--metacontroller must be 'flat' or 'slots', got {self.metacontroller!r}")
 
 
-def mixture_mse(lam: torch.Tensor, primitive_actions: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+def mixture_mse(
+    lam: torch.Tensor, primitive_actions: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
+) -> torch.Tensor:
     """``sum_k lam_k * mean_a (pi_k(s) - a)^2`` averaged over real steps: each primitive is scored on its own action.
 
     Still a pure reconstruction loss (no labels); unlike the blended loss it
@@ -128,7 +160,9 @@ def mixture_mse(lam: torch.Tensor, primitive_actions: torch.Tensor, target: torc
     return (per_step * m).sum() / m.sum().clamp(min=1.0)
 
 
-def mixture_nll(logits: torch.Tensor, primitive_actions: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, sigma: float) -> torch.Tensor:
+def mixture_nll(
+    logits: torch.Tensor, primitive_actions: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, sigma: float
+) -> torch.Tensor:
     """Negative log-likelihood of the action under the mixture ``sum_k lam_k N(pi_k(s), sigma^2 I)``, in MSE units.
 
     ``-(2 sigma^2 / A) log sum_k lam_k exp(-|pi_k(s) - a|^2 / (2 sigma^2))`` per step (constants dropped):
@@ -141,7 +175,6 @@ def mixture_nll(logits: torch.Tensor, primitive_actions: torch.Tensor, target: t
     per_step = -torch.logsumexp(torch.log_softmax(logits, -1) - sq / two_var, -1) * (two_var / target.shape[-1])
     m = mask.to(per_step.dtype)
     return (per_step * m).sum() / m.sum().clamp(min=1.0)
-
 
 
 def blend_actions(lam: torch.Tensor, primitive_actions: torch.Tensor) -> torch.Tensor:
@@ -200,7 +233,9 @@ class PicoModel(nn.Module, PolicyModel):
             if self.slots is not None:
                 raise ValueError("meta_inputs (--meta-exclude) needs the flat metacontroller")
             if not self.meta_inputs or min(self.meta_inputs) < 0 or max(self.meta_inputs) >= state_size:
-                raise ValueError(f"meta_inputs must be non-empty indices into the {state_size}-D state, got {self.meta_inputs}")
+                raise ValueError(
+                    f"meta_inputs must be non-empty indices into the {state_size}-D state, got {self.meta_inputs}"
+                )
             # not persistent: the state dict (and old checkpoints) stay the same; the indices live in the kwargs
             self.register_buffer("_meta_index", torch.tensor(self.meta_inputs, dtype=torch.long), persistent=False)
         self.state_size, self.action_size = int(state_size), int(action_size)
@@ -216,12 +251,20 @@ class PicoModel(nn.Module, PolicyModel):
         n_evidence = self.num_primitives * per_primitive
         if self.slots is None:
             meta_size = state_size if self.meta_inputs is None else len(self.meta_inputs)
-            self.metacontroller = RecurrentEncoder(meta_size + n_evidence, encoder, hidden, cell=cell, bidirectional=bidirectional)
+            self.metacontroller = RecurrentEncoder(
+                meta_size + n_evidence, encoder, hidden, cell=cell, bidirectional=bidirectional
+            )
             self.head = nn.Linear(self.metacontroller.out_size, self.num_primitives)
         else:
             # slot k's score from its own recurrent embedding and the slot mean (permutation invariant context)
             self.metacontroller = SlotRecurrentEncoder(
-                state_size, self.slots, self.num_primitives, encoder, hidden, cell=cell, bidirectional=bidirectional,
+                state_size,
+                self.slots,
+                self.num_primitives,
+                encoder,
+                hidden,
+                cell=cell,
+                bidirectional=bidirectional,
                 extra_size=per_primitive,
             )
             self.head = nn.Linear(2 * self.metacontroller.out_size, 1)
@@ -259,9 +302,17 @@ class PicoModel(nn.Module, PolicyModel):
         """
         if self.library.num == 0 or any(p.requires_grad for p in self.library.parameters()):
             return {}
-        flat = np.concatenate([np.asarray(s, np.float32) for s in states]) if len(states) else np.zeros((0, self.state_size), np.float32)
+        flat = (
+            np.concatenate([np.asarray(s, np.float32) for s in states])
+            if len(states)
+            else np.zeros((0, self.state_size), np.float32)
+        )
         x = torch.from_numpy(flat).to(next(self.library.parameters()).device)
-        out = torch.cat([self.library(x[i : i + chunk]) for i in range(0, len(x), chunk)]) if len(x) else x.new_zeros(0, self.library.num, self.action_size)
+        out = (
+            torch.cat([self.library(x[i : i + chunk]) for i in range(0, len(x), chunk)])
+            if len(x)
+            else x.new_zeros(0, self.library.num, self.action_size)
+        )
         ends = np.cumsum([len(s) for s in states])[:-1]
         return {"library_actions": np.split(out.cpu().numpy(), ends)}
 
@@ -287,11 +338,15 @@ class PicoModel(nn.Module, PolicyModel):
         ``library_actions`` ``(..., K_lib, A)``: the library's actions on ``states`` when they are known already
         ([`step_cache`][trainers.methods.pico.PicoModel.step_cache]); only the gap primitives then run.
         """
-        lib = library_actions if library_actions is not None else (self.library(states) if self.library.num > 0 else None)
+        lib = (
+            library_actions if library_actions is not None else (self.library(states) if self.library.num > 0 else None)
+        )
         parts = [p for p in (lib, self.gap(states) if self.gap.num > 0 else None) if p is not None]
         return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-2)
 
-    def _split_state(self, state: torch.Tensor | None, batch: int) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
+    def _split_state(
+        self, state: torch.Tensor | None, batch: int
+    ) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
         """(recurrent state, previous normalized states ``(B, L, F)`` oldest first, 1 where they exist ``(B, L)``)."""
         L, F = self._lags, self.state_size
         if state is None:
@@ -302,14 +357,17 @@ class PicoModel(nn.Module, PolicyModel):
         return state[..., :n], prev[..., :F], prev[..., F]
 
     @staticmethod
-    def _with_previous(states: torch.Tensor, prev: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _with_previous(
+        states: torch.Tensor, prev: torch.Tensor, valid: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """``states`` after the carried previous steps ``(B, L + T, F)``, and 1 where a step exists ``(B, L + T)``."""
         seq = torch.cat([prev.to(states), states], 1)
         ok = torch.cat([valid.to(states), states.new_ones(states.shape[:2])], 1)
         return seq, ok
 
-    def motion_residuals(self, states: torch.Tensor, prev: torch.Tensor, valid: torch.Tensor,
-                         library_actions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def motion_residuals(
+        self, states: torch.Tensor, prev: torch.Tensor, valid: torch.Tensor, library_actions: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """The metacontroller's evidence ``(B, T, K, E)`` and the primitives' actions ``(B, T, K, A)``.
 
         ``r_t[k] = a~_{t-1} - pi_k(s_{t-1})``: ``a~_{t-1}`` is the action the observed change
@@ -338,8 +396,13 @@ class PicoModel(nn.Module, PolicyModel):
         change = (r[:, L - 1 :] - r[:, L - 2 : -1]) * both
         return torch.cat([now, change], -1), prim_all[:, L:]
 
-    def forward(self, states: torch.Tensor, mask: torch.Tensor | None = None, state: torch.Tensor | None = None,
-                library_actions: torch.Tensor | None = None) -> PicoOutput:
+    def forward(
+        self,
+        states: torch.Tensor,
+        mask: torch.Tensor | None = None,
+        state: torch.Tensor | None = None,
+        library_actions: torch.Tensor | None = None,
+    ) -> PicoOutput:
         """``states`` ``(B, T, F)``, ``mask`` ``(B, T)`` (None: all real), ``state`` the carried recurrent state (None: zero);
         ``library_actions`` ``(B, T, K_lib, A)``: the frozen library's actions on ``states`` if known ([`step_cache`][trainers.methods.pico.PicoModel.step_cache])."""
         meta_states = states if self.meta_inputs is None else states.index_select(-1, self._meta_index)
@@ -362,7 +425,14 @@ class PicoModel(nn.Module, PolicyModel):
         lam = torch.softmax(logits, dim=-1)
         return PicoOutput(blend_actions(lam, prim), lam, logits, h, prim, new_state)
 
-    def _carry_last(self, rnn_state: torch.Tensor, prev: torch.Tensor, valid: torch.Tensor, states: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    def _carry_last(
+        self,
+        rnn_state: torch.Tensor,
+        prev: torch.Tensor,
+        valid: torch.Tensor,
+        states: torch.Tensor,
+        mask: torch.Tensor | None,
+    ) -> torch.Tensor:
         """Append each sequence's last ``L`` steps (with their flags) to the recurrent state, for the next chunk."""
         B, T = states.shape[:2]
         L = self._lags
@@ -382,7 +452,9 @@ def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.nda
         lib = load_library(cfg.library)
         check_library_fits(lib, cfg.library, dataset)
         if cfg.features is not None and cfg.features != lib.features.name:
-            raise ValueError(f"--features {cfg.features!r} differs from the library's feature set {lib.features.name!r}")
+            raise ValueError(
+                f"--features {cfg.features!r} differs from the library's feature set {lib.features.name!r}"
+            )
         same_data = lib.dataset_sha256 is None or dataset.sha256 is None or lib.dataset_sha256 == dataset.sha256
         if same_data and sorted(int(i) for i in train_idx) != sorted(int(i) for i in lib.train_episodes):
             raise ValueError(
@@ -407,8 +479,10 @@ def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.nda
         action_norm = Normalizer.fit([e.actions for e in train_eps])
         lib_names, prim_hidden, lib_net = [], tuple(cfg.primitive_hidden), None
         if cfg.new_primitives is None and not dataset.labeled:
-            raise ValueError(f"{dataset.source or 'the dataset'} has no ground-truth primitive labels, so the number of primitives "
-                             "is not known: pass --new-primitives N (PICO then trains on action reconstruction alone)")
+            raise ValueError(
+                f"{dataset.source or 'the dataset'} has no ground-truth primitive labels, so the number of primitives "
+                "is not known: pass --new-primitives N (PICO then trains on action reconstruction alone)"
+            )
         n_new = len(names) if cfg.new_primitives is None else cfg.new_primitives
     gap_names = fresh_names(lib_names, n_new)
     kwargs = {
@@ -424,7 +498,9 @@ def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.nda
         "freeze_library": cfg.freeze_library,
         "slots": _slot_range(cfg, features, lib_names + gap_names, names),
     }
-    exclude = tuple(dict.fromkeys((*features.meta_exclude, *cfg.meta_exclude)))  # the feature set's, then --meta-exclude
+    exclude = tuple(
+        dict.fromkeys((*features.meta_exclude, *cfg.meta_exclude))
+    )  # the feature set's, then --meta-exclude
     if exclude:
         kwargs["meta_inputs"] = _meta_inputs(features, dataset.metadata, exclude)
     if cfg.motion_evidence:
@@ -438,13 +514,17 @@ def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.nda
         model.library.load_state_dict(lib_net.state_dict())
     if cfg.motion_evidence:
         train_eps = [dataset.episodes[i] for i in train_idx]
-        model.inverse_dynamics.copy_(torch.from_numpy(fit_inverse_dynamics(train_eps, features, state_norm, action_norm)))
+        model.inverse_dynamics.copy_(
+            torch.from_numpy(fit_inverse_dynamics(train_eps, features, state_norm, action_norm))
+        )
     return TrainedModel.for_dataset(
         "pico", model, kwargs, cfg, dataset, train_idx, model.primitive_names, features, state_norm, action_norm
     )
 
 
-def fit_inverse_dynamics(episodes, features, state_norm: Normalizer, action_norm: Normalizer, ridge: float = 1e-3) -> np.ndarray:
+def fit_inverse_dynamics(
+    episodes, features, state_norm: Normalizer, action_norm: Normalizer, ridge: float = 1e-3
+) -> np.ndarray:
     """Least-squares ``W`` with ``[s_t - s_{t-1}, s_{t-1}, 1] W ~ a_{t-1}`` (normalized features, executed actions).
 
     The executed action (clean + DART noise) is what moved the robot, so it is the
@@ -464,7 +544,9 @@ def fit_inverse_dynamics(episodes, features, state_norm: Normalizer, action_norm
     x, y = np.concatenate(xs), np.concatenate(ys)
     scale = x.std(0)
     scale[-1] = 1.0
-    scale = np.where(scale < 1e-8, 1.0, scale)  # ridge on standardized regressors (a state change is small next to the state)
+    scale = np.where(
+        scale < 1e-8, 1.0, scale
+    )  # ridge on standardized regressors (a state change is small next to the state)
     xz = x / scale
     w = np.linalg.solve(xz.T @ xz + ridge * len(x) * np.eye(x.shape[1]), xz.T @ y) / scale[:, None]
     return w.astype(np.float32)
@@ -477,7 +559,9 @@ def _slot_range(cfg: PicoConfig, features, primitive_names: list[str], dataset_n
     if arch == "flat":
         return None
     if features.slots is None:
-        raise ValueError(f"--metacontroller slots needs a feature set with a slot field; {features.name!r} has none (use the env's 'paper' set)")
+        raise ValueError(
+            f"--metacontroller slots needs a feature set with a slot field; {features.name!r} has none (use the env's 'paper' set)"
+        )
     if not aligned:
         raise ValueError(
             f"--metacontroller slots pairs slot k with the dataset's primitive k {list(dataset_names)}, but this model's primitives are "
@@ -526,12 +610,15 @@ def refit_gap_primitives(trained: TrainedModel, cfg: PicoConfig, train, val) -> 
     if len(Yv) == 0:
         Sv, Av, Yv = S, A, Y
     refit_cfg = dataclasses.replace(cfg, epochs=cfg.refit_epochs, patience=min(cfg.patience, 8))
-    summary = train_primitives(trained, model.gap, refit_cfg, (S, A, Y), (Sv, Av, Yv), None, REFIT_BATCH_STEPS, desc=f"refit s{cfg.seed}")
+    summary = train_primitives(
+        trained, model.gap, refit_cfg, (S, A, Y), (Sv, Av, Yv), None, REFIT_BATCH_STEPS, desc=f"refit s{cfg.seed}"
+    )
     return {"assigned_steps": counts, **summary}
 
 
-def fit_pico(cfg: PicoConfig, dataset: datasets.DemoDataset | None = None,
-             gap_init: dict[str, torch.Tensor] | None = None) -> tuple[TrainedModel, dict[str, Any]]:
+def fit_pico(
+    cfg: PicoConfig, dataset: datasets.DemoDataset | None = None, gap_init: dict[str, torch.Tensor] | None = None
+) -> tuple[TrainedModel, dict[str, Any]]:
     """Train PICO per ``cfg`` (then the gap-primitive refit if ``cfg.refit_epochs``); returns the best model and a summary with the test-split metrics.
 
     ``gap_init``: a state dict for the gap primitives ([`StackedMLP`][trainers.core.nets.StackedMLP] of ``cfg``'s gap count) to
@@ -545,7 +632,9 @@ def fit_pico(cfg: PicoConfig, dataset: datasets.DemoDataset | None = None,
         try:
             trained.model.gap.load_state_dict(gap_init)
         except RuntimeError as err:
-            raise ValueError(f"gap_init does not fit the {trained.model.gap.num} gap primitive(s) of this fit: {err}") from err
+            raise ValueError(
+                f"gap_init does not fit the {trained.model.gap.num} gap primitive(s) of this fit: {err}"
+            ) from err
     refit = None
     if cfg.refit_epochs > 0 and trained.model.gap.num > 0:
         refit = lambda train, val: refit_gap_primitives(trained, cfg, train, val)  # noqa: E731
@@ -553,7 +642,9 @@ def fit_pico(cfg: PicoConfig, dataset: datasets.DemoDataset | None = None,
     return fit_sequence_model(cfg, dataset, trained, splits, loss, desc=f"pico s{cfg.seed}", after_training=refit)
 
 
-def pico_loss(model: PicoModel, batch, state, kind: str = "blend", sigma: float = 0.5) -> tuple[torch.Tensor, torch.Tensor]:
+def pico_loss(
+    model: PicoModel, batch, state, kind: str = "blend", sigma: float = 0.5
+) -> tuple[torch.Tensor, torch.Tensor]:
     """PICO's reconstruction loss of one batch (``PicoConfig.loss``: blend, mixture or nll) and the new recurrent state."""
     out = model(batch.states, batch.mask, state, library_actions=batch.cached.get("library_actions"))
     if kind == "mixture":

@@ -60,7 +60,9 @@ def taco_log_likelihood(
     ``lengths`` / ``sketch_lengths``: integer ``(B,)``; padding as in trainers.core.alignment.
     """
     if stop_logits.shape != action_logp.shape:
-        raise ValueError(f"stop_logits has shape {tuple(stop_logits.shape)}, expected action_logp's {tuple(action_logp.shape)}")
+        raise ValueError(
+            f"stop_logits has shape {tuple(stop_logits.shape)}, expected action_logp's {tuple(action_logp.shape)}"
+        )
     stay, advance = F.logsigmoid(-stop_logits), F.logsigmoid(stop_logits)
     return monotonic_log_likelihood(action_logp, stay, advance, lengths, sketch_lengths)
 
@@ -72,7 +74,9 @@ def gather_positions(per_primitive: torch.Tensor, sketch: torch.Tensor) -> torch
     return per_primitive.gather(2, idx.expand(B, T, idx.shape[2], *per_primitive.shape[3:]))
 
 
-def positions_to_primitives(per_position: torch.Tensor, sketch: torch.Tensor, sketch_lengths: torch.Tensor, num: int) -> torch.Tensor:
+def positions_to_primitives(
+    per_position: torch.Tensor, sketch: torch.Tensor, sketch_lengths: torch.Tensor, num: int
+) -> torch.Tensor:
     """``(B, T, L) -> (B, T, K)``: sum the entries of the sketch positions that hold each primitive."""
     B, T, L = per_position.shape
     valid = (torch.arange(L, device=per_position.device)[None] < sketch_lengths[:, None]).to(per_position.dtype)
@@ -121,7 +125,6 @@ class TacoConfig(TrainConfig):
             raise ConfigError(f"--window must be unset: TACO aligns whole episodes to their sketch, got {self.window}")
 
 
-
 @dataclasses.dataclass
 class TacoOutput:
     """What [`TacoModel.predict_batch`][trainers.methods.taco.TacoModel.predict_batch] returns (normalized action units)."""
@@ -162,7 +165,12 @@ class TacoModel(nn.Module, PolicyModel):
             raise ValueError(f"network must be 'mlp' or 'rnn', got {network!r}")
         self.primitive_names = list(primitive_names)
         self.num = len(self.primitive_names)
-        self.state_size, self.action_size, self.network, self.action_std = int(state_size), int(action_size), network, float(action_std)
+        self.state_size, self.action_size, self.network, self.action_std = (
+            int(state_size),
+            int(action_size),
+            network,
+            float(action_std),
+        )
         self.recurrent = RecurrentEncoder(state_size, rnn_encoder, rnn_hidden) if network == "rnn" else None
         in_size = state_size + (self.recurrent.out_size if self.recurrent is not None else 0)
         self.policies = StackedMLP(self.num, in_size, hidden, action_size)
@@ -203,9 +211,18 @@ class TacoModel(nn.Module, PolicyModel):
     def predict_batch(self, batch) -> TacoOutput:
         """Posterior labels over the sketch and the labeled sub-policy's action, for each step of a padded batch."""
         mu, stop, _ = self.heads(batch.states, batch.mask)
-        action_logp, stop_logits = gather_positions(self._action_logp(batch.actions, mu), batch.sketch), gather_positions(stop, batch.sketch)
-        post, ll = monotonic_posteriors(action_logp, F.logsigmoid(-stop_logits), F.logsigmoid(stop_logits), batch.lengths,
-                                        batch.sketch_lengths, with_log_likelihood=True)
+        action_logp, stop_logits = (
+            gather_positions(self._action_logp(batch.actions, mu), batch.sketch),
+            gather_positions(stop, batch.sketch),
+        )
+        post, ll = monotonic_posteriors(
+            action_logp,
+            F.logsigmoid(-stop_logits),
+            F.logsigmoid(stop_logits),
+            batch.lengths,
+            batch.sketch_lengths,
+            with_log_likelihood=True,
+        )
         lam = positions_to_primitives(post, batch.sketch, batch.sketch_lengths, self.num)
         label = lam.argmax(-1)
         action = mu.gather(2, label[..., None, None].expand(*label.shape, 1, self.action_size)).squeeze(2)
@@ -215,7 +232,11 @@ class TacoModel(nn.Module, PolicyModel):
     def initial_state(self, batch: int) -> torch.Tensor:
         """Zero state ``(1, batch, H + 2)``: the GRU's state (rnn), the sketch position (a float, 0 = first), and the
         log-probability that the current sub-policy has not stopped yet (0 = it just started)."""
-        h = self.recurrent.initial_state(batch) if self.recurrent is not None else torch.zeros(1, batch, 0, device=next(self.parameters()).device)
+        h = (
+            self.recurrent.initial_state(batch)
+            if self.recurrent is not None
+            else torch.zeros(1, batch, 0, device=next(self.parameters()).device)
+        )
         return torch.cat([h, h.new_zeros(*h.shape[:-1], 2)], -1)
 
     def act(self, x: torch.Tensor, state: torch.Tensor, mode: str, sketch: torch.Tensor | None = None):
@@ -272,7 +293,17 @@ def fit_taco(cfg: TacoConfig, dataset: datasets.DemoDataset | None = None) -> tu
         "action_std": cfg.action_std,
     }
     trained = TrainedModel.for_dataset(
-        f"taco-{cfg.network}", TacoModel(**kwargs), kwargs, cfg, dataset, splits["train"], dataset.primitive_names, features,
-        fit_state_normalizer(features, train_all), Normalizer.fit([e.actions for e in train_all]),
+        f"taco-{cfg.network}",
+        TacoModel(**kwargs),
+        kwargs,
+        cfg,
+        dataset,
+        splits["train"],
+        dataset.primitive_names,
+        features,
+        fit_state_normalizer(features, train_all),
+        Normalizer.fit([e.actions for e in train_all]),
     )
-    return fit_sequence_model(cfg, dataset, trained, splits, taco_loss, desc=f"taco-{cfg.network} s{cfg.seed}", monitor="val_loss")
+    return fit_sequence_model(
+        cfg, dataset, trained, splits, taco_loss, desc=f"taco-{cfg.network} s{cfg.seed}", monitor="val_loss"
+    )

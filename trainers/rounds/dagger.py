@@ -53,7 +53,15 @@ from trainers.core.model import acts
 from trainers.core.registry import get_method
 from trainers.methods.library import PretrainConfig, load_library, pretrain_library
 
-__all__ = ["DaggerRounds", "aggregate", "base_episode_count", "collect_dagger", "dagger_rounds", "format_rounds", "run_dagger_episode"]
+__all__ = [
+    "DaggerRounds",
+    "aggregate",
+    "base_episode_count",
+    "collect_dagger",
+    "dagger_rounds",
+    "format_rounds",
+    "run_dagger_episode",
+]
 
 
 def run_dagger_episode(
@@ -130,13 +138,17 @@ def collect_dagger(
         bar = progress_bar(total=episodes, desc="dagger", unit="ep")
     try:
         for i in range(episodes):
-            ep, info = run_dagger_episode(policy, env, expert, episode_seed(seed, i), beta, takeover_steps, takeover_threshold)
+            ep, info = run_dagger_episode(
+                policy, env, expert, episode_seed(seed, i), beta, takeover_steps, takeover_threshold
+            )
             out.append(ep)
             took = info["takeover_step"] is not None
             takeovers += took
             learner_successes += ep.success and not took
             if bar is not None:
-                bar.set_postfix(learner_success=f"{learner_successes / (i + 1):.0%}", takeovers=takeovers, refresh=False)
+                bar.set_postfix(
+                    learner_success=f"{learner_successes / (i + 1):.0%}", takeovers=takeovers, refresh=False
+                )
                 bar.update(1)
     finally:
         env.close()
@@ -175,9 +187,13 @@ def aggregate(dataset: DemoDataset, episodes: list[Episode], info: dict[str, Any
     for ep in episodes:
         for k in OBS_KEYS:
             if ep.observations[k].shape[1:] != ref.observations[k].shape[1:]:
-                raise ValueError(f"episode {k} has shape {ep.observations[k].shape[1:]}, the dataset's {ref.observations[k].shape[1:]}")
+                raise ValueError(
+                    f"episode {k} has shape {ep.observations[k].shape[1:]}, the dataset's {ref.observations[k].shape[1:]}"
+                )
         if ep.actions.shape[1:] != ref.actions.shape[1:]:
-            raise ValueError(f"episode actions have shape {ep.actions.shape[1:]}, the dataset's {ref.actions.shape[1:]}")
+            raise ValueError(
+                f"episode actions have shape {ep.actions.shape[1:]}, the dataset's {ref.actions.shape[1:]}"
+            )
     meta = copy.deepcopy(dataset.metadata)
     agg = meta.setdefault("aggregation", {"base_episodes": len(dataset), "rounds": []})
     agg["rounds"].append(dict(info, first_episode=len(dataset), episodes=len(episodes), weight=int(weight)))
@@ -231,7 +247,9 @@ class DaggerRounds:
             raise ConfigError(f"--takeover-threshold must be a finite number >= 0, got {self.takeover_threshold}")
 
 
-def _retrain(trained: TrainedModel, dataset: DemoDataset, data_path: Path, folder: Path) -> tuple[TrainedModel, dict[str, Any]]:
+def _retrain(
+    trained: TrainedModel, dataset: DemoDataset, data_path: Path, folder: Path
+) -> tuple[TrainedModel, dict[str, Any]]:
     """Train the checkpoint's method again, with its own settings, on ``dataset`` (saved at ``data_path``); a PICO model
     with a pretrained library gets its library pretrained again on the same data first (with the library's settings)."""
     spec = get_method(trained.method)  # the method that trained it, with its own settings
@@ -246,11 +264,15 @@ def _retrain(trained: TrainedModel, dataset: DemoDataset, data_path: Path, folde
 
 
 def _evaluate(trained: TrainedModel, settings: DaggerRounds, seed: int) -> dict[str, Any]:
-    r = evaluate_closed_loop(TrainedPolicy(trained, mode=settings.mode), episodes=settings.eval_episodes, seed=ENV_SEED_BASE + seed)
+    r = evaluate_closed_loop(
+        TrainedPolicy(trained, mode=settings.mode), episodes=settings.eval_episodes, seed=ENV_SEED_BASE + seed
+    )
     return {k: r[k] for k in ("success_rate", "outcomes", "mean_length")}
 
 
-def dagger_rounds(checkpoint: str | Path, out: str | Path, settings: DaggerRounds, progress: Any = print) -> dict[str, Any]:
+def dagger_rounds(
+    checkpoint: str | Path, out: str | Path, settings: DaggerRounds, progress: Any = print
+) -> dict[str, Any]:
     """DAgger rounds from ``checkpoint`` (a ``fit`` run of pico, bc or taco) into ``out``; returns the summary in ``out/rounds.json``.
 
     Round ``r`` collects ``settings.episodes`` on-policy episodes with the current policy (the shadowing expert labels
@@ -269,35 +291,64 @@ def dagger_rounds(checkpoint: str | Path, out: str | Path, settings: DaggerRound
         raise ValueError(f"{checkpoint} does not record its dataset file")
     dataset = load_any(data_path, trained.config.get("minari_root"))
     if trained.dataset_sha256 and dataset.sha256 != trained.dataset_sha256:
-        raise ValueError(f"{data_path} changed since {checkpoint} was trained on it (sha256 {trained.dataset_sha256} then, {dataset.sha256} now)")
+        raise ValueError(
+            f"{data_path} changed since {checkpoint} was trained on it (sha256 {trained.dataset_sha256} then, {dataset.sha256} now)"
+        )
     if out.exists() and any(out.iterdir()):
         raise OSError(f"--out {str(out)!r} exists and is not empty; pick another folder")
     out.mkdir(parents=True, exist_ok=True)
     seed = int(trained.config.get("seed", 0))
     first = _evaluate(trained, settings, seed)
-    rounds = [{"round": 0, "run": str(checkpoint), "data": str(data_path), **first, "expert_labels": 0, "dagger_episodes": 0}]
+    rounds = [
+        {"round": 0, "run": str(checkpoint), "data": str(data_path), **first, "expert_labels": 0, "dagger_episodes": 0}
+    ]
     progress(f"dagger-rounds: round 0 ({checkpoint}): success {first['success_rate']:.1%} of {settings.eval_episodes}")
     best, stale, labels, current = 0, 0, 0, trained
     for r in range(1, settings.max_rounds + 1):
         folder = out / f"round{r}"
-        episodes, info = collect_dagger(current, settings.episodes, seed=COLLECT_SEED_BASE + 1000 * r + seed, mode=settings.mode,
-                                        beta=settings.beta, takeover_steps=settings.takeover_steps,
-                                        takeover_threshold=settings.takeover_threshold, progress=False)
+        episodes, info = collect_dagger(
+            current,
+            settings.episodes,
+            seed=COLLECT_SEED_BASE + 1000 * r + seed,
+            mode=settings.mode,
+            beta=settings.beta,
+            takeover_steps=settings.takeover_steps,
+            takeover_threshold=settings.takeover_threshold,
+            progress=False,
+        )
         labels += info["steps"]
-        dataset = aggregate(dataset, episodes, dict(info, checkpoint=str(rounds[-1]["run"]), round=r), weight=settings.weight)
+        dataset = aggregate(
+            dataset, episodes, dict(info, checkpoint=str(rounds[-1]["run"]), round=r), weight=settings.weight
+        )
         path = folder / "data.npz"
         folder.mkdir(parents=True, exist_ok=True)
         save(dataset, path)
         current, summary = _retrain(current, dataset, path, folder)
-        row = {"round": r, "run": summary["run"], "data": str(path), **_evaluate(current, settings, seed), "expert_labels": labels,
-               "dagger_episodes": r * settings.episodes, "learner_alone": info["learner_successes"], "takeovers": info["takeovers"],
-               "test": {k: summary["test"].get(k) for k in ("label_accuracy", "action_mse", "action_mse_normalized") if k in summary["test"]}}
+        row = {
+            "round": r,
+            "run": summary["run"],
+            "data": str(path),
+            **_evaluate(current, settings, seed),
+            "expert_labels": labels,
+            "dagger_episodes": r * settings.episodes,
+            "learner_alone": info["learner_successes"],
+            "takeovers": info["takeovers"],
+            "test": {
+                k: summary["test"].get(k)
+                for k in ("label_accuracy", "action_mse", "action_mse_normalized")
+                if k in summary["test"]
+            },
+        }
         rounds.append(row)
         improved = row["success_rate"] > rounds[best]["success_rate"]
         best, stale = (r, 0) if improved else (best, stale + 1)
-        progress(f"dagger-rounds: round {r}: success {row['success_rate']:.1%} (learner alone in {info['learner_successes']} of "
-                 f"{settings.episodes} DAgger episodes, {info['takeovers']} takeovers, {labels} expert labels so far)")
-        atomic_write_json(out / "rounds.json", {"settings": dataclasses.asdict(settings), "rounds": rounds, "best": best})
+        progress(
+            f"dagger-rounds: round {r}: success {row['success_rate']:.1%} (learner alone in {info['learner_successes']} of "
+            f"{settings.episodes} DAgger episodes, {info['takeovers']} takeovers, {labels} expert labels so far)"
+        )
+        atomic_write_json(
+            out / "rounds.json", {"settings": dataclasses.asdict(settings), "rounds": rounds, "best": best}
+        )
         if stale >= settings.patience:
             break
     result = {"settings": dataclasses.asdict(settings), "rounds": rounds, "best": best, "seed": seed}
@@ -311,8 +362,12 @@ def format_rounds(r: dict[str, Any]) -> str:
     for x in r["rounds"]:
         o = x["outcomes"]
         acc = x.get("test", {}).get("label_accuracy")
-        lines.append(f"{x['round']:<6d} {x['success_rate']:<8.1%} {o.get('wrong_press', 0):<12d} {o.get('time_limit', 0):<11d} "
-                     f"{x['dagger_episodes']:<16d} {x['expert_labels']:<14d} {'-' if acc is None else f'{acc:.4f}':<15s} {x['run']}")
+        lines.append(
+            f"{x['round']:<6d} {x['success_rate']:<8.1%} {o.get('wrong_press', 0):<12d} {o.get('time_limit', 0):<11d} "
+            f"{x['dagger_episodes']:<16d} {x['expert_labels']:<14d} {'-' if acc is None else f'{acc:.4f}':<15s} {x['run']}"
+        )
     b = r["rounds"][r["best"]]
-    lines.append(f"best: round {r['best']} ({b['success_rate']:.1%}), {b['expert_labels']} expert labels beyond the demos: {b['run']}")
+    lines.append(
+        f"best: round {r['best']} ({b['success_rate']:.1%}), {b['expert_labels']} expert labels beyond the demos: {b['run']}"
+    )
     return "\n".join(lines)

@@ -21,7 +21,9 @@ from trainers.core.policy import not_a_policy
 __all__ = ["estimate_covariance"]
 
 
-def estimate_covariance(trained: TrainedModel, dataset: DemoDataset, split: str = "test", isotropic: bool = False) -> np.ndarray:
+def estimate_covariance(
+    trained: TrainedModel, dataset: DemoDataset, split: str = "test", isotropic: bool = False
+) -> np.ndarray:
     """The ``A x A`` DART covariance of ``trained``'s action errors on ``dataset``'s ``split`` demos.
 
     ``trained`` must be a policy (a model that acts: not a primitive library) of ``dataset``'s env.

@@ -45,12 +45,27 @@ from pico_gym import datasets
 from pico_gym.files import OutputLock, atomic_write_json
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.options import ConfigError, config_from_dict, config_to_dict
-from trainers.core.data import Normalizer, default_feature_set, fit_state_normalizer, make_splits, require_labels, resolve_features, sequence_data
+from trainers.core.data import (
+    Normalizer,
+    default_feature_set,
+    fit_state_normalizer,
+    make_splits,
+    require_labels,
+    resolve_features,
+    sequence_data,
+)
 from trainers.core.evaluation import predict_episodes
 from trainers.core.loop import filter_by_noise, seed_everything, split_train_val
 from trainers.core.nets import StackedMLP, mlp
 from trainers.core.registry import MethodSpec, get_method
-from trainers.methods.library import fresh_names, grow_library, library_record, load_library, remove_primitives, train_primitives
+from trainers.methods.library import (
+    fresh_names,
+    grow_library,
+    library_record,
+    load_library,
+    remove_primitives,
+    train_primitives,
+)
 from trainers.methods.pico import PicoConfig, build_pico, fit_pico
 
 __all__ = ["DiscoverConfig", "base_method", "discover", "format_discovery", "library_lines", "split_gain"]
@@ -112,9 +127,13 @@ class DiscoverConfig:
 
     def __post_init__(self):
         if not isinstance(self.pico, PicoConfig):
-            raise ConfigError(f"DiscoverConfig.pico must be a PicoConfig, got {type(self.pico).__name__} (flat settings: DiscoverConfig.of(...))")
+            raise ConfigError(
+                f"DiscoverConfig.pico must be a PicoConfig, got {type(self.pico).__name__} (flat settings: DiscoverConfig.of(...))"
+            )
         if self.pico.new_primitives is not None:
-            raise ConfigError(f"--new-primitives must be unset: discover finds the number of new primitives itself (use `fit` to give it), got {self.pico.new_primitives}")
+            raise ConfigError(
+                f"--new-primitives must be unset: discover finds the number of new primitives itself (use `fit` to give it), got {self.pico.new_primitives}"
+            )
         if isinstance(self.max_new, bool) or not isinstance(self.max_new, int) or self.max_new < 0:
             raise ConfigError(f"--max-new must be an integer >= 0, got {self.max_new!r}")
         if not 0.0 <= self.margin < 1.0:
@@ -128,7 +147,9 @@ class DiscoverConfig:
         if self.score not in ("chosen", "best"):
             raise ConfigError(f"--score must be 'chosen' or 'best', got {self.score!r}")
         if self.search == "em" and self.score != "best":
-            raise ConfigError("--search em fits no metacontroller per candidate, so it can only score each step's closest primitive: use --score best")
+            raise ConfigError(
+                "--search em fits no metacontroller per candidate, so it can only score each step's closest primitive: use --score best"
+            )
         for name in ("em_rounds", "em_epochs", "em_window"):
             v, low = getattr(self, name), 0 if name == "em_rounds" else 1
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
@@ -136,9 +157,13 @@ class DiscoverConfig:
         if not 0.0 < self.em_seed_share < 1.0:
             raise ConfigError(f"--em-seed-share must be in (0, 1), got {self.em_seed_share!r}")
         if self.pico.library is None and self.max_new < 1:
-            raise ConfigError(f"--max-new must be >= 1 without a --library (there is nothing to start from), got {self.max_new}")
+            raise ConfigError(
+                f"--max-new must be >= 1 without a --library (there is nothing to start from), got {self.max_new}"
+            )
         if not self.pico.run_dir:
-            raise ConfigError(f"--run-dir must be given: discover writes its candidates' runs there, got {self.pico.run_dir!r}")
+            raise ConfigError(
+                f"--run-dir must be given: discover writes its candidates' runs there, got {self.pico.run_dir!r}"
+            )
 
 
 def _scores(trained: TrainedModel, episodes, loss: str, score: str = "chosen") -> dict[str, Any]:
@@ -177,16 +202,24 @@ def discover(cfg: DiscoverConfig, dataset: datasets.DemoDataset | None = None, p
     """
     dataset = dataset if dataset is not None else datasets.load_any(cfg.pico.data, cfg.pico.minari_root)
     base = load_library(cfg.pico.library) if cfg.pico.library is not None else None
-    if base is not None and cfg.pico.missing:  # the library the search grows: without the --missing primitives (as every fit uses it)
+    if (
+        base is not None and cfg.pico.missing
+    ):  # the library the search grows: without the --missing primitives (as every fit uses it)
         base = remove_primitives(base, cfg.pico.missing, cfg.pico.library)
     splits = make_splits(dataset, cfg.pico.split_seed)
-    train_idx, val_idx = split_train_val(filter_by_noise(dataset, splits["train"], cfg.pico.max_train_noise), cfg.pico.val_fraction, cfg.pico.seed)
+    train_idx, val_idx = split_train_val(
+        filter_by_noise(dataset, splits["train"], cfg.pico.max_train_noise), cfg.pico.val_fraction, cfg.pico.seed
+    )
     if len(val_idx) == 0:
-        raise ValueError(f"discover scores candidates on validation demos, but the {len(train_idx)} training demo(s) leave none: "
-                         "use more demos or a larger --val-fraction")
+        raise ValueError(
+            f"discover scores candidates on validation demos, but the {len(train_idx)} training demo(s) leave none: "
+            "use more demos or a larger --val-fraction"
+        )
     train_steps = sum(dataset.episodes[i].length for i in train_idx)
     if cfg.max_new >= train_steps:
-        raise ValueError(f"--max-new {cfg.max_new} asks for more primitives than the {train_steps} training steps of {cfg.pico.data} could hold")
+        raise ValueError(
+            f"--max-new {cfg.max_new} asks for more primitives than the {train_steps} training steps of {cfg.pico.data} could hold"
+        )
     name = cfg.pico.name or default_run_name(cfg, dataset.sha256)
     out = Path(cfg.pico.run_dir) / name
     with OutputLock(out, advice="wait for it to finish, or pick another --name"):  # one search per folder at a time
@@ -201,7 +234,9 @@ def default_run_name(cfg: DiscoverConfig, dataset_sha256: str | None) -> str:
     """``<data stem>__<exp>__s<seed>__<hash>``: the hash (8 hex digits) covers every setting that changes the search and the
     dataset's content, so two searches with other settings never share a folder (and the same search finds its own)."""
     settings = {k: v for k, v in config_to_dict(cfg).items() if k not in _NAME_FREE}
-    digest = hashlib.sha1(json.dumps({"settings": settings, "data": dataset_sha256}, sort_keys=True, default=str).encode()).hexdigest()[:8]
+    digest = hashlib.sha1(
+        json.dumps({"settings": settings, "data": dataset_sha256}, sort_keys=True, default=str).encode()
+    ).hexdigest()[:8]
     return f"{Path(str(cfg.pico.data)).stem}__{cfg.pico.exp_name}__s{cfg.pico.seed}__{digest}"
 
 
@@ -217,8 +252,14 @@ def _candidate(cfg: DiscoverConfig, n: int, em: "_EmSearch | None", dataset, val
         trained, summary = fit_pico(dataclasses.replace(cfg.pico, new_primitives=n, name=f"{name}/new{n}"), dataset)
         score = _scores(trained, val_eps, cfg.pico.loss, cfg.score)
         gaps = trained.model.gap_names
-    row = {"new": n, **score, "run": summary.get("run"), "epochs_run": summary.get("epochs_run"),
-           "gap_min_share": min((score["shares"][g] for g in gaps), default=None), "test": _test_figures(summary)}
+    row = {
+        "new": n,
+        **score,
+        "run": summary.get("run"),
+        "epochs_run": summary.get("epochs_run"),
+        "gap_min_share": min((score["shares"][g] for g in gaps), default=None),
+        "test": _test_figures(summary),
+    }
     if previous is not None:
         row["gain"] = 1.0 - row["val_mse"] / previous["val_mse"] if previous["val_mse"] > 0 else 0.0
         row["accepted"] = row["gain"] >= cfg.margin and row["gap_min_share"] >= cfg.min_share
@@ -236,17 +277,29 @@ def _search(cfg: DiscoverConfig, dataset, base, train_idx, val_idx, name: str, p
     em = _EmSearch(cfg, cfg.pico, dataset, train_idx, val_idx) if cfg.search == "em" else None
     gap_states: dict[int, dict | None] = {}
     for n in range(start, cfg.max_new + 1):
-        row, trained, summary, gap_states[n] = _candidate(cfg, n, em, dataset, val_eps, name, candidates[-1] if candidates else None)
+        row, trained, summary, gap_states[n] = _candidate(
+            cfg, n, em, dataset, val_eps, name, candidates[-1] if candidates else None
+        )
         candidates.append(row)
         if trained is not None:
             models[n] = (trained, summary)
-        gain = "" if row["gain"] is None else f", MSE change {-row['gain']:+.1%} -> {'accepted' if row['accepted'] else 'rejected'}"
-        progress(f"discover: {n} new primitive(s): validation MSE {row['val_mse']:.5g}"
-                 + ("" if row["gap_min_share"] is None else f", smallest gap share {row['gap_min_share']:.1%}") + gain)
+        gain = (
+            ""
+            if row["gain"] is None
+            else f", MSE change {-row['gain']:+.1%} -> {'accepted' if row['accepted'] else 'rejected'}"
+        )
+        progress(
+            f"discover: {n} new primitive(s): validation MSE {row['val_mse']:.5g}"
+            + ("" if row["gap_min_share"] is None else f", smallest gap share {row['gap_min_share']:.1%}")
+            + gain
+        )
         if not row["accepted"]:
             chosen = n - 1
-            why = (f"the validation MSE changed by {-row['gain']:+.1%} (accepting needs a fall of {cfg.margin:.0%} or more)" if row["gain"] < cfg.margin
-                   else f"a gap primitive won only {row['gap_min_share']:.1%} of the steps (< min share {cfg.min_share:.0%})")
+            why = (
+                f"the validation MSE changed by {-row['gain']:+.1%} (accepting needs a fall of {cfg.margin:.0%} or more)"
+                if row["gain"] < cfg.margin
+                else f"a gap primitive won only {row['gap_min_share']:.1%} of the steps (< min share {cfg.min_share:.0%})"
+            )
             reason = f"{chosen} new primitive(s): with {n}, {why}"
             break
     if chosen is None:
@@ -254,20 +307,35 @@ def _search(cfg: DiscoverConfig, dataset, base, train_idx, val_idx, name: str, p
         reason = f"{chosen} new primitive(s): every count up to --max-new {cfg.max_new} paid off (raise --max-new to look further)"
     if em is not None:  # the one PICO fit: the chosen count, from the gap primitives the search found
         del em
-        trained, summary = fit_pico(dataclasses.replace(cfg.pico, new_primitives=chosen, name=f"{name}/new{chosen}"), dataset, gap_states[chosen])
-        next(c for c in candidates if c["new"] == chosen).update(run=summary.get("run"), epochs_run=summary.get("epochs_run"),
-                                                                test=_test_figures(summary))
+        trained, summary = fit_pico(
+            dataclasses.replace(cfg.pico, new_primitives=chosen, name=f"{name}/new{chosen}"),
+            dataset,
+            gap_states[chosen],
+        )
+        next(c for c in candidates if c["new"] == chosen).update(
+            run=summary.get("run"), epochs_run=summary.get("epochs_run"), test=_test_figures(summary)
+        )
         models[chosen] = (trained, summary)
     return chosen, reason, candidates, models[chosen]
 
 
-def _discover_in(cfg: DiscoverConfig, dataset, base, splits, train_idx, val_idx, name: str, out: Path, progress: Any) -> dict[str, Any]:
+def _discover_in(
+    cfg: DiscoverConfig, dataset, base, splits, train_idx, val_idx, name: str, out: Path, progress: Any
+) -> dict[str, Any]:
     """[`discover`][trainers.rounds.discovery.discover] in its locked run folder ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     chosen, reason, candidates, (trained, summary) = _search(cfg, dataset, base, train_idx, val_idx, name, progress)
-    settings = {"max_new": cfg.max_new, "margin": cfg.margin, "min_share": cfg.min_share, "score": cfg.score, "search": cfg.search}
+    settings = {
+        "max_new": cfg.max_new,
+        "margin": cfg.margin,
+        "min_share": cfg.min_share,
+        "score": cfg.score,
+        "search": cfg.search,
+    }
     if cfg.search == "em":
-        settings.update(em_rounds=cfg.em_rounds, em_epochs=cfg.em_epochs, em_seed_share=cfg.em_seed_share, em_window=cfg.em_window)
+        settings.update(
+            em_rounds=cfg.em_rounds, em_epochs=cfg.em_epochs, em_seed_share=cfg.em_seed_share, em_window=cfg.em_window
+        )
     result: dict[str, Any] = {
         "chosen": chosen,
         "reason": reason,
@@ -284,8 +352,14 @@ def _discover_in(cfg: DiscoverConfig, dataset, base, splits, train_idx, val_idx,
     if chosen > 0:
         taken = base.primitive_names if base is not None else []
         names = fresh_names(taken, chosen, list(cfg.names[:chosen]) if cfg.names else None)
-        grown = grow_library(base, trained.model.gap, trained, names,
-                             {"dataset": str(cfg.pico.data), "dataset_sha256": dataset.sha256, "run": summary.get("run")}, cfg.pico.library)
+        grown = grow_library(
+            base,
+            trained.model.gap,
+            trained,
+            names,
+            {"dataset": str(cfg.pico.data), "dataset_sha256": dataset.sha256, "run": summary.get("run")},
+            cfg.pico.library,
+        )
         path = out / "library.pt"
         grown.save(path)
         result.update(library=str(path), new_names=names)
@@ -296,7 +370,9 @@ def _discover_in(cfg: DiscoverConfig, dataset, base, splits, train_idx, val_idx,
 
 def _test_figures(summary: dict[str, Any]) -> dict[str, Any]:
     """A candidate's test-split figures, from a fit's summary (empty for a candidate without a PICO fit)."""
-    return {k: summary["test"][k] for k in ("label_accuracy", "hungarian_accuracy", "action_mse") if k in summary["test"]}
+    return {
+        k: summary["test"][k] for k in ("label_accuracy", "hungarian_accuracy", "action_mse") if k in summary["test"]
+    }
 
 
 #: steps per forward pass of ``--search em``'s error tables (bounds its memory: the dial's train split has ~560k steps)
@@ -312,9 +388,9 @@ def _window_mean(E: np.ndarray, lengths: np.ndarray, window: int) -> np.ndarray:
         return E
     out, start, half = np.empty_like(E), 0, window // 2
     for n in lengths:
-        c = np.concatenate([np.zeros((1, E.shape[1]), E.dtype), np.cumsum(E[start: start + n], 0, dtype=np.float64)])
+        c = np.concatenate([np.zeros((1, E.shape[1]), E.dtype), np.cumsum(E[start : start + n], 0, dtype=np.float64)])
         lo, hi = np.clip(np.arange(n) - half, 0, n), np.clip(np.arange(n) - half + window, 0, n)
-        out[start: start + n] = (c[hi] - c[lo]) / (hi - lo)[:, None]
+        out[start : start + n] = (c[hi] - c[lo]) / (hi - lo)[:, None]
         start += n
     return out
 
@@ -334,12 +410,19 @@ class _EmSearch:
     def __init__(self, cfg: DiscoverConfig, pico_cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx, val_idx):
         seed_everything(cfg.pico.seed, cfg.pico.threads)
         self.cfg = cfg
-        self.trained = build_pico(dataclasses.replace(pico_cfg, new_primitives=cfg.max_new), dataset, make_splits(dataset, cfg.pico.split_seed)["train"])
+        self.trained = build_pico(
+            dataclasses.replace(pico_cfg, new_primitives=cfg.max_new),
+            dataset,
+            make_splits(dataset, cfg.pico.split_seed)["train"],
+        )
         t = self.trained
 
         def flat(idx):  # (states, actions, each demo's length)
             d = sequence_data([dataset.episodes[i] for i in idx], t.features, t.state_norm, t.action_norm)
-            return (*(torch.from_numpy(np.concatenate(x).astype(np.float32)) for x in (d.states, d.actions)), np.array([len(x) for x in d.states]))
+            return (
+                *(torch.from_numpy(np.concatenate(x).astype(np.float32)) for x in (d.states, d.actions)),
+                np.array([len(x) for x in d.states]),
+            )
 
         self.train, self.val = flat(train_idx), flat(val_idx)
         self.L = t.model.library.num
@@ -354,7 +437,9 @@ class _EmSearch:
         out = [np.zeros((0, self.L + k), dtype=np.float32)]
         with torch.no_grad():
             for s, a in zip(S.split(EM_CHUNK), A.split(EM_CHUNK)):
-                out.append(((self.trained.model.primitive_actions(s)[:, : self.L + k] - a[:, None]) ** 2).mean(-1).numpy())
+                out.append(
+                    ((self.trained.model.primitive_actions(s)[:, : self.L + k] - a[:, None]) ** 2).mean(-1).numpy()
+                )
         return np.concatenate(out)
 
     def assign(self, data, k: int, seed_new: bool) -> np.ndarray:
@@ -373,7 +458,16 @@ class _EmSearch:
         sel, selv = y >= 0, yv >= 0
         train = (S[sel], A[sel], torch.from_numpy(y[sel]))
         val = (Sv[selv], Av[selv], torch.from_numpy(yv[selv])) if selv.any() else train
-        train_primitives(self.trained, self.trained.model.gap, self.bc, train, val, None, EM_BATCH_STEPS, desc=f"em {k} new s{self.cfg.pico.seed}")
+        train_primitives(
+            self.trained,
+            self.trained.model.gap,
+            self.bc,
+            train,
+            val,
+            None,
+            EM_BATCH_STEPS,
+            desc=f"em {k} new s{self.cfg.pico.seed}",
+        )
 
     def _fresh(self, j: int) -> None:
         """Random weights for gap primitive ``j`` from a generator seeded by (seed, j): count ``k``'s figures do not depend on --max-new."""
@@ -402,31 +496,46 @@ class _EmSearch:
 
 def format_discovery(r: dict[str, Any]) -> str:
     """Human-readable lines for a [`discover`][trainers.rounds.discovery.discover] result."""
-    lines = [f"chosen: {r['reason']}", "candidates (validation demos of the train split):",
-             "  new  val MSE     change    smallest gap share  accepted  test label acc"]
+    lines = [
+        f"chosen: {r['reason']}",
+        "candidates (validation demos of the train split):",
+        "  new  val MSE     change    smallest gap share  accepted  test label acc",
+    ]
     for c in r["candidates"]:
         gain = "-" if c["gain"] is None else f"{-c['gain']:+.1%}"
         share = "-" if c["gap_min_share"] is None else f"{c['gap_min_share']:.1%}"
         acc = c["test"].get("label_accuracy")
-        lines.append(f"  {c['new']:<4d} {c['val_mse']:<10.5g} {gain:<9s} {share:<19s} {'yes' if c['accepted'] else 'no':<9s} "
-                     + ("-" if acc is None else f"{acc:.4f}"))
+        lines.append(
+            f"  {c['new']:<4d} {c['val_mse']:<10.5g} {gain:<9s} {share:<19s} {'yes' if c['accepted'] else 'no':<9s} "
+            + ("-" if acc is None else f"{acc:.4f}")
+        )
     t = r.get("test") or {}
     if "label_accuracy" in t:
-        lines.append(f"chosen model on the test split: label accuracy {t['label_accuracy']:.4f}, hungarian {t['hungarian_accuracy']:.4f}, "
-                     f"action MSE {t['action_mse']:.5f}")
+        lines.append(
+            f"chosen model on the test split: label accuracy {t['label_accuracy']:.4f}, hungarian {t['hungarian_accuracy']:.4f}, "
+            f"action MSE {t['action_mse']:.5f}"
+        )
     lines.append(f"model: {r['model']}")
-    lines.append(f"library: {r['library']} (new primitives {r['new_names']})" if r["library"] else "library: nothing new found, no library written")
+    lines.append(
+        f"library: {r['library']} (new primitives {r['new_names']})"
+        if r["library"]
+        else "library: nothing new found, no library written"
+    )
     return "\n".join(lines)
 
 
 def library_lines(lib: TrainedModel, path: Any) -> list[str]:
     """``pico-train library show``: the version and each primitive's provenance."""
     rec = library_record(lib, path)
-    lines = [f"{path}: library version {rec['version']} of {lib.env_id}, {lib.model.num} primitive(s), feature set {lib.features.name!r}"
-             + (f", derived from {rec['parent']}" if rec.get("parent") else "")]
+    lines = [
+        f"{path}: library version {rec['version']} of {lib.env_id}, {lib.model.num} primitive(s), feature set {lib.features.name!r}"
+        + (f", derived from {rec['parent']}" if rec.get("parent") else "")
+    ]
     for p in rec["primitives"]:
         sha = (p.get("dataset_sha256") or "")[:12]
-        lines.append(f"  {p['name']:<12s} v{p['version']}  {p['origin']:<10s}  data {p.get('dataset')} ({sha or 'no hash'})  run {p.get('run')}")
+        lines.append(
+            f"  {p['name']:<12s} v{p['version']}  {p['origin']:<10s}  data {p.get('dataset')} ({sha or 'no hash'})  run {p.get('run')}"
+        )
     return lines
 
 
@@ -457,7 +566,9 @@ def split_gain(
     names = dataset.primitive_names
     unknown = [g for g in group if g not in names]
     if unknown or len(set(group)) < 2:
-        raise ValueError(f"the group must name 2 or more distinct primitives of {dataset.source or 'the dataset'} ({names}); got {list(group)}")
+        raise ValueError(
+            f"the group must name 2 or more distinct primitives of {dataset.source or 'the dataset'} ({names}); got {list(group)}"
+        )
     if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
         raise ValueError(f"epochs must be an integer >= 1, got {epochs!r}")
     train_idx, val_idx = split_train_val(make_splits(dataset, None)["train"], val_fraction, seed)
@@ -466,14 +577,18 @@ def split_gain(
     feats = resolve_features(dataset, features or default_feature_set(dataset.env_id))
     tr, va = [dataset.episodes[i] for i in train_idx], [dataset.episodes[i] for i in val_idx]
     s_norm, a_norm = fit_state_normalizer(feats, tr), Normalizer.fit([e.actions for e in tr])
-    (S, A, Y), (Sv, Av, Yv) = ([np.concatenate(x) for x in (d.states, d.actions, d.labels)]
-                               for d in (sequence_data(tr, feats, s_norm, a_norm), sequence_data(va, feats, s_norm, a_norm)))
+    (S, A, Y), (Sv, Av, Yv) = (
+        [np.concatenate(x) for x in (d.states, d.actions, d.labels)]
+        for d in (sequence_data(tr, feats, s_norm, a_norm), sequence_data(va, feats, s_norm, a_norm))
+    )
     ks = [names.index(g) for g in group]
 
     def fit(keep: np.ndarray, keep_val: np.ndarray, what: Sequence[str]) -> np.ndarray:
         """Per-step squared errors (mean over action dims) on the validation steps ``keep_val`` of a net fit on ``keep``."""
         if not keep.any() or not keep_val.any():
-            raise ValueError(f"no {'training' if not keep.any() else 'validation'} step is labeled {list(what)}: nothing to fit or score")
+            raise ValueError(
+                f"no {'training' if not keep.any() else 'validation'} step is labeled {list(what)}: nothing to fit or score"
+            )
         torch.manual_seed(seed)
         rng = np.random.default_rng(seed)
         net = mlp(S.shape[1], hidden, A.shape[1])
@@ -495,6 +610,15 @@ def split_gain(
     own = {names[k]: fit(Y == k, Yv == k, [names[k]]) for k in ks}
     separate = np.concatenate(list(own.values()))
     m, sep = float(merged.mean()), float(separate.mean())
-    return {"group": list(group), "hidden": list(hidden), "merged": m, "separate": sep, "gain": 1.0 - sep / m if m > 0 else 0.0,
-            "steps": {names[k]: int((Y == k).sum()) for k in ks}, "own_mse": {n: float(e.mean()) for n, e in own.items()},
-            "val_steps": int(in_group.sum()), "seed": seed, "epochs": epochs}
+    return {
+        "group": list(group),
+        "hidden": list(hidden),
+        "merged": m,
+        "separate": sep,
+        "gain": 1.0 - sep / m if m > 0 else 0.0,
+        "steps": {names[k]: int((Y == k).sum()) for k in ks},
+        "own_mse": {n: float(e.mean()) for n, e in own.items()},
+        "val_steps": int(in_group.sum()),
+        "seed": seed,
+        "epochs": epochs,
+    }

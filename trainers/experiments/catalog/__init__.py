@@ -10,10 +10,59 @@ Adding an experiment = a module here with its ``EXPERIMENTS`` tuple, listed in [
 
 from __future__ import annotations
 
-from trainers.experiments.catalog import husky_table, taco_tuning, husky_discovery, dial_table, paper_presets, closed_loop, counting, latent, demo
-from trainers.experiments.catalog.base import DIAL, HUSKY, PROFILES, Context, DataRef, Experiment, Profile, Table, data_key, options_tag, split_data_key
+from trainers.experiments.catalog import (
+    husky_table,
+    taco_tuning,
+    husky_discovery,
+    dial_table,
+    paper_presets,
+    closed_loop,
+    counting,
+    latent,
+    demo,
+)
+from trainers.experiments.catalog.base import (
+    DIAL,
+    HUSKY,
+    PROFILES,
+    Context,
+    DataRef,
+    Experiment,
+    Profile,
+    Table,
+    data_key,
+    options_tag,
+    split_data_key,
+)
 
-__all__ = ["DIAL", "EXPERIMENTS", "HUSKY", "PROFILES", "Context", "DataRef", "Experiment", "Profile", "Table", "data_key", "options_tag", "split_data_key"]
+__all__ = [
+    "DIAL",
+    "EXPERIMENTS",
+    "HUSKY",
+    "PROFILES",
+    "Context",
+    "DataRef",
+    "Experiment",
+    "Profile",
+    "Table",
+    "data_key",
+    "options_tag",
+    "split_data_key",
+]
 
 #: every experiment by name, in the order ``pico-train experiment --help`` lists them
-EXPERIMENTS: dict[str, Experiment] = {e.name: e for module in (husky_table, taco_tuning, husky_discovery, dial_table, paper_presets, closed_loop, counting, latent, demo) for e in module.EXPERIMENTS}
+EXPERIMENTS: dict[str, Experiment] = {
+    e.name: e
+    for module in (
+        husky_table,
+        taco_tuning,
+        husky_discovery,
+        dial_table,
+        paper_presets,
+        closed_loop,
+        counting,
+        latent,
+        demo,
+    )
+    for e in module.EXPERIMENTS
+}

@@ -23,7 +23,31 @@ from trainers.experiments.store import ENV_SEED_BASE, Job
 from trainers.experiments.presets import get_preset
 from trainers.methods.library import PretrainConfig
 
-__all__ = ["NOT_IN_PAPER", "compared_methods", "DIAL", "HUSKY", "PROFILES", "TABLE_COLUMNS", "Context", "DataRef", "Experiment", "Profile", "Table", "data_key", "disturbance_params", "display_name", "method_row", "options_tag", "per_seed_text", "score_text", "seed_runs", "short_name", "split_data_key", "stat_text", "test_metric"]
+__all__ = [
+    "NOT_IN_PAPER",
+    "compared_methods",
+    "DIAL",
+    "HUSKY",
+    "PROFILES",
+    "TABLE_COLUMNS",
+    "Context",
+    "DataRef",
+    "Experiment",
+    "Profile",
+    "Table",
+    "data_key",
+    "disturbance_params",
+    "display_name",
+    "method_row",
+    "options_tag",
+    "per_seed_text",
+    "score_text",
+    "seed_runs",
+    "short_name",
+    "split_data_key",
+    "stat_text",
+    "test_metric",
+]
 
 #: the two envs of the paper's experiments, and their names in job labels
 HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"
@@ -57,8 +81,15 @@ class Profile:
 
 PROFILES = {
     "full": Profile("full", {HUSKY: 100, DIAL: 1480}, (0, 1, 2, 3, 4), 100),
-    "quick": Profile("quick", {HUSKY: 6, DIAL: 12}, (0, 1), 1,
-                     {"epochs": 1, "refit_epochs": 1, "bc_epochs": 1, "patience": 1, "threads": 1}, 1, "results-quick"),
+    "quick": Profile(
+        "quick",
+        {HUSKY: 6, DIAL: 12},
+        (0, 1),
+        1,
+        {"epochs": 1, "refit_epochs": 1, "bc_epochs": 1, "patience": 1, "threads": 1},
+        1,
+        "results-quick",
+    ),
     "demo": Profile("demo", {HUSKY: 100}, (0,), 20, {}, 0, "runs/demo"),
 }
 
@@ -115,24 +146,41 @@ class Context:
     def library(self, env_id: str, seed: int, preset: str | None = None) -> Job:
         config = get_preset(preset).pretrain if preset else {}
         tag = "" if not config else f"_{preset}"
-        return Job.make("pretrain", f"{short_name(env_id)}__library{tag}__s{seed}",
-                        {**self._base(env_id, seed), "config": self._scaled(PretrainConfig, config)})
+        return Job.make(
+            "pretrain",
+            f"{short_name(env_id)}__library{tag}__s{seed}",
+            {**self._base(env_id, seed), "config": self._scaled(PretrainConfig, config)},
+        )
 
-    def fit(self, env_id: str, method: str, seed: int, preset: str | None = None, library: Job | None = None, label: str | None = None,
-            **config: Any) -> Job:
+    def fit(
+        self,
+        env_id: str,
+        method: str,
+        seed: int,
+        preset: str | None = None,
+        library: Job | None = None,
+        label: str | None = None,
+        **config: Any,
+    ) -> Job:
         cls = get_method(method).config_class
         fields = {f.name for f in flat_fields(cls)}
         # a PICO preset given to another method (plain BC under the closed-loop presets): the settings it has (features, epochs)
         cfg = {**{k: v for k, v in (get_preset(preset).fit if preset else {}).items() if k in fields}, **config}
         label = label or (preset or method)
-        return Job.make("fit", f"{short_name(env_id)}__{label}__s{seed}", {**self._base(env_id, seed), "method": method,
-                                                                      "config": self._scaled(cls, cfg)}, library=library)
+        return Job.make(
+            "fit",
+            f"{short_name(env_id)}__{label}__s{seed}",
+            {**self._base(env_id, seed), "method": method, "config": self._scaled(cls, cfg)},
+            library=library,
+        )
 
     def pico(self, env_id: str, seed: int, preset: str, label: str | None = None, **config: Any) -> Job:
         """PICO with the preset's library (its pretrain settings, on the same split) and fit settings."""
         return self.fit(env_id, "pico", seed, preset, self.library(env_id, seed, preset), label, **config)
 
-    def rollout(self, fit: Job, seed: int, disturbance: str | None = None, trace: bool = False, disturbed_demos: bool = False) -> Job:
+    def rollout(
+        self, fit: Job, seed: int, disturbance: str | None = None, trace: bool = False, disturbed_demos: bool = False
+    ) -> Job:
         """``fit``'s model closed loop on the profile's episodes (with ``disturbance``: that env option; ``trace``: and a traced recovery).
 
         ``disturbed_demos``: ``fit`` learned from demos under a disturbance, which its env would inherit: the setting is then said
@@ -140,28 +188,68 @@ class Context:
         tag = "rollout" if disturbance is None else f"rollout_{disturbance}"
         env = {"env_kwargs": disturbance_setting(disturbance)} if disturbed_demos else disturbance_params(disturbance)
         extra = {**env, **({"trace_tries": self.profile.trace_tries} if trace and self.profile.trace_tries else {})}
-        return Job.make("rollout", fit.label.replace("__s", f"__{tag}__s", 1),
-                        {"episodes": self.profile.rollouts, "env_seed": ENV_SEED_BASE + seed, **extra}, fit=fit)
+        return Job.make(
+            "rollout",
+            fit.label.replace("__s", f"__{tag}__s", 1),
+            {"episodes": self.profile.rollouts, "env_seed": ENV_SEED_BASE + seed, **extra},
+            fit=fit,
+        )
 
     def expert(self, env_id: str, seed: int, disturbance: str | None = None) -> Job:
         tag = "expert" if disturbance is None else f"expert_{disturbance}"
-        return Job.make("expert", f"{short_name(env_id)}__{tag}__s{seed}",
-                        {"env_id": env_id, "episodes": self.profile.rollouts, "env_seed": ENV_SEED_BASE + seed, **disturbance_params(disturbance)})
+        return Job.make(
+            "expert",
+            f"{short_name(env_id)}__{tag}__s{seed}",
+            {
+                "env_id": env_id,
+                "episodes": self.profile.rollouts,
+                "env_seed": ENV_SEED_BASE + seed,
+                **disturbance_params(disturbance),
+            },
+        )
 
-    def discover(self, env_id: str, seed: int, preset: str, label: str, missing: tuple[str, ...] = (), library: "Job | bool" = True,
-                 search: str | None = None, em_window: int = 1) -> Job:
+    def discover(
+        self,
+        env_id: str,
+        seed: int,
+        preset: str,
+        label: str,
+        missing: tuple[str, ...] = (),
+        library: "Job | bool" = True,
+        search: str | None = None,
+        em_window: int = 1,
+    ) -> Job:
         """Discovery of the number of new primitives (``library``: True = the preset's pretrained library, a discover job = the
         library it grew, False = none) with ``missing`` primitives removed from the library; ``search``: the search's
         ``--search`` (with its EM settings; ``em_window`` only when not 1) when not its default (the jobs that use the default keep the
         ids they were measured under)."""
         lib = self.library(env_id, seed, preset) if library is True else (library or None)
         d = DiscoverConfig()  # the search's settings are part of the job's id: a changed default is a new run
-        em = ({"em_rounds": d.em_rounds, "em_epochs": d.em_epochs, "em_seed_share": d.em_seed_share, **({"em_window": em_window} if em_window != 1 else {})}
-              if search == "em" else {})
-        config = {"max_new": d.max_new, "margin": d.margin, "min_share": d.min_share, **get_preset(preset).fit,
-                  **({"missing": list(missing)} if missing else {}), **({"search": search} if search is not None else {}), **em}
-        return Job.make("discover", f"{short_name(env_id)}__{label}__s{seed}", {**self._base(env_id, seed), "config": self._scaled(DiscoverConfig, config)},
-                        library=lib)
+        em = (
+            {
+                "em_rounds": d.em_rounds,
+                "em_epochs": d.em_epochs,
+                "em_seed_share": d.em_seed_share,
+                **({"em_window": em_window} if em_window != 1 else {}),
+            }
+            if search == "em"
+            else {}
+        )
+        config = {
+            "max_new": d.max_new,
+            "margin": d.margin,
+            "min_share": d.min_share,
+            **get_preset(preset).fit,
+            **({"missing": list(missing)} if missing else {}),
+            **({"search": search} if search is not None else {}),
+            **em,
+        }
+        return Job.make(
+            "discover",
+            f"{short_name(env_id)}__{label}__s{seed}",
+            {**self._base(env_id, seed), "config": self._scaled(DiscoverConfig, config)},
+            library=lib,
+        )
 
     def husky_frozen(self, seed: int) -> Job:
         return self.pico(HUSKY, seed, "husky-frozen")
@@ -255,16 +343,35 @@ def method_row(name: str, runs: list[dict | None], paper_acc: str, paper_mse: st
     f1 = [test_metric(r, "decoded.boundary_f1") for r in runs]
     pr = [(test_metric(r, "decoded.boundary_f1.precision"), test_metric(r, "decoded.boundary_f1.recall")) for r in runs]
     pr = [p for p in pr if None not in p]
-    return {"method": name, "paper label accuracy": paper_acc, "label accuracy": stat_text(acc, True),
-            "decoded label accuracy": stat_text([test_metric(r, "decoded.label_accuracy") for r in runs], True), "paper action MSE": paper_mse,
-            "action MSE": stat_text(mse, False), "boundary F1": score_text([test_metric(r, "boundary_f1") for r in runs]),
-            "decoded boundary F1": score_text(f1),
-            "decoded P / R": (f"{np.mean([p for p, _ in pr]):.2f} / {np.mean([q for _, q in pr]):.2f}" if pr else "-"),
-            "seeds": sum(a is not None for a in acc), "per seed (label accuracy, %)": per_seed_text(acc, True),
-            "per seed (decoded boundary F1)": " / ".join("-" if v is None else f"{v:.2f}" for v in f1)}
+    return {
+        "method": name,
+        "paper label accuracy": paper_acc,
+        "label accuracy": stat_text(acc, True),
+        "decoded label accuracy": stat_text([test_metric(r, "decoded.label_accuracy") for r in runs], True),
+        "paper action MSE": paper_mse,
+        "action MSE": stat_text(mse, False),
+        "boundary F1": score_text([test_metric(r, "boundary_f1") for r in runs]),
+        "decoded boundary F1": score_text(f1),
+        "decoded P / R": (f"{np.mean([p for p, _ in pr]):.2f} / {np.mean([q for _, q in pr]):.2f}" if pr else "-"),
+        "seeds": sum(a is not None for a in acc),
+        "per seed (label accuracy, %)": per_seed_text(acc, True),
+        "per seed (decoded boundary F1)": " / ".join("-" if v is None else f"{v:.2f}" for v in f1),
+    }
 
 
-TABLE_COLUMNS = ["method", "paper label accuracy", "label accuracy", "decoded label accuracy", "paper action MSE", "action MSE", "boundary F1",
-                 "decoded boundary F1", "decoded P / R", "seeds", "per seed (label accuracy, %)", "per seed (decoded boundary F1)"]
+TABLE_COLUMNS = [
+    "method",
+    "paper label accuracy",
+    "label accuracy",
+    "decoded label accuracy",
+    "paper action MSE",
+    "action MSE",
+    "boundary F1",
+    "decoded boundary F1",
+    "decoded P / R",
+    "seeds",
+    "per seed (label accuracy, %)",
+    "per seed (decoded boundary F1)",
+]
 """Tables I and II (and the discovery table): boundary F1 within 5 steps of the raw (argmax) labels and of the decoded ones
 ([`trainers.core.segmentation`][trainers.core.segmentation], switch cost chosen on the validation demos); P / R = the decoded boundaries' precision / recall."""
