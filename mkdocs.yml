@@ -23,6 +23,7 @@ nav:
   - Command line: cli.md
   - Results: results.md
   - Performance: performance.md
+  - Glossary: glossary.md
   - API reference:
       - pico_gym: reference/pico_gym.md
       - trainers: reference/trainers.md
@@ -46,6 +47,7 @@ plugins:
             filters: ["!^_"]
 markdown_extensions:
   - admonition
+  - def_list
   - tables
   - attr_list
   - toc:

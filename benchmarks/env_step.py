@@ -53,7 +53,7 @@ def bench(env_id: str, steps: int, repeats: int, chunk: int = 100) -> dict[str, 
     # each chunk over the repeats is kept
     m, d, n_sub = env.model, env.data, env.n_substeps
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
-    start, after = np.empty(mujoco.mj_stateSize(m, spec)), np.empty(mujoco.mj_stateSize(m, spec))
+    start = np.empty(mujoco.mj_stateSize(m, spec))
     n_chunks = -(-steps // chunk)
     best = {k: np.full(n_chunks, np.inf) for k in ("env", "wrapped", "raw")}
 

@@ -42,8 +42,8 @@ import gymnasium as gym
 import numpy as np
 
 import pico_gym
-from trainers.core.closed_loop import episode_outcome, evaluate_expert
 from pico_gym.envs.base import disturbance_setting
+from trainers.core.closed_loop import episode_outcome, evaluate_expert
 
 ENVS = ["pico_gym/HuskyUR5ReachGraspLift-v0", "pico_gym/JacoDial-v0"]
 

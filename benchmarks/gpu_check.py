@@ -25,8 +25,8 @@ from pathlib import Path
 import torch
 
 from pico_gym import datasets
-from trainers.core.options import ConfigError
 from trainers.core.devices import resolve_device
+from trainers.core.options import ConfigError
 from trainers.core.registry import METHODS
 
 ENVS = {"husky": "pico_gym/HuskyUR5ReachGraspLift-v0", "dial": "pico_gym/JacoDial-v0"}

@@ -34,9 +34,9 @@ from torch.utils.flop_counter import FlopCounterMode
 from pico_gym import datasets
 from pico_gym.datasets.collect import collect
 from trainers.core import alignment
+from trainers.core import fit as sequence_fit
 from trainers.core.registry import METHODS
 from trainers.methods import ctc, library, taco
-from trainers.core import fit as sequence_fit
 
 HUSKY, DIAL = "pico_gym/HuskyUR5ReachGraspLift-v0", "pico_gym/JacoDial-v0"
 #: trainers.core.loop.PHASES (spelled out: benchmarks/old_vs_new.py runs this script on older code, whose epochs record only epoch_s)
@@ -214,7 +214,8 @@ def main(argv=None) -> None:
                         continue
                 rows.append({"env": env, **{k: v for k, v in r.items() if k != "trained"}})
                 print(
-                    f"| {name} | {r['epoch_s']:.2f} | {r['batch_s']:.2f} | {r['loss_s']:.2f} | {r['backward_s']:.2f} | {r['step_s']:.2f} | {r['val_s']:.2f} | "
+                    f"| {name} | {r['epoch_s']:.2f} | {r['batch_s']:.2f} | {r['loss_s']:.2f} | {r['backward_s']:.2f} | "
+                    f"{r['step_s']:.2f} | {r['val_s']:.2f} | "
                     f"{r['align_s']:.2f} | {r['limit_s']:.3f} | {r['x_limit']:.0f} | {r['flops_per_step'] / 1e6:.2f} M | {r['fit_s']:.1f} |",
                     flush=True,
                 )

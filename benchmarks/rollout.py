@@ -26,8 +26,8 @@ import time
 import torch
 
 import pico_gym
-from trainers.core.policy import TrainedPolicy
 from trainers.core.closed_loop import evaluate_closed_loop, make_env
+from trainers.core.policy import TrainedPolicy
 
 
 def env_only(env_id: str, env_kwargs: dict | None, steps: int, seed: int) -> float:

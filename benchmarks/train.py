@@ -301,7 +301,8 @@ def main() -> None:
         f"torch {torch.__version__}, {args.threads} thread(s); batch {tuple(mask.shape)}, window {args.window}, K={K}, F={F}, A={A}"
     )
     print(
-        f"parameters: PICO {n_params(pico):,} ({'frozen' if args.frozen else 'trainable'} library), GRU BC {n_params(bc):,} (head {bc.head[0].out_features})"
+        f"parameters: PICO {n_params(pico):,} ({'frozen' if args.frozen else 'trainable'} library), "
+        f"GRU BC {n_params(bc):,} (head {bc.head[0].out_features})"
     )
     # interleaved rounds, best of each: the machine is shared, so a single pass is noisy
     tp_pico = tp_bc = 0.0

@@ -15,7 +15,12 @@ action, primitive = expert.act(obs)
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import gymnasium as gym
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __version__ = "0.1.0"
 
@@ -107,7 +112,7 @@ def task_spec(env_id: str):
     return GENERIC_TASK if cls is None else cls.task_spec
 
 
-def task_sketch(env_id: str, observation: dict) -> "np.ndarray":
+def task_sketch(env_id: str, observation: dict) -> np.ndarray:
     """The task sketch (primitive labels in order, ``(..., L)`` int64) of a registered env's (batched) observation.
 
     Read by the env class itself (``PicoMujocoGoalEnv.task_sketch``), resolved from the registry

@@ -24,8 +24,9 @@ import secrets
 import shutil
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, BinaryIO, Callable, Sequence
+from typing import Any, BinaryIO
 
 __all__ = [
     "ORPHAN_WAIT_S",
@@ -283,7 +284,7 @@ class OutputLock:
                 continue
         return False
 
-    def acquire(self) -> "OutputLock":
+    def acquire(self) -> OutputLock:
         self.target.parent.mkdir(parents=True, exist_ok=True)
         for _ in range(10):
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -324,7 +325,7 @@ class OutputLock:
         os.close(self._fd)
         self._fd = None
 
-    def __enter__(self) -> "OutputLock":
+    def __enter__(self) -> OutputLock:
         return self.acquire()
 
     def __exit__(self, *exc) -> None:

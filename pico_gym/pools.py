@@ -14,8 +14,9 @@ from __future__ import annotations
 import multiprocessing as mp
 import multiprocessing.pool
 import signal
+from collections.abc import Callable
 from multiprocessing import resource_tracker
-from typing import Any, Callable
+from typing import Any
 
 __all__ = ["ignore_ctrl_c", "spawn_pool"]
 

@@ -43,9 +43,9 @@ def summarize(trace: dict, window: int) -> dict:
 
 
 def main() -> None:
-    from trainers.core.policy import TrainedPolicy
-    from trainers.core.closed_loop import trace_episode
     from pico_gym.envs.base import disturbance_setting
+    from trainers.core.closed_loop import trace_episode
+    from trainers.core.policy import TrainedPolicy
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("run", help="a PICO run folder or checkpoint")

@@ -29,8 +29,8 @@ def diagnose(run: str, episodes: int, mode: str = "argmax", window: int = 200) -
     ``window`` steps (1 = the policy did what the expert would have done).
     """
     from pico_gym.envs.jaco_dial_expert import JacoDialExpert
-    from trainers.core.policy import TrainedPolicy
     from trainers.core.closed_loop import episode_outcome, make_env
+    from trainers.core.policy import TrainedPolicy
 
     torch.set_num_threads(1)
     policy = TrainedPolicy(run, mode=mode)

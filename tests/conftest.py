@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import pytest
-
 import procs
+import pytest
 
 
 @pytest.fixture(autouse=True)

@@ -21,7 +21,8 @@ import sys
 import time
 from pathlib import Path
 
-from trainers.experiments import catalog, store as jobs
+from trainers.experiments import catalog
+from trainers.experiments import store as jobs
 from trainers.experiments.store import Job
 
 #: the probe folder and the number of jobs (set by `register`)

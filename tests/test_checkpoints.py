@@ -6,6 +6,7 @@ import json
 
 import pytest
 import torch
+from synthetic import two_primitive_dataset
 
 import pico_gym
 from trainers.core.checkpoint import CHECKPOINT_VERSION, CheckpointError, TrainedModel, load_checkpoint
@@ -13,7 +14,6 @@ from trainers.methods.bc import BCConfig, fit_bc
 from trainers.methods.ctc import CTCConfig, fit_ctc
 from trainers.methods.library import PretrainConfig, pretrain_library
 from trainers.methods.taco import TacoConfig, fit_taco
-from synthetic import two_primitive_dataset
 
 TINY = dict(epochs=1, run_dir="", progress=False)
 #: the method a version-1 checkpoint of each kind was trained by (the variant of TACO and CTC is its config's network)

@@ -1,4 +1,5 @@
-"""The package's shape as a contract: the import-linter contracts of pyproject.toml, and what the core install loads."""
+"""The package's shape as a contract: the import-linter contracts of pyproject.toml, what the core install loads, and the
+ruff lint and format rules of pyproject.toml."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 LINT_IMPORTS = Path(sys.executable).parent / "lint-imports"
+RUFF = Path(sys.executable).parent / "ruff"
 HEAVY = ("torch", "stable_baselines3", "scipy", "matplotlib", "ray")
 
 
@@ -32,6 +34,29 @@ def test_import_contracts_hold():
     """pico_gym never imports trainers; trainers.core no method, experiment or command; nothing imports the CLI; no cycles."""
     out = subprocess.run([str(LINT_IMPORTS), "--no-cache"], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0 and "0 broken" in out.stdout, out.stdout + out.stderr
+
+
+@pytest.mark.parametrize("command", [["check"], ["format", "--check"]], ids=["lint", "format"])
+def test_ruff_passes(command):
+    """The whole tree passes ``ruff check`` and ``ruff format --check`` with pyproject.toml's settings."""
+    out = subprocess.run(
+        [str(RUFF), *command, "--no-cache", "."], cwd=REPO, capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_ruff_reports_a_violation(tmp_path):
+    """The check can fail: an unused import and an unformatted line in a file under the same settings."""
+    (tmp_path / "pyproject.toml").write_text((REPO / "pyproject.toml").read_text())
+    (tmp_path / "bad.py").write_text("import os\nx = [1,2]\n")
+    lint = subprocess.run(
+        [str(RUFF), "check", "--no-cache", "."], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
+    fmt = subprocess.run(
+        [str(RUFF), "format", "--check", "--no-cache", "."], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
+    assert lint.returncode == 1 and "F401" in lint.stdout, lint.stdout + lint.stderr
+    assert fmt.returncode == 1 and "bad.py" in fmt.stdout, fmt.stdout + fmt.stderr
 
 
 def test_a_broken_contract_is_reported(tmp_path):

@@ -5,13 +5,13 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+from synthetic import two_primitive_dataset
 
 from pico_gym import datasets
 from pico_gym.datasets import DatasetError
 from pico_gym.datasets.minari_export import export_minari, minari_dataset_path
 from pico_gym.datasets.minari_import import load_minari
 from trainers.cli import main
-from synthetic import two_primitive_dataset
 
 minari = pytest.importorskip("minari")
 h5py = pytest.importorskip("h5py")
@@ -143,7 +143,7 @@ def test_labels_stripped_from_infos_train_unsupervised(exported, tmp_path, capsy
     # discovery without labels or a library: the count comes from reconstruction alone, the report says what needs labels
     assert main(["discover", spec, "--max-new", "2", "--name", "d", *common]) == 0
     out = capsys.readouterr().out
-    assert "chosen: " in out and "new primitive(s)" in out
+    assert "chosen: " in out and "gap primitive(s)" in out
     found = _no_nan((runs / "d" / "discovery.json").read_text())
     assert (
         [c["new"] for c in found["candidates"]][:1] == [1]

@@ -37,11 +37,17 @@ def test_a_ctrl_c_while_the_pool_starts_reaches_the_starting_process(monkeypatch
         return made[-1]
 
     monkeypatch.setattr(mp.context.SpawnContext, "Pool", ctrl_c_meanwhile)
-    with pytest.raises(KeyboardInterrupt):
-        spawn_pool(2)  # the Ctrl-C was held while the workers started, and is raised once the pool stands
-    for pool in made:
-        pool.terminate()
-        pool.join()
+    # SIGINT at its default, as in a terminal: a suite started in the background by a non-interactive shell inherits
+    # it ignored, and then no Ctrl-C would arrive
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            spawn_pool(2)  # the Ctrl-C was held while the workers started, and is raised once the pool stands
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        for pool in made:
+            pool.terminate()
+            pool.join()
 
 
 def _no_terminate(self):

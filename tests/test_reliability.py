@@ -25,16 +25,18 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import procs
 import pytest
 import torch
+from synthetic import two_primitive_dataset
 
 import pico_gym  # noqa: F401  (registers the envs for gym.make)
-import procs
 from pico_gym import datasets
 from pico_gym.datasets import DatasetError
 from pico_gym.envs.base import NoDisplayError
@@ -42,7 +44,6 @@ from pico_gym.files import STALE_AFTER_S, OutputError, atomic_write
 from trainers.cli import build_parser, main
 from trainers.core.checkpoint import CheckpointError, TrainedModel, load_checkpoint, save_checkpoint
 from trainers.core.options import ConfigError
-from synthetic import two_primitive_dataset
 
 torch.set_num_threads(1)
 
@@ -229,11 +230,11 @@ def _crafted_minari(dial_ds, minari_root: Path, root: Path) -> None:
 
 def _forbid_work(monkeypatch) -> None:
     """Collecting, training, evaluating and rolling out fail the test: a bad input must be refused before them."""
-    import trainers.core.evaluation
     import trainers.core.closed_loop
+    import trainers.core.evaluation
     import trainers.core.fit
-    import trainers.rounds.dagger
     import trainers.methods.library
+    import trainers.rounds.dagger
 
     def started(*a, **k):
         raise AssertionError("the work started before the bad input was refused")
@@ -1419,7 +1420,8 @@ def fault_interrupted_rollout(ctx, tmp_path, monkeypatch, capsys):
     assert sum(saved["outcomes"].values()) == 2 and "pico_gym/JacoDial-v0: 2 episodes" in out
     assert (
         err.strip()
-        == f"pico-train rollout: interrupted after 2 of 5 episodes; the figures above are those of the finished episodes (written to {tmp_path / 'r.json'})"
+        == "pico-train rollout: interrupted after 2 of 5 episodes; the figures above are those of the finished episodes "
+        f"(written to {tmp_path / 'r.json'})"
     )
 
 
@@ -1445,7 +1447,7 @@ def _syn_library(tmp_path: Path, ctx) -> Path:
     return tmp_path / "runs" / "lib" / "library.pt"
 
 
-#: a tiny discovery: one candidate epoch each, at most one new primitive
+#: a tiny discovery: one candidate epoch each, at most one gap primitive
 TINY_ADD = [
     "--epochs",
     "1",
@@ -1488,12 +1490,12 @@ def fault_concurrent_library_adds(ctx, tmp_path, monkeypatch, capsys):
     for i, (first, second) in enumerate(pairs):
         runs, gate = tmp_path / f"runs{i}", tmp_path / f"gate{i}"
 
-        def lines() -> int:
+        def lines(runs: Path = runs) -> int:
             return sum(len(m.read_text().splitlines()) for m in runs.rglob("metrics.jsonl"))
 
         a = procs.gated(gate, *first, "--run-dir", str(runs), *long, cwd=tmp_path, allow={"epoch": 1})
         procs.wait_for(
-            lambda: procs.held(gate, "epoch") == 2, a, "the first add's second epoch"
+            lambda gate=gate: procs.held(gate, "epoch") == 2, a, "the first add's second epoch"
         )  # one epoch written, the next held
         b = _python("-m", "trainers.cli", *second, "--run-dir", str(runs), *long, cwd=tmp_path)
         out_b, err_b = b.communicate(timeout=300)
@@ -1505,7 +1507,7 @@ def fault_concurrent_library_adds(ctx, tmp_path, monkeypatch, capsys):
         ), err_b
         seen = lines()
         procs.allow(gate, "epoch", 2)  # the first trains on after the refusal: one more epoch, then held again
-        procs.wait_for(lambda: procs.held(gate, "epoch") == 3, a, "the first add's third epoch")
+        procs.wait_for(lambda gate=gate: procs.held(gate, "epoch") == 3, a, "the first add's third epoch")
         assert a.poll() is None and lines() == seen + 1
         a.send_signal(signal.SIGINT)
         out_a, err_a = a.communicate(timeout=120)

@@ -7,12 +7,13 @@ import json
 
 import numpy as np
 import pytest
+from synthetic import two_primitive_dataset
 
 from pico_gym import datasets
 from trainers.cli import main
-from trainers.core import metrics, segmentation as seg
+from trainers.core import metrics
+from trainers.core import segmentation as seg
 from trainers.core.data import make_splits
-from synthetic import two_primitive_dataset
 
 
 def _brute_force(lam: np.ndarray, cost: float) -> float:
@@ -41,7 +42,7 @@ def test_zero_cost_gives_the_raw_labels_and_many_costs_equal_one_at_a_time():
     rng = np.random.default_rng(1)
     eps = [rng.dirichlet(np.ones(4), size=n) for n in (5, 40, 17)]
     many = seg.viterbi(eps, [0.0, 2.0, 50.0])
-    assert all(np.array_equal(z, l.argmax(-1)) for z, l in zip(many[0], eps))
+    assert all(np.array_equal(z, lam.argmax(-1)) for z, lam in zip(many[0], eps))
     for cost, paths in zip((0.0, 2.0, 50.0), many):
         assert all(np.array_equal(a, b) for a, b in zip(paths, seg.viterbi(eps, cost)))
     assert sum(np.count_nonzero(np.diff(z)) for z in many[2]) <= sum(np.count_nonzero(np.diff(z)) for z in many[1])
@@ -137,14 +138,14 @@ def test_refine_keeps_the_segments_and_finds_the_best_boundaries():
         out = seg.refine(labels, lam, prim, act)
         res = np.concatenate([p[np.arange(len(z)), z] - a for z, p, a in zip(labels, prim, act)])
         var = (res**2).mean(0)
-        for z, l, p, a, r in zip(labels, lam, prim, act, out):
+        for z, w, p, a, r in zip(labels, lam, prim, act, out):
             sketch = z[np.r_[True, np.diff(z) != 0]]
             assert np.array_equal(r[np.r_[True, np.diff(r) != 0]], sketch)  # same segments, same order
             best = -np.inf  # every placement of the len(sketch) - 1 boundaries
             for cuts in itertools.combinations(range(1, len(z)), len(sketch) - 1):
                 cand = np.repeat(sketch, np.diff([0, *cuts, len(z)]))
-                best = max(best, _refine_objective(cand, l, p, a, var))
-            assert _refine_objective(r, l, p, a, var) == pytest.approx(best, abs=1e-9)
+                best = max(best, _refine_objective(cand, w, p, a, var))
+            assert _refine_objective(r, w, p, a, var) == pytest.approx(best, abs=1e-9)
 
 
 def test_refine_moves_a_boundary_to_where_the_actions_change():
@@ -172,10 +173,10 @@ def test_only_models_whose_lambda_reads_the_states_alone_are_refined():
     lam[6:] = [0.1, 0.9]
     preds = [{"lam": lam, "primitive_actions": np.zeros((T, 2, 1))}]
     demos = [SimpleNamespace(actions=np.zeros((T, 1)))]
-    assert PicoModel.lam_reads_actions is False and getattr(TacoModel, "lam_reads_actions", True) is True
+    assert PicoModel.lam_reads_actions is False and TacoModel.lam_reads_actions is True
     _, refined = decode_labels(SimpleNamespace(model=SimpleNamespace(lam_reads_actions=False)), preds, demos, 2.0)
     assert refined is True
-    z, refined = decode_labels(SimpleNamespace(model=SimpleNamespace()), preds, demos, 2.0)
+    z, refined = decode_labels(SimpleNamespace(model=SimpleNamespace(lam_reads_actions=True)), preds, demos, 2.0)
     assert refined is False and np.array_equal(z[0], seg.viterbi([lam], 2.0)[0])
 
 

@@ -16,7 +16,6 @@ from types import SimpleNamespace
 
 import gymnasium as gym
 import numpy as np
-import pytest
 
 import pico_gym
 from pico_gym.envs.base import ObservationLayout, ObsField, PicoMujocoGoalEnv, ScriptedExpert

@@ -103,8 +103,8 @@ def test_a_plugin_method_through_every_command(plugin, tmp_path, capsys):
 #: the shared code every method's commands run: it may not name a built-in method (the registry lists them, and the
 #: version-1 checkpoint upgrade maps the old kinds to them)
 SHARED = [p for p in sorted((REPO / "trainers" / "core").glob("*.py")) if p.name != "registry.py"] + [
-    REPO / "trainers" / "dagger.py",
-    REPO / "trainers" / "dart.py",
+    REPO / "trainers" / "rounds" / "dagger.py",
+    REPO / "trainers" / "rounds" / "dart.py",
     REPO / "trainers" / "experiments" / "store.py",
 ]
 

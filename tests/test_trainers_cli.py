@@ -31,12 +31,12 @@ def test_help_documents_every_option(spec, capsys):
         main([*_command(spec), "--help"])
     out = "".join(capsys.readouterr().out.split())  # argparse re-wraps lines
     docs = field_docs(cls)
-    preset = dict(spec.preset)
+    fixed = dict(spec.fixed)
     for f in dataclasses.fields(cls):
-        if f.name != "data" and f.name not in preset:  # a variant's preset fields are fixed, not options
+        if f.name != "data" and f.name not in fixed:  # the fields a variant fixes are not options
             assert "--" + f.name.replace("_", "-") in out
             assert "".join(docs[f.name].split()) in out
-    for name in preset:
+    for name in fixed:
         assert "--" + name.replace("_", "-") not in out
 
 
@@ -56,6 +56,7 @@ def test_unknown_config_keys_are_errors(tmp_path):
 
 def test_cli_rejects_a_bad_config_file(tmp_path, capsys):
     from synthetic import two_primitive_dataset
+
     from pico_gym import datasets
 
     data = tmp_path / "syn.npz"
@@ -130,6 +131,7 @@ def test_end_to_end_husky(tmp_path, capsys):
     gif = tmp_path / "gap.gif"
     assert main(["rollout", f"{runs}/gap", "--episodes", "1", "--video", str(gif), "--video-steps", "3"]) == 0
     from PIL import Image
+
     from trainers.core.video import PANEL_WIDTH
 
     with Image.open(gif) as im:  # the robot, then the panel: step, primitive run, expert label, one bar per primitive

@@ -19,15 +19,15 @@ import textwrap
 
 import pytest
 
-from trainers.core.options import ConfigError, field_docs, flat_fields
 from trainers.core.config import TrainConfig
-from trainers.rounds.dagger import DaggerRounds
-from trainers.rounds.discovery import DiscoverConfig
+from trainers.core.options import ConfigError, field_docs, flat_fields
 from trainers.methods.bc import BCConfig
 from trainers.methods.ctc import CTCConfig
 from trainers.methods.library import PretrainConfig
 from trainers.methods.pico import PicoConfig
 from trainers.methods.taco import TacoConfig
+from trainers.rounds.dagger import DaggerRounds
+from trainers.rounds.discovery import DiscoverConfig
 
 MAX_HELP = 110
 """the longest ``--help`` of one option (whitespace collapsed), without argparse's ``(default: ...)``"""

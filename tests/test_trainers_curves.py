@@ -7,10 +7,10 @@ import json
 
 import numpy as np
 import pytest
+from synthetic import two_primitive_dataset
 
 from pico_gym import datasets
 from trainers.cli import main
-from synthetic import two_primitive_dataset
 
 
 @pytest.fixture(scope="module")

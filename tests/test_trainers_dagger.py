@@ -5,16 +5,16 @@ import json
 import numpy as np
 import pytest
 import torch
+from synthetic import two_primitive_dataset
 
 import pico_gym
 from pico_gym import datasets
-from trainers.rounds.dagger import aggregate, base_episode_count, run_dagger_episode
+from trainers.core.closed_loop import make_env
 from trainers.core.data import make_splits
 from trainers.core.loop import split_train_val
-from trainers.methods.pico import PicoConfig, fit_pico
 from trainers.core.policy import TrainedPolicy
-from trainers.core.closed_loop import make_env
-from synthetic import two_primitive_dataset
+from trainers.methods.pico import PicoConfig, fit_pico
+from trainers.rounds.dagger import aggregate, base_episode_count, run_dagger_episode
 
 torch.set_num_threads(1)
 HUSKY = "pico_gym/HuskyUR5ReachGraspLift-v0"

@@ -8,13 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from synthetic import two_primitive_dataset
 
 from pico_gym import datasets
 from trainers.cli import main
 from trainers.core.checkpoint import CheckpointError, TrainedModel
 from trainers.core.nets import StackedMLP
-from trainers.rounds.discovery import DiscoverConfig, _scores, _window_mean, discover, split_gain
-from trainers.methods.pico import PicoConfig, fit_pico
 from trainers.methods.library import (
     PretrainConfig,
     grow_library,
@@ -26,7 +25,8 @@ from trainers.methods.library import (
     rename_primitive,
     save_library,
 )
-from synthetic import two_primitive_dataset
+from trainers.methods.pico import PicoConfig, fit_pico
+from trainers.rounds.discovery import DiscoverConfig, _scores, _window_mean, discover, split_gain
 
 torch.set_num_threads(1)
 

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 
 from pico_gym import datasets
-from trainers.experiments.runner import _busy_time, run_experiments, runs_json_text
 from trainers.experiments.catalog import EXPERIMENTS
 from trainers.experiments.catalog.taco_tuning import TACO_METHODS, TACO_STDS, TACO_TUNED_STD
+from trainers.experiments.runner import _busy_time, run_experiments, runs_json_text
 
 IN_ALL = {n for n, e in EXPERIMENTS.items() if e.in_all}
 
@@ -54,6 +54,7 @@ def test_quick_all_writes_every_experiments_tables_and_figures(quick):
         "dial-count": ["counts.png"],
         "library-growth": [],
         "taco-tuning": [],
+        "paper-presets": [],
     }
     assert set(r["tables"]) == IN_ALL == set(figures) and "demo" not in IN_ALL  # the main job is not part of `all`
     for name, pngs in figures.items():

@@ -8,17 +8,17 @@ import signal
 import time
 from pathlib import Path
 
+import procs
 import pytest
 import torch
+from synthetic import two_primitive_dataset
 
-import procs
 from pico_gym import datasets
 from trainers.cli import main as cli_main
 from trainers.experiments import store as jobs_mod
-from trainers.experiments.store import Job, job_result, run_job
-from trainers.experiments.runner import run_experiments
 from trainers.experiments.catalog.closed_loop import POLICY_NAMES, RECOVERY_DEMOS, _recovery_label
-from synthetic import two_primitive_dataset
+from trainers.experiments.runner import run_experiments
+from trainers.experiments.store import Job, job_result, run_job
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -219,8 +219,8 @@ def test_the_main_job_prints_pico_taco_and_ctc_side_by_side_with_closed_loop(tmp
 
 def test_a_dataset_collected_under_other_env_options_is_refused(tmp_path):
     """The file of a data key with a disturbance must hold demos collected under it (and the plain one, undisturbed demos)."""
-    from trainers.experiments.runner import ensure_datasets
     from trainers.experiments.catalog import DIAL, PROFILES, data_key
+    from trainers.experiments.runner import ensure_datasets
 
     datasets.save(datasets.collect(DIAL, episodes=1, seed=0), tmp_path / "dial_impulse_quick.npz")
     with pytest.raises(
@@ -255,9 +255,9 @@ def test_a_sweeps_device_reaches_its_training_jobs_and_is_recorded_not_hashed(tm
 def test_device_names_resolve_or_fail_before_any_work(monkeypatch):
     import torch
 
-    from trainers.core.options import ConfigError
-    from trainers.core.loop import RESUME_MAY_CHANGE
     from trainers.core.devices import resolve_device
+    from trainers.core.loop import RESUME_MAY_CHANGE
+    from trainers.core.options import ConfigError
 
     assert resolve_device("cpu") == torch.device("cpu") and "device" in RESUME_MAY_CHANGE
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)

@@ -8,21 +8,21 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from synthetic import two_primitive_dataset
 
 import pico_gym
 from pico_gym import datasets
 from trainers.cli import main
 from trainers.core.checkpoint import TrainedModel
+from trainers.core.closed_loop import evaluate_closed_loop
+from trainers.core.config import TrainConfig
 from trainers.core.data import label_sketch
 from trainers.core.evaluation import predict_episodes
-from trainers.core.config import TrainConfig
-from trainers.core.policy import TrainedPolicy
-from trainers.core.closed_loop import evaluate_closed_loop
 from trainers.core.model import PolicyModel, StepModel
+from trainers.core.policy import TrainedPolicy
 from trainers.core.registry import METHODS, get_method
 from trainers.methods.ctc import CTCConfig, fit_ctc
 from trainers.methods.taco import TacoConfig, TacoModel, fit_taco
-from synthetic import two_primitive_dataset
 
 torch.set_num_threads(1)
 
@@ -56,7 +56,7 @@ def test_registry_entries_resolve():
         assert dataclasses.is_dataclass(spec.config_class) and issubclass(spec.config_class, TrainConfig), name
         assert callable(spec.fit_function), name
         fields = {f.name for f in dataclasses.fields(spec.config_class)}
-        assert set(dict(spec.preset)) <= fields, name
+        assert set(dict(spec.fixed)) <= fields, name
         assert issubclass(spec.model_class, torch.nn.Module), name
         # every network that trains on demos declares what it can do (trainers.core.model); the library is a bank of MLPs
         assert issubclass(spec.model_class, StepModel) or spec.command == "pretrain", name
@@ -95,7 +95,7 @@ def test_every_method_trains_and_evaluates_through_the_cli(method, synthetic, tm
     if method != "bc":  # every method but plain BC labels the steps
         assert 0.0 <= m["label_accuracy"] <= 1.0 and 0.0 <= m["boundary_f1"]["f1"] <= 1.0
     saved = json.loads((runs / "m" / "config.json").read_text())
-    for key, value in get_method(method).preset:
+    for key, value in get_method(method).fixed:
         assert saved[key] == value
     capsys.readouterr()
 
@@ -304,8 +304,8 @@ def test_forward_selected_equals_the_gathered_full_forward():
     sel = net.forward_selected(x, which)
     assert sel.shape == (2, 4, 3, 3)
     for b in range(2):
-        for l in range(3):
-            assert torch.allclose(sel[b, :, l], full[b, :, which[b, l]], atol=1e-6)
+        for k in range(3):
+            assert torch.allclose(sel[b, :, k], full[b, :, which[b, k]], atol=1e-6)
 
 
 @pytest.mark.parametrize("kind,network", [("taco", "mlp"), ("ctc", "rnn")])

@@ -5,15 +5,15 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from synthetic import two_primitive_dataset
 
-from trainers.methods.bc import GRUBCModel
-from trainers.methods.library import PretrainConfig, pretrain_library
 from trainers.core.data import Normalizer, ResolvedFeatures, SequenceData, pad_batch, sequence_data, training_batches
 from trainers.core.gru import MAX_FAST_ROWS, gru, use_fast_gru
-from trainers.core.nets import BidirectionalRNN, RecurrentEncoder, StackedMLP, reverse_within_lengths
-from trainers.methods.pico import PicoConfig, PicoModel, blend_actions, fit_pico
-from synthetic import two_primitive_dataset
 from trainers.core.loop import masked_mse
+from trainers.core.nets import BidirectionalRNN, RecurrentEncoder, StackedMLP, reverse_within_lengths
+from trainers.methods.bc import GRUBCModel
+from trainers.methods.library import PretrainConfig, pretrain_library
+from trainers.methods.pico import PicoConfig, PicoModel, blend_actions, fit_pico
 
 torch.set_num_threads(1)
 

@@ -1,16 +1,14 @@
 """Checkpoints (round trip, corruption, resume) and TrainedPolicy (predict semantics, evaluate_policy on the real envs)."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
+from synthetic import two_primitive_dataset
 
 from trainers.core.checkpoint import CheckpointError, TrainedModel
 from trainers.core.evaluation import predict_episodes
-from trainers.methods.pico import PicoConfig, fit_pico
 from trainers.core.policy import TrainedPolicy
-from synthetic import two_primitive_dataset
+from trainers.methods.pico import PicoConfig, fit_pico
 
 torch.set_num_threads(1)
 
@@ -86,7 +84,7 @@ def check_step_by_step_matches_whole_sequence(trained, eps, mode):
     for _ in range(T + 3):
         obs = {k: np.stack([e.observations[k][t_env[i]] for i, e in enumerate(eps)]) for k in eps[0].observations}
         action, state = policy.predict(obs, state, start)
-        for i, e in enumerate(eps):
+        for i in range(len(eps)):
             p = offline[i]
             if mode == "blend":
                 np.testing.assert_allclose(
@@ -256,8 +254,8 @@ def test_dial_slot_metacontroller_round_trips_and_acts_as_a_policy(dial_slot_mod
 def test_trace_episode_records_the_policys_primitive_and_the_shadowing_experts_label(tmp_path):
     """A disturbed dial episode, traced: per step the policy's most likely primitive and the expert's label; the disturbance's step."""
     from pico_gym import datasets
-    from trainers.core.policy import TrainedPolicy
     from trainers.core.closed_loop import trace_episode
+    from trainers.core.policy import TrainedPolicy
     from trainers.methods.library import PretrainConfig, pretrain_library
     from trainers.methods.pico import PicoConfig, fit_pico
 

@@ -34,19 +34,19 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 import dataclasses
 import json
-import math
+import os
 import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
 import pico_gym
-from trainers.core.model import StepModel, acts
-from trainers.core.registry import METHODS, get_method, labeling_methods
+from trainers.core.model import acts
+from trainers.core.registry import METHODS, get_method
 from trainers.experiments.presets import PRESETS, get_preset
 
 __all__ = ["main", "build_parser"]
@@ -193,7 +193,8 @@ def _write_dataset(ds, args: argparse.Namespace) -> int:
 
 
 def _cores(n: int | None) -> int:
-    """``--jobs`` / ``--workers``: the number given, or by default one per CPU core ([`pico_gym.datasets.available_cores`][pico_gym.datasets.collect.available_cores])."""
+    """``--jobs`` / ``--workers``: the number given, or by default one per CPU core
+    ([`pico_gym.datasets.available_cores`][pico_gym.datasets.collect.available_cores])."""
     from pico_gym.datasets import available_cores
 
     return available_cores() if n is None else n
@@ -306,7 +307,7 @@ def _layered(cls: type, spec, args: argparse.Namespace, data: str, **given: Any)
         else {}
     )
     options = {**given_options(cls, args), "data": data, **given}
-    fixed = dict(spec.preset)
+    fixed = dict(spec.fixed)
     early = layered_config(cls, {}, settings, options, fixed)  # a bad value fails here, before the data is read
     dataset = datasets.load_any(data, flat_value(early, "minari_root"))
     defaults = {k: v for k, v in spec.defaults_for(dataset.env_id).items() if k not in fixed}
@@ -365,7 +366,9 @@ def _load_trained(args: argparse.Namespace):
             "(the last epoch's weights, not the best validation epoch's)",
             file=sys.stderr,
         )
-    return TrainedModel.load(path)
+    tm = TrainedModel.load(path)
+    tm.source = str(args.checkpoint)
+    return tm
 
 
 def _require_policy(tm, args: argparse.Namespace) -> None:
@@ -387,33 +390,6 @@ def _minari_root(tm, args: argparse.Namespace) -> str | None:
     return args.minari_root if args.minari_root is not None else tm.config.get("minari_root")
 
 
-def _evaluation_dataset(tm, args: argparse.Namespace):
-    """The dataset a checkpoint is evaluated on: ``--data`` (the user's explicit choice: no hash check), else the
-    one it was trained on, which must still hold the same content (sha256; a Minari dataset's digest) as at
-    training time. Its env must be the checkpoint's."""
-    from pico_gym import datasets
-
-    if args.data is not None:
-        path = args.data
-    else:
-        path = tm.config.get("data")
-        if not path:
-            raise ValueError(
-                f"{args.checkpoint} does not record its dataset file (trained on a dataset in memory); pass --data"
-            )
-    dataset = datasets.load_any(path, _minari_root(tm, args))
-    if args.data is None and tm.dataset_sha256 and dataset.sha256 != tm.dataset_sha256:
-        raise ValueError(
-            f"{path} changed since {args.checkpoint} was trained on it: sha256 {tm.dataset_sha256} then, {dataset.sha256} now; "
-            f"retrain, or pass --data {path} to use its new contents anyway"
-        )
-    if dataset.env_id != tm.env_id:
-        raise ValueError(
-            f"the dataset is for {dataset.env_id}, the model for {tm.env_id} ({path}, {args.checkpoint}); pass a {tm.env_id} dataset"
-        )
-    return path, dataset
-
-
 def _check_json_output(args: argparse.Namespace) -> None:
     if getattr(args, "json", None):
         from pico_gym.files import check_output_path
@@ -427,86 +403,46 @@ def _write_json(path: str, data: Any) -> None:
     atomic_write_json(path, data)
 
 
-def _split_to_evaluate(args: argparse.Namespace, what: str):
-    """``(checkpoint, data path, dataset, episode indices)`` of ``--split`` (``all``: every demo) for eval and segment."""
-    from trainers.core.data import make_splits
-    from trainers.core.devices import resolve_device
+def _scoring_options(args: argparse.Namespace) -> dict[str, Any]:
+    """eval's and segment's options for [`trainers.core.offline`][trainers.core.offline] (which holds their rules)."""
+    return {
+        "data": args.data,
+        "split": args.split,
+        "split_seed": args.split_seed,
+        "switch_cost": args.switch_cost,
+        "minari_root": args.minari_root,
+    }
 
-    _at_least(args, 0, "split_seed")
-    _switch_cost_option(args)
+
+def _load_scored(args: argparse.Namespace):
+    """The checkpoint of eval / segment on ``--device``, its options checked before it is loaded."""
+    from trainers.core.devices import resolve_device
+    from trainers.core.offline import switch_cost_value
+
+    _at_least(args, 0, "split_seed", "tolerance")
+    switch_cost_value(args.switch_cost)
     device = resolve_device(args.device)
     tm = _load_trained(args)
-    if not isinstance(tm.model, StepModel):
-        raise ValueError(
-            f"{args.checkpoint} is a {get_method(tm.method).display_name} ({tm.method}): it does not label demonstrations; {what} a `fit` checkpoint"
-        )
-    data_path, dataset = _evaluation_dataset(tm, args)
-    splits = make_splits(dataset, _evaluation_split_seed(tm, args, dataset))
-    splits["all"] = np.arange(len(dataset.episodes))
-    if args.split not in splits:
-        raise ValueError(f"dataset has no split {args.split!r}; splits are {sorted(splits)}")
-    if len(splits[args.split]) == 0:
-        raise ValueError(f"split {args.split!r} of {data_path} is empty")
     tm.model.to(device)
-    if args.switch_cost == "auto":
-        from trainers.core.fit import choose_switch_cost_again
-
-        if args.data is not None or not tm.config.get("data"):
-            raise ValueError(
-                "--switch-cost auto chooses on the run's validation demos: leave --data out (the training dataset)"
-            )
-        choice = choose_switch_cost_again(tm, dataset)
-        args.switch_cost = choice["switch_cost"]
-        print(
-            f"switch cost chosen again on {args.checkpoint}'s validation demos: {args.switch_cost:g} nats (floor {choice['floor']:.3g})"
-        )
-    return tm, data_path, dataset, [int(i) for i in splits[args.split]]
+    return tm
 
 
-def _evaluation_split_seed(tm, args: argparse.Namespace, dataset) -> int | None:
-    """The split seed eval and segment re-split with: ``--split-seed`` when given; else the fit's own ``split_seed`` when the
-    dataset is the one the checkpoint was trained on (no ``--data``, or ``--data`` naming a file with the same sha256), so
-    that its "test" split holds no training demo; else None (the file's stored split)."""
-    if args.split_seed is not None:
-        if args.data is None:
-            raise ValueError(
-                "--split-seed re-splits a --data file; without --data the run's own split is used (leave --split-seed out)"
-            )
-        return args.split_seed
-    if args.data is None or (tm.dataset_sha256 and dataset.sha256 == tm.dataset_sha256):
-        return tm.config.get("split_seed")
-    return None
-
-
-def _switch_cost_option(args: argparse.Namespace) -> None:
-    """``--switch-cost``: None (the checkpoint's), ``auto`` (chosen again), or a number of nats >= 0 (made a float here)."""
-    value = getattr(args, "switch_cost", None)
-    if value is None or value == "auto":
-        return
-    try:
-        cost = float(value)
-    except ValueError:
-        cost = float("nan")
-    if not (cost >= 0 and math.isfinite(cost)):
-        raise ValueError(f"--switch-cost must be a finite number >= 0 (nats per switch) or auto, got {value!r}")
-    args.switch_cost = cost
+def _auto_cost_note(args: argparse.Namespace, cost: float | None) -> None:
+    if args.switch_cost == "auto" and cost is not None:
+        print(f"switch cost chosen again on {args.checkpoint}'s validation demos: {cost:g} nats")
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from trainers.core.evaluation import evaluate, format_report
+    from trainers.core.evaluation import format_report
+    from trainers.core.offline import evaluate_checkpoint
 
-    _at_least(args, 0, "tolerance")
     _check_json_output(args)
-    tm, data_path, dataset, idx = _split_to_evaluate(args, "evaluate")
-    m = evaluate(
-        tm,
-        [dataset.episodes[i] for i in idx],
-        tolerance=args.tolerance,
-        label_names=dataset.primitive_names,
-        switch_cost=args.switch_cost,
-    )
+    tm = _load_scored(args)
+    m, demos = evaluate_checkpoint(tm, tolerance=args.tolerance, **_scoring_options(args))
+    _auto_cost_note(args, m.get("decoded", {}).get("switch_cost"))
     print(
-        f"checkpoint: {args.checkpoint} ({tm.method}, {'causal' if tm.model.causal else 'offline'}), data: {data_path} [{args.split}]"
+        f"checkpoint: {args.checkpoint} ({tm.method}, {'causal' if tm.model.causal else 'offline'}), "
+        f"data: {demos.path} [{args.split}]"
     )
     print(format_report(m))
     if args.json:
@@ -516,52 +452,20 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 def cmd_segment(args: argparse.Namespace) -> int:
     from pico_gym.files import atomic_write_json, check_output_path
-    from trainers.core import segmentation
-    from trainers.core.evaluation import decode_labels, predict_episodes, switch_cost_of
+    from trainers.core.offline import segment_checkpoint
 
     check_output_path(args.out, (".json",), overwrite=True, what="segments file", option="--out")
-    tm, data_path, dataset, idx = _split_to_evaluate(args, "segment with")
-    cost = switch_cost_of(tm) if args.switch_cost is None else float(args.switch_cost)
-    if cost is None:
-        raise ValueError(
-            f"{args.checkpoint} records no switch cost (fitted before the decoder existed); pass --switch-cost C (nats per switch)"
-        )
-    demos = [dataset.episodes[i] for i in idx]
-    preds = predict_episodes(tm, demos)
-    if not tm.model.labels_steps:
-        raise ValueError(
-            f"a {tm.method!r} model does not label steps; segment with a checkpoint of a method that does "
-            f"({', '.join(labeling_methods())})"
-        )
-    lam = [p["lam"] for p in preds]
-    decoded, refined = decode_labels(tm, preds, demos, cost)
-    names = list(tm.primitive_names)
-    episodes = [
-        {
-            "episode": i,
-            "steps": int(len(z)),
-            "raw_switches": int(np.count_nonzero(np.diff(l.argmax(-1)))),
-            "segments": segmentation.segments(z, names),
-        }
-        for i, z, l in zip(idx, decoded, lam)
-    ]
-    doc = {
-        "format": segmentation.SEGMENTS_FORMAT,
-        "checkpoint": str(args.checkpoint),
-        "data": str(data_path),
-        "data_sha256": dataset.sha256,
-        "split": args.split,
-        "switch_cost": cost,
-        "refined": refined,
-        "primitive_names": names,
-        "episodes": episodes,
-    }
+    tm = _load_scored(args)
+    doc = segment_checkpoint(tm, **_scoring_options(args))
+    _auto_cost_note(args, doc["switch_cost"])
     atomic_write_json(args.out, doc)
+    episodes = doc["episodes"]
     n_seg = sum(len(e["segments"]) for e in episodes)
     raw = sum(e["raw_switches"] for e in episodes)
     print(
-        f"{len(episodes)} demos of {data_path} [{args.split}]: {n_seg} segments ({n_seg - len(episodes)} switches; the raw labels switch {raw} times), "
-        f"switch cost {cost:g} nats -> {args.out}"
+        f"{len(episodes)} demos of {doc['data']} [{args.split}]: {n_seg} segments "
+        f"({n_seg - len(episodes)} switches; the raw labels switch {raw} times), "
+        f"switch cost {doc['switch_cost']:g} nats -> {args.out}"
     )
     return 0
 
@@ -593,8 +497,8 @@ def _video_size(text: str | None) -> tuple[int, int] | None:
 
 
 def cmd_rollout(args: argparse.Namespace) -> int:
-    from trainers.core.policy import TrainedPolicy
     from trainers.core.closed_loop import RolloutInterrupted, evaluate_closed_loop
+    from trainers.core.policy import TrainedPolicy
     from trainers.core.video import record_video
 
     _at_least(args, 1, "episodes", "n_envs", "video_steps", "video_every")
@@ -650,13 +554,14 @@ def _rollout_report(policy, tm, env_kwargs: dict, r: dict[str, Any], args: argpa
 
 def cmd_dart(args: argparse.Namespace) -> int:
     from pico_gym import datasets
+    from trainers.core.offline import training_dataset
     from trainers.rounds.dart import estimate_covariance
 
     _at_least(args, 1, "episodes", "workers")
     _at_least(args, 0, "seed")
     tm = _load_trained(args)
     _require_policy(tm, args)
-    data_path, dataset = _evaluation_dataset(tm, args)
+    data_path, dataset = training_dataset(tm, args.data, args.minari_root)
     hold = (
         tuple(args.hold_steps)
         if args.hold_steps
@@ -683,22 +588,20 @@ def cmd_dart(args: argparse.Namespace) -> int:
 
 def cmd_dagger(args: argparse.Namespace) -> int:
     from pico_gym.datasets.sources import source_bytes
-    from trainers.rounds.dagger import aggregate, collect_dagger
+    from trainers.core.offline import training_dataset
+    from trainers.rounds.dagger import aggregate, check_takeover, collect_dagger
 
     if args.format != "npz":
         raise ValueError(
             "an aggregated DAgger dataset is saved as npz only (its train-only episodes have no Minari equivalent)"
         )
-    _at_least(args, 1, "episodes", "takeover_steps")
+    _at_least(args, 1, "episodes")
     _at_least(args, 0, "seed")
-    if not 0.0 <= args.beta <= 1.0:
-        raise ValueError(f"--beta must be in [0, 1], got {args.beta}")
-    if not (math.isfinite(args.takeover_threshold) and args.takeover_threshold >= 0):
-        raise ValueError(f"--takeover-threshold must be a finite number >= 0, got {args.takeover_threshold}")
+    check_takeover(args.beta, args.takeover_steps, args.takeover_threshold)
     _one_thread()
     tm = _load_trained(args)
     _require_policy(tm, args)
-    data_path, dataset = _evaluation_dataset(tm, args)
+    data_path, dataset = training_dataset(tm, args.data, args.minari_root)
     with _dataset_output(
         args, dataset.env_id, extra_bytes=source_bytes(data_path, _minari_root(tm, args))
     ):  # the aggregate holds the base dataset too
@@ -738,7 +641,6 @@ def cmd_discover(args: argparse.Namespace) -> int:
 
 def cmd_library(args: argparse.Namespace) -> int:
     from pico_gym.files import OutputLock
-    from trainers.rounds.discovery import discover, format_discovery, library_lines
     from trainers.methods.library import (
         library_record,
         load_library,
@@ -747,6 +649,7 @@ def cmd_library(args: argparse.Namespace) -> int:
         rename_primitive,
         save_library,
     )
+    from trainers.rounds.discovery import discover, format_discovery, library_lines
 
     lib = load_library(args.lib)
     if args.library_command == "show":
@@ -872,7 +775,7 @@ def _add_training_parser(sub, name: str, spec, helptext: str, method_choices: li
             default=None,
             help="train one run per seed and print a mean/std table; '{seed}' in --library is replaced",
         )
-    add_dataclass_arguments(c, cls, skip=("data", *dict(spec.preset)))
+    add_dataclass_arguments(c, cls, skip=("data", *dict(spec.fixed)))
     c.set_defaults(func=cmd_train)
 
 
@@ -985,7 +888,9 @@ def _eval_parser(c: argparse.ArgumentParser) -> None:
         default=None,
         help="with --data: re-split with this seed (default: the run's own split when the file is its training data, else the file's stored split)",
     )
-    c.add_argument("--tolerance", type=int, default=5, help="boundary F1 tolerance in steps")
+    from trainers.core.metrics import BOUNDARY_TOLERANCE
+
+    c.add_argument("--tolerance", type=int, default=BOUNDARY_TOLERANCE, help="boundary F1 tolerance in steps (>= 0)")
     _decoding_options(c)
     c.add_argument("--json", default=None, help="also write the metrics to this JSON file")
     c.set_defaults(func=cmd_eval)

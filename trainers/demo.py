@@ -16,8 +16,8 @@ import argparse
 import dataclasses
 import time
 
-from trainers.experiments.runner import run_experiments
 from trainers.experiments.catalog import PROFILES
+from trainers.experiments.runner import run_experiments
 
 __all__ = ["run_demo"]
 

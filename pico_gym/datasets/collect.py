@@ -20,7 +20,8 @@ import dataclasses
 import itertools
 import os
 import time
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -294,7 +295,8 @@ def collect(
         episodes: number of demos to keep (default: the env's, [`defaults_for`][pico_gym.datasets.collect.defaults_for]).
         seed: collection seed; attempt ``i`` resets the env with ``episode_seed(seed, i)``.
         noise: DART noise (default: the env's default).
-        workers: worker processes (the result does not depend on it; ``pico-train collect`` uses [`available_cores`][pico_gym.datasets.collect.available_cores]).
+        workers: worker processes (the result does not depend on it; ``pico-train collect`` uses
+        [`available_cores`][pico_gym.datasets.collect.available_cores]).
             More than one spawns processes, so a script that calls this needs an ``if __name__ == "__main__":`` guard.
         env_kwargs: keyword arguments for ``gym.make``.
         only_success: keep only successful demos (failures are counted in the metadata).
@@ -375,7 +377,7 @@ def summarize(dataset: DemoDataset) -> str:
         f"success rate:   {np.mean([e.success for e in dataset.episodes]):.1%} of kept demos; "
         f"collection: {c.get('attempts', '?')} attempts, {c.get('failures', '?')} failures",
         f"noise:          {c.get('noise', '?')}",
-        f"noise levels:   "
+        "noise levels:   "
         + ", ".join(
             f"{lv:g}: {n}" for lv, n in zip(*np.unique([e.noise_level for e in dataset.episodes], return_counts=True))
         ),

@@ -377,7 +377,8 @@ def _check_widths(path: Path, meta: dict, a: dict[str, np.ndarray]) -> None:
 
 def from_arrays(path: Path | str, meta: dict, a: dict[str, np.ndarray]) -> DemoDataset:
     """The entries of a dataset file (docs/dataset.md: ``episode_offsets``, ``actions``, ``obs.observation``...) as a
-    checked [`DemoDataset`][pico_gym.datasets.format.DemoDataset] ([`load`][pico_gym.datasets.format.load] and [`pico_gym.datasets.minari_import.load_minari`][pico_gym.datasets.minari_import.load_minari] share it);
+    checked [`DemoDataset`][pico_gym.datasets.format.DemoDataset] ([`load`][pico_gym.datasets.format.load] and
+    [`pico_gym.datasets.minari_import.load_minari`][pico_gym.datasets.minari_import.load_minari] share it);
     ``path`` names the source in the errors."""
     offsets = a["episode_offsets"]
     n = offsets.size - 1

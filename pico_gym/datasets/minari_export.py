@@ -9,7 +9,8 @@ recorded ``actions`` are the clean expert actions, as in the ``.npz`` file.
 The dataset's own metadata (env, primitive names, observation layout,
 collection settings), its splits and each episode's success and seed are kept
 as one JSON string under the Minari metadata key ``pico_gym``
-([`MINARI_METADATA_KEY`][pico_gym.datasets.minari_export.MINARI_METADATA_KEY]), so [`pico_gym.datasets.minari_import.load_minari`][pico_gym.datasets.minari_import.load_minari]
+([`MINARI_METADATA_KEY`][pico_gym.datasets.minari_export.MINARI_METADATA_KEY]), so
+[`pico_gym.datasets.minari_import.load_minari`][pico_gym.datasets.minari_import.load_minari]
 gives back what the ``.npz`` file holds. A dataset of an env id Gymnasium does
 not know (the synthetic test data) is written with its spaces instead of its env.
 """

@@ -205,7 +205,8 @@ def _read_json(name: str, path: Path) -> dict:
 
 
 def _check_metadata(name: str, raw: dict) -> None:
-    """Both spaces recorded and parsed by [`parse_space`][pico_gym.datasets.minari_import.parse_space], a known storage format, env specs as JSON text: then
+    """Both spaces recorded and parsed by [`parse_space`][pico_gym.datasets.minari_import.parse_space], a known storage
+    format, env specs as JSON text: then
     Minari reads the spaces from the file and never makes the recorded env (which would run the code it names)."""
     for key in ("action_space", "observation_space"):
         if key not in raw:
@@ -238,7 +239,7 @@ def _check_metadata(name: str, raw: dict) -> None:
             raise DatasetError(f"{name}: its metadata.json's {key} is not an env spec in JSON")
 
 
-def parse_space(text: "str | dict", depth: int = 0):
+def parse_space(text: str | dict, depth: int = 0):
     """A Gymnasium space from Minari's space JSON; see [`_parse_space`][pico_gym.datasets.minari_import._parse_space]."""
     try:
         return _parse_space(text, depth)
@@ -308,11 +309,12 @@ def _parse_box(f: _SpaceFields):
     return spaces.Box(low=bounds[0].astype(dt), high=bounds[1].astype(dt), shape=tuple(int(x) for x in shape), dtype=dt)
 
 
-def _parse_space(text: "str | dict", depth: int = 0):
+def _parse_space(text: str | dict, depth: int = 0):
     """A Gymnasium space from Minari's space JSON (``minari.serialization``), parsed without Minari and checked field by field.
 
     Box, Discrete, MultiDiscrete, MultiBinary, Dict, Tuple and Text; numeric dtypes only; nesting at most
-    [`MAX_SPACE_DEPTH`][pico_gym.datasets.minari_import.MAX_SPACE_DEPTH]. Raises ``ValueError`` naming what is wrong; never imports or calls anything the text names.
+    [`MAX_SPACE_DEPTH`][pico_gym.datasets.minari_import.MAX_SPACE_DEPTH]. Raises ``ValueError`` naming what is wrong;
+    never imports or calls anything the text names.
     """
     from gymnasium import spaces
 
@@ -393,7 +395,7 @@ def _actions(name: str, i: int, ep) -> np.ndarray:
     if ep.actions is None:
         raise DatasetError(f"{name}: episode {i} has no actions; pico_gym trains on observations and actions")
     leaves = flatten_observation(ep.actions)
-    for path, x in leaves:
+    for _path, x in leaves:
         x = _leaf_array(name, f"episode {i}'s actions", x)
         if not np.issubdtype(x.dtype, np.floating):
             raise DatasetError(

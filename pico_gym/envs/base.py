@@ -19,8 +19,9 @@ import io
 import math
 import os
 import sys
+from collections.abc import Sequence
 from importlib import resources
-from typing import Any, ClassVar, Sequence
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import mujoco
@@ -466,7 +467,7 @@ class PicoMujocoGoalEnv(GoalEnv):
         self._bind_views()
 
     # ---- conveniences for experts and tests ----
-    def make_expert(self) -> "ScriptedExpert":
+    def make_expert(self) -> ScriptedExpert:
         """The scripted expert that solves this task: the class named by ``expert_entry_point``."""
         module, _, name = self.expert_entry_point.partition(":")
         return getattr(importlib.import_module(module), name)(self)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-
 from typing import Any, ClassVar
 
 import mujoco
@@ -163,7 +162,7 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
     ## Version History
 
     * v0: initial version.
-    """
+    """  # noqa: E501 (the observation table's rows are one line each)
 
     task_spec: ClassVar[TaskSpec] = HUSKY_TASK
     model_file: ClassVar[str] = "husky_ur5.xml"
@@ -308,7 +307,7 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
     def _bind_views(self) -> None:
         """Numpy views into ``self.data`` read every step (no per-step indexing of MjData attributes)."""
         super()._bind_views()
-        d, site = self.data, self._grasp_site
+        d = self.data
         self._v_arm_qpos, self._v_arm_qvel = d.qpos[self._arm_qpos], d.qvel[self._arm_qvel]
         self._v_arm_target, self._v_arm_ctrl = d.act[self._arm_act], d.ctrl[:6]
         self._v_fingers, self._v_finger_vel = d.qpos[self._finger_qpos], d.qvel[self._finger_qvel]
@@ -441,7 +440,8 @@ class HuskyUR5ReachGraspLiftEnv(PicoMujocoGoalEnv):
         ``achieved_goal`` (the cube's centre) and ``desired_goal`` are world positions in metres, ``(3,)`` for one
         step or ``(..., 3)`` for a batch (HER passes ``(N, 3)``); ``info`` is not read, so any form works (a dict, or
         SB3's array or a list of per-step dicts). One goal gives a Python float, a batch a float64 array of the leading
-        shape ``(...)`` whose values equal the per-step calls' bit for bit (one computation, [`goal_distance`][pico_gym.envs.husky_ur5.goal_distance]).
+        shape ``(...)`` whose values equal the per-step calls' bit for bit (one computation,
+        [`goal_distance`][pico_gym.envs.husky_ur5.goal_distance]).
         """
         dist = goal_distance(achieved_goal, desired_goal)
         reward = -(dist > self.distance_threshold).astype(np.float64) if self.reward_type == "sparse" else -dist

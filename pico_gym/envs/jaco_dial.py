@@ -188,7 +188,7 @@ class JacoDialEnv(PicoMujocoGoalEnv):
 
     * v0: initial version (actions changed from normalized torques to normalized
       joint velocity targets during development, before any release).
-    """
+    """  # noqa: E501 (the observation table's rows are one line each)
 
     task_spec: ClassVar[TaskSpec] = DIAL_TASK
     model_file: ClassVar[str] = "jaco_dial.xml"

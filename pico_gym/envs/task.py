@@ -16,7 +16,8 @@ training defaults.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 __all__ = ["FeatureSet", "GENERIC_TASK", "DemoDefaults", "TaskSpec"]
 
@@ -112,9 +113,10 @@ class TaskSpec:
             raise KeyError(f"unknown feature set {name!r}; valid: {sorted(self.feature_sets)}")
         return self.feature_sets[name]
 
-    def training_defaults(self, method: str) -> dict[str, Any]:
-        """The env's defaults for ``method`` (a method name or its family, ``taco-mlp`` -> ``taco``); ``{}`` if none."""
-        return dict(self.training.get(method, self.training.get(method.split("-")[0], {})))
+    def training_defaults(self, *names: str) -> dict[str, Any]:
+        """The env's training defaults under the first of ``names`` it has (a method's name, then its family:
+        ``taco-mlp``, ``taco``); ``{}`` if none."""
+        return dict(next((self.training[n] for n in names if n in self.training), {}))
 
 
 #: the task spec of any id that is not a pico_gym env: the whole flattened observation (and goals, if any)

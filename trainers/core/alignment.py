@@ -170,7 +170,8 @@ def _backward_messages(alphas, emission, stay, advance, lengths, sketch_lengths,
 
 
 class _MonotoneLogZ(torch.autograd.Function):
-    """log Z of masked scores: forward recursion without a graph, gradients by forward-backward ([`_backward_messages`][trainers.core.alignment._backward_messages]).
+    """log Z of masked scores: forward recursion without a graph, gradients by forward-backward
+    ([`_backward_messages`][trainers.core.alignment._backward_messages]).
 
     Both passes run in float64 (the result is cast back to the input's dtype): a posterior ``exp(alpha + beta - log Z)``
     subtracts messages of the size of the whole episode's log-likelihood, whose float32 rounding (thousands of nats on

@@ -37,8 +37,8 @@ from torch import nn
 
 import pico_gym
 from pico_gym.files import atomic_write
-from trainers.core.options import config_to_dict
 from trainers.core.data import Normalizer, ResolvedFeatures
+from trainers.core.options import config_to_dict
 from trainers.core.registry import get_method
 
 __all__ = [
@@ -232,6 +232,8 @@ class TrainedModel:
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
     dataset_sha256: str | None = None
     """sha256 of the dataset file trained on (None: trained on a dataset built in memory, or an older checkpoint)"""
+    source: str | None = dataclasses.field(default=None, compare=False)
+    """where it was loaded from, as the caller named it (messages name it; not saved)"""
 
     @classmethod
     def for_dataset(
@@ -246,7 +248,7 @@ class TrainedModel:
         features: ResolvedFeatures,
         state_norm: Normalizer,
         action_norm: Normalizer,
-    ) -> "TrainedModel":
+    ) -> TrainedModel:
         """A model trained on ``dataset``'s episodes ``train_idx`` with config dataclass ``cfg``: the dataset-derived fields filled in."""
         return cls(
             method=method,
@@ -297,7 +299,7 @@ class TrainedModel:
         return save_checkpoint(path, self.payload(train_state), overwrite=overwrite)
 
     @classmethod
-    def from_payload(cls, payload: dict[str, Any]) -> "TrainedModel":
+    def from_payload(cls, payload: dict[str, Any]) -> TrainedModel:
         path = payload.get("path", "<checkpoint>")
         try:
             kwargs = json.loads(payload["model"])
@@ -328,9 +330,10 @@ class TrainedModel:
                 f"{path}: checkpoint contents are inconsistent ({type(exc).__name__}: {exc})"
             ) from exc
         model.eval()
+        tm.source = payload.get("path")
         return tm
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "TrainedModel":
+    def load(cls, path: str | os.PathLike) -> TrainedModel:
         """Load a checkpoint file (or a run folder: its ``best.pt``)."""
         return cls.from_payload(load_checkpoint(path))

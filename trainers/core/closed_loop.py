@@ -2,7 +2,9 @@
 
 [`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop] runs stable-baselines3's ``evaluate_policy`` over a ``DummyVecEnv`` of
 ``n_envs`` envs with one batched policy forward per step; the episodes are those of one env seeded once
-([`episode_starts`][trainers.core.closed_loop.episode_starts], [`ScheduledEpisodes`][trainers.core.closed_loop.ScheduledEpisodes]), whatever ``n_envs``. [`evaluate_expert`][trainers.core.closed_loop.evaluate_expert] runs the
+([`episode_starts`][trainers.core.closed_loop.episode_starts],
+[`ScheduledEpisodes`][trainers.core.closed_loop.ScheduledEpisodes]), whatever ``n_envs``.
+[`evaluate_expert`][trainers.core.closed_loop.evaluate_expert] runs the
 scripted expert on the same stream, [`trace_episode`][trainers.core.closed_loop.trace_episode] records one episode step by step.
 """
 
@@ -190,7 +192,8 @@ def evaluate_closed_loop(
 
 
 class RolloutInterrupted(KeyboardInterrupt):
-    """Ctrl-C during [`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop]: ``partial`` is the summary of the episodes that had finished
+    """Ctrl-C during [`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop]: ``partial`` is the
+    summary of the episodes that had finished
     (``episodes`` of them, out of ``requested_episodes``)."""
 
     def __init__(self, partial: dict[str, Any]):
@@ -199,7 +202,8 @@ class RolloutInterrupted(KeyboardInterrupt):
 
 
 def _episode_summary(rewards, lengths, successes: list[bool], outcomes: dict[str, int]) -> dict[str, Any]:
-    """What [`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop] and [`evaluate_expert`][trainers.core.closed_loop.evaluate_expert] return (NaN figures for no episode)."""
+    """What [`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop] and
+    [`evaluate_expert`][trainers.core.closed_loop.evaluate_expert] return (NaN figures for no episode)."""
     nan = float("nan")
     return {
         "episodes": len(rewards),
@@ -214,7 +218,8 @@ def _episode_summary(rewards, lengths, successes: list[bool], outcomes: dict[str
 def evaluate_expert(
     env_id: str, episodes: int = 100, seed: int = 0, env_kwargs: dict[str, Any] | None = None
 ) -> dict[str, float]:
-    """The scripted expert on the episodes [`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop] runs with the same ``seed`` (one env).
+    """The scripted expert on the episodes [`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop] runs
+    with the same ``seed`` (one env).
 
     The first reset takes ``seed``, the later ones continue the env's random
     stream, as a seeded ``DummyVecEnv`` does; the keys of the result are those of
@@ -286,7 +291,8 @@ def trace_episode(policy: TrainedPolicy, seed: int, env_kwargs: dict[str, Any] |
 
 
 def format_failures(outcomes: dict[str, int]) -> str:
-    """``"wrong_press 3, time_limit 2"`` from [`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop]'s ``outcomes`` (``"none"`` without failures)."""
+    """``"wrong_press 3, time_limit 2"`` from [`evaluate_closed_loop`][trainers.core.closed_loop.evaluate_closed_loop]'s
+    ``outcomes`` (``"none"`` without failures)."""
     return ", ".join(f"{k} {v}" for k, v in outcomes.items() if k != "success" and v) or "none"
 
 

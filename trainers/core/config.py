@@ -12,7 +12,7 @@ import math
 from typing import ClassVar
 
 from trainers.core.devices import resolve_device
-from trainers.core.options import ConfigError
+from trainers.core.options import ConfigError, check_choices
 
 __all__ = ["TrainConfig"]
 
@@ -88,6 +88,7 @@ class TrainConfig:
 
     def __post_init__(self):
         """Refuse values that would train garbage or fail late (the message names the option and the valid range)."""
+        check_choices(self)
 
         def bad(name: str, valid: str) -> ConfigError:
             return ConfigError(f"--{name.replace('_', '-')} must be {valid}, got {getattr(self, name)!r}")

@@ -20,7 +20,8 @@ model sees the same long-horizon context in training as in closed loop.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -93,7 +94,7 @@ class ResolvedFeatures:
         raise KeyError(f"feature set {self.name!r}: slot field {self.slots!r} is not one of its parts")
 
     @classmethod
-    def resolve(cls, fs: FeatureSet, metadata: Mapping[str, Any], goal_size: int | None = None) -> "ResolvedFeatures":
+    def resolve(cls, fs: FeatureSet, metadata: Mapping[str, Any], goal_size: int | None = None) -> ResolvedFeatures:
         """Resolve field names with the dataset's ``metadata["obs_layout"]``."""
         starts = _field_ranges(metadata)
         total = max((hi for _, hi in starts.values()), default=0)
@@ -119,7 +120,7 @@ class ResolvedFeatures:
             raise KeyError(f"feature set {fs.name!r}: meta_exclude names unknown observation fields {missing}")
         return cls(fs.name, tuple(parts), fs.slots, tuple(fs.meta_exclude))
 
-    def with_goal_sizes(self, episode: Episode) -> "ResolvedFeatures":
+    def with_goal_sizes(self, episode: Episode) -> ResolvedFeatures:
         """Fill unknown (-1) goal sizes from an episode's arrays."""
         parts = tuple((k, s, episode.observations[k].shape[-1] if e == -1 else e, lab) for k, s, e, lab in self.parts)
         return dataclasses.replace(self, parts=parts)
@@ -144,7 +145,7 @@ class ResolvedFeatures:
         }
 
     @classmethod
-    def from_json(cls, d: Mapping[str, Any]) -> "ResolvedFeatures":
+    def from_json(cls, d: Mapping[str, Any]) -> ResolvedFeatures:
         parts = tuple((str(k), int(s), int(e), str(lab)) for k, s, e, lab in d["parts"])
         return cls(d["name"], parts, d.get("slots"), tuple(str(f) for f in d.get("meta_exclude", ())))
 
@@ -181,7 +182,8 @@ def feature_field_indices(features: ResolvedFeatures, metadata: Mapping[str, Any
 
 
 def require_labels(dataset: DemoDataset, method: str, why: str) -> None:
-    """Refuse a dataset without ground-truth primitive labels ([`DemoDataset.labeled`][pico_gym.datasets.format.DemoDataset.labeled]) for ``method``, which needs them ``why``."""
+    """Refuse a dataset without ground-truth primitive labels
+    ([`DemoDataset.labeled`][pico_gym.datasets.format.DemoDataset.labeled]) for ``method``, which needs them ``why``."""
     if not dataset.labeled:
         raise ValueError(
             f"{dataset.source or 'the dataset'} has no ground-truth primitive labels (a Minari dataset's infos['primitive']); "
@@ -210,13 +212,13 @@ class Normalizer:
     clip: float | None = None
 
     @classmethod
-    def fit(cls, arrays: Sequence[np.ndarray], min_std: float = 1e-6, clip: float | None = None) -> "Normalizer":
+    def fit(cls, arrays: Sequence[np.ndarray], min_std: float = 1e-6, clip: float | None = None) -> Normalizer:
         x = np.concatenate([np.asarray(a, dtype=np.float64) for a in arrays], axis=0)
         std = x.std(axis=0)
         return cls(x.mean(axis=0), np.where(std < min_std, 1.0, std), clip)
 
     @classmethod
-    def identity(cls, size: int) -> "Normalizer":
+    def identity(cls, size: int) -> Normalizer:
         return cls(np.zeros(size), np.ones(size))
 
     def normalize(self, x: np.ndarray) -> np.ndarray:
@@ -232,7 +234,7 @@ class Normalizer:
         return {"mean": [float(v) for v in self.mean], "std": [float(v) for v in self.std], "clip": self.clip}
 
     @classmethod
-    def from_json(cls, d: Mapping[str, Any]) -> "Normalizer":
+    def from_json(cls, d: Mapping[str, Any]) -> Normalizer:
         clip = d.get("clip")
         return cls(
             np.asarray(d["mean"], dtype=np.float64),
@@ -246,7 +248,7 @@ STATE_CLIP = 5.0
 
 
 def fit_state_normalizer(
-    features: "ResolvedFeatures", episodes: Sequence[Episode], clip: float | None = STATE_CLIP
+    features: ResolvedFeatures, episodes: Sequence[Episode], clip: float | None = STATE_CLIP
 ) -> Normalizer:
     """The state normalizer of ``features`` fitted on ``episodes`` (clipped to ``clip`` stds)."""
     return Normalizer.fit([features.extract(e.observations) for e in episodes], clip=clip)
@@ -307,7 +309,7 @@ class SequenceData:
     def num_steps(self) -> int:
         return int(sum(len(s) for s in self.states))
 
-    def subset(self, idx: Sequence[int]) -> "SequenceData":
+    def subset(self, idx: Sequence[int]) -> SequenceData:
         return SequenceData(
             [self.states[i] for i in idx],
             [self.actions[i] for i in idx],
@@ -357,7 +359,7 @@ class Batch:
     cached: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)
     """`SequenceData.cached` padded like the states: ``(B, T, ...)``, zero on padded steps"""
 
-    def to(self, device: torch.device | str) -> "Batch":
+    def to(self, device: torch.device | str) -> Batch:
         """This batch with every tensor on ``device`` (itself when they are there already)."""
         if self.states.device == torch.device(device):
             return self
@@ -422,7 +424,7 @@ class StepBatch:
         self.mask = torch.ones(len(y), dtype=torch.bool, device=y.device)
         self.carry = False
 
-    def to(self, device: torch.device | str) -> "StepBatch":
+    def to(self, device: torch.device | str) -> StepBatch:
         return (
             self
             if self.states.device == torch.device(device)

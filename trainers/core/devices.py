@@ -16,7 +16,8 @@ DEVICES = ("auto", "cpu", "cuda")
 
 
 def resolve_device(name: str) -> torch.device:
-    """The torch device of a ``--device`` value ([`DEVICES`][trainers.core.devices.DEVICES], or ``cuda:N``); a GPU torch does not see is a ConfigError.
+    """The torch device of a ``--device`` value ([`DEVICES`][trainers.core.devices.DEVICES], or ``cuda:N``); a GPU torch
+    does not see is a ConfigError.
 
     MPS is not offered: TACO's and CTC's alignment runs in float64, which MPS lacks.
     """

@@ -12,7 +12,8 @@ the result names the metrics that need labels (`LABEL_METRICS`) under
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -50,7 +51,8 @@ LABEL_METRICS = (
 def decode_labels(
     trained: TrainedModel, preds: Sequence[dict[str, np.ndarray]], episodes: Sequence[Episode], cost: float
 ) -> tuple[list[np.ndarray], bool]:
-    """The decoded labels of ``episodes`` from their [`predict_episodes`][trainers.core.evaluation.predict_episodes] outputs ``preds``, and whether their boundaries
+    """The decoded labels of ``episodes`` from their [`predict_episodes`][trainers.core.evaluation.predict_episodes]
+    outputs ``preds``, and whether their boundaries
     were placed by the recorded actions ([`refine`][trainers.core.segmentation.refine]: models whose lambda reads the states
     only, i.e. PICO)."""
     lam = [p["lam"] for p in preds]
@@ -67,7 +69,8 @@ def switch_cost_of(trained: TrainedModel) -> float | None:
 
 @torch.no_grad()
 def predict_sequences(model: torch.nn.Module, data: SequenceData, batch_size: int = 32) -> list[dict[str, np.ndarray]]:
-    """Per-episode model outputs in normalized units: ``action (T, A)`` and, for models that label primitives, ``lam (T, K)``, ``primitive_actions (T, K, A)``;
+    """Per-episode model outputs in normalized units: ``action (T, A)`` and, for models that label primitives, ``lam (T,
+    K)``, ``primitive_actions (T, K, A)``;
     ``log_likelihood`` (a float) for the models whose training loss is a demo's negative log-likelihood (TACO, CTC).
 
     Every model kind implements ``predict_batch(batch)`` on a padded [`Batch`][trainers.core.data.Batch]
@@ -135,7 +138,7 @@ def evaluate(
     trained: TrainedModel,
     episodes: Sequence[Episode],
     batch_size: int = 32,
-    tolerance: int = 5,
+    tolerance: int = metrics.BOUNDARY_TOLERANCE,
     label_names: Sequence[str] | None = None,
     switch_cost: float | None = None,
 ) -> dict[str, Any]:
@@ -237,11 +240,12 @@ def _decoded_scores(
 
 
 def _switch_lag_summary(labels, truth, mapping: dict[int, int], names: Sequence[str]) -> dict[str, dict[str, Any]]:
-    """``{"a->b": {"mean", "median", "found", "missed"}}`` of [`trainers.core.metrics.switch_lags`][trainers.core.metrics.switch_lags] (steps; + = late)."""
+    """``{"a->b": {"mean", "median", "found", "missed"}}`` of
+    [`trainers.core.metrics.switch_lags`][trainers.core.metrics.switch_lags] (steps; + = late)."""
     lut = np.full(max(mapping, default=-1) + 2, -1, dtype=np.int64)
     for j, g in mapping.items():
         lut[j] = g
-    mapped = [lut[np.minimum(np.asarray(l), len(lut) - 1)] for l in labels]
+    mapped = [lut[np.minimum(np.asarray(z), len(lut) - 1)] for z in labels]
     per = {f"{names[a]}->{names[b]}": lags for (a, b), lags in sorted(metrics.switch_lags(mapped, truth).items())}
     if per:
         per["all"] = [v for lags in per.values() for v in lags]

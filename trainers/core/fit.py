@@ -6,18 +6,19 @@ this module knows nothing of any one method.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
 
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.data import Batch, make_splits, sequence_data, training_batches
-from trainers.core.evaluation import evaluate, label_mapping, label_scores, predict_sequences
-from trainers.core.loop import Run, holding, filter_by_noise, run_name, split_train_val, train_loop
-from trainers.core.segmentation import choose_switch_cost
 from trainers.core.config import TrainConfig
+from trainers.core.data import Batch, make_splits, sequence_data, training_batches
 from trainers.core.devices import model_device
+from trainers.core.evaluation import evaluate, label_mapping, label_scores, predict_sequences
+from trainers.core.loop import Run, filter_by_noise, holding, run_name, split_train_val, train_loop
+from trainers.core.segmentation import choose_switch_cost
 
 __all__ = ["BatchLoss", "choose_switch_cost_again", "fit_sequence_model"]
 

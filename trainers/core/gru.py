@@ -124,7 +124,8 @@ def gru(rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor | None = None) -> tuple[t
 
 
 def fast_gru(rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """[`gru`][trainers.core.gru.gru] through [`_GRURecurrence`][trainers.core.gru._GRURecurrence] whatever [`use_fast_gru`][trainers.core.gru.use_fast_gru] says (``benchmarks/gru.py`` times it everywhere)."""
+    """[`gru`][trainers.core.gru.gru] through [`_GRURecurrence`][trainers.core.gru._GRURecurrence] whatever
+    [`use_fast_gru`][trainers.core.gru.use_fast_gru] says (``benchmarks/gru.py`` times it everywhere)."""
     B, T = x.shape[:2]
     h = x.new_zeros(B, rnn.hidden_size) if h0 is None else h0[0]
     gi = torch.addmm(rnn.bias_ih_l0, x.transpose(0, 1).reshape(-1, x.shape[-1]), rnn.weight_ih_l0.t()).view(T, B, -1)

@@ -3,7 +3,8 @@
 A run lives in ``<run_dir>/<name>/``:
 
 * ``config.json``: the resolved config;
-* ``metrics.jsonl``: one JSON line per epoch (train loss, val MSE, val label accuracy, time, and where it went: [`PHASES`][trainers.core.loop.PHASES]);
+* ``metrics.jsonl``: one JSON line per epoch (train loss, val MSE, val label accuracy, time, and where it went:
+[`PHASES`][trainers.core.loop.PHASES]);
 * ``last.pt``: model + optimizer + early-stopping state, rewritten every epoch (resume point);
 * ``best.pt``: the model with the lowest validation MSE so far (what ``eval``/``rollout`` load);
 * ``eval.json``: the final test-split metrics (written last: a run with it has finished).
@@ -38,8 +39,9 @@ import itertools
 import json
 import math
 import time
+from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any
 
 import numpy as np
 import torch
@@ -50,9 +52,9 @@ from pico_gym.files import OutputLock, atomic_write, atomic_write_json
 from pico_gym.progress import progress_bar
 from trainers.core.checkpoint import CheckpointError, TrainedModel, load_checkpoint
 from trainers.core.config import TrainConfig
+from trainers.core.data import default_feature_set, make_splits, resolve_features
 from trainers.core.devices import resolve_device
 from trainers.core.options import ConfigError, config_to_dict
-from trainers.core.data import default_feature_set, make_splits, resolve_features
 
 __all__ = [
     "PHASES",
@@ -103,7 +105,7 @@ def seeded_setup(cfg: TrainConfig, dataset: datasets.DemoDataset):
 
 
 @contextlib.contextmanager
-def holding(run: "Run | None"):
+def holding(run: Run | None):
     """``with holding(run):`` the run folder stays locked for the block (nothing for ``None``: no run folder)."""
     try:
         yield run
@@ -173,7 +175,8 @@ class Run:
     with nothing left to do sets ``finished`` (its ``eval.json``) and must not be trained again.
     [`start`][trainers.core.loop.Run.start] creates the folder and records the config once training is under way.
 
-    From construction to [`close`][trainers.core.loop.Run.close] ([`holding`][trainers.core.loop.holding]) the folder is locked ([`OutputLock`][pico_gym.files.OutputLock],
+    From construction to [`close`][trainers.core.loop.Run.close] ([`holding`][trainers.core.loop.holding]) the folder is
+    locked ([`OutputLock`][pico_gym.files.OutputLock],
     ``.<name>.lock`` beside it): a second process training into the same folder fails at once, before it reads or
     writes anything there.
     """
@@ -291,7 +294,7 @@ class Run:
         if getattr(self.config, "tensorboard", None):
             self._tensorboard_writer().add_scalars_of(record)
 
-    def _tensorboard_writer(self) -> "_Curves":
+    def _tensorboard_writer(self) -> _Curves:
         if getattr(self, "_tb", None) is None:
             self._tb = _Curves(Path(self.config.tensorboard) / self.name)
         return self._tb
@@ -345,7 +348,7 @@ class _Laps:
         self._mark = now
 
 
-def _resume(trained: TrainedModel, run: "Run | None", cfg: TrainConfig, opt) -> tuple[int, float, int, dict]:
+def _resume(trained: TrainedModel, run: Run | None, cfg: TrainConfig, opt) -> tuple[int, float, int, dict]:
     """``(start epoch, best validation value, epochs without improvement, best weights)``: a fresh start, or where
     ``run``'s last.pt left off (``--resume``), its optimizer state loaded into ``opt``."""
     model = trained.model
@@ -363,7 +366,7 @@ def _resume(trained: TrainedModel, run: "Run | None", cfg: TrainConfig, opt) -> 
 
 
 def _train_epoch(
-    batches: Iterable[Any], batch_loss, opt, params, cfg: TrainConfig, device, laps: "_Laps", diverged
+    batches: Iterable[Any], batch_loss, opt, params, cfg: TrainConfig, device, laps: _Laps, diverged
 ) -> tuple[float, int]:
     """One pass over an epoch's minibatches (forward, backward, clip, step); ``(summed loss x steps, steps)``.
     ``diverged(what)`` makes the error for a non-finite loss or gradient."""
@@ -401,7 +404,7 @@ def _train_epoch(
 
 
 def _save_epoch(
-    run: "Run", trained: TrainedModel, record: dict[str, Any], improved: bool, opt, best_val: float, bad_epochs: int
+    run: Run, trained: TrainedModel, record: dict[str, Any], improved: bool, opt, best_val: float, bad_epochs: int
 ) -> None:
     """The epoch's line in metrics.jsonl, best.pt when it improved, and last.pt with what a resume needs."""
     run.start()

@@ -8,7 +8,7 @@
   predicted primitives that maximizes matched steps (``linear_sum_assignment``);
   predicted primitives left unmatched count as errors. ``fixed`` pins known
   primitives (e.g. a pretrained library's) to their ground-truth label, so only
-  discovered primitives are matched.
+  gap primitives are matched.
 * [`boundary_f1`][trainers.core.metrics.boundary_f1]: precision/recall/F1 of segment boundaries, a predicted
   boundary counting as a hit if an unused true boundary lies within ``tolerance`` steps.
 * [`step_shares`][trainers.core.metrics.step_shares]: the fraction of steps given to each predicted primitive (needs no labels).
@@ -16,10 +16,9 @@
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 __all__ = [
     "action_mse",
@@ -80,6 +79,8 @@ def hungarian_mapping(confusion: np.ndarray, fixed: Mapping[int, int] | None = N
     mapping = dict(fixed)
     if rows and cols:
         sub = confusion[np.ix_(rows, cols)]
+        from scipy.optimize import linear_sum_assignment  # scipy (the train extra) only when a mapping is solved
+
         r, c = linear_sum_assignment(sub, maximize=True)
         mapping.update({rows[i]: cols[j] for i, j in zip(r, c)})
     return mapping
@@ -102,7 +103,13 @@ def boundaries(labels: np.ndarray) -> np.ndarray:
     return np.flatnonzero(labels[1:] != labels[:-1]) + 1
 
 
-def boundary_f1(predicted: Sequence[np.ndarray], true: Sequence[np.ndarray], tolerance: int = 5) -> dict[str, float]:
+#: boundary F1's default window (steps): a predicted boundary within this many steps of an unused true one is a hit
+BOUNDARY_TOLERANCE = 5
+
+
+def boundary_f1(
+    predicted: Sequence[np.ndarray], true: Sequence[np.ndarray], tolerance: int = BOUNDARY_TOLERANCE
+) -> dict[str, float]:
     """Boundary precision, recall and F1 summed over episodes (one-to-one matches within ``tolerance`` steps).
 
     Works on raw predicted labels: boundaries do not depend on label identities.
@@ -115,6 +122,8 @@ def boundary_f1(predicted: Sequence[np.ndarray], true: Sequence[np.ndarray], tol
         if bp.size and bt.size:
             d = np.abs(bp[:, None] - bt[None, :])
             cost = np.where(d <= tolerance, d, 10**9)
+            from scipy.optimize import linear_sum_assignment
+
             r, c = linear_sum_assignment(cost)
             hits += int(np.sum(cost[r, c] <= tolerance))
     precision = hits / n_pred if n_pred else float(n_true == 0)
@@ -128,7 +137,7 @@ def switch_lags(
 ) -> dict[tuple[int, int], list[int | None]]:
     """Signed delay of each true switch ``a -> b`` in the predicted labels: ``{(a, b): [lag or None, ...]}``.
 
-    ``predicted`` must use the true label ids (map discovered primitives first).
+    ``predicted`` must use the true label ids (map gap primitives first).
     For a true switch at step ``t`` into ``b``, the lag is ``t' - t`` for the
     predicted switch into ``b`` nearest to ``t`` within ``window`` steps
     (positive = late), ``None`` when there is none. A metacontroller that keys

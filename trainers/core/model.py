@@ -15,12 +15,13 @@ DAgger, the runner) reads the declarations and never probes a model for an attri
 
 A network that acts ([`PolicyModel`][trainers.core.model.PolicyModel]) adds ``initial_state`` and ``act``;
 [`acts`][trainers.core.model.acts] says whether a loaded model can run as a policy.
-"""
+"""  # noqa: E501 (a table row is one line)
 
 from __future__ import annotations
 
 import abc
-from typing import TYPE_CHECKING, Any, Sequence
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # the declarations load no torch: the registry (and so the light CLI commands) read them
     import numpy as np

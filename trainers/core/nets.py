@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import nn
@@ -160,7 +160,7 @@ class StackedMLP(nn.Module):
         return torch.cat(outs)[torch.argsort(order)]
 
     @classmethod
-    def concat(cls, parts: Sequence["StackedMLP"]) -> "StackedMLP":
+    def concat(cls, parts: Sequence[StackedMLP]) -> StackedMLP:
         """One StackedMLP holding copies of every network of ``parts``, in order (all share sizes and read the whole input)."""
         parts = [p for p in parts if p.num > 0] or list(parts[:1])
         first = parts[0]
@@ -177,7 +177,7 @@ class StackedMLP(nn.Module):
                 dst.copy_(torch.cat([(list(p.weights) + list(p.biases))[i] for p in parts]))
         return out
 
-    def select(self, keep: Sequence[int]) -> "StackedMLP":
+    def select(self, keep: Sequence[int]) -> StackedMLP:
         """A new StackedMLP holding copies of networks ``keep`` (in that order)."""
         rows = None if self.inputs is None else [self.inputs[int(k)] for k in keep]
         out = StackedMLP(len(keep), self.in_size, self.hidden, self.out_size, rows)

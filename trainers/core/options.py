@@ -21,12 +21,14 @@ import json
 import textwrap
 import types
 import typing
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal, Mapping, get_args, get_origin
+from typing import Any, Literal, get_args, get_origin
 
 __all__ = [
     "ConfigError",
     "add_dataclass_arguments",
+    "check_choices",
     "config_from_dict",
     "config_to_dict",
     "field_docs",
@@ -101,6 +103,25 @@ def _strip_optional(tp: Any) -> tuple[Any, bool]:
     return tp, False
 
 
+def _one_of(values: tuple) -> str:
+    """``'a', 'b' or 'c'``"""
+    quoted = [repr(v) for v in values]
+    return quoted[0] if len(quoted) == 1 else f"{', '.join(quoted[:-1])} or {quoted[-1]}"
+
+
+def check_choices(config: Any) -> None:
+    """Every ``Literal`` field of the dataclass ``config`` holds one of its allowed values (None where the field is
+    optional). The one check behind a config's choices: ``--help`` lists the same values (``choices``), and a JSON
+    config file is checked by the same rule. Raises [`ConfigError`][trainers.core.options.ConfigError] naming the option."""
+    for name, hint in typing.get_type_hints(type(config)).items():
+        tp, optional = _strip_optional(hint)
+        if get_origin(tp) is not Literal or not hasattr(config, name):
+            continue
+        value = getattr(config, name)
+        if not (value in get_args(tp) or (optional and value is None)):
+            raise ConfigError(f"--{name.replace('_', '-')} must be {_one_of(get_args(tp))}, got {value!r}")
+
+
 def _coerce(name: str, tp: Any, value: Any) -> Any:
     """Check/convert a JSON-ish ``value`` to the field type ``tp`` (tuples from lists, ints to floats)."""
     base, optional = _strip_optional(tp)
@@ -112,7 +133,7 @@ def _coerce(name: str, tp: Any, value: Any) -> Any:
     origin = get_origin(base)
     if origin is Literal:
         if value not in get_args(base):
-            raise ConfigError(f"{option} must be one of {list(get_args(base))}, got {value!r}")
+            raise ConfigError(f"{option} must be {_one_of(get_args(base))}, got {value!r}")
         return value
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
@@ -229,8 +250,8 @@ def _add_field(group, f: dataclasses.Field, hint: Any, doc: str) -> None:
     if tp is bool:
         group.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
         return
-    if origin is Literal:
-        kw["choices"] = list(get_args(tp))
+    if origin is Literal:  # the allowed values shown in --help; checked with the config's other rules (check_choices)
+        kw["metavar"] = "{" + ",".join(str(v) for v in get_args(tp)) + "}"
         kw["type"] = type(get_args(tp)[0])
     elif origin is tuple:
         args = get_args(tp)
@@ -264,7 +285,8 @@ def read_config_file(cls: type, path: str | Path) -> dict[str, Any]:
 
 
 def given_options(cls: type, args: argparse.Namespace) -> dict[str, Any]:
-    """The ``cls`` fields set on the command line ([`add_dataclass_arguments`][trainers.core.options.add_dataclass_arguments] leaves the others out of ``args``)."""
+    """The ``cls`` fields set on the command line
+    ([`add_dataclass_arguments`][trainers.core.options.add_dataclass_arguments] leaves the others out of ``args``)."""
     out = {}
     for f in flat_fields(cls):
         if hasattr(args, f.name):

@@ -16,8 +16,8 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import importlib.metadata
-from collections.abc import Iterator, Mapping
-from typing import Any, Callable
+from collections.abc import Callable, Iterator, Mapping
+from typing import Any
 
 import pico_gym
 from trainers.core.model import PolicyModel, StepModel
@@ -42,7 +42,7 @@ class MethodSpec:
     ``fit(cfg, dataset) -> (TrainedModel, summary)`` and of its network class (a
     [`StepModel`][trainers.core.model.StepModel], or [`PolicyModel`][trainers.core.model.PolicyModel] if it acts);
     per-env defaults come from the env's task spec
-    ([`pico_gym.envs.task.TaskSpec.training_defaults`][pico_gym.envs.task.TaskSpec.training_defaults]); ``preset``
+    ([`pico_gym.envs.task.TaskSpec.training_defaults`][pico_gym.envs.task.TaskSpec.training_defaults]); ``fixed``
     fixes config fields that define this variant (TACO's MLP vs RNN sub-policies). ``command`` is the ``pico-train``
     subcommand that also trains it on its own (``pretrain``), if any; ``title`` its name in figures and reports.
     ``compared``: the method has a row in the runner's method comparisons (Tables I and II), as the paper's
@@ -54,10 +54,13 @@ class MethodSpec:
     config: str
     fit: str
     model: str
-    preset: tuple[tuple[str, Any], ...] = ()
+    fixed: tuple[tuple[str, Any], ...] = ()
     command: str | None = None
     title: str = ""
     compared: bool = False
+    family: str = ""
+    """the key of this method's defaults in an env's task spec ``training`` when its own name has none: the variants
+    of one method share it (``taco-mlp``, ``taco-rnn``: ``taco``)"""
 
     @property
     def config_class(self) -> type:
@@ -76,8 +79,9 @@ class MethodSpec:
         return self.title or self.name
 
     def defaults_for(self, env_id: str) -> dict[str, Any]:
-        """The env's defaults for this method (its task spec's ``training``), then the variant's preset (which wins)."""
-        return {**pico_gym.task_spec(env_id).training_defaults(self.name), **dict(self.preset)}
+        """The env's defaults for this method (its task spec's ``training``), then the fields the variant fixes (which win)."""
+        names = (self.name, self.family) if self.family else (self.name,)
+        return {**pico_gym.task_spec(env_id).training_defaults(*names), **dict(self.fixed)}
 
 
 #: the methods this package ships (CLI order)
@@ -96,7 +100,8 @@ BUILT_IN: tuple[MethodSpec, ...] = (
         "trainers.methods.taco:TacoConfig",
         "trainers.methods.taco:fit_taco",
         "trainers.methods.taco:TacoModel",
-        preset=(("network", "mlp"),),
+        fixed=(("network", "mlp"),),
+        family="taco",
         title="TACO (MLP)",
         compared=True,
     ),
@@ -106,7 +111,8 @@ BUILT_IN: tuple[MethodSpec, ...] = (
         "trainers.methods.taco:TacoConfig",
         "trainers.methods.taco:fit_taco",
         "trainers.methods.taco:TacoModel",
-        preset=(("network", "rnn"),),
+        fixed=(("network", "rnn"),),
+        family="taco",
         title="TACO (RNN)",
         compared=True,
     ),
@@ -116,7 +122,8 @@ BUILT_IN: tuple[MethodSpec, ...] = (
         "trainers.methods.ctc:CTCConfig",
         "trainers.methods.ctc:fit_ctc",
         "trainers.methods.ctc:CTCModel",
-        preset=(("network", "mlp"),),
+        fixed=(("network", "mlp"),),
+        family="ctc",
         title="CTC (MLP)",
         compared=True,
     ),
@@ -126,7 +133,8 @@ BUILT_IN: tuple[MethodSpec, ...] = (
         "trainers.methods.ctc:CTCConfig",
         "trainers.methods.ctc:fit_ctc",
         "trainers.methods.ctc:CTCModel",
-        preset=(("network", "rnn"),),
+        fixed=(("network", "rnn"),),
+        family="ctc",
         title="CTC (RNN)",
         compared=True,
     ),

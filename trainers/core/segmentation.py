@@ -32,7 +32,8 @@ Segments are written by ``pico-train segment`` as JSON ([`segments`][trainers.co
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -54,11 +55,13 @@ __all__ = [
 #: the ``format`` field of a ``pico-train segment`` file. The file is JSON: ``checkpoint``, ``data``, ``data_sha256``,
 #: ``split``, ``switch_cost`` (nats), ``primitive_names`` (the model's), and ``episodes``: per demo ``episode`` (its index
 #: in the dataset), ``steps``, ``raw_switches`` (switches of the step-by-step argmax labels) and ``segments``
-#: ([`segments`][trainers.core.segmentation.segments]: ``start``, ``end`` exclusive, ``primitive`` index, ``name``), covering every step once, in order;
+#: ([`segments`][trainers.core.segmentation.segments]: ``start``, ``end`` exclusive, ``primitive`` index, ``name``),
+#: covering every step once, in order;
 #: ``refined`` says whether the boundaries were placed by the actions ([`refine`][trainers.core.segmentation.refine]).
 SEGMENTS_FORMAT = "pico_gym.segments/1"
 
-#: the switch costs (nats) [`choose_switch_cost`][trainers.core.segmentation.choose_switch_cost] tries (those above its floor, ``ln K + ln T``): 0 and 2^-2 .. 2^10
+#: the switch costs (nats) [`choose_switch_cost`][trainers.core.segmentation.choose_switch_cost] tries (those above its
+#: floor, ``ln K + ln T``): 0 and 2^-2 .. 2^10
 SWITCH_COSTS: tuple[float, ...] = (0.0,) + tuple(2.0**k for k in range(-2, 11))
 
 _FLOOR = 1e-12  # lambda below this counts as this (log 0 would forbid a label outright)
@@ -224,9 +227,9 @@ def refine(
     lengths = [len(z) for z in labels]
     B, T, L = len(labels), max(lengths), max(len(k) for k in sketches)
     emission = np.zeros((B, T, L))
-    for b, (sk, l, p, a) in enumerate(zip(sketches, lam, primitive_actions, actions)):
+    for b, (sk, w, p, a) in enumerate(zip(sketches, lam, primitive_actions, actions)):
         p, a = np.asarray(p, np.float64)[:, sk], np.asarray(a, np.float64)
-        emission[b, : len(a), : len(sk)] = np.log(np.maximum(np.asarray(l, np.float64)[:, sk], _FLOOR)) - 0.5 * (
+        emission[b, : len(a), : len(sk)] = np.log(np.maximum(np.asarray(w, np.float64)[:, sk], _FLOOR)) - 0.5 * (
             ((p - a[:, None]) ** 2) / var
         ).sum(-1)
     paths = monotonic_viterbi(

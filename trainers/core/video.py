@@ -12,8 +12,8 @@ Needs the ``video`` extra (imageio, imageio-ffmpeg for .mp4; Pillow draws the pa
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 

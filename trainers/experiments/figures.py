@@ -162,7 +162,7 @@ def recovery_traces(traces: dict[str, dict[str, Any] | None], path: Path, title:
 
 
 def count_curves(cases: dict[str, tuple[int, list[dict[str, Any] | None]]], path: Path, title: str) -> Path | None:
-    """Discovery: each case's validation MSE against the number of new primitives tried (one line per seed, log scale),
+    """Discovery: each case's validation MSE against the number of gap primitives tried (one line per seed, log scale),
     the chosen count circled and the true count shaded."""
     plt = _plt()
     cases = {k: (true, [r for r in runs if r is not None]) for k, (true, runs) in cases.items()}
@@ -181,7 +181,7 @@ def count_curves(cases: dict[str, tuple[int, list[dict[str, Any] | None]]], path
                 ax.plot([r["chosen"]], [mse[n.index(r["chosen"])]], "o", ms=9, mfc="none", color=cmap(i % 10))
         ax.set_yscale("log")
         ax.set_title(name, fontsize=8)
-        ax.set_xlabel("new primitives", fontsize=8)
+        ax.set_xlabel("gap primitives", fontsize=8)
         ax.xaxis.set_major_locator(plt.matplotlib.ticker.MaxNLocator(integer=True))  # counts are whole numbers
         ax.tick_params(which="both", labelsize=7)  # a log axis within one decade labels its minor ticks
     axes[0, 0].set_ylabel("validation MSE (normalized)", fontsize=8)

@@ -27,8 +27,8 @@ import dataclasses
 import fnmatch
 import io
 import json
-import queue
 import os
+import queue
 import re
 import signal
 import socket
@@ -37,8 +37,9 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from pico_gym import datasets
 from pico_gym.files import atomic_write, sha256_file
@@ -46,7 +47,6 @@ from pico_gym.pools import ignore_ctrl_c, spawn_pool
 from pico_gym.progress import progress_bar
 from trainers.core.devices import resolve_device
 from trainers.experiments import store as store_module
-from trainers.experiments.store import Job, job_result, machine, result_problem, run_job
 from trainers.experiments.catalog import (
     EXPERIMENTS,
     PROFILES,
@@ -58,6 +58,7 @@ from trainers.experiments.catalog import (
     split_data_key,
 )
 from trainers.experiments.catalog.base import SHORT_NAMES
+from trainers.experiments.store import Job, job_result, machine, result_problem, run_job
 
 __all__ = ["add_arguments", "run_experiments", "main"]
 
@@ -131,7 +132,8 @@ class LocalBackend:
     """This process (``workers`` = 1) or a pool of ``workers`` spawned processes.
 
     A SIGTERM to the sweep ends the pool's workers too (by default they would run on, orphaned), and so does a
-    ``kill -9`` of the sweep ([`_die_with`][trainers.experiments.runner._die_with]). A Ctrl-C is the sweep's alone ([`pico_gym.pools.spawn_pool`][pico_gym.pools.spawn_pool]): it
+    ``kill -9`` of the sweep ([`_die_with`][trainers.experiments.runner._die_with]). A Ctrl-C is the sweep's alone
+    ([`pico_gym.pools.spawn_pool`][pico_gym.pools.spawn_pool]): it
     ends its workers itself.
     """
 
@@ -192,7 +194,8 @@ class RayBackend:
     """Ray tasks of one CPU each: on the cluster at ``address`` (``auto`` = the running one), else a local Ray with ``workers`` CPUs.
 
     The store must be a folder every Ray node sees (a shared file system on a real cluster). An address where
-    nothing listens is an error within [`RAY_CONNECT_TIMEOUT_S`][trainers.experiments.runner.RAY_CONNECT_TIMEOUT_S] ([`check_ray_address`][trainers.experiments.runner.check_ray_address]).
+    nothing listens is an error within [`RAY_CONNECT_TIMEOUT_S`][trainers.experiments.runner.RAY_CONNECT_TIMEOUT_S]
+    ([`check_ray_address`][trainers.experiments.runner.check_ray_address]).
     """
 
     def __init__(self, store: str, workers: int, address: str | None = None, device: str = "cpu"):
@@ -638,7 +641,7 @@ def _dependencies(jobs: Iterable[Job]) -> list[Job]:
     return list(seen.values())
 
 
-def _resolve_profile(names: list[str], profile: "str | Profile", seeds: list[int] | None) -> tuple[list[str], Profile]:
+def _resolve_profile(names: list[str], profile: str | Profile, seeds: list[int] | None) -> tuple[list[str], Profile]:
     """The experiments (``all`` = every one in it) and the profile (by name; ``seeds`` replace its seeds), checked."""
     names = [n for n, e in EXPERIMENTS.items() if e.in_all] if "all" in names else names
     for n in names:
@@ -658,7 +661,7 @@ def _brief(result: dict[str, Any]) -> str:
     if "success_rate" in result:
         brief = f"success {result['success_rate']:.0%} of {result['episodes']}"
     if "chosen" in result:
-        brief = result.get("skipped") or f"{result['chosen']} new primitive(s) found; " + brief
+        brief = result.get("skipped") or f"{result['chosen']} gap primitive(s) found; " + brief
     return brief
 
 
@@ -745,7 +748,7 @@ class _Sweep:
 
 def run_experiments(
     names: list[str],
-    profile: "str | Profile" = "full",
+    profile: str | Profile = "full",
     out: str | Path | None = None,
     data_dir: str | Path | None = None,
     jobs: int = 1,
@@ -767,7 +770,8 @@ def run_experiments(
     their inputs run, and the tables show every run complete so far. ``jobs``: runs at once, one torch thread each
     (more than one spawns processes: a script calling this needs an ``if __name__ == "__main__":`` guard; the CLI's
     ``--jobs`` defaults to the CPU cores). ``device``: where the training jobs train (``cpu``, ``auto``, ``cuda``, ``cuda:N``;
-    not part of a run's id: a run done on one device is not run again on another; its result records the device). ``plan_only``: run nothing and write no
+    not part of a run's id: a run done on one device is not run again on another; its result records the device).
+    ``plan_only``: run nothing and write no
     table; print (and return as ``"plan"``) what is left to run, with run times estimated from the store ([`plan`][trainers.experiments.runner.plan]),
     and with ``docs`` write it there between ``<!-- experiment plan -->`` markers. ``recorded``: rows in the committed
     ``OUT/*/runs.json`` ([`recorded_results`][trainers.experiments.runner.recorded_results]) count as complete (reported from there, not run again).
@@ -798,7 +802,8 @@ def run_experiments(
     ]
     if only and not chosen:
         raise ValueError(
-            f"--only {' '.join(only)} matches no run of {', '.join(names)}; their runs are named like {', '.join(list(k for js in named.values() for k in js)[:3])}"
+            f"--only {' '.join(only)} matches no run of {', '.join(names)}; their runs are named like "
+            f"{', '.join(list(k for js in named.values() for k in js)[:3])}"
         )
     everything = _dependencies(chosen)
     if plan_only:

@@ -1,4 +1,5 @@
-"""The content-addressed store of a sweep's runs: a [`Job`][trainers.experiments.store.Job], its folder in the store, and [`run_job`][trainers.experiments.store.run_job].
+"""The content-addressed store of a sweep's runs: a [`Job`][trainers.experiments.store.Job], its folder in the store,
+and [`run_job`][trainers.experiments.store.run_job].
 
 A job is a kind and JSON parameters (the dataset by path and content hash, the
 seed, the config overrides, the jobs it reads from). Its id is a readable label
@@ -43,16 +44,16 @@ import torch
 from pico_gym import datasets
 from pico_gym.files import OutputLock, atomic_write_json
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.options import config_from_dict
-from trainers.core.data import make_splits, pad_batch, sequence_data
-from trainers.core.evaluation import predict_episodes
-from trainers.core.devices import resolve_device
-from trainers.core.policy import TrainedPolicy
 from trainers.core.closed_loop import evaluate_closed_loop, evaluate_expert, trace_episode
+from trainers.core.data import make_splits, pad_batch, sequence_data
+from trainers.core.devices import resolve_device
+from trainers.core.evaluation import predict_episodes
 from trainers.core.model import acts
+from trainers.core.options import config_from_dict
+from trainers.core.policy import TrainedPolicy
 from trainers.core.registry import get_method
-from trainers.rounds.discovery import DiscoverConfig, base_method, discover
 from trainers.methods.library import PretrainConfig, pretrain_library
+from trainers.rounds.discovery import DiscoverConfig, base_method, discover
 
 __all__ = ["Job", "JobError", "job_result", "machine", "result_problem", "run_job"]
 
@@ -75,10 +76,10 @@ class Job:
     kind: str
     label: str
     params: tuple[tuple[str, Any], ...]
-    deps: tuple[tuple[str, "Job"], ...] = ()
+    deps: tuple[tuple[str, Job], ...] = ()
 
     @staticmethod
-    def make(kind: str, label: str, params: dict[str, Any], **deps: "Job | None") -> "Job":
+    def make(kind: str, label: str, params: dict[str, Any], **deps: Job | None) -> Job:
         return Job(
             kind,
             label,
@@ -96,7 +97,7 @@ class Job:
         digest = hashlib.sha1(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:10]
         return f"{self.label}__{digest}"
 
-    def dep(self, name: str) -> "Job":
+    def dep(self, name: str) -> Job:
         return dict(self.deps)[name]
 
 
@@ -198,7 +199,8 @@ def result_problem(result: Any, job_id: str | None = None, kind: str | None = No
     """What makes ``result`` no complete record of job ``job_id`` (of ``kind``), or None when it is one.
 
     Every result names its job and kind and has a numeric ``wall_s``; each kind has the fields of
-    [`RESULT_FIELDS`][trainers.experiments.store.RESULT_FIELDS]; the ``test`` metrics the tables average ([`TEST_NUMBERS`][trainers.experiments.store.TEST_NUMBERS], ``primitive_mse``'s
+    [`RESULT_FIELDS`][trainers.experiments.store.RESULT_FIELDS]; the ``test`` metrics the tables average
+    ([`TEST_NUMBERS`][trainers.experiments.store.TEST_NUMBERS], ``primitive_mse``'s
     values) are numbers. A discover job skipped for want of an input library has ``chosen`` null and says why
     (``skipped``) instead.
     """
@@ -250,7 +252,8 @@ def _kept_record(history: list[dict[str, Any]], monitor: str) -> dict[str, Any] 
 
 
 def kept_validation(run: str | Path) -> dict[str, Any] | None:
-    """[`_kept_record`][trainers.experiments.store._kept_record] of a finished fit's run folder (its ``eval.json`` names the monitor, ``metrics.jsonl`` has
+    """[`_kept_record`][trainers.experiments.store._kept_record] of a finished fit's run folder (its ``eval.json`` names
+    the monitor, ``metrics.jsonl`` has
     every epoch); None when the folder or either file is missing."""
     run = Path(run)
     try:
@@ -288,7 +291,8 @@ CODE_FOLDERS = ("pico_gym", "trainers")
 def code_version() -> dict[str, str | None]:
     """The code a result comes from: ``{"commit": HEAD, "tree": ...}`` of the git checkout this package runs from.
 
-    ``tree`` identifies the content of [`CODE_FOLDERS`][trainers.experiments.store.CODE_FOLDERS] (their git tree ids; a commit that changes only docs keeps
+    ``tree`` identifies the content of [`CODE_FOLDERS`][trainers.experiments.store.CODE_FOLDERS] (their git tree ids; a
+    commit that changes only docs keeps
     it), with ``+changes`` when tracked files there differ from HEAD. Outside a git checkout: ``commit`` None and
     ``tree`` the package version. Computed once per process.
     """
@@ -510,7 +514,7 @@ def _discover(p, inputs, store, name, progress):
         ):  # e.g. adding again what a first `library add` should have added: nothing to start from
             return {
                 "chosen": None,
-                "skipped": f"its input {inputs['library']['job']} found no new primitive, so it grew no library to start from",
+                "skipped": f"its input {inputs['library']['job']} found no gap primitive, so it grew no library to start from",
             }
     cfg = _config(DiscoverConfig, base_method().defaults_for(ds.env_id), p, store, name, progress, **extra)
     r = discover(

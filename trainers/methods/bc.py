@@ -7,19 +7,20 @@ trained on the squared error of its action by the shared sequence loop.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, ClassVar, Sequence
+from collections.abc import Sequence
+from typing import Any, ClassVar, Literal
 
 import torch
 from torch import nn
 
 from pico_gym import datasets
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.data import Normalizer, fit_state_normalizer
 from trainers.core.config import TrainConfig
+from trainers.core.data import Normalizer, fit_state_normalizer
+from trainers.core.fit import fit_sequence_model
 from trainers.core.loop import masked_mse, seeded_setup
 from trainers.core.model import PolicyModel
 from trainers.core.nets import RecurrentEncoder, mlp
-from trainers.core.fit import fit_sequence_model
 
 __all__ = ["BCConfig", "BCOutput", "GRUBCModel", "fit_bc"]
 
@@ -38,8 +39,8 @@ class BCConfig(TrainConfig):
     """FC(ReLU) encoder layer sizes"""
     hidden: int = 128
     """recurrent state size"""
-    cell: str = "gru"
-    """recurrent cell: gru or lstm"""
+    cell: Literal["gru", "lstm"] = "gru"
+    """recurrent cell"""
     head: tuple[int, ...] = (256, 256)
     """hidden layer sizes of the action head (after the recurrent layer)"""
     exp_name: str = "bc"

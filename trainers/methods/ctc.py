@@ -21,7 +21,8 @@ segments demonstrations offline; it is not a policy.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, ClassVar, Sequence
+from collections.abc import Sequence
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
@@ -30,14 +31,14 @@ from torch import nn
 from pico_gym import datasets
 from trainers.core.alignment import monotonic_log_likelihood, monotonic_viterbi
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.options import ConfigError
+from trainers.core.config import TrainConfig
 from trainers.core.data import Normalizer, fit_state_normalizer, require_labels
 from trainers.core.evaluation import predict_sequences
-from trainers.core.config import TrainConfig
+from trainers.core.fit import fit_sequence_model
 from trainers.core.loop import seeded_setup
 from trainers.core.model import StepModel
 from trainers.core.nets import RecurrentEncoder, StackedMLP, mlp
-from trainers.core.fit import fit_sequence_model
+from trainers.core.options import ConfigError
 from trainers.methods.library import train_primitives
 
 __all__ = ["CTCConfig", "CTCModel", "CTCOutput", "ctc_log_likelihood", "ctc_loss", "fit_ctc"]
@@ -71,7 +72,7 @@ class CTCConfig(TrainConfig):
         ),
     }
 
-    network: str = "mlp"
+    network: Literal["mlp", "rnn"] = "mlp"
     """classifier: 'mlp' (per step on state and action) or 'rnn' (a bidirectional GRU over the trajectory)"""
     hidden: tuple[int, ...] = (300, 200, 100)
     """with network='mlp': classifier hidden layer sizes"""
@@ -98,8 +99,6 @@ class CTCConfig(TrainConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        if self.network not in ("mlp", "rnn"):
-            raise ConfigError(f"--network must be 'mlp' or 'rnn', got {self.network!r}")
         if self.window is not None:
             raise ConfigError(f"--window must be unset: CTC aligns whole episodes to their sketch, got {self.window}")
         if self.bc_epochs < 1:

@@ -18,8 +18,9 @@ import copy
 import dataclasses
 import os
 import re
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, ClassVar, Sequence
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
@@ -27,11 +28,10 @@ import torch
 from pico_gym import datasets
 from pico_gym.files import OutputError, check_output_path
 from trainers.core.checkpoint import CheckpointError, TrainedModel
-from trainers.core.options import ConfigError
-from trainers.core.data import Normalizer, fit_state_normalizer, require_labels, sequence_data, step_batches
-from trainers.core.loop import Run, holding, filter_by_noise, run_name, seeded_setup, split_train_val, train_loop
 from trainers.core.config import TrainConfig
+from trainers.core.data import Normalizer, fit_state_normalizer, require_labels, sequence_data, step_batches
 from trainers.core.devices import model_device
+from trainers.core.loop import Run, filter_by_noise, holding, run_name, seeded_setup, split_train_val, train_loop
 from trainers.core.nets import StackedMLP
 
 __all__ = [
@@ -65,7 +65,7 @@ class PretrainConfig(TrainConfig):
 
     primitive_hidden: tuple[int, ...] = (256, 256)
     """hidden layer sizes of each primitive network"""
-    primitive_inputs: str = "state"
+    primitive_inputs: Literal["state", "slot"] = "state"
     """each primitive network reads: state (the whole state, the paper's) or slot (shared features + its slot chunk)"""
     batch_size: int = 256
     """steps per minibatch"""
@@ -78,8 +78,6 @@ class PretrainConfig(TrainConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        if self.primitive_inputs not in ("state", "slot"):
-            raise ConfigError(f"--primitive-inputs must be 'state' or 'slot', got {self.primitive_inputs!r}")
 
 
 def own_primitive_actions(net: StackedMLP, s: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -380,7 +378,7 @@ def fresh_names(taken: Sequence[str], n: int, names: Sequence[str] | None = None
     if names:
         names = list(names)
         if len(names) != n:
-            raise ValueError(f"{n} new primitive(s) but {len(names)} name(s) given: {names}")
+            raise ValueError(f"{n} gap primitive(s) but {len(names)} name(s) given: {names}")
         blank = [x for x in names if not isinstance(x, str) or not x.strip() or x != x.strip()]
         if blank:
             raise ValueError(f"primitive names must be non-empty names without leading or trailing spaces, got {blank}")
@@ -412,7 +410,7 @@ def grow_library(
     """
     names = list(names)
     if len(names) != new.num:
-        raise ValueError(f"{new.num} new primitive(s), {len(names)} name(s)")
+        raise ValueError(f"{new.num} gap primitive(s), {len(names)} name(s)")
     added = [{"name": n, "origin": "discovered", **provenance} for n in names]
     if base is None:
         net = new.select(range(new.num))

@@ -24,7 +24,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, ClassVar, Sequence
+from collections.abc import Sequence
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
@@ -33,7 +34,7 @@ from torch import nn
 import pico_gym
 from pico_gym import datasets
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.options import ConfigError
+from trainers.core.config import TrainConfig
 from trainers.core.data import (
     Normalizer,
     default_feature_set,
@@ -43,11 +44,11 @@ from trainers.core.data import (
     resolve_features,
 )
 from trainers.core.evaluation import predict_sequences
-from trainers.core.config import TrainConfig
+from trainers.core.fit import fit_sequence_model
 from trainers.core.loop import masked_mse, seed_everything
 from trainers.core.model import PolicyModel
 from trainers.core.nets import RecurrentEncoder, SlotRecurrentEncoder, StackedMLP
-from trainers.core.fit import fit_sequence_model
+from trainers.core.options import ConfigError
 from trainers.methods.library import PretrainConfig, check_library_fits, fresh_names, load_library, train_primitives
 
 __all__ = [
@@ -104,11 +105,11 @@ class PicoConfig(TrainConfig):
     """metacontroller FC(ReLU) encoder layer sizes"""
     hidden: int = 128
     """metacontroller recurrent state size"""
-    cell: str = "gru"
+    cell: Literal["gru", "lstm"] = "gru"
     """metacontroller recurrent cell: gru or lstm"""
     bidirectional: bool = False
     """bidirectional metacontroller (offline segmentation only: sees the future, cannot be a policy)"""
-    metacontroller: str | None = None
+    metacontroller: Literal["flat", "slots"] | None = None
     """metacontroller: flat (the paper's) or slots; default slots for a full library on a slot feature set, else flat"""
     meta_exclude: tuple[str, ...] = ()
     """observation fields hidden from the metacontroller (not the primitives), on top of the feature set's; flat only"""
@@ -117,8 +118,8 @@ class PicoConfig(TrainConfig):
     evidence_change: bool = False
     """with --motion-evidence: also read each primitive's residual change since the previous step"""
     primitive_hidden: tuple[int, ...] = (256, 256)
-    """hidden layer sizes of new primitives when there is no library (with a library its sizes are used)"""
-    loss: str = "blend"
+    """hidden layer sizes of gap primitives when there is no library (with a library its sizes are used)"""
+    loss: Literal["blend", "mixture", "nll"] = "blend"
     """reconstruction loss: blend (squared error of the blended action, the paper's), mixture, or nll (gap discovery)"""
     sigma: float = 0.5
     """with --loss nll: std of each primitive's Gaussian action likelihood, in normalized action units"""
@@ -129,10 +130,6 @@ class PicoConfig(TrainConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        if self.loss not in ("blend", "mixture", "nll"):
-            raise ConfigError(f"--loss must be 'blend', 'mixture' or 'nll', got {self.loss!r}")
-        if self.cell not in ("gru", "lstm"):
-            raise ConfigError(f"--cell must be 'gru' or 'lstm', got {self.cell!r}")
         if self.refit_epochs < 0:
             raise ConfigError(f"--refit-epochs must be >= 0, got {self.refit_epochs}")
         if not (isinstance(self.sigma, (int, float)) and math.isfinite(self.sigma) and self.sigma > 0):
@@ -141,8 +138,6 @@ class PicoConfig(TrainConfig):
             raise ConfigError(f"--new-primitives must be >= 0, got {self.new_primitives}")
         if self.evidence_change and not self.motion_evidence:
             raise ConfigError("--evidence-change needs --motion-evidence")
-        if self.metacontroller not in (None, "flat", "slots"):
-            raise ConfigError(f"--metacontroller must be 'flat' or 'slots', got {self.metacontroller!r}")
 
 
 def mixture_mse(
@@ -167,7 +162,7 @@ def mixture_nll(
 
     ``-(2 sigma^2 / A) log sum_k lam_k exp(-|pi_k(s) - a|^2 / (2 sigma^2))`` per step (constants dropped):
     a soft minimum of the primitives' errors. Each primitive's gradient is weighted by its posterior
-    responsibility, which grows with how well it explains the action, so a new primitive that fits steps the
+    responsibility, which grows with how well it explains the action, so a gap primitive that fits steps the
     library explains badly takes them over even while the metacontroller still gives it little weight.
     """
     sq = ((primitive_actions - target.unsqueeze(-2)) ** 2).sum(-1)
@@ -289,7 +284,8 @@ class PicoModel(nn.Module, PolicyModel):
         return self.library_names + self.gap_names
 
     def predict_batch(self, batch) -> PicoOutput:
-        """Outputs on a padded [`Batch`][trainers.core.data.Batch] (evaluation; PICO reads only the states, and the frozen library's cached actions)."""
+        """Outputs on a padded [`Batch`][trainers.core.data.Batch] (evaluation; PICO reads only the states, and the
+        frozen library's cached actions)."""
         return self(batch.states, batch.mask, library_actions=batch.cached.get("library_actions"))
 
     @torch.no_grad()
@@ -377,7 +373,8 @@ class PicoModel(nn.Module, PolicyModel):
         primitive's residual is the held noise, so its change is about zero. Zero where a
         needed previous step does not exist. ``prev`` ``(B, L, F)`` are the steps before
         ``states`` (oldest first), ``valid`` ``(B, L)`` says which exist. Causal. ``library_actions``: the
-        library's cached actions on ``states`` ([`step_cache`][trainers.methods.pico.PicoModel.step_cache]); it then runs only on the ``L`` previous steps.
+        library's cached actions on ``states`` ([`step_cache`][trainers.methods.pico.PicoModel.step_cache]); it then
+        runs only on the ``L`` previous steps.
         """
         L = self._lags
         seq, ok = self._with_previous(states, prev, valid)
@@ -404,7 +401,8 @@ class PicoModel(nn.Module, PolicyModel):
         library_actions: torch.Tensor | None = None,
     ) -> PicoOutput:
         """``states`` ``(B, T, F)``, ``mask`` ``(B, T)`` (None: all real), ``state`` the carried recurrent state (None: zero);
-        ``library_actions`` ``(B, T, K_lib, A)``: the frozen library's actions on ``states`` if known ([`step_cache`][trainers.methods.pico.PicoModel.step_cache])."""
+        ``library_actions`` ``(B, T, K_lib, A)``: the frozen library's actions on ``states`` if known
+        ([`step_cache`][trainers.methods.pico.PicoModel.step_cache])."""
         meta_states = states if self.meta_inputs is None else states.index_select(-1, self._meta_index)
         residuals = None
         if self.evidence:
@@ -589,7 +587,7 @@ def refit_gap_primitives(trained: TrainedModel, cfg: PicoConfig, train, val) -> 
     ``train`` / ``val`` are normalized [`SequenceData`][trainers.core.data.SequenceData]; their
     ground-truth labels are not used. The metacontroller and the library stay
     fixed. This is the M-step of hard EM on the discovered segmentation, and it
-    gives a discovered primitive the same per-step BC training a pretrained one
+    gives a gap primitive the same per-step BC training a pretrained one
     had. Returns the steps used per gap primitive and the refit's history.
     """
     model: PicoModel = trained.model
@@ -619,7 +617,8 @@ def refit_gap_primitives(trained: TrainedModel, cfg: PicoConfig, train, val) -> 
 def fit_pico(
     cfg: PicoConfig, dataset: datasets.DemoDataset | None = None, gap_init: dict[str, torch.Tensor] | None = None
 ) -> tuple[TrainedModel, dict[str, Any]]:
-    """Train PICO per ``cfg`` (then the gap-primitive refit if ``cfg.refit_epochs``); returns the best model and a summary with the test-split metrics.
+    """Train PICO per ``cfg`` (then the gap-primitive refit if ``cfg.refit_epochs``); returns the best model and a
+    summary with the test-split metrics.
 
     ``gap_init``: a state dict for the gap primitives ([`StackedMLP`][trainers.core.nets.StackedMLP] of ``cfg``'s gap count) to
     start from instead of random weights: ``discover --search em`` hands over the gap primitives its search fitted.

@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, ClassVar, Sequence
+from collections.abc import Sequence
+from typing import Any, ClassVar, Literal
 
 import torch
 import torch.nn.functional as F
@@ -32,13 +33,13 @@ from torch import nn
 from pico_gym import datasets
 from trainers.core.alignment import monotonic_log_likelihood, monotonic_posteriors
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.options import ConfigError
-from trainers.core.data import Normalizer, fit_state_normalizer, require_labels
 from trainers.core.config import TrainConfig
+from trainers.core.data import Normalizer, fit_state_normalizer, require_labels
+from trainers.core.fit import fit_sequence_model
 from trainers.core.loop import seeded_setup
 from trainers.core.model import PolicyModel
 from trainers.core.nets import RecurrentEncoder, StackedMLP
-from trainers.core.fit import fit_sequence_model
+from trainers.core.options import ConfigError
 
 __all__ = ["TacoConfig", "TacoModel", "TacoOutput", "fit_taco", "gather_positions", "taco_log_likelihood", "taco_loss"]
 
@@ -94,7 +95,7 @@ class TacoConfig(TrainConfig):
         "sub-policies": ("network", "hidden", "rnn_encoder", "rnn_hidden"),
     }
 
-    network: str = "mlp"
+    network: Literal["mlp", "rnn"] = "mlp"
     """sub-policy inputs: 'mlp' (the state) or 'rnn' (the state and a causal GRU's output over the trajectory)"""
     hidden: tuple[int, ...] = (300, 200, 100)
     """hidden layer sizes of each sub-policy MLP (the reference's)"""
@@ -117,8 +118,6 @@ class TacoConfig(TrainConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        if self.network not in ("mlp", "rnn"):
-            raise ConfigError(f"--network must be 'mlp' or 'rnn', got {self.network!r}")
         if not self.action_std > 0:
             raise ConfigError(f"--action-std must be > 0, got {self.action_std}")
         if self.window is not None:

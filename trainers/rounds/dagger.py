@@ -46,10 +46,10 @@ from pico_gym.datasets.format import OBS_KEYS
 from pico_gym.files import atomic_write_json
 from pico_gym.progress import progress_bar
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.options import ConfigError, config_from_dict
-from trainers.core.policy import TrainedPolicy, not_a_policy
 from trainers.core.closed_loop import evaluate_closed_loop, make_env
 from trainers.core.model import acts
+from trainers.core.options import ConfigError, config_from_dict
+from trainers.core.policy import TrainedPolicy, not_a_policy
 from trainers.core.registry import get_method
 from trainers.methods.library import PretrainConfig, load_library, pretrain_library
 
@@ -57,11 +57,26 @@ __all__ = [
     "DaggerRounds",
     "aggregate",
     "base_episode_count",
+    "check_takeover",
     "collect_dagger",
     "dagger_rounds",
     "format_rounds",
     "run_dagger_episode",
 ]
+
+
+def check_takeover(beta: float, takeover_steps: int, takeover_threshold: float) -> None:
+    """The range rules of DAgger's mixing and takeover options (every caller: CLI, rounds, one episode).
+
+    ``beta`` in [0, 1]; ``takeover_steps`` an integer >= 1; ``takeover_threshold`` finite and >= 0 (normalized units).
+    Raises [`ConfigError`][trainers.core.options.ConfigError] naming the option.
+    """
+    if not 0.0 <= beta <= 1.0:
+        raise ConfigError(f"--beta must be in [0, 1], got {beta}")
+    if isinstance(takeover_steps, bool) or not isinstance(takeover_steps, int) or takeover_steps < 1:
+        raise ConfigError(f"--takeover-steps must be an integer >= 1, got {takeover_steps!r}")
+    if not (math.isfinite(takeover_threshold) and takeover_threshold >= 0):
+        raise ConfigError(f"--takeover-threshold must be a finite number >= 0, got {takeover_threshold}")
 
 
 def run_dagger_episode(
@@ -80,10 +95,7 @@ def run_dagger_episode(
     labels at the visited states; ``executed_actions`` what was sent to the env;
     ``noise_level`` is NaN (no DART noise: the deviation is the learner's own).
     """
-    if not 0.0 <= beta <= 1.0:
-        raise ValueError(f"beta must be in [0, 1], got {beta}")
-    if takeover_steps < 1:
-        raise ValueError(f"takeover_steps must be >= 1, got {takeover_steps}")
+    check_takeover(beta, takeover_steps, takeover_threshold)
     rng = np.random.default_rng([int(ep_seed), 0xDA66])
     obs, _ = env.reset(seed=int(ep_seed))
     state, start = None, np.ones(1, dtype=bool)
@@ -237,14 +249,11 @@ class DaggerRounds:
     """policy mode (default: the model's for the env)"""
 
     def __post_init__(self):
+        check_takeover(self.beta, self.takeover_steps, self.takeover_threshold)
         for name in ("max_rounds", "episodes", "eval_episodes", "weight", "takeover_steps", "patience"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(f"--{name.replace('_', '-')} must be an integer >= 1, got {v!r}")
-        if not 0.0 <= self.beta <= 1.0:
-            raise ConfigError(f"--beta must be in [0, 1], got {self.beta}")
-        if not (math.isfinite(self.takeover_threshold) and self.takeover_threshold >= 0):
-            raise ConfigError(f"--takeover-threshold must be a finite number >= 0, got {self.takeover_threshold}")
 
 
 def _retrain(

@@ -35,8 +35,9 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, ClassVar, Sequence
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
@@ -44,7 +45,6 @@ import torch
 from pico_gym import datasets
 from pico_gym.files import OutputLock, atomic_write_json
 from trainers.core.checkpoint import TrainedModel
-from trainers.core.options import ConfigError, config_from_dict, config_to_dict
 from trainers.core.data import (
     Normalizer,
     default_feature_set,
@@ -57,6 +57,7 @@ from trainers.core.data import (
 from trainers.core.evaluation import predict_episodes
 from trainers.core.loop import filter_by_noise, seed_everything, split_train_val
 from trainers.core.nets import StackedMLP, mlp
+from trainers.core.options import ConfigError, check_choices, config_from_dict, config_to_dict
 from trainers.core.registry import MethodSpec, get_method
 from trainers.methods.library import (
     fresh_names,
@@ -105,9 +106,9 @@ class DiscoverConfig:
     """accept one more gap primitive only if it lowers the validation reconstruction MSE by at least this fraction"""
     min_share: float = 0.02
     """... and only if every gap primitive then wins at least this fraction of the validation steps"""
-    search: str = "pico"
+    search: Literal["pico", "em"] = "pico"
     """how each candidate count is fitted: pico (a full PICO fit each) or em (hard EM of the gap primitives alone)"""
-    score: str | None = None
+    score: Literal["chosen", "best"] | None = None
     """MSE --margin compares: chosen or best (each step's closest primitive); default chosen (best with --search em)"""
     em_rounds: int = 4
     """--search em: reassign-and-refit rounds after each new gap primitive's first fit"""
@@ -118,21 +119,23 @@ class DiscoverConfig:
     em_window: int = 1
     """--search em: in-demo window (steps) averaging each primitive's error before a step is assigned (1: off)"""
     names: tuple[str, ...] = ()
-    """names of the discovered primitives, in order (default new_0, new_1, ...; unused names are ignored)"""
+    """names of the gap primitives it keeps, in order (default new_0, new_1, ...; unused names are ignored)"""
 
     @classmethod
-    def of(cls, **flat: Any) -> "DiscoverConfig":
+    def of(cls, **flat: Any) -> DiscoverConfig:
         """The config from flat keyword arguments, as the command line gives them: ``DiscoverConfig.of(data=..., epochs=2, max_new=1)``."""
         return config_from_dict(cls, flat)
 
     def __post_init__(self):
+        check_choices(self)
         if not isinstance(self.pico, PicoConfig):
             raise ConfigError(
                 f"DiscoverConfig.pico must be a PicoConfig, got {type(self.pico).__name__} (flat settings: DiscoverConfig.of(...))"
             )
         if self.pico.new_primitives is not None:
             raise ConfigError(
-                f"--new-primitives must be unset: discover finds the number of new primitives itself (use `fit` to give it), got {self.pico.new_primitives}"
+                "--new-primitives must be unset: discover finds the number of gap primitives itself (use `fit` to give it), "
+                f"got {self.pico.new_primitives}"
             )
         if isinstance(self.max_new, bool) or not isinstance(self.max_new, int) or self.max_new < 0:
             raise ConfigError(f"--max-new must be an integer >= 0, got {self.max_new!r}")
@@ -140,12 +143,8 @@ class DiscoverConfig:
             raise ConfigError(f"--margin must be in [0, 1), got {self.margin!r}")
         if not 0.0 <= self.min_share < 1.0:
             raise ConfigError(f"--min-share must be in [0, 1), got {self.min_share!r}")
-        if self.search not in ("pico", "em"):
-            raise ConfigError(f"--search must be 'pico' or 'em', got {self.search!r}")
         if self.score is None:
             self.score = "best" if self.search == "em" else "chosen"
-        if self.score not in ("chosen", "best"):
-            raise ConfigError(f"--score must be 'chosen' or 'best', got {self.score!r}")
         if self.search == "em" and self.score != "best":
             raise ConfigError(
                 "--search em fits no metacontroller per candidate, so it can only score each step's closest primitive: use --score best"
@@ -240,7 +239,7 @@ def default_run_name(cfg: DiscoverConfig, dataset_sha256: str | None) -> str:
     return f"{Path(str(cfg.pico.data)).stem}__{cfg.pico.exp_name}__s{cfg.pico.seed}__{digest}"
 
 
-def _candidate(cfg: DiscoverConfig, n: int, em: "_EmSearch | None", dataset, val_eps, name: str, previous: dict | None):
+def _candidate(cfg: DiscoverConfig, n: int, em: _EmSearch | None, dataset, val_eps, name: str, previous: dict | None):
     """Fit (or grow, with ``--search em``) the candidate with ``n`` gap primitives and score it against ``previous``:
     ``(row, trained or None, summary, gap state or None)``."""
     state = None
@@ -289,7 +288,7 @@ def _search(cfg: DiscoverConfig, dataset, base, train_idx, val_idx, name: str, p
             else f", MSE change {-row['gain']:+.1%} -> {'accepted' if row['accepted'] else 'rejected'}"
         )
         progress(
-            f"discover: {n} new primitive(s): validation MSE {row['val_mse']:.5g}"
+            f"discover: {n} gap primitive(s): validation MSE {row['val_mse']:.5g}"
             + ("" if row["gap_min_share"] is None else f", smallest gap share {row['gap_min_share']:.1%}")
             + gain
         )
@@ -300,11 +299,11 @@ def _search(cfg: DiscoverConfig, dataset, base, train_idx, val_idx, name: str, p
                 if row["gain"] < cfg.margin
                 else f"a gap primitive won only {row['gap_min_share']:.1%} of the steps (< min share {cfg.min_share:.0%})"
             )
-            reason = f"{chosen} new primitive(s): with {n}, {why}"
+            reason = f"{chosen} gap primitive(s): with {n}, {why}"
             break
     if chosen is None:
         chosen = candidates[-1]["new"]
-        reason = f"{chosen} new primitive(s): every count up to --max-new {cfg.max_new} paid off (raise --max-new to look further)"
+        reason = f"{chosen} gap primitive(s): every count up to --max-new {cfg.max_new} paid off (raise --max-new to look further)"
     if em is not None:  # the one PICO fit: the chosen count, from the gap primitives the search found
         del em
         trained, summary = fit_pico(
@@ -399,10 +398,10 @@ class _EmSearch:
     """``--search em``: hard EM of gap primitives with the library frozen (k-regressions), grown one primitive at a time.
 
     One PICO model holds the library and ``max_new`` gap primitives; count ``k`` uses the first ``k``. Growing to ``k``:
-    the new primitive is first fit (BC) to the ``em_seed_share`` of the training steps that the library and the ``k - 1``
+    the gap primitive is first fit (BC) to the ``em_seed_share`` of the training steps that the library and the ``k - 1``
     earlier gap primitives explain worst (with neither: to every step), the earlier ones to the steps they are closest
     to; then ``em_rounds`` times every training step goes to its closest primitive and each gap primitive is refit to
-    its steps. A missing behaviour is where the library's error is largest, so the new primitive starts on (mostly) one
+    its steps. A missing behaviour is where the library's error is largest, so the gap primitive starts on (mostly) one
     behaviour's steps and the reassignment gathers the rest of them; started from random weights inside a PICO fit, a
     gap primitive instead averages several behaviours (docs/results.md, "How many primitives are missing?").
     """
@@ -517,7 +516,7 @@ def format_discovery(r: dict[str, Any]) -> str:
         )
     lines.append(f"model: {r['model']}")
     lines.append(
-        f"library: {r['library']} (new primitives {r['new_names']})"
+        f"library: {r['library']} (gap primitives {r['new_names']})"
         if r["library"]
         else "library: nothing new found, no library written"
     )

@@ -11,15 +11,15 @@ Adding an experiment = a module here with its ``EXPERIMENTS`` tuple, listed in [
 from __future__ import annotations
 
 from trainers.experiments.catalog import (
-    husky_table,
-    taco_tuning,
-    husky_discovery,
-    dial_table,
-    paper_presets,
     closed_loop,
     counting,
-    latent,
     demo,
+    dial_table,
+    husky_discovery,
+    husky_table,
+    latent,
+    paper_presets,
+    taco_tuning,
 )
 from trainers.experiments.catalog.base import (
     DIAL,

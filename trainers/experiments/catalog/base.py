@@ -1,6 +1,8 @@
-"""What every experiment is made of: the profiles, the datasets, the [`Context`][trainers.experiments.catalog.base.Context] that makes jobs, tables, statistics.
+"""What every experiment is made of: the profiles, the datasets, the
+[`Context`][trainers.experiments.catalog.base.Context] that makes jobs, tables, statistics.
 
-An [`Experiment`][trainers.experiments.catalog.base.Experiment] turns a [`Context`][trainers.experiments.catalog.base.Context] (the profile: datasets, seeds,
+An [`Experiment`][trainers.experiments.catalog.base.Experiment] turns a
+[`Context`][trainers.experiments.catalog.base.Context] (the profile: datasets, seeds,
 episodes, scale) into [`Job`][trainers.experiments.store.Job] s and the finished
 results into a [`Table`][trainers.experiments.catalog.base.Table] and figures. Jobs that two experiments share (the
 Husky frozen-library PICO of Table I is Figure 4's full library and Figure 5's
@@ -10,18 +12,19 @@ model) have the same id and run once.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from pico_gym.envs.base import disturbance_setting
 from trainers.core.options import flat_fields
 from trainers.core.registry import METHODS, get_method
-from trainers.rounds.discovery import DiscoverConfig
-from trainers.experiments.store import ENV_SEED_BASE, Job
 from trainers.experiments.presets import get_preset
+from trainers.experiments.store import ENV_SEED_BASE, Job
 from trainers.methods.library import PretrainConfig
+from trainers.rounds.discovery import DiscoverConfig
 
 __all__ = [
     "NOT_IN_PAPER",
@@ -215,11 +218,11 @@ class Context:
         preset: str,
         label: str,
         missing: tuple[str, ...] = (),
-        library: "Job | bool" = True,
+        library: Job | bool = True,
         search: str | None = None,
         em_window: int = 1,
     ) -> Job:
-        """Discovery of the number of new primitives (``library``: True = the preset's pretrained library, a discover job = the
+        """Discovery of the number of gap primitives (``library``: True = the preset's pretrained library, a discover job = the
         library it grew, False = none) with ``missing`` primitives removed from the library; ``search``: the search's
         ``--search`` (with its EM settings; ``em_window`` only when not 1) when not its default (the jobs that use the default keep the
         ids they were measured under)."""
@@ -286,7 +289,8 @@ class Experiment:
     report: Callable[[Context, dict[str, dict[str, Any] | None], Path], tuple[list[Table], list[Path]]]
     """(the tables, the figures it wrote under the folder) from the named jobs' results (None = not run)"""
     envs: tuple[str, ...]
-    """the datasets it reads, by [`data_key`][trainers.experiments.catalog.base.data_key] (an env id: its demos; ``ENV+DISTURBANCE``: demos under that disturbance)"""
+    """the datasets it reads, by [`data_key`][trainers.experiments.catalog.base.data_key] (an env id: its demos;
+    ``ENV+DISTURBANCE``: demos under that disturbance)"""
     in_all: bool = True
     """part of ``experiment all``"""
 
@@ -374,4 +378,5 @@ TABLE_COLUMNS = [
     "per seed (decoded boundary F1)",
 ]
 """Tables I and II (and the discovery table): boundary F1 within 5 steps of the raw (argmax) labels and of the decoded ones
-([`trainers.core.segmentation`][trainers.core.segmentation], switch cost chosen on the validation demos); P / R = the decoded boundaries' precision / recall."""
+([`trainers.core.segmentation`][trainers.core.segmentation], switch cost chosen on the validation demos); P / R = the
+decoded boundaries' precision / recall."""

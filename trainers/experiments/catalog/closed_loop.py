@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
+
 from pico_gym import env_class
 from trainers.experiments import figures
 from trainers.experiments.catalog.base import (
-    Context,
     DIAL,
-    Experiment,
     HUSKY,
+    Context,
+    Experiment,
     Table,
     data_key,
     per_seed_text,
@@ -44,7 +45,8 @@ def _with_tuned_taco(env: str, disturbed: bool) -> bool:
 
 
 def _policies(c: Context, env: str, s: int, disturbed: bool = False) -> dict[str, Job]:
-    """The closed-loop table's trained policies of one env and seed (the keys of [`POLICY_NAMES`][trainers.experiments.catalog.closed_loop.POLICY_NAMES] but the expert)."""
+    """The closed-loop table's trained policies of one env and seed (the keys of
+    [`POLICY_NAMES`][trainers.experiments.catalog.closed_loop.POLICY_NAMES] but the expert)."""
     preset = CLOSED_LOOP_PRESETS[env]
     jobs = {"pico": c.pico(env, s, preset), "taco-mlp": c.fit(env, "taco-mlp", s)}
     if _with_tuned_taco(env, disturbed):
@@ -92,7 +94,8 @@ def _recovery_name(disturbance: str, p: float, preset: str) -> str:
 
 
 def _recovery_label(disturbance: str, p: float, preset: str) -> str:
-    """The figure's short name of [`_recovery_name`][trainers.experiments.catalog.closed_loop._recovery_name]'s row (``PICO grip, drop demos 50%``)."""
+    """The figure's short name of [`_recovery_name`][trainers.experiments.catalog.closed_loop._recovery_name]'s row
+    (``PICO grip, drop demos 50%``)."""
     variant = _variant(preset)
     return f"PICO{' ' + variant if variant else ''}, {disturbance.replace('_', ' ')} demos" + (
         "" if p == 1.0 else f" {p:.0%}"

@@ -3,23 +3,24 @@
 from __future__ import annotations
 
 from pathlib import Path
-from trainers.rounds.discovery import DiscoverConfig
+
 from trainers.experiments import figures
 from trainers.experiments.catalog.base import (
-    Context,
     DIAL,
-    Experiment,
     HUSKY,
+    Context,
+    Experiment,
     Table,
-    seed_runs,
     score_text,
+    seed_runs,
     stat_text,
     test_metric,
 )
 from trainers.experiments.catalog.husky_discovery import HUSKY_PRIMITIVES
 from trainers.experiments.store import Job
+from trainers.rounds.discovery import DiscoverConfig
 
-#: (case, missing primitives, start from the pretrained library?) -> the true number of new primitives
+#: (case, missing primitives, start from the pretrained library?) -> the true number of gap primitives
 HUSKY_COUNT_CASES = (
     ("nothing missing", (), True),
     ("reach missing", ("reach",), True),
@@ -128,7 +129,7 @@ def _count_report(c: Context, results, out: Path, env: str):
         ],
         rows,
         [
-            f"Grow one gap primitive at a time: accept one more if the validation reconstruction MSE "
+            "Grow one gap primitive at a time: accept one more if the validation reconstruction MSE "
             + (
                 "(the chosen primitive's action at each step, `--score chosen`; each candidate a PICO fit, `--search pico`)"
                 if env == HUSKY

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 from pathlib import Path
+
 from trainers.experiments import figures
-from trainers.experiments.catalog.base import Context, Experiment, HUSKY, Table, score_text, stat_text, test_metric
+from trainers.experiments.catalog.base import HUSKY, Context, Experiment, Table, score_text, stat_text, test_metric
 from trainers.experiments.store import Job
 
 #: the demo's runs train for fewer epochs than the tables' (PICO's preset: 40, the baselines' per-env defaults: 30), to fit in a few minutes

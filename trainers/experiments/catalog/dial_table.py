@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
+
 from trainers.experiments.catalog.base import (
-    NOT_IN_PAPER,
-    compared_methods,
-    Context,
     DIAL,
-    Experiment,
+    NOT_IN_PAPER,
     TABLE_COLUMNS,
+    Context,
+    Experiment,
     Table,
+    compared_methods,
     display_name,
     method_row,
     seed_runs,

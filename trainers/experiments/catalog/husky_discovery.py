@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
+
 from trainers.experiments import figures
 from trainers.experiments.catalog.base import (
-    Context,
-    Experiment,
     HUSKY,
     TABLE_COLUMNS,
+    Context,
+    Experiment,
     Table,
     method_row,
     seed_runs,

@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
+
 from trainers.experiments import figures
 from trainers.experiments.catalog.base import (
+    HUSKY,
     NOT_IN_PAPER,
-    compared_methods,
+    TABLE_COLUMNS,
     Context,
     Experiment,
-    HUSKY,
-    TABLE_COLUMNS,
     Table,
+    compared_methods,
     display_name,
     method_row,
     seed_runs,

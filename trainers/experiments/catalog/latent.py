@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 from pathlib import Path
+
 from trainers.experiments import figures
-from trainers.experiments.catalog.base import Context, Experiment, HUSKY, Table
+from trainers.experiments.catalog.base import HUSKY, Context, Experiment, Table
 from trainers.experiments.store import Job
 
 

@@ -8,9 +8,9 @@ from pathlib import Path
 from trainers.experiments.catalog.base import (
     DIAL,
     HUSKY,
+    TABLE_COLUMNS,
     Context,
     Experiment,
-    TABLE_COLUMNS,
     Table,
     method_row,
     seed_runs,

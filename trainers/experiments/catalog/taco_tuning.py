@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
+
 import numpy as np
+
 from trainers.core.registry import get_method
 from trainers.experiments.catalog.base import (
+    HUSKY,
     Context,
     Experiment,
-    HUSKY,
     Table,
     display_name,
     per_seed_text,
@@ -45,7 +47,8 @@ def taco_job(c: Context, seed: int, std: float, method: str = "taco-mlp") -> Job
 
 
 def _taco_tuning_jobs(c: Context) -> dict[str, Job]:
-    """Each TACO variant of [`TACO_METHODS`][trainers.experiments.catalog.taco_tuning.TACO_METHODS] on the Husky at each std of [`TACO_STDS`][trainers.experiments.catalog.taco_tuning.TACO_STDS]."""
+    """Each TACO variant of [`TACO_METHODS`][trainers.experiments.catalog.taco_tuning.TACO_METHODS] on the Husky at each
+    std of [`TACO_STDS`][trainers.experiments.catalog.taco_tuning.TACO_STDS]."""
     return {
         f"{m} std {sd:g}/s{s}": taco_job(c, s, sd, m) for s in c.profile.seeds for m in TACO_METHODS for sd in TACO_STDS
     }
