@@ -14,7 +14,7 @@ every caller:
 ([`trainers.core.evaluation.evaluate`][trainers.core.evaluation.evaluate]: label accuracy with the permutation that
 matches the ground truth best, action MSE, boundary F1) and
 [`segment_checkpoint`][trainers.core.offline.segment_checkpoint] cuts them into segments (the segments file of
-[`trainers.core.segmentation.SEGMENTS_FORMAT`][trainers.core.segmentation.SEGMENTS_FORMAT]). ``switch_cost`` is the
+``trainers.core.segmentation.SEGMENTS_FORMAT``). ``switch_cost`` is the
 decoder's cost per switch in nats: None for the checkpoint's own, ``"auto"`` to choose it again on the run's
 validation demos, or a number >= 0.
 """
@@ -206,7 +206,7 @@ def segment_checkpoint(
 ) -> dict[str, Any]:
     """``pico-train segment``: the segments document (of every demo by default) of ``trained`` on
     [`demos_to_score`][trainers.core.offline.demos_to_score]'s demos
-    ([`trainers.core.segmentation.SEGMENTS_FORMAT`][trainers.core.segmentation.SEGMENTS_FORMAT]: per demo its
+    (``trainers.core.segmentation.SEGMENTS_FORMAT``: per demo its
     ``segments``, ``start`` / ``end`` (exclusive) steps, primitive index and name), ready for JSON."""
     switch_cost_value(switch_cost)
     trained = _loaded(trained)
