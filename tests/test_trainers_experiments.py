@@ -54,7 +54,6 @@ def test_quick_all_writes_every_experiments_tables_and_figures(quick):
         "dial-count": ["counts.png"],
         "library-growth": [],
         "taco-tuning": [],
-        "paper-presets": [],
     }
     assert set(r["tables"]) == IN_ALL == set(figures) and "demo" not in IN_ALL  # the main job is not part of `all`
     for name, pngs in figures.items():
@@ -448,3 +447,31 @@ def test_the_demo_report_says_why_a_row_looks_broken():
     assert all("docs/results.md" in n for n in notes)
     healthy = {"ctc-mlp/s0": {"test": {"label_accuracy": 0.65}}, "taco-mlp rollout/s0": {"success_rate": 0.9}}
     assert _why_notes(healthy, 0) == [] and _why_notes({}, 0) == []
+
+
+def test_the_paper_presets_rows_change_one_thing_at_a_time():
+    """paper-presets builds each row as its text says: the paper's PICO first (blended MSE, flat metacontroller,
+    the full-state library), then one change per row, the last causal row being the headline preset's own job."""
+    from trainers.experiments.catalog import paper_presets
+    from trainers.experiments.catalog.base import DIAL, HUSKY, PROFILES, Context, DataRef
+
+    data = {e: DataRef(e, f"data/{e[-8:]}.npz", f"{i}" * 64, 10, 1000) for i, e in enumerate((HUSKY, DIAL))}
+    c = Context(PROFILES["full"], data)
+    jobs = paper_presets._jobs(c)
+    assert len(jobs) == len(paper_presets.STEPS) * 5
+
+    def cfg(key: str) -> dict:
+        return jobs[f"{key}/s0"].p["config"]
+
+    def library(key: str) -> dict:
+        return dict(jobs[f"{key}/s0"].deps)["library"].p["config"]
+
+    assert cfg("husky/paper") == {"loss": "blend", "metacontroller": "flat", "epochs": 20}
+    assert jobs["husky/frozen/s0"].id == c.husky_frozen(0).id  # Table I's own run
+    assert cfg("dial/paper")["loss"] == "blend" and cfg("dial/paper")["metacontroller"] == "flat"
+    assert library("dial/paper") == {}  # the default full-state library
+    assert library("dial/slots") == {"primitive_inputs": "slot"}
+    assert cfg("dial/slots")["motion_evidence"] is False and cfg("dial/slots")["evidence_change"] is False
+    assert cfg("dial/evidence")["motion_evidence"] is True and cfg("dial/evidence")["evidence_change"] is False
+    assert jobs["dial/causal/s0"].id == c.pico(DIAL, 0, "dial-causal").id
+    assert jobs["dial/bidirectional/s0"].id == c.pico(DIAL, 0, "dial-bidirectional").id

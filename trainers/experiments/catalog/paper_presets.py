@@ -94,5 +94,6 @@ EXPERIMENTS = (
         _jobs,
         _report,
         (HUSKY, DIAL),
+        in_all=False,  # its block is in docs/methods.md; `all` is the results page
     ),
 )
