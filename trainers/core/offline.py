@@ -30,10 +30,13 @@ import numpy as np
 
 from pico_gym import datasets
 from pico_gym.datasets import DemoDataset
-from trainers.core import segmentation
+from trainers.core import (
+    evaluation,  # evaluate is called through its module: what patches it, patches eval
+    segmentation,
+)
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.data import make_splits
-from trainers.core.evaluation import decode_labels, evaluate, predict_episodes, switch_cost_of
+from trainers.core.evaluation import decode_labels, predict_episodes, switch_cost_of
 from trainers.core.metrics import BOUNDARY_TOLERANCE
 from trainers.core.model import StepModel
 from trainers.core.registry import get_method, labeling_methods
@@ -159,8 +162,8 @@ def demos_to_score(
 
 
 def _resolved_cost(trained: TrainedModel, demos: ScoredDemos, data, switch_cost) -> float | None:
-    """``switch_cost`` as a number, or None for the checkpoint's own; ``"auto"`` chosen again on the validation demos."""
-    switch_cost = switch_cost_value(switch_cost)
+    """``switch_cost`` (checked: [`switch_cost_value`][trainers.core.offline.switch_cost_value]) as a number, or None for
+    the checkpoint's own; ``"auto"`` chosen again on the validation demos."""
     if switch_cost != "auto":
         return switch_cost
     from trainers.core.fit import choose_switch_cost_again  # fit imports evaluation: kept out of import time
@@ -186,11 +189,11 @@ def evaluate_checkpoint(
     (the metrics record the cost used under ``switch_cost``)."""
     if tolerance < 0:
         raise ValueError(f"--tolerance must be >= 0, got {tolerance}")
-    switch_cost_value(switch_cost)
+    switch_cost = switch_cost_value(switch_cost)  # before anything is read
     trained = _loaded(trained)
     demos = demos_to_score(trained, data, split, split_seed, minari_root)
     cost = _resolved_cost(trained, demos, data, switch_cost)
-    m = evaluate(
+    m = evaluation.evaluate(
         trained, demos.episodes, tolerance=tolerance, label_names=demos.dataset.primitive_names, switch_cost=cost
     )
     return m, demos
@@ -208,7 +211,7 @@ def segment_checkpoint(
     [`demos_to_score`][trainers.core.offline.demos_to_score]'s demos
     (``trainers.core.segmentation.SEGMENTS_FORMAT``: per demo its
     ``segments``, ``start`` / ``end`` (exclusive) steps, primitive index and name), ready for JSON."""
-    switch_cost_value(switch_cost)
+    switch_cost = switch_cost_value(switch_cost)  # before anything is read
     trained = _loaded(trained)
     demos = demos_to_score(trained, data, split, split_seed, minari_root)
     if not trained.model.labels_steps:
