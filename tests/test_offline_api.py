@@ -95,7 +95,7 @@ def test_a_changed_training_file_is_refused(fitted, tmp_path):
         ({"switch_cost": -1.0}, "--switch-cost must be a finite number >= 0"),
         ({"switch_cost": "cheap"}, "--switch-cost must be a finite number >= 0"),
         ({"split_seed": 3}, "--split-seed re-splits a --data file"),
-        ({"tolerance": -1}, "--tolerance must be >= 0"),
+        ({"tolerance": -1}, "--tolerance must be an integer >= 0, got -1"),
     ],
 )
 def test_bad_arguments_are_named(fitted, kwargs, message):

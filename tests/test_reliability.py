@@ -41,7 +41,7 @@ from pico_gym import datasets
 from pico_gym.datasets import DatasetError
 from pico_gym.envs.base import NoDisplayError
 from pico_gym.files import STALE_AFTER_S, OutputError, atomic_write
-from trainers.cli import build_parser, main
+from trainers.cli import build_parser, main, run
 from trainers.core.checkpoint import CheckpointError, TrainedModel, load_checkpoint, save_checkpoint
 from trainers.core.options import ConfigError
 
@@ -287,21 +287,21 @@ BAD_INPUTS: list[Bad] = [
         "rollout-episodes-0",
         "rollout --episodes 0",
         ValueError,
-        "--episodes must be >= 1, got 0",
+        "--episodes must be an integer >= 1, got 0",
         lambda c: ["rollout", str(c.dial_bc), "--episodes", "0"],
     ),
     Bad(
         "rollout-n-envs-0",
         "rollout --n-envs 0",
         ValueError,
-        "--n-envs must be >= 1, got 0",
+        "--n-envs must be an integer >= 1, got 0",
         lambda c: ["rollout", str(c.dial_bc), "--n-envs", "0"],
     ),
     Bad(
         "rollout-seed-negative",
         "rollout --seed -1",
         ValueError,
-        "--seed must be >= 0, got -1",
+        "--seed must be an integer >= 0, got -1",
         lambda c: ["rollout", str(c.dial_bc), "--seed", "-1"],
     ),
     Bad(
@@ -429,7 +429,7 @@ BAD_INPUTS: list[Bad] = [
         "fit-seeds-negative",
         "fit --seeds 0 -1",
         ConfigError,
-        "--seed must be an integer >= 0, got -1",
+        "--seeds must be an integer >= 0 each, got -1",
         lambda c: ["fit", str(c.syn), "--run-dir", "runs", *TINY_PICO, "--seeds", "0", "-1"],
         left="no run folder",
     ),
@@ -612,7 +612,7 @@ BAD_INPUTS: list[Bad] = [
         "dagger-seed-negative",
         "dagger --seed -1",
         ValueError,
-        "--seed must be >= 0, got -1",
+        "--seed must be an integer >= 0, got -1",
         lambda c: ["dagger", str(c.dial_bc), "--episodes", "1", "--seed", "-1", "--out", "d.npz"],
     ),
     # collect
@@ -634,21 +634,21 @@ BAD_INPUTS: list[Bad] = [
         "collect-seed-negative",
         "collect --seed -1",
         ValueError,
-        "--seed must be >= 0, got -1",
+        "--seed must be an integer >= 0, got -1",
         lambda c: ["collect", DIAL, "--episodes", "1", "--seed", "-1", "--out", "c.npz"],
     ),
     Bad(
         "collect-episodes-0",
         "collect --episodes 0",
         ValueError,
-        "--episodes must be >= 1, got 0",
+        "--episodes must be an integer >= 1 (or none), got 0",
         lambda c: ["collect", DIAL, "--episodes", "0", "--out", "c.npz"],
     ),
     Bad(
         "collect-workers-0",
         "collect --workers 0",
         ValueError,
-        "--workers must be >= 1, got 0",
+        "--workers must be an integer >= 1 (or none), got 0",
         lambda c: ["collect", DIAL, "--episodes", "1", "--workers", "0", "--out", "c.npz"],
     ),
     Bad(
@@ -820,7 +820,7 @@ def test_bad_input(case: Bad, ctx, tmp_path, monkeypatch, capsys):
         if case.error is not None:
             args = build_parser(argv).parse_args(argv)
             with pytest.raises(case.error, match=re.escape(case.message)):
-                args.func(args)
+                run(args)
         capsys.readouterr()
         rc = main(argv)
         err = capsys.readouterr().err

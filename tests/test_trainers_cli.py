@@ -41,9 +41,10 @@ def test_help_documents_every_option(spec, capsys):
 
 
 def test_fit_rejects_an_unknown_method(capsys):
-    with pytest.raises(SystemExit):
-        main(["fit", "data.npz", "--method", "tacoo"])
-    assert "tacoo" in capsys.readouterr().err
+    """A bad --method is a one-line error listing the registered methods, before the dataset is read."""
+    assert main(["fit", "data.npz", "--method", "tacoo"]) == 2
+    err = capsys.readouterr().err
+    assert "pico-train fit: error: --method must be 'pico', 'taco-mlp'" in err and "got 'tacoo'" in err, err
 
 
 def test_unknown_config_keys_are_errors(tmp_path):

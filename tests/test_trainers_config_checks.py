@@ -115,10 +115,10 @@ BAD_VALUES: list[Bad] = [
     # PicoConfig
     Bad(PicoConfig, {"loss": "l1"}, "--loss must be 'blend', 'mixture' or 'nll', got 'l1'"),
     Bad(PicoConfig, {"cell": "rnn"}, "--cell must be 'gru' or 'lstm', got 'rnn'"),
-    Bad(PicoConfig, {"refit_epochs": -1}, "--refit-epochs must be >= 0, got -1"),
+    Bad(PicoConfig, {"refit_epochs": -1}, "--refit-epochs must be an integer >= 0, got -1"),
     Bad(PicoConfig, {"sigma": 0.0}, "--sigma must be a finite number > 0"),
     Bad(PicoConfig, {"sigma": math.inf}, "--sigma must be a finite number > 0, got inf"),
-    Bad(PicoConfig, {"new_primitives": -1}, "--new-primitives must be >= 0, got -1"),
+    Bad(PicoConfig, {"new_primitives": -1}, "--new-primitives must be an integer >= 0 (or none), got -1"),
     Bad(PicoConfig, {"eval_batch_size": 0}, "--eval-batch-size must be an integer >= 1, got 0"),
     Bad(PicoConfig, {"evidence_change": True}, "--evidence-change needs --motion-evidence"),
     Bad(PicoConfig, {"metacontroller": "deep"}, "--metacontroller must be 'flat' or 'slots', got 'deep'"),
@@ -130,14 +130,14 @@ BAD_VALUES: list[Bad] = [
     Bad(BCConfig, {"batch_size": 0}, "--batch-size must be an integer >= 1"),
     # TacoConfig
     Bad(TacoConfig, {"network": "gru"}, "--network must be 'mlp' or 'rnn', got 'gru'"),
-    Bad(TacoConfig, {"action_std": -1.0}, "--action-std must be > 0, got -1.0"),
-    Bad(TacoConfig, {"action_std": 0.0}, "--action-std must be > 0, got 0.0"),
+    Bad(TacoConfig, {"action_std": -1.0}, "--action-std must be a finite number > 0, got -1.0"),
+    Bad(TacoConfig, {"action_std": 0.0}, "--action-std must be a finite number > 0, got 0.0"),
     Bad(TacoConfig, {"window": 200}, "--window must be unset: TACO aligns whole episodes"),
     Bad(TacoConfig, {"lr": -1.0}, "--lr must be a finite number > 0"),
     # CTCConfig
     Bad(CTCConfig, {"network": "lstm"}, "--network must be 'mlp' or 'rnn', got 'lstm'"),
     Bad(CTCConfig, {"window": 100}, "--window must be unset: CTC aligns whole episodes"),
-    Bad(CTCConfig, {"bc_epochs": 0}, "--bc-epochs must be >= 1, got 0"),
+    Bad(CTCConfig, {"bc_epochs": 0}, "--bc-epochs must be an integer >= 1, got 0"),
     Bad(CTCConfig, {"threads": 0}, "--threads must be an integer >= 1"),
     # DiscoverConfig
     Bad(DiscoverConfig, {"new_primitives": 1}, "--new-primitives must be unset: discover finds"),

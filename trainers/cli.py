@@ -45,26 +45,38 @@ from typing import Any
 import numpy as np
 
 import pico_gym
+from trainers.commands import (
+    CollectOptions,
+    DaggerOptions,
+    DaggerRoundsOptions,
+    DartOptions,
+    DatasetInfoOptions,
+    DemoOptions,
+    DiscoverOptions,
+    EvalOptions,
+    FitOptions,
+    LibraryAddOptions,
+    LibraryChangeOptions,
+    LibraryRemoveOptions,
+    LibraryRenameOptions,
+    LibraryShowOptions,
+    PlotOptions,
+    RolloutOptions,
+    SegmentOptions,
+    TrainingOptions,
+)
 from trainers.core.model import acts
 from trainers.core.registry import METHODS, get_method
-from trainers.experiments.presets import PRESETS, get_preset
+from trainers.experiments.presets import get_preset
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "run"]
 
 
 # ---------------------------------------------------------------- collect / dataset-info
 
 
-def _at_least(args: argparse.Namespace, minimum: int, *names: str) -> None:
-    """Refuse ``--name`` values below ``minimum`` (unset options are skipped), before any work."""
-    for name in names:
-        v = getattr(args, name, None)
-        if v is not None and v < minimum:
-            raise ValueError(f"--{name.replace('_', '-')} must be >= {minimum}, got {v}")
-
-
 @contextlib.contextmanager
-def _dataset_output(args: argparse.Namespace, env_id: str, extra_bytes: int = 0):
+def _dataset_output(o, env_id: str, extra_bytes: int = 0):
     """Check ``--out`` before the work (extension, writable folder, ``--overwrite``, free space for ``--episodes``
     demos of ``env_id`` plus ``extra_bytes``) and hold it for this command.
 
@@ -75,22 +87,22 @@ def _dataset_output(args: argparse.Namespace, env_id: str, extra_bytes: int = 0)
     from pico_gym.datasets.format import estimate_dataset_bytes
     from pico_gym.files import OutputLock, check_free_space, check_output_path
 
-    needed = estimate_dataset_bytes(env_id, args.episodes) + int(extra_bytes)
-    if args.format == "minari":
+    needed = estimate_dataset_bytes(env_id, o.episodes) + int(extra_bytes)
+    if o.format == "minari":
         from pico_gym.datasets.minari_export import check_minari_output
 
-        check_minari_output(args.out, args.minari_root, args.overwrite)
+        check_minari_output(o.out, o.minari_root, o.overwrite)
         check_free_space(
-            args.minari_root or os.environ.get("MINARI_DATASETS_PATH") or Path.home() / ".minari" / "datasets",
+            o.minari_root or os.environ.get("MINARI_DATASETS_PATH") or Path.home() / ".minari" / "datasets",
             needed,
             "the Minari dataset",
         )
         yield
         return
-    path = check_output_path(args.out, (".npz",), overwrite=True, what="dataset")
+    path = check_output_path(o.out, (".npz",), overwrite=True, what="dataset")
     check_free_space(path.parent, needed, f"dataset {str(path)!r}")
     with OutputLock(path):
-        check_output_path(path, (".npz",), overwrite=args.overwrite, what="dataset")
+        check_output_path(path, (".npz",), overwrite=o.overwrite, what="dataset")
         yield
 
 
@@ -101,8 +113,6 @@ def _disturbance_kwargs(env_id: str, name: str | None, probability: float = 1.0)
     from pico_gym.envs.base import disturbance_setting
 
     offered = pico_gym.env_class(env_id).disturbances  # a clear error listing the pico_gym envs
-    if not 0.0 <= probability <= 1.0:
-        raise ValueError(f"--disturbance-probability must be in [0, 1], got {probability}")
     if name is None:
         if probability != 1.0:
             raise ValueError("--disturbance-probability needs --disturbance")
@@ -116,40 +126,36 @@ def _disturbance_kwargs(env_id: str, name: str | None, probability: float = 1.0)
     )
 
 
-def cmd_collect(args: argparse.Namespace) -> int:
+def cmd_collect(o: CollectOptions) -> int:
     from pico_gym import datasets
 
-    _at_least(args, 1, "episodes", "workers")
-    _at_least(args, 0, "seed")
-    env_kwargs = _disturbance_kwargs(args.env_id, args.disturbance, args.disturbance_probability)
+    env_kwargs = _disturbance_kwargs(o.env_id, o.disturbance, o.disturbance_probability)
     env_kwargs = {
         k: v for k, v in env_kwargs.items() if v is not None and (k, v) != ("disturbance_probability", 1.0)
     }  # the defaults
-    d = datasets.defaults_for(args.env_id)
-    if (
-        args.episodes is None
-    ):  # the env's paper default, resolved here so the free-space check before the work counts it
-        args.episodes = d["episodes"]
+    d = datasets.defaults_for(o.env_id)
+    if o.episodes is None:  # the env's paper default, resolved here so the free-space check before the work counts it
+        o = dataclasses.replace(o, episodes=d["episodes"])
     base = d["noise"]
     noise = datasets.DartNoise(
-        levels=tuple(args.noise_levels) if args.noise_levels is not None else base.levels,
-        hold_steps=tuple(args.hold_steps) if args.hold_steps is not None else base.hold_steps,
+        levels=o.noise_levels if o.noise_levels is not None else base.levels,
+        hold_steps=o.hold_steps if o.hold_steps is not None else base.hold_steps,
     )
-    with _dataset_output(args, args.env_id):
+    with _dataset_output(o, o.env_id):
         ds = datasets.collect(
-            args.env_id,
-            episodes=args.episodes,
-            seed=args.seed,
+            o.env_id,
+            episodes=o.episodes,
+            seed=o.seed,
             noise=noise,
-            workers=_cores(args.workers),
-            only_success=not args.keep_failures,
+            workers=_cores(o.workers),
+            only_success=not o.keep_failures,
             progress=True,
             env_kwargs=env_kwargs,
         )
-        return _write_dataset(ds, args)
+        return _write_dataset(ds, o)
 
 
-def _write_dataset(ds, args: argparse.Namespace) -> int:
+def _write_dataset(ds, o) -> int:
     """Save a collected dataset as ``--format`` says (npz file or Minari dataset) and print its summary.
 
     If the write fails (disk full, the folder became read-only, the file appeared meanwhile), the data is
@@ -160,23 +166,23 @@ def _write_dataset(ds, args: argparse.Namespace) -> int:
 
     print(datasets.summarize(ds))
     try:
-        if args.format == "minari":
+        if o.format == "minari":
             from pico_gym.datasets.minari_export import export_minari
 
-            export_minari(ds, args.out, root=args.minari_root, overwrite=args.overwrite)
-            print(f"saved Minari dataset {args.out!r} (open it with minari.load_dataset)")
+            export_minari(ds, o.out, root=o.minari_root, overwrite=o.overwrite)
+            print(f"saved Minari dataset {o.out!r} (open it with minari.load_dataset)")
         else:
-            datasets.save(ds, args.out, overwrite=args.overwrite)
-            print(f"saved {args.out}")
+            datasets.save(ds, o.out, overwrite=o.overwrite)
+            print(f"saved {o.out}")
         return 0
     except FileExistsError:  # checked absent under the lock before the work: someone else wrote it since
         failure = (
-            f"could not write {args.out}: it appeared during the work (another writer?) and --overwrite was not given"
+            f"could not write {o.out}: it appeared during the work (another writer?) and --overwrite was not given"
         )
     except (OSError, ValueError, RuntimeError) as exc:
-        failure = f"could not write {args.out} ({type(exc).__name__}: {exc})"
+        failure = f"could not write {o.out} ({type(exc).__name__}: {exc})"
     keep = fallback_path(
-        Path(args.out).with_suffix(".npz") if args.format == "npz" else Path(args.out.replace("/", "_") + ".npz")
+        Path(o.out).with_suffix(".npz") if o.format == "npz" else Path(o.out.replace("/", "_") + ".npz")
     )
     try:
         datasets.save(ds, keep)
@@ -185,8 +191,8 @@ def _write_dataset(ds, args: argparse.Namespace) -> int:
             f"{failure}; keeping the data in {keep} failed too ({exc}): the {len(ds)} episodes are lost"
         ) from None
     move = (
-        f"move it into place with: mv {keep} {args.out}"
-        if args.format == "npz"
+        f"move it into place with: mv {keep} {o.out}"
+        if o.format == "npz"
         else "export it with pico_gym.datasets.minari_export.export_minari"
     )
     raise OutputError(f"{failure}; the {len(ds)} episodes are kept in {keep} ({move})")
@@ -208,45 +214,21 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
-def _add_output_options(c: argparse.ArgumentParser) -> None:
-    c.add_argument(
-        "--out", required=True, help="output dataset file (.npz), or the Minari dataset id with --format minari"
-    )
-    c.add_argument(
-        "--format",
-        choices=("npz", "minari"),
-        default="npz",
-        help="npz: pico_gym's file (docs/dataset.md); minari: a Minari dataset (extra pico_gym[minari])",
-    )
-    c.add_argument(
-        "--minari-root",
-        default=None,
-        help="Minari's datasets folder: where --format minari writes, and where a minari:<id> dataset is read "
-        "(default $MINARI_DATASETS_PATH or ~/.minari/datasets)",
-    )
-    c.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="replace an existing --out (otherwise an existing file or Minari id is an error, before the work)",
-    )
-
-
-def cmd_dataset_info(args: argparse.Namespace) -> int:
+def cmd_dataset_info(o: DatasetInfoOptions) -> int:
     from pico_gym import datasets
 
-    print(datasets.summarize(datasets.load_any(args.file, args.minari_root)))
+    print(datasets.summarize(datasets.load_any(o.file, o.minari_root)))
     return 0
 
 
 # ---------------------------------------------------------------- training commands
 
 
-def _spec(args: argparse.Namespace):
+def _spec(o: TrainingOptions):
     """The registered method a training command runs: ``fit --method NAME``, or the method owning the command (``pretrain``)."""
-
-    if args.command == "fit":
-        return get_method(args.method)
-    return next(m for m in METHODS.values() if m.command == args.command)
+    if isinstance(o, FitOptions):
+        return get_method(o.method)
+    return next(m for m in METHODS.values() if m.command == o.command)
 
 
 def _summary_row(seed: int, s: dict[str, Any]) -> dict[str, float]:
@@ -292,35 +274,29 @@ def _preset_overrides(spec, name: str | None) -> dict[str, Any]:
     return dict(preset.fit)
 
 
-def _layered(cls: type, spec, args: argparse.Namespace, data: str, **given: Any):
+def _layered(cls: type, spec, o: TrainingOptions, **given: Any):
     """``(config, dataset)`` of a training command from its three layers: the defaults (the dataset's env's, under
     the dataclass's), ``--preset`` or ``--config``, the options given (and ``given``). The dataset is loaded in
     between: its env picks the defaults, and where it is (``--minari-root``) may come from the upper layers."""
     from pico_gym import datasets
-    from trainers.core.options import flat_value, given_options, layered_config, read_config_file
+    from trainers.core.options import flat_value, layered_config, read_config_file
 
-    settings = (
-        _preset_overrides(spec, args.preset)
-        if args.preset
-        else read_config_file(cls, args.config)
-        if args.config
-        else {}
-    )
-    options = {**given_options(cls, args), "data": data, **given}
+    settings = _preset_overrides(spec, o.preset) if o.preset else read_config_file(cls, o.config) if o.config else {}
+    options = {**o.given, "data": o.data, **given}
     fixed = dict(spec.fixed)
     early = layered_config(cls, {}, settings, options, fixed)  # a bad value fails here, before the data is read
-    dataset = datasets.load_any(data, flat_value(early, "minari_root"))
+    dataset = datasets.load_any(o.data, flat_value(early, "minari_root"))
     defaults = {k: v for k, v in spec.defaults_for(dataset.env_id).items() if k not in fixed}
     return layered_config(cls, defaults, settings, options, fixed), dataset
 
 
-def cmd_train(args: argparse.Namespace) -> int:
+def cmd_train(o: TrainingOptions) -> int:
     from trainers.core.evaluation import format_report
 
-    spec = _spec(args)
+    spec = _spec(o)
     fit = spec.fit_function
-    base, dataset = _layered(spec.config_class, spec, args, args.data)
-    seeds = getattr(args, "seeds", None)
+    base, dataset = _layered(spec.config_class, spec, o)
+    seeds = o.seeds if isinstance(o, FitOptions) else None
     configs = []  # every seed's config is checked before the first one trains
     for seed in seeds if seeds else [base.seed]:
         cfg = dataclasses.replace(base, seed=seed)
@@ -355,46 +331,46 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_trained(args: argparse.Namespace):
-    """The checkpoint of ``args.checkpoint``; a run folder without best.pt falls back to last.pt, and says so."""
+def _load_trained(o):
+    """The checkpoint of ``o.checkpoint``; a run folder without best.pt falls back to last.pt, and says so."""
     from trainers.core.checkpoint import TrainedModel, checkpoint_file
 
-    path = checkpoint_file(args.checkpoint)
-    if Path(args.checkpoint).is_dir() and path.name == "last.pt":
+    path = checkpoint_file(o.checkpoint)
+    if Path(o.checkpoint).is_dir() and path.name == "last.pt":
         print(
-            f"pico-train {args.command}: note: {args.checkpoint} has no best.pt; using last.pt "
+            f"pico-train {o.command}: note: {o.checkpoint} has no best.pt; using last.pt "
             "(the last epoch's weights, not the best validation epoch's)",
             file=sys.stderr,
         )
     tm = TrainedModel.load(path)
-    tm.source = str(args.checkpoint)
+    tm.source = str(o.checkpoint)
     return tm
 
 
-def _require_policy(tm, args: argparse.Namespace) -> None:
+def _require_policy(tm, o) -> None:
     """A command that runs a policy in its env refuses a checkpoint that cannot act (a library, CTC, a bidirectional
     model) or whose env is not a pico_gym env (the synthetic dataset's)."""
     from trainers.core.policy import not_a_policy
 
     if not acts(tm.model):
-        raise ValueError(f"{args.checkpoint}: {args.command} needs a policy; {not_a_policy(tm)}")
+        raise ValueError(f"{o.checkpoint}: {o.command} needs a policy; {not_a_policy(tm)}")
     if not pico_gym.is_pico_env(tm.env_id):
         raise ValueError(
-            f"{args.checkpoint} was trained on {tm.env_id!r}, not a pico_gym env: {args.command} runs the policy in its env; "
+            f"{o.checkpoint} was trained on {tm.env_id!r}, not a pico_gym env: {o.command} runs the policy in its env; "
             f"pico_gym envs are {pico_gym.env_ids()} and any registered env built on pico_gym.envs.PicoMujocoGoalEnv"
         )
 
 
-def _minari_root(tm, args: argparse.Namespace) -> str | None:
+def _minari_root(tm, o) -> str | None:
     """Where a ``minari:<id>`` dataset of a command on a checkpoint is read: ``--minari-root``, else the training run's."""
-    return args.minari_root if args.minari_root is not None else tm.config.get("minari_root")
+    return o.minari_root if o.minari_root is not None else tm.config.get("minari_root")
 
 
-def _check_json_output(args: argparse.Namespace) -> None:
-    if getattr(args, "json", None):
+def _check_json_output(path: str | None) -> None:
+    if path:
         from pico_gym.files import check_output_path
 
-        check_output_path(args.json, overwrite=True, what="JSON", option="--json")
+        check_output_path(path, overwrite=True, what="JSON", option="--json")
 
 
 def _write_json(path: str, data: Any) -> None:
@@ -403,69 +379,57 @@ def _write_json(path: str, data: Any) -> None:
     atomic_write_json(path, data)
 
 
-def _scoring_options(args: argparse.Namespace) -> dict[str, Any]:
-    """eval's and segment's options for [`trainers.core.offline`][trainers.core.offline] (which holds their rules)."""
-    return {
-        "data": args.data,
-        "split": args.split,
-        "split_seed": args.split_seed,
-        "switch_cost": args.switch_cost,
-        "minari_root": args.minari_root,
-    }
-
-
-def _load_scored(args: argparse.Namespace):
-    """The checkpoint of eval / segment on ``--device``, its options checked before it is loaded."""
+def _load_scored(o: EvalOptions | SegmentOptions):
+    """The checkpoint of eval / segment on ``--device`` (its options were checked when parsed)."""
     from trainers.core.devices import resolve_device
-    from trainers.core.offline import switch_cost_value
 
-    _at_least(args, 0, "split_seed", "tolerance")
-    switch_cost_value(args.switch_cost)
-    device = resolve_device(args.device)
-    tm = _load_trained(args)
+    device = resolve_device(o.device)
+    tm = _load_trained(o)
     tm.model.to(device)
     return tm
 
 
-def _auto_cost_note(args: argparse.Namespace, cost: float | None) -> None:
-    if args.switch_cost == "auto" and cost is not None:
-        print(f"switch cost chosen again on {args.checkpoint}'s validation demos: {cost:g} nats")
+def _auto_cost_note(o, scoring, cost: float | None) -> None:
+    if scoring.switch_cost == "auto" and cost is not None:
+        print(f"switch cost chosen again on {o.checkpoint}'s validation demos: {cost:g} nats")
 
 
-def cmd_eval(args: argparse.Namespace) -> int:
+def cmd_eval(o: EvalOptions, scoring) -> int:
+    """``scoring``: [`trainers.core.offline.Evaluation`][trainers.core.offline.Evaluation], which holds eval's rules."""
     from trainers.core.evaluation import format_report
     from trainers.core.offline import evaluate_checkpoint
 
-    _check_json_output(args)
-    tm = _load_scored(args)
-    m, demos = evaluate_checkpoint(tm, tolerance=args.tolerance, **_scoring_options(args))
-    _auto_cost_note(args, m.get("decoded", {}).get("switch_cost"))
+    _check_json_output(o.json)
+    tm = _load_scored(o)
+    m, demos = evaluate_checkpoint(tm, **dataclasses.asdict(scoring))
+    _auto_cost_note(o, scoring, m.get("decoded", {}).get("switch_cost"))
     print(
-        f"checkpoint: {args.checkpoint} ({tm.method}, {'causal' if tm.model.causal else 'offline'}), "
-        f"data: {demos.path} [{args.split}]"
+        f"checkpoint: {o.checkpoint} ({tm.method}, {'causal' if tm.model.causal else 'offline'}), "
+        f"data: {demos.path} [{scoring.split}]"
     )
     print(format_report(m))
-    if args.json:
-        _write_json(args.json, m)
+    if o.json:
+        _write_json(o.json, m)
     return 0
 
 
-def cmd_segment(args: argparse.Namespace) -> int:
+def cmd_segment(o: SegmentOptions, scoring) -> int:
+    """``scoring``: [`trainers.core.offline.Segmenting`][trainers.core.offline.Segmenting], which holds segment's rules."""
     from pico_gym.files import atomic_write_json, check_output_path
     from trainers.core.offline import segment_checkpoint
 
-    check_output_path(args.out, (".json",), overwrite=True, what="segments file", option="--out")
-    tm = _load_scored(args)
-    doc = segment_checkpoint(tm, **_scoring_options(args))
-    _auto_cost_note(args, doc["switch_cost"])
-    atomic_write_json(args.out, doc)
+    check_output_path(o.out, (".json",), overwrite=True, what="segments file", option="--out")
+    tm = _load_scored(o)
+    doc = segment_checkpoint(tm, **dataclasses.asdict(scoring))
+    _auto_cost_note(o, scoring, doc["switch_cost"])
+    atomic_write_json(o.out, doc)
     episodes = doc["episodes"]
     n_seg = sum(len(e["segments"]) for e in episodes)
     raw = sum(e["raw_switches"] for e in episodes)
     print(
-        f"{len(episodes)} demos of {doc['data']} [{args.split}]: {n_seg} segments "
+        f"{len(episodes)} demos of {doc['data']} [{scoring.split}]: {n_seg} segments "
         f"({n_seg - len(episodes)} switches; the raw labels switch {raw} times), "
-        f"switch cost {doc['switch_cost']:g} nats -> {args.out}"
+        f"switch cost {doc['switch_cost']:g} nats -> {o.out}"
     )
     return 0
 
@@ -496,49 +460,45 @@ def _video_size(text: str | None) -> tuple[int, int] | None:
     return w, h
 
 
-def cmd_rollout(args: argparse.Namespace) -> int:
+def cmd_rollout(o: RolloutOptions) -> int:
     from trainers.core.closed_loop import RolloutInterrupted, evaluate_closed_loop
     from trainers.core.policy import TrainedPolicy
     from trainers.core.video import record_video
 
-    _at_least(args, 1, "episodes", "n_envs", "video_steps", "video_every")
-    _at_least(args, 0, "seed")
-    size = _video_size(args.video_size)
-    if args.video:
-        _check_video_output(args.video)
-    _check_json_output(args)
+    size = _video_size(o.video_size)
+    if o.video:
+        _check_video_output(o.video)
+    _check_json_output(o.json)
     _one_thread()
-    tm = _load_trained(args)
-    _require_policy(tm, args)
-    env_kwargs = _disturbance_kwargs(tm.env_id, args.disturbance)
-    policy = TrainedPolicy(tm, mode=args.mode, device=args.device)
+    tm = _load_trained(o)
+    _require_policy(tm, o)
+    env_kwargs = _disturbance_kwargs(tm.env_id, o.disturbance)
+    policy = TrainedPolicy(tm, mode=o.mode, device=o.device)
     try:
         r = evaluate_closed_loop(
             policy,
-            episodes=args.episodes,
-            n_envs=args.n_envs,
-            seed=args.seed,
-            stop_on_success=args.stop_on_success,
+            episodes=o.episodes,
+            n_envs=o.n_envs,
+            seed=o.seed,
+            stop_on_success=o.stop_on_success,
             env_kwargs=env_kwargs,
         )
     except RolloutInterrupted as stop:  # Ctrl-C: what finished is reported (and written with --json), then exit 130
-        _rollout_report(policy, tm, env_kwargs, {**stop.partial, "interrupted": True}, args)
+        _rollout_report(policy, tm, env_kwargs, {**stop.partial, "interrupted": True}, o)
         print(
-            f"pico-train rollout: interrupted after {stop.partial['episodes']} of {args.episodes} episodes; the figures above are "
-            "those of the finished episodes" + (f" (written to {args.json})" if args.json else ""),
+            f"pico-train rollout: interrupted after {stop.partial['episodes']} of {o.episodes} episodes; the figures above are "
+            "those of the finished episodes" + (f" (written to {o.json})" if o.json else ""),
             file=sys.stderr,
         )
         return 130
-    _rollout_report(policy, tm, env_kwargs, r, args)
-    if args.video:
-        path = record_video(
-            policy, args.video, seed=args.seed, max_steps=args.video_steps, every=args.video_every, size=size
-        )
+    _rollout_report(policy, tm, env_kwargs, r, o)
+    if o.video:
+        path = record_video(policy, o.video, seed=o.seed, max_steps=o.video_steps, every=o.video_every, size=size)
         print(f"video: {path}")
     return 0
 
 
-def _rollout_report(policy, tm, env_kwargs: dict, r: dict[str, Any], args: argparse.Namespace) -> None:
+def _rollout_report(policy, tm, env_kwargs: dict, r: dict[str, Any], o: RolloutOptions) -> None:
     """Print a rollout's figures (and write them with ``--json``)."""
     setting = {**(tm.env_kwargs or {}), **env_kwargs}
     print(
@@ -548,98 +508,82 @@ def _rollout_report(policy, tm, env_kwargs: dict, r: dict[str, Any], args: argpa
     print(f"success rate:   {r['success_rate']:.1%}")
     print(f"episode length: {r['mean_length']:.1f}")
     print("outcomes:       " + ", ".join(f"{k} {v}" for k, v in r["outcomes"].items()))
-    if args.json:
-        _write_json(args.json, r)
+    if o.json:
+        _write_json(o.json, r)
 
 
-def cmd_dart(args: argparse.Namespace) -> int:
+def cmd_dart(o: DartOptions) -> int:
     from pico_gym import datasets
     from trainers.core.offline import training_dataset
     from trainers.rounds.dart import estimate_covariance
 
-    _at_least(args, 1, "episodes", "workers")
-    _at_least(args, 0, "seed")
-    tm = _load_trained(args)
-    _require_policy(tm, args)
-    data_path, dataset = training_dataset(tm, args.data, args.minari_root)
+    tm = _load_trained(o)
+    _require_policy(tm, o)
+    data_path, dataset = training_dataset(tm, o.data, o.minari_root)
     hold = (
-        tuple(args.hold_steps)
-        if args.hold_steps
+        o.hold_steps
+        if o.hold_steps
         else tuple(dataset.metadata.get("collection", {}).get("noise", {}).get("hold_steps", (1, 1)))
     )
-    with _dataset_output(args, dataset.env_id):
-        cov = estimate_covariance(tm, dataset, split=args.split, isotropic=args.isotropic)
+    with _dataset_output(o, dataset.env_id):
+        cov = estimate_covariance(tm, dataset, split=o.split, isotropic=o.isotropic)
         print(
-            f"DART covariance from {args.checkpoint} on {data_path} [{args.split}]: trace {np.trace(cov):.5g}, "
+            f"DART covariance from {o.checkpoint} on {data_path} [{o.split}]: trace {np.trace(cov):.5g}, "
             f"per-dim std {np.sqrt(np.diag(cov)).round(4).tolist()}"
         )
         noise = datasets.DartNoise(hold_steps=hold, covariance=tuple(tuple(float(v) for v in row) for row in cov))
         ds = datasets.collect(
             dataset.env_id,
-            episodes=args.episodes,
-            seed=args.seed,
+            episodes=o.episodes,
+            seed=o.seed,
             noise=noise,
-            workers=_cores(args.workers),
+            workers=_cores(o.workers),
             env_kwargs=dataset.metadata.get("env_kwargs"),
             progress=True,
         )
-        return _write_dataset(ds, args)
+        return _write_dataset(ds, o)
 
 
-def cmd_dagger(args: argparse.Namespace) -> int:
+def cmd_dagger(o: DaggerOptions, takeover) -> int:
+    """``takeover``: ``trainers.rounds.dagger.Takeover``, which holds its rules."""
     from pico_gym.datasets.sources import source_bytes
     from trainers.core.offline import training_dataset
-    from trainers.rounds.dagger import aggregate, check_takeover, collect_dagger
+    from trainers.rounds.dagger import aggregate, collect_dagger
 
-    if args.format != "npz":
-        raise ValueError(
-            "an aggregated DAgger dataset is saved as npz only (its train-only episodes have no Minari equivalent)"
-        )
-    _at_least(args, 1, "episodes")
-    _at_least(args, 0, "seed")
-    check_takeover(args.beta, args.takeover_steps, args.takeover_threshold)
     _one_thread()
-    tm = _load_trained(args)
-    _require_policy(tm, args)
-    data_path, dataset = training_dataset(tm, args.data, args.minari_root)
+    tm = _load_trained(o)
+    _require_policy(tm, o)
+    data_path, dataset = training_dataset(tm, o.data, o.minari_root)
     with _dataset_output(
-        args, dataset.env_id, extra_bytes=source_bytes(data_path, _minari_root(tm, args))
+        o, dataset.env_id, extra_bytes=source_bytes(data_path, _minari_root(tm, o))
     ):  # the aggregate holds the base dataset too
-        episodes, info = collect_dagger(
-            tm,
-            args.episodes,
-            seed=args.seed,
-            mode=args.mode,
-            beta=args.beta,
-            takeover_steps=args.takeover_steps,
-            takeover_threshold=args.takeover_threshold,
-        )
+        episodes, info = collect_dagger(tm, o.episodes, seed=o.seed, mode=o.mode, **dataclasses.asdict(takeover))
         print(
-            f"DAgger with {args.checkpoint}: the learner succeeded alone in {info['learner_successes']} of {args.episodes} "
+            f"DAgger with {o.checkpoint}: the learner succeeded alone in {info['learner_successes']} of {o.episodes} "
             f"episodes, the expert took over in {info['takeovers']}; {info['steps']} labeled steps"
         )
-        ds = aggregate(dataset, episodes, dict(info, checkpoint=str(args.checkpoint), data=str(data_path)))
-        return _write_dataset(ds, args)
+        ds = aggregate(dataset, episodes, dict(info, checkpoint=str(o.checkpoint), data=str(data_path)))
+        return _write_dataset(ds, o)
 
 
-def _discover_config(args: argparse.Namespace, data: str, library: str | None):
+def _discover_config(o: DiscoverOptions, library: str | None):
     """``(DiscoverConfig, dataset)`` of ``discover`` / ``library add``: the same three layers as ``fit --method pico``."""
     from trainers.rounds.discovery import DiscoverConfig, base_method
 
-    return _layered(DiscoverConfig, base_method(), args, data, **({} if library is None else {"library": library}))
+    return _layered(DiscoverConfig, base_method(), o, **({} if library is None else {"library": library}))
 
 
-def cmd_discover(args: argparse.Namespace) -> int:
+def cmd_discover(o: DiscoverOptions) -> int:
     from trainers.rounds.discovery import discover, format_discovery
 
-    cfg, dataset = _discover_config(args, args.data, getattr(args, "library", None))
+    cfg, dataset = _discover_config(o, None)
     r = discover(cfg, dataset)
     print(format_discovery(r))
     print(f"figures: {r['run']}/discovery.json")
     return 0
 
 
-def cmd_library(args: argparse.Namespace) -> int:
+def cmd_library(o: LibraryShowOptions) -> int:
     from pico_gym.files import OutputLock
     from trainers.methods.library import (
         library_record,
@@ -651,26 +595,26 @@ def cmd_library(args: argparse.Namespace) -> int:
     )
     from trainers.rounds.discovery import discover, format_discovery, library_lines
 
-    lib = load_library(args.lib)
-    if args.library_command == "show":
-        print("\n".join(library_lines(lib, args.lib)))
+    lib = load_library(o.lib)
+    if not isinstance(o, LibraryChangeOptions):  # show
+        print("\n".join(library_lines(lib, o.lib)))
         return 0
-    out = Path(args.out) if args.out else next_library_path(args.lib, library_record(lib, args.lib)["version"] + 1)
+    out = Path(o.out) if o.out else next_library_path(o.lib, library_record(lib, o.lib)["version"] + 1)
     with OutputLock(
         out, advice="wait for it to finish (another change of this library writes that version), or give another --out"
     ):
         if out.exists():  # checked before any work, under the lock: a version is written once
             raise OSError(f"{str(out)!r} exists: a library version is never overwritten; give another --out")
-        if args.library_command == "rename":
-            new = rename_primitive(lib, args.old, args.new, args.lib)
-        elif args.library_command == "remove":
-            new = remove_primitives(lib, args.names, args.lib)
+        if isinstance(o, LibraryRenameOptions):
+            new = rename_primitive(lib, o.old, o.new, o.lib)
+        elif isinstance(o, LibraryRemoveOptions):
+            new = remove_primitives(lib, list(o.names), o.lib)
         else:  # add
-            cfg, dataset = _discover_config(args, args.data, args.lib)
+            cfg, dataset = _discover_config(o, o.lib)
             r = discover(cfg, dataset)
             print(format_discovery(r))
             if not r["library"]:
-                print(f"nothing added: {args.data} needs no primitive beyond {args.lib}; no new version written")
+                print(f"nothing added: {o.data} needs no primitive beyond {o.lib}; no new version written")
                 return 0
             new = load_library(r["library"])
         save_library(new, out)
@@ -678,32 +622,51 @@ def cmd_library(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_dagger_rounds(args: argparse.Namespace) -> int:
-    from trainers.rounds.dagger import DaggerRounds, dagger_rounds, format_rounds
+def cmd_dagger_rounds(o: DaggerRoundsOptions, settings) -> int:
+    """``settings``: ``trainers.rounds.dagger.DaggerRounds``."""
+    from trainers.rounds.dagger import dagger_rounds, format_rounds
 
-    settings = DaggerRounds(
-        **{f.name: getattr(args, f.name) for f in dataclasses.fields(DaggerRounds) if hasattr(args, f.name)}
-    )
     _one_thread()
-    r = dagger_rounds(args.checkpoint, args.out, settings)
+    r = dagger_rounds(o.checkpoint, o.out, settings)
     print(format_rounds(r))
-    print(f"rounds: {Path(args.out) / 'rounds.json'}")
+    print(f"rounds: {Path(o.out) / 'rounds.json'}")
     return 0
 
 
-def cmd_demo(args: argparse.Namespace) -> int:
+def cmd_demo(o: DemoOptions) -> int:
     from trainers.demo import run_demo
 
     r = run_demo(
-        episodes=args.episodes,
-        epochs=args.epochs,
-        rollouts=args.rollouts,
-        jobs=_cores(args.jobs),
-        out=args.out,
-        seed=args.seed,
-        progress=not args.no_progress,
+        episodes=o.episodes,
+        epochs=o.epochs,
+        rollouts=o.rollouts,
+        jobs=_cores(o.jobs),
+        out=o.out,
+        seed=o.seed,
+        progress=o.progress,
     )
     return 1 if r["failed"] else 0
+
+
+def cmd_plot(o: PlotOptions) -> int:
+    from pico_gym.files import check_output_path
+    from trainers.experiments.figures import learning_curves
+
+    out = check_output_path(o.out, (".png",), overwrite=True, what="figure", option="--out")
+    runs = {}
+    for folder in o.runs:
+        metrics = Path(folder) / "metrics.jsonl"
+        if not metrics.is_file():
+            raise FileNotFoundError(f"{folder}: no metrics.jsonl (a run folder of pico-train fit or pretrain)")
+        runs[Path(folder).name] = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
+    known = {k for recs in runs.values() for r in recs for k in r}
+    unknown = sorted(set(o.metrics or ()) - known)
+    if unknown:
+        raise ValueError(f"--metrics: {unknown} are in no run's metrics.jsonl; they hold {sorted(known)}")
+    if learning_curves(runs, out, list(o.metrics) if o.metrics else None) is None:
+        raise ValueError(f"the runs {list(o.runs)} have no epochs recorded yet")
+    print(f"wrote {out} ({len(runs)} run(s))")
+    return 0
 
 
 # ---------------------------------------------------------------- parser
@@ -720,26 +683,21 @@ def _method_in(argv: Sequence[str] | None) -> str:
     return "pico"
 
 
-def _settings_options(c: argparse.ArgumentParser, presets: list[str]) -> None:
-    """``--preset`` or ``--config``: the middle layer of a config (one of them), between the defaults and the options."""
-    g = c.add_mutually_exclusive_group()
-    g.add_argument(
-        "--preset",
-        choices=presets,
-        default=None,
-        metavar="NAME",
-        help=f"named settings behind a docs/results.md number: {', '.join(presets)} (trainers/experiments/presets.py)",
-    )
-    g.add_argument(
-        "--config",
-        default=None,
-        metavar="FILE.json",
-        help="JSON file of settings (keys: the option names with underscores)",
-    )
+def _command(c: argparse.ArgumentParser, func: Callable[..., int], options: type, *parts: type, **kw: Any) -> None:
+    """A command's options: the fields of its ``options`` dataclass, then those of ``parts`` (library dataclasses
+    the command passes on, e.g. DAgger's ``Takeover``); ``func(options, *parts)`` runs it.
+    ``config_class``: a method config whose given fields are the command's ``given`` (its third layer)."""
+    from trainers.core.options import add_dataclass_arguments
+
+    add_dataclass_arguments(c, options)
+    for part in parts:
+        add_dataclass_arguments(c, part, skip=kw.get("skip", ()))
+    c.set_defaults(func=func, options=options, parts=parts, config_class=kw.get("config_class"))
 
 
-def _add_training_parser(sub, name: str, spec, helptext: str, method_choices: list[str] | None = None) -> None:
-    """One training command: the dataset, --config, --seeds and one option per field of the method's config."""
+def _add_training_parser(sub, name: str, spec, helptext: str) -> None:
+    """One training command: the dataset, --preset / --config (and fit's --method, --seeds), then one option per
+    field of the method's config."""
     from trainers.core.options import add_dataclass_arguments
 
     cls = spec.config_class
@@ -755,285 +713,80 @@ def _add_training_parser(sub, name: str, spec, helptext: str, method_choices: li
             + ". Pass 'none' to unset an optional value."
         )
     c = sub.add_parser(name, help=helptext, description=desc, formatter_class=argparse.RawDescriptionHelpFormatter)
-    c.add_argument(
-        "data",
-        help="dataset file (.npz) written by `pico-train collect`, or minari:<dataset id> (a Minari dataset, see --minari-root)",
-    )
-    if method_choices is not None:
-        c.add_argument(
-            "--method",
-            choices=method_choices,
-            default="pico",
-            help="training method (options below are this method's; see `--method NAME --help`)",
-        )
-    _settings_options(c, sorted(PRESETS))
-    if spec.command is None:
-        c.add_argument(
-            "--seeds",
-            type=int,
-            nargs="+",
-            default=None,
-            help="train one run per seed and print a mean/std table; '{seed}' in --library is replaced",
-        )
+    _command(c, cmd_train, FitOptions if spec.command is None else TrainingOptions)
     add_dataclass_arguments(c, cls, skip=("data", *dict(spec.fixed)))
-    c.set_defaults(func=cmd_train)
-
-
-_FMT = argparse.ArgumentDefaultsHelpFormatter
+    c.set_defaults(config_class=cls)
 
 
 def _collect_parser(c: argparse.ArgumentParser) -> None:
-    c.add_argument("env_id", help="a pico_gym env id, e.g. pico_gym/HuskyUR5ReachGraspLift-v0")
-    c.add_argument("--episodes", type=int, default=None, help="successful demos to keep (default: the env's)")
-    _add_output_options(c)
-    c.add_argument("--seed", type=int, default=0, help="collection seed (episode seeds and the train/test split)")
-    c.add_argument(
-        "--workers", type=int, default=None, help="worker processes (default: the CPU cores; does not change the data)"
-    )
-    c.add_argument(
-        "--noise-levels",
-        type=float,
-        nargs="+",
-        default=None,
-        help="per-episode DART noise std levels, fraction of the action range (default: the env's)",
-    )
-    c.add_argument(
-        "--hold-steps",
-        type=int,
-        nargs=2,
-        default=None,
-        metavar=("LO", "HI"),
-        help="hold each noise sample for LO..HI steps (default: the env's)",
-    )
-    c.add_argument("--keep-failures", action="store_true", help="keep unsuccessful demos too")
-    c.add_argument(
-        "--disturbance",
-        default=None,
-        help="demos under one of the env's disturbances (env option `disturbance`; default: none)",
-    )
-    c.add_argument(
-        "--disturbance-probability", type=float, default=1.0, help="with --disturbance: the share of episodes disturbed"
-    )
-    c.set_defaults(func=cmd_collect)
+    _command(c, cmd_collect, CollectOptions)
 
 
 def _dataset_info_parser(c: argparse.ArgumentParser) -> None:
-    c.add_argument("file", help="dataset file (.npz), or minari:<dataset id>")
-    c.add_argument(
-        "--minari-root",
-        default=None,
-        help="Minari's datasets folder for a minari:<id> dataset (default $MINARI_DATASETS_PATH or ~/.minari/datasets)",
-    )
-    c.set_defaults(func=cmd_dataset_info)
-
-
-def _discovery_options(c: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -> None:
-    from trainers.core.options import add_dataclass_arguments
-    from trainers.rounds.discovery import DiscoverConfig
-
-    _settings_options(c, sorted(n for n, v in PRESETS.items() if v.method == "pico"))
-    add_dataclass_arguments(c, DiscoverConfig, skip=("data", "new_primitives", *skip))
+    _command(c, cmd_dataset_info, DatasetInfoOptions)
 
 
 def _discover_parser(c: argparse.ArgumentParser) -> None:
     from trainers.rounds import discovery
 
     c.description, c.formatter_class = discovery.__doc__, argparse.RawDescriptionHelpFormatter
-    c.add_argument("data", help="dataset: a .npz file, or minari:<dataset id> (see --minari-root)")
-    _discovery_options(c)
-    c.set_defaults(func=cmd_discover)
+    _discovery_command(c, DiscoverOptions, cmd_discover)
+
+
+def _discovery_command(c: argparse.ArgumentParser, options: type, func: Callable[..., int]) -> None:
+    from trainers.core.options import add_dataclass_arguments
+    from trainers.rounds.discovery import DiscoverConfig
+
+    _command(c, func, options)
+    skip = ("data", "new_primitives", *(("library",) if options is LibraryAddOptions else ()))
+    add_dataclass_arguments(c, DiscoverConfig, skip=skip)
+    c.set_defaults(config_class=DiscoverConfig)
 
 
 def _library_parser(c: argparse.ArgumentParser) -> None:
     c.description = "Every change writes the library's next version (lib.pt -> lib.v2.pt -> lib.v3.pt, or --out); no version is ever overwritten."
     lsub = c.add_subparsers(dest="library_command", required=True, metavar="ACTION")
-    out_help = "the new version's file (default: next to LIB, lib.v<N+1>.pt)"
-    lc = lsub.add_parser("show", help="the version and each primitive's provenance")
-    lc.add_argument("lib", help="library file (library.pt, lib.vN.pt) or pretrain run folder")
-    lc = lsub.add_parser(
+    _command(
+        lsub.add_parser("show", help="the version and each primitive's provenance"), cmd_library, LibraryShowOptions
+    )
+    add = lsub.add_parser(
         "add",
         help="run discovery on new demos; write the next version with the primitives they need (none: nothing written)",
-        formatter_class=_FMT,
     )
-    lc.add_argument("lib", help="library file or pretrain run folder")
-    lc.add_argument("data", help="dataset with the new demos: a .npz file, or minari:<dataset id>")
-    lc.add_argument("--out", default=None, help=out_help)
-    _discovery_options(lc, skip=("library",))
-    lc = lsub.add_parser("rename", help="write the next version with a primitive renamed", formatter_class=_FMT)
-    lc.add_argument("lib")
-    lc.add_argument("old", help="current name")
-    lc.add_argument("new", help="new name")
-    lc.add_argument("--out", default=None, help=out_help)
-    lc = lsub.add_parser("remove", help="write the next version without some primitives", formatter_class=_FMT)
-    lc.add_argument("lib")
-    lc.add_argument("names", nargs="+", help="primitives to remove")
-    lc.add_argument("--out", default=None, help=out_help)
-    c.set_defaults(func=cmd_library)
+    _discovery_command(add, LibraryAddOptions, cmd_library)
+    rename = lsub.add_parser("rename", help="write the next version with a primitive renamed")
+    _command(rename, cmd_library, LibraryRenameOptions)
+    remove = lsub.add_parser("remove", help="write the next version without some primitives")
+    _command(remove, cmd_library, LibraryRemoveOptions)
 
 
 def _eval_parser(c: argparse.ArgumentParser) -> None:
-    c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
-    c.add_argument(
-        "--data", default=None, help="dataset file or minari:<id> (default: the one the model was trained on)"
-    )
-    c.add_argument(
-        "--minari-root",
-        default=None,
-        help="Minari's datasets folder for a minari:<id> dataset (default: the training run's, else $MINARI_DATASETS_PATH or ~/.minari/datasets)",
-    )
-    c.add_argument("--split", default="test", help="dataset split to evaluate")
-    c.add_argument(
-        "--split-seed",
-        type=int,
-        default=None,
-        help="with --data: re-split with this seed (default: the run's own split when the file is its training data, else the file's stored split)",
-    )
-    from trainers.core.metrics import BOUNDARY_TOLERANCE
+    from trainers.core.offline import Evaluation
 
-    c.add_argument("--tolerance", type=int, default=BOUNDARY_TOLERANCE, help="boundary F1 tolerance in steps (>= 0)")
-    _decoding_options(c)
-    c.add_argument("--json", default=None, help="also write the metrics to this JSON file")
-    c.set_defaults(func=cmd_eval)
-
-
-def _decoding_options(c: argparse.ArgumentParser) -> None:
-    c.add_argument(
-        "--switch-cost",
-        default=None,
-        help="the decoder's cost per switch, nats, or auto: chosen again on the run's validation demos "
-        "(default: the one chosen at fit time)",
-    )
-    c.add_argument(
-        "--device",
-        default="auto",
-        help="where the model runs over the demos: auto (a CUDA GPU when torch sees one), cpu, cuda or cuda:N",
-    )
+    _command(c, cmd_eval, EvalOptions, Evaluation)
 
 
 def _segment_parser(c: argparse.ArgumentParser) -> None:
-    c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
-    c.add_argument("--out", required=True, help="the segments file to write (.json)")
-    c.add_argument(
-        "--data", default=None, help="dataset file or minari:<id> (default: the one the model was trained on)"
-    )
-    c.add_argument(
-        "--minari-root",
-        default=None,
-        help="Minari's datasets folder for a minari:<id> dataset (default: the training run's)",
-    )
-    c.add_argument("--split", default="all", help="the demos to segment: a dataset split, or all")
-    c.add_argument(
-        "--split-seed",
-        type=int,
-        default=None,
-        help="with --data: re-split with this seed (default: the run's own split when the file is its training data, else the file's stored split)",
-    )
-    _decoding_options(c)
-    c.set_defaults(func=cmd_segment)
+    from trainers.core.offline import Segmenting
+
+    _command(c, cmd_segment, SegmentOptions, Segmenting)
 
 
 def _rollout_parser(c: argparse.ArgumentParser) -> None:
-    c.add_argument("checkpoint", help="checkpoint file or run folder (uses best.pt)")
-    c.add_argument("--episodes", type=int, default=100, help="evaluation episodes")
-    c.add_argument(
-        "--device", default="cpu", help="where the policy runs: cpu (fastest for a few envs), auto, cuda or cuda:N"
-    )
-    c.add_argument(
-        "--n-envs",
-        type=int,
-        default=20,
-        help="envs stepped together (at most --episodes), one batched policy forward per step; "
-        "the episodes do not depend on it",
-    )
-    c.add_argument(
-        "--mode",
-        default=None,
-        help="the policy mode, e.g. PICO's blend or argmax (default: the env's, its task spec's policy_mode)",
-    )
-    c.add_argument("--seed", type=int, default=0, help="seed of the env resets")
-    c.add_argument(
-        "--stop-on-success",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="end an episode at its first success (as the demos were recorded)",
-    )
-    c.add_argument(
-        "--video",
-        default=None,
-        help="also render one episode to this file (.mp4/.gif; the video extra), with the primitives drawn beside it",
-    )
-    c.add_argument("--video-steps", type=int, default=1000, help="at most this many steps in the video")
-    c.add_argument("--video-every", type=int, default=1, help="keep one control step in this many (smaller GIFs)")
-    c.add_argument(
-        "--video-size",
-        default=None,
-        help="the robot's image in the video, WIDTHxHEIGHT pixels (default: the env's, 480x360)",
-    )
-    c.add_argument("--json", default=None, help="also write the results to this JSON file")
-    c.add_argument(
-        "--disturbance",
-        default=None,
-        help="one of the env's disturbances, or `none` for the undisturbed env (default: the env settings of the model's demos)",
-    )
-    c.set_defaults(func=cmd_rollout)
+    _command(c, cmd_rollout, RolloutOptions)
 
 
 def _dart_parser(c: argparse.ArgumentParser) -> None:
-    c.add_argument("checkpoint", help="a trained policy checkpoint (`fit`, a method that acts)")
-    c.add_argument(
-        "--data", default=None, help="dataset whose held-out demos measure the error (default: the training dataset)"
-    )
-    c.add_argument("--split", default="test", help="held-out split used to estimate the covariance")
-    c.add_argument("--episodes", type=int, required=True, help="demos to collect")
-    _add_output_options(c)
-    c.add_argument("--seed", type=int, default=1, help="collection seed (use a new one per DART round)")
-    c.add_argument(
-        "--workers",
-        type=int,
-        default=None,
-        help="collection worker processes (default: the CPU cores; does not change the data)",
-    )
-    c.add_argument("--isotropic", action="store_true", help="use tr(Sigma)/d * I instead of the full covariance")
-    c.add_argument(
-        "--hold-steps",
-        type=int,
-        nargs=2,
-        default=None,
-        metavar=("LO", "HI"),
-        help="noise hold steps (default: the dataset's)",
-    )
-    c.set_defaults(func=cmd_dart)
+    _command(c, cmd_dart, DartOptions)
 
 
 def _dagger_parser(c: argparse.ArgumentParser) -> None:
-    c.add_argument("checkpoint", help="a trained causal policy checkpoint (`fit`, a method that acts)")
-    c.add_argument(
-        "--data", default=None, help="dataset to aggregate into (default: the checkpoint's training dataset)"
-    )
-    c.add_argument("--episodes", type=int, required=True, help="on-policy episodes to collect")
-    _add_output_options(c)
-    c.add_argument("--seed", type=int, default=1, help="seed of the env resets (use a new one per round)")
-    c.add_argument("--mode", default=None, help="policy mode (default: the model's for the env, as in rollout)")
-    c.add_argument(
-        "--beta", type=float, default=0.0, help="per-step probability that the expert's action is executed instead"
-    )
-    c.add_argument(
-        "--takeover-steps",
-        type=int,
-        default=25,
-        help="the expert takes over after this many steps in a row far from its action",
-    )
-    c.add_argument(
-        "--takeover-threshold",
-        type=float,
-        default=0.5,
-        help="'far': max |learner - expert| over action dims above this",
-    )
-    c.set_defaults(func=cmd_dagger)
+    from trainers.rounds.dagger import Takeover
+
+    _command(c, cmd_dagger, DaggerOptions, Takeover)
 
 
 def _dagger_rounds_parser(c: argparse.ArgumentParser) -> None:
-    from trainers.core.options import add_dataclass_arguments
     from trainers.rounds.dagger import DaggerRounds
 
     c.description = (
@@ -1042,76 +795,22 @@ def _dagger_rounds_parser(c: argparse.ArgumentParser) -> None:
         "(10000 + the run's seed), never used for a demo or a DAgger episode. The report lists each round's success, "
         "failures, and the expert labels used so far."
     )
-    c.add_argument("checkpoint", help="a trained causal policy (`fit` run of pico, bc or taco)")
-    c.add_argument("--out", required=True, help="new folder for the rounds' datasets, runs and rounds.json")
-    add_dataclass_arguments(c, DaggerRounds)
-    c.set_defaults(func=cmd_dagger_rounds)
+    _command(c, cmd_dagger_rounds, DaggerRoundsOptions, DaggerRounds)
 
 
 def _demo_parser(c: argparse.ArgumentParser) -> None:
-    c.add_argument(
-        "--episodes",
-        type=int,
-        default=None,
-        help="Husky demos to collect (default: the demo profile's, trainers/experiments/catalog/)",
-    )
-    c.add_argument(
-        "--epochs", type=int, default=None, help="epochs of every training run (default: the demo profile's)"
-    )
-    c.add_argument(
-        "--rollouts", type=int, default=None, help="closed-loop episodes of PICO and TACO (default: the demo profile's)"
-    )
-    c.add_argument(
-        "--jobs",
-        type=int,
-        default=None,
-        help="runs at once, one core each (also the collection workers; default: the CPU cores)",
-    )
-    c.add_argument("--out", default=None, help="folder for the dataset, runs and report (default runs/demo)")
-    c.add_argument("--seed", type=int, default=0, help="seed (and train/test split)")
-    c.add_argument("--no-progress", action="store_true", help="no progress bars")
-    c.set_defaults(func=cmd_demo)
+    _command(c, cmd_demo, DemoOptions)
 
 
 def _plot_parser(c: argparse.ArgumentParser) -> None:
-    c.add_argument("runs", nargs="+", help="run folders (each with its metrics.jsonl)")
-    c.add_argument("--out", required=True, help="the figure (.png)")
-    c.add_argument(
-        "--metrics",
-        nargs="+",
-        default=None,
-        help="the curves to draw (default: train_loss and every val_* figure; the timings *_s not)",
-    )
-    c.set_defaults(func=cmd_plot)
-
-
-def cmd_plot(args: argparse.Namespace) -> int:
-    from pico_gym.files import check_output_path
-    from trainers.experiments.figures import learning_curves
-
-    out = check_output_path(args.out, (".png",), overwrite=True, what="figure", option="--out")
-    runs = {}
-    for folder in args.runs:
-        metrics = Path(folder) / "metrics.jsonl"
-        if not metrics.is_file():
-            raise FileNotFoundError(f"{folder}: no metrics.jsonl (a run folder of pico-train fit or pretrain)")
-        runs[Path(folder).name] = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
-    known = {k for recs in runs.values() for r in recs for k in r}
-    unknown = sorted(set(args.metrics or ()) - known)
-    if unknown:
-        raise ValueError(f"--metrics: {unknown} are in no run's metrics.jsonl; they hold {sorted(known)}")
-    if learning_curves(runs, out, args.metrics) is None:
-        raise ValueError(f"the runs {args.runs} have no epochs recorded yet")
-    print(f"wrote {out} ({len(runs)} run(s))")
-    return 0
+    _command(c, cmd_plot, PlotOptions)
 
 
 def _experiment_parser(c: argparse.ArgumentParser) -> None:
     from trainers.experiments import runner
 
     c.description, c.formatter_class = runner.__doc__, argparse.RawDescriptionHelpFormatter
-    runner.add_arguments(c)
-    c.set_defaults(func=runner.cmd_experiment)
+    _command(c, runner.cmd_experiment, runner.ExperimentOptions)
 
 
 #: every command: name -> (its one-line help, the function that adds its options). Only the command being run
@@ -1160,7 +859,6 @@ COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
         _experiment_parser,
     ),
 }
-_PLAIN_FORMAT = ("discover", "library", "dagger-rounds", "experiment")  # their descriptions are paragraphs
 
 
 def _command_in(argv: Sequence[str] | None) -> str | None:
@@ -1185,17 +883,17 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
         elif build is None:
             _training_parser(sub, name, helptext, argv)
         else:
-            build(sub.add_parser(name, help=helptext, **({} if name in _PLAIN_FORMAT else {"formatter_class": _FMT})))
+            build(sub.add_parser(name, help=helptext))
     return p
 
 
 def _training_parser(sub, name: str, helptext: str, argv: Sequence[str] | None) -> None:
     """``fit`` (the ``--method`` in ``argv``) or a method's own command (``pretrain``)."""
     if name == "fit":
-        fit_methods = [m.name for m in METHODS.values() if m.command is None]
         chosen = _method_in(argv)
-        spec = get_method(chosen) if chosen in fit_methods else METHODS["pico"]  # argparse reports a bad choice
-        _add_training_parser(sub, "fit", spec, helptext, fit_methods)
+        fit_methods = [m.name for m in METHODS.values() if m.command is None]
+        spec = get_method(chosen) if chosen in fit_methods else METHODS["pico"]  # FitOptions refuses a bad --method
+        _add_training_parser(sub, "fit", spec, helptext)
     else:
         _add_training_parser(sub, name, next(m for m in METHODS.values() if m.command == name), helptext)
 
@@ -1233,6 +931,16 @@ def _missing_extra(exc: ModuleNotFoundError) -> str | None:
     return f"this command needs {top}, which the core install leaves out: pip install 'pico_gym[{_EXTRA_OF[top]}]'"
 
 
+def run(args: argparse.Namespace) -> int:
+    """Run a parsed command line: its options dataclass and parts are made from ``args`` and checked (a bad value is
+    a ``ConfigError`` naming the option, before any work), then the command runs on them. Errors propagate."""
+    from trainers.core.options import given_options, parse_options
+
+    given = {"given": given_options(args.config_class, args)} if args.config_class is not None else {}
+    options = [parse_options(args.options, args, **given), *(parse_options(part, args) for part in args.parts)]
+    return int(args.func(*options) or 0)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         parser = build_parser(argv)
@@ -1243,7 +951,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        return run(args)
     except KeyboardInterrupt:
         print(f"pico-train {args.command}: interrupted{INTERRUPTED.get(args.command, '')}", file=sys.stderr)
         return 130

@@ -56,31 +56,16 @@ def run_demo(
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument(
-        "--episodes",
-        type=int,
-        default=None,
-        help=f"Husky demos to collect (default {next(iter(PROFILES['demo'].episodes.values()))})",
-    )
-    p.add_argument(
-        "--epochs",
-        type=int,
-        default=None,
-        help="epochs of every training run (default: PICO 40, the husky-closed-loop preset; TACO and CTC 10)",
-    )
-    p.add_argument(
-        "--rollouts", type=int, default=None, help=f"closed-loop episodes (default {PROFILES['demo'].rollouts})"
-    )
-    p.add_argument("--jobs", type=int, default=None, help="runs at once (default: the CPU cores)")
-    p.add_argument(
-        "--out", default=None, help=f"folder for the dataset, runs and report (default {PROFILES['demo'].out})"
-    )
-    p.add_argument("--seed", type=int, default=0, help="seed (and train/test split)")
-    a = p.parse_args(argv)
+    """``python -m trainers.demo``: ``pico-train demo`` (the same options, ``trainers.commands.DemoOptions``)."""
     from pico_gym.datasets import available_cores
+    from trainers.commands import DemoOptions
+    from trainers.core.options import add_dataclass_arguments, parse_options
 
-    run_demo(a.episodes, a.epochs, a.rollouts, available_cores() if a.jobs is None else a.jobs, a.out, a.seed)
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    add_dataclass_arguments(p, DemoOptions)
+    a = parse_options(DemoOptions, p.parse_args(argv))
+    jobs = available_cores() if a.jobs is None else a.jobs
+    run_demo(a.episodes, a.epochs, a.rollouts, jobs, a.out, a.seed, progress=a.progress)
 
 
 if __name__ == "__main__":

@@ -1,18 +1,18 @@
 """The settings every trainer shares: [`TrainConfig`][trainers.core.config.TrainConfig], which each method's config extends.
 
 Each field is followed by its one-line ``--help`` ([`trainers.core.options`][trainers.core.options] turns the fields into
-command-line options and JSON keys); ``__post_init__`` refuses a bad value with a
+command-line options and JSON keys); a field's range is declared on it
+([`option`][trainers.core.options.option]), and ``__post_init__`` refuses a bad value with a
 [`ConfigError`][trainers.core.options.ConfigError] naming the option.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import ClassVar
 
 from trainers.core.devices import resolve_device
-from trainers.core.options import ConfigError, check_choices
+from trainers.core.options import ConfigError, check_config, option
 
 __all__ = ["TrainConfig"]
 
@@ -25,29 +25,29 @@ class TrainConfig:
     """dataset file (.npz) written by `pico-train collect`, or minari:<dataset id> for a Minari dataset"""
     minari_root: str | None = None
     """with a minari:<id> dataset: Minari's datasets folder (default $MINARI_DATASETS_PATH or ~/.minari/datasets)"""
-    seed: int = 0
+    seed: int = option(0, minimum=0)
     """seed of weight init, minibatch order and the train/validation carve-out"""
-    split_seed: int | None = None
+    split_seed: int | None = option(None, minimum=0)
     """re-split the dataset's demos into train/test with this seed (default: the split stored in the dataset)"""
     features: str | None = None
     """named state feature set from the env's task spec (pico_gym.task_spec; default: the env's default set)"""
-    epochs: int = 100
+    epochs: int = option(100, minimum=1)
     """maximum number of epochs"""
-    batch_size: int = 16
+    batch_size: int = option(16, minimum=1)
     """episodes per minibatch (steps per minibatch for per-step trainers)"""
-    lr: float = 1e-3
+    lr: float = option(1e-3, above=0.0)
     """Adam learning rate"""
-    weight_decay: float = 0.0
+    weight_decay: float = option(0.0, minimum=0.0)
     """Adam weight decay"""
-    grad_clip: float = 1.0
+    grad_clip: float = option(1.0, minimum=0.0)
     """clip the global gradient norm to this value (0 = off)"""
-    window: int | None = None
+    window: int | None = option(None, minimum=1)
     """truncated-BPTT window in steps, recurrent state carried between windows (default: full sequences)"""
-    patience: int = 15
+    patience: int = option(15, minimum=1)
     """early stopping: stop after this many epochs without a better validation MSE"""
-    val_fraction: float = 0.1
+    val_fraction: float = option(0.1, minimum=0.0, below=1.0)
     """fraction of the training demos held out for validation / early stopping"""
-    max_train_noise: float | None = None
+    max_train_noise: float | None = option(None, minimum=0.0)
     """train and validate only on demos whose DART noise level is <= this (the test split is never filtered)"""
     run_dir: str = "runs"
     """parent folder of the run folders"""
@@ -59,11 +59,11 @@ class TrainConfig:
     """continue the run folder `name` from its last.pt if it exists"""
     progress: bool = True
     """show a progress bar"""
-    threads: int = 1
+    threads: int = option(1, minimum=1)
     """torch CPU threads"""
     device: str = "auto"
     """training device: auto (a CUDA GPU if torch sees one, else the CPU), cpu, cuda or cuda:N"""
-    eval_batch_size: int = 32
+    eval_batch_size: int = option(32, minimum=1)
     """episodes per batch when evaluating whole test episodes"""
     tensorboard: str | None = None
     """also write the training curves to this TensorBoard log folder, one sub-folder per run (extra tensorboard)"""
@@ -88,45 +88,7 @@ class TrainConfig:
 
     def __post_init__(self):
         """Refuse values that would train garbage or fail late (the message names the option and the valid range)."""
-        check_choices(self)
-
-        def bad(name: str, valid: str) -> ConfigError:
-            return ConfigError(f"--{name.replace('_', '-')} must be {valid}, got {getattr(self, name)!r}")
-
-        def number(name: str, low: float, strict: bool = False, optional: bool = False) -> None:
-            v = getattr(self, name)
-            if v is None and optional:
-                return
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, (int, float))
-                or not math.isfinite(v)
-                or (v <= low if strict else v < low)
-            ):
-                raise bad(name, f"a finite number {'>' if strict else '>='} {low:g}")
-
-        def integer(name: str, low: int, optional: bool = False) -> None:
-            v = getattr(self, name)
-            if v is None and optional:
-                return
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise bad(name, f"an integer >= {low}" + (" (or none)" if optional else ""))
-
-        integer("seed", 0)
-        integer("split_seed", 0, optional=True)
-        integer("epochs", 1)
-        integer("batch_size", 1)
-        integer("window", 1, optional=True)
-        integer("patience", 1)
-        integer("threads", 1)
-        integer("eval_batch_size", 1)
-        number("lr", 0.0, strict=True)
-        number("weight_decay", 0.0)
-        number("grad_clip", 0.0)
-        number("max_train_noise", 0.0, optional=True)
-        f = self.val_fraction
-        if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0.0 <= f < 1.0:
-            raise bad("val_fraction", "in [0, 1) (the fraction of training demos held out for validation)")
+        check_config(self)  # the choices and the ranges declared on the fields
         if self.resume and not self.name:
             raise ConfigError("--resume needs the --name of the run folder to continue")
         resolve_device(self.device)  # an unknown name, or a GPU torch does not see, fails here, before any work

@@ -24,7 +24,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -39,10 +39,14 @@ from trainers.core.data import make_splits
 from trainers.core.evaluation import decode_labels, predict_episodes, switch_cost_of
 from trainers.core.metrics import BOUNDARY_TOLERANCE
 from trainers.core.model import StepModel
+from trainers.core.options import ConfigError, check_config, option
 from trainers.core.registry import get_method, labeling_methods
 
 __all__ = [
+    "Evaluation",
     "ScoredDemos",
+    "Scoring",
+    "Segmenting",
     "demos_to_score",
     "evaluate_checkpoint",
     "segment_checkpoint",
@@ -87,8 +91,50 @@ def switch_cost_value(value: float | str | None) -> float | str | None:
     except (TypeError, ValueError):
         cost = float("nan")
     if not (cost >= 0 and math.isfinite(cost)):
-        raise ValueError(f"--switch-cost must be a finite number >= 0 (nats per switch) or auto, got {value!r}")
+        raise ConfigError(f"--switch-cost must be a finite number >= 0 (nats per switch) or auto, got {value!r}")
     return cost
+
+
+@dataclasses.dataclass(frozen=True)
+class Scoring:
+    """Which demos a checkpoint is scored on and how its labels are decoded (module docstring): the rules of
+    ``eval`` and ``segment`` and of their functions here, declared once."""
+
+    data: str | None = None
+    """dataset file or minari:<id> (default: the one the model was trained on)"""
+    split: str = "test"
+    """the demos to score: a dataset split, or all"""
+    split_seed: int | None = option(None, minimum=0)
+    """with --data: re-split with this seed (default: the run's own split when --data is its training file, else the file's)"""
+    switch_cost: float | str | None = option(None, metavar="NATS|auto")
+    """the decoder's cost per switch in nats, or auto: chosen again on the run's validation demos (default: the fit's)"""
+    minari_root: str | None = None
+    """Minari's datasets folder for a minari:<id> dataset (default: the training run's)"""
+
+    #: ``--help`` groups
+    option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
+        "demos and decoding": ("data", "minari_root", "split", "split_seed", "switch_cost", "tolerance")
+    }
+
+    def __post_init__(self):
+        check_config(self)
+        object.__setattr__(self, "switch_cost", switch_cost_value(self.switch_cost))
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluation(Scoring):
+    """[`Scoring`][trainers.core.offline.Scoring] and boundary F1's window: ``eval``'s rules."""
+
+    tolerance: int = option(BOUNDARY_TOLERANCE, minimum=0)
+    """boundary F1's tolerance in steps (a predicted switch this close to a true one counts)"""
+
+
+@dataclasses.dataclass(frozen=True)
+class Segmenting(Scoring):
+    """[`Scoring`][trainers.core.offline.Scoring] of every demo by default: ``segment``'s rules."""
+
+    split: str = "all"
+    """the demos to segment: a dataset split, or all"""
 
 
 def training_dataset(
@@ -124,8 +170,6 @@ def _split_seed(trained: TrainedModel, data, split_seed: int | None, dataset: De
             raise ValueError(
                 "--split-seed re-splits a --data file; without --data the run's own split is used (leave --split-seed out)"
             )
-        if split_seed < 0:
-            raise ValueError(f"--split-seed must be >= 0, got {split_seed}")
         return split_seed
     if data is None or (trained.dataset_sha256 and dataset.sha256 == trained.dataset_sha256):
         return trained.config.get("split_seed")
@@ -187,14 +231,12 @@ def evaluate_checkpoint(
     """``pico-train eval``: the metrics of ``trained`` on [`demos_to_score`][trainers.core.offline.demos_to_score]'s
     demos, and those demos. ``tolerance``: boundary F1's window in steps (>= 0); ``switch_cost``: module docstring
     (the metrics record the cost used under ``switch_cost``)."""
-    if tolerance < 0:
-        raise ValueError(f"--tolerance must be >= 0, got {tolerance}")
-    switch_cost = switch_cost_value(switch_cost)  # before anything is read
+    o = Evaluation(data, split, split_seed, switch_cost, minari_root, tolerance)  # checked before anything is read
     trained = _loaded(trained)
-    demos = demos_to_score(trained, data, split, split_seed, minari_root)
-    cost = _resolved_cost(trained, demos, data, switch_cost)
+    demos = demos_to_score(trained, o.data, o.split, o.split_seed, o.minari_root)
+    cost = _resolved_cost(trained, demos, o.data, o.switch_cost)
     m = evaluation.evaluate(
-        trained, demos.episodes, tolerance=tolerance, label_names=demos.dataset.primitive_names, switch_cost=cost
+        trained, demos.episodes, tolerance=o.tolerance, label_names=demos.dataset.primitive_names, switch_cost=cost
     )
     return m, demos
 
@@ -211,15 +253,15 @@ def segment_checkpoint(
     [`demos_to_score`][trainers.core.offline.demos_to_score]'s demos
     (``trainers.core.segmentation.SEGMENTS_FORMAT``: per demo its
     ``segments``, ``start`` / ``end`` (exclusive) steps, primitive index and name), ready for JSON."""
-    switch_cost = switch_cost_value(switch_cost)  # before anything is read
+    o = Segmenting(data, split, split_seed, switch_cost, minari_root)  # checked before anything is read
     trained = _loaded(trained)
-    demos = demos_to_score(trained, data, split, split_seed, minari_root)
+    demos = demos_to_score(trained, o.data, o.split, o.split_seed, o.minari_root)
     if not trained.model.labels_steps:
         raise ValueError(
             f"a {trained.method!r} model does not label steps; segment with a checkpoint of a method that does "
             f"({', '.join(labeling_methods())})"
         )
-    cost = _resolved_cost(trained, demos, data, switch_cost)
+    cost = _resolved_cost(trained, demos, o.data, o.switch_cost)
     cost = switch_cost_of(trained) if cost is None else cost
     if cost is None:
         raise ValueError(

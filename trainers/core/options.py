@@ -8,6 +8,14 @@ builds a config from three layers, each overriding the one before: the defaults 
 dataclass's, under the env's), a preset or a JSON config file, and the options given on
 the command line. Unknown keys anywhere are an error (robomimic-style locked config),
 never a silently ignored default.
+
+A field declared with [`option`][trainers.core.options.option] carries its rules with it: a range
+(``minimum``, ``above``, ``maximum``, ``below``), the allowed values of a list not known when the
+code is written (``choices``), or how it shows on the command line (``positional``, ``metavar``,
+``exclusive``). The range is written once, on the field: [`check_config`][trainers.core.options.check_config]
+enforces it for a config made in Python, read from JSON or parsed from the command line alike, and
+``--help`` shows the allowed values. Every ``pico-train`` command's options are such a dataclass
+(training configs here and in ``trainers/methods/``, the other commands' in ``trainers/commands.py``).
 """
 
 from __future__ import annotations
@@ -18,10 +26,11 @@ import dataclasses
 import functools
 import inspect
 import json
+import math
 import textwrap
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
@@ -29,6 +38,8 @@ __all__ = [
     "ConfigError",
     "add_dataclass_arguments",
     "check_choices",
+    "check_config",
+    "check_ranges",
     "config_from_dict",
     "config_to_dict",
     "field_docs",
@@ -37,6 +48,8 @@ __all__ = [
     "given_options",
     "option_groups",
     "layered_config",
+    "option",
+    "parse_options",
     "read_config_file",
 ]
 
@@ -109,17 +122,149 @@ def _one_of(values: tuple) -> str:
     return quoted[0] if len(quoted) == 1 else f"{', '.join(quoted[:-1])} or {quoted[-1]}"
 
 
+def option(
+    default: Any = dataclasses.MISSING,
+    *,
+    default_factory: Any = dataclasses.MISSING,
+    minimum: float | None = None,
+    above: float | None = None,
+    maximum: float | None = None,
+    below: float | None = None,
+    choices: Callable[[], Sequence[str]] | None = None,
+    positional: bool = False,
+    metavar: str | None = None,
+    exclusive: str | None = None,
+    cli: bool = True,
+    help: str | None = None,
+) -> Any:
+    """A dataclass field with its rules declared once (its help stays the string literal after it).
+
+    - ``minimum`` / ``above``: the value is ``>=`` / ``>`` this; ``maximum`` / ``below``: ``<=`` / ``<`` this. A
+      number field must then be finite; a tuple field's entries are checked each; None passes where the field is
+      optional. [`check_ranges`][trainers.core.options.check_ranges] enforces them.
+    - ``choices``: a function returning the allowed values (a registry's names), for lists a ``Literal`` cannot
+      spell; checked by [`check_choices`][trainers.core.options.check_choices] like a ``Literal``.
+    - ``positional``: a positional command-line argument (a tuple field takes one or more); a field without a
+      default is a required ``--option``.
+    - ``metavar``: the placeholder in ``--help``; ``exclusive``: fields with the same key are mutually exclusive
+      on the command line; ``cli=False``: not a command-line option (set by the command itself).
+    - ``help``: the ``--help`` text where it is not a plain string literal after the field (an f-string).
+    """
+    meta = {
+        k: v
+        for k, v in {
+            "minimum": minimum,
+            "above": above,
+            "maximum": maximum,
+            "below": below,
+            "choices": choices,
+            "positional": positional or None,
+            "metavar": metavar,
+            "exclusive": exclusive,
+            "cli": None if cli else False,
+            "help": help,
+        }.items()
+        if v is not None
+    }
+    return dataclasses.field(default=default, default_factory=default_factory, metadata=meta)
+
+
+def _rules(cls: type, name: str) -> dict[str, Any]:
+    """The [`option`][trainers.core.options.option] rules of field ``name`` of ``cls``, merged along its bases: a
+    subclass that only changes a field's default (``batch_size: int = 6``) keeps the range its base declared."""
+    out: dict[str, Any] = {}
+    for klass in reversed(cls.__mro__):
+        f = vars(klass).get("__dataclass_fields__", {}).get(name)
+        if f is not None:
+            out.update(f.metadata)
+    return out
+
+
+def _fields_of(config: Any) -> list[tuple[str, Any, dict[str, Any]]]:
+    """``[(name, type hint, rules)]`` of a dataclass instance's own fields (a composed config's parts check themselves)."""
+    cls = type(config)
+    hints = typing.get_type_hints(cls)
+    return [(f.name, hints[f.name], _rules(cls, f.name)) for f in dataclasses.fields(config) if f.name in hints]
+
+
+def _allowed(rules: Mapping[str, Any], tp: Any) -> tuple | None:
+    if get_origin(tp) is Literal:
+        return get_args(tp)
+    if "choices" in rules:
+        return tuple(rules["choices"]())
+    return None
+
+
 def check_choices(config: Any) -> None:
-    """Every ``Literal`` field of the dataclass ``config`` holds one of its allowed values (None where the field is
-    optional). The one check behind a config's choices: ``--help`` lists the same values (``choices``), and a JSON
-    config file is checked by the same rule. Raises [`ConfigError`][trainers.core.options.ConfigError] naming the option."""
-    for name, hint in typing.get_type_hints(type(config)).items():
+    """Every ``Literal`` field (or field with ``choices``) of the dataclass ``config`` holds one of its allowed values
+    (None where the field is optional; each entry of a tuple field). The one check behind a config's choices:
+    ``--help`` lists the same values, and a JSON config file is checked by the same rule. Raises
+    [`ConfigError`][trainers.core.options.ConfigError] naming the option."""
+    for name, hint, rules in _fields_of(config):
         tp, optional = _strip_optional(hint)
-        if get_origin(tp) is not Literal or not hasattr(config, name):
-            continue
+        each = get_origin(tp) is tuple
+        allowed = _allowed(rules, get_args(tp)[0] if each and get_args(tp) else tp)
         value = getattr(config, name)
-        if not (value in get_args(tp) or (optional and value is None)):
-            raise ConfigError(f"--{name.replace('_', '-')} must be {_one_of(get_args(tp))}, got {value!r}")
+        if allowed is None or (optional and value is None):
+            continue
+        for v in value if each else (value,):
+            if v not in allowed:
+                raise ConfigError(f"--{name.replace('_', '-')} must be {_one_of(allowed)}, got {v!r}")
+
+
+def _range_words(meta: Mapping[str, Any], integer: bool) -> str:
+    """``'an integer >= 1'``, ``'a finite number > 0'``, ``'in [0, 1)'``: what a field's range allows."""
+    low = ("[", meta["minimum"]) if "minimum" in meta else ("(", meta["above"]) if "above" in meta else None
+    high = ("]", meta["maximum"]) if "maximum" in meta else (")", meta["below"]) if "below" in meta else None
+    if low and high:
+        return f"{'an integer ' if integer else ''}in {low[0]}{low[1]:g}, {high[1]:g}{high[0]}"
+    kind = "an integer" if integer else "a finite number"
+    if low:
+        return f"{kind} {'>=' if low[0] == '[' else '>'} {low[1]:g}"
+    return f"{kind} {'<=' if high[0] == ']' else '<'} {high[1]:g}"  # type: ignore[index]
+
+
+def _in_range(v: Any, meta: Mapping[str, Any], integer: bool) -> bool:
+    if isinstance(v, bool) or not isinstance(v, int if integer else (int, float)):
+        return False
+    if not math.isfinite(v):
+        return False
+    return not (
+        ("minimum" in meta and v < meta["minimum"])
+        or ("above" in meta and v <= meta["above"])
+        or ("maximum" in meta and v > meta["maximum"])
+        or ("below" in meta and v >= meta["below"])
+    )
+
+
+_RANGE_KEYS = ("minimum", "above", "maximum", "below")
+
+
+def check_ranges(config: Any) -> None:
+    """Every field of the dataclass ``config`` declared with a range ([`option`][trainers.core.options.option]) is
+    in it: the one place a range rule is enforced. Raises [`ConfigError`][trainers.core.options.ConfigError] like
+    ``--episodes must be an integer >= 1, got 0``."""
+    for name, hint, rules in _fields_of(config):
+        if not any(k in rules for k in _RANGE_KEYS):
+            continue
+        tp, optional = _strip_optional(hint)
+        value = getattr(config, name)
+        if value is None and optional:
+            continue
+        each = get_origin(tp) is tuple
+        elem = get_args(tp)[0] if each else tp
+        integer = elem is int
+        for v in value if each else (value,):
+            if not _in_range(v, rules, integer):
+                words = _range_words(rules, integer) + (" each" if each else " (or none)" if optional else "")
+                raise ConfigError(f"--{name.replace('_', '-')} must be {words}, got {v!r}")
+
+
+def check_config(config: Any) -> None:
+    """The declared rules of a config: its choices ([`check_choices`][trainers.core.options.check_choices]) and
+    ranges ([`check_ranges`][trainers.core.options.check_ranges]); a config class calls it in ``__post_init__``."""
+    check_choices(config)
+    check_ranges(config)
 
 
 def _coerce(name: str, tp: Any, value: Any) -> Any:
@@ -225,44 +370,90 @@ def option_groups(cls: type) -> dict[str, tuple[str, ...]]:
 
 
 def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = ()) -> None:
-    """Add one ``--field-name`` option per field of ``cls``, grouped by [`option_groups`][trainers.core.options.option_groups] (defaults are resolved
-    later, see [`layered_config`][trainers.core.options.layered_config])."""
+    """Add one ``--field-name`` option per field of ``cls`` (a positional argument where the field says so),
+    grouped by [`option_groups`][trainers.core.options.option_groups]. Defaults are resolved later
+    ([`layered_config`][trainers.core.options.layered_config], [`parse_options`][trainers.core.options.parse_options]):
+    an option not given is left out of the parsed namespace."""
     docs = field_docs(cls)
     hints = _hints(cls)
-    fields = {f.name: f for f in flat_fields(cls)}
+    owner = {f.name: part for part in [cls, *_parts(cls).values()] for f in flat_fields(part)}
+    rules = {name: _rules(klass, name) for name, klass in owner.items()}
+    fields = {f.name: f for f in flat_fields(cls) if rules[f.name].get("cli", True) and f.name not in skip}
+    exclusive: dict[tuple[int, str], Any] = {}
+    for f in fields.values():
+        if rules[f.name].get("positional"):
+            _add_field(parser, f, hints[f.name], docs.get(f.name, ""), rules[f.name])
     for title, names in option_groups(cls).items():
-        group = parser.add_argument_group(title)
+        group = None
         for name in names:
-            if name not in skip:
-                _add_field(group, fields[name], hints[name], docs.get(name, ""))
+            f = fields.get(name)
+            if f is None or rules[name].get("positional"):
+                continue
+            group = group or (parser if title == "options" else parser.add_argument_group(title))
+            where = group
+            if "exclusive" in rules[name]:
+                key = (id(group), rules[name]["exclusive"])
+                if key not in exclusive:
+                    exclusive[key] = group.add_mutually_exclusive_group()
+                where = exclusive[key]
+            _add_field(where, f, hints[name], docs.get(name, ""), rules[name])
 
 
-def _add_field(group, f: dataclasses.Field, hint: Any, doc: str) -> None:
+def _metavar(rules: Mapping[str, Any], elem: Any) -> str:
+    allowed = _allowed(rules, elem)
+    if "metavar" in rules:
+        return rules["metavar"]
+    if allowed is not None:  # the allowed values shown in --help; checked with the config's other rules
+        return "{" + ",".join(str(v) for v in allowed) + "}"
+    return getattr(elem, "__name__", "VALUE").upper()
+
+
+def _add_field(group, f: dataclasses.Field, hint: Any, doc: str, rules: Mapping[str, Any]) -> None:
     tp, optional = _strip_optional(hint)
-    default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-    flag = "--" + f.name.replace("_", "-")
-    kw: dict[str, Any] = {
-        "dest": f.name,
-        "default": _NOT_GIVEN,
-        "help": f"{doc} (default: {default!r})".replace("%", "%%"),
-    }
+    required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    default = None if required else f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+    positional = bool(rules.get("positional"))
+    notes = (
+        [_range_words(rules, _strip_optional(get_args(tp)[0] if get_origin(tp) is tuple else tp)[0] is int)]
+        if any(k in rules for k in _RANGE_KEYS)
+        else []
+    )
+    if not (required or positional or "default" in doc):  # a help that says its default itself keeps its words
+        notes.append(f"default: {default!r}")
+    shown = f" ({'; '.join(notes)})" if notes else ""
+    kw: dict[str, Any] = {"default": _NOT_GIVEN, "help": f"{doc}{shown}".replace("%", "%%")}
+    if not positional:
+        kw["dest"] = f.name
+        if required:
+            kw["required"] = True
+    name = f.name if positional else "--" + f.name.replace("_", "-")
     origin = get_origin(tp)
+    if origin in (typing.Union, types.UnionType):  # e.g. float | str | None: the text, read by the config's own check
+        optional = type(None) in get_args(tp)
+        tp = origin = str
     if tp is bool:
-        group.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
+        group.add_argument(name, action=argparse.BooleanOptionalAction, **kw)
         return
-    if origin is Literal:  # the allowed values shown in --help; checked with the config's other rules (check_choices)
-        kw["metavar"] = "{" + ",".join(str(v) for v in get_args(tp)) + "}"
-        kw["type"] = type(get_args(tp)[0])
-    elif origin is tuple:
+    elem = tp
+    if origin is tuple:
         args = get_args(tp)
         elem = args[0] if args else str
-        kw["nargs"] = "*" if (len(args) == 2 and args[1] is Ellipsis) else len(args)
+        variable = not args or (len(args) == 2 and args[1] is Ellipsis)
+        kw["nargs"] = ("*" if default == () else "+") if variable else len(args)
         kw["type"] = elem
-        kw["metavar"] = elem.__name__.upper()
     else:
         kw["type"] = _parse_none(tp) if optional else tp
-        kw["metavar"] = getattr(tp, "__name__", "VALUE").upper()
-    group.add_argument(flag, **kw)
+    if get_origin(elem) is Literal:
+        kw["type"] = type(get_args(elem)[0])
+    if not positional or "metavar" in rules or _allowed(rules, elem) is not None:  # a positional shows its name
+        kw["metavar"] = _metavar(rules, elem)
+    group.add_argument(name, **kw)
+
+
+def parse_options(cls: type, args: argparse.Namespace, **given: Any) -> Any:
+    """The ``cls`` config of a command line parsed with [`add_dataclass_arguments`][trainers.core.options.add_dataclass_arguments]:
+    the options given (and ``given``) over the dataclass's defaults, checked as any config (types, choices, ranges)."""
+    return config_from_dict(cls, {**given_options(cls, args), **given})
 
 
 def read_config_file(cls: type, path: str | Path) -> dict[str, Any]:

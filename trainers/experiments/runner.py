@@ -39,13 +39,14 @@ import time
 import traceback
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar, Literal
 
 from pico_gym import datasets
 from pico_gym.files import atomic_write, sha256_file
 from pico_gym.pools import ignore_ctrl_c, spawn_pool
 from pico_gym.progress import progress_bar
 from trainers.core.devices import resolve_device
+from trainers.core.options import add_dataclass_arguments, check_config, option, parse_options
 from trainers.experiments import store as store_module
 from trainers.experiments.catalog import (
     EXPERIMENTS,
@@ -60,7 +61,7 @@ from trainers.experiments.catalog import (
 from trainers.experiments.catalog.base import SHORT_NAMES
 from trainers.experiments.store import Job, job_result, machine, result_problem, run_job
 
-__all__ = ["add_arguments", "run_experiments", "main"]
+__all__ = ["ExperimentOptions", "run_experiments", "main"]
 
 #: during a sweep the tables are rewritten at most this often (and at the end)
 REPORT_INTERVAL_S = 300.0
@@ -862,111 +863,78 @@ def run_experiments(
     return {"tables": texts, "failed": sweep.failed, "runs": len(everything)}
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "names",
-        nargs="+",
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ExperimentOptions:
+    """``pico-train experiment``'s options (the arguments of [`run_experiments`][trainers.experiments.runner.run_experiments])."""
+
+    command: ClassVar[str] = "experiment"
+    names: tuple[str, ...] = option(
+        positional=True,
         metavar="NAME",
         help=f"experiments: {', '.join(EXPERIMENTS)}, or all; "
         + "; ".join(f"{k}: {e.help}" for k, e in EXPERIMENTS.items()),
     )
-    p.add_argument(
-        "--quick",
-        action="store_true",
-        help=f"the whole sweep on tiny data ({_profile_words(PROFILES['quick'])}) in a few minutes",
+    quick: bool = option(
+        False, help=f"the whole sweep on tiny data ({_profile_words(PROFILES['quick'])}) in a few minutes"
     )
-    p.add_argument(
-        "--seeds",
-        type=int,
-        nargs="+",
-        default=None,
-        help="only these seeds (default: the profile's, 0-4 full, 0 1 quick); a later run with more adds to the same tables",
-    )
-    p.add_argument(
-        "--device",
-        default="cpu",
-        help="where the training runs train: cpu (the recorded tables), auto (a CUDA GPU when torch sees "
-        "one), cuda or cuda:N; rollouts stay on the CPU",
-    )
-    p.add_argument(
-        "--jobs",
-        type=int,
-        default=None,
-        help="runs at once, one core each (local processes, or the CPUs of a local Ray; default: "
-        "the CPU cores); results do not depend on it",
-    )
-    p.add_argument(
-        "--backend",
-        choices=("local", "ray"),
-        default="local",
-        help="local process pool, or Ray tasks (extra pico_gym[experiments])",
-    )
-    p.add_argument(
-        "--address",
-        default=None,
-        help="with --backend ray: a Ray cluster address ('auto' = the running one); default a local Ray",
-    )
-    p.add_argument("--out", default=None, help="results folder (default results/, results-quick/ with --quick)")
-    p.add_argument(
-        "--data-dir",
-        default=None,
-        help="where the datasets are (collected there when missing; default data/, OUT/data with --quick)",
-    )
-    p.add_argument(
-        "--docs",
-        default=None,
-        help="also write each table into this markdown file, between <!-- experiment NAME --> markers",
-    )
-    p.add_argument(
-        "--only",
-        nargs="+",
-        default=None,
-        metavar="PATTERN",
-        help="run only the runs whose table names match one of these shell patterns (e.g. 'dial/pico/*'), and their inputs",
-    )
-    p.add_argument(
-        "--plan",
-        action="store_true",
-        help="run nothing: print the runs left to do and their estimated run time (from the complete runs of the same kind)",
-    )
-    p.add_argument(
-        "--report-only",
-        action="store_true",
-        help="run nothing: write the tables and figures of the runs complete so far",
-    )
-    p.add_argument(
-        "--no-progress", action="store_true", help="no progress bar (one line per finished run is still printed)"
-    )
-    p.add_argument(
-        "--recorded",
-        action="store_true",
-        help="rows in OUT/*/runs.json (the committed results of earlier sweeps) count as "
-        "complete: reported from there, not run again; what a new row needs still runs",
-    )
+    seeds: tuple[int, ...] | None = option(None, minimum=0)
+    """only these seeds (default: the profile's, 0-4 full, 0 1 quick); a later run with more adds to the same tables"""
+    device: str = "cpu"
+    """where the training runs train: cpu (the recorded tables), auto (a CUDA GPU when torch sees one), cuda or cuda:N"""
+    jobs: int | None = option(None, minimum=1)
+    """runs at once, one core each (local processes, or a local Ray's CPUs; default: the CPU cores); no effect on results"""
+    backend: Literal["local", "ray"] = "local"
+    """local process pool, or Ray tasks (extra pico_gym[experiments])"""
+    address: str | None = None
+    """with --backend ray: a Ray cluster address ('auto' = the running one); default a local Ray"""
+    out: str | None = None
+    """results folder (default results/, results-quick/ with --quick)"""
+    data_dir: str | None = None
+    """where the datasets are (collected there when missing; default data/, OUT/data with --quick)"""
+    docs: str | None = None
+    """also write each table into this markdown file, between <!-- experiment NAME --> markers"""
+    only: tuple[str, ...] | None = option(None, metavar="PATTERN")
+    """run only the runs whose table names match one of these shell patterns (e.g. 'dial/pico/*'), and their inputs"""
+    plan: bool = False
+    """run nothing: print the runs left to do and their estimated run time (from the complete runs of the same kind)"""
+    report_only: bool = False
+    """run nothing: write the tables and figures of the runs complete so far"""
+    progress: bool = True
+    """a progress bar (without it, one line per finished run is still printed)"""
+    recorded: bool = False
+    """rows in OUT/*/runs.json (committed results of earlier sweeps) count as complete; what a new row needs still runs"""
+
+    option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
+        "what to run": ("quick", "seeds", "only", "recorded", "plan", "report_only"),
+        "where": ("jobs", "device", "backend", "address", "out", "data_dir", "docs", "progress"),
+    }
+
+    def __post_init__(self):
+        check_config(self)
 
 
-def cmd_experiment(args: argparse.Namespace) -> int:
-    jobs = datasets.available_cores() if args.jobs is None else args.jobs
+def cmd_experiment(o: ExperimentOptions) -> int:
+    jobs = datasets.available_cores() if o.jobs is None else o.jobs
     r = run_experiments(
-        args.names,
-        "quick" if args.quick else "full",
-        args.out,
-        args.data_dir,
+        list(o.names),
+        "quick" if o.quick else "full",
+        o.out,
+        o.data_dir,
         jobs,
-        args.backend,
-        args.address,
-        not args.no_progress,
-        args.docs,
-        seeds=args.seeds,
-        report_only=args.report_only,
-        only=args.only,
-        plan_only=args.plan,
-        recorded=args.recorded,
-        device=args.device,
+        o.backend,
+        o.address,
+        o.progress,
+        o.docs,
+        seeds=list(o.seeds) if o.seeds is not None else None,
+        report_only=o.report_only,
+        only=list(o.only) if o.only is not None else None,
+        plan_only=o.plan,
+        recorded=o.recorded,
+        device=o.device,
         command="pico-train experiment "
         + " ".join(
             a
-            for a in (sys.argv[2:] if sys.argv[1:2] == ["experiment"] else args.names)
+            for a in (sys.argv[2:] if sys.argv[1:2] == ["experiment"] else o.names)
             if a not in ("--report-only", "--plan", "--recorded")
         ),
     )
@@ -980,5 +948,5 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="pico-train experiment", description=__doc__.split("\n\n")[0])
-    add_arguments(p)
-    return cmd_experiment(p.parse_args(argv))
+    add_dataclass_arguments(p, ExperimentOptions)
+    return cmd_experiment(parse_options(ExperimentOptions, p.parse_args(argv)))

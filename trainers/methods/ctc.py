@@ -38,7 +38,7 @@ from trainers.core.fit import fit_sequence_model
 from trainers.core.loop import seeded_setup
 from trainers.core.model import StepModel
 from trainers.core.nets import RecurrentEncoder, StackedMLP, mlp
-from trainers.core.options import ConfigError
+from trainers.core.options import ConfigError, option
 from trainers.methods.library import train_primitives
 
 __all__ = ["CTCConfig", "CTCModel", "CTCOutput", "ctc_log_likelihood", "ctc_loss", "fit_ctc"]
@@ -92,7 +92,7 @@ class CTCConfig(TrainConfig):
     """early stopping patience of the classifier, in epochs"""
     primitive_hidden: tuple[int, ...] = (256, 256)
     """hidden layer sizes of each sub-policy (as the primitive library's)"""
-    bc_epochs: int = 40
+    bc_epochs: int = option(40, minimum=1)
     """maximum epochs of the sub-policies' BC on their segments (the library's batch size and patience)"""
     exp_name: str = "ctc"
     """experiment name used in the run name"""
@@ -101,8 +101,6 @@ class CTCConfig(TrainConfig):
         super().__post_init__()
         if self.window is not None:
             raise ConfigError(f"--window must be unset: CTC aligns whole episodes to their sketch, got {self.window}")
-        if self.bc_epochs < 1:
-            raise ConfigError(f"--bc-epochs must be >= 1, got {self.bc_epochs}")
 
 
 @dataclasses.dataclass

@@ -23,7 +23,6 @@ With ``bidirectional=True`` the metacontroller sees the whole demonstration
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Sequence
 from typing import Any, ClassVar, Literal
 
@@ -48,7 +47,7 @@ from trainers.core.fit import fit_sequence_model
 from trainers.core.loop import masked_mse, seed_everything
 from trainers.core.model import PolicyModel
 from trainers.core.nets import RecurrentEncoder, SlotRecurrentEncoder, StackedMLP
-from trainers.core.options import ConfigError
+from trainers.core.options import ConfigError, option
 from trainers.methods.library import PretrainConfig, check_library_fits, fresh_names, load_library, train_primitives
 
 __all__ = [
@@ -97,7 +96,7 @@ class PicoConfig(TrainConfig):
     """pretrained primitive library: library.pt or its `pico-train pretrain` run folder (none: all primitives new)"""
     missing: tuple[str, ...] = ()
     """primitive names to remove from the library (gap discovery), e.g. --missing grasp"""
-    new_primitives: int | None = None
+    new_primitives: int | None = option(None, minimum=0)
     """random-init gap primitives to add (default: one per --missing; no library: one per dataset primitive)"""
     freeze_library: bool = True
     """keep the pretrained library's weights fixed (else fine-tune them)"""
@@ -121,21 +120,15 @@ class PicoConfig(TrainConfig):
     """hidden layer sizes of gap primitives when there is no library (with a library its sizes are used)"""
     loss: Literal["blend", "mixture", "nll"] = "blend"
     """reconstruction loss: blend (squared error of the blended action, the paper's), mixture, or nll (gap discovery)"""
-    sigma: float = 0.5
+    sigma: float = option(0.5, above=0.0)
     """with --loss nll: std of each primitive's Gaussian action likelihood, in normalized action units"""
-    refit_epochs: int = 0
+    refit_epochs: int = option(0, minimum=0)
     """after the fit: max epochs of BC refitting the gap primitives on the steps they won (0 = off)"""
     exp_name: str = "pico"
     """experiment name used in the run name"""
 
     def __post_init__(self):
         super().__post_init__()
-        if self.refit_epochs < 0:
-            raise ConfigError(f"--refit-epochs must be >= 0, got {self.refit_epochs}")
-        if not (isinstance(self.sigma, (int, float)) and math.isfinite(self.sigma) and self.sigma > 0):
-            raise ConfigError(f"--sigma must be a finite number > 0, got {self.sigma!r}")
-        if self.new_primitives is not None and self.new_primitives < 0:
-            raise ConfigError(f"--new-primitives must be >= 0, got {self.new_primitives}")
         if self.evidence_change and not self.motion_evidence:
             raise ConfigError("--evidence-change needs --motion-evidence")
 

@@ -39,7 +39,7 @@ from trainers.core.fit import fit_sequence_model
 from trainers.core.loop import seeded_setup
 from trainers.core.model import PolicyModel
 from trainers.core.nets import RecurrentEncoder, StackedMLP
-from trainers.core.options import ConfigError
+from trainers.core.options import ConfigError, option
 
 __all__ = ["TacoConfig", "TacoModel", "TacoOutput", "fit_taco", "gather_positions", "taco_log_likelihood", "taco_loss"]
 
@@ -103,7 +103,7 @@ class TacoConfig(TrainConfig):
     """with network='rnn': FC(ReLU) layers before the GRU"""
     rnn_hidden: int = 128
     """with network='rnn': GRU state size"""
-    action_std: float = 0.6
+    action_std: float = option(0.6, above=0.0)
     """std of each sub-policy's Gaussian action likelihood, in normalized action units (the reference's 0.6)"""
     lr: float = 2e-3
     """Adam learning rate (the reference's)"""
@@ -118,8 +118,6 @@ class TacoConfig(TrainConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        if not self.action_std > 0:
-            raise ConfigError(f"--action-std must be > 0, got {self.action_std}")
         if self.window is not None:
             raise ConfigError(f"--window must be unset: TACO aligns whole episodes to their sketch, got {self.window}")
 

@@ -34,9 +34,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -48,7 +47,7 @@ from pico_gym.progress import progress_bar
 from trainers.core.checkpoint import TrainedModel
 from trainers.core.closed_loop import evaluate_closed_loop, make_env
 from trainers.core.model import acts
-from trainers.core.options import ConfigError, config_from_dict
+from trainers.core.options import check_config, config_from_dict, option
 from trainers.core.policy import TrainedPolicy, not_a_policy
 from trainers.core.registry import get_method
 from trainers.methods.library import PretrainConfig, load_library, pretrain_library
@@ -57,7 +56,7 @@ __all__ = [
     "DaggerRounds",
     "aggregate",
     "base_episode_count",
-    "check_takeover",
+    "Takeover",
     "collect_dagger",
     "dagger_rounds",
     "format_rounds",
@@ -65,18 +64,23 @@ __all__ = [
 ]
 
 
-def check_takeover(beta: float, takeover_steps: int, takeover_threshold: float) -> None:
-    """The range rules of DAgger's mixing and takeover options (every caller: CLI, rounds, one episode).
+@dataclasses.dataclass(frozen=True)
+class Takeover:
+    """How the expert steps in during a DAgger episode (the rules of every caller: CLI, rounds, one episode)."""
 
-    ``beta`` in [0, 1]; ``takeover_steps`` an integer >= 1; ``takeover_threshold`` finite and >= 0 (normalized units).
-    Raises [`ConfigError`][trainers.core.options.ConfigError] naming the option.
-    """
-    if not 0.0 <= beta <= 1.0:
-        raise ConfigError(f"--beta must be in [0, 1], got {beta}")
-    if isinstance(takeover_steps, bool) or not isinstance(takeover_steps, int) or takeover_steps < 1:
-        raise ConfigError(f"--takeover-steps must be an integer >= 1, got {takeover_steps!r}")
-    if not (math.isfinite(takeover_threshold) and takeover_threshold >= 0):
-        raise ConfigError(f"--takeover-threshold must be a finite number >= 0, got {takeover_threshold}")
+    beta: float = option(0.0, minimum=0.0, maximum=1.0)
+    """per-step probability that the expert's action is executed instead of the learner's"""
+    takeover_steps: int = option(25, minimum=1)
+    """the expert takes over after this many steps in a row far from its action (the takeover window)"""
+    takeover_threshold: float = option(0.5, minimum=0.0)
+    """'far': max |learner - expert| over the action dims above this (normalized units)"""
+
+    option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
+        "expert takeover": ("beta", "takeover_steps", "takeover_threshold")
+    }
+
+    def __post_init__(self):
+        check_config(self)
 
 
 def run_dagger_episode(
@@ -95,7 +99,7 @@ def run_dagger_episode(
     labels at the visited states; ``executed_actions`` what was sent to the env;
     ``noise_level`` is NaN (no DART noise: the deviation is the learner's own).
     """
-    check_takeover(beta, takeover_steps, takeover_threshold)
+    Takeover(beta, takeover_steps, takeover_threshold)  # its ranges, before the episode
     rng = np.random.default_rng([int(ep_seed), 0xDA66])
     obs, _ = env.reset(seed=int(ep_seed))
     state, start = None, np.ones(1, dtype=bool)
@@ -225,35 +229,26 @@ COLLECT_SEED_BASE = 100
 ENV_SEED_BASE = 10_000
 
 
-@dataclasses.dataclass
-class DaggerRounds:
+@dataclasses.dataclass(frozen=True)
+class DaggerRounds(Takeover):
     """``pico-train dagger-rounds``: collect, aggregate, retrain, evaluate, until closed-loop success stops rising."""
 
-    max_rounds: int = 4
+    max_rounds: int = option(4, minimum=1)
     """most DAgger rounds"""
-    episodes: int = 100
+    episodes: int = option(100, minimum=1)
     """on-policy episodes collected per round (labeled by the shadowing expert)"""
-    eval_episodes: int = 100
+    eval_episodes: int = option(100, minimum=1)
     """closed-loop episodes per evaluation (the same env seeds every round: ENV_SEED_BASE + seed)"""
-    weight: int = 1
+    weight: int = option(1, minimum=1)
     """how many times each DAgger episode counts in the training split (the demos count once)"""
-    beta: float = 0.0
-    """per-step probability that the expert's action is executed instead of the learner's"""
-    takeover_steps: int = 25
-    """the expert takes over after this many steps in a row far from its action (the takeover window)"""
-    takeover_threshold: float = 0.5
-    """'far': max |learner - expert| over the action dims above this"""
-    patience: int = 1
+    patience: int = option(1, minimum=1)
     """stop after this many rounds in a row without a new best success rate"""
     mode: str | None = None
     """policy mode (default: the model's for the env)"""
 
-    def __post_init__(self):
-        check_takeover(self.beta, self.takeover_steps, self.takeover_threshold)
-        for name in ("max_rounds", "episodes", "eval_episodes", "weight", "takeover_steps", "patience"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ConfigError(f"--{name.replace('_', '-')} must be an integer >= 1, got {v!r}")
+    option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
+        "rounds": ("max_rounds", "episodes", "eval_episodes", "weight", "patience", "mode")
+    }
 
 
 def _retrain(

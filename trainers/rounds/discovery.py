@@ -57,7 +57,7 @@ from trainers.core.data import (
 from trainers.core.evaluation import predict_episodes
 from trainers.core.loop import filter_by_noise, seed_everything, split_train_val
 from trainers.core.nets import StackedMLP, mlp
-from trainers.core.options import ConfigError, check_choices, config_from_dict, config_to_dict
+from trainers.core.options import ConfigError, check_config, config_from_dict, config_to_dict, option
 from trainers.core.registry import MethodSpec, get_method
 from trainers.methods.library import (
     fresh_names,
@@ -100,23 +100,23 @@ class DiscoverConfig:
 
     pico: PicoConfig = dataclasses.field(default_factory=lambda: PicoConfig(**_PICO_DEFAULTS))
     """the candidate fits' PICO settings (data, library, missing, training)"""
-    max_new: int = 4
+    max_new: int = option(4, minimum=0)
     """most gap primitives to try"""
-    margin: float = 0.3
+    margin: float = option(0.3, minimum=0.0, below=1.0)
     """accept one more gap primitive only if it lowers the validation reconstruction MSE by at least this fraction"""
-    min_share: float = 0.02
+    min_share: float = option(0.02, minimum=0.0, below=1.0)
     """... and only if every gap primitive then wins at least this fraction of the validation steps"""
     search: Literal["pico", "em"] = "pico"
     """how each candidate count is fitted: pico (a full PICO fit each) or em (hard EM of the gap primitives alone)"""
     score: Literal["chosen", "best"] | None = None
     """MSE --margin compares: chosen or best (each step's closest primitive); default chosen (best with --search em)"""
-    em_rounds: int = 4
+    em_rounds: int = option(4, minimum=0)
     """--search em: reassign-and-refit rounds after each new gap primitive's first fit"""
-    em_epochs: int = 5
+    em_epochs: int = option(5, minimum=1)
     """--search em: max BC epochs of each gap-primitive fit (early-stopped on the validation steps closest to it)"""
-    em_seed_share: float = 0.05
+    em_seed_share: float = option(0.05, above=0.0, below=1.0)
     """--search em: share of the worst-explained training steps that a new gap primitive is first fit to"""
-    em_window: int = 1
+    em_window: int = option(1, minimum=1)
     """--search em: in-demo window (steps) averaging each primitive's error before a step is assigned (1: off)"""
     names: tuple[str, ...] = ()
     """names of the gap primitives it keeps, in order (default new_0, new_1, ...; unused names are ignored)"""
@@ -127,7 +127,7 @@ class DiscoverConfig:
         return config_from_dict(cls, flat)
 
     def __post_init__(self):
-        check_choices(self)
+        check_config(self)
         if not isinstance(self.pico, PicoConfig):
             raise ConfigError(
                 f"DiscoverConfig.pico must be a PicoConfig, got {type(self.pico).__name__} (flat settings: DiscoverConfig.of(...))"
@@ -137,24 +137,12 @@ class DiscoverConfig:
                 "--new-primitives must be unset: discover finds the number of gap primitives itself (use `fit` to give it), "
                 f"got {self.pico.new_primitives}"
             )
-        if isinstance(self.max_new, bool) or not isinstance(self.max_new, int) or self.max_new < 0:
-            raise ConfigError(f"--max-new must be an integer >= 0, got {self.max_new!r}")
-        if not 0.0 <= self.margin < 1.0:
-            raise ConfigError(f"--margin must be in [0, 1), got {self.margin!r}")
-        if not 0.0 <= self.min_share < 1.0:
-            raise ConfigError(f"--min-share must be in [0, 1), got {self.min_share!r}")
         if self.score is None:
             self.score = "best" if self.search == "em" else "chosen"
         if self.search == "em" and self.score != "best":
             raise ConfigError(
                 "--search em fits no metacontroller per candidate, so it can only score each step's closest primitive: use --score best"
             )
-        for name in ("em_rounds", "em_epochs", "em_window"):
-            v, low = getattr(self, name), 0 if name == "em_rounds" else 1
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise ConfigError(f"--{name.replace('_', '-')} must be an integer >= {low}, got {v!r}")
-        if not 0.0 < self.em_seed_share < 1.0:
-            raise ConfigError(f"--em-seed-share must be in (0, 1), got {self.em_seed_share!r}")
         if self.pico.library is None and self.max_new < 1:
             raise ConfigError(
                 f"--max-new must be >= 1 without a --library (there is nothing to start from), got {self.max_new}"
