@@ -77,3 +77,17 @@ def test_an_unknown_version_or_kind_is_refused_naming_the_file(models, tmp_path)
         CheckpointError, match="unknown method 'no-such-method'.*is the package that registers it installed"
     ):
         TrainedModel.load(tmp_path / "x.pt")
+
+
+def test_a_checkpoint_written_before_a_field_was_renamed_reads_it_under_the_new_name(tmp_path):
+    """PICO's ``new_primitives`` is ``gap_primitives`` now: a checkpoint that recorded the old key loads with the new."""
+    from trainers.methods.pico import PicoConfig, fit_pico
+
+    tm, _ = fit_pico(PicoConfig(**TINY, gap_primitives=2, hidden=8, encoder=(8,)), two_primitive_dataset(6))
+    path = tm.save(tmp_path / "m.pt")
+    raw = torch.load(path, weights_only=True)
+    config = json.loads(raw["config"])
+    config["new_primitives"] = config.pop("gap_primitives")
+    torch.save({**raw, "config": json.dumps(config)}, path)
+    old = TrainedModel.load(path)
+    assert old.config["gap_primitives"] == 2 and "new_primitives" not in old.config

@@ -153,3 +153,38 @@ def test_positional_required_and_exclusive_fields_on_the_command_line():
         p.parse_args(["x", "--out", "o", "--a", "1", "--b", "2"])
     with pytest.raises(ConfigError, match=re.escape("--rate must be in [0, 1], got 2.0")):
         parse_options(Opts, p.parse_args(["x", "--out", "o", "--rate", "2"]))
+
+
+# ---------------------------------------------------------------- a renamed option reads old files
+
+
+def test_a_renamed_field_reads_its_old_name_from_files(tmp_path):
+    """``new_primitives`` is now ``gap_primitives``: a JSON config, a dict (a checkpoint's, a recorded run's) with
+    the old key give the same config; both names at once are an error."""
+    import json
+
+    from trainers.core.options import config_from_dict, read_config_file
+    from trainers.methods.pico import PicoConfig
+
+    assert config_from_dict(PicoConfig, {"new_primitives": 2}).gap_primitives == 2
+    f = tmp_path / "old.json"
+    f.write_text(json.dumps({"new_primitives": 3}))
+    assert read_config_file(PicoConfig, f) == {"gap_primitives": 3}
+    with pytest.raises(ConfigError, match="'new_primitives' is the old name of 'gap_primitives'"):
+        config_from_dict(PicoConfig, {"new_primitives": 2, "gap_primitives": 2})
+
+
+def test_a_rename_keeps_the_ids_of_recorded_runs():
+    """A job id hashes a renamed field under its old name, so the committed results of runs made before the rename
+    still count (``--recorded``, ``--report-only``)."""
+    import hashlib
+    import json
+
+    from trainers.experiments.store import Job
+
+    job = Job.make("fit", "x", {"config": {"gap_primitives": 1, "epochs": 2}, "method": "pico"})
+    before = {"kind": "fit", "params": {"config": {"epochs": 2, "new_primitives": 1}, "method": "pico"}, "deps": {}}
+    digest = hashlib.sha1(json.dumps(before, sort_keys=True).encode()).hexdigest()[:10]
+    assert job.id == f"x__{digest}"
+    other = Job.make("fit", "x", {"config": {"gap_primitives": 2, "epochs": 2}, "method": "pico"})
+    assert other.id != job.id

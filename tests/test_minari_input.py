@@ -101,7 +101,7 @@ def test_labels_stripped_from_infos_train_unsupervised(exported, tmp_path, capsy
     assert np.array_equal(ds.episodes[0].executed_actions, src.episodes[0].executed_actions)  # the rest is still there
     runs, spec = tmp_path / "runs", f"minari:{SYN}"
     common = ["--minari-root", str(root), "--run-dir", str(runs), *TINY]
-    assert main(["fit", spec, "--method", "pico", "--new-primitives", "3", "--name", "u", *common]) == 0
+    assert main(["fit", spec, "--method", "pico", "--gap-primitives", "3", "--name", "u", *common]) == 0
     out = capsys.readouterr().out
     assert "action MSE" in out and "primitive step share: new_0" in out and "new_2" in out
     assert "not reported:" in out and "need ground-truth primitive labels" in out and "label accuracy:" not in out
@@ -115,7 +115,7 @@ def test_labels_stripped_from_infos_train_unsupervised(exported, tmp_path, capsy
     assert "hungarian accuracy" in capsys.readouterr().out
     # what needs labels says so, naming the dataset
     assert main(["fit", spec, "--name", "k", *common]) == 2
-    assert "--new-primitives" in capsys.readouterr().err
+    assert "--gap-primitives" in capsys.readouterr().err
     for command in (["pretrain"], ["fit", "--method", "taco-mlp"], ["fit", "--method", "ctc-mlp"]):
         assert (
             main(
@@ -192,7 +192,7 @@ def test_a_dataset_recorded_by_minaris_data_collector(tmp_path, monkeypatch, cap
                 "minari:test/pendulum/random-v0",
                 "--minari-root",
                 str(tmp_path),
-                "--new-primitives",
+                "--gap-primitives",
                 "3",
                 "--run-dir",
                 str(runs),

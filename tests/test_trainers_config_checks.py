@@ -118,7 +118,7 @@ BAD_VALUES: list[Bad] = [
     Bad(PicoConfig, {"refit_epochs": -1}, "--refit-epochs must be an integer >= 0, got -1"),
     Bad(PicoConfig, {"sigma": 0.0}, "--sigma must be a finite number > 0"),
     Bad(PicoConfig, {"sigma": math.inf}, "--sigma must be a finite number > 0, got inf"),
-    Bad(PicoConfig, {"new_primitives": -1}, "--new-primitives must be an integer >= 0 (or none), got -1"),
+    Bad(PicoConfig, {"gap_primitives": -1}, "--gap-primitives must be an integer >= 0 (or none), got -1"),
     Bad(PicoConfig, {"eval_batch_size": 0}, "--eval-batch-size must be an integer >= 1, got 0"),
     Bad(PicoConfig, {"evidence_change": True}, "--evidence-change needs --motion-evidence"),
     Bad(PicoConfig, {"metacontroller": "deep"}, "--metacontroller must be 'flat' or 'slots', got 'deep'"),
@@ -140,7 +140,7 @@ BAD_VALUES: list[Bad] = [
     Bad(CTCConfig, {"bc_epochs": 0}, "--bc-epochs must be an integer >= 1, got 0"),
     Bad(CTCConfig, {"threads": 0}, "--threads must be an integer >= 1"),
     # DiscoverConfig
-    Bad(DiscoverConfig, {"new_primitives": 1}, "--new-primitives must be unset: discover finds"),
+    Bad(DiscoverConfig, {"gap_primitives": 1}, "--gap-primitives must be unset: discover finds"),
     Bad(DiscoverConfig, {"max_new": -1}, "--max-new must be an integer >= 0, got -1"),
     Bad(DiscoverConfig, {"max_new": True}, "--max-new must be an integer >= 0, got True"),
     Bad(DiscoverConfig, {"margin": 1.0}, "--margin must be in [0, 1)"),

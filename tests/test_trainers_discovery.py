@@ -159,8 +159,8 @@ def test_bad_discovery_input_is_a_clear_error(data, tmp_path):
     folder, path, lib = data
     with pytest.raises(ValueError, match="more primitives than the .* training steps"):
         _discover(folder, path, "huge", library=str(lib), max_new=10**7)
-    with pytest.raises(ValueError, match="--new-primitives must be unset"):
-        DiscoverConfig.of(data=str(path), new_primitives=1)
+    with pytest.raises(ValueError, match="--gap-primitives must be unset"):
+        DiscoverConfig.of(data=str(path), gap_primitives=1)
     with pytest.raises(ValueError, match="--margin"):
         DiscoverConfig.of(data=str(path), margin=1.5)
     with pytest.raises(ValueError, match="--score must be 'chosen' or 'best'"):

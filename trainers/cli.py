@@ -738,7 +738,7 @@ def _discovery_command(c: argparse.ArgumentParser, options: type, func: Callable
     from trainers.rounds.discovery import DiscoverConfig
 
     _command(c, func, options)
-    skip = ("data", "new_primitives", *(("library",) if options is LibraryAddOptions else ()))
+    skip = ("data", "gap_primitives", *(("library",) if options is LibraryAddOptions else ()))
     add_dataclass_arguments(c, DiscoverConfig, skip=skip)
     c.set_defaults(config_class=DiscoverConfig)
 

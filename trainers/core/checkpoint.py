@@ -38,7 +38,7 @@ from torch import nn
 import pico_gym
 from pico_gym.files import atomic_write
 from trainers.core.data import Normalizer, ResolvedFeatures
-from trainers.core.options import config_to_dict
+from trainers.core.options import config_to_dict, current_names
 from trainers.core.registry import get_method
 
 __all__ = [
@@ -304,8 +304,8 @@ class TrainedModel:
         try:
             kwargs = json.loads(payload["model"])
             meta = json.loads(payload["meta"])
-            config = json.loads(payload["config"])
-            model = build_model(payload["method"], kwargs)
+            model = build_model(payload["method"], kwargs)  # an unknown method is refused here, by name
+            config = current_names(get_method(payload["method"]).config_class, json.loads(payload["config"]))
             model.load_state_dict(payload["state_dict"])
             tm = cls(
                 method=payload["method"],

@@ -187,7 +187,7 @@ def require_labels(dataset: DemoDataset, method: str, why: str) -> None:
     if not dataset.labeled:
         raise ValueError(
             f"{dataset.source or 'the dataset'} has no ground-truth primitive labels (a Minari dataset's infos['primitive']); "
-            f"{method} needs them: {why}. Without labels train `pico-train fit --method pico --new-primitives N` "
+            f"{method} needs them: {why}. Without labels train `pico-train fit --method pico --gap-primitives N` "
             "(reconstruction only) or `--method bc`"
         )
 

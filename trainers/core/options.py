@@ -50,7 +50,9 @@ __all__ = [
     "layered_config",
     "option",
     "parse_options",
+    "current_names",
     "read_config_file",
+    "renamed_keys",
 ]
 
 
@@ -307,9 +309,34 @@ def _coerce(name: str, tp: Any, value: Any) -> Any:
     return value
 
 
+def renamed_keys(cls: type) -> dict[str, str]:
+    """``{old name: current name}`` of the fields ``cls`` (or a base, or a part) renamed since files were written
+    with them: each config declares its own as ``renamed_keys`` (``PicoConfig``: ``new_primitives`` ->
+    ``gap_primitives``). The one table behind reading old files (JSON configs, checkpoints, recorded results)."""
+    out: dict[str, str] = {}
+    for klass in [*reversed(cls.__mro__), *_parts(cls).values()]:
+        out.update(vars(klass).get("renamed_keys", {}))
+    return out
+
+
+def current_names(cls: type, data: Mapping[str, Any]) -> dict[str, Any]:
+    """``data`` with the keys of renamed fields ([`renamed_keys`][trainers.core.options.renamed_keys]) under their
+    current names; an old and a new name of one field both given is a [`ConfigError`][trainers.core.options.ConfigError]."""
+    renamed = renamed_keys(cls)
+    out = {}
+    for k, v in data.items():
+        new = renamed.get(k, k)
+        if new in out or (new != k and new in data):
+            raise ConfigError(f"{k!r} is the old name of {new!r}: give one of them")
+        out[new] = v
+    return out
+
+
 def config_from_dict(cls: type, data: dict[str, Any], base: Any | None = None) -> Any:
     """Build ``cls`` from ``data`` (over ``base`` or the defaults); unknown keys raise [`ConfigError`][trainers.core.options.ConfigError]. A composed
-    config (``flat_parts``) takes its parts' keys flat, beside its own."""
+    config (``flat_parts``) takes its parts' keys flat, beside its own. A field's old name
+    ([`renamed_keys`][trainers.core.options.renamed_keys]) is read as its current one."""
+    data = current_names(cls, data)
     names = {f.name for f in flat_fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
@@ -469,6 +496,10 @@ def read_config_file(cls: type, path: str | Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ConfigError(f"--config: {path}: a config file must hold a JSON object of {cls.__name__} keys")
     names = {f.name for f in flat_fields(cls)}
+    try:
+        data = current_names(cls, data)
+    except ConfigError as exc:
+        raise ConfigError(f"--config: {path}: {exc}") from None
     unknown = sorted(set(data) - names)
     if unknown:
         raise ConfigError(f"--config: {path}: unknown {cls.__name__} key(s) {unknown}; valid keys are {sorted(names)}")

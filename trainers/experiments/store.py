@@ -49,7 +49,7 @@ from trainers.core.data import make_splits, pad_batch, sequence_data
 from trainers.core.devices import resolve_device
 from trainers.core.evaluation import predict_episodes
 from trainers.core.model import acts
-from trainers.core.options import config_from_dict
+from trainers.core.options import config_from_dict, renamed_keys
 from trainers.core.policy import TrainedPolicy
 from trainers.core.registry import get_method
 from trainers.methods.library import PretrainConfig, pretrain_library
@@ -93,12 +93,33 @@ class Job:
 
     @property
     def id(self) -> str:
-        spec = {"kind": self.kind, "params": self.p, "deps": {k: d.id for k, d in self.deps}}
+        spec = {"kind": self.kind, "params": _id_form(self.p), "deps": {k: d.id for k, d in self.deps}}
         digest = hashlib.sha1(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:10]
         return f"{self.label}__{digest}"
 
     def dep(self, name: str) -> Job:
         return dict(self.deps)[name]
+
+
+@functools.cache
+def _hashed_names() -> dict[str, str]:
+    """``{current name: the name an id hashes}``: a renamed config field ([`renamed_keys`][trainers.core.options.renamed_keys])
+    is hashed under its old name, so a rename keeps the ids of the recorded runs (and their results count)."""
+    from trainers.core.registry import METHODS
+
+    out: dict[str, str] = {}
+    for cls in [*(m.config_class for m in METHODS.values()), DiscoverConfig]:
+        out.update({new: old for old, new in renamed_keys(cls).items()})
+    return out
+
+
+def _id_form(x: Any) -> Any:
+    """``x`` with renamed keys under the names an id hashes ([`_hashed_names`][trainers.experiments.store._hashed_names])."""
+    if isinstance(x, dict):
+        return {_hashed_names().get(k, k): _id_form(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_id_form(v) for v in x]
+    return x
 
 
 def _jsonable(x: Any) -> Any:

@@ -13,7 +13,7 @@ action, nothing else (no label term). The primitives are in two groups: the
 pretrained ``library`` (loaded from ``pico-train pretrain``, frozen by default;
 ``missing`` names are dropped from it) and ``gap`` primitives, randomly
 initialized and always trained. Gap discovery = a library with missing
-primitives plus ``new_primitives`` gap primitives; fully unsupervised = no
+primitives plus ``gap_primitives`` gap primitives; fully unsupervised = no
 library at all.
 
 With ``bidirectional=True`` the metacontroller sees the whole demonstration
@@ -77,7 +77,7 @@ class PicoConfig(TrainConfig):
         "main options": (
             "library",
             "missing",
-            "new_primitives",
+            "gap_primitives",
             "features",
             "loss",
             "bidirectional",
@@ -96,8 +96,10 @@ class PicoConfig(TrainConfig):
     """pretrained primitive library: library.pt or its `pico-train pretrain` run folder (none: all primitives new)"""
     missing: tuple[str, ...] = ()
     """primitive names to remove from the library (gap discovery), e.g. --missing grasp"""
-    new_primitives: int | None = option(None, minimum=0)
+    gap_primitives: int | None = option(None, minimum=0)
     """random-init gap primitives to add (default: one per --missing; no library: one per dataset primitive)"""
+    #: fields renamed since files were written with them (read under the new name: options.renamed_keys)
+    renamed_keys: ClassVar[dict[str, str]] = {"new_primitives": "gap_primitives"}
     freeze_library: bool = True
     """keep the pretrained library's weights fixed (else fine-tune them)"""
     encoder: tuple[int, ...] = (128,)
@@ -459,7 +461,7 @@ def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.nda
         features, state_norm, action_norm = lib.features, lib.state_norm, lib.action_norm
         lib_names = [lib.primitive_names[i] for i in keep]
         prim_hidden = tuple(lib.model.hidden)
-        n_new = len(cfg.missing) if cfg.new_primitives is None else cfg.new_primitives
+        n_new = len(cfg.missing) if cfg.gap_primitives is None else cfg.gap_primitives
         lib_net = lib.model.select(keep)
     else:
         if cfg.missing:
@@ -469,12 +471,12 @@ def build_pico(cfg: PicoConfig, dataset: datasets.DemoDataset, train_idx: np.nda
         state_norm = fit_state_normalizer(features, train_eps)
         action_norm = Normalizer.fit([e.actions for e in train_eps])
         lib_names, prim_hidden, lib_net = [], tuple(cfg.primitive_hidden), None
-        if cfg.new_primitives is None and not dataset.labeled:
+        if cfg.gap_primitives is None and not dataset.labeled:
             raise ValueError(
                 f"{dataset.source or 'the dataset'} has no ground-truth primitive labels, so the number of primitives "
-                "is not known: pass --new-primitives N (PICO then trains on action reconstruction alone)"
+                "is not known: pass --gap-primitives N (PICO then trains on action reconstruction alone)"
             )
-        n_new = len(names) if cfg.new_primitives is None else cfg.new_primitives
+        n_new = len(names) if cfg.gap_primitives is None else cfg.gap_primitives
     gap_names = fresh_names(lib_names, n_new)
     kwargs = {
         "state_size": features.size,

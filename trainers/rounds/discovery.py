@@ -132,10 +132,10 @@ class DiscoverConfig:
             raise ConfigError(
                 f"DiscoverConfig.pico must be a PicoConfig, got {type(self.pico).__name__} (flat settings: DiscoverConfig.of(...))"
             )
-        if self.pico.new_primitives is not None:
+        if self.pico.gap_primitives is not None:
             raise ConfigError(
-                "--new-primitives must be unset: discover finds the number of gap primitives itself (use `fit` to give it), "
-                f"got {self.pico.new_primitives}"
+                "--gap-primitives must be unset: discover finds the number of gap primitives itself (use `fit` to give it), "
+                f"got {self.pico.gap_primitives}"
             )
         if self.score is None:
             self.score = "best" if self.search == "em" else "chosen"
@@ -236,7 +236,7 @@ def _candidate(cfg: DiscoverConfig, n: int, em: _EmSearch | None, dataset, val_e
         gaps = em.gap_names(n)
         trained, summary = None, {"test": {}}
     else:
-        trained, summary = fit_pico(dataclasses.replace(cfg.pico, new_primitives=n, name=f"{name}/new{n}"), dataset)
+        trained, summary = fit_pico(dataclasses.replace(cfg.pico, gap_primitives=n, name=f"{name}/new{n}"), dataset)
         score = _scores(trained, val_eps, cfg.pico.loss, cfg.score)
         gaps = trained.model.gap_names
     row = {
@@ -295,7 +295,7 @@ def _search(cfg: DiscoverConfig, dataset, base, train_idx, val_idx, name: str, p
     if em is not None:  # the one PICO fit: the chosen count, from the gap primitives the search found
         del em
         trained, summary = fit_pico(
-            dataclasses.replace(cfg.pico, new_primitives=chosen, name=f"{name}/new{chosen}"),
+            dataclasses.replace(cfg.pico, gap_primitives=chosen, name=f"{name}/new{chosen}"),
             dataset,
             gap_states[chosen],
         )
@@ -398,7 +398,7 @@ class _EmSearch:
         seed_everything(cfg.pico.seed, cfg.pico.threads)
         self.cfg = cfg
         self.trained = build_pico(
-            dataclasses.replace(pico_cfg, new_primitives=cfg.max_new),
+            dataclasses.replace(pico_cfg, gap_primitives=cfg.max_new),
             dataset,
             make_splits(dataset, cfg.pico.split_seed)["train"],
         )

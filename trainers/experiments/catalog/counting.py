@@ -139,7 +139,7 @@ def _count_report(c: Context, results, out: Path, env: str):
             + f" falls by {settings.margin:.0%} or more and "
             f"every gap primitive wins {settings.min_share:.0%} of the validation steps (trainers/rounds/discovery.py). 'Told the count' is "
             + (
-                "the search's own candidate with the true count (the same fit as `fit --new-primitives N`), '-' where the search stopped before it."
+                "the search's own candidate with the true count (the same fit as `fit --gap-primitives N`), '-' where the search stopped before it."
                 if env == HUSKY
                 else "`fit --preset dial-gap --missing ...` (random gap primitives, the paper's gap fit), a job of its own."
             ),
