@@ -134,6 +134,21 @@ def label_scores(
     return {"label_accuracy": acc, "mapping": mapping, "hungarian_accuracy": h_acc, "hungarian_mapping": h_map}
 
 
+def mapped_labels(pred_labels: Sequence[np.ndarray], mapping: dict[int, int]) -> list[np.ndarray]:
+    """Predicted labels under ``mapping`` (model primitive -> true label); an unmatched primitive ``j`` becomes
+    ``-1 - j``, a label no true step has."""
+    n = max([*mapping, *(int(np.max(z, initial=0)) for z in pred_labels)], default=0) + 1
+    lut = -1 - np.arange(n, dtype=np.int64)
+    for j, g in mapping.items():
+        lut[j] = g
+    return [lut[np.asarray(z, dtype=np.int64)] for z in pred_labels]
+
+
+def _field(pred_labels, truth, scores: dict[str, Any]) -> dict[str, Any]:
+    """[`metrics.field_scores`][trainers.core.metrics.field_scores] of labels matched as MoF matches them (Hungarian)."""
+    return metrics.field_scores(mapped_labels(pred_labels, scores["hungarian_mapping"]), truth)
+
+
 def evaluate(
     trained: TrainedModel,
     episodes: Sequence[Episode],
@@ -151,7 +166,8 @@ def evaluate(
     names, gap primitives are matched to the remaining labels),
     ``hungarian_accuracy`` (all primitives matched freely), ``mapping``
     (model primitive name -> dataset primitive name), ``confusion`` (rows =
-    model primitives, columns = dataset primitives), ``boundary_f1``,
+    model primitives, columns = dataset primitives), ``boundary_f1``, ``field`` (the segmentation field's
+    metrics on the Hungarian-matched labels: [`field_scores`][trainers.core.metrics.field_scores]),
     ``blend_mse_by_primitive`` (blended-action MSE on the steps of each true
     primitive) and ``primitive_mse`` (MSE of the matched primitive's *own*
     action on the steps of each true primitive). Without labels, ``needs_labels``
@@ -193,6 +209,7 @@ def evaluate(
             "confusion_rows": model_names,
             "confusion_cols": names,
             "boundary_f1": metrics.boundary_f1(labels, truth, tolerance=tolerance),
+            "field": _field(labels, truth, scores),
             "switch_lag": _switch_lag_summary(labels, truth, mapping, names),
             "blend_mse_by_primitive": blend_by,
             "primitive_mse": prim_by,
@@ -236,6 +253,7 @@ def _decoded_scores(
         "label_accuracy": d_scores["label_accuracy"],
         "hungarian_accuracy": d_scores["hungarian_accuracy"],
         "boundary_f1": metrics.boundary_f1(decoded, truth, tolerance=tolerance),
+        "field": _field(decoded, truth, d_scores),
     }
 
 
@@ -265,6 +283,22 @@ def _lag_lines(lags: dict[str, dict[str, Any]], most: int = 4):
     """The per-switch entries when there are at most ``most`` kinds of switch, else only ``all``."""
     items = [(k, v) for k, v in lags.items() if k != "all"]
     return items if len(items) <= most else [(k, v) for k, v in lags.items() if k == "all"]
+
+
+def _at(scores: dict[str, float]) -> str:
+    return " / ".join(f"{v:.3f}" for v in scores.values())
+
+
+def _field_lines(m: dict[str, Any], d: dict[str, Any] | None, side) -> list[str]:
+    """The report lines of the field's metrics (none for a summary saved before they were computed)."""
+    if "field" not in m:
+        return []
+    f, g = m["field"], (d or {}).get("field")
+    return [
+        side("boundary F1 @0/1/2:  " + _at(f["boundary_f1_at"])) + (_at(g["boundary_f1_at"]) if g else ""),
+        side(f"edit score:          {f['edit']:.3f}") + (f"{g['edit']:.3f}" if g else ""),
+        side("F1 @IoU .10/.25/.50: " + _at(f["f1_at_iou"])) + (_at(g["f1_at_iou"]) if g else ""),
+    ]
 
 
 def format_report(m: dict[str, Any]) -> str:
@@ -299,6 +333,7 @@ def format_report(m: dict[str, Any]) -> str:
             + (f"{d['hungarian_accuracy']:.4f}" if d else ""),
             side(f"boundary F1:         {bf['f1']:.3f} (precision {bf['precision']:.3f}, recall {bf['recall']:.3f})")
             + (f"{dbf['f1']:.3f} (precision {dbf['precision']:.3f}, recall {dbf['recall']:.3f})" if d else ""),
+            *_field_lines(m, d, side),
             "mapping:             " + ", ".join(f"{k}->{v}" for k, v in m["mapping"].items()),
             "switch lag (steps):  "
             + (

@@ -12,16 +12,39 @@
 * [`boundary_f1`][trainers.core.metrics.boundary_f1]: precision/recall/F1 of segment boundaries, a predicted
   boundary counting as a hit if an unused true boundary lies within ``tolerance`` steps.
 * [`step_shares`][trainers.core.metrics.step_shares]: the fraction of steps given to each predicted primitive (needs no labels).
+
+The metric set of the segmentation field, beside ours (predicted labels already mapped to the true ids, e.g. by
+the Hungarian mapping; [`field_scores`][trainers.core.metrics.field_scores] computes them all):
+
+* boundary F1 at tolerance 0, 1 and 2 steps ([`FIELD_TOLERANCES`][trainers.core.metrics.FIELD_TOLERANCES]), as OMPN
+  and CompILE report it;
+* MoF (mean over frames) is the per-step accuracy with the labels matched: ``hungarian_accuracy``;
+* [`edit_score`][trainers.core.metrics.edit_score]: the segmental edit score (1 - the Levenshtein distance between
+  the predicted and true segment label sequences / the longer one's length, per demo, averaged over demos);
+* [`segmental_f1`][trainers.core.metrics.segmental_f1]: F1 at segment IoU 0.10 / 0.25 / 0.50
+  ([`IOU_THRESHOLDS`][trainers.core.metrics.IOU_THRESHOLDS]): a predicted segment is a hit when its IoU with an
+  unused true segment of the same label, the one it overlaps most, reaches the threshold (the action-segmentation
+  protocol of e.g. MS-TCN).
+
+Edit and segmental F1 are fractions here (the field prints them x 100).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 __all__ = [
+    "FIELD_TOLERANCES",
+    "IOU_THRESHOLDS",
     "action_mse",
+    "edit_score",
+    "field_scores",
+    "levenshtein",
+    "segment_runs",
+    "segmental_f1",
     "boundaries",
     "boundary_f1",
     "confusion_matrix",
@@ -153,3 +176,85 @@ def switch_lags(
             lag = int(cand[np.argmin(np.abs(cand - b))] - b) if cand.size else None
             out.setdefault((int(t[b - 1]), int(t[b])), []).append(lag)
     return out
+
+
+# ---------------------------------------------------------------- the segmentation field's metrics
+
+#: boundary F1 tolerances (steps) that OMPN and CompILE report
+FIELD_TOLERANCES = (0, 1, 2)
+#: segment IoU thresholds of segmental F1 (action segmentation: F1@10, F1@25, F1@50)
+IOU_THRESHOLDS = (0.10, 0.25, 0.50)
+
+
+def segment_runs(labels: np.ndarray) -> list[tuple[int, int, int]]:
+    """``[(label, start, end)]``: the runs of equal labels (``end`` exclusive), in order."""
+    labels = np.asarray(labels)
+    if labels.size == 0:
+        return []
+    starts = np.concatenate([[0], boundaries(labels)])
+    ends = np.concatenate([starts[1:], [labels.size]])
+    return [(int(labels[a]), int(a), int(b)) for a, b in zip(starts, ends)]
+
+
+def levenshtein(a: Sequence[int], b: Sequence[int]) -> int:
+    """The edit distance between two sequences (insertions, deletions and substitutions cost 1)."""
+    prev = list(range(len(b) + 1))
+    for i, x in enumerate(a, 1):
+        cur = [i]
+        for j, y in enumerate(b, 1):
+            cur.append(min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + (x != y)))
+        prev = cur
+    return prev[-1]
+
+
+def edit_score(predicted: Sequence[np.ndarray], true: Sequence[np.ndarray]) -> float:
+    """The segmental edit score, mean over demos of ``1 - lev(p, t) / max(|p|, |t|)`` on the segment label
+    sequences (1: the same order of segments; over-segmentation lowers it)."""
+    scores = []
+    for p, t in zip(predicted, true):
+        sp, st = [r[0] for r in segment_runs(p)], [r[0] for r in segment_runs(t)]
+        longest = max(len(sp), len(st))
+        scores.append(1.0 - levenshtein(sp, st) / longest if longest else 1.0)
+    return float(np.mean(scores)) if scores else float("nan")
+
+
+def segmental_f1(predicted: Sequence[np.ndarray], true: Sequence[np.ndarray], iou: float) -> dict[str, float]:
+    """Segment precision, recall and F1 at IoU ``iou``, summed over demos.
+
+    Each predicted segment, in order, is matched to the true segment of its label it overlaps most (IoU); it is a
+    hit when that IoU is at least ``iou`` and the true segment is not yet hit, else a false positive. True segments
+    never hit are misses.
+    """
+    tp = fp = fn = 0
+    for p, t in zip(predicted, true):
+        truth = segment_runs(t)
+        used = [False] * len(truth)
+        for label, a, b in segment_runs(p):
+            best, best_j = 0.0, -1
+            for j, (tl, ta, tb) in enumerate(truth):
+                if tl != label:
+                    continue
+                inter = max(0, min(b, tb) - max(a, ta))
+                union = max(b, tb) - min(a, ta)
+                if union and inter / union > best:
+                    best, best_j = inter / union, j
+            if best_j >= 0 and best >= iou and not used[best_j]:
+                tp += 1
+                used[best_j] = True
+            else:
+                fp += 1
+        fn += used.count(False)
+    precision = tp / (tp + fp) if tp + fp else 0.0
+    recall = tp / (tp + fn) if tp + fn else 0.0
+    f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+    return {"precision": float(precision), "recall": float(recall), "f1": float(f1)}
+
+
+def field_scores(predicted: Sequence[np.ndarray], true: Sequence[np.ndarray]) -> dict[str, Any]:
+    """The field's metric set on labels mapped to the true ids: ``boundary_f1_at`` (F1 per tolerance in
+    `FIELD_TOLERANCES`, keys ``"0"``, ``"1"``, ``"2"``), ``edit`` and ``f1_at_iou`` (keys ``"0.10"``, ...)."""
+    return {
+        "boundary_f1_at": {str(k): boundary_f1(predicted, true, tolerance=k)["f1"] for k in FIELD_TOLERANCES},
+        "edit": edit_score(predicted, true),
+        "f1_at_iou": {f"{v:.2f}": segmental_f1(predicted, true, v)["f1"] for v in IOU_THRESHOLDS},
+    }
