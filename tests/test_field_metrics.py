@@ -118,3 +118,38 @@ def test_a_perfect_segmentation_scores_one_everywhere(n):
         t = np.repeat(np.array(labels), 3)
         f = metrics.field_scores([t], [t])
         assert f["edit"] == 1.0 and set(f["f1_at_iou"].values()) == {1.0} and set(f["boundary_f1_at"].values()) == {1.0}
+
+
+# ---------------------------------------------------------------- the K-given protocol
+
+
+def _k_segments_brute(logp, k):
+    t_len, m = logp.shape
+    best = None
+    for z in itertools.product(range(m), repeat=t_len):
+        z = np.array(z)
+        if 1 + np.sum(z[1:] != z[:-1]) == k:
+            v = logp[np.arange(t_len), z].sum()
+            if best is None or v > best + 1e-12:
+                best = v
+    return best
+
+
+def test_k_segments_is_the_best_labelling_with_exactly_k_runs():
+    rng = np.random.default_rng(2)
+    for _ in range(150):
+        t_len, m = int(rng.integers(1, 7)), int(rng.integers(2, 4))
+        k = int(rng.integers(1, t_len + 1))
+        logp = np.log(rng.dirichlet(np.ones(m), size=t_len))
+        z = metrics.k_segments(logp, k)
+        assert 1 + np.sum(z[1:] != z[:-1]) == k
+        assert logp[np.arange(t_len), z].sum() == pytest.approx(_k_segments_brute(logp, k))
+
+
+def test_k_given_labels_fill_the_segments_in_the_given_order():
+    lam = np.array([[0.9, 0.1], [0.8, 0.2], [0.3, 0.7], [0.2, 0.8], [0.6, 0.4]])
+    assert metrics.k_given_labels(np.log(lam), [5, 7, 9]).tolist() == [5, 5, 7, 7, 9]
+    # a model that cannot tell the segments apart still gets K segments; their labels come from the order alone
+    flat = np.log(np.full((6, 3), 1 / 3))
+    z = metrics.k_given_labels(flat, [2, 0])
+    assert z[0] == 2 and z[-1] == 0 and 1 + np.sum(z[1:] != z[:-1]) == 2

@@ -28,7 +28,9 @@ __all__ = [
     "LABEL_METRICS",
     "decode_labels",
     "evaluate",
+    "k_given_scores",
     "label_mapping",
+    "mapped_labels",
     "predict_episodes",
     "predict_sequences",
     "switch_cost_of",
@@ -144,6 +146,22 @@ def mapped_labels(pred_labels: Sequence[np.ndarray], mapping: dict[int, int]) ->
     return [lut[np.asarray(z, dtype=np.int64)] for z in pred_labels]
 
 
+def k_given_scores(preds, truth: Sequence[np.ndarray], tolerance: int = metrics.BOUNDARY_TOLERANCE) -> dict[str, Any]:
+    """The K-given protocol ([`trainers.core.metrics`][trainers.core.metrics]): each demo's segment count and order
+    given by its true labels, the boundaries placed by the model's lambda
+    ([`k_given_labels`][trainers.core.metrics.k_given_labels]). ``task_accuracy`` (OMPN's ``task_acc``),
+    ``boundary_f1`` (at ``tolerance``) and the field's metrics of those labels."""
+    filled = [
+        metrics.k_given_labels(np.log(np.clip(p["lam"], 1e-9, None)), [r[0] for r in metrics.segment_runs(t)])
+        for p, t in zip(preds, truth)
+    ]
+    return {
+        "task_accuracy": metrics.label_accuracy(filled, truth),
+        "boundary_f1": metrics.boundary_f1(filled, truth, tolerance=tolerance),
+        **metrics.field_scores(filled, truth),
+    }
+
+
 def _field(pred_labels, truth, scores: dict[str, Any]) -> dict[str, Any]:
     """[`metrics.field_scores`][trainers.core.metrics.field_scores] of labels matched as MoF matches them (Hungarian)."""
     return metrics.field_scores(mapped_labels(pred_labels, scores["hungarian_mapping"]), truth)
@@ -167,7 +185,8 @@ def evaluate(
     ``hungarian_accuracy`` (all primitives matched freely), ``mapping``
     (model primitive name -> dataset primitive name), ``confusion`` (rows =
     model primitives, columns = dataset primitives), ``boundary_f1``, ``field`` (the segmentation field's
-    metrics on the Hungarian-matched labels: [`field_scores`][trainers.core.metrics.field_scores]),
+    metrics on the Hungarian-matched labels: [`field_scores`][trainers.core.metrics.field_scores]), ``k_given``
+    (the K-given protocol: [`k_given_scores`][trainers.core.evaluation.k_given_scores]),
     ``blend_mse_by_primitive`` (blended-action MSE on the steps of each true
     primitive) and ``primitive_mse`` (MSE of the matched primitive's *own*
     action on the steps of each true primitive). Without labels, ``needs_labels``
@@ -210,6 +229,7 @@ def evaluate(
             "confusion_cols": names,
             "boundary_f1": metrics.boundary_f1(labels, truth, tolerance=tolerance),
             "field": _field(labels, truth, scores),
+            "k_given": k_given_scores(preds, truth, tolerance),
             "switch_lag": _switch_lag_summary(labels, truth, mapping, names),
             "blend_mse_by_primitive": blend_by,
             "primitive_mse": prim_by,
@@ -294,11 +314,18 @@ def _field_lines(m: dict[str, Any], d: dict[str, Any] | None, side) -> list[str]
     if "field" not in m:
         return []
     f, g = m["field"], (d or {}).get("field")
-    return [
+    lines = [
         side("boundary F1 @0/1/2:  " + _at(f["boundary_f1_at"])) + (_at(g["boundary_f1_at"]) if g else ""),
         side(f"edit score:          {f['edit']:.3f}") + (f"{g['edit']:.3f}" if g else ""),
         side("F1 @IoU .10/.25/.50: " + _at(f["f1_at_iou"])) + (_at(g["f1_at_iou"]) if g else ""),
     ]
+    if "k_given" in m:
+        k = m["k_given"]
+        lines.append(
+            f"K given (segment count and order): task accuracy {k['task_accuracy']:.4f}, boundary F1 "
+            f"{k['boundary_f1']['f1']:.3f}, @0/1/2 {_at(k['boundary_f1_at'])}, F1 @IoU {_at(k['f1_at_iou'])}"
+        )
+    return lines
 
 
 def format_report(m: dict[str, Any]) -> str:

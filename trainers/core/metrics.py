@@ -27,6 +27,13 @@ the Hungarian mapping; [`field_scores`][trainers.core.metrics.field_scores] comp
   protocol of e.g. MS-TCN).
 
 Edit and segmental F1 are fractions here (the field prints them x 100).
+
+Two protocols score a segmentation. **K-free** (ours): the labels come from the model alone and are matched to
+the true ones (Hungarian). **K-given** (OMPN's and CompILE's on the dial): each demo's number of segments and their
+order are given (the task sketch), the model only places the boundaries, and the segments take the given labels in
+order; [`k_given_labels`][trainers.core.metrics.k_given_labels] does it for a model that scores every step's label
+(the best piecewise-constant labelling with exactly K segments under its log-probabilities), and the per-step
+accuracy of the result is OMPN's ``task_acc``.
 """
 
 from __future__ import annotations
@@ -50,6 +57,8 @@ __all__ = [
     "confusion_matrix",
     "hungarian_accuracy",
     "hungarian_mapping",
+    "k_given_labels",
+    "k_segments",
     "label_accuracy",
     "step_shares",
 ]
@@ -258,3 +267,52 @@ def field_scores(predicted: Sequence[np.ndarray], true: Sequence[np.ndarray]) ->
         "edit": edit_score(predicted, true),
         "f1_at_iou": {f"{v:.2f}": segmental_f1(predicted, true, v)["f1"] for v in IOU_THRESHOLDS},
     }
+
+
+# ---------------------------------------------------------------- the K-given protocol
+
+
+def k_segments(log_probs: np.ndarray, k: int) -> np.ndarray:
+    """``(T,)`` labels maximizing ``sum_t log_probs[t, z_t]`` over labellings with exactly ``min(k, T)`` runs
+    (adjacent runs differ): dynamic programming over (runs so far, current label), ``O(T k M)``."""
+    logp = np.asarray(log_probs, dtype=np.float64)
+    t_len, m = logp.shape
+    k = max(1, min(int(k), t_len))
+    if m == 1 and k > 1:
+        raise ValueError("k_segments: more than one segment needs at least two labels")
+    score = np.full((k, m), -np.inf)
+    score[0] = logp[0]
+    back = np.zeros((t_len, k, m), dtype=np.int64)  # the previous step's label (the same one: the run went on)
+    labels = np.arange(m)
+    for t in range(1, t_len):
+        prev = score[:-1]  # (k - 1, m): one run fewer, the switch comes from there
+        top = np.argmax(prev, axis=1)
+        masked = prev.copy()
+        masked[np.arange(k - 1), top] = -np.inf
+        second = np.argmax(masked, axis=1) if m > 1 else top
+        switch_from = np.where(labels[None, :] == top[:, None], second[:, None], top[:, None])
+        switch = np.take_along_axis(prev, switch_from, axis=1)
+        take = switch > score[1:]
+        choice = np.broadcast_to(labels, (k, m)).copy()
+        choice[1:] = np.where(take, switch_from, labels[None, :])
+        best = score.copy()
+        best[1:] = np.where(take, switch, score[1:])
+        score = best + logp[t]
+        back[t] = choice
+    z = np.empty(t_len, dtype=np.int64)
+    j, z[-1] = k - 1, int(np.argmax(score[k - 1]))
+    for t in range(t_len - 1, 0, -1):
+        prev = back[t, j, z[t]]
+        if prev != z[t]:
+            j -= 1
+        z[t - 1] = prev
+    return z
+
+
+def k_given_labels(log_probs: np.ndarray, order: Sequence[int]) -> np.ndarray:
+    """The K-given protocol for one demo: the best ``len(order)``-segment labelling of the model's per-step
+    ``log_probs (T, M)`` ([`k_segments`][trainers.core.metrics.k_segments]), its i-th segment labelled ``order[i]``
+    (the given sketch)."""
+    z = k_segments(log_probs, len(order))
+    run = np.concatenate([[0], np.cumsum(z[1:] != z[:-1])])
+    return np.asarray(order, dtype=np.int64)[run]
