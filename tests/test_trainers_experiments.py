@@ -475,3 +475,22 @@ def test_the_paper_presets_rows_change_one_thing_at_a_time():
     assert cfg("dial/evidence")["motion_evidence"] is True and cfg("dial/evidence")["evidence_change"] is False
     assert jobs["dial/causal/s0"].id == c.pico(DIAL, 0, "dial-causal").id
     assert jobs["dial/bidirectional/s0"].id == c.pico(DIAL, 0, "dial-bidirectional").id
+
+
+def test_quick_segmentation_benchmark_reads_the_table_runs_and_reports_both_protocols(quick):
+    """segmentation-benchmark runs nothing new after `all` (Tables I and II's fits) and fills both protocols' columns."""
+    out, _, _ = quick
+    before = {p.name for p in (out / "runs").iterdir()}
+    r = run_experiments(["segmentation-benchmark"], profile="quick", out=out, jobs=1, progress=False)
+    assert not r["failed"] and {p.name for p in (out / "runs").iterdir()} == before  # no run of its own
+    rows = _csv(out / "segmentation-benchmark" / "table.csv")
+    col = {name: i for i, name in enumerate(rows[0])}
+    by = {(row[col["env"]], row[col["method"]]): row for row in rows[1:]}
+    assert {("husky", "PICO (frozen library)"), ("dial", "PICO causal (the policy)"), ("dial", "CTC (RNN)")} <= set(by)
+    for row in rows[1:]:
+        for c in ("K-free MoF", "K-given task accuracy", "K-free edit"):
+            assert row[col[c]].endswith("%"), (row[col["method"]], c, row[col[c]])
+        f1 = [float(v) for v in row[col["K-given F1 @0 / 1 / 2 / 5"]].split(" / ")]
+        assert len(f1) == 4 and all(0 <= a <= b <= 1 for a, b in zip(f1, f1[1:])), row  # a wider window finds more
+        assert row[col["seeds"]] == "2"
+    assert (out / "segmentation-benchmark" / "segments.png").read_bytes()[:8] == PNG

@@ -15,7 +15,7 @@ import numpy as np
 
 from pico_gym.files import atomic_write
 
-__all__ = ["bars", "count_curves", "label_traces", "latent", "recovery_traces", "success_bars"]
+__all__ = ["bars", "count_curves", "label_traces", "latent", "recovery_traces", "segment_strips", "success_bars"]
 
 
 def _plt():
@@ -59,6 +59,36 @@ def label_traces(runs: dict[str, dict[str, Any] | None], path: Path, title: str)
         ax.set_ylabel(name, rotation=0, ha="right", va="center", fontsize=8)
         ax.grid(axis="y", alpha=0.3)
     axes[-1, 0].set_xlabel(f"step of test demo {first['trace']['episode']}")
+    axes[0, 0].set_title(title, fontsize=9)
+    return _save(fig, path)
+
+
+def segment_strips(envs: dict[str, dict[str, dict[str, Any] | None]], path: Path, title: str) -> Path | None:
+    """One test demo per env: the ground truth, then each method's decoded segments (raw labels where it has no
+    decoder) as colour strips, one colour per true primitive (grey: a primitive matched to no label)."""
+    plt = _plt()
+    envs = {e: {k: r for k, r in runs.items() if r is not None and "trace" in r} for e, runs in envs.items()}
+    envs = {e: runs for e, runs in envs.items() if runs}
+    if not envs:
+        return None
+    n_rows = sum(len(runs) + 1 for runs in envs.values())
+    fig, axes = plt.subplots(n_rows, 1, figsize=(9, 0.6 + 0.32 * n_rows), squeeze=False)
+    cmap = plt.get_cmap("tab10")
+    row = 0
+    for env, runs in envs.items():
+        first = next(iter(runs.values()))
+        strips = [(f"{env}: ground truth", first["trace"]["truth"])]
+        strips += [(k, r["trace"].get("decoded", r["trace"]["pred"])) for k, r in runs.items()]
+        for name, labels in strips:
+            y = np.asarray(labels)
+            colours = np.array([cmap(v % 10) if v >= 0 else (0.6, 0.6, 0.6, 1.0) for v in y])[None]
+            ax = axes[row, 0]
+            ax.imshow(colours, aspect="auto", interpolation="nearest")
+            ax.set_yticks([])
+            ax.set_xticks([])
+            ax.set_ylabel(name, rotation=0, ha="right", va="center", fontsize=7)
+            row += 1
+    axes[-1, 0].set_xlabel("step")
     axes[0, 0].set_title(title, fontsize=9)
     return _save(fig, path)
 

@@ -47,7 +47,7 @@ from trainers.core.checkpoint import TrainedModel
 from trainers.core.closed_loop import evaluate_closed_loop, evaluate_expert, trace_episode
 from trainers.core.data import make_splits, pad_batch, sequence_data
 from trainers.core.devices import resolve_device
-from trainers.core.evaluation import predict_episodes
+from trainers.core.evaluation import decode_labels, predict_episodes, switch_cost_of
 from trainers.core.model import acts
 from trainers.core.options import config_from_dict, renamed_keys
 from trainers.core.policy import TrainedPolicy
@@ -433,7 +433,17 @@ def _fit(p, inputs, store, name, progress):
     extra = {"library": inputs["library"]["library"]} if "library" in inputs else {}
     cfg = _config(spec.config_class, spec.defaults_for(ds.env_id), p, store, name, progress, **extra)
     trained, s = spec.fit_function(cfg, ds)
-    keep = ("label_accuracy", "hungarian_accuracy", "action_mse", "primitive_mse", "mapping", "boundary_f1", "decoded")
+    keep = (
+        "label_accuracy",
+        "hungarian_accuracy",
+        "action_mse",
+        "primitive_mse",
+        "mapping",
+        "boundary_f1",
+        "decoded",
+        "field",
+        "k_given",
+    )
     out = {
         "run": s["run"],
         "env_id": ds.env_id,
@@ -451,14 +461,27 @@ def _fit(p, inputs, store, name, progress):
 
 
 def _label_trace(trained: TrainedModel, ds, seed: int, mapping: dict[str, str]) -> dict[str, Any]:
-    """Predicted and true primitive of every step of the first test demo (the paper's Figure 3)."""
+    """Predicted (raw ``pred``, and ``decoded`` where the model has a switch cost) and true primitive of every step of
+    the first test demo (the paper's Figure 3; the segmentation benchmark's strips), as dataset label ids (-1: a model
+    primitive matched to no label)."""
     i = int(make_splits(ds, seed)["test"][0])
     ep = ds.episodes[i]
-    lam = predict_episodes(trained, [ep])[0]["lam"]
+    preds = predict_episodes(trained, [ep])
     names = list(ds.primitive_names)
     model_names = trained.primitive_names
-    pred = [names.index(mapping[model_names[j]]) if model_names[j] in mapping else -1 for j in lam.argmax(-1)]
-    return {"episode": i, "truth": np.asarray(ep.primitives).astype(int).tolist(), "pred": pred}
+
+    def as_labels(z) -> list[int]:
+        return [names.index(mapping[model_names[j]]) if model_names[j] in mapping else -1 for j in np.asarray(z)]
+
+    out = {
+        "episode": i,
+        "truth": np.asarray(ep.primitives).astype(int).tolist(),
+        "pred": as_labels(preds[0]["lam"].argmax(-1)),
+    }
+    cost = switch_cost_of(trained)
+    if cost is not None:
+        out["decoded"] = as_labels(decode_labels(trained, preds, [ep], cost)[0][0])
+    return out
 
 
 def _rollout(p, inputs, store, name, progress):

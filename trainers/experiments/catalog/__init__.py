@@ -19,6 +19,7 @@ from trainers.experiments.catalog import (
     husky_table,
     latent,
     paper_presets,
+    segmentation_benchmark,
     taco_tuning,
 )
 from trainers.experiments.catalog.base import (
@@ -59,6 +60,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         husky_discovery,
         dial_table,
         paper_presets,
+        segmentation_benchmark,
         closed_loop,
         counting,
         latent,
