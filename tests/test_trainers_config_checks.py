@@ -22,8 +22,10 @@ import pytest
 from trainers.core.config import TrainConfig
 from trainers.core.options import ConfigError, field_docs, flat_fields
 from trainers.methods.bc import BCConfig
+from trainers.methods.compile import CompileConfig
 from trainers.methods.ctc import CTCConfig
 from trainers.methods.library import PretrainConfig
+from trainers.methods.ompn import OmpnConfig
 from trainers.methods.pico import PicoConfig
 from trainers.methods.taco import TacoConfig
 from trainers.rounds.dagger import DaggerRounds
@@ -32,7 +34,18 @@ from trainers.rounds.discovery import DiscoverConfig
 MAX_HELP = 110
 """the longest ``--help`` of one option (whitespace collapsed), without argparse's ``(default: ...)``"""
 
-CONFIGS = [TrainConfig, PicoConfig, PretrainConfig, BCConfig, TacoConfig, CTCConfig, DiscoverConfig, DaggerRounds]
+CONFIGS = [
+    TrainConfig,
+    PicoConfig,
+    PretrainConfig,
+    BCConfig,
+    TacoConfig,
+    CTCConfig,
+    CompileConfig,
+    OmpnConfig,
+    DiscoverConfig,
+    DaggerRounds,
+]
 
 
 @pytest.mark.parametrize("cls", CONFIGS, ids=[c.__name__ for c in CONFIGS])
@@ -79,6 +92,8 @@ BASE: dict[type, dict] = {
     BCConfig: {"data": "", "run_dir": ""},
     TacoConfig: {"data": "", "run_dir": ""},
     CTCConfig: {"data": "", "run_dir": ""},
+    CompileConfig: {"data": "", "run_dir": ""},
+    OmpnConfig: {"data": "", "run_dir": ""},
     DiscoverConfig: {"data": ""},  # discover needs a --run-dir (its default "runs")
     DaggerRounds: {},
 }
@@ -139,6 +154,21 @@ BAD_VALUES: list[Bad] = [
     Bad(CTCConfig, {"window": 100}, "--window must be unset: CTC aligns whole episodes"),
     Bad(CTCConfig, {"bc_epochs": 0}, "--bc-epochs must be an integer >= 1, got 0"),
     Bad(CTCConfig, {"threads": 0}, "--threads must be an integer >= 1"),
+    # CompileConfig
+    Bad(CompileConfig, {"window": 200}, "--window must be unset: CompILE encodes whole demos"),
+    Bad(CompileConfig, {"segments": 0}, "--segments must be an integer >= 1 (or none), got 0"),
+    Bad(CompileConfig, {"codes": 0}, "--codes must be an integer >= 1 (or none), got 0"),
+    Bad(CompileConfig, {"prior_rate": 0.0}, "--prior-rate must be a finite number > 0 (or none)"),
+    Bad(CompileConfig, {"action_var": -1.0}, "--action-var must be a finite number > 0, got -1.0"),
+    Bad(CompileConfig, {"temp_b": 0.0}, "--temp-b must be a finite number > 0"),
+    Bad(CompileConfig, {"beta_z": -1.0}, "--beta-z must be a finite number >= 0"),
+    # OmpnConfig
+    Bad(OmpnConfig, {"window": 64}, "--window must be unset: OMPN's loss reads each episode's last step"),
+    Bad(OmpnConfig, {"slots": 1}, "--slots must be an integer >= 2, got 1"),
+    Bad(OmpnConfig, {"bptt": 0}, "--bptt must be an integer >= 1, got 0"),
+    Bad(OmpnConfig, {"boundary_threshold": 0.0}, "--boundary-threshold must be in (0, 1) (or none), got 0.0"),
+    Bad(OmpnConfig, {"action_var": 0.0}, "--action-var must be a finite number > 0, got 0.0"),
+    Bad(OmpnConfig, {"task": "bag"}, "--task must be 'sum', 'gru' or 'none', got 'bag'"),
     # DiscoverConfig
     Bad(DiscoverConfig, {"gap_primitives": 1}, "--gap-primitives must be unset: discover finds"),
     Bad(DiscoverConfig, {"max_new": -1}, "--max-new must be an integer >= 0, got -1"),

@@ -61,7 +61,7 @@ def test_registry_entries_resolve():
         # every network that trains on demos declares what it can do (trainers.core.model); the library is a bank of MLPs
         assert issubclass(spec.model_class, StepModel) or spec.command == "pretrain", name
     acting = {n for n, s in METHODS.items() if issubclass(s.model_class, PolicyModel)}
-    assert acting == {"pico", "taco-mlp", "taco-rnn", "bc"}
+    assert acting == {"pico", "taco-mlp", "taco-rnn", "bc", "ompn"}
     with pytest.raises(KeyError, match="registered methods"):
         get_method("tacoo")
 

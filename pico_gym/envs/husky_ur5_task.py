@@ -48,5 +48,10 @@ HUSKY_TASK = TaskSpec(
         "bc": _RECURRENT,
         "taco": {"epochs": 30, "patience": 5},
         "ctc": {"epochs": 30, "patience": 5},
+        # CompILE: one LSTM pass per segment (3) over the 1000-1800 steps (a Python loop): whole demos, 8 a batch
+        "compile": {"epochs": 15, "patience": 5, "batch_size": 8},
+        # OMPN steps its memory once per control step: 1500-step demos cost about 90 s an epoch; 8 demos a batch
+        # (the authors' 64 would give 2 optimizer steps an epoch on the 80 training demos)
+        "ompn": {"epochs": 10, "patience": 3, "batch_size": 8},
     },
 )

@@ -50,5 +50,10 @@ DIAL_TASK = TaskSpec(
         "bc": _RECURRENT,
         "taco": {"epochs": 8, "patience": 3},
         "ctc": {"epochs": 10, "patience": 3, "bc_epochs": 10},
+        # CompILE: one LSTM pass per segment (4), a Python loop over the steps: 1.2 s a batch of 16 demos on one core
+        "compile": {"epochs": 10, "patience": 3, "batch_size": 32},
+        # OMPN steps its memory once per control step (a Python loop): about 50 s an epoch of the 1200 demos on one core;
+        # the sketch through a GRU: the sum of its digit embeddings cannot tell which key comes first
+        "ompn": {"epochs": 16, "patience": 4, "task": "gru"},
     },
 )
