@@ -67,7 +67,10 @@ def test_help_shows_the_allowed_values_and_ranges(capsys):
     assert "--format {npz,minari}" in out and "(in [0, 1]; default: 1.0)" in out
     with pytest.raises(SystemExit):
         main(["fit", "--help"])
-    assert "--method {pico,taco-mlp,taco-rnn,ctc-mlp,ctc-rnn,bc}" in capsys.readouterr().out
+    from trainers.core.registry import METHODS
+
+    fit_methods = ",".join(m.name for m in METHODS.values() if m.command is None)
+    assert f"--method {{{fit_methods}}}" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(

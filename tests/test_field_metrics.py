@@ -153,3 +153,9 @@ def test_k_given_labels_fill_the_segments_in_the_given_order():
     flat = np.log(np.full((6, 3), 1 / 3))
     z = metrics.k_given_labels(flat, [2, 0])
     assert z[0] == 2 and z[-1] == 0 and 1 + np.sum(z[1:] != z[:-1]) == 2
+
+
+def test_k_given_labels_of_a_one_primitive_model_are_equal_segments():
+    z = metrics.k_given_labels(np.zeros((9, 1)), [4, 5, 6])
+    assert z.tolist() == [4, 4, 4, 5, 5, 5, 6, 6, 6]
+    assert metrics.k_given_labels(np.zeros((2, 1)), [4, 5, 6]).tolist() == [4, 5]  # no more segments than steps

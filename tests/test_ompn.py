@@ -1,5 +1,5 @@
-"""OMPN (trainers/methods/ompn.py): the readout of boundaries from the memory expansion, the CLI end to end, the policy acting as the sequence model predicts, determinism and
-the config checks."""
+"""OMPN (trainers/methods/ompn.py): the readout of boundaries from the memory expansion, the CLI end to end, the
+policy acting as the sequence model predicts, determinism and the config checks."""
 
 from __future__ import annotations
 

@@ -353,9 +353,12 @@ def test_batched_closed_loop_evaluation_runs_the_episodes_of_one_seeded_env(real
 
 def test_rollouts_default_number_of_envs_is_the_one_the_cli_shows():
     from trainers.cli import build_parser
+    from trainers.commands import RolloutOptions
     from trainers.core.closed_loop import DEFAULT_N_ENVS
+    from trainers.core.options import parse_options
 
-    assert build_parser(["rollout", "x"]).parse_args(["rollout", "x"]).n_envs == DEFAULT_N_ENVS
+    args = build_parser(["rollout", "x"]).parse_args(["rollout", "x"])
+    assert parse_options(RolloutOptions, args).n_envs == DEFAULT_N_ENVS
 
 
 def test_the_policy_adapter_keeps_its_old_name():

@@ -16,13 +16,13 @@
 The metric set of the segmentation field, beside ours (predicted labels already mapped to the true ids, e.g. by
 the Hungarian mapping; [`field_scores`][trainers.core.metrics.field_scores] computes them all):
 
-* boundary F1 at tolerance 0, 1 and 2 steps ([`FIELD_TOLERANCES`][trainers.core.metrics.FIELD_TOLERANCES]), as OMPN
+* boundary F1 at tolerance 0, 1 and 2 steps (``FIELD_TOLERANCES``), as OMPN
   and CompILE report it;
 * MoF (mean over frames) is the per-step accuracy with the labels matched: ``hungarian_accuracy``;
 * [`edit_score`][trainers.core.metrics.edit_score]: the segmental edit score (1 - the Levenshtein distance between
   the predicted and true segment label sequences / the longer one's length, per demo, averaged over demos);
 * [`segmental_f1`][trainers.core.metrics.segmental_f1]: F1 at segment IoU 0.10 / 0.25 / 0.50
-  ([`IOU_THRESHOLDS`][trainers.core.metrics.IOU_THRESHOLDS]): a predicted segment is a hit when its IoU with an
+  (``IOU_THRESHOLDS``): a predicted segment is a hit when its IoU with an
   unused true segment of the same label, the one it overlaps most, reaches the threshold (the action-segmentation
   protocol of e.g. MS-TCN).
 
@@ -312,7 +312,12 @@ def k_segments(log_probs: np.ndarray, k: int) -> np.ndarray:
 def k_given_labels(log_probs: np.ndarray, order: Sequence[int]) -> np.ndarray:
     """The K-given protocol for one demo: the best ``len(order)``-segment labelling of the model's per-step
     ``log_probs (T, M)`` ([`k_segments`][trainers.core.metrics.k_segments]), its i-th segment labelled ``order[i]``
-    (the given sketch)."""
-    z = k_segments(log_probs, len(order))
+    (the given sketch). A model with one primitive tells no boundary: its K segments are of equal length."""
+    log_probs = np.asarray(log_probs)
+    t_len, k = len(log_probs), max(1, min(len(order), len(log_probs)))
+    if log_probs.shape[1] < 2:
+        run = np.minimum(np.arange(t_len) * k // max(t_len, 1), k - 1)
+        return np.asarray(order, dtype=np.int64)[run]
+    z = k_segments(log_probs, k)
     run = np.concatenate([[0], np.cumsum(z[1:] != z[:-1])])
     return np.asarray(order, dtype=np.int64)[run]
