@@ -152,3 +152,21 @@ def test_the_network_refuses_what_the_config_would(tiny):
     data, trained = tiny
     with pytest.raises(ValueError, match="needs the task sketch"):
         trained.model.act(torch.zeros(1, trained.features.size), trained.model.initial_state(1), "mean", None)
+
+
+def test_its_labels_are_its_own_segmentation_not_decoded(tiny, tmp_path):
+    """OMPN declares decodes_labels False: no switch cost is chosen (its primitive_actions carry no evidence), eval
+    reports its own labels only, and segment writes them as they are."""
+    from trainers.core.offline import evaluate_checkpoint, segment_checkpoint
+
+    data, trained = tiny
+    assert "segmentation" not in trained.extra
+    path = tmp_path / "d.npz"
+    datasets.save(data, path)
+    m, _ = evaluate_checkpoint(trained, data=str(path))
+    assert "decoded" not in m and "k_given" in m
+    doc = segment_checkpoint(trained, data=str(path), split="test")
+    raw = [p["lam"].argmax(-1) for p in predict_episodes(trained, data.split("test"))]
+    assert doc["switch_cost"] is None and [len(e["segments"]) for e in doc["episodes"]] == [
+        1 + int(np.count_nonzero(np.diff(z))) for z in raw
+    ]

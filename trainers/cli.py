@@ -429,7 +429,8 @@ def cmd_segment(o: SegmentOptions, scoring) -> int:
     print(
         f"{len(episodes)} demos of {doc['data']} [{scoring.split}]: {n_seg} segments "
         f"({n_seg - len(episodes)} switches; the raw labels switch {raw} times), "
-        f"switch cost {doc['switch_cost']:g} nats -> {o.out}"
+        + (f"switch cost {doc['switch_cost']:g} nats" if doc["switch_cost"] is not None else "the model's own segments")
+        + f" -> {o.out}"
     )
     return 0
 

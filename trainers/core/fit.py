@@ -76,6 +76,8 @@ def _validator(
 
 def _choose_switch_cost(model, val, eval_batch: int) -> dict[str, Any] | None:
     """The segmentation decoder's switch cost, chosen on the validation demos without their labels (None: the model labels no steps)."""
+    if not (model.labels_steps and model.decodes_labels):
+        return None
     preds = predict_sequences(model, val, eval_batch)
     if "lam" not in preds[0]:
         return None
@@ -95,7 +97,9 @@ def choose_switch_cost_again(trained: TrainedModel, dataset, eval_batch: int = 3
     )
     choice = _choose_switch_cost(trained.model, val, eval_batch)
     if choice is None:
-        raise ValueError(f"a {trained.method!r} model does not label steps: it has no segmentation to decode")
+        raise ValueError(
+            f"a {trained.method!r} model does not label steps or does not decode its labels: it has no switch cost to choose"
+        )
     return choice
 
 

@@ -8,6 +8,7 @@ DAgger, the runner) reads the declarations and never probes a model for an attri
 |---|---|---|
 | `labels_steps` | True | ``predict_batch``'s output has ``lam (B, T, K)`` and ``primitive_actions (B, T, K, A)`` |
 | `lam_reads_actions` | True | lambda reads the recorded actions (TACO, CTC): a decoded segmentation keeps its boundaries; False (PICO): they are placed by the actions ([`refine`][trainers.core.segmentation.refine]) |
+| `decodes_labels` | True | its labels are decoded with a switch cost (each primitive's own action tells the segments apart); False (OMPN): its labels are its own segmentation, used as they are |
 | `reports_log_likelihood` | False | the output has ``log_likelihood (B,)``, minus the training loss of each demo (TACO, CTC) |
 | `needs_sketch` | False | the model reads the task sketch (training batches; the policy reads it from the env: ``pico_gym.task_sketch``) |
 | `causal` | True | the output at step t reads steps up to t only (an attribute: PICO's bidirectional metacontroller is not) |
@@ -41,6 +42,8 @@ class StepModel(abc.ABC):
     """``predict_batch`` gives a distribution over the model's primitives at every step"""
     lam_reads_actions: bool = True
     """lambda reads the recorded actions (so decoded boundaries are not moved by them)"""
+    decodes_labels: bool = True
+    """its labels are decoded with a switch cost chosen on the validation demos (False: they are its own segmentation)"""
     reports_log_likelihood: bool = False
     """``predict_batch`` gives each demo's log-likelihood (the negative training loss)"""
     needs_sketch: bool = False

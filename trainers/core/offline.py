@@ -263,14 +263,17 @@ def segment_checkpoint(
         )
     cost = _resolved_cost(trained, demos, o.data, o.switch_cost)
     cost = switch_cost_of(trained) if cost is None else cost
-    if cost is None:
+    if cost is None and trained.model.decodes_labels:
         raise ValueError(
             f"{_name(trained)} records no switch cost (fitted before the decoder existed); pass --switch-cost C "
             "(nats per switch)"
         )
     episodes = demos.episodes
     preds = predict_episodes(trained, episodes)
-    decoded, refined = decode_labels(trained, preds, episodes, cost)
+    if cost is None:  # a model whose labels are its own segmentation (decodes_labels False): used as they are
+        decoded, refined = [p["lam"].argmax(-1) for p in preds], False
+    else:
+        decoded, refined = decode_labels(trained, preds, episodes, cost)
     names = list(trained.primitive_names)
     per_demo = [
         {

@@ -30,8 +30,8 @@ minimum of the normalized expansion (0.5 when it has none). The ``L`` sketch ent
 boundaries at most: the runs with the highest peaks are kept. ``lam (B, T, K)`` is the one-hot of the
 sketch entry of each step's segment over the dataset's ``K`` primitives (as the authors decode, segment
 ``j`` is sketch entry ``j``); ``primitive_actions (B, T, K, A)`` repeats the policy's action over ``K``
-(OMPN has no per-primitive policies), so the shared decoder's switch cost, chosen by the actions' code length,
-sees no evidence and takes its largest: its 'decoded' labels merge short segments; the raw labels are OMPN's.
+(OMPN has no per-primitive policies), which would give the shared decoder no evidence to choose a switch cost by:
+the model declares ``decodes_labels = False``, and its labels are its own segments, as read from the memory.
 The boundaries read the states only (``lam_reads_actions = False``).
 In closed loop ([`OmpnModel.act`][trainers.methods.ompn.OmpnModel.act]) ``lambda`` advances along the sketch at
 each rising edge of ``P(expansion above the bottom slot) > 1/2``, causally.
@@ -230,6 +230,8 @@ class OmpnModel(nn.Module, PolicyModel):
     """the policy reads the task sketch (training: each demo's; closed loop: the env's)"""
     lam_reads_actions = False
     """the boundaries are read from the memory expansion, which sees the states and the sketch only"""
+    decodes_labels = False
+    """its labels are its segments read from the memory expansion (its primitive_actions repeat one action: no decoder)"""
     reports_log_likelihood = True
     """each demo's log-likelihood under the training objective (validation reads it)"""
     policy_modes = ("mean",)
