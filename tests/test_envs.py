@@ -225,13 +225,15 @@ def test_sb3_check_env(env_id):
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
-def test_sb3_ppo_multi_input_learns(env_id):
+def test_sb3_ppo_multi_input_learns(env_id, tmp_path):
     import torch
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import configure
 
     torch.set_num_threads(1)
     env = gym.make(env_id, max_episode_steps=40)
     model = PPO("MultiInputPolicy", env, n_steps=64, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    model.set_logger(configure(str(tmp_path), []))  # not SB3's default log folder in the system temp folder
     model.learn(total_timesteps=128)
     assert model.num_timesteps >= 128
     action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
@@ -239,9 +241,10 @@ def test_sb3_ppo_multi_input_learns(env_id):
     env.close()
 
 
-def test_sb3_sac_her_on_husky():
+def test_sb3_sac_her_on_husky(tmp_path):
     import torch
     from stable_baselines3 import SAC, HerReplayBuffer
+    from stable_baselines3.common.logger import configure
 
     torch.set_num_threads(1)
     env = gym.make("pico_gym/HuskyUR5ReachGraspLift-v0", max_episode_steps=20)
@@ -256,6 +259,7 @@ def test_sb3_sac_her_on_husky():
         seed=0,
         device="cpu",
     )
+    model.set_logger(configure(str(tmp_path), []))
     model.learn(total_timesteps=60)
     assert model.num_timesteps >= 60
     assert model.replay_buffer.size() > 0
