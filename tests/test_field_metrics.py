@@ -159,3 +159,17 @@ def test_k_given_labels_of_a_one_primitive_model_are_equal_segments():
     z = metrics.k_given_labels(np.zeros((9, 1)), [4, 5, 6])
     assert z.tolist() == [4, 4, 4, 5, 5, 5, 6, 6, 6]
     assert metrics.k_given_labels(np.zeros((2, 1)), [4, 5, 6]).tolist() == [4, 5]  # no more segments than steps
+
+
+def test_many_demos_at_once_give_each_demo_s_own_best():
+    rng = np.random.default_rng(3)
+    logps = [np.log(rng.dirichlet(np.ones(3), size=int(n))) for n in rng.integers(1, 9, 12)]
+    ks = [int(rng.integers(1, len(lp) + 1)) for lp in logps]
+    many = metrics.k_segments_many(logps, ks)
+    for lp, k, z in zip(logps, ks, many):
+        assert lp[np.arange(len(lp)), z].sum() == pytest.approx(_k_segments_brute(lp, k))
+    orders = [list(range(10, 10 + k)) for k in ks]
+    assert all(
+        np.array_equal(a, metrics.k_given_labels(lp, o))
+        for a, lp, o in zip(metrics.k_given_labels_many(logps, orders), logps, orders)
+    )

@@ -151,10 +151,9 @@ def k_given_scores(preds, truth: Sequence[np.ndarray], tolerance: int = metrics.
     given by its true labels, the boundaries placed by the model's lambda
     ([`k_given_labels`][trainers.core.metrics.k_given_labels]). ``task_accuracy`` (OMPN's ``task_acc``),
     ``boundary_f1`` (at ``tolerance``) and the field's metrics of those labels."""
-    filled = [
-        metrics.k_given_labels(np.log(np.clip(p["lam"], 1e-9, None)), [r[0] for r in metrics.segment_runs(t)])
-        for p, t in zip(preds, truth)
-    ]
+    filled = metrics.k_given_labels_many(
+        [np.log(np.clip(p["lam"], 1e-9, None)) for p in preds], [[r[0] for r in metrics.segment_runs(t)] for t in truth]
+    )
     return {
         "task_accuracy": metrics.label_accuracy(filled, truth),
         "boundary_f1": metrics.boundary_f1(filled, truth, tolerance=tolerance),

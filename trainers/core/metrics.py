@@ -58,7 +58,9 @@ __all__ = [
     "hungarian_accuracy",
     "hungarian_mapping",
     "k_given_labels",
+    "k_given_labels_many",
     "k_segments",
+    "k_segments_many",
     "label_accuracy",
     "step_shares",
 ]
@@ -275,49 +277,72 @@ def field_scores(predicted: Sequence[np.ndarray], true: Sequence[np.ndarray]) ->
 def k_segments(log_probs: np.ndarray, k: int) -> np.ndarray:
     """``(T,)`` labels maximizing ``sum_t log_probs[t, z_t]`` over labellings with exactly ``min(k, T)`` runs
     (adjacent runs differ): dynamic programming over (runs so far, current label), ``O(T k M)``."""
-    logp = np.asarray(log_probs, dtype=np.float64)
-    t_len, m = logp.shape
-    k = max(1, min(int(k), t_len))
-    if m == 1 and k > 1:
+    return k_segments_many([log_probs], [k])[0]
+
+
+def k_segments_many(log_probs: Sequence[np.ndarray], ks: Sequence[int]) -> list[np.ndarray]:
+    """[`k_segments`][trainers.core.metrics.k_segments] of many demos at once (``log_probs[b] (T_b, M)``, ``ks[b]``
+    runs): one pass over the steps of the longest demo for all of them, then a trace back per demo."""
+    logps = [np.asarray(lp, dtype=np.float64) for lp in log_probs]
+    if not logps:
+        return []
+    m = logps[0].shape[1]
+    lengths = np.array([len(lp) for lp in logps])
+    ks = [max(1, min(int(k), int(n))) for k, n in zip(ks, lengths)]
+    if m == 1 and max(ks) > 1:
         raise ValueError("k_segments: more than one segment needs at least two labels")
-    score = np.full((k, m), -np.inf)
-    score[0] = logp[0]
-    back = np.zeros((t_len, k, m), dtype=np.int64)  # the previous step's label (the same one: the run went on)
+    n, t_max, k_max = len(logps), int(lengths.max()), max(ks)
+    logp = np.zeros((n, t_max, m))
+    for b, lp in enumerate(logps):
+        logp[b, : len(lp)] = lp
+    score = np.full((n, k_max, m), -np.inf)
+    score[:, 0] = logp[:, 0]
+    back = np.zeros((t_max, n, k_max, m), dtype=np.int64)  # the previous step's label (the same one: the run went on)
     labels = np.arange(m)
-    for t in range(1, t_len):
-        prev = score[:-1]  # (k - 1, m): one run fewer, the switch comes from there
-        top = np.argmax(prev, axis=1)
+    for t in range(1, t_max):
+        prev = score[:, :-1]  # (n, k - 1, m): one run fewer, the switch comes from there
+        top = np.argmax(prev, axis=-1)
         masked = prev.copy()
-        masked[np.arange(k - 1), top] = -np.inf
-        second = np.argmax(masked, axis=1) if m > 1 else top
-        switch_from = np.where(labels[None, :] == top[:, None], second[:, None], top[:, None])
-        switch = np.take_along_axis(prev, switch_from, axis=1)
-        take = switch > score[1:]
-        choice = np.broadcast_to(labels, (k, m)).copy()
-        choice[1:] = np.where(take, switch_from, labels[None, :])
+        np.put_along_axis(masked, top[..., None], -np.inf, axis=-1)
+        second = np.argmax(masked, axis=-1) if m > 1 else top
+        switch_from = np.where(labels == top[..., None], second[..., None], top[..., None])
+        switch = np.take_along_axis(prev, switch_from, axis=-1)
+        take = switch > score[:, 1:]
+        choice = np.broadcast_to(labels, (n, k_max, m)).copy()
+        choice[:, 1:] = np.where(take, switch_from, labels)
         best = score.copy()
-        best[1:] = np.where(take, switch, score[1:])
-        score = best + logp[t]
+        best[:, 1:] = np.where(take, switch, score[:, 1:])
+        score = np.where((t < lengths)[:, None, None], best + logp[:, t][:, None, :], score)  # ended demos keep theirs
         back[t] = choice
-    z = np.empty(t_len, dtype=np.int64)
-    j, z[-1] = k - 1, int(np.argmax(score[k - 1]))
-    for t in range(t_len - 1, 0, -1):
-        prev = back[t, j, z[t]]
-        if prev != z[t]:
-            j -= 1
-        z[t - 1] = prev
-    return z
+    out = []
+    for b, (t_len, k) in enumerate(zip(lengths, ks)):
+        z = np.empty(t_len, dtype=np.int64)
+        j, z[-1] = k - 1, int(np.argmax(score[b, k - 1]))
+        for t in range(t_len - 1, 0, -1):
+            prev_label = back[t, b, j, z[t]]
+            if prev_label != z[t]:
+                j -= 1
+            z[t - 1] = prev_label
+        out.append(z)
+    return out
 
 
 def k_given_labels(log_probs: np.ndarray, order: Sequence[int]) -> np.ndarray:
     """The K-given protocol for one demo: the best ``len(order)``-segment labelling of the model's per-step
     ``log_probs (T, M)`` ([`k_segments`][trainers.core.metrics.k_segments]), its i-th segment labelled ``order[i]``
     (the given sketch). A model with one primitive tells no boundary: its K segments are of equal length."""
-    log_probs = np.asarray(log_probs)
-    t_len, k = len(log_probs), max(1, min(len(order), len(log_probs)))
-    if log_probs.shape[1] < 2:
-        run = np.minimum(np.arange(t_len) * k // max(t_len, 1), k - 1)
-        return np.asarray(order, dtype=np.int64)[run]
-    z = k_segments(log_probs, k)
-    run = np.concatenate([[0], np.cumsum(z[1:] != z[:-1])])
-    return np.asarray(order, dtype=np.int64)[run]
+    return k_given_labels_many([log_probs], [order])[0]
+
+
+def k_given_labels_many(log_probs: Sequence[np.ndarray], orders: Sequence[Sequence[int]]) -> list[np.ndarray]:
+    """[`k_given_labels`][trainers.core.metrics.k_given_labels] of many demos (one pass: `k_segments_many`)."""
+    log_probs = [np.asarray(lp) for lp in log_probs]
+    if not log_probs:
+        return []
+    ks = [max(1, min(len(o), len(lp))) for lp, o in zip(log_probs, orders)]
+    if log_probs[0].shape[1] < 2:  # one primitive: equal segments
+        runs = [np.minimum(np.arange(len(lp)) * k // max(len(lp), 1), k - 1) for lp, k in zip(log_probs, ks)]
+    else:
+        zs = k_segments_many(log_probs, ks)
+        runs = [np.concatenate([[0], np.cumsum(z[1:] != z[:-1])]) for z in zs]
+    return [np.asarray(o, dtype=np.int64)[r] for o, r in zip(orders, runs)]
