@@ -684,22 +684,30 @@ def _method_in(argv: Sequence[str] | None) -> str:
     return "pico"
 
 
-def _command(c: argparse.ArgumentParser, func: Callable[..., int], options: type, *parts: type, **kw: Any) -> None:
+def _command(
+    c: argparse.ArgumentParser,
+    func: Callable[..., int],
+    options: type,
+    *parts: type,
+    config: type | None = None,
+    skip: tuple[str, ...] = (),
+) -> None:
     """A command's options: the fields of its ``options`` dataclass, then those of ``parts`` (library dataclasses
-    the command passes on, e.g. DAgger's ``Takeover``); ``func(options, *parts)`` runs it.
-    ``config_class``: a method config whose given fields are the command's ``given`` (its third layer)."""
+    the command passes on, e.g. DAgger's ``Takeover``); ``func(options, *parts)`` runs it. ``config``: a method config
+    (but its fields in ``skip``) whose given fields are the command's ``given`` (its third layer)."""
     from trainers.core.options import add_dataclass_arguments
 
     add_dataclass_arguments(c, options)
     for part in parts:
-        add_dataclass_arguments(c, part, skip=kw.get("skip", ()))
-    c.set_defaults(func=func, options=options, parts=parts, config_class=kw.get("config_class"))
+        add_dataclass_arguments(c, part)
+    if config is not None:
+        add_dataclass_arguments(c, config, skip=skip)
+    c.set_defaults(func=func, options=options, parts=parts, config_class=config)
 
 
 def _add_training_parser(sub, name: str, spec, helptext: str) -> None:
     """One training command: the dataset, --preset / --config (and fit's --method, --seeds), then one option per
     field of the method's config."""
-    from trainers.core.options import add_dataclass_arguments
 
     cls = spec.config_class
     desc = (cls.__doc__ or "").strip()
@@ -714,9 +722,13 @@ def _add_training_parser(sub, name: str, spec, helptext: str) -> None:
             + ". Pass 'none' to unset an optional value."
         )
     c = sub.add_parser(name, help=helptext, description=desc, formatter_class=argparse.RawDescriptionHelpFormatter)
-    _command(c, cmd_train, FitOptions if spec.command is None else TrainingOptions)
-    add_dataclass_arguments(c, cls, skip=("data", *dict(spec.fixed)))
-    c.set_defaults(config_class=cls)
+    _command(
+        c,
+        cmd_train,
+        FitOptions if spec.command is None else TrainingOptions,
+        config=cls,
+        skip=("data", *dict(spec.fixed)),
+    )
 
 
 def _collect_parser(c: argparse.ArgumentParser) -> None:
@@ -735,13 +747,10 @@ def _discover_parser(c: argparse.ArgumentParser) -> None:
 
 
 def _discovery_command(c: argparse.ArgumentParser, options: type, func: Callable[..., int]) -> None:
-    from trainers.core.options import add_dataclass_arguments
     from trainers.rounds.discovery import DiscoverConfig
 
-    _command(c, func, options)
     skip = ("data", "gap_primitives", *(("library",) if options is LibraryAddOptions else ()))
-    add_dataclass_arguments(c, DiscoverConfig, skip=skip)
-    c.set_defaults(config_class=DiscoverConfig)
+    _command(c, func, options, config=DiscoverConfig, skip=skip)
 
 
 def _library_parser(c: argparse.ArgumentParser) -> None:

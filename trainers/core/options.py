@@ -440,11 +440,8 @@ def _add_field(group, f: dataclasses.Field, hint: Any, doc: str, rules: Mapping[
     required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
     default = None if required else f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
     positional = bool(rules.get("positional"))
-    notes = (
-        [_range_words(rules, _strip_optional(get_args(tp)[0] if get_origin(tp) is tuple else tp)[0] is int)]
-        if any(k in rules for k in _RANGE_KEYS)
-        else []
-    )
+    checked = get_args(tp)[0] if get_origin(tp) is tuple else tp  # the type a range applies to (a tuple's entries)
+    notes = [_range_words(rules, checked is int)] if any(k in rules for k in _RANGE_KEYS) else []
     if not (required or positional or "default" in doc):  # a help that says its default itself keeps its words
         notes.append(f"default: {default!r}")
     shown = f" ({'; '.join(notes)})" if notes else ""
