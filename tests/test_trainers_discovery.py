@@ -26,7 +26,17 @@ from trainers.methods.library import (
     save_library,
 )
 from trainers.methods.pico import PicoConfig, fit_pico
-from trainers.rounds.discovery import DiscoverConfig, _scores, _window_mean, discover, split_gain
+from trainers.rounds.discovery import (
+    DiscoverConfig,
+    _end_state_deal,
+    _scores,
+    _split_ratio,
+    _stretch_ids,
+    _window_mean,
+    base_method,
+    discover,
+    split_gain,
+)
 
 torch.set_num_threads(1)
 
@@ -305,6 +315,10 @@ def test_bad_em_search_settings_are_clear_errors(data):
         DiscoverConfig.of(data=str(path), search="em", em_seed_share=1.0)
     with pytest.raises(ValueError, match="--em-window must be an integer >= 1"):
         DiscoverConfig.of(data=str(path), search="em", em_window=0)
+    with pytest.raises(ValueError, match="--split .* use it with --search em"):
+        DiscoverConfig.of(data=str(path), split=True)
+    with pytest.raises(ValueError, match="--split-ratio must be"):
+        DiscoverConfig.of(data=str(path), search="em", split=True, split_ratio=0.5)
     assert (
         DiscoverConfig.of(data=str(path)).score == "chosen"
         and DiscoverConfig.of(data=str(path), search="em").score == "best"
@@ -360,3 +374,89 @@ def test_primitive_errors_script_shows_which_behaviour_a_discovered_primitive_le
     assert float(rows["to_second"][3]) < 0.25 * float(rows["to_first"][3])  # new_0 reproduces to_second, not to_first
     assert script["main"]([str(path), str(path)]) == 2
     assert "primitive_errors" in capsys.readouterr().err
+
+
+def test_stretches_are_runs_of_consecutive_steps_that_never_cross_a_demo_end():
+    mask = np.array(
+        [1, 1, 0, 1, 1, 1, 0, 0, 1, 1], bool
+    )  # demos of 5 and 5 steps: steps 3-4 and 5 are in different demos
+    np.testing.assert_array_equal(_stretch_ids(mask, np.array([5, 5])), [0, 0, 1, 1, 2, 3, 3])
+    np.testing.assert_array_equal(_stretch_ids(mask, np.array([10])), [0, 0, 1, 1, 1, 2, 2])
+    assert len(_stretch_ids(np.zeros(4, bool), np.array([4]))) == 0
+
+
+def _two_goal_stretches(n: int, seed: int):
+    """Stretches of two behaviours that one parent averages: each stretch drives one of two relative-goal features
+    to zero (its goal: dims 0-1 for behaviour 0, dims 2-3 for 1) and acts along it; the other dims are distractors:
+    noise of larger spread, and a 4-D switch that ends off in a random half of the stretches (the end states' largest
+    principal component), so the deal must not follow the variance."""
+    rng = np.random.default_rng(seed)
+    S, A, runs, who = [], [], [], []
+    for i in range(n):
+        b, T = i % 2, int(rng.integers(8, 20))
+        goal = rng.normal(0, 1, 4)
+        d = np.linspace(1, 0, T)[:, None]
+        flag = rng.integers(0, 2) * rng.normal(
+            1, 0.1, 4
+        )  # a switch that is off at the end of half the stretches, either behaviour
+        s = np.concatenate([np.tile(goal, (T, 1)) * d, rng.normal(0, 5, (T, 6)), np.tile(flag, (T, 1))], 1)
+        s[:, [2, 3] if b == 0 else [0, 1]] = goal[[2, 3] if b == 0 else [0, 1]]  # the other goal does not move
+        S.append(s)
+        A.append(-s[:, [0, 1]] if b == 0 else -s[:, [2, 3]])
+        runs += [i] * T
+        who += [b] * T
+    S, A = np.concatenate(S), np.concatenate(A)
+    X = np.concatenate([S, np.ones((len(S), 1))], 1)  # the parent's "last layer": the state itself, linear
+    return (S, A, np.array(runs), X), np.array(who)
+
+
+def test_the_end_state_deal_separates_two_behaviours_by_where_they_end_not_by_the_largest_variance():
+    train, who = _two_goal_stretches(60, 0)
+    val, who_v = _two_goal_stretches(20, 1)
+    side, side_v = _end_state_deal([train, val])
+    purity = max((side == who).mean(), (side != who).mean())
+    assert purity > 0.95, purity
+    assert max((side_v == who_v).mean(), (side_v != who_v).mean()) > 0.95  # the validation stretches get the same sides
+    # constant within each stretch, and deterministic
+    assert all(len(set(side[train[2] == r])) == 1 for r in range(60))
+    again = _end_state_deal([train, val])
+    np.testing.assert_array_equal(again[0], side)
+    one = _two_goal_stretches(1, 0)[0]  # a single stretch: nothing to deal
+    assert not _end_state_deal([one, one])[0].any()
+
+
+def test_the_dial_discovers_with_the_split_search_by_default_and_the_husky_keeps_its_own():
+    dial, husky = (
+        base_method().defaults_for(e) for e in ("pico_gym/JacoDial-v0", "pico_gym/HuskyUR5ReachGraspLift-v0")
+    )
+    assert (
+        dial["search"] == "em" and dial["split"] is True and dial["window"] is None
+    )  # PICO's dial defaults stay under it
+    assert "search" not in husky and "split" not in husky
+
+
+def test_a_split_search_records_each_split_it_tried_and_repeats_itself(data):
+    """``--split``: with the missing behaviour found, splitting it in two is tried and its figures recorded; the two
+    halves of one behaviour explain its stretches about as well (a ratio below ``split_ratio``), so the count stays 1."""
+    folder, path, lib = data
+    kw = dict(library=str(lib), missing=("to_second",), search="em", split=True, max_new=2)
+    r = _discover(folder, path, "em_split", **kw)
+    assert r["chosen"] == 1 and r["settings"]["split"] is True and r["settings"]["split_ratio"] == 2.0
+    two = r["candidates"][2]
+    assert set(two["splits"]) == {"new_0"} and 1.0 <= two["splits"]["new_0"]["ratio"] < 2.0
+    assert two["how"] == "grow" and not two["accepted"]
+    assert r["test"]["mapping"]["new_0"] == "to_second"
+    again = _discover(folder, path, "em_split_again", **kw)
+    assert [c["val_mse"] for c in again["candidates"]] == [c["val_mse"] for c in r["candidates"]]
+    assert again["candidates"][2]["splits"] == two["splits"]
+    # a ratio any split reaches keeps it: the count grows by the split
+    loose = _discover(folder, path, "em_split_loose", **kw, split_ratio=1.0)
+    assert loose["chosen"] == 2 and loose["candidates"][2]["how"] == "split new_0"
+
+
+def test_the_split_ratio_is_the_weighted_geometric_mean_of_each_stretchs_better_half():
+    assert _split_ratio(np.array([[1.0, 1.0], [2.0, 2.0]])) == pytest.approx(1.0)
+    assert _split_ratio(np.array([[1.0, 4.0], [4.0, 1.0]])) == pytest.approx(4.0)  # either half, the same
+    # weighted by the larger error: the stretch with most error counts most
+    assert _split_ratio(np.array([[1.0, 8.0], [1.0, 1.0]])) == pytest.approx(np.exp(8 * np.log(8) / 9))
+    assert _split_ratio(np.zeros((2, 2))) == 1.0

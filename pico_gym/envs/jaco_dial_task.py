@@ -55,5 +55,8 @@ DIAL_TASK = TaskSpec(
         # OMPN steps its memory once per control step (a Python loop): about 50 s an epoch of the 1200 demos on one core;
         # the sketch through a GRU: the sum of its digit embeddings cannot tell which key comes first
         "ompn": {"epochs": 16, "patience": 4, "task": "gru"},
+        # `discover` / `library add`: hard EM with the library frozen, each count also splitting a gap primitive in two
+        # (one grown primitive averages several missing digits: docs/results.md, the dial count)
+        "discover": {"search": "em", "split": True},
     },
 )

@@ -94,7 +94,8 @@ class TaskSpec:
         policy_mode: PICO's default closed-loop mode: ``"blend"`` (``sum_k lambda_k pi_k(s)``, the paper's)
             or ``"argmax"`` (run the most likely primitive alone).
         training: per-method defaults, ``{method name: {config field: value}}`` (the method names of
-            ``pico-train fit --method``; ``"pico"`` also covers discovery); they sit under presets, JSON
+            ``pico-train fit --method``; ``"pico"`` also covers discovery, and ``"discover"`` adds the settings of
+            discovery's own search, e.g. ``{"search": "em", "split": True}``); they sit under presets, JSON
             configs and command-line options.
         family: envs that share primitives (the same robot, actions and behaviours) name the same family;
             a feature set of one name means the same vector on each of them, so a primitive library

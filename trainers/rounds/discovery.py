@@ -25,6 +25,13 @@ candidate is a complete PICO fit whose figures are reported (``discovery.json``)
 so the choice can be checked. The cost is one PICO fit per candidate count
 (``chosen + 2`` fits with a library).
 
+With ``--search em --split`` each count also tries *splitting* every gap primitive in two (`_EmSearch.split`): one
+grown primitive that averages several missing behaviours is not taken apart by growing another, which starts from a
+few worst-explained steps. A split is kept when it is *decisive*: on the validation stretches (runs of steps) of the
+primitive it split, the half that explains a stretch does so ``split_ratio`` times better than the other
+(error-weighted geometric mean), where two halves of one behaviour explain each stretch about as well. Else the grown
+candidate is scored as above.
+
 The chosen model's gap primitives become library primitives
 (`trainers.methods.library.grow_library`): ``pico-train library add`` writes
 them as the library's next version; when the count is 0, nothing is written.
@@ -42,6 +49,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 import torch
 
+import pico_gym
 from pico_gym import datasets
 from pico_gym.files import OutputLock, atomic_write_json
 from trainers.core.checkpoint import TrainedModel
@@ -72,9 +80,19 @@ from trainers.methods.pico import PicoConfig, build_pico, fit_pico
 __all__ = ["DiscoverConfig", "base_method", "discover", "format_discovery", "library_lines", "split_gain"]
 
 
+@dataclasses.dataclass(frozen=True)
+class _DiscoverMethod(MethodSpec):
+    """PICO's method spec whose per-env defaults also hold the search's: an env's task spec ``training["discover"]``
+    over ``training["pico"]`` (the dial's: ``--search em --split``)."""
+
+    def defaults_for(self, env_id: str) -> dict[str, Any]:
+        return {**super().defaults_for(env_id), **pico_gym.task_spec(env_id).training_defaults("discover")}
+
+
 def base_method() -> MethodSpec:
-    """The method every candidate fit of the search is (PICO): its per-env defaults are the search's."""
-    return get_method("pico")
+    """The method every candidate fit of the search is (PICO): its per-env defaults (and the env's ``discover`` ones) are the search's."""
+    pico = get_method("pico")
+    return _DiscoverMethod(**{f.name: getattr(pico, f.name) for f in dataclasses.fields(pico)})
 
 
 #: PICO settings that discovery's candidate fits change from PICO's own defaults
@@ -95,7 +113,7 @@ class DiscoverConfig:
     #: ``--help`` groups: the search first, then PICO's settings for every candidate fit
     option_groups: ClassVar[dict[str, tuple[str, ...]]] = {
         "search": ("library", "missing", "max_new", "margin", "min_share", "search", "score", "names"),
-        "hard EM (--search em)": ("em_rounds", "em_epochs", "em_seed_share", "em_window"),
+        "hard EM (--search em)": ("split", "split_ratio", "em_rounds", "em_epochs", "em_seed_share", "em_window"),
     }
 
     pico: PicoConfig = dataclasses.field(default_factory=lambda: PicoConfig(**_PICO_DEFAULTS))
@@ -110,6 +128,10 @@ class DiscoverConfig:
     """how each candidate count is fitted: pico (a full PICO fit each) or em (hard EM of the gap primitives alone)"""
     score: Literal["chosen", "best"] | None = None
     """MSE --margin compares: chosen or best (each step's closest primitive); default chosen (best with --search em)"""
+    split: bool = False
+    """--search em: each count also tries splitting each gap primitive in two; a decisive split beats a new one"""
+    split_ratio: float = option(2.0, minimum=1.0)
+    """--split: keep a split if the half that explains a stretch does so this many times better (geometric mean)"""
     em_rounds: int = option(4, minimum=0)
     """--search em: reassign-and-refit rounds after each new gap primitive's first fit"""
     em_epochs: int = option(5, minimum=1)
@@ -142,6 +164,10 @@ class DiscoverConfig:
         if self.search == "em" and self.score != "best":
             raise ConfigError(
                 "--search em fits no metacontroller per candidate, so it can only score each step's closest primitive: use --score best"
+            )
+        if self.split and self.search != "em":
+            raise ConfigError(
+                "--split splits the gap primitives that hard EM grew: use it with --search em (a --search pico candidate is a whole PICO fit)"
             )
         if self.pico.library is None and self.max_new < 1:
             raise ConfigError(
@@ -230,9 +256,9 @@ def default_run_name(cfg: DiscoverConfig, dataset_sha256: str | None) -> str:
 def _candidate(cfg: DiscoverConfig, n: int, em: _EmSearch | None, dataset, val_eps, name: str, previous: dict | None):
     """Fit (or grow, with ``--search em``) the candidate with ``n`` gap primitives and score it against ``previous``:
     ``(row, trained or None, summary, gap state or None)``."""
-    state = None
+    state, how, split = None, None, None
     if em is not None:
-        score, state = em.grow(n)
+        score, state, how, split = em.best(n)
         gaps = em.gap_names(n)
         trained, summary = None, {"test": {}}
     else:
@@ -241,6 +267,7 @@ def _candidate(cfg: DiscoverConfig, n: int, em: _EmSearch | None, dataset, val_e
         gaps = trained.model.gap_names
     row = {
         "new": n,
+        **({"how": how} if how else {}),
         **score,
         "run": summary.get("run"),
         "epochs_run": summary.get("epochs_run"),
@@ -249,7 +276,13 @@ def _candidate(cfg: DiscoverConfig, n: int, em: _EmSearch | None, dataset, val_e
     }
     if previous is not None:
         row["gain"] = 1.0 - row["val_mse"] / previous["val_mse"] if previous["val_mse"] > 0 else 0.0
-        row["accepted"] = row["gain"] >= cfg.margin and row["gap_min_share"] >= cfg.min_share
+        if (
+            em is not None and em.splits
+        ):  # every split tried (kept or not): its ratio and own gain (see _EmSearch.split)
+            row["splits"] = dict(em.splits)
+        row["accepted"] = (row["gain"] >= cfg.margin if split is None else split["ratio"] >= cfg.split_ratio) and row[
+            "gap_min_share"
+        ] >= cfg.min_share
     else:
         row["gain"], row["accepted"] = None, True
     return row, trained, summary, state
@@ -276,9 +309,13 @@ def _search(cfg: DiscoverConfig, dataset, base, train_idx, val_idx, name: str, p
             else f", MSE change {-row['gain']:+.1%} -> {'accepted' if row['accepted'] else 'rejected'}"
         )
         progress(
-            f"discover: {n} gap primitive(s): validation MSE {row['val_mse']:.5g}"
+            f"discover: {n} gap primitive(s){' (' + row['how'] + ')' if row.get('how') else ''}: validation MSE {row['val_mse']:.5g}"
             + ("" if row["gap_min_share"] is None else f", smallest gap share {row['gap_min_share']:.1%}")
             + gain
+            + "".join(
+                f"; split {g}: ratio {x['ratio']:.2f}, own gain {x['own_gain']:.1%}"
+                for g, x in row.get("splits", {}).items()
+            )
         )
         if not row["accepted"]:
             chosen = n - 1
@@ -321,7 +358,12 @@ def _discover_in(
     }
     if cfg.search == "em":
         settings.update(
-            em_rounds=cfg.em_rounds, em_epochs=cfg.em_epochs, em_seed_share=cfg.em_seed_share, em_window=cfg.em_window
+            split=cfg.split,
+            split_ratio=cfg.split_ratio,
+            em_rounds=cfg.em_rounds,
+            em_epochs=cfg.em_epochs,
+            em_seed_share=cfg.em_seed_share,
+            em_window=cfg.em_window,
         )
     result: dict[str, Any] = {
         "chosen": chosen,
@@ -474,11 +516,191 @@ class _EmSearch:
             self.refit(k, True)
             for _ in range(self.cfg.em_rounds):
                 self.refit(k, False)
+        return self.score(k)
+
+    def score(self, k: int) -> tuple[dict[str, Any], dict | None]:
+        """The validation figures of the library and the first ``k`` gap primitives as they are, and those gap primitives' state dict."""
         E = self.errors(self.val, k)
         names = self.trained.model.primitive_names[: self.L + k]
         shares = np.bincount(E.argmin(1), minlength=len(names)) / max(len(E), 1)
         state = {n: v.clone() for n, v in self.trained.model.gap.select(range(k)).state_dict().items()} if k else None
         return {"val_mse": float(E.min(1).mean()), "shares": {n: float(x) for n, x in zip(names, shares)}}, state
+
+    def split(self, k: int, j: int) -> tuple[dict[str, Any], dict | None, float]:
+        """Reach ``k`` gap primitives by splitting gap primitive ``j`` (of the first ``k - 1``) in two.
+
+        The steps that ``j`` explains best fall into *stretches* (runs of consecutive steps within a demo). The ``k``-th
+        gap primitive starts as a copy of ``j``; the stretches are dealt to the two by
+        [`_end_state_deal`][trainers.rounds.discovery._end_state_deal] and each is fit to its share; then ``em_rounds``
+        times every stretch goes to the one of the two that explains it better (summed error) and both are refit.
+        Both halves start from the parent's weights, so neither has to generalize from a few worst-explained steps, as
+        a grown one does; the deal decides what they become: from a random deal both stay the average
+        (docs/results.md, the dial count).
+
+        Returns [`score`][trainers.rounds.discovery._EmSearch.score]'s figures and the split's figures over the
+        validation stretches of ``j``: ``ratio``, how many times better the half that explains a stretch does so than
+        the other (the geometric mean of the two halves' summed-error ratio, each stretch weighted by the larger of its
+        two errors), which the search compares with ``split_ratio``; and ``own_gain``, ``1 - error_after /
+        error_before`` (before: ``j``'s error; after: each stretch under its better half), for the record. Why the ratio,
+        not a gain: on the dial (seed 0) a split of two missing digits' average gained 9.6% on its steps and one of a
+        single digit 11.3%, while their ratios were 3.5 and 1.5 (docs/results.md, the dial count).
+        """
+        gap, new = self.trained.model.gap, k - 1
+        parts = []
+        for data in (self.train, self.val):
+            mask = self.assign(data, k - 1, False) == j
+            parts.append((data, mask, _stretch_ids(mask, data[2])))
+        before = self.errors(self.val, k - 1)[parts[1][1]][:, self.L + j]
+        with torch.no_grad():
+            for w in list(gap.weights) + list(gap.biases):
+                w[new].copy_(w[j])
+        sides = _end_state_deal(
+            [
+                (
+                    d[0][torch.from_numpy(m)].numpy(),
+                    d[1][torch.from_numpy(m)].numpy(),
+                    runs,
+                    self._features(j, d[0][torch.from_numpy(m)]),
+                )
+                for d, m, runs in parts
+            ]
+        )
+        for r in range(self.cfg.em_rounds + 1):
+            if r:  # each stretch to the half that explains it better
+                sides = []
+                for data, mask, runs in parts:
+                    E = self.errors(data, k)[mask][:, [self.L + j, self.L + new]].astype(np.float64)
+                    sides.append(_stretch_sums(E, runs).argmin(1)[runs])
+            (tr, trm, _), (va, vam, _) = parts
+            y, yv = (torch.from_numpy(np.where(sd == 1, new, j)) for sd in sides)
+            train = (tr[0][torch.from_numpy(trm)], tr[1][torch.from_numpy(trm)], y)
+            val = (va[0][torch.from_numpy(vam)], va[1][torch.from_numpy(vam)], yv) if vam.any() else train
+            train_primitives(
+                self.trained, gap, self.bc, train, val, None, EM_BATCH_STEPS, desc=f"em split {j} s{self.cfg.pico.seed}"
+            )
+        (va, vam, runs_v) = parts[1]
+        halves = _stretch_sums(self.errors(va, k)[vam][:, [self.L + j, self.L + new]].astype(np.float64), runs_v)
+        after = halves.min(1)
+        own = 1.0 - float(after.sum()) / float(before.sum()) if len(before) and before.sum() > 0 else 0.0
+        return (*self.score(k), {"ratio": _split_ratio(halves), "own_gain": own})
+
+    def _features(self, j: int, S: torch.Tensor) -> np.ndarray:
+        """Gap primitive ``j``'s last hidden layer at the states ``S`` (a constant 1 appended): the basis in which
+        [`_end_state_deal`][trainers.rounds.discovery._end_state_deal] compares its candidate deals."""
+        gap = self.trained.model.gap
+        h = S if gap.inputs is None else S[:, gap.inputs[j]]
+        with torch.no_grad():
+            for W, b in gap._layers()[:-1]:
+                h = torch.relu(h @ W[j] + b[j])
+        return np.concatenate([h.numpy(), np.ones((len(h), 1), np.float32)], 1).astype(np.float64)
+
+    def best(self, k: int) -> tuple[dict[str, Any], dict | None, str | None, dict | None]:
+        """The candidate with ``k`` gap primitives: with ``--split`` (and ``k >= 2``) each earlier gap primitive split in
+        two ([`split`][trainers.rounds.discovery._EmSearch.split]); the decisive one (ratio >= ``split_ratio``, every
+        gap primitive winning ``min_share`` of the steps) of lowest validation MSE is kept; without one, the grown
+        candidate ([`grow`][trainers.rounds.discovery._EmSearch.grow]). Returns its figures, state, how it was made
+        (``"grow"``, ``"split new_0"``; None for ``k`` 0) and a kept split's figures (else None); ``self.splits``
+        holds every split tried."""
+        self.splits = {}
+        if k == 0:
+            return (*self.score(0), None, None)
+        if not self.cfg.split or k < 2:
+            return (*self.grow(k), "grow", None)
+        gap = self.trained.model.gap
+        before = _clone(gap)
+        kept = None
+        for j in range(k - 1):
+            gap.load_state_dict(before)
+            score, state, figures = self.split(k, j)
+            name = self.gap_names(k)[j]
+            self.splits[name] = figures
+            decisive = figures["ratio"] >= self.cfg.split_ratio
+            if decisive and min(score["shares"][g] for g in self.gap_names(k)) >= self.cfg.min_share:
+                if kept is None or score["val_mse"] < kept[0]["val_mse"]:
+                    kept = (score, state, f"split {name}", figures, _clone(gap))
+        if kept is not None:
+            gap.load_state_dict(kept[4])
+            return kept[:4]
+        gap.load_state_dict(before)
+        return (*self.grow(k), "grow", None)
+
+
+def _clone(net: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {n: v.clone() for n, v in net.state_dict().items()}
+
+
+def _split_ratio(halves: np.ndarray) -> float:
+    """``halves`` ``(stretches, 2)``: each stretch's summed error under the two halves of a split. The geometric mean
+    of ``larger / smaller`` over the stretches, each weighted by its larger error (1.0: no stretch tells the halves apart)."""
+    lo, hi = halves.min(1), halves.max(1)
+    keep = hi > 0
+    if not keep.any():
+        return 1.0
+    w = hi[keep]
+    return float(np.exp((w * np.log(hi[keep] / np.maximum(lo[keep], 1e-12))).sum() / w.sum()))
+
+
+def _stretch_sums(E: np.ndarray, runs: np.ndarray) -> np.ndarray:
+    """``(stretches, columns)``: the sum of ``E``'s rows over each stretch (``runs``: each row's stretch index)."""
+    n = int(runs.max(initial=-1)) + 1
+    return np.stack([np.bincount(runs, E[:, c], minlength=n) for c in range(E.shape[1])], 1)
+
+
+#: ``--split``: principal components of the stretches' end states tried as first deals, and rounds of the cheap EM that scores each
+SPLIT_COMPONENTS, SPLIT_RIDGE_ROUNDS = 8, 10
+
+
+def _end_state_deal(parts) -> list[np.ndarray]:
+    """The first deal of a split's stretches between its two halves: for each of ``parts`` (train, validation; each
+    ``(states, actions, stretch index of each step, the parent's last hidden layer at each step)``), 0 or 1 per step.
+
+    A behaviour that reaches a goal ends where the features measuring its distance to that goal are near zero
+    (the dial's fingertip-to-key vector of the pressed key), so the stretches are described by where they end: the
+    log-magnitude of each state feature at a stretch's last step, standardized over the training stretches. The
+    signs of the top ``SPLIT_COMPONENTS`` principal components are candidate deals (the component that separates two
+    behaviours need not carry the most variance); each is refined by ``SPLIT_RIDGE_ROUNDS`` rounds of a cheap stretch-level
+    hard EM of two linear models on the parent's last hidden layer, and the deal whose two models fit the training
+    steps best is kept. Each validation stretch goes to the side whose model of that deal fits it better.
+    """
+    (S, A, runs, X), (_, Av, runs_v, Xv) = parts
+    n = int(runs.max(initial=-1)) + 1
+    if n < 2:
+        return [np.zeros(len(runs), int), np.zeros(len(runs_v), int)]
+
+    G = np.log(np.abs(S[np.r_[runs[1:] != runs[:-1], True]]).astype(np.float64) + 1e-2)
+    G = (G - G.mean(0)) / (G.std(0) + 1e-9)
+    _, _, vt = np.linalg.svd(G, full_matrices=False)
+    Y = A.astype(np.float64)
+    ridge = 1e-5 * len(X) * np.eye(X.shape[1])
+
+    def fit(side):
+        return [np.linalg.solve(X[side == c].T @ X[side == c] + ridge, X[side == c].T @ Y[side == c]) for c in (0, 1)]
+
+    best = None
+    for c in range(min(SPLIT_COMPONENTS, len(vt))):
+        side_st = (G @ vt[c] > 0).astype(int)
+        for _ in range(SPLIT_RIDGE_ROUNDS):
+            models = fit(side_st[runs])
+            E = np.stack([((X @ W - Y) ** 2).mean(1) for W in models], 1)
+            sums = _stretch_sums(E, runs)
+            side_st = sums.argmin(1)
+        mse = float(sums.min(1).sum() / len(X))
+        if best is None or mse < best[0]:
+            best = (mse, side_st, models)
+    _, side_st, models = best
+    if not len(runs_v):
+        return [side_st[runs], np.zeros(0, int)]
+    Ev = np.stack([((Xv @ W - Av.astype(np.float64)) ** 2).mean(1) for W in models], 1)
+    return [side_st[runs], _stretch_sums(Ev, runs_v).argmin(1)[runs_v]]
+
+
+def _stretch_ids(mask: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """For the steps where ``mask`` is True (demos of ``lengths`` steps end to end): the index (0, 1, ... in order) of each
+    one's stretch of consecutive True steps within its demo."""
+    first = np.zeros(len(mask), bool)
+    first[np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(int)] = True
+    starts = mask & (first | ~np.concatenate([[False], mask[:-1]]))
+    return (np.cumsum(starts) - 1)[mask]
 
 
 def format_discovery(r: dict[str, Any]) -> str:

@@ -225,11 +225,12 @@ class Context:
         library: Job | bool = True,
         search: str | None = None,
         em_window: int = 1,
+        split: bool = False,
     ) -> Job:
         """Discovery of the number of gap primitives (``library``: True = the preset's pretrained library, a discover job = the
         library it grew, False = none) with ``missing`` primitives removed from the library; ``search``: the search's
         ``--search`` (with its EM settings; ``em_window`` only when not 1) when not its default (the jobs that use the default keep the
-        ids they were measured under)."""
+        ids they were measured under); ``split``: ``--split`` (only when set, for the same reason)."""
         lib = self.library(env_id, seed, preset) if library is True else (library or None)
         d = DiscoverConfig()  # the search's settings are part of the job's id: a changed default is a new run
         em = (
@@ -238,6 +239,7 @@ class Context:
                 "em_epochs": d.em_epochs,
                 "em_seed_share": d.em_seed_share,
                 **({"em_window": em_window} if em_window != 1 else {}),
+                **({"split": True, "split_ratio": d.split_ratio} if split else {}),
             }
             if search == "em"
             else {}

@@ -36,6 +36,9 @@ DIAL_COUNT_SEARCH = "em"
 #: ``--em-window`` of the dial's search: each step on its own (25, averaging the errors over 25 steps, was tried on seed 0 with
 #: two digits missing and changed nothing: set it here and rerun that case)
 DIAL_COUNT_EM_WINDOW = 1
+#: ``--split`` in the dial's search: each count also tries splitting a gap primitive in two (the first gap primitive averages
+#: the missing digits, and a grown second one does not take them apart)
+DIAL_COUNT_SPLIT = True
 DIAL_COUNT_CASES = tuple(
     (f"{n} digit{'s' if n != 1 else ''} missing", tuple(f"press_{d}" for d in range(1, n + 1)), True) for n in range(4)
 )
@@ -69,6 +72,7 @@ def _count_jobs(c: Context, env: str) -> dict[str, Job]:
                     missing,
                     search=DIAL_COUNT_SEARCH,
                     em_window=DIAL_COUNT_EM_WINDOW,
+                    split=DIAL_COUNT_SPLIT,
                 )
                 jobs[f"{case}/told/s{s}"] = c.pico(
                     DIAL,
