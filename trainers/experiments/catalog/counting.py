@@ -138,7 +138,13 @@ def _count_report(c: Context, results, out: Path, env: str):
                 "(the chosen primitive's action at each step, `--score chosen`; each candidate a PICO fit, `--search pico`)"
                 if env == HUSKY
                 else f"(the closest primitive's action at each step; the gap primitives grown by hard EM with the library frozen, "
-                f"`--search {DIAL_COUNT_SEARCH}`, then one PICO fit for the chosen count)"
+                f"`--search {DIAL_COUNT_SEARCH}`, then one PICO fit for the chosen count"
+                + (
+                    f"; `--split`: each count first tries splitting each gap primitive in two, kept instead when the half that "
+                    f"explains a run of its steps does so {settings.split_ratio:g} times better than the other, geometric mean)"
+                    if DIAL_COUNT_SPLIT
+                    else ")"
+                )
             )
             + f" falls by {settings.margin:.0%} or more and "
             f"every gap primitive wins {settings.min_share:.0%} of the validation steps (trainers/rounds/discovery.py). 'Told the count' is "
