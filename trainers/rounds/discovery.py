@@ -523,10 +523,10 @@ class _EmSearch:
         E = self.errors(self.val, k)
         names = self.trained.model.primitive_names[: self.L + k]
         shares = np.bincount(E.argmin(1), minlength=len(names)) / max(len(E), 1)
-        state = {n: v.clone() for n, v in self.trained.model.gap.select(range(k)).state_dict().items()} if k else None
+        state = _clone(self.trained.model.gap.select(range(k))) if k else None
         return {"val_mse": float(E.min(1).mean()), "shares": {n: float(x) for n, x in zip(names, shares)}}, state
 
-    def split(self, k: int, j: int) -> tuple[dict[str, Any], dict | None, float]:
+    def split(self, k: int, j: int) -> tuple[dict[str, Any], dict | None, dict[str, float]]:
         """Reach ``k`` gap primitives by splitting gap primitive ``j`` (of the first ``k - 1``) in two.
 
         The steps that ``j`` explains best fall into *stretches* (runs of consecutive steps within a demo). The ``k``-th
@@ -546,43 +546,37 @@ class _EmSearch:
         single digit 11.3%, while their ratios were 3.5 and 1.5 (docs/results.md, the dial count).
         """
         gap, new = self.trained.model.gap, k - 1
-        parts = []
+        parts = []  # train, validation: (states, actions, stretch ids) of the steps j explains best
         for data in (self.train, self.val):
-            mask = self.assign(data, k - 1, False) == j
-            parts.append((data, mask, _stretch_ids(mask, data[2])))
-        before = self.errors(self.val, k - 1)[parts[1][1]][:, self.L + j]
+            mask = torch.from_numpy(self.assign(data, k - 1, False) == j)
+            parts.append((data[0][mask], data[1][mask], _stretch_ids(mask.numpy(), data[2])))
+        before = self.errors(parts[1], k - 1)[:, self.L + j]
         with torch.no_grad():
             for w in list(gap.weights) + list(gap.biases):
                 w[new].copy_(w[j])
-        sides = _end_state_deal(
-            [
-                (
-                    d[0][torch.from_numpy(m)].numpy(),
-                    d[1][torch.from_numpy(m)].numpy(),
-                    runs,
-                    self._features(j, d[0][torch.from_numpy(m)]),
-                )
-                for d, m, runs in parts
-            ]
-        )
+        sides = _end_state_deal([(S.numpy(), A.numpy(), runs, self._features(j, S)) for S, A, runs in parts])
+
+        def halves(part) -> np.ndarray:  # (stretches, 2): each stretch's summed error under j and its copy
+            return _stretch_sums(self.errors(part, k)[:, [self.L + j, self.L + new]].astype(np.float64), part[2])
+
         for r in range(self.cfg.em_rounds + 1):
             if r:  # each stretch to the half that explains it better
-                sides = []
-                for data, mask, runs in parts:
-                    E = self.errors(data, k)[mask][:, [self.L + j, self.L + new]].astype(np.float64)
-                    sides.append(_stretch_sums(E, runs).argmin(1)[runs])
-            (tr, trm, _), (va, vam, _) = parts
-            y, yv = (torch.from_numpy(np.where(sd == 1, new, j)) for sd in sides)
-            train = (tr[0][torch.from_numpy(trm)], tr[1][torch.from_numpy(trm)], y)
-            val = (va[0][torch.from_numpy(vam)], va[1][torch.from_numpy(vam)], yv) if vam.any() else train
+                sides = [halves(part).argmin(1)[part[2]] for part in parts]
+            train, val = ((S, A, torch.from_numpy(np.where(sd == 1, new, j))) for (S, A, _), sd in zip(parts, sides))
             train_primitives(
-                self.trained, gap, self.bc, train, val, None, EM_BATCH_STEPS, desc=f"em split {j} s{self.cfg.pico.seed}"
+                self.trained,
+                gap,
+                self.bc,
+                train,
+                val if len(val[0]) else train,
+                None,
+                EM_BATCH_STEPS,
+                desc=f"em split {j} s{self.cfg.pico.seed}",
             )
-        (va, vam, runs_v) = parts[1]
-        halves = _stretch_sums(self.errors(va, k)[vam][:, [self.L + j, self.L + new]].astype(np.float64), runs_v)
-        after = halves.min(1)
+        halves_v = halves(parts[1])
+        after = halves_v.min(1)
         own = 1.0 - float(after.sum()) / float(before.sum()) if len(before) and before.sum() > 0 else 0.0
-        return (*self.score(k), {"ratio": _split_ratio(halves), "own_gain": own})
+        return (*self.score(k), {"ratio": _split_ratio(halves_v), "own_gain": own})
 
     def _features(self, j: int, S: torch.Tensor) -> np.ndarray:
         """Gap primitive ``j``'s last hidden layer at the states ``S`` (a constant 1 appended): the basis in which
